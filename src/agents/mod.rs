@@ -1,0 +1,81 @@
+//! Policies: everything that turns an observation into an action. Every controller (idle,
+//! random, and later Bug2 and DSAC) reads the same [`Observation`] the learned policy gets.
+
+use rand::RngExt;
+
+use crate::error::{Error, Result};
+use crate::rng::{self, SimRng};
+use crate::scene::TaskConfig;
+use crate::task::{Action, Observation};
+
+/// A controller for the monitoring task.
+pub trait Policy: Send {
+    /// Short name, as given on the command line.
+    fn name(&self) -> &str;
+    /// Called at the start of each episode with the episode's seed.
+    fn reset(&mut self, _seed: u64) {}
+    /// The action for this observation.
+    fn act(&mut self, observation: &Observation) -> Action;
+}
+
+/// Holds still: zero speed, zero yaw rate (the controller still holds height and level).
+#[derive(Clone, Debug, Default)]
+pub struct IdlePolicy;
+
+impl Policy for IdlePolicy {
+    fn name(&self) -> &str {
+        "idle"
+    }
+    fn act(&mut self, _observation: &Observation) -> Action {
+        Action::IDLE
+    }
+}
+
+/// Uniform random set-points within the action bounds, seeded per episode.
+#[derive(Clone, Debug)]
+pub struct RandomPolicy {
+    v_max_m_s: f32,
+    w_max_rad_s: f32,
+    rng: SimRng,
+}
+
+impl RandomPolicy {
+    pub fn new(task: &TaskConfig) -> Self {
+        RandomPolicy {
+            v_max_m_s: task.v_max_m_s,
+            w_max_rad_s: task.w_max_rad_s,
+            rng: rng::stream(0, "policy/random"),
+        }
+    }
+}
+
+impl Policy for RandomPolicy {
+    fn name(&self) -> &str {
+        "random"
+    }
+    fn reset(&mut self, seed: u64) {
+        self.rng = rng::stream(seed, "policy/random");
+    }
+    fn act(&mut self, _observation: &Observation) -> Action {
+        Action {
+            v_m_s: self.rng.random_range(0.0..=self.v_max_m_s),
+            w_rad_s: self.rng.random_range(-self.w_max_rad_s..=self.w_max_rad_s),
+        }
+    }
+}
+
+/// Names accepted by [`policy_by_name`].
+pub const POLICY_NAMES: &[&str] = &["idle", "random"];
+
+/// A policy from its command-line name.
+pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
+    match name {
+        "idle" => Ok(Box::new(IdlePolicy)),
+        "random" => Ok(Box::new(RandomPolicy::new(task))),
+        _ => Err(Error::Unknown {
+            kind: "policy",
+            name: name.into(),
+            expected: POLICY_NAMES.join(", "),
+        }),
+    }
+}

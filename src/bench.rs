@@ -1,0 +1,147 @@
+//! `huauv bench env`: how fast the environment steps on one thread, and where the time goes.
+//! Benchmarks live here, not in tests: a test never asserts on time.
+
+use std::fmt;
+use std::hint::black_box;
+use std::time::Instant;
+
+use crate::agents::{Policy, policy_by_name};
+use crate::error::Result;
+use crate::physics::{SetPoint, StartPose, VehicleParams, World};
+use crate::scene::{Domain, Scene};
+use crate::task::MonitoringEnv;
+
+/// Figures from one benchmark run.
+#[derive(Clone, Debug)]
+pub struct EnvBenchReport {
+    pub scene: String,
+    pub domain: Domain,
+    pub policy: String,
+    pub steps: u64,
+    pub episodes: u64,
+    /// Full environment steps (physics substeps + sensor + targets + observation) per second.
+    pub env_steps_per_s: f64,
+    /// Cost of the physics of one control step (all substeps), alone (us).
+    pub physics_us_per_step: f64,
+    /// Cost of one scan of the domain's sensor, alone (us).
+    pub sensor_us_per_scan: f64,
+    pub physics_substeps: u32,
+    pub control_hz: f32,
+}
+
+impl EnvBenchReport {
+    /// Simulated seconds per wall-clock second.
+    pub fn real_time_factor(&self) -> f64 {
+        self.env_steps_per_s / self.control_hz as f64
+    }
+}
+
+impl fmt::Display for EnvBenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "bench env: scene {} | domain {} | policy {} | {} steps over {} episodes, one thread",
+            self.scene, self.domain, self.policy, self.steps, self.episodes
+        )?;
+        writeln!(
+            f,
+            "  env steps/s       {:>12.0}   ({:.2} us/step, {:.0}x real time at {} Hz control, {} physics substeps)",
+            self.env_steps_per_s,
+            1e6 / self.env_steps_per_s,
+            self.real_time_factor(),
+            self.control_hz,
+            self.physics_substeps
+        )?;
+        writeln!(f, "  physics alone     {:>12.2} us per control step", self.physics_us_per_step)?;
+        writeln!(f, "  sensor alone      {:>12.2} us per scan", self.sensor_us_per_scan)
+    }
+}
+
+/// Steps the environment `steps` times with `policy_name`, resetting when an episode ends.
+pub fn bench_env(
+    scene: &Scene,
+    domain: Domain,
+    vehicle: &VehicleParams,
+    policy_name: &str,
+    steps: u64,
+    seed: u64,
+) -> Result<EnvBenchReport> {
+    let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+    let mut policy: Box<dyn Policy> = policy_by_name(policy_name, &scene.task)?;
+
+    // Warm up caches and the branch predictor.
+    let mut obs = env.reset(seed);
+    for _ in 0..200 {
+        let r = env.step(policy.act(&obs))?;
+        obs = if r.terminated || r.truncated { env.reset(seed) } else { r.observation };
+    }
+
+    let mut episodes = 1u64;
+    let mut episode_seed = seed;
+    obs = env.reset(episode_seed);
+    policy.reset(episode_seed);
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        let r = env.step(policy.act(&obs))?;
+        obs = if r.terminated || r.truncated {
+            episodes += 1;
+            episode_seed += 1;
+            policy.reset(episode_seed);
+            env.reset(episode_seed)
+        } else {
+            r.observation
+        };
+    }
+    let env_steps_per_s = steps as f64 / t0.elapsed().as_secs_f64();
+
+    // Physics alone, hovering in free flight with a gentle turn.
+    let task = &scene.task;
+    let hold_z_m = scene.hold_z_m(domain);
+    let start = StartPose {
+        x_m: 0.0,
+        y_m: 0.0,
+        z_m: hold_z_m,
+        yaw_rad: 0.0,
+    };
+    let mut world = World::new(
+        scene,
+        domain,
+        vehicle,
+        start,
+        task.physics_dt_s(),
+        crate::rng::stream(seed, "flow"),
+    );
+    let set_point = SetPoint {
+        v_m_s: 0.0,
+        w_rad_s: 0.2,
+        hold_z_m,
+    };
+    let physics_steps = (steps / 4).max(1000);
+    let t1 = Instant::now();
+    for _ in 0..physics_steps {
+        black_box(world.step(&set_point, task.physics_substeps));
+    }
+    let physics_us_per_step = t1.elapsed().as_secs_f64() * 1e6 / physics_steps as f64;
+
+    // Sensor alone, from the last pose of the benchmark episode.
+    env.reset(seed);
+    let scans = (steps / 4).max(1000);
+    let t2 = Instant::now();
+    for _ in 0..scans {
+        black_box(env.rescan());
+    }
+    let sensor_us_per_scan = t2.elapsed().as_secs_f64() * 1e6 / scans as f64;
+
+    Ok(EnvBenchReport {
+        scene: scene.name.clone(),
+        domain,
+        policy: policy_name.to_string(),
+        steps,
+        episodes,
+        env_steps_per_s,
+        physics_us_per_step,
+        sensor_us_per_scan,
+        physics_substeps: task.physics_substeps,
+        control_hz: task.control_hz,
+    })
+}

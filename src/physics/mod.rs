@@ -1,0 +1,250 @@
+//! The physical world: a rapier3d scene holding the tank, its obstacles and the vehicle, with
+//! the medium's forces applied by a [`FluidModel`] hook and the actuators by a
+//! [`LowLevelController`], every physics substep.
+//!
+//! Per substep, in this order (rapier's own pipeline stages follow):
+//! 1. the medium advances its disturbance (wind or current);
+//! 2. the controller computes the actuator wrench from the body state and the set-point;
+//! 3. the fluid model adds gravity, buoyancy and drag;
+//! 4. added mass: the total is scaled per body axis by m / (m + m_added), which is exact for a
+//!    diagonal added-mass matrix (its Coriolis terms are neglected, as is usual at these speeds);
+//! 5. `reset_forces`/`reset_torques`, `add_force`/`add_torque`, and one rapier step;
+//! 6. contacts between the vehicle and any static collider are checked.
+
+pub mod controller;
+pub mod fluid;
+pub mod vehicle;
+
+use rapier3d::prelude::{
+    ColliderBuilder, ColliderHandle, MassProperties, PhysicsWorld, RigidBodyBuilder,
+    RigidBodyHandle,
+};
+
+use crate::math::{Quat, Vec3};
+use crate::rng::SimRng;
+use crate::scene::{Domain, Obstacle, Scene};
+
+pub use controller::{LowLevelController, SetPoint};
+pub use fluid::{BodyState, FluidModel, Wrench, fluid_model};
+pub use vehicle::VehicleParams;
+
+/// Wall, floor thickness of the tank's colliders (m); only their inner faces matter.
+const WALL_THICKNESS_M: f32 = 0.2;
+/// Contact points closer than this (m) count as a collision: rapier keeps resting contacts
+/// within about 1 mm of touching, so the margin catches them without flagging near misses.
+const TOUCH_MARGIN_M: f32 = 2e-3;
+
+/// Where and how the vehicle starts: level, at rest.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StartPose {
+    pub x_m: f32,
+    pub y_m: f32,
+    pub z_m: f32,
+    pub yaw_rad: f32,
+}
+
+/// What happened during a call to [`World::step`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct StepReport {
+    /// The vehicle touched a wall, the floor or an obstacle (stepping stopped there).
+    pub collided: bool,
+    /// The state became NaN or infinite (stepping stopped there).
+    pub non_finite: bool,
+    /// Substeps actually taken.
+    pub substeps: u32,
+}
+
+/// The rapier3d world of one scene in one domain.
+pub struct World {
+    rapier: PhysicsWorld,
+    vehicle: RigidBodyHandle,
+    vehicle_collider: ColliderHandle,
+    fluid: Box<dyn FluidModel>,
+    controller: LowLevelController,
+    /// Per body axis, the share of an applied force (torque) that accelerates the rigid body.
+    force_scale: Vec3,
+    torque_scale: Vec3,
+    substep_dt_s: f32,
+    substeps_taken: u64,
+}
+
+impl World {
+    /// Builds the world; `flow_rng` drives the wind or current.
+    pub fn new(
+        scene: &Scene,
+        domain: Domain,
+        vehicle: &VehicleParams,
+        start: StartPose,
+        substep_dt_s: f32,
+        flow_rng: SimRng,
+    ) -> World {
+        let mut rapier = PhysicsWorld::new();
+        rapier.gravity = Vec3::ZERO; // the fluid model applies weight itself (see step 4 above)
+        rapier.integration_parameters.dt = substep_dt_s;
+        // Contacts only ever end an episode, so one solver iteration is enough.
+        rapier.integration_parameters.num_solver_iterations = 1;
+        add_static_colliders(&mut rapier, scene);
+
+        let body = &vehicle.body;
+        let rb = RigidBodyBuilder::dynamic()
+            .translation(Vec3::new(start.x_m, start.y_m, start.z_m))
+            .rotation(Vec3::new(0.0, 0.0, start.yaw_rad))
+            .gravity_scale(0.0)
+            .can_sleep(false)
+            .additional_mass_properties(MassProperties::new(
+                Vec3::ZERO,
+                body.mass_kg,
+                Vec3::from(body.inertia_kg_m2),
+            ));
+        let [hx, hy, hz] = body.half_extents_m;
+        let (vehicle_handle, vehicle_collider) =
+            rapier.insert(rb, ColliderBuilder::cuboid(hx, hy, hz).density(0.0));
+
+        let fluid = fluid_model(domain, scene, vehicle, flow_rng);
+        let (added_mass, added_inertia) = fluid.added_mass();
+        let mass = Vec3::splat(body.mass_kg);
+        let inertia = Vec3::from(body.inertia_kg_m2);
+        let controller = LowLevelController::new(vehicle, domain, fluid.hover_force_n());
+        World {
+            rapier,
+            vehicle: vehicle_handle,
+            vehicle_collider,
+            fluid,
+            controller,
+            force_scale: mass / (mass + added_mass),
+            torque_scale: inertia / (inertia + added_inertia),
+            substep_dt_s,
+            substeps_taken: 0,
+        }
+    }
+
+    pub fn domain(&self) -> Domain {
+        self.fluid.domain()
+    }
+
+    pub fn fluid(&self) -> &dyn FluidModel {
+        self.fluid.as_ref()
+    }
+
+    /// Simulated time since the start (s).
+    pub fn time_s(&self) -> f64 {
+        self.substeps_taken as f64 * self.substep_dt_s as f64
+    }
+
+    pub fn substep_dt_s(&self) -> f32 {
+        self.substep_dt_s
+    }
+
+    pub fn body_state(&self) -> BodyState {
+        let rb = &self.rapier.bodies[self.vehicle];
+        BodyState {
+            position: rb.translation(),
+            rotation: *rb.rotation(),
+            linvel_m_s: rb.linvel(),
+            angvel_rad_s: rb.angvel(),
+        }
+    }
+
+    /// Closed loop: `substeps` physics substeps tracking `set_point`.
+    pub fn step(&mut self, set_point: &SetPoint, substeps: u32) -> StepReport {
+        self.run(substeps, |controller, body, dt| controller.command(set_point, body, dt))
+    }
+
+    /// Open loop: `substeps` substeps with a fixed actuator wrench (scene frame) and no
+    /// controller; for identification and tests.
+    pub fn step_open_loop(&mut self, actuator: Wrench, substeps: u32) -> StepReport {
+        self.run(substeps, |_, _, _| actuator)
+    }
+
+    fn run(
+        &mut self,
+        substeps: u32,
+        mut actuator: impl FnMut(&mut LowLevelController, &BodyState, f32) -> Wrench,
+    ) -> StepReport {
+        let mut report = StepReport::default();
+        for _ in 0..substeps {
+            let dt = self.substep_dt_s;
+            self.fluid.advance(dt);
+            let body = self.body_state();
+            let total = actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body);
+            self.apply(&body.rotation, total);
+            self.rapier.step();
+            self.substeps_taken += 1;
+            report.substeps += 1;
+            if !self.body_state().is_finite() {
+                report.non_finite = true;
+                break;
+            }
+            if self.touching() {
+                report.collided = true;
+                break;
+            }
+        }
+        report
+    }
+
+    fn apply(&mut self, rotation: &Quat, total: Wrench) {
+        let inv = rotation.inverse();
+        let force = *rotation * ((inv * total.force_n) * self.force_scale);
+        let torque = *rotation * ((inv * total.torque_n_m) * self.torque_scale);
+        let rb = &mut self.rapier.bodies[self.vehicle];
+        rb.reset_forces(true);
+        rb.reset_torques(true);
+        rb.add_force(force, true);
+        rb.add_torque(torque, true);
+    }
+
+    /// Whether the vehicle touches any static collider (walls, floor, obstacles).
+    pub fn touching(&self) -> bool {
+        self.rapier
+            .narrow_phase
+            .contact_pairs_with(self.vehicle_collider)
+            .any(|pair| {
+                pair.find_deepest_contact()
+                    .is_some_and(|(_, contact)| contact.dist <= TOUCH_MARGIN_M)
+            })
+    }
+}
+
+/// Floor, four walls and the obstacles, as fixed colliders.
+fn add_static_colliders(rapier: &mut PhysicsWorld, scene: &Scene) {
+    let t = WALL_THICKNESS_M;
+    let (hx, hy, h) = (scene.tank.half_x_m(), scene.tank.half_y_m(), scene.tank.height_m);
+    let fixed = |x: f32, y: f32, z: f32| RigidBodyBuilder::fixed().translation(Vec3::new(x, y, z));
+    rapier.insert(fixed(0.0, 0.0, -0.5 * t), ColliderBuilder::cuboid(hx + t, hy + t, 0.5 * t));
+    for sx in [-1.0, 1.0] {
+        rapier.insert(
+            fixed(sx * (hx + 0.5 * t), 0.0, 0.5 * h),
+            ColliderBuilder::cuboid(0.5 * t, hy + t, 0.5 * h),
+        );
+    }
+    for sy in [-1.0, 1.0] {
+        rapier.insert(
+            fixed(0.0, sy * (hy + 0.5 * t), 0.5 * h),
+            ColliderBuilder::cuboid(hx + t, 0.5 * t, 0.5 * h),
+        );
+    }
+    for o in &scene.obstacles {
+        let c = o.center_m();
+        let half_h = 0.5 * o.height_m(&scene.tank);
+        match o {
+            Obstacle::Cylinder { radius_m, .. } => {
+                // parry's cylinders stand along Y: turn them upright.
+                let rb = fixed(c[0], c[1], half_h)
+                    .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0));
+                rapier.insert(rb, ColliderBuilder::cylinder(half_h, *radius_m));
+            }
+            Obstacle::Box {
+                half_extents_m,
+                yaw_rad,
+                ..
+            } => {
+                let rb = fixed(c[0], c[1], half_h).rotation(Vec3::new(0.0, 0.0, *yaw_rad));
+                rapier.insert(
+                    rb,
+                    ColliderBuilder::cuboid(half_extents_m[0], half_extents_m[1], half_h),
+                );
+            }
+        }
+    }
+}

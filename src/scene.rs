@@ -1,0 +1,789 @@
+//! What a scene *is*: the tank, its obstacles, how targets move, the task's settings and the two
+//! media. Immutable once loaded and validated; everything that changes during an episode lives
+//! in [`crate::task`] and [`crate::physics`].
+//!
+//! Frame: scene frame, Z up, origin at the centre of the tank floor. The tank spans
+//! `x in [-size_x_m/2, size_x_m/2]`, `y in [-size_y_m/2, size_y_m/2]`, `z in [0, height_m]`.
+
+use std::fmt;
+use std::path::Path;
+use std::str::FromStr;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// The two media the vehicle works in. The same scene layout serves both.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Domain {
+    /// In air: quadratic drag, Ornstein-Uhlenbeck wind, LiDAR.
+    Air,
+    /// Under water: buoyancy, Fossen drag, added mass, current, forward-looking sonar.
+    Water,
+}
+
+impl Domain {
+    pub const ALL: [Domain; 2] = [Domain::Air, Domain::Water];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Domain::Air => "air",
+            Domain::Water => "water",
+        }
+    }
+}
+
+impl fmt::Display for Domain {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for Domain {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "air" => Ok(Domain::Air),
+            "water" => Ok(Domain::Water),
+            _ => Err(Error::Unknown {
+                kind: "domain",
+                name: s.to_string(),
+                expected: "air, water".into(),
+            }),
+        }
+    }
+}
+
+/// The tank: a box open at the top, centred on the origin of the floor.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Tank {
+    /// Inner length along x (m).
+    pub size_x_m: f32,
+    /// Inner length along y (m).
+    pub size_y_m: f32,
+    /// Wall height above the floor (m).
+    pub height_m: f32,
+}
+
+impl Tank {
+    pub fn half_x_m(&self) -> f32 {
+        0.5 * self.size_x_m
+    }
+    pub fn half_y_m(&self) -> f32 {
+        0.5 * self.size_y_m
+    }
+}
+
+/// A static obstacle standing on the floor. Heights default to the tank's wall height.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Obstacle {
+    /// A vertical cylinder (a drilling riser).
+    Cylinder {
+        /// Axis position in the floor plane (m).
+        center_m: [f32; 2],
+        radius_m: f32,
+        /// Height above the floor (m); the tank's height when absent.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        height_m: Option<f32>,
+    },
+    /// A vertical box, rotated about Z by `yaw_rad`.
+    Box {
+        center_m: [f32; 2],
+        /// Half lengths along the box's own x and y axes (m).
+        half_extents_m: [f32; 2],
+        #[serde(default)]
+        yaw_rad: f32,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        height_m: Option<f32>,
+    },
+}
+
+impl Obstacle {
+    pub fn center_m(&self) -> [f32; 2] {
+        match self {
+            Obstacle::Cylinder { center_m, .. } | Obstacle::Box { center_m, .. } => *center_m,
+        }
+    }
+
+    pub fn height_m(&self, tank: &Tank) -> f32 {
+        match self {
+            Obstacle::Cylinder { height_m, .. } | Obstacle::Box { height_m, .. } => {
+                height_m.unwrap_or(tank.height_m)
+            }
+        }
+    }
+
+    pub fn shape_name(&self) -> &'static str {
+        match self {
+            Obstacle::Cylinder { .. } => "cylinder",
+            Obstacle::Box { .. } => "box",
+        }
+    }
+
+    /// Signed distance (m) from a floor-plane point to the obstacle's outline (negative inside).
+    pub fn signed_distance_m(&self, p: [f32; 2]) -> f32 {
+        match self {
+            Obstacle::Cylinder {
+                center_m, radius_m, ..
+            } => ((p[0] - center_m[0]).hypot(p[1] - center_m[1])) - radius_m,
+            Obstacle::Box {
+                center_m,
+                half_extents_m,
+                yaw_rad,
+                ..
+            } => {
+                let (s, c) = yaw_rad.sin_cos();
+                let dx = p[0] - center_m[0];
+                let dy = p[1] - center_m[1];
+                // Into the box's own frame.
+                let lx = (c * dx + s * dy).abs() - half_extents_m[0];
+                let ly = (-s * dx + c * dy).abs() - half_extents_m[1];
+                let outside = lx.max(0.0).hypot(ly.max(0.0));
+                outside + lx.max(ly).min(0.0)
+            }
+        }
+    }
+
+    /// The outline's corners (box) or a polygon of 32 points (cylinder), for overlap tests.
+    fn outline(&self) -> Vec<[f32; 2]> {
+        match self {
+            Obstacle::Cylinder {
+                center_m, radius_m, ..
+            } => (0..32)
+                .map(|k| {
+                    let a = k as f32 * std::f32::consts::TAU / 32.0;
+                    [
+                        center_m[0] + radius_m * a.cos(),
+                        center_m[1] + radius_m * a.sin(),
+                    ]
+                })
+                .collect(),
+            Obstacle::Box {
+                center_m,
+                half_extents_m,
+                yaw_rad,
+                ..
+            } => {
+                let (s, c) = yaw_rad.sin_cos();
+                [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                    .iter()
+                    .map(|(sx, sy)| {
+                        let lx = sx * half_extents_m[0];
+                        let ly = sy * half_extents_m[1];
+                        [center_m[0] + c * lx - s * ly, center_m[1] + s * lx + c * ly]
+                    })
+                    .collect()
+            }
+        }
+    }
+}
+
+/// How the moving targets are drawn for each episode (paper, "Simulated Environments").
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TargetConfig {
+    /// Number of targets (the paper uses 3).
+    pub count: usize,
+    /// Amplitudes A_i, B_i are drawn from U[lo, hi] (m).
+    pub amplitude_m: [f32; 2],
+    /// Lissajous frequencies (a, b), whole numbers so the curve closes; the paper uses a = b = 2.
+    pub frequency: [f32; 2],
+    /// Speed along the curve drawn from U(lo, hi) (m/s).
+    pub speed_m_s: [f32; 2],
+    /// Centre of every Lissajous curve (m).
+    pub center_m: [f32; 2],
+}
+
+impl Default for TargetConfig {
+    fn default() -> Self {
+        TargetConfig {
+            count: 3,
+            amplitude_m: [2.0, 5.0],
+            frequency: [2.0, 2.0],
+            speed_m_s: [0.1, 0.25],
+            center_m: [0.0, 0.0],
+        }
+    }
+}
+
+/// The monitoring task's settings: timing, uncertainty, action bounds, reward, observation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TaskConfig {
+    /// Policy (control) rate (Hz): one environment step lasts 1 / control_hz seconds.
+    pub control_hz: f32,
+    /// Physics substeps per control step (physics rate = control_hz * physics_substeps).
+    pub physics_substeps: u32,
+    /// Episode horizon T in control steps; reaching it truncates the episode.
+    pub horizon_steps: u32,
+    /// The vehicle resets a target's uncertainty when within this distance of it (m).
+    pub sense_radius_m: f32,
+    /// Uncertainty growth rate lambda (1/s). 0.01 /s at 10 Hz is the paper's 0.001 per step.
+    pub sigma_growth_per_s: f32,
+    /// Initial uncertainties are drawn from U[0, initial_sigma_max] ("close to 0").
+    pub initial_sigma_max: f32,
+    /// Action bound on the forward-speed set-point: v in [0, v_max] (m/s).
+    pub v_max_m_s: f32,
+    /// Action bound on the yaw-rate set-point: w in [-w_max, w_max] (rad/s).
+    pub w_max_rad_s: f32,
+    /// Reward per unit of uncertainty removed when a target is reset.
+    pub reward_per_sigma: f32,
+    /// Reward on a collision (negative; the episode terminates).
+    pub collision_reward: f32,
+    /// Optional shaping: reward per metre of progress towards the pursued target (0 = off).
+    pub approach_reward_per_m: f32,
+    /// Number of range sectors in the observation, spread evenly over 360 deg.
+    pub range_sectors: usize,
+    /// Common range (m) at which every sensor's readings are clipped and by which they are
+    /// normalised, so that LiDAR and sonar observations share one scale.
+    pub common_max_range_m: f32,
+    /// Standard deviation of the noise on observed target positions (m); 0 = exact.
+    pub target_position_noise_m: f32,
+    /// Minimum distance (m) from the vehicle's random start to walls and obstacles.
+    pub start_clearance_m: f32,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        TaskConfig {
+            control_hz: 10.0,
+            physics_substeps: 10,
+            horizon_steps: 5000,
+            sense_radius_m: 1.0,
+            sigma_growth_per_s: 0.01,
+            initial_sigma_max: 0.01,
+            v_max_m_s: 0.5,
+            w_max_rad_s: 0.5,
+            reward_per_sigma: 100.0,
+            collision_reward: -100.0,
+            approach_reward_per_m: 0.0,
+            range_sectors: 24,
+            common_max_range_m: 10.0,
+            target_position_noise_m: 0.0,
+            start_clearance_m: 1.0,
+        }
+    }
+}
+
+impl TaskConfig {
+    /// Control period (s).
+    pub fn control_dt_s(&self) -> f32 {
+        1.0 / self.control_hz
+    }
+    /// Physics substep (s).
+    pub fn physics_dt_s(&self) -> f32 {
+        self.control_dt_s() / self.physics_substeps as f32
+    }
+}
+
+/// An Ornstein-Uhlenbeck velocity process (wind in air, current in water), per horizontal axis:
+/// `dv = theta (mean - v) dt + sqrt(2 theta) std dW`, so `std` is the stationary deviation.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FlowProcess {
+    /// Long-run mean velocity in the floor plane (m/s).
+    pub mean_m_s: [f32; 2],
+    /// Mean-reversion rate theta (1/s).
+    pub reversion_per_s: f32,
+    /// Stationary standard deviation per axis (m/s).
+    pub std_m_s: f32,
+}
+
+/// The air domain's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AirConfig {
+    /// Air density (kg/m^3).
+    pub density_kg_m3: f32,
+    /// Altitude the low-level controller holds (m above the floor).
+    pub hold_altitude_m: f32,
+    /// Wind as an Ornstein-Uhlenbeck process (RotorS' wind model).
+    pub wind: FlowProcess,
+}
+
+impl Default for AirConfig {
+    fn default() -> Self {
+        AirConfig {
+            density_kg_m3: 1.225,
+            hold_altitude_m: 1.5,
+            wind: FlowProcess {
+                mean_m_s: [0.0, 0.0],
+                reversion_per_s: 0.5,
+                std_m_s: 0.5,
+            },
+        }
+    }
+}
+
+/// The water domain's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WaterConfig {
+    /// Water density (kg/m^3).
+    pub density_kg_m3: f32,
+    /// Height of the free surface above the floor (m).
+    pub surface_z_m: f32,
+    /// Height above the floor at which the depth controller holds the vehicle (m).
+    pub hold_z_m: f32,
+    /// Current as a slowly varying Ornstein-Uhlenbeck process (UUV Simulator's Gauss-Markov
+    /// current is the same first-order process).
+    pub current: FlowProcess,
+}
+
+impl Default for WaterConfig {
+    fn default() -> Self {
+        WaterConfig {
+            density_kg_m3: 1000.0,
+            surface_z_m: 3.0,
+            hold_z_m: 1.5,
+            current: FlowProcess {
+                mean_m_s: [0.03, 0.0],
+                reversion_per_s: 0.05,
+                std_m_s: 0.02,
+            },
+        }
+    }
+}
+
+/// A validated scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scene {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub tank: Tank,
+    #[serde(default)]
+    pub obstacles: Vec<Obstacle>,
+    #[serde(default)]
+    pub targets: TargetConfig,
+    #[serde(default)]
+    pub task: TaskConfig,
+    #[serde(default)]
+    pub air: AirConfig,
+    #[serde(default)]
+    pub water: WaterConfig,
+}
+
+/// The paper's scenes, embedded so that the CLI works with no files around.
+pub const BUILTIN_SCENES: [(&str, &str); 2] = [
+    ("env1", include_str!("../scenes/env1.toml")),
+    ("env2", include_str!("../scenes/env2.toml")),
+];
+
+impl Scene {
+    /// Parses and validates scene text; `origin` names the source in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Scene> {
+        if text.trim().is_empty() {
+            return Err(Error::Parse {
+                origin: origin.into(),
+                message: "file is empty (a scene needs at least `name` and a [tank] table)".into(),
+            });
+        }
+        let scene: Scene = toml::from_str(text).map_err(|e| Error::Parse {
+            origin: origin.into(),
+            message: e.to_string().trim_end().replace('\n', " | "),
+        })?;
+        scene.validate(origin)?;
+        Ok(scene)
+    }
+
+    /// Reads a scene file.
+    pub fn from_file(path: &Path) -> Result<Scene> {
+        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Scene::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// One of the embedded scenes (`env1`, `env2`).
+    pub fn builtin(name: &str) -> Result<Scene> {
+        let (_, text) = BUILTIN_SCENES
+            .iter()
+            .find(|(n, _)| n.eq_ignore_ascii_case(name))
+            .ok_or_else(|| Error::Unknown {
+                kind: "scene",
+                name: name.into(),
+                expected: "env1, env2, or a path to a .toml file".into(),
+            })?;
+        Scene::from_toml_str(text, &format!("<embedded {name}>"))
+    }
+
+    /// A built-in name (`env1`, `env2`) or a path to a scene file. A name that is also an
+    /// existing file is read from the file, so local edits win over the embedded copy.
+    pub fn load(name_or_path: &str) -> Result<Scene> {
+        let path = Path::new(name_or_path);
+        let looks_like_path = name_or_path.ends_with(".toml") || name_or_path.contains('/');
+        if looks_like_path || path.is_file() {
+            Scene::from_file(path)
+        } else {
+            Scene::builtin(name_or_path)
+        }
+    }
+
+    /// The settings the low-level controller holds in a domain: altitude or depth (m).
+    pub fn hold_z_m(&self, domain: Domain) -> f32 {
+        match domain {
+            Domain::Air => self.air.hold_altitude_m,
+            Domain::Water => self.water.hold_z_m,
+        }
+    }
+
+    /// Signed clearance (m) from a floor-plane point to the nearest wall or obstacle.
+    pub fn clearance_m(&self, p: [f32; 2]) -> f32 {
+        let walls = (self.tank.half_x_m() - p[0].abs()).min(self.tank.half_y_m() - p[1].abs());
+        self.obstacles
+            .iter()
+            .map(|o| o.signed_distance_m(p))
+            .fold(walls, f32::min)
+    }
+
+    /// The geometry as plain numbers, for `huauv scene check --json` and other tools.
+    pub fn resolved(&self) -> ResolvedScene {
+        ResolvedScene {
+            name: self.name.clone(),
+            description: self.description.clone(),
+            frame: "scene frame, Z up, origin at the centre of the tank floor, metres",
+            tank: ResolvedTank {
+                x_min_m: -self.tank.half_x_m(),
+                x_max_m: self.tank.half_x_m(),
+                y_min_m: -self.tank.half_y_m(),
+                y_max_m: self.tank.half_y_m(),
+                z_min_m: 0.0,
+                z_max_m: self.tank.height_m,
+            },
+            obstacles: self
+                .obstacles
+                .iter()
+                .map(|o| {
+                    let c = o.center_m();
+                    let height_m = o.height_m(&self.tank);
+                    let (radius_m, half_extents_m, yaw_rad) = match o {
+                        Obstacle::Cylinder { radius_m, .. } => (Some(*radius_m), None, None),
+                        Obstacle::Box {
+                            half_extents_m,
+                            yaw_rad,
+                            ..
+                        } => (None, Some(*half_extents_m), Some(*yaw_rad)),
+                    };
+                    ResolvedObstacle {
+                        shape: o.shape_name(),
+                        center_m: [c[0], c[1], 0.5 * height_m],
+                        height_m,
+                        radius_m,
+                        half_extents_m,
+                        yaw_rad,
+                    }
+                })
+                .collect(),
+            targets: self.targets.clone(),
+            task: self.task.clone(),
+            air: self.air.clone(),
+            water: self.water.clone(),
+        }
+    }
+
+    /// Checks every value; errors name the field.
+    pub fn validate(&self, origin: &str) -> Result<()> {
+        let check = Check { origin };
+        check.non_empty("name", &self.name)?;
+        check.positive("tank.size_x_m", self.tank.size_x_m)?;
+        check.positive("tank.size_y_m", self.tank.size_y_m)?;
+        check.positive("tank.height_m", self.tank.height_m)?;
+        let (hx, hy) = (self.tank.half_x_m(), self.tank.half_y_m());
+
+        for (i, o) in self.obstacles.iter().enumerate() {
+            let field = |f: &str| format!("obstacles[{i}].{f}");
+            let c = o.center_m();
+            check.finite(&field("center_m[0]"), c[0])?;
+            check.finite(&field("center_m[1]"), c[1])?;
+            match o {
+                Obstacle::Cylinder {
+                    radius_m, height_m, ..
+                } => {
+                    check.positive(&field("radius_m"), *radius_m)?;
+                    if let Some(h) = height_m {
+                        check.positive(&field("height_m"), *h)?;
+                    }
+                }
+                Obstacle::Box {
+                    half_extents_m,
+                    yaw_rad,
+                    height_m,
+                    ..
+                } => {
+                    check.positive(&field("half_extents_m[0]"), half_extents_m[0])?;
+                    check.positive(&field("half_extents_m[1]"), half_extents_m[1])?;
+                    check.finite(&field("yaw_rad"), *yaw_rad)?;
+                    if let Some(h) = height_m {
+                        check.positive(&field("height_m"), *h)?;
+                    }
+                }
+            }
+            if let Some(p) = o.outline().iter().find(|p| p[0].abs() > hx || p[1].abs() > hy) {
+                return Err(Error::invalid(
+                    origin,
+                    field("center_m"),
+                    format!(
+                        "{} at ({}, {}) reaches outside the tank (point ({:.3}, {:.3}) m; the \
+                         tank spans x in [{}, {}], y in [{}, {}] m)",
+                        o.shape_name(),
+                        c[0],
+                        c[1],
+                        p[0],
+                        p[1],
+                        -hx,
+                        hx,
+                        -hy,
+                        hy
+                    ),
+                ));
+            }
+            for (j, other) in self.obstacles.iter().enumerate().take(i) {
+                if obstacles_overlap(o, other) {
+                    return Err(Error::invalid(
+                        origin,
+                        format!("obstacles[{i}]"),
+                        format!("overlaps obstacles[{j}]"),
+                    ));
+                }
+            }
+        }
+
+        let t = &self.targets;
+        if t.count == 0 || t.count > 16 {
+            return Err(Error::invalid(
+                origin,
+                "targets.count",
+                format!("must be between 1 and 16 (got {})", t.count),
+            ));
+        }
+        check.range_pair("targets.amplitude_m", t.amplitude_m, false)?;
+        for (i, f) in t.frequency.iter().enumerate() {
+            // Whole frequencies make the curve close, so targets loop for ever.
+            if !(f.is_finite() && *f >= 1.0 && *f <= 50.0 && f.fract() == 0.0) {
+                return Err(Error::invalid(
+                    origin,
+                    format!("targets.frequency[{i}]"),
+                    format!("must be a whole number between 1 and 50 (got {f})"),
+                ));
+            }
+        }
+        check.range_pair("targets.speed_m_s", t.speed_m_s, true)?;
+        check.finite("targets.center_m[0]", t.center_m[0])?;
+        check.finite("targets.center_m[1]", t.center_m[1])?;
+        let reach_x = t.center_m[0].abs() + t.amplitude_m[1];
+        let reach_y = t.center_m[1].abs() + t.amplitude_m[1];
+        if reach_x > hx || reach_y > hy {
+            return Err(Error::invalid(
+                origin,
+                "targets.amplitude_m",
+                format!(
+                    "target paths leave the tank: centre ({}, {}) plus amplitude up to {} m \
+                     reaches ({reach_x}, {reach_y}) m, the tank's half sizes are ({hx}, {hy}) m",
+                    t.center_m[0], t.center_m[1], t.amplitude_m[1]
+                ),
+            ));
+        }
+
+        let k = &self.task;
+        check.positive("task.control_hz", k.control_hz)?;
+        if k.physics_substeps == 0 {
+            return Err(Error::invalid(origin, "task.physics_substeps", "must be >= 1"));
+        }
+        if k.horizon_steps == 0 {
+            return Err(Error::invalid(origin, "task.horizon_steps", "must be >= 1"));
+        }
+        check.positive("task.sense_radius_m", k.sense_radius_m)?;
+        check.non_negative("task.sigma_growth_per_s", k.sigma_growth_per_s)?;
+        check.non_negative("task.initial_sigma_max", k.initial_sigma_max)?;
+        check.positive("task.v_max_m_s", k.v_max_m_s)?;
+        check.positive("task.w_max_rad_s", k.w_max_rad_s)?;
+        check.finite("task.reward_per_sigma", k.reward_per_sigma)?;
+        check.finite("task.collision_reward", k.collision_reward)?;
+        check.finite("task.approach_reward_per_m", k.approach_reward_per_m)?;
+        if k.range_sectors == 0 || k.range_sectors > 360 {
+            return Err(Error::invalid(
+                origin,
+                "task.range_sectors",
+                format!("must be between 1 and 360 (got {})", k.range_sectors),
+            ));
+        }
+        check.positive("task.common_max_range_m", k.common_max_range_m)?;
+        check.non_negative("task.target_position_noise_m", k.target_position_noise_m)?;
+        check.non_negative("task.start_clearance_m", k.start_clearance_m)?;
+        if k.start_clearance_m >= hx.min(hy) {
+            return Err(Error::invalid(
+                origin,
+                "task.start_clearance_m",
+                "leaves no room in the tank for the vehicle's start",
+            ));
+        }
+
+        let a = &self.air;
+        check.positive("air.density_kg_m3", a.density_kg_m3)?;
+        check.positive("air.hold_altitude_m", a.hold_altitude_m)?;
+        if a.hold_altitude_m >= self.tank.height_m {
+            return Err(Error::invalid(
+                origin,
+                "air.hold_altitude_m",
+                format!("must be below the tank's walls ({} m)", self.tank.height_m),
+            ));
+        }
+        check.flow("air.wind", &a.wind)?;
+
+        let w = &self.water;
+        check.positive("water.density_kg_m3", w.density_kg_m3)?;
+        check.positive("water.surface_z_m", w.surface_z_m)?;
+        if w.surface_z_m > self.tank.height_m {
+            return Err(Error::invalid(
+                origin,
+                "water.surface_z_m",
+                format!("the water would overflow the tank ({} m high)", self.tank.height_m),
+            ));
+        }
+        check.positive("water.hold_z_m", w.hold_z_m)?;
+        if w.hold_z_m >= w.surface_z_m {
+            return Err(Error::invalid(
+                origin,
+                "water.hold_z_m",
+                format!("must be below the surface ({} m)", w.surface_z_m),
+            ));
+        }
+        check.flow("water.current", &w.current)?;
+        Ok(())
+    }
+}
+
+/// Whether two obstacle outlines intersect (touching counts as overlapping).
+fn obstacles_overlap(a: &Obstacle, b: &Obstacle) -> bool {
+    match (a, b) {
+        (
+            Obstacle::Cylinder {
+                center_m: c1,
+                radius_m: r1,
+                ..
+            },
+            Obstacle::Cylinder {
+                center_m: c2,
+                radius_m: r2,
+                ..
+            },
+        ) => (c1[0] - c2[0]).hypot(c1[1] - c2[1]) <= r1 + r2,
+        (Obstacle::Cylinder { center_m, radius_m, .. }, other @ Obstacle::Box { .. })
+        | (other @ Obstacle::Box { .. }, Obstacle::Cylinder { center_m, radius_m, .. }) => {
+            other.signed_distance_m(*center_m) <= *radius_m
+        }
+        (Obstacle::Box { .. }, Obstacle::Box { .. }) => {
+            // Two convex polygons overlap iff a vertex of one is inside the other or their
+            // edges cross; for rectangles the separating-axis test over both boxes' axes is exact.
+            let pa = a.outline();
+            let pb = b.outline();
+            let axes = |p: &[[f32; 2]]| [[p[1][0] - p[0][0], p[1][1] - p[0][1]], [p[3][0] - p[0][0], p[3][1] - p[0][1]]];
+            axes(&pa).iter().chain(axes(&pb).iter()).all(|ax| {
+                let proj = |p: &[[f32; 2]]| {
+                    p.iter().map(|q| q[0] * ax[0] + q[1] * ax[1]).fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+                };
+                let (a0, a1) = proj(&pa);
+                let (b0, b1) = proj(&pb);
+                a0 <= b1 && b0 <= a1
+            })
+        }
+    }
+}
+
+/// Range checks that name the field and the value.
+struct Check<'a> {
+    origin: &'a str,
+}
+
+impl Check<'_> {
+    fn err(&self, field: &str, message: String) -> Error {
+        Error::invalid(self.origin, field, message)
+    }
+    fn non_empty(&self, field: &str, v: &str) -> Result<()> {
+        if v.trim().is_empty() {
+            return Err(self.err(field, "must not be empty".into()));
+        }
+        Ok(())
+    }
+    fn finite(&self, field: &str, v: f32) -> Result<()> {
+        if !v.is_finite() {
+            return Err(self.err(field, format!("must be a finite number (got {v})")));
+        }
+        Ok(())
+    }
+    fn positive(&self, field: &str, v: f32) -> Result<()> {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(self.err(field, format!("must be finite and > 0 (got {v})")));
+        }
+        Ok(())
+    }
+    fn non_negative(&self, field: &str, v: f32) -> Result<()> {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(self.err(field, format!("must be finite and >= 0 (got {v})")));
+        }
+        Ok(())
+    }
+    /// `[lo, hi]` with `0 <= lo <= hi` (or `0 < lo` when `strict`).
+    fn range_pair(&self, field: &str, v: [f32; 2], strict: bool) -> Result<()> {
+        let lo_ok = if strict { v[0] > 0.0 } else { v[0] >= 0.0 };
+        if !(v[0].is_finite() && v[1].is_finite() && lo_ok && v[0] <= v[1]) {
+            let need = if strict { "0 < lo <= hi" } else { "0 <= lo <= hi" };
+            return Err(self.err(
+                field,
+                format!("must be [lo, hi] with {need}, finite (got [{}, {}])", v[0], v[1]),
+            ));
+        }
+        Ok(())
+    }
+    fn flow(&self, field: &str, f: &FlowProcess) -> Result<()> {
+        self.finite(&format!("{field}.mean_m_s[0]"), f.mean_m_s[0])?;
+        self.finite(&format!("{field}.mean_m_s[1]"), f.mean_m_s[1])?;
+        self.positive(&format!("{field}.reversion_per_s"), f.reversion_per_s)?;
+        self.non_negative(&format!("{field}.std_m_s"), f.std_m_s)?;
+        Ok(())
+    }
+}
+
+/// The geometry and settings of a scene with every default filled in (JSON output).
+#[derive(Clone, Debug, Serialize)]
+pub struct ResolvedScene {
+    pub name: String,
+    pub description: String,
+    pub frame: &'static str,
+    pub tank: ResolvedTank,
+    pub obstacles: Vec<ResolvedObstacle>,
+    pub targets: TargetConfig,
+    pub task: TaskConfig,
+    pub air: AirConfig,
+    pub water: WaterConfig,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ResolvedTank {
+    pub x_min_m: f32,
+    pub x_max_m: f32,
+    pub y_min_m: f32,
+    pub y_max_m: f32,
+    pub z_min_m: f32,
+    pub z_max_m: f32,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct ResolvedObstacle {
+    pub shape: &'static str,
+    /// Centre of the solid (m), half way up.
+    pub center_m: [f32; 3],
+    pub height_m: f32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub radius_m: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub half_extents_m: Option<[f32; 2]>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub yaw_rad: Option<f32>,
+}

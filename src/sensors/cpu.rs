@@ -1,0 +1,229 @@
+//! The CPU sensor back end: precomputed ray tables cast in fixed-size chunks.
+//!
+//! Each sensor keeps its rays' directions in the sensor frame as structure-of-arrays chunks of
+//! [`LANES`] rays (padded with copies of the first ray). A scan rotates a chunk into the scene
+//! frame on the stack, then runs each primitive over the whole chunk in a branch-free loop that
+//! the compiler vectorises; nothing is allocated per scan. A level pose (rotation about Z only)
+//! with a planar table (the LiDAR) takes a 2D fast path with no floor or height tests.
+
+use rapier3d::glamx::{Mat3, Vec3};
+
+use super::ray::{LANES, Lanes, OriginClass, RayScene, cast_ray};
+use super::{LidarSpec, SensorPose, SonarSpec};
+
+/// A pose counts as level when the rotated sensor x and y axes rise or fall by at most this
+/// (sine of the tilt). At 1e-6 a level ray from inside the tank would meet the floor more than
+/// 10^5 m away, and would rise less than 1e-5 m over 10 m: ignoring both is exact in f32 terms.
+const LEVEL_TOL: f32 = 1e-6;
+
+/// Ray directions in the sensor frame, in chunks of [`LANES`].
+#[derive(Clone, Debug, PartialEq)]
+struct DirTable {
+    x: Vec<Lanes>,
+    y: Vec<Lanes>,
+    z: Vec<Lanes>,
+    /// Number of real rays (the last chunk is padded).
+    len: usize,
+    /// Every ray lies in the sensor's xy plane.
+    planar: bool,
+}
+
+impl DirTable {
+    fn new(dirs: &[Vec3]) -> Self {
+        let chunks = dirs.len().div_ceil(LANES);
+        let pad = dirs.first().copied().unwrap_or(Vec3::X);
+        let mut table = DirTable {
+            x: vec![[pad.x; LANES]; chunks],
+            y: vec![[pad.y; LANES]; chunks],
+            z: vec![[pad.z; LANES]; chunks],
+            len: dirs.len(),
+            planar: dirs.iter().all(|d| d.z == 0.0),
+        };
+        for (i, d) in dirs.iter().enumerate() {
+            let (c, l) = (i / LANES, i % LANES);
+            table.x[c][l] = d.x;
+            table.y[c][l] = d.y;
+            table.z[c][l] = d.z;
+        }
+        table
+    }
+
+    /// Casts every ray from `pose` and hands each chunk's ranges (m, at most `max_range_m`) to
+    /// `sink(chunk_index, ranges)`; lanes past [`DirTable::len`] are padding.
+    fn cast(
+        &self,
+        scene: &RayScene,
+        pose: &SensorPose,
+        max_range_m: f32,
+        mut sink: impl FnMut(usize, &Lanes),
+    ) {
+        let o = pose.position;
+        // Columns: the sensor's x, y and z axes in the scene frame.
+        let m = Mat3::from_quat(pose.rotation);
+        let (ax, ay, az) = (m.x_axis, m.y_axis, m.z_axis);
+        let class = scene.classify(o);
+        let max = if max_range_m > 0.0 { max_range_m } else { 0.0 };
+        let level = self.planar && ax.z.abs() <= LEVEL_TOL && ay.z.abs() <= LEVEL_TOL;
+
+        let mut dx = [0.0f32; LANES];
+        let mut dy = [0.0f32; LANES];
+        let mut dz = [0.0f32; LANES];
+        let mut t = [0.0f32; LANES];
+        for (k, ((vx, vy), vz)) in self.x.iter().zip(&self.y).zip(&self.z).enumerate() {
+            match class {
+                OriginClass::Solid => t = [0.0; LANES],
+                OriginClass::Tank if level => {
+                    for i in 0..LANES {
+                        dx[i] = ax.x * vx[i] + ay.x * vy[i];
+                        dy[i] = ax.y * vx[i] + ay.y * vy[i];
+                    }
+                    scene.cast_chunk_level(o, &dx, &dy, max, &mut t);
+                }
+                _ => {
+                    for i in 0..LANES {
+                        dx[i] = ax.x * vx[i] + ay.x * vy[i] + az.x * vz[i];
+                        dy[i] = ax.y * vx[i] + ay.y * vy[i] + az.y * vz[i];
+                        dz[i] = ax.z * vx[i] + ay.z * vy[i] + az.z * vz[i];
+                    }
+                    if class == OriginClass::Tank {
+                        scene.cast_chunk(o, &dx, &dy, &dz, max, &mut t);
+                    } else {
+                        // Above the wall top: rare, so the scalar path handles its extra cases.
+                        for i in 0..LANES {
+                            t[i] = cast_ray(scene, o, Vec3::new(dx[i], dy[i], dz[i]), max);
+                        }
+                    }
+                }
+            }
+            sink(k, &t);
+        }
+    }
+}
+
+/// A planar scanning LiDAR cast on the CPU.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CpuLidar {
+    spec: LidarSpec,
+    angles_rad: Vec<f32>,
+    table: DirTable,
+}
+
+impl CpuLidar {
+    /// Precomputes the beams' directions in the sensor frame (in its xy plane).
+    pub fn new(spec: LidarSpec) -> Self {
+        let angles_rad: Vec<f32> = (0..spec.beams).map(|i| spec.beam_angle_rad(i)).collect();
+        let dirs: Vec<Vec3> = angles_rad
+            .iter()
+            .map(|&a| {
+                let (s, c) = (a as f64).sin_cos();
+                Vec3::new(c as f32, s as f32, 0.0)
+            })
+            .collect();
+        CpuLidar {
+            spec,
+            angles_rad,
+            table: DirTable::new(&dirs),
+        }
+    }
+
+    pub fn spec(&self) -> &LidarSpec {
+        &self.spec
+    }
+
+    /// Each beam's angle from the heading (rad), in beam order.
+    pub fn beam_angles_rad(&self) -> &[f32] {
+        &self.angles_rad
+    }
+
+    /// One scan from `pose`: writes each beam's range (m) into `out`, exactly
+    /// `spec.max_range_m` where the beam hits nothing in range, 0.0 from inside a solid (see
+    /// [`cast_ray`]).
+    ///
+    /// # Panics
+    /// If `out.len() != spec.beams`.
+    pub fn scan(&self, scene: &RayScene, pose: &SensorPose, out: &mut [f32]) {
+        assert_eq!(
+            out.len(),
+            self.spec.beams,
+            "CpuLidar::scan: one output per beam"
+        );
+        self.table
+            .cast(scene, pose, self.spec.max_range_m, |k, t| {
+                let start = k * LANES;
+                let n = LANES.min(out.len() - start);
+                out[start..start + n].copy_from_slice(&t[..n]);
+            });
+    }
+}
+
+/// A multibeam forward-looking sonar's first returns, cast on the CPU.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CpuSonar {
+    spec: SonarSpec,
+    angles_rad: Vec<f32>,
+    table: DirTable,
+    /// The beam each ray belongs to (rays are stored beam by beam).
+    beam_of_ray: Vec<u32>,
+}
+
+impl CpuSonar {
+    /// Precomputes every beam's rays in the sensor frame: for beam `j`, row `k` and column `m`,
+    /// azimuth `beam_angle(j) + ray_azimuth_offset(m)` and elevation `ray_elevation(k)`.
+    pub fn new(spec: SonarSpec) -> Self {
+        let angles_rad: Vec<f32> = (0..spec.beams).map(|j| spec.beam_angle_rad(j)).collect();
+        let mut dirs = Vec::with_capacity(spec.beams * spec.rays_per_beam());
+        let mut beam_of_ray = Vec::with_capacity(dirs.capacity());
+        for (j, &beam) in angles_rad.iter().enumerate() {
+            for k in 0..spec.rays_vertical {
+                let (se, ce) = (spec.ray_elevation_rad(k) as f64).sin_cos();
+                for m in 0..spec.rays_horizontal {
+                    let az = beam as f64 + spec.ray_azimuth_offset_rad(m) as f64;
+                    let (sa, ca) = az.sin_cos();
+                    dirs.push(Vec3::new((ce * ca) as f32, (ce * sa) as f32, se as f32));
+                    beam_of_ray.push(j as u32);
+                }
+            }
+        }
+        CpuSonar {
+            spec,
+            angles_rad,
+            table: DirTable::new(&dirs),
+            beam_of_ray,
+        }
+    }
+
+    pub fn spec(&self) -> &SonarSpec {
+        &self.spec
+    }
+
+    /// Each beam's centre angle from the heading (rad), in beam order.
+    pub fn beam_angles_rad(&self) -> &[f32] {
+        &self.angles_rad
+    }
+
+    /// Each beam's first return from `pose`: the nearest hit (m) over the beam's rays,
+    /// exactly `spec.max_range_m` when none of them hits anything in range.
+    ///
+    /// # Panics
+    /// If `out.len() != spec.beams`.
+    pub fn first_returns(&self, scene: &RayScene, pose: &SensorPose, out: &mut [f32]) {
+        assert_eq!(
+            out.len(),
+            self.spec.beams,
+            "CpuSonar::first_returns: one output per beam"
+        );
+        let max = self.spec.max_range_m;
+        out.fill(if max > 0.0 { max } else { 0.0 });
+        let n_rays = self.table.len;
+        self.table.cast(scene, pose, max, |k, t| {
+            let start = k * LANES;
+            let n = LANES.min(n_rays - start);
+            for (&beam, &r) in self.beam_of_ray[start..start + n].iter().zip(&t[..n]) {
+                let slot = &mut out[beam as usize];
+                if r < *slot {
+                    *slot = r;
+                }
+            }
+        });
+    }
+}

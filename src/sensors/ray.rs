@@ -1,0 +1,531 @@
+//! Analytic ray casting against the tank, its floor and its obstacles.
+//!
+//! The solids are: the floor (everything below `z = 0`), the walls (everything outside the
+//! tank's footprint up to the wall top; their inner faces and their top are what a ray can hit,
+//! and they reach indefinitely far outwards), and the obstacles (vertical cylinders and yawed
+//! vertical boxes from the floor to their height, sides and top caps). Free space is the rest:
+//! the inside of the tank and everything above the wall top.
+//!
+//! The per-primitive tests below are written once, as small branch-free functions, and used by
+//! both the scalar [`cast_ray`] and the chunked kernels the sensors use, so that both agree.
+
+use rapier3d::glamx::Vec3;
+
+use crate::scene::{Obstacle, Scene};
+
+/// Rays per chunk in the batched kernels: a multiple of every SIMD width, small enough that a
+/// chunk's directions and ranges stay in L1.
+pub(crate) const LANES: usize = 64;
+
+/// One chunk of directions or ranges.
+pub(crate) type Lanes = [f32; LANES];
+
+const INF: f32 = f32::INFINITY;
+
+/// `min(a, b)` that keeps `a` when `b` is NaN; compiles to one `minps` lane-wise.
+#[inline(always)]
+fn fmin(a: f32, b: f32) -> f32 {
+    if b < a { b } else { a }
+}
+
+/// The scene's primitives in structure-of-arrays form, built once per scene.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RayScene {
+    half_x_m: f32,
+    half_y_m: f32,
+    wall_top_m: f32,
+    cylinders: Cylinders,
+    boxes: Boxes,
+}
+
+/// Vertical cylinders standing on the floor.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Cylinders {
+    cx_m: Vec<f32>,
+    cy_m: Vec<f32>,
+    radius_m: Vec<f32>,
+    z_top_m: Vec<f32>,
+}
+
+/// Vertical boxes standing on the floor, rotated about Z.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Boxes {
+    cx_m: Vec<f32>,
+    cy_m: Vec<f32>,
+    half_x_m: Vec<f32>,
+    half_y_m: Vec<f32>,
+    cos_yaw: Vec<f32>,
+    sin_yaw: Vec<f32>,
+    /// Radius of the circle around the outline, for early outs.
+    bound_radius_m: Vec<f32>,
+    z_top_m: Vec<f32>,
+}
+
+/// Where a ray starts, which decides how the tank is tested.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum OriginClass {
+    /// Inside the tank, `0 <= z <= wall top`, outside every obstacle.
+    Tank,
+    /// Above the wall top, outside every obstacle.
+    Above,
+    /// Inside (or on the surface of) a solid, or not finite.
+    Solid,
+}
+
+impl RayScene {
+    /// Collects the scene's primitives. Obstacles stand on the floor, from `z = 0` to
+    /// [`Obstacle::height_m`].
+    pub fn from_scene(scene: &Scene) -> Self {
+        let tank = &scene.tank;
+        let mut cylinders = Cylinders::default();
+        let mut boxes = Boxes::default();
+        for o in &scene.obstacles {
+            let z_top_m = o.height_m(tank);
+            match o {
+                Obstacle::Cylinder {
+                    center_m, radius_m, ..
+                } => {
+                    cylinders.cx_m.push(center_m[0]);
+                    cylinders.cy_m.push(center_m[1]);
+                    cylinders.radius_m.push(*radius_m);
+                    cylinders.z_top_m.push(z_top_m);
+                }
+                Obstacle::Box {
+                    center_m,
+                    half_extents_m,
+                    yaw_rad,
+                    ..
+                } => {
+                    let (s, c) = yaw_rad.sin_cos();
+                    boxes.cx_m.push(center_m[0]);
+                    boxes.cy_m.push(center_m[1]);
+                    boxes.half_x_m.push(half_extents_m[0]);
+                    boxes.half_y_m.push(half_extents_m[1]);
+                    boxes.cos_yaw.push(c);
+                    boxes.sin_yaw.push(s);
+                    boxes
+                        .bound_radius_m
+                        .push(half_extents_m[0].hypot(half_extents_m[1]));
+                    boxes.z_top_m.push(z_top_m);
+                }
+            }
+        }
+        RayScene {
+            half_x_m: tank.half_x_m(),
+            half_y_m: tank.half_y_m(),
+            wall_top_m: tank.height_m,
+            cylinders,
+            boxes,
+        }
+    }
+
+    /// Half the tank's inner length along x (m).
+    pub fn half_x_m(&self) -> f32 {
+        self.half_x_m
+    }
+
+    /// Half the tank's inner length along y (m).
+    pub fn half_y_m(&self) -> f32 {
+        self.half_y_m
+    }
+
+    /// Height of the wall top above the floor (m).
+    pub fn wall_top_m(&self) -> f32 {
+        self.wall_top_m
+    }
+
+    /// Number of cylinders.
+    pub fn cylinder_count(&self) -> usize {
+        self.cylinders.cx_m.len()
+    }
+
+    /// Number of boxes.
+    pub fn box_count(&self) -> usize {
+        self.boxes.cx_m.len()
+    }
+
+    /// Whether `p` (m, scene frame) is in free space: inside the tank or above the wall top,
+    /// and not inside or on the surface of an obstacle.
+    pub fn is_free(&self, p: Vec3) -> bool {
+        self.classify(p) != OriginClass::Solid
+    }
+
+    pub(crate) fn classify(&self, o: Vec3) -> OriginClass {
+        if !o.is_finite() {
+            return OriginClass::Solid;
+        }
+        let class = if o.z > self.wall_top_m {
+            OriginClass::Above
+        } else if o.z >= 0.0 && o.x.abs() <= self.half_x_m && o.y.abs() <= self.half_y_m {
+            OriginClass::Tank
+        } else {
+            return OriginClass::Solid;
+        };
+        let c = &self.cylinders;
+        for i in 0..c.cx_m.len() {
+            let (dx, dy) = (o.x - c.cx_m[i], o.y - c.cy_m[i]);
+            if o.z <= c.z_top_m[i] && dx * dx + dy * dy <= c.radius_m[i] * c.radius_m[i] {
+                return OriginClass::Solid;
+            }
+        }
+        let b = &self.boxes;
+        for i in 0..b.cx_m.len() {
+            let (lx, ly) = b.to_local(i, o.x, o.y);
+            if o.z <= b.z_top_m[i] && lx.abs() <= b.half_x_m[i] && ly.abs() <= b.half_y_m[i] {
+                return OriginClass::Solid;
+            }
+        }
+        class
+    }
+
+    /// Walls and floor for a ray from anywhere in free space.
+    fn tank_hit(&self, o: Vec3, d: Vec3) -> f32 {
+        if o.z > self.wall_top_m {
+            // Above the open top: the ray reaches the tank only by coming down through the
+            // plane of the wall top; outside the footprint it lands on top of a wall.
+            if !(d.z < 0.0) {
+                return INF;
+            }
+            let t0 = (self.wall_top_m - o.z) / d.z;
+            let (px, py) = (o.x + t0 * d.x, o.y + t0 * d.y);
+            if !(px.abs() <= self.half_x_m && py.abs() <= self.half_y_m) {
+                return t0;
+            }
+        }
+        // The ray is (now) inside the footprint, so the first wall plane it reaches in its
+        // direction of travel is where it leaves the footprint.
+        walls_floor(
+            self.half_x_m,
+            self.half_y_m,
+            self.wall_top_m,
+            o,
+            d.x,
+            d.y,
+            d.z,
+        )
+    }
+
+    /// Casts one chunk of level rays (`dz = 0`, unit horizontal directions) from `o`, which must
+    /// be [`OriginClass::Tank`]. Writes `min(max, hit)` per lane into `t`.
+    pub(crate) fn cast_chunk_level(
+        &self,
+        o: Vec3,
+        dx: &Lanes,
+        dy: &Lanes,
+        max_range_m: f32,
+        t: &mut Lanes,
+    ) {
+        let (hx, hy) = (self.half_x_m, self.half_y_m);
+        for i in 0..LANES {
+            // Level rays never meet the floor, and stay below the wall top.
+            let tx = (hx.copysign(dx[i]) - o.x) / dx[i];
+            let ty = (hy.copysign(dy[i]) - o.y) / dy[i];
+            t[i] = fmin(fmin(max_range_m, tx), ty);
+        }
+        let mut reach = chunk_max(t);
+
+        let c = &self.cylinders;
+        for k in 0..c.cx_m.len() {
+            if o.z > c.z_top_m[k] {
+                continue; // a level ray passes over it
+            }
+            let (ocx, ocy, r) = (c.cx_m[k] - o.x, c.cy_m[k] - o.y, c.radius_m[k]);
+            if ocx.hypot(ocy) - r > reach {
+                continue; // cannot beat any lane's current hit
+            }
+            let r2 = r * r;
+            for i in 0..LANES {
+                t[i] = fmin(t[i], cylinder_side_level(ocx, ocy, r2, dx[i], dy[i]));
+            }
+            reach = chunk_max(t);
+        }
+
+        let b = &self.boxes;
+        for k in 0..b.cx_m.len() {
+            if o.z > b.z_top_m[k] {
+                continue;
+            }
+            let (lox, loy) = b.to_local(k, o.x, o.y);
+            if lox.hypot(loy) - b.bound_radius_m[k] > reach {
+                continue;
+            }
+            let bx = b.prim(k, lox, loy);
+            for i in 0..LANES {
+                t[i] = fmin(t[i], box_side(&bx, o.z, dx[i], dy[i], 0.0));
+            }
+            reach = chunk_max(t);
+        }
+    }
+
+    /// Casts one chunk of unit rays in any direction from `o`, which must be
+    /// [`OriginClass::Tank`]. Writes `min(max, hit)` per lane into `t`.
+    pub(crate) fn cast_chunk(
+        &self,
+        o: Vec3,
+        dx: &Lanes,
+        dy: &Lanes,
+        dz: &Lanes,
+        max_range_m: f32,
+        t: &mut Lanes,
+    ) {
+        let (hx, hy, top) = (self.half_x_m, self.half_y_m, self.wall_top_m);
+        // 1 / |d_xy|^2, shared by every cylinder test.
+        let mut inv_a = [0.0f32; LANES];
+        for i in 0..LANES {
+            t[i] = fmin(max_range_m, walls_floor(hx, hy, top, o, dx[i], dy[i], dz[i]));
+            inv_a[i] = 1.0 / (dx[i] * dx[i] + dy[i] * dy[i]);
+        }
+        let mut reach = chunk_max(t);
+
+        let c = &self.cylinders;
+        for k in 0..c.cx_m.len() {
+            let (ocx, ocy, r) = (c.cx_m[k] - o.x, c.cy_m[k] - o.y, c.radius_m[k]);
+            // |d_xy| <= 1, so a hit at t is at most t away in the floor plane.
+            if ocx.hypot(ocy) - r > reach {
+                continue;
+            }
+            let cyl = CylPrim {
+                ocx,
+                ocy,
+                r2: r * r,
+                z_top: c.z_top_m[k],
+            };
+            if o.z <= cyl.z_top {
+                // From below the top a ray can only meet the side.
+                for i in 0..LANES {
+                    let s = cylinder_side(&cyl, o.z, dx[i], dy[i], dz[i], inv_a[i]);
+                    t[i] = fmin(t[i], s);
+                }
+            } else {
+                for i in 0..LANES {
+                    let s = cylinder_side(&cyl, o.z, dx[i], dy[i], dz[i], inv_a[i]);
+                    let cap = cylinder_cap(&cyl, o.z, dx[i], dy[i], dz[i]);
+                    t[i] = fmin(fmin(t[i], s), cap);
+                }
+            }
+            reach = chunk_max(t);
+        }
+
+        let b = &self.boxes;
+        for k in 0..b.cx_m.len() {
+            let (lox, loy) = b.to_local(k, o.x, o.y);
+            if lox.hypot(loy) - b.bound_radius_m[k] > reach {
+                continue;
+            }
+            let bx = b.prim(k, lox, loy);
+            if o.z <= bx.z_top {
+                for i in 0..LANES {
+                    t[i] = fmin(t[i], box_side(&bx, o.z, dx[i], dy[i], dz[i]));
+                }
+            } else {
+                for i in 0..LANES {
+                    let s = box_side(&bx, o.z, dx[i], dy[i], dz[i]);
+                    let cap = box_cap(&bx, o.z, dx[i], dy[i], dz[i]);
+                    t[i] = fmin(fmin(t[i], s), cap);
+                }
+            }
+            reach = chunk_max(t);
+        }
+    }
+}
+
+impl Boxes {
+    /// A floor-plane point in box `k`'s own frame, relative to its centre.
+    #[inline(always)]
+    fn to_local(&self, k: usize, x: f32, y: f32) -> (f32, f32) {
+        let (dx, dy) = (x - self.cx_m[k], y - self.cy_m[k]);
+        let (c, s) = (self.cos_yaw[k], self.sin_yaw[k]);
+        (c * dx + s * dy, c * dy - s * dx)
+    }
+
+    fn prim(&self, k: usize, lox: f32, loy: f32) -> BoxPrim {
+        BoxPrim {
+            lox,
+            loy,
+            c: self.cos_yaw[k],
+            s: self.sin_yaw[k],
+            hx: self.half_x_m[k],
+            hy: self.half_y_m[k],
+            z_top: self.z_top_m[k],
+        }
+    }
+}
+
+/// A cylinder as seen from one ray origin.
+struct CylPrim {
+    /// Centre minus origin, floor plane (m).
+    ocx: f32,
+    ocy: f32,
+    /// Radius squared (m^2).
+    r2: f32,
+    z_top: f32,
+}
+
+/// A box as seen from one ray origin, in the box's own frame.
+struct BoxPrim {
+    /// Origin minus centre, rotated into the box frame (m).
+    lox: f32,
+    loy: f32,
+    c: f32,
+    s: f32,
+    hx: f32,
+    hy: f32,
+    z_top: f32,
+}
+
+/// The largest lane of a chunk (for early outs).
+#[inline(always)]
+fn chunk_max(t: &Lanes) -> f32 {
+    t.iter().fold(0.0, |m, &v| if v > m { v } else { m })
+}
+
+/// First wall or floor hit for a ray inside the tank's footprint (or entering it from above).
+/// The wall a ray leaves through is the one its direction points at on each axis:
+/// `(+-half - o) / d` with the sign of `d` (a zero component gives +inf, which `fmin` drops).
+/// A wall hit above the wall top means the ray left through the open top.
+#[inline(always)]
+fn walls_floor(hx: f32, hy: f32, top: f32, o: Vec3, dx: f32, dy: f32, dz: f32) -> f32 {
+    let tx = (hx.copysign(dx) - o.x) / dx;
+    let ty = (hy.copysign(dy) - o.y) / dy;
+    let tw = fmin(fmin(INF, tx), ty);
+    let tw = if o.z + tw * dz <= top { tw } else { INF };
+    let tf = if dz < 0.0 { -o.z / dz } else { INF };
+    fmin(tw, tf)
+}
+
+/// Side of a vertical cylinder, any direction (`inv_a = 1 / (dx^2 + dy^2)`). Closest-approach
+/// form: `t_c` is the parameter of the ray's closest approach to the axis in the floor plane,
+/// `h^2` the squared distance there, and the entry is half a chord `sqrt((r^2 - h^2) / a)`
+/// before `t_c`. Unlike `b^2 - a c`, nothing here cancels catastrophically on grazing rays.
+/// The origin must be outside the cylinder, so an entry behind it means no hit.
+#[inline(always)]
+fn cylinder_side(c: &CylPrim, oz: f32, dx: f32, dy: f32, dz: f32, inv_a: f32) -> f32 {
+    let tc = (c.ocx * dx + c.ocy * dy) * inv_a;
+    let px = tc * dx - c.ocx;
+    let py = tc * dy - c.ocy;
+    let disc = c.r2 - (px * px + py * py);
+    let t = tc - (disc * inv_a).sqrt();
+    let z = oz + t * dz;
+    if disc >= 0.0 && t >= 0.0 && z >= 0.0 && z <= c.z_top {
+        t
+    } else {
+        INF
+    }
+}
+
+/// [`cylinder_side`] for a level unit ray from a height within the cylinder (`a = 1`).
+#[inline(always)]
+fn cylinder_side_level(ocx: f32, ocy: f32, r2: f32, dx: f32, dy: f32) -> f32 {
+    let tc = ocx * dx + ocy * dy;
+    let px = tc * dx - ocx;
+    let py = tc * dy - ocy;
+    let disc = r2 - (px * px + py * py);
+    let t = tc - disc.sqrt();
+    if disc >= 0.0 && t >= 0.0 { t } else { INF }
+}
+
+/// Top cap of a cylinder, for an origin above it.
+#[inline(always)]
+fn cylinder_cap(c: &CylPrim, oz: f32, dx: f32, dy: f32, dz: f32) -> f32 {
+    let t = (c.z_top - oz) / dz;
+    let px = t * dx - c.ocx;
+    let py = t * dy - c.ocy;
+    if dz < 0.0 && px * px + py * py <= c.r2 {
+        t
+    } else {
+        INF
+    }
+}
+
+/// Side of a yawed vertical box: the slab test in the box's frame (a zero direction
+/// component gives +-inf slab bounds, or NaN on a face's plane, which `min`/`max` drop).
+#[inline(always)]
+fn box_side(b: &BoxPrim, oz: f32, dx: f32, dy: f32, dz: f32) -> f32 {
+    let ldx = b.c * dx + b.s * dy;
+    let ldy = b.c * dy - b.s * dx;
+    let (ix, iy) = (1.0 / ldx, 1.0 / ldy);
+    let tx1 = (-b.hx - b.lox) * ix;
+    let tx2 = (b.hx - b.lox) * ix;
+    let ty1 = (-b.hy - b.loy) * iy;
+    let ty2 = (b.hy - b.loy) * iy;
+    let t_near = tx1.min(tx2).max(ty1.min(ty2));
+    let t_far = tx1.max(tx2).min(ty1.max(ty2));
+    let z = oz + t_near * dz;
+    if t_near <= t_far && t_near >= 0.0 && z >= 0.0 && z <= b.z_top {
+        t_near
+    } else {
+        INF
+    }
+}
+
+/// Top cap of a box, for an origin above it.
+#[inline(always)]
+fn box_cap(b: &BoxPrim, oz: f32, dx: f32, dy: f32, dz: f32) -> f32 {
+    let t = (b.z_top - oz) / dz;
+    let lx = b.lox + t * (b.c * dx + b.s * dy);
+    let ly = b.loy + t * (b.c * dy - b.s * dx);
+    if dz < 0.0 && lx.abs() <= b.hx && ly.abs() <= b.hy {
+        t
+    } else {
+        INF
+    }
+}
+
+/// Distance (m) along a ray to the first solid it meets: a wall's inner face (below the wall
+/// top) or top, the floor, or an obstacle's side or top cap.
+///
+/// * `dir_unit` must be a unit vector (the result is the ray parameter otherwise).
+/// * No hit within `max_range_m` returns exactly `max_range_m`; the result is never NaN, and
+///   finite whenever `max_range_m` is. A `max_range_m` that is not positive (or NaN) gives 0.
+/// * An origin inside or on the surface of a solid (below the floor, inside a wall, inside an
+///   obstacle) returns 0.0, as does a non-finite origin. An origin above the wall top is free
+///   space: its ray may come down into the tank or land on a wall's top.
+pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32) -> f32 {
+    if !(max_range_m > 0.0) {
+        return 0.0;
+    }
+    if scene.classify(origin) == OriginClass::Solid {
+        return 0.0;
+    }
+    let (o, d) = (origin, dir_unit);
+    let mut best = fmin(max_range_m, scene.tank_hit(o, d));
+    let a = d.x * d.x + d.y * d.y;
+    let inv_a = 1.0 / a;
+    // A hit at t lies t * |d_xy| from the origin in the floor plane: primitives further than
+    // that from the origin cannot beat `best`.
+    let len_xy = a.sqrt();
+
+    let c = &scene.cylinders;
+    for k in 0..c.cx_m.len() {
+        let (ocx, ocy, r) = (c.cx_m[k] - o.x, c.cy_m[k] - o.y, c.radius_m[k]);
+        let z_top = c.z_top_m[k];
+        if ocx.hypot(ocy) - r > best * len_xy || (o.z > z_top && !(d.z < 0.0)) {
+            continue;
+        }
+        let cyl = CylPrim {
+            ocx,
+            ocy,
+            r2: r * r,
+            z_top,
+        };
+        best = fmin(best, cylinder_side(&cyl, o.z, d.x, d.y, d.z, inv_a));
+        if o.z > z_top {
+            best = fmin(best, cylinder_cap(&cyl, o.z, d.x, d.y, d.z));
+        }
+    }
+
+    let b = &scene.boxes;
+    for k in 0..b.cx_m.len() {
+        let (lox, loy) = b.to_local(k, o.x, o.y);
+        let bx = b.prim(k, lox, loy);
+        if lox.hypot(loy) - b.bound_radius_m[k] > best * len_xy || (o.z > bx.z_top && !(d.z < 0.0))
+        {
+            continue;
+        }
+        best = fmin(best, box_side(&bx, o.z, d.x, d.y, d.z));
+        if o.z > bx.z_top {
+            best = fmin(best, box_cap(&bx, o.z, d.x, d.y, d.z));
+        }
+    }
+    best
+}

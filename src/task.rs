@@ -1,0 +1,560 @@
+//! The persistent-monitoring task as a Gymnasium-style environment:
+//! `reset(seed) -> observation`, `step(action) -> (observation, reward, terminated, truncated,
+//! info)`.
+//!
+//! # Action
+//! `a = (v, w)`: forward-speed (m/s) and yaw-rate (rad/s) set-points for the low-level
+//! controller. Rule for bad actions: a NaN or infinite component is **refused**
+//! ([`Error::Action`](crate::Error) is returned, nothing is simulated and the episode stays as
+//! it was); finite values outside the bounds `v in [0, v_max]`, `w in [-w_max, w_max]` are
+//! **clamped** to them and the step's `info.action_clamped` is set.
+//!
+//! # Observation (a flat `f32` vector, [`Observation::LAYOUT`])
+//! | index | value |
+//! |---|---|
+//! | 0, 1 | vehicle x / (size_x/2), y / (size_y/2) |
+//! | 2, 3 | cos(yaw), sin(yaw) |
+//! | 4 | forward speed / v_max |
+//! | 5 | yaw rate / w_max |
+//! | 6 + 5i .. 6 + 5i + 4 | target i: range / common_max, cos(bearing), sin(bearing), sigma_i, 1 if pursued else 0 |
+//! | 6 + 5N .. | range sectors: per sector, the closest return / common_max in [0, 1] |
+//!
+//! Bearings are relative to the vehicle's heading, counter-clockwise positive. Sector k spans
+//! `[-pi + k w, -pi + (k+1) w)` around the heading, `w = 2 pi / n`; LiDAR (270 deg) and sonar
+//! (90 deg) readings go through the same reduction, and sectors outside a sensor's field of
+//! view read 1.0, the common maximum, so one policy runs in both domains.
+//!
+//! # Reward
+//! - `reward_per_sigma * sigma_i` for each target whose uncertainty is reset this step (so a
+//!   visit is worth the uncertainty it removes; re-entering the radius at once is worth ~0);
+//! - `collision_reward` (negative) on touching a wall, the floor or an obstacle; the episode
+//!   terminates;
+//! - shaping, off by default: `approach_reward_per_m` times the metres of progress towards the
+//!   pursued target this step.
+//!
+//! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
+//! terminates it with the reason in `info.error`.
+
+use rand::RngExt;
+use rand_distr::{Distribution, Normal};
+
+use crate::error::{Error, Result};
+use crate::math::{EulerRot, Vec2};
+use crate::physics::{SetPoint, StartPose, VehicleParams, World};
+use crate::rng::{self, SimRng};
+use crate::scene::{Domain, Scene};
+use crate::sensors::cpu::{CpuLidar, CpuSonar};
+use crate::sensors::{LidarSpec, RayScene, SectorMap, SensorPose, SonarSpec};
+use crate::targets::{TargetSet, Visit};
+
+/// Set-points for the low-level controller.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Action {
+    /// Forward speed (m/s).
+    pub v_m_s: f32,
+    /// Yaw rate (rad/s), counter-clockwise positive.
+    pub w_rad_s: f32,
+}
+
+impl Action {
+    pub const IDLE: Action = Action {
+        v_m_s: 0.0,
+        w_rad_s: 0.0,
+    };
+
+    /// From a policy's output in [-1, 1]^2: v = (a0 + 1)/2 * v_max, w = a1 * w_max.
+    pub fn from_unit(a: [f32; 2], v_max_m_s: f32, w_max_rad_s: f32) -> Action {
+        Action {
+            v_m_s: 0.5 * (a[0] + 1.0) * v_max_m_s,
+            w_rad_s: a[1] * w_max_rad_s,
+        }
+    }
+}
+
+/// The observation vector; see the module docs for its layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    pub values: Vec<f32>,
+    n_targets: usize,
+}
+
+/// What one target looks like in the observation.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TargetObservation {
+    /// Range / common maximum range.
+    pub range_norm: f32,
+    /// Bearing relative to the heading (rad), counter-clockwise positive.
+    pub bearing_rad: f32,
+    pub sigma: f32,
+    pub pursued: bool,
+}
+
+impl Observation {
+    /// Values for the vehicle, for each target, and per... (see module docs).
+    pub const VEHICLE_LEN: usize = 6;
+    pub const TARGET_LEN: usize = 5;
+    pub const LAYOUT: &'static str = "x/hx, y/hy, cos(yaw), sin(yaw), u/v_max, r/w_max, \
+        then per target [range/max, cos(bearing), sin(bearing), sigma, pursued], then sectors";
+
+    /// Length of the vector for `n_targets` targets and `n_sectors` range sectors.
+    pub fn len_for(n_targets: usize, n_sectors: usize) -> usize {
+        Self::VEHICLE_LEN + Self::TARGET_LEN * n_targets + n_sectors
+    }
+
+    pub fn n_targets(&self) -> usize {
+        self.n_targets
+    }
+
+    pub fn vehicle(&self) -> &[f32] {
+        &self.values[..Self::VEHICLE_LEN]
+    }
+
+    pub fn target(&self, i: usize) -> TargetObservation {
+        let o = Self::VEHICLE_LEN + Self::TARGET_LEN * i;
+        let v = &self.values[o..o + Self::TARGET_LEN];
+        TargetObservation {
+            range_norm: v[0],
+            bearing_rad: v[2].atan2(v[1]),
+            sigma: v[3],
+            pursued: v[4] > 0.5,
+        }
+    }
+
+    /// Normalised range sectors in [0, 1].
+    pub fn sectors(&self) -> &[f32] {
+        &self.values[Self::VEHICLE_LEN + Self::TARGET_LEN * self.n_targets..]
+    }
+}
+
+/// Everything about a step besides the observation and reward.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepInfo {
+    /// Control steps taken in this episode.
+    pub step: u32,
+    /// Simulated time (s).
+    pub time_s: f64,
+    pub collided: bool,
+    /// Why the episode ended abnormally (a physics blow-up), if it did.
+    pub error: Option<String>,
+    /// Targets whose uncertainty was reset this step.
+    pub visits: Vec<Visit>,
+    /// Index of the target with the highest sigma.
+    pub pursued: usize,
+    /// Whether the action was clamped to its bounds.
+    pub action_clamped: bool,
+}
+
+/// The Gymnasium-style return of [`MonitoringEnv::step`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepResult {
+    pub observation: Observation,
+    pub reward: f32,
+    pub terminated: bool,
+    pub truncated: bool,
+    pub info: StepInfo,
+}
+
+/// Running statistics of the current episode (the CLI summary and the evaluation use them).
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeStats {
+    pub steps: u32,
+    pub time_s: f64,
+    pub collisions: u32,
+    pub total_reward: f64,
+    /// Sum over steps of sigma_i, for the mean.
+    pub sigma_sum: Vec<f64>,
+    /// Time of the first reset of each target (s), if any.
+    pub first_visit_s: Vec<Option<f64>>,
+    /// Number of resets of each target.
+    pub visits: Vec<u32>,
+    /// Longest stretch without a reset for each target (s), counting the open one at the end.
+    pub max_revisit_s: Vec<f64>,
+    last_reset_s: Vec<f64>,
+}
+
+impl EpisodeStats {
+    fn new(n: usize) -> Self {
+        EpisodeStats {
+            steps: 0,
+            time_s: 0.0,
+            collisions: 0,
+            total_reward: 0.0,
+            sigma_sum: vec![0.0; n],
+            first_visit_s: vec![None; n],
+            visits: vec![0; n],
+            max_revisit_s: vec![0.0; n],
+            last_reset_s: vec![0.0; n],
+        }
+    }
+
+    /// Mean sigma_i over the steps taken.
+    pub fn mean_sigma(&self) -> Vec<f64> {
+        let n = self.steps.max(1) as f64;
+        self.sigma_sum.iter().map(|s| s / n).collect()
+    }
+}
+
+/// The range sensor of a domain: LiDAR in air, sonar first returns under water.
+enum DomainSensor {
+    Lidar(CpuLidar),
+    Sonar(CpuSonar),
+}
+
+impl DomainSensor {
+    fn for_domain(domain: Domain) -> Self {
+        match domain {
+            Domain::Air => DomainSensor::Lidar(CpuLidar::new(LidarSpec::hokuyo_ust10lx())),
+            Domain::Water => DomainSensor::Sonar(CpuSonar::new(SonarSpec::paper())),
+        }
+    }
+    fn beam_angles_rad(&self) -> &[f32] {
+        match self {
+            DomainSensor::Lidar(s) => s.beam_angles_rad(),
+            DomainSensor::Sonar(s) => s.beam_angles_rad(),
+        }
+    }
+    fn sense(&self, scene: &RayScene, pose: &SensorPose, out: &mut [f32]) {
+        match self {
+            DomainSensor::Lidar(s) => s.scan(scene, pose, out),
+            DomainSensor::Sonar(s) => s.first_returns(scene, pose, out),
+        }
+    }
+}
+
+struct Episode {
+    world: World,
+    targets: TargetSet,
+    observation_rng: SimRng,
+    stats: EpisodeStats,
+    done: bool,
+    last_observation: Observation,
+    pursued_distance_m: f32,
+}
+
+/// The monitoring environment for one scene in one domain.
+pub struct MonitoringEnv {
+    scene: Scene,
+    domain: Domain,
+    vehicle: VehicleParams,
+    ray_scene: RayScene,
+    sensor: DomainSensor,
+    sectors: SectorMap,
+    ranges_m: Vec<f32>,
+    visits: Vec<Visit>,
+    episode: Option<Episode>,
+}
+
+impl MonitoringEnv {
+    pub fn new(scene: Scene, domain: Domain, vehicle: VehicleParams) -> MonitoringEnv {
+        let sensor = DomainSensor::for_domain(domain);
+        let sectors = SectorMap::new(sensor.beam_angles_rad(), scene.task.range_sectors);
+        let ranges_m = vec![0.0; sensor.beam_angles_rad().len()];
+        MonitoringEnv {
+            ray_scene: RayScene::from_scene(&scene),
+            scene,
+            domain,
+            vehicle,
+            sensor,
+            sectors,
+            ranges_m,
+            visits: Vec::new(),
+            episode: None,
+        }
+    }
+
+    pub fn scene(&self) -> &Scene {
+        &self.scene
+    }
+    pub fn domain(&self) -> Domain {
+        self.domain
+    }
+    pub fn vehicle(&self) -> &VehicleParams {
+        &self.vehicle
+    }
+    pub fn ray_scene(&self) -> &RayScene {
+        &self.ray_scene
+    }
+
+    /// Length of the observation vector.
+    pub fn observation_len(&self) -> usize {
+        Observation::len_for(self.scene.targets.count, self.scene.task.range_sectors)
+    }
+
+    /// The latest sensor ranges (m), in the sensor's beam order.
+    pub fn ranges_m(&self) -> &[f32] {
+        &self.ranges_m
+    }
+
+    /// Beam angles of the domain's sensor relative to the heading (rad).
+    pub fn beam_angles_rad(&self) -> &[f32] {
+        self.sensor.beam_angles_rad()
+    }
+
+    /// The running episode's world, targets and statistics (None before the first reset).
+    pub fn world(&self) -> Option<&World> {
+        self.episode.as_ref().map(|e| &e.world)
+    }
+    pub fn targets(&self) -> Option<&TargetSet> {
+        self.episode.as_ref().map(|e| &e.targets)
+    }
+    pub fn stats(&self) -> Option<&EpisodeStats> {
+        self.episode.as_ref().map(|e| &e.stats)
+    }
+
+    /// Starts an episode: targets, start pose, wind or current, all drawn from `seed`.
+    pub fn reset(&mut self, seed: u64) -> Observation {
+        let task = &self.scene.task;
+        let mut target_rng = rng::stream(seed, "targets");
+        let targets = TargetSet::sample(&self.scene.targets, task.initial_sigma_max, &mut target_rng);
+        let start = self.sample_start(&mut rng::stream(seed, "start"));
+        let world = World::new(
+            &self.scene,
+            self.domain,
+            &self.vehicle,
+            start,
+            task.physics_dt_s(),
+            rng::stream(seed, "flow"),
+        );
+        let n = targets.targets.len();
+        let mut episode = Episode {
+            world,
+            targets,
+            observation_rng: rng::stream(seed, "observation"),
+            stats: EpisodeStats::new(n),
+            done: false,
+            last_observation: Observation {
+                values: Vec::new(),
+                n_targets: n,
+            },
+            pursued_distance_m: 0.0,
+        };
+        let obs = self.observe(&mut episode);
+        episode.pursued_distance_m = pursued_distance(&episode);
+        episode.last_observation = obs.clone();
+        self.episode = Some(episode);
+        obs
+    }
+
+    /// A level start at hold height with `start_clearance_m` from walls and obstacles.
+    fn sample_start(&self, rng: &mut SimRng) -> StartPose {
+        let task = &self.scene.task;
+        let margin = task.start_clearance_m + self.vehicle.footprint_radius_m();
+        let (hx, hy) = (self.scene.tank.half_x_m(), self.scene.tank.half_y_m());
+        let z_m = self.scene.hold_z_m(self.domain);
+        let yaw_rad = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+        for _ in 0..10_000 {
+            let x = rng.random_range(-hx..hx);
+            let y = rng.random_range(-hy..hy);
+            if self.scene.clearance_m([x, y]) >= margin {
+                return StartPose {
+                    x_m: x,
+                    y_m: y,
+                    z_m,
+                    yaw_rad,
+                };
+            }
+        }
+        // A crowded scene: fall back to the freest point of a grid (deterministic).
+        let mut best = ([0.0, 0.0], f32::NEG_INFINITY);
+        for i in 0..=40 {
+            for j in 0..=40 {
+                let p = [hx * (i as f32 / 20.0 - 1.0), hy * (j as f32 / 20.0 - 1.0)];
+                let c = self.scene.clearance_m(p);
+                if c > best.1 {
+                    best = (p, c);
+                }
+            }
+        }
+        StartPose {
+            x_m: best.0[0],
+            y_m: best.0[1],
+            z_m,
+            yaw_rad,
+        }
+    }
+
+    /// Advances one control period.
+    pub fn step(&mut self, action: Action) -> Result<StepResult> {
+        if !action.v_m_s.is_finite() || !action.w_rad_s.is_finite() {
+            return Err(Error::Action(format!(
+                "non-finite action (v = {} m/s, w = {} rad/s) refused; nothing was simulated",
+                action.v_m_s, action.w_rad_s
+            )));
+        }
+        let Some(mut episode) = self.episode.take() else {
+            return Err(Error::State("step called before reset".into()));
+        };
+        if episode.done {
+            self.episode = Some(episode);
+            return Err(Error::State(
+                "the episode is over (terminated or truncated); call reset".into(),
+            ));
+        }
+        let task = self.scene.task.clone();
+        let v = action.v_m_s.clamp(0.0, task.v_max_m_s);
+        let w = action.w_rad_s.clamp(-task.w_max_rad_s, task.w_max_rad_s);
+        let action_clamped = v != action.v_m_s || w != action.w_rad_s;
+
+        let set_point = SetPoint {
+            v_m_s: v,
+            w_rad_s: w,
+            hold_z_m: self.scene.hold_z_m(self.domain),
+        };
+        let report = episode.world.step(&set_point, task.physics_substeps);
+        let dt = task.control_dt_s();
+        episode.targets.advance(dt);
+
+        let mut reward = 0.0f32;
+        let mut error = None;
+        let observation = if report.non_finite {
+            error = Some(format!(
+                "physics blow-up: the vehicle state became non-finite at t = {:.3} s",
+                episode.world.time_s()
+            ));
+            episode.last_observation.clone()
+        } else {
+            let p = episode.world.body_state().position;
+            episode.targets.update_uncertainty(
+                Vec2::new(p.x, p.y),
+                task.sense_radius_m,
+                task.sigma_growth_per_s * dt,
+                &mut self.visits,
+            );
+            for visit in &self.visits {
+                reward += task.reward_per_sigma * visit.sigma_before;
+            }
+            let distance = pursued_distance(&episode);
+            if task.approach_reward_per_m != 0.0 {
+                reward += task.approach_reward_per_m * (episode.pursued_distance_m - distance);
+            }
+            self.observe(&mut episode)
+        };
+        if report.collided {
+            reward += task.collision_reward;
+        }
+        let terminated = report.collided || report.non_finite;
+
+        let stats = &mut episode.stats;
+        stats.steps += 1;
+        stats.time_s = stats.steps as f64 * dt as f64;
+        stats.total_reward += reward as f64;
+        stats.collisions += report.collided as u32;
+        for (i, s) in episode.targets.sigma.iter().enumerate() {
+            stats.sigma_sum[i] += *s as f64;
+        }
+        for visit in &self.visits {
+            let i = visit.target;
+            stats.visits[i] += 1;
+            stats.first_visit_s[i].get_or_insert(stats.time_s);
+            stats.max_revisit_s[i] = stats.max_revisit_s[i].max(stats.time_s - stats.last_reset_s[i]);
+            stats.last_reset_s[i] = stats.time_s;
+        }
+        let truncated = !terminated && stats.steps >= task.horizon_steps;
+        if terminated || truncated {
+            for i in 0..stats.max_revisit_s.len() {
+                stats.max_revisit_s[i] = stats.max_revisit_s[i].max(stats.time_s - stats.last_reset_s[i]);
+            }
+        }
+        let (step, time_s) = (stats.steps, stats.time_s);
+        episode.done = terminated || truncated;
+        episode.pursued_distance_m = pursued_distance(&episode);
+        episode.last_observation = observation.clone();
+        let info = StepInfo {
+            step,
+            time_s,
+            collided: report.collided,
+            error,
+            visits: self.visits.clone(),
+            pursued: episode.targets.pursued(),
+            action_clamped,
+        };
+        self.episode = Some(episode);
+        Ok(StepResult {
+            observation,
+            reward,
+            terminated,
+            truncated,
+            info,
+        })
+    }
+
+    /// Re-runs the domain's sensor at the current pose and returns the ranges (m); for
+    /// benchmarks and tools. Empty before the first reset.
+    pub fn rescan(&mut self) -> &[f32] {
+        let Some(episode) = &self.episode else {
+            return &[];
+        };
+        let body = episode.world.body_state();
+        let pose = SensorPose {
+            position: body.position,
+            rotation: body.rotation,
+        };
+        self.sensor.sense(&self.ray_scene, &pose, &mut self.ranges_m);
+        &self.ranges_m
+    }
+
+    /// Senses and builds the observation vector.
+    fn observe(&mut self, episode: &mut Episode) -> Observation {
+        let task = &self.scene.task;
+        let body = episode.world.body_state();
+        let pose = SensorPose {
+            position: body.position,
+            rotation: body.rotation,
+        };
+        self.sensor.sense(&self.ray_scene, &pose, &mut self.ranges_m);
+
+        let n = episode.targets.targets.len();
+        let mut values = Vec::with_capacity(Observation::len_for(n, task.range_sectors));
+        let (yaw, _, _) = body.rotation.to_euler(EulerRot::ZYX);
+        let (sin_yaw, cos_yaw) = yaw.sin_cos();
+        let forward = body.linvel_m_s.x * cos_yaw + body.linvel_m_s.y * sin_yaw;
+        let yaw_rate = (body.rotation.inverse() * body.angvel_rad_s).z;
+        values.extend_from_slice(&[
+            body.position.x / self.scene.tank.half_x_m(),
+            body.position.y / self.scene.tank.half_y_m(),
+            cos_yaw,
+            sin_yaw,
+            forward / task.v_max_m_s,
+            yaw_rate / task.w_max_rad_s,
+        ]);
+        let pursued = episode.targets.pursued();
+        let noise = (task.target_position_noise_m > 0.0)
+            .then(|| Normal::new(0.0f32, task.target_position_noise_m).ok())
+            .flatten();
+        let me = Vec2::new(body.position.x, body.position.y);
+        for (i, t) in episode.targets.targets.iter().enumerate() {
+            let mut seen = t.position_m;
+            if let Some(noise) = &noise {
+                seen += Vec2::new(
+                    noise.sample(&mut episode.observation_rng),
+                    noise.sample(&mut episode.observation_rng),
+                );
+            }
+            let d = seen - me;
+            let bearing = d.y.atan2(d.x) - yaw;
+            let (sin_b, cos_b) = bearing.sin_cos();
+            values.extend_from_slice(&[
+                d.length() / task.common_max_range_m,
+                cos_b,
+                sin_b,
+                episode.targets.sigma[i],
+                if i == pursued { 1.0 } else { 0.0 },
+            ]);
+        }
+        let start = values.len();
+        values.resize(start + task.range_sectors, 1.0);
+        self.sectors
+            .reduce(&self.ranges_m, task.common_max_range_m, &mut values[start..]);
+        Observation {
+            values,
+            n_targets: n,
+        }
+    }
+}
+
+/// Planar distance (m) from the vehicle to the pursued target.
+fn pursued_distance(episode: &Episode) -> f32 {
+    let p = episode.world.body_state().position;
+    let t = &episode.targets.targets[episode.targets.pursued()];
+    t.position_m.distance(Vec2::new(p.x, p.y))
+}

@@ -1,0 +1,36 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use huauv::Scene;
+
+/// A large, calm, empty tank: room to reach terminal speed without walls, no wind or current.
+pub fn open_water_scene() -> Scene {
+    Scene::from_toml_str(
+        r#"
+name = "open"
+[tank]
+size_x_m = 2000.0
+size_y_m = 2000.0
+height_m = 10.0
+[air]
+hold_altitude_m = 3.0
+wind = { mean_m_s = [0.0, 0.0], reversion_per_s = 1.0, std_m_s = 0.0 }
+[water]
+surface_z_m = 8.0
+hold_z_m = 3.0
+current = { mean_m_s = [0.0, 0.0], reversion_per_s = 1.0, std_m_s = 0.0 }
+"#,
+        "open-water test scene",
+    )
+    .expect("test scene is valid")
+}
+
+/// The text of a built-in scene with `edit` applied to it, parsed.
+pub fn edited_builtin(name: &str, edit: impl Fn(String) -> String) -> huauv::Result<Scene> {
+    let text = huauv::scene::BUILTIN_SCENES
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, t)| t.to_string())
+        .expect("built-in scene exists");
+    Scene::from_toml_str(&edit(text), "edited")
+}
