@@ -377,10 +377,10 @@ pub const BUILTIN_SCENES: [(&str, &str); 2] = [
 impl Scene {
     /// Parses and validates scene text; `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scene> {
-        if text.trim().is_empty() {
+        if crate::scene::is_blank_toml(text) {
             return Err(Error::Parse {
                 origin: origin.into(),
-                message: "file is empty (a scene needs at least `name` and a [tank] table)".into(),
+                message: "file is empty: no keys (a scene needs at least `name` and a [tank] table)".into(),
             });
         }
         let scene: Scene = toml::from_str(text).map_err(|e| Error::Parse {
@@ -657,6 +657,11 @@ impl Scene {
         check.flow("water.current", &w.current)?;
         Ok(())
     }
+}
+
+/// True for a file with no keys at all (empty, blank or only comments).
+pub(crate) fn is_blank_toml(text: &str) -> bool {
+    toml::from_str::<toml::Table>(text).is_ok_and(|t| t.is_empty())
 }
 
 /// Whether two obstacle outlines intersect (touching counts as overlapping).

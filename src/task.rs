@@ -408,7 +408,8 @@ impl MonitoringEnv {
         let mut error = None;
         let observation = if report.non_finite {
             error = Some(format!(
-                "physics blow-up: the vehicle state became non-finite at t = {:.3} s",
+                "physics blow-up: {} at t = {:.3} s",
+                report.non_finite_cause,
                 episode.world.time_s()
             ));
             episode.last_observation.clone()

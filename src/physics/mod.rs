@@ -48,8 +48,10 @@ pub struct StartPose {
 pub struct StepReport {
     /// The vehicle touched a wall, the floor or an obstacle (stepping stopped there).
     pub collided: bool,
-    /// The state became NaN or infinite (stepping stopped there).
+    /// The forces or the state became NaN or infinite (stepping stopped there, before the
+    /// bad values reached the body); `non_finite_cause` says which.
     pub non_finite: bool,
+    pub non_finite_cause: &'static str,
     /// Substeps actually taken.
     pub substeps: u32,
 }
@@ -167,12 +169,21 @@ impl World {
             self.fluid.advance(dt);
             let body = self.body_state();
             let total = actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body);
+            if !(total.force_n.is_finite() && total.torque_n_m.is_finite()) {
+                report.non_finite = true;
+                report.non_finite_cause = "the actuator and fluid forces became non-finite";
+                break;
+            }
             self.apply(&body.rotation, total);
             self.rapier.step();
             self.substeps_taken += 1;
             report.substeps += 1;
-            if !self.body_state().is_finite() {
+            // rapier quarantines (freezes) a body whose state goes non-finite: surface it.
+            if !self.body_state().is_finite()
+                || self.rapier.quarantine().bodies().contains(&self.vehicle)
+            {
                 report.non_finite = true;
+                report.non_finite_cause = "the vehicle's state became non-finite in the solver";
                 break;
             }
             if self.touching() {

@@ -97,10 +97,10 @@ impl VehicleParams {
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<VehicleParams> {
-        if text.trim().is_empty() {
+        if crate::scene::is_blank_toml(text) {
             return Err(Error::Parse {
                 origin: origin.into(),
-                message: "file is empty (a vehicle needs `name`, [body], [air] and [water])".into(),
+                message: "file is empty: no keys (a vehicle needs `name`, [body], [air] and [water])".into(),
             });
         }
         let v: VehicleParams = toml::from_str(text).map_err(|e| Error::Parse {

@@ -147,12 +147,11 @@ impl CpuLidar {
             self.spec.beams,
             "CpuLidar::scan: one output per beam"
         );
-        self.table
-            .cast(scene, pose, self.spec.max_range_m, |k, t| {
-                let start = k * LANES;
-                let n = LANES.min(out.len() - start);
-                out[start..start + n].copy_from_slice(&t[..n]);
-            });
+        self.table.cast(scene, pose, self.spec.max_range_m, |k, t| {
+            let start = k * LANES;
+            let n = LANES.min(out.len() - start);
+            out[start..start + n].copy_from_slice(&t[..n]);
+        });
     }
 }
 

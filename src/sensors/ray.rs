@@ -272,7 +272,10 @@ impl RayScene {
         // 1 / |d_xy|^2, shared by every cylinder test.
         let mut inv_a = [0.0f32; LANES];
         for i in 0..LANES {
-            t[i] = fmin(max_range_m, walls_floor(hx, hy, top, o, dx[i], dy[i], dz[i]));
+            t[i] = fmin(
+                max_range_m,
+                walls_floor(hx, hy, top, o, dx[i], dy[i], dz[i]),
+            );
             inv_a[i] = 1.0 / (dx[i] * dx[i] + dy[i] * dy[i]);
         }
         let mut reach = chunk_max(t);
