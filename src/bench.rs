@@ -52,8 +52,16 @@ impl fmt::Display for EnvBenchReport {
             self.control_hz,
             self.physics_substeps
         )?;
-        writeln!(f, "  physics alone     {:>12.2} us per control step", self.physics_us_per_step)?;
-        writeln!(f, "  sensor alone      {:>12.2} us per scan", self.sensor_us_per_scan)
+        writeln!(
+            f,
+            "  physics alone     {:>12.2} us per control step",
+            self.physics_us_per_step
+        )?;
+        writeln!(
+            f,
+            "  sensor alone      {:>12.2} us per scan",
+            self.sensor_us_per_scan
+        )
     }
 }
 
@@ -73,7 +81,11 @@ pub fn bench_env(
     let mut obs = env.reset(seed);
     for _ in 0..200 {
         let r = env.step(policy.act(&obs))?;
-        obs = if r.terminated || r.truncated { env.reset(seed) } else { r.observation };
+        obs = if r.terminated || r.truncated {
+            env.reset(seed)
+        } else {
+            r.observation
+        };
     }
 
     let mut episodes = 1u64;

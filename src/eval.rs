@@ -101,7 +101,10 @@ impl fmt::Display for EpisodeSummary {
             "  steps {} ({:.1} s simulated) | collisions {} | return {:.2} | ended: {ending}",
             self.steps, self.time_s, self.collisions, self.total_reward
         )?;
-        writeln!(f, "  target | mean sigma | first visit (s) | visits | max revisit (s)")?;
+        writeln!(
+            f,
+            "  target | mean sigma | first visit (s) | visits | max revisit (s)"
+        )?;
         for i in 0..self.mean_sigma.len() {
             let first = self.first_visit_s[i]
                 .map(|t| format!("{t:.1}"))

@@ -11,6 +11,7 @@
 
 pub mod agents;
 pub mod bench;
+mod config;
 pub mod error;
 pub mod eval;
 pub mod physics;

@@ -95,6 +95,13 @@ enum BenchCommand {
 }
 
 fn main() -> ExitCode {
+    // Rust ignores SIGPIPE, which turns `huauv ... | head` into a panic on the next print;
+    // the default action ends the process quietly, as command-line tools do.
+    #[cfg(unix)]
+    // SAFETY: called first thing in main, before any other thread exists.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     let cli = Cli::parse();
     let outcome = match cli.command {
         Some(Command::Run(args)) => run(&args),
@@ -149,13 +156,18 @@ fn run(args: &RunArgs) -> Result<()> {
 
 /// The default job: one episode of Env 2 in each domain, summarised.
 fn demo() -> Result<()> {
-    println!("huauv demo: Env 2 (four risers), a random policy, seed 0, in air and under water");
-    println!("(see `huauv --help`; `huauv run --scene env1 --domain air --policy idle` runs one episode)\n");
+    println!(
+        "huauv demo: Env 2 (four risers), the vehicle hovering in place (idle policy), seed 0, \
+         in air and under water (where the current makes it drift)"
+    );
+    println!(
+        "(see `huauv --help`; `huauv run --scene env1 --domain air --policy random` runs another episode)\n"
+    );
     for domain in ["air", "water"] {
         run(&RunArgs {
             scene: "env2".into(),
             domain: domain.into(),
-            policy: "random".into(),
+            policy: "idle".into(),
             steps: None,
             seed: 0,
             vehicle: None,
@@ -202,7 +214,13 @@ fn scene_check(file: &str, json: bool) -> Result<()> {
     let g = &scene.targets;
     println!(
         "  targets: {} on Lissajous paths, amplitudes U[{}, {}] m, frequencies a = {}, b = {}, speeds U({}, {}) m/s",
-        g.count, g.amplitude_m[0], g.amplitude_m[1], g.frequency[0], g.frequency[1], g.speed_m_s[0], g.speed_m_s[1]
+        g.count,
+        g.amplitude_m[0],
+        g.amplitude_m[1],
+        g.frequency[0],
+        g.frequency[1],
+        g.speed_m_s[0],
+        g.speed_m_s[1]
     );
     let k = &scene.task;
     println!(

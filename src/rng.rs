@@ -20,8 +20,8 @@ pub fn mix64(mut z: u64) -> u64 {
 
 /// A generator for `stream` of the episode seeded with `seed`.
 pub fn stream(seed: u64, stream: &str) -> SimRng {
-    let tag = stream
-        .bytes()
-        .fold(0xCBF2_9CE4_8422_2325u64, |h, b| (h ^ b as u64).wrapping_mul(0x0100_0000_01B3));
+    let tag = stream.bytes().fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
+        (h ^ b as u64).wrapping_mul(0x0100_0000_01B3)
+    });
     SimRng::seed_from_u64(mix64(seed ^ mix64(tag)))
 }

@@ -377,26 +377,18 @@ pub const BUILTIN_SCENES: [(&str, &str); 2] = [
 impl Scene {
     /// Parses and validates scene text; `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scene> {
-        if crate::scene::is_blank_toml(text) {
-            return Err(Error::Parse {
-                origin: origin.into(),
-                message: "file is empty: no keys (a scene needs at least `name` and a [tank] table)".into(),
-            });
-        }
-        let scene: Scene = toml::from_str(text).map_err(|e| Error::Parse {
-            origin: origin.into(),
-            message: e.to_string().trim_end().replace('\n', " | "),
-        })?;
+        let scene: Scene = crate::config::parse_toml(
+            text,
+            origin,
+            "a scene needs at least `name` and a [tank] table",
+        )?;
         scene.validate(origin)?;
         Ok(scene)
     }
 
     /// Reads a scene file.
     pub fn from_file(path: &Path) -> Result<Scene> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = crate::config::read_text(path)?;
         Scene::from_toml_str(&text, &path.display().to_string())
     }
 
@@ -524,7 +516,11 @@ impl Scene {
                     }
                 }
             }
-            if let Some(p) = o.outline().iter().find(|p| p[0].abs() > hx || p[1].abs() > hy) {
+            if let Some(p) = o
+                .outline()
+                .iter()
+                .find(|p| p[0].abs() > hx || p[1].abs() > hy)
+            {
                 return Err(Error::invalid(
                     origin,
                     field("center_m"),
@@ -593,7 +589,11 @@ impl Scene {
         let k = &self.task;
         check.positive("task.control_hz", k.control_hz)?;
         if k.physics_substeps == 0 {
-            return Err(Error::invalid(origin, "task.physics_substeps", "must be >= 1"));
+            return Err(Error::invalid(
+                origin,
+                "task.physics_substeps",
+                "must be >= 1",
+            ));
         }
         if k.horizon_steps == 0 {
             return Err(Error::invalid(origin, "task.horizon_steps", "must be >= 1"));
@@ -643,7 +643,10 @@ impl Scene {
             return Err(Error::invalid(
                 origin,
                 "water.surface_z_m",
-                format!("the water would overflow the tank ({} m high)", self.tank.height_m),
+                format!(
+                    "the water would overflow the tank ({} m high)",
+                    self.tank.height_m
+                ),
             ));
         }
         check.positive("water.hold_z_m", w.hold_z_m)?;
@@ -657,11 +660,6 @@ impl Scene {
         check.flow("water.current", &w.current)?;
         Ok(())
     }
-}
-
-/// True for a file with no keys at all (empty, blank or only comments).
-pub(crate) fn is_blank_toml(text: &str) -> bool {
-    toml::from_str::<toml::Table>(text).is_ok_and(|t| t.is_empty())
 }
 
 /// Whether two obstacle outlines intersect (touching counts as overlapping).
@@ -679,19 +677,36 @@ fn obstacles_overlap(a: &Obstacle, b: &Obstacle) -> bool {
                 ..
             },
         ) => (c1[0] - c2[0]).hypot(c1[1] - c2[1]) <= r1 + r2,
-        (Obstacle::Cylinder { center_m, radius_m, .. }, other @ Obstacle::Box { .. })
-        | (other @ Obstacle::Box { .. }, Obstacle::Cylinder { center_m, radius_m, .. }) => {
-            other.signed_distance_m(*center_m) <= *radius_m
-        }
+        (
+            Obstacle::Cylinder {
+                center_m, radius_m, ..
+            },
+            other @ Obstacle::Box { .. },
+        )
+        | (
+            other @ Obstacle::Box { .. },
+            Obstacle::Cylinder {
+                center_m, radius_m, ..
+            },
+        ) => other.signed_distance_m(*center_m) <= *radius_m,
         (Obstacle::Box { .. }, Obstacle::Box { .. }) => {
             // Two convex polygons overlap iff a vertex of one is inside the other or their
             // edges cross; for rectangles the separating-axis test over both boxes' axes is exact.
             let pa = a.outline();
             let pb = b.outline();
-            let axes = |p: &[[f32; 2]]| [[p[1][0] - p[0][0], p[1][1] - p[0][1]], [p[3][0] - p[0][0], p[3][1] - p[0][1]]];
+            let axes = |p: &[[f32; 2]]| {
+                [
+                    [p[1][0] - p[0][0], p[1][1] - p[0][1]],
+                    [p[3][0] - p[0][0], p[3][1] - p[0][1]],
+                ]
+            };
             axes(&pa).iter().chain(axes(&pb).iter()).all(|ax| {
                 let proj = |p: &[[f32; 2]]| {
-                    p.iter().map(|q| q[0] * ax[0] + q[1] * ax[1]).fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| (lo.min(v), hi.max(v)))
+                    p.iter()
+                        .map(|q| q[0] * ax[0] + q[1] * ax[1])
+                        .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
+                            (lo.min(v), hi.max(v))
+                        })
                 };
                 let (a0, a1) = proj(&pa);
                 let (b0, b1) = proj(&pb);
@@ -738,10 +753,17 @@ impl Check<'_> {
     fn range_pair(&self, field: &str, v: [f32; 2], strict: bool) -> Result<()> {
         let lo_ok = if strict { v[0] > 0.0 } else { v[0] >= 0.0 };
         if !(v[0].is_finite() && v[1].is_finite() && lo_ok && v[0] <= v[1]) {
-            let need = if strict { "0 < lo <= hi" } else { "0 <= lo <= hi" };
+            let need = if strict {
+                "0 < lo <= hi"
+            } else {
+                "0 <= lo <= hi"
+            };
             return Err(self.err(
                 field,
-                format!("must be [lo, hi] with {need}, finite (got [{}, {}])", v[0], v[1]),
+                format!(
+                    "must be [lo, hi] with {need}, finite (got [{}, {}])",
+                    v[0], v[1]
+                ),
             ));
         }
         Ok(())

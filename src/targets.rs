@@ -87,7 +87,10 @@ impl LissajousPath {
         let laps = (arc_m / length).floor();
         let s = arc_m - laps * length;
         // First table entry at or beyond s.
-        let k = self.arc_m.partition_point(|&a| a < s).clamp(1, ARC_TABLE_SAMPLES);
+        let k = self
+            .arc_m
+            .partition_point(|&a| a < s)
+            .clamp(1, ARC_TABLE_SAMPLES);
         let (s0, s1) = (self.arc_m[k - 1], self.arc_m[k]);
         let frac = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
         let h = self.period / ARC_TABLE_SAMPLES as f64;
@@ -122,7 +125,8 @@ pub struct Target {
 impl Target {
     /// Where the target will be `dt_s` seconds from now (its path is known in advance).
     pub fn position_after_m(&self, dt_s: f64) -> Vec2 {
-        self.path.point_at_arc(self.arc_m + self.speed_m_s as f64 * dt_s)
+        self.path
+            .point_at_arc(self.arc_m + self.speed_m_s as f64 * dt_s)
     }
 }
 
@@ -147,7 +151,11 @@ impl TargetSet {
     /// speeds U(lo, hi)) and initial uncertainties U[0, initial_sigma_max].
     pub fn sample(config: &TargetConfig, initial_sigma_max: f32, rng: &mut SimRng) -> TargetSet {
         let uniform = |rng: &mut SimRng, [lo, hi]: [f32; 2]| {
-            if hi > lo { rng.random_range(lo..hi) } else { lo }
+            if hi > lo {
+                rng.random_range(lo..hi)
+            } else {
+                lo
+            }
         };
         let mut targets = Vec::with_capacity(config.count);
         let mut sigma = Vec::with_capacity(config.count);

@@ -305,7 +305,8 @@ impl MonitoringEnv {
     pub fn reset(&mut self, seed: u64) -> Observation {
         let task = &self.scene.task;
         let mut target_rng = rng::stream(seed, "targets");
-        let targets = TargetSet::sample(&self.scene.targets, task.initial_sigma_max, &mut target_rng);
+        let targets =
+            TargetSet::sample(&self.scene.targets, task.initial_sigma_max, &mut target_rng);
         let start = self.sample_start(&mut rng::stream(seed, "start"));
         let world = World::new(
             &self.scene,
@@ -447,13 +448,15 @@ impl MonitoringEnv {
             let i = visit.target;
             stats.visits[i] += 1;
             stats.first_visit_s[i].get_or_insert(stats.time_s);
-            stats.max_revisit_s[i] = stats.max_revisit_s[i].max(stats.time_s - stats.last_reset_s[i]);
+            stats.max_revisit_s[i] =
+                stats.max_revisit_s[i].max(stats.time_s - stats.last_reset_s[i]);
             stats.last_reset_s[i] = stats.time_s;
         }
         let truncated = !terminated && stats.steps >= task.horizon_steps;
         if terminated || truncated {
             for i in 0..stats.max_revisit_s.len() {
-                stats.max_revisit_s[i] = stats.max_revisit_s[i].max(stats.time_s - stats.last_reset_s[i]);
+                stats.max_revisit_s[i] =
+                    stats.max_revisit_s[i].max(stats.time_s - stats.last_reset_s[i]);
             }
         }
         let (step, time_s) = (stats.steps, stats.time_s);
@@ -490,7 +493,8 @@ impl MonitoringEnv {
             position: body.position,
             rotation: body.rotation,
         };
-        self.sensor.sense(&self.ray_scene, &pose, &mut self.ranges_m);
+        self.sensor
+            .sense(&self.ray_scene, &pose, &mut self.ranges_m);
         &self.ranges_m
     }
 
@@ -502,7 +506,8 @@ impl MonitoringEnv {
             position: body.position,
             rotation: body.rotation,
         };
-        self.sensor.sense(&self.ray_scene, &pose, &mut self.ranges_m);
+        self.sensor
+            .sense(&self.ray_scene, &pose, &mut self.ranges_m);
 
         let n = episode.targets.targets.len();
         let mut values = Vec::with_capacity(Observation::len_for(n, task.range_sectors));
@@ -544,8 +549,11 @@ impl MonitoringEnv {
         }
         let start = values.len();
         values.resize(start + task.range_sectors, 1.0);
-        self.sectors
-            .reduce(&self.ranges_m, task.common_max_range_m, &mut values[start..]);
+        self.sectors.reduce(
+            &self.ranges_m,
+            task.common_max_range_m,
+            &mut values[start..],
+        );
         Observation {
             values,
             n_targets: n,

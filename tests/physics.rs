@@ -65,11 +65,19 @@ fn same_step_command_is_slower_and_lower_in_water() {
     let (water_speed, _) = step_response(Domain::Water, 0.5, 0.0, 20.0);
     let (air_top, air_rise) = rise(&air_speed);
     let (water_top, water_rise) = rise(&water_speed);
-    println!("speed: air top {air_top:.3} m/s rise {air_rise:.2} s; water top {water_top:.3} m/s rise {water_rise:.2} s");
+    println!(
+        "speed: air top {air_top:.3} m/s rise {air_rise:.2} s; water top {water_top:.3} m/s rise {water_rise:.2} s"
+    );
     // In air the loop tracks the command; in water the thrusters saturate against drag.
     assert!((air_top - 0.5).abs() < 0.01, "air top speed {air_top}");
-    assert!(water_top < 0.8 * air_top, "water top speed {water_top} vs air {air_top}");
-    assert!(water_rise > 1.25 * air_rise, "rise times: water {water_rise} s, air {air_rise} s");
+    assert!(
+        water_top < 0.8 * air_top,
+        "water top speed {water_top} vs air {air_top}"
+    );
+    assert!(
+        water_rise > 1.25 * air_rise,
+        "rise times: water {water_rise} s, air {air_rise} s"
+    );
 }
 
 #[test]
@@ -78,9 +86,14 @@ fn same_yaw_rate_command_rises_slower_in_water() {
     let (_, water_rate) = step_response(Domain::Water, 0.0, 0.5, 10.0);
     let (air_top, air_rise) = rise(&air_rate);
     let (water_top, water_rise) = rise(&water_rate);
-    println!("yaw rate: air top {air_top:.3} rad/s rise {air_rise:.2} s; water top {water_top:.3} rad/s rise {water_rise:.2} s");
+    println!(
+        "yaw rate: air top {air_top:.3} rad/s rise {air_rise:.2} s; water top {water_top:.3} rad/s rise {water_rise:.2} s"
+    );
     assert!((air_top - 0.5).abs() < 0.02, "air top yaw rate {air_top}");
-    assert!(water_rise > air_rise, "rise times: water {water_rise} s, air {air_rise} s");
+    assert!(
+        water_rise > air_rise,
+        "rise times: water {water_rise} s, air {air_rise} s"
+    );
 }
 
 /// Open loop, constant forward force: the terminal speed solves drag(u) = F.
@@ -109,7 +122,10 @@ fn terminal_speed_in_air_matches_quadratic_drag() {
     let expected = (force / k).sqrt();
     let got = terminal_speed(Domain::Air, force, 90.0);
     println!("air terminal speed {got:.4} m/s, analytic {expected:.4} m/s");
-    assert!((got - expected).abs() < 0.005 * expected, "got {got}, expected {expected}");
+    assert!(
+        (got - expected).abs() < 0.005 * expected,
+        "got {got}, expected {expected}"
+    );
 }
 
 #[test]
@@ -122,7 +138,10 @@ fn terminal_speed_in_water_matches_fossen_drag() {
     let expected = (-d_lin + (d_lin * d_lin + 4.0 * d_quad * force).sqrt()) / (2.0 * d_quad);
     let got = terminal_speed(Domain::Water, force, 20.0);
     println!("water terminal speed {got:.5} m/s, analytic {expected:.5} m/s");
-    assert!((got - expected).abs() < 0.002 * expected, "got {got}, expected {expected}");
+    assert!(
+        (got - expected).abs() < 0.002 * expected,
+        "got {got}, expected {expected}"
+    );
 }
 
 #[test]
@@ -138,19 +157,29 @@ fn added_mass_slows_the_acceleration_in_water() {
     w.step_open_loop(wrench, 1);
     let a = w.body_state().linvel_m_s.x / DT;
     let expected = force / (vehicle.body.mass_kg + vehicle.water.added_mass_kg[0]);
-    assert!((a - expected).abs() < 0.01 * expected, "a = {a}, expected {expected}");
+    assert!(
+        (a - expected).abs() < 0.01 * expected,
+        "a = {a}, expected {expected}"
+    );
 }
 
 #[test]
 fn neutrally_buoyant_body_stays_at_its_depth() {
     let vehicle = VehicleParams::builtin();
     let rho = common::open_water_scene().water.density_kg_m3;
-    assert!((vehicle.body.volume_m3 * rho - vehicle.body.mass_kg).abs() < 1e-6, "asset is neutral");
+    assert!(
+        (vehicle.body.volume_m3 * rho - vehicle.body.mass_kg).abs() < 1e-6,
+        "asset is neutral"
+    );
     let mut w = world(Domain::Water, &vehicle);
     let z0 = w.body_state().position.z;
     w.step_open_loop(Wrench::default(), 6000);
     let b = w.body_state();
-    assert!((b.position.z - z0).abs() < 1e-3, "drifted from {z0} to {}", b.position.z);
+    assert!(
+        (b.position.z - z0).abs() < 1e-3,
+        "drifted from {z0} to {}",
+        b.position.z
+    );
     assert!(b.linvel_m_s.length() < 1e-4);
 }
 
@@ -165,7 +194,10 @@ fn positively_buoyant_body_rises_and_floats_at_the_surface() {
     // It floats with part of the hull above the surface: 1/1.2 of its volume submerged.
     let h = vehicle.body.half_extents_m[2];
     let expected = scene.water.surface_z_m + h - 2.0 * h / 1.2;
-    assert!((z - expected).abs() < 0.01, "floats at {z}, expected {expected}");
+    assert!(
+        (z - expected).abs() < 0.01,
+        "floats at {z}, expected {expected}"
+    );
 }
 
 #[test]
@@ -182,7 +214,14 @@ fn controller_holds_altitude_and_depth() {
         w.step(&sp, 3000);
         let b = w.body_state();
         let (_, pitch, roll) = b.rotation.to_euler(huauv::math::EulerRot::ZYX);
-        assert!((b.position.z - z0).abs() < 0.02, "{domain}: z {} vs {z0}", b.position.z);
-        assert!(pitch.abs() < 0.01 && roll.abs() < 0.01, "{domain}: pitch {pitch}, roll {roll}");
+        assert!(
+            (b.position.z - z0).abs() < 0.02,
+            "{domain}: z {} vs {z0}",
+            b.position.z
+        );
+        assert!(
+            pitch.abs() < 0.01 && roll.abs() < 0.01,
+            "{domain}: pitch {pitch}, roll {roll}"
+        );
     }
 }

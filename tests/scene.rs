@@ -24,7 +24,11 @@ fn builtin_scenes_match_the_files_and_the_paper() {
     assert!(Scene::builtin("env1").unwrap().obstacles.is_empty());
     let env2 = Scene::builtin("env2").unwrap();
     assert_eq!(env2.obstacles.len(), 4);
-    assert!(env2.obstacles.iter().all(|o| matches!(o, Obstacle::Cylinder { .. })));
+    assert!(
+        env2.obstacles
+            .iter()
+            .all(|o| matches!(o, Obstacle::Cylinder { .. }))
+    );
 }
 
 #[test]
@@ -34,7 +38,10 @@ fn load_accepts_names_and_paths() {
     let e = Scene::load("env9").unwrap_err().to_string();
     assert!(e.contains("env9") && e.contains("env1, env2"), "{e}");
     let e = Scene::load("no/such/file.toml").unwrap_err().to_string();
-    assert!(e.contains("no/such/file.toml") && e.contains("cannot read"), "{e}");
+    assert!(
+        e.contains("no/such/file.toml") && e.contains("cannot read"),
+        "{e}"
+    );
 }
 
 /// Asserts that parsing `text` fails with a message holding every `needle`.
@@ -75,33 +82,63 @@ fn empty_files_are_refused() {
 fn unknown_fields_are_refused() {
     refused(&format!("{MINIMAL}colour = \"red\"\n"), &["colour"]);
     refused(&MINIMAL.replace("height_m", "heigth_m"), &["heigth_m"]);
-    let e = env2_with(|t| t.replacen("radius_m = 0.3", "radus_m = 0.3", 1)).unwrap_err().to_string();
+    let e = env2_with(|t| t.replacen("radius_m = 0.3", "radus_m = 0.3", 1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("radus_m"), "{e}");
 }
 
 #[test]
 fn missing_fields_are_refused() {
     refused("name = \"t\"\n", &["tank"]);
-    refused("name = \"t\"\n[tank]\nsize_x_m = 10.0\nsize_y_m = 10.0\n", &["height_m"]);
+    refused(
+        "name = \"t\"\n[tank]\nsize_x_m = 10.0\nsize_y_m = 10.0\n",
+        &["height_m"],
+    );
 }
 
 #[test]
 fn wrong_types_are_refused() {
-    refused(&MINIMAL.replace("size_x_m = 10.0", "size_x_m = \"ten\""), &["size_x_m"]);
-    refused(&format!("{MINIMAL}[task]\nhorizon_steps = -5\n"), &["horizon_steps"]);
+    refused(
+        &MINIMAL.replace("size_x_m = 10.0", "size_x_m = \"ten\""),
+        &["size_x_m"],
+    );
+    refused(
+        &format!("{MINIMAL}[task]\nhorizon_steps = -5\n"),
+        &["horizon_steps"],
+    );
 }
 
 #[test]
 fn non_finite_and_negative_sizes_are_refused() {
-    refused(&MINIMAL.replace("size_x_m = 10.0", "size_x_m = nan"), &["tank.size_x_m", "finite"]);
-    refused(&MINIMAL.replace("size_y_m = 10.0", "size_y_m = inf"), &["tank.size_y_m"]);
-    refused(&MINIMAL.replace("height_m = 3.5", "height_m = -1.0"), &["tank.height_m", "> 0"]);
-    let e = env2_with(|t| t.replacen("radius_m = 0.3", "radius_m = -0.3", 1)).unwrap_err().to_string();
+    refused(
+        &MINIMAL.replace("size_x_m = 10.0", "size_x_m = nan"),
+        &["tank.size_x_m", "finite"],
+    );
+    refused(
+        &MINIMAL.replace("size_y_m = 10.0", "size_y_m = inf"),
+        &["tank.size_y_m"],
+    );
+    refused(
+        &MINIMAL.replace("height_m = 3.5", "height_m = -1.0"),
+        &["tank.height_m", "> 0"],
+    );
+    let e = env2_with(|t| t.replacen("radius_m = 0.3", "radius_m = -0.3", 1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("obstacles[0].radius_m"), "{e}");
-    let e = env2_with(|t| t.replacen("radius_m = 0.3", "radius_m = nan", 1)).unwrap_err().to_string();
+    let e = env2_with(|t| t.replacen("radius_m = 0.3", "radius_m = nan", 1))
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("obstacles[0].radius_m"), "{e}");
-    refused(&format!("{MINIMAL}[task]\nsense_radius_m = 0.0\n"), &["task.sense_radius_m"]);
-    refused(&format!("{MINIMAL}[task]\ncontrol_hz = inf\n"), &["task.control_hz"]);
+    refused(
+        &format!("{MINIMAL}[task]\nsense_radius_m = 0.0\n"),
+        &["task.sense_radius_m"],
+    );
+    refused(
+        &format!("{MINIMAL}[task]\ncontrol_hz = inf\n"),
+        &["task.control_hz"],
+    );
 }
 
 #[test]
@@ -109,7 +146,10 @@ fn obstacles_outside_the_tank_are_refused() {
     let e = env2_with(|t| t.replacen("center_m = [2.5, 2.5]", "center_m = [4.9, 2.5]", 1))
         .unwrap_err()
         .to_string();
-    assert!(e.contains("obstacles[0].center_m") && e.contains("outside the tank"), "{e}");
+    assert!(
+        e.contains("obstacles[0].center_m") && e.contains("outside the tank"),
+        "{e}"
+    );
     let text = format!(
         "{MINIMAL}[[obstacles]]\nshape = \"box\"\ncenter_m = [4.0, 0.0]\nhalf_extents_m = [1.5, 0.2]\n"
     );
@@ -121,7 +161,10 @@ fn overlapping_obstacles_are_refused() {
     let e = env2_with(|t| t.replacen("center_m = [-2.5, 2.5]", "center_m = [2.0, 2.5]", 1))
         .unwrap_err()
         .to_string();
-    assert!(e.contains("obstacles[1]") && e.contains("overlaps obstacles[0]"), "{e}");
+    assert!(
+        e.contains("obstacles[1]") && e.contains("overlaps obstacles[0]"),
+        "{e}"
+    );
     let boxes = format!(
         "{MINIMAL}[[obstacles]]\nshape = \"box\"\ncenter_m = [0.0, 0.0]\nhalf_extents_m = [1.0, 0.2]\nyaw_rad = 0.785\n\
          [[obstacles]]\nshape = \"box\"\ncenter_m = [0.9, 0.9]\nhalf_extents_m = [0.3, 0.3]\n"
@@ -145,19 +188,42 @@ fn target_paths_leaving_the_tank_are_refused() {
         &format!("{MINIMAL}[targets]\ncenter_m = [1.0, 0.0]\n"),
         &["targets.amplitude_m", "leave the tank"],
     );
-    refused(&format!("{MINIMAL}[targets]\namplitude_m = [4.0, 3.0]\n"), &["targets.amplitude_m"]);
-    refused(&format!("{MINIMAL}[targets]\nfrequency = [2.0, 2.5]\n"), &["targets.frequency[1]"]);
-    refused(&format!("{MINIMAL}[targets]\nspeed_m_s = [0.0, 0.25]\n"), &["targets.speed_m_s"]);
-    refused(&format!("{MINIMAL}[targets]\ncount = 0\n"), &["targets.count"]);
+    refused(
+        &format!("{MINIMAL}[targets]\namplitude_m = [4.0, 3.0]\n"),
+        &["targets.amplitude_m"],
+    );
+    refused(
+        &format!("{MINIMAL}[targets]\nfrequency = [2.0, 2.5]\n"),
+        &["targets.frequency[1]"],
+    );
+    refused(
+        &format!("{MINIMAL}[targets]\nspeed_m_s = [0.0, 0.25]\n"),
+        &["targets.speed_m_s"],
+    );
+    refused(
+        &format!("{MINIMAL}[targets]\ncount = 0\n"),
+        &["targets.count"],
+    );
 }
 
 #[test]
 fn domain_settings_are_checked() {
-    refused(&format!("{MINIMAL}[water]\nsurface_z_m = 5.0\n"), &["water.surface_z_m", "overflow"]);
-    refused(&format!("{MINIMAL}[water]\nhold_z_m = 3.2\n"), &["water.hold_z_m", "surface"]);
-    refused(&format!("{MINIMAL}[air]\nhold_altitude_m = 4.0\n"), &["air.hold_altitude_m"]);
     refused(
-        &format!("{MINIMAL}[air]\nwind = {{ mean_m_s = [0.0, nan], reversion_per_s = 1.0, std_m_s = 0.1 }}\n"),
+        &format!("{MINIMAL}[water]\nsurface_z_m = 5.0\n"),
+        &["water.surface_z_m", "overflow"],
+    );
+    refused(
+        &format!("{MINIMAL}[water]\nhold_z_m = 3.2\n"),
+        &["water.hold_z_m", "surface"],
+    );
+    refused(
+        &format!("{MINIMAL}[air]\nhold_altitude_m = 4.0\n"),
+        &["air.hold_altitude_m"],
+    );
+    refused(
+        &format!(
+            "{MINIMAL}[air]\nwind = {{ mean_m_s = [0.0, nan], reversion_per_s = 1.0, std_m_s = 0.1 }}\n"
+        ),
         &["air.wind.mean_m_s[1]"],
     );
 }
@@ -168,23 +234,40 @@ fn vehicle_file_ships_valid_and_bad_vehicles_are_refused() {
     assert_eq!(v, VehicleParams::builtin());
     let text = huauv::physics::vehicle::BUILTIN_VEHICLE;
     let bad = |t: String, needles: &[&str]| {
-        let e = VehicleParams::from_toml_str(&t, "veh.toml").unwrap_err().to_string();
+        let e = VehicleParams::from_toml_str(&t, "veh.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.starts_with("veh.toml"), "{e}");
         for n in needles {
             assert!(e.contains(n), "`{e}` should mention `{n}`");
         }
     };
     bad(String::new(), &["empty"]);
-    bad(text.replace("mass_kg = 2.0", "mass_kg = -2.0"), &["body.mass_kg"]);
-    bad(text.replace("volume_m3 = 0.002", "volume_m3 = nan"), &["body.volume_m3"]);
-    bad(text.replace("mass_kg = 2.0", "mas_kg = 2.0"), &["mas_kg"]);
-    bad(text.replace("[water.controller]", "[water.controler]"), &["controler"]);
     bad(
-        text.replace("vertical_force_range_n = [0.0, 40.0]", "vertical_force_range_n = [40.0, 0.0]"),
+        text.replace("mass_kg = 2.0", "mass_kg = -2.0"),
+        &["body.mass_kg"],
+    );
+    bad(
+        text.replace("volume_m3 = 0.002", "volume_m3 = nan"),
+        &["body.volume_m3"],
+    );
+    bad(text.replace("mass_kg = 2.0", "mas_kg = 2.0"), &["mas_kg"]);
+    bad(
+        text.replace("[water.controller]", "[water.controler]"),
+        &["controler"],
+    );
+    bad(
+        text.replace(
+            "vertical_force_range_n = [0.0, 40.0]",
+            "vertical_force_range_n = [40.0, 0.0]",
+        ),
         &["air.vertical_force_range_n"],
     );
     bad(
-        text.replace("center_of_buoyancy_m = [0.0, 0.0, 0.02]", "center_of_buoyancy_m = [0.0, 0.0, 2.0]"),
+        text.replace(
+            "center_of_buoyancy_m = [0.0, 0.0, 0.02]",
+            "center_of_buoyancy_m = [0.0, 0.0, 2.0]",
+        ),
         &["body.center_of_buoyancy_m[2]"],
     );
     let e = VehicleParams::from_file(std::path::Path::new("assets/missing.toml")).unwrap_err();

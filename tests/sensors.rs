@@ -11,7 +11,7 @@ use rand_chacha::ChaCha8Rng;
 use rapier3d::glamx::{Mat3, Quat, Vec3};
 use rapier3d::parry::math::Pose;
 use rapier3d::parry::query::{Ray, RayCast};
-use rapier3d::parry::shape::{Cuboid, Cylinder};
+use rapier3d::parry::shape::{Cuboid, TriMesh};
 
 const DEG: f32 = std::f32::consts::PI / 180.0;
 
@@ -21,6 +21,19 @@ fn tank_with(obstacles: &str) -> Scene {
         "name = \"test\"\n[tank]\nsize_x_m = 10.0\nsize_y_m = 10.0\nheight_m = 3.5\n{obstacles}"
     );
     Scene::from_toml_str(&text, "test").expect("test scene is valid")
+}
+
+/// Yawed boxes and cylinders, two of them short enough for the sensors to look down on.
+fn mixed_scene() -> Scene {
+    tank_with(
+        "[[obstacles]]\nshape = \"box\"\ncenter_m = [1.5, -2.0]\nhalf_extents_m = [1.2, 0.4]\n\
+         yaw_rad = 0.6\n\
+         [[obstacles]]\nshape = \"box\"\ncenter_m = [-2.5, 2.0]\nhalf_extents_m = [0.5, 0.8]\n\
+         yaw_rad = -0.3\nheight_m = 1.0\n\
+         [[obstacles]]\nshape = \"cylinder\"\ncenter_m = [2.5, 2.5]\nradius_m = 0.6\n\
+         height_m = 2.0\n\
+         [[obstacles]]\nshape = \"cylinder\"\ncenter_m = [-2.0, -2.5]\nradius_m = 0.3\n",
+    )
 }
 
 fn env(name: &str) -> (Scene, RayScene) {
@@ -306,9 +319,10 @@ fn pitched_lidar_hits_the_floor() {
         let sp = (pitch as f64).sin();
         assert_close(scan[540], z / sp, 1e-5, "heading beam on the floor");
         // Beams within 45 deg of the heading land on the floor inside the walls too.
-        for i in 360..=720 {
-            let a = lidar.beam_angles_rad()[i] as f64;
-            assert_close(scan[i], z / (sp * a.cos()), 1e-4, &format!("beam {i}"));
+        let beams = scan.iter().zip(lidar.beam_angles_rad()).enumerate();
+        for (i, (&got, &a)) in beams.take(721).skip(360) {
+            let want = z / (sp * (a as f64).cos());
+            assert_close(got, want, 1e-4, &format!("beam {i}"));
         }
     }
 }
@@ -329,8 +343,11 @@ fn circle_entry_f64(o: [f64; 2], d: [f64; 2], c: [f64; 2], r: f64) -> Option<f64
 
 #[test]
 fn grazing_cylinder_hits_match_f64() {
+    // Env 2's riser at (2.5, 2.5), alone so that no other riser is in the way.
     let (cx, cy, r) = (2.5f32, 2.5f32, 0.3f32);
-    let (_, rays) = env("env2");
+    let rays = RayScene::from_scene(&tank_with(
+        "[[obstacles]]\nshape = \"cylinder\"\ncenter_m = [2.5, 2.5]\nradius_m = 0.3\n",
+    ));
     let mut worst = 0.0f64;
     // Arbitrary directions through cast_ray: origins at several distances and bearings, rays
     // passing the axis at r (1 - 1e-4) on either side.
@@ -366,7 +383,7 @@ fn grazing_cylinder_hits_match_f64() {
         fov_rad: 0.0,
         max_range_m: 20.0,
     });
-    for &dist in &[0.8f32, 2.0, 3.5, 4.5] {
+    for &dist in &[0.8f32, 2.0, 4.0, 7.0] {
         for side in [-1.0f32, 1.0] {
             let oy = cy + side * r * (1.0 - 1e-4);
             let pose = SensorPose::level(cx - dist, oy, 1.5, 0.0);
@@ -470,21 +487,24 @@ fn sonar_first_returns_are_the_nearest_ray_hits() {
     assert_close(out[127], t_xy / el.cos(), 1e-5, "beam 127 on the riser");
     assert_close(out[128], t_xy / el.cos(), 1e-5, "beam 128 on the riser");
 
-    // Random poses in Env 2, level and tilted: every beam matches its rays rebuilt from the
-    // spec.
-    let (_, rays) = env("env2");
+    // Random poses in Env 2 and the mixed scene, level, tilted and steep: every beam matches
+    // its rays rebuilt from the spec.
     let mut rng = ChaCha8Rng::seed_from_u64(7);
-    for _ in 0..20 {
-        let pose = random_free_pose(&mut rng, &rays, true);
-        sonar.first_returns(&rays, &pose, &mut out);
-        for (j, &got) in out.iter().enumerate() {
-            let want = sonar_beam_reference(&spec, &rays, &pose, j);
-            assert_close(got, want as f64, 1e-4, &format!("beam {j} from {pose:?}"));
+    for scene in [Scene::builtin("env2").expect("env2"), mixed_scene()] {
+        let rays = RayScene::from_scene(&scene);
+        for n in 0..30 {
+            let pose = random_free_pose(&mut rng, &rays, [0.0, 0.3, 1.4][n % 3]);
+            sonar.first_returns(&rays, &pose, &mut out);
+            for (j, &got) in out.iter().enumerate() {
+                let want = sonar_beam_reference(&spec, &rays, &pose, j);
+                assert_close(got, want as f64, 1e-4, &format!("beam {j} from {pose:?}"));
+            }
         }
     }
 }
 
-fn random_free_pose(rng: &mut ChaCha8Rng, rays: &RayScene, tilt: bool) -> SensorPose {
+/// A random pose in free space inside the tank, with roll and pitch up to `tilt_rad`.
+fn random_free_pose(rng: &mut ChaCha8Rng, rays: &RayScene, tilt_rad: f32) -> SensorPose {
     loop {
         let p = Vec3::new(
             rng.random_range(-4.8..4.8),
@@ -494,11 +514,11 @@ fn random_free_pose(rng: &mut ChaCha8Rng, rays: &RayScene, tilt: bool) -> Sensor
         if !rays.is_free(p) {
             continue;
         }
-        let yaw = rng.random_range(-3.14..3.14f32);
-        let (roll, pitch) = if tilt {
+        let yaw = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+        let (roll, pitch) = if tilt_rad > 0.0 {
             (
-                rng.random_range(-0.3..0.3f32),
-                rng.random_range(-0.3..0.3f32),
+                rng.random_range(-tilt_rad..tilt_rad),
+                rng.random_range(-tilt_rad..tilt_rad),
             )
         } else {
             (0.0, 0.0)
@@ -514,20 +534,24 @@ fn random_free_pose(rng: &mut ChaCha8Rng, rays: &RayScene, tilt: bool) -> Sensor
 
 #[test]
 fn lidar_scan_matches_cast_ray() {
-    let (_, rays) = env("env2");
+    // The chunked kernels (level fast path, general path, obstacle culling) against the
+    // scalar reference, beam by beam.
     let lidar = CpuLidar::new(LidarSpec::hokuyo_ust10lx());
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut out = vec![f32::NAN; 1081];
-    for n in 0..40 {
-        // Half level (fast path), half tilted (general kernel).
-        let pose = random_free_pose(&mut rng, &rays, n % 2 == 1);
-        lidar.scan(&rays, &pose, &mut out);
-        let m = Mat3::from_quat(pose.rotation);
-        for (i, &got) in out.iter().enumerate() {
-            let (s, c) = (lidar.beam_angles_rad()[i] as f64).sin_cos();
-            let d = m * Vec3::new(c as f32, s as f32, 0.0);
-            let want = cast_ray(&rays, pose.position, d, 10.0);
-            assert_close(got, want as f64, 1e-4, &format!("beam {i} from {pose:?}"));
+    for scene in [Scene::builtin("env2").expect("env2"), mixed_scene()] {
+        let rays = RayScene::from_scene(&scene);
+        for n in 0..60 {
+            // Level (fast path), tilted and steep (general kernel).
+            let pose = random_free_pose(&mut rng, &rays, [0.0, 0.3, 1.4][n % 3]);
+            lidar.scan(&rays, &pose, &mut out);
+            let m = Mat3::from_quat(pose.rotation);
+            for (i, &got) in out.iter().enumerate() {
+                let (s, c) = (lidar.beam_angles_rad()[i] as f64).sin_cos();
+                let d = m * Vec3::new(c as f32, s as f32, 0.0);
+                let want = cast_ray(&rays, pose.position, d, 10.0);
+                assert_close(got, want as f64, 1e-4, &format!("beam {i} from {pose:?}"));
+            }
         }
     }
 }
@@ -649,55 +673,114 @@ fn sector_map_full_circle_boundaries() {
 // Cross-check against parry
 // ---------------------------------------------------------------------------------------------
 
-/// The scene as parry shapes: obstacles, the floor and thick wall slabs outside the footprint
-/// (50 m, so every ray within range meets the same solids as in our model).
-fn parry_shapes(scene: &Scene) -> (Vec<(Pose, Cuboid)>, Vec<(Pose, Cylinder)>) {
+/// Segments around a tessellated cylinder: the polygon lies within `r (1 - cos(pi / N))`,
+/// under 1e-6 m for our radii, of the true surface.
+const CYLINDER_SEGMENTS: usize = 2048;
+
+/// A vertical cylinder from the floor to `h` as a closed triangle mesh. parry casts rays
+/// against triangles exactly, whereas its `Cylinder` cast is an iterative support-map (GJK)
+/// search that near the silhouette and the rim reports near misses as hits and, now and then,
+/// misses a plain hit (for example a ray from (-2.827, 2.163, 2.284) along
+/// (0.736, 0.468, 0.489) past Env 2's riser at (-2.5, 2.5) gets `None`, against a true hit at
+/// 0.2033 m), so it cannot serve as the exact reference for thousands of random rays.
+fn cylinder_mesh(center: [f32; 2], r: f32, h: f32) -> TriMesh {
+    let n = CYLINDER_SEGMENTS;
+    let mut vertices = Vec::with_capacity(2 * n + 2);
+    for z in [0.0, h] {
+        for i in 0..n {
+            let a = std::f64::consts::TAU * i as f64 / n as f64;
+            vertices.push(Vec3::new(
+                center[0] + r * a.cos() as f32,
+                center[1] + r * a.sin() as f32,
+                z,
+            ));
+        }
+    }
+    vertices.push(Vec3::new(center[0], center[1], 0.0));
+    vertices.push(Vec3::new(center[0], center[1], h));
+    let (bottom, top) = (2 * n as u32, 2 * n as u32 + 1);
+    let mut indices = Vec::with_capacity(4 * n);
+    for i in 0..n as u32 {
+        let j = (i + 1) % n as u32;
+        let (bi, bj, ti, tj) = (i, j, n as u32 + i, n as u32 + j);
+        indices.push([bi, bj, tj]);
+        indices.push([bi, tj, ti]);
+        indices.push([top, ti, tj]);
+        indices.push([bottom, bj, bi]);
+    }
+    TriMesh::new(vertices, indices).expect("a valid cylinder mesh")
+}
+
+const TANK_CUBOIDS: usize = 9;
+
+/// The scene as parry shapes, as `(cuboids, meshes)`; the first [`TANK_CUBOIDS`] cuboids
+/// are the tank: the floor and four 1 m wall slabs just outside the footprint, and four 50 m
+/// plates beyond them whose tops stand for the wall tops, so that every ray within range meets
+/// the same solids as in our model. (One huge slab per wall would do too, but parry works in
+/// the shape's frame, and f32 coordinates 50 m from a centre cost ~1e-4 m on shallow hits.)
+/// Boxes are cuboids, cylinders fine triangle meshes.
+fn parry_shapes(scene: &Scene) -> (Vec<(Pose, Cuboid)>, Vec<TriMesh>) {
     use huauv::scene::Obstacle;
     let (hx, hy, top) = (
         scene.tank.half_x_m(),
         scene.tank.half_y_m(),
         scene.tank.height_m,
     );
-    let t = 50.0;
+    let (w, far) = (1.0, 50.0);
+    let (zc, zh) = (0.5 * top, 0.5 * top);
+    let plate_z = top - 0.5 * w;
     let mut cuboids = vec![
+        // Floor.
         (
-            Vec3::new(hx + t, 0.0, 0.5 * top),
-            Vec3::new(t, hy + 2.0 * t, 0.5 * top),
+            Vec3::new(0.0, 0.0, -0.5 * w),
+            Vec3::new(hx + w, hy + w, 0.5 * w),
+        ),
+        // Walls.
+        (
+            Vec3::new(hx + 0.5 * w, 0.0, zc),
+            Vec3::new(0.5 * w, hy + w, zh),
         ),
         (
-            Vec3::new(-hx - t, 0.0, 0.5 * top),
-            Vec3::new(t, hy + 2.0 * t, 0.5 * top),
+            Vec3::new(-hx - 0.5 * w, 0.0, zc),
+            Vec3::new(0.5 * w, hy + w, zh),
         ),
         (
-            Vec3::new(0.0, hy + t, 0.5 * top),
-            Vec3::new(hx + 2.0 * t, t, 0.5 * top),
+            Vec3::new(0.0, hy + 0.5 * w, zc),
+            Vec3::new(hx + w, 0.5 * w, zh),
         ),
         (
-            Vec3::new(0.0, -hy - t, 0.5 * top),
-            Vec3::new(hx + 2.0 * t, t, 0.5 * top),
+            Vec3::new(0.0, -hy - 0.5 * w, zc),
+            Vec3::new(hx + w, 0.5 * w, zh),
+        ),
+        // Wall-top plates beyond the slabs.
+        (
+            Vec3::new(hx + w + 0.5 * far, 0.0, plate_z),
+            Vec3::new(0.5 * far, hy + w + far, 0.5 * w),
         ),
         (
-            Vec3::new(0.0, 0.0, -t),
-            Vec3::new(hx + 2.0 * t, hy + 2.0 * t, t),
+            Vec3::new(-hx - w - 0.5 * far, 0.0, plate_z),
+            Vec3::new(0.5 * far, hy + w + far, 0.5 * w),
+        ),
+        (
+            Vec3::new(0.0, hy + w + 0.5 * far, plate_z),
+            Vec3::new(hx + w, 0.5 * far, 0.5 * w),
+        ),
+        (
+            Vec3::new(0.0, -hy - w - 0.5 * far, plate_z),
+            Vec3::new(hx + w, 0.5 * far, 0.5 * w),
         ),
     ]
     .into_iter()
     .map(|(c, h)| (Pose::from_translation(c), Cuboid::new(h)))
     .collect::<Vec<_>>();
-    let mut cylinders = Vec::new();
+    assert_eq!(cuboids.len(), TANK_CUBOIDS);
+    let mut meshes = Vec::new();
     for o in &scene.obstacles {
         let h = o.height_m(&scene.tank);
         match o {
             Obstacle::Cylinder {
                 center_m, radius_m, ..
-            } => cylinders.push((
-                // parry's cylinder axis is Y: turn it onto Z.
-                Pose::from_parts(
-                    Vec3::new(center_m[0], center_m[1], 0.5 * h),
-                    Quat::from_rotation_x(FRAC_PI_2),
-                ),
-                Cylinder::new(0.5 * h, *radius_m),
-            )),
+            } => meshes.push(cylinder_mesh(*center_m, *radius_m, h)),
             Obstacle::Box {
                 center_m,
                 half_extents_m,
@@ -712,12 +795,12 @@ fn parry_shapes(scene: &Scene) -> (Vec<(Pose, Cuboid)>, Vec<(Pose, Cylinder)>) {
             )),
         }
     }
-    (cuboids, cylinders)
+    (cuboids, meshes)
 }
 
 fn cross_check_with_parry(scene: &Scene, seed: u64, n_rays: usize) {
     let rays = RayScene::from_scene(scene);
-    let (cuboids, cylinders) = parry_shapes(scene);
+    let (cuboids, meshes) = parry_shapes(scene);
     let max = 20.0f32;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let (hx, hy, top) = (
@@ -725,8 +808,7 @@ fn cross_check_with_parry(scene: &Scene, seed: u64, n_rays: usize) {
         scene.tank.half_y_m(),
         scene.tank.height_m,
     );
-    let mut worst = 0.0f32;
-    let mut cyl_errs = Vec::new();
+    let (mut worst, mut on_obstacles) = (0.0f32, 0);
     let mut done = 0;
     while done < n_rays {
         // Mostly inside the tank, some above the open top.
@@ -752,46 +834,47 @@ fn cross_check_with_parry(scene: &Scene, seed: u64, n_rays: usize) {
             }
         };
         let ray = Ray::new(o, d);
-        let mut want = max;
-        let mut on_cylinder = false;
-        for (pose, shape) in &cuboids {
-            if let Some(t) = shape.cast_ray(pose, &ray, max, true) {
-                want = want.min(t);
-            }
-        }
-        for (pose, shape) in &cylinders {
-            if let Some(t) = shape.cast_ray(pose, &ray, max, true) {
-                if t < want { want = t; on_cylinder = true; }
-            }
-        }
+        let walls = cuboids[..TANK_CUBOIDS]
+            .iter()
+            .filter_map(|(pose, shape)| shape.cast_ray(pose, &ray, max, true))
+            .fold(max, f32::min);
+        let obstacles = cuboids[TANK_CUBOIDS..]
+            .iter()
+            .filter_map(|(pose, shape)| shape.cast_ray(pose, &ray, max, true))
+            .chain(
+                meshes
+                    .iter()
+                    .filter_map(|m| m.cast_ray(&Pose::IDENTITY, &ray, max, false)),
+            )
+            .fold(max, f32::min);
+        on_obstacles += usize::from(obstacles < walls);
+        let want = walls.min(obstacles);
         let got = cast_ray(&rays, o, d, max);
         let err = (got - want).abs();
-        if on_cylinder { cyl_errs.push(err) } else { worst = worst.max(err) }
+        worst = worst.max(err);
+        assert!(
+            err <= 1e-3,
+            "{}: ray from {o:?} along {d:?}: ours {got}, parry {want}",
+            scene.name
+        );
         done += 1;
     }
-    cyl_errs.sort_by(f32::total_cmp);
-    let q = |f: f64| cyl_errs[((cyl_errs.len() - 1) as f64 * f) as usize];
-    eprintln!("{}: {n_rays} rays, worst box {worst:e}, cyl n {} q50 {:e} q90 {:e} q99 {:e} q999 {:e} max {:e}", scene.name, cyl_errs.len(), q(0.5), q(0.9), q(0.99), q(0.999), q(1.0));
+    eprintln!(
+        "{}: {n_rays} rays ({on_obstacles} ending on obstacles), worst difference from parry \
+         {worst:e} m",
+        scene.name
+    );
 }
 
 #[test]
 fn cast_ray_agrees_with_parry_env2() {
     let (scene, _) = env("env2");
-    cross_check_with_parry(&scene, 1, 200000);
+    cross_check_with_parry(&scene, 1, 5000);
 }
 
 #[test]
 fn cast_ray_agrees_with_parry_boxes_and_caps() {
-    let scene = tank_with(
-        "[[obstacles]]\nshape = \"box\"\ncenter_m = [1.5, -2.0]\nhalf_extents_m = [1.2, 0.4]\n\
-         yaw_rad = 0.6\n\
-         [[obstacles]]\nshape = \"box\"\ncenter_m = [-2.5, 2.0]\nhalf_extents_m = [0.5, 0.8]\n\
-         yaw_rad = -0.3\nheight_m = 1.0\n\
-         [[obstacles]]\nshape = \"cylinder\"\ncenter_m = [2.5, 2.5]\nradius_m = 0.6\n\
-         height_m = 2.0\n\
-         [[obstacles]]\nshape = \"cylinder\"\ncenter_m = [-2.0, -2.5]\nradius_m = 0.3\n",
-    );
-    cross_check_with_parry(&scene, 2, 200000);
+    cross_check_with_parry(&mixed_scene(), 2, 5000);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -806,10 +889,10 @@ fn scan_timing() {
     let (_, rays) = env("env2");
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let level: Vec<SensorPose> = (0..256)
-        .map(|_| random_free_pose(&mut rng, &rays, false))
+        .map(|_| random_free_pose(&mut rng, &rays, 0.0))
         .collect();
     let tilted: Vec<SensorPose> = (0..256)
-        .map(|_| random_free_pose(&mut rng, &rays, true))
+        .map(|_| random_free_pose(&mut rng, &rays, 0.3))
         .collect();
     let lidar = CpuLidar::new(LidarSpec::hokuyo_ust10lx());
     let sonar = CpuSonar::new(SonarSpec::paper());
@@ -829,6 +912,15 @@ fn scan_timing() {
     time("lidar scan, level (env2)", 20000, &mut |i| {
         lidar.scan(&rays, black_box(&level[i % 256]), &mut out);
         black_box(&out);
+    });
+    let (_, empty) = env("env1");
+    time("lidar scan, level (env1)", 20000, &mut |i| {
+        lidar.scan(&empty, black_box(&level[i % 256]), &mut out);
+        black_box(&out);
+    });
+    time("sonar first returns, level (env1)", 5000, &mut |i| {
+        sonar.first_returns(&empty, black_box(&level[i % 256]), &mut sonar_out);
+        black_box(&sonar_out);
     });
     time("lidar scan, tilted (env2)", 20000, &mut |i| {
         lidar.scan(&rays, black_box(&tilted[i % 256]), &mut out);

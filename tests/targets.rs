@@ -78,7 +78,11 @@ fn arc_length_table_matches_a_fine_polyline_and_the_path_loops() {
         length += prev.distance(p) as f64;
         prev = p;
     }
-    assert!((path.length_m() - length).abs() < 1e-4 * length, "{} vs {length}", path.length_m());
+    assert!(
+        (path.length_m() - length).abs() < 1e-4 * length,
+        "{} vs {length}",
+        path.length_m()
+    );
     // After one full loop the target is back where it started, and keeps going.
     let start = path.point_at_arc(0.0);
     assert!(path.point_at_arc(path.length_m()).distance(start) < 1e-4);

@@ -8,7 +8,11 @@ use huauv::task::{Action, Observation, StepResult};
 use huauv::{Domain, Error, MonitoringEnv, Scene};
 
 fn env(scene: &str, domain: Domain) -> MonitoringEnv {
-    MonitoringEnv::new(Scene::builtin(scene).unwrap(), domain, VehicleParams::builtin())
+    MonitoringEnv::new(
+        Scene::builtin(scene).unwrap(),
+        domain,
+        VehicleParams::builtin(),
+    )
 }
 
 fn bits(values: &[f32]) -> Vec<u32> {
@@ -26,7 +30,12 @@ fn trace(env: &mut MonitoringEnv, seed: u64, steps: usize) -> Vec<(Vec<u32>, u32
         let mut a = policy.act(&obs);
         a.v_m_s *= 0.3;
         let r = env.step(a).unwrap();
-        out.push((bits(&r.observation.values), r.reward.to_bits(), r.terminated, r.truncated));
+        out.push((
+            bits(&r.observation.values),
+            r.reward.to_bits(),
+            r.terminated,
+            r.truncated,
+        ));
         obs = r.observation;
         if r.terminated || r.truncated {
             break;
@@ -41,18 +50,34 @@ fn same_seed_gives_a_bitwise_identical_episode() {
         let mut a = env("env2", domain);
         let mut b = env("env2", domain);
         let ta = trace(&mut a, 42, 1500);
-        assert!(ta.len() > 100, "{domain}: episode too short to mean anything");
+        assert!(
+            ta.len() > 100,
+            "{domain}: episode too short to mean anything"
+        );
         // b runs other episodes first: a reset must not depend on history.
         trace(&mut b, 7, 300);
         trace(&mut b, 8, 300);
         let tb = trace(&mut b, 42, 1500);
         assert_eq!(ta, tb, "{domain}: same seed, different episode");
         assert_eq!(
-            a.world().unwrap().body_state().position.to_array().map(f32::to_bits),
-            b.world().unwrap().body_state().position.to_array().map(f32::to_bits)
+            a.world()
+                .unwrap()
+                .body_state()
+                .position
+                .to_array()
+                .map(f32::to_bits),
+            b.world()
+                .unwrap()
+                .body_state()
+                .position
+                .to_array()
+                .map(f32::to_bits)
         );
         let tc = trace(&mut b, 43, 1500);
-        assert_ne!(ta, tc, "{domain}: a different seed should give a different episode");
+        assert_ne!(
+            ta, tc,
+            "{domain}: a different seed should give a different episode"
+        );
     }
 }
 
@@ -69,15 +94,28 @@ fn non_finite_actions_are_refused_and_change_nothing() {
     a.step(good).unwrap();
     b.step(good).unwrap();
     for bad in [
-        Action { v_m_s: f32::NAN, w_rad_s: 0.0 },
-        Action { v_m_s: 0.1, w_rad_s: f32::INFINITY },
-        Action { v_m_s: f32::NEG_INFINITY, w_rad_s: f32::NAN },
+        Action {
+            v_m_s: f32::NAN,
+            w_rad_s: 0.0,
+        },
+        Action {
+            v_m_s: 0.1,
+            w_rad_s: f32::INFINITY,
+        },
+        Action {
+            v_m_s: f32::NEG_INFINITY,
+            w_rad_s: f32::NAN,
+        },
     ] {
         let err = a.step(bad).unwrap_err();
         assert!(matches!(err, Error::Action(_)), "{err}");
         assert!(err.to_string().contains("non-finite"), "{err}");
     }
-    assert_eq!(a.stats().unwrap().steps, 1, "a refused action takes no step");
+    assert_eq!(
+        a.stats().unwrap().steps,
+        1,
+        "a refused action takes no step"
+    );
     let ra = a.step(good).unwrap();
     let rb = b.step(good).unwrap();
     assert_eq!(bits(&ra.observation.values), bits(&rb.observation.values));
@@ -87,11 +125,26 @@ fn non_finite_actions_are_refused_and_change_nothing() {
 fn out_of_range_actions_are_clamped_and_flagged() {
     let mut e = env("env1", Domain::Air);
     e.reset(1);
-    let r = e.step(Action { v_m_s: 0.2, w_rad_s: 0.1 }).unwrap();
+    let r = e
+        .step(Action {
+            v_m_s: 0.2,
+            w_rad_s: 0.1,
+        })
+        .unwrap();
     assert!(!r.info.action_clamped);
-    let r = e.step(Action { v_m_s: 9.0, w_rad_s: -9.0 }).unwrap();
+    let r = e
+        .step(Action {
+            v_m_s: 9.0,
+            w_rad_s: -9.0,
+        })
+        .unwrap();
     assert!(r.info.action_clamped);
-    let r = e.step(Action { v_m_s: -1.0, w_rad_s: 0.0 }).unwrap();
+    let r = e
+        .step(Action {
+            v_m_s: -1.0,
+            w_rad_s: 0.0,
+        })
+        .unwrap();
     assert!(r.info.action_clamped);
 }
 
@@ -99,7 +152,10 @@ fn out_of_range_actions_are_clamped_and_flagged() {
 fn step_before_reset_and_after_the_end_are_errors() {
     let mut e = env("env1", Domain::Air);
     assert!(matches!(e.step(Action::IDLE), Err(Error::State(_))));
-    let scene = common::edited_builtin("env1", |t| t.replace("horizon_steps = 5000", "horizon_steps = 25")).unwrap();
+    let scene = common::edited_builtin("env1", |t| {
+        t.replace("horizon_steps = 5000", "horizon_steps = 25")
+    })
+    .unwrap();
     let mut e = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
     e.reset(0);
     let mut last: Option<StepResult> = None;
@@ -118,7 +174,12 @@ fn step_before_reset_and_after_the_end_are_errors() {
 fn drive_straight(e: &mut MonitoringEnv, seed: u64) -> StepResult {
     e.reset(seed);
     loop {
-        let r = e.step(Action { v_m_s: 0.5, w_rad_s: 0.0 }).unwrap();
+        let r = e
+            .step(Action {
+                v_m_s: 0.5,
+                w_rad_s: 0.0,
+            })
+            .unwrap();
         if r.terminated || r.truncated {
             return r;
         }
@@ -135,7 +196,10 @@ fn collisions_terminate_with_the_collision_reward() {
         // The vehicle really is at a wall: within its footprint of one.
         let p = e.world().unwrap().body_state().position;
         let clearance = e.scene().clearance_m([p.x, p.y]);
-        assert!(clearance < e.vehicle().footprint_radius_m() + 0.02, "{domain}: clearance {clearance}");
+        assert!(
+            clearance < e.vehicle().footprint_radius_m() + 0.02,
+            "{domain}: clearance {clearance}"
+        );
         assert!(e.stats().unwrap().collisions == 1);
     }
 }
@@ -163,7 +227,10 @@ fn observation_layout_is_as_documented() {
         let mut e = env("env2", domain);
         let obs = e.reset(11);
         let task = e.scene().task.clone();
-        assert_eq!(obs.values.len(), Observation::len_for(3, task.range_sectors));
+        assert_eq!(
+            obs.values.len(),
+            Observation::len_for(3, task.range_sectors)
+        );
         assert_eq!(obs.values.len(), e.observation_len());
         assert_eq!(obs.sectors().len(), task.range_sectors);
         assert!(obs.values.iter().all(|v| v.is_finite()));
@@ -176,7 +243,8 @@ fn observation_layout_is_as_documented() {
         let pursued = targets.pursued();
         for i in 0..3 {
             let t = obs.target(i);
-            let d = targets.targets[i].position_m - huauv::math::Vec2::new(body.position.x, body.position.y);
+            let d = targets.targets[i].position_m
+                - huauv::math::Vec2::new(body.position.x, body.position.y);
             assert!((t.range_norm * task.common_max_range_m - d.length()).abs() < 1e-4);
             assert_eq!(t.sigma, targets.sigma[i]);
             assert_eq!(t.pursued, i == pursued);
@@ -192,7 +260,10 @@ fn observation_layout_is_as_documented() {
             let lo = -180.0 + k as f32 * w;
             let hi = lo + w;
             if hi <= -half_fov || lo >= half_fov {
-                assert_eq!(*s, 1.0, "{domain}: sector {k} [{lo}, {hi}) is outside the field of view");
+                assert_eq!(
+                    *s, 1.0,
+                    "{domain}: sector {k} [{lo}, {hi}) is outside the field of view"
+                );
             }
         }
         // In the 10 m tank the LiDAR always sees a wall within its 270 degrees.
@@ -213,10 +284,17 @@ fn visits_reward_the_uncertainty_they_remove() {
             let r = e.step(Action::IDLE).unwrap();
             if let Some(v) = r.info.visits.first() {
                 let growth = e.scene().task.sigma_growth_per_s * e.scene().task.control_dt_s();
-                assert!((v.sigma_before - (sigma_before[v.target] + growth)).abs() < 1e-6
-                    || (v.sigma_before - sigma_before[v.target]).abs() < 1e-6);
-                let expected: f32 = r.info.visits.iter().map(|v| v.sigma_before).sum::<f32>() * 100.0;
-                assert!((r.reward - expected).abs() < 1e-4, "reward {} vs {expected}", r.reward);
+                assert!(
+                    (v.sigma_before - (sigma_before[v.target] + growth)).abs() < 1e-6
+                        || (v.sigma_before - sigma_before[v.target]).abs() < 1e-6
+                );
+                let expected: f32 =
+                    r.info.visits.iter().map(|v| v.sigma_before).sum::<f32>() * 100.0;
+                assert!(
+                    (r.reward - expected).abs() < 1e-4,
+                    "reward {} vs {expected}",
+                    r.reward
+                );
                 assert_eq!(e.targets().unwrap().sigma[v.target], 0.0);
                 let stats = e.stats().unwrap();
                 assert_eq!(stats.first_visit_s[v.target], Some(r.info.time_s));
@@ -240,7 +318,12 @@ fn physics_blow_up_ends_the_episode_with_an_error_not_a_panic() {
     e.reset(0);
     let mut ended = None;
     for _ in 0..100 {
-        let r = e.step(Action { v_m_s: 0.5, w_rad_s: 0.5 }).unwrap();
+        let r = e
+            .step(Action {
+                v_m_s: 0.5,
+                w_rad_s: 0.5,
+            })
+            .unwrap();
         if r.terminated {
             ended = Some(r);
             break;
@@ -249,6 +332,9 @@ fn physics_blow_up_ends_the_episode_with_an_error_not_a_panic() {
     let r = ended.expect("the blow-up must end the episode");
     let msg = r.info.error.expect("the reason is in info.error");
     assert!(msg.contains("non-finite"), "{msg}");
-    assert!(r.observation.values.iter().all(|v| v.is_finite()), "the last good observation is kept");
+    assert!(
+        r.observation.values.iter().all(|v| v.is_finite()),
+        "the last good observation is kept"
+    );
     assert!(matches!(e.step(Action::IDLE), Err(Error::State(_))));
 }

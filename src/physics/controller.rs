@@ -48,7 +48,8 @@ impl LowLevelController {
         LowLevelController {
             gains: m.controller.clone(),
             mass_kg: Vec3::splat(vehicle.body.mass_kg) + Vec3::from(m.added_mass_kg),
-            inertia_kg_m2: Vec3::from(vehicle.body.inertia_kg_m2) + Vec3::from(m.added_inertia_kg_m2),
+            inertia_kg_m2: Vec3::from(vehicle.body.inertia_kg_m2)
+                + Vec3::from(m.added_inertia_kg_m2),
             linear_drag: Vec3::from(m.linear_drag_n_s_m),
             quadratic_drag: Vec3::from(m.quadratic_drag_n_s2_m2),
             angular_linear_drag_z: m.angular_linear_drag_n_m_s[2],
@@ -79,7 +80,8 @@ impl LowLevelController {
             self.linear_drag.x * sp.v_m_s + self.quadratic_drag.x * sp.v_m_s * sp.v_m_s.abs();
         let mut f_forward = feed_forward
             + self.mass_kg.x
-                * (g.speed_gain_per_s * speed_error + g.speed_integral_per_s2 * self.speed_integral);
+                * (g.speed_gain_per_s * speed_error
+                    + g.speed_integral_per_s2 * self.speed_integral);
         let mut f_side = -self.mass_kg.y * g.lateral_gain_per_s * v_side;
         let horizontal = f_forward.hypot(f_side);
         let saturated = horizontal > self.max_horizontal_force_n;
@@ -97,7 +99,8 @@ impl LowLevelController {
         let height_error = sp.hold_z_m - body.position.z;
         let f_up_raw = self.hover_force_n
             + self.mass_kg.z
-                * (g.height_gain_per_s2 * height_error - g.height_damping_per_s * body.linvel_m_s.z
+                * (g.height_gain_per_s2 * height_error
+                    - g.height_damping_per_s * body.linvel_m_s.z
                     + g.height_integral_per_s3 * self.height_integral);
         let [lo, hi] = self.vertical_force_range_n;
         let f_up = f_up_raw.clamp(lo, hi);

@@ -165,7 +165,10 @@ impl AirModel {
         AirModel {
             mass_kg: vehicle.body.mass_kg,
             damping: Damping::new(m),
-            added: (Vec3::from(m.added_mass_kg), Vec3::from(m.added_inertia_kg_m2)),
+            added: (
+                Vec3::from(m.added_mass_kg),
+                Vec3::from(m.added_inertia_kg_m2),
+            ),
             wind: OuProcess::new(&scene.air.wind, rng),
         }
     }
@@ -219,14 +222,18 @@ impl WaterModel {
             half_height_m: vehicle.body.half_extents_m[2],
             surface_z_m: scene.water.surface_z_m,
             damping: Damping::new(m),
-            added: (Vec3::from(m.added_mass_kg), Vec3::from(m.added_inertia_kg_m2)),
+            added: (
+                Vec3::from(m.added_mass_kg),
+                Vec3::from(m.added_inertia_kg_m2),
+            ),
             current: OuProcess::new(&scene.water.current, rng),
         }
     }
 
     /// Fraction of the hull below the surface, from the centre's height (a level-box estimate).
     pub fn submerged_fraction(&self, z_m: f32) -> f32 {
-        ((self.surface_z_m - (z_m - self.half_height_m)) / (2.0 * self.half_height_m)).clamp(0.0, 1.0)
+        ((self.surface_z_m - (z_m - self.half_height_m)) / (2.0 * self.half_height_m))
+            .clamp(0.0, 1.0)
     }
 }
 

@@ -149,7 +149,9 @@ impl World {
 
     /// Closed loop: `substeps` physics substeps tracking `set_point`.
     pub fn step(&mut self, set_point: &SetPoint, substeps: u32) -> StepReport {
-        self.run(substeps, |controller, body, dt| controller.command(set_point, body, dt))
+        self.run(substeps, |controller, body, dt| {
+            controller.command(set_point, body, dt)
+        })
     }
 
     /// Open loop: `substeps` substeps with a fixed actuator wrench (scene frame) and no
@@ -220,9 +222,16 @@ impl World {
 /// Floor, four walls and the obstacles, as fixed colliders.
 fn add_static_colliders(rapier: &mut PhysicsWorld, scene: &Scene) {
     let t = WALL_THICKNESS_M;
-    let (hx, hy, h) = (scene.tank.half_x_m(), scene.tank.half_y_m(), scene.tank.height_m);
+    let (hx, hy, h) = (
+        scene.tank.half_x_m(),
+        scene.tank.half_y_m(),
+        scene.tank.height_m,
+    );
     let fixed = |x: f32, y: f32, z: f32| RigidBodyBuilder::fixed().translation(Vec3::new(x, y, z));
-    rapier.insert(fixed(0.0, 0.0, -0.5 * t), ColliderBuilder::cuboid(hx + t, hy + t, 0.5 * t));
+    rapier.insert(
+        fixed(0.0, 0.0, -0.5 * t),
+        ColliderBuilder::cuboid(hx + t, hy + t, 0.5 * t),
+    );
     for sx in [-1.0, 1.0] {
         rapier.insert(
             fixed(sx * (hx + 0.5 * t), 0.0, 0.5 * h),
@@ -241,8 +250,11 @@ fn add_static_colliders(rapier: &mut PhysicsWorld, scene: &Scene) {
         match o {
             Obstacle::Cylinder { radius_m, .. } => {
                 // parry's cylinders stand along Y: turn them upright.
-                let rb = fixed(c[0], c[1], half_h)
-                    .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0));
+                let rb = fixed(c[0], c[1], half_h).rotation(Vec3::new(
+                    std::f32::consts::FRAC_PI_2,
+                    0.0,
+                    0.0,
+                ));
                 rapier.insert(rb, ColliderBuilder::cylinder(half_h, *radius_m));
             }
             Obstacle::Box {

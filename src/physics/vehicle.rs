@@ -89,24 +89,16 @@ impl VehicleParams {
     }
 
     pub fn from_file(path: &Path) -> Result<VehicleParams> {
-        let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = crate::config::read_text(path)?;
         VehicleParams::from_toml_str(&text, &path.display().to_string())
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<VehicleParams> {
-        if crate::scene::is_blank_toml(text) {
-            return Err(Error::Parse {
-                origin: origin.into(),
-                message: "file is empty: no keys (a vehicle needs `name`, [body], [air] and [water])".into(),
-            });
-        }
-        let v: VehicleParams = toml::from_str(text).map_err(|e| Error::Parse {
-            origin: origin.into(),
-            message: e.to_string().trim_end().replace('\n', " | "),
-        })?;
+        let v: VehicleParams = crate::config::parse_toml(
+            text,
+            origin,
+            "a vehicle needs `name`, [body], [air] and [water]",
+        )?;
         v.validate(origin)?;
         Ok(v)
     }
@@ -128,14 +120,22 @@ impl VehicleParams {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(Error::invalid(origin, field, format!("must be finite and > 0 (got {v})")))
+                Err(Error::invalid(
+                    origin,
+                    field,
+                    format!("must be finite and > 0 (got {v})"),
+                ))
             }
         };
         let non_negative = |field: &str, v: f32| -> Result<()> {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(Error::invalid(origin, field, format!("must be finite and >= 0 (got {v})")))
+                Err(Error::invalid(
+                    origin,
+                    field,
+                    format!("must be finite and >= 0 (got {v})"),
+                ))
             }
         };
         if self.name.trim().is_empty() {
@@ -159,7 +159,10 @@ impl VehicleParams {
         for (name, m) in [("air", &self.air), ("water", &self.water)] {
             let f = |s: &str| format!("{name}.{s}");
             for i in 0..3 {
-                non_negative(&f(&format!("linear_drag_n_s_m[{i}]")), m.linear_drag_n_s_m[i])?;
+                non_negative(
+                    &f(&format!("linear_drag_n_s_m[{i}]")),
+                    m.linear_drag_n_s_m[i],
+                )?;
                 non_negative(
                     &f(&format!("quadratic_drag_n_s2_m2[{i}]")),
                     m.quadratic_drag_n_s2_m2[i],
@@ -173,10 +176,17 @@ impl VehicleParams {
                     m.angular_quadratic_drag_n_m_s2[i],
                 )?;
                 non_negative(&f(&format!("added_mass_kg[{i}]")), m.added_mass_kg[i])?;
-                non_negative(&f(&format!("added_inertia_kg_m2[{i}]")), m.added_inertia_kg_m2[i])?;
+                non_negative(
+                    &f(&format!("added_inertia_kg_m2[{i}]")),
+                    m.added_inertia_kg_m2[i],
+                )?;
                 positive(&f(&format!("max_torque_n_m[{i}]")), m.max_torque_n_m[i])?;
             }
-            if m.linear_drag_n_s_m.iter().chain(&m.quadratic_drag_n_s2_m2).all(|d| *d == 0.0) {
+            if m.linear_drag_n_s_m
+                .iter()
+                .chain(&m.quadratic_drag_n_s2_m2)
+                .all(|d| *d == 0.0)
+            {
                 return Err(Error::invalid(
                     origin,
                     f("quadratic_drag_n_s2_m2"),

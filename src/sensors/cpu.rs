@@ -1,14 +1,18 @@
 //! The CPU sensor back end: precomputed ray tables cast in fixed-size chunks.
 //!
 //! Each sensor keeps its rays' directions in the sensor frame as structure-of-arrays chunks of
-//! [`LANES`] rays (padded with copies of the first ray). A scan rotates a chunk into the scene
+//! 64 rays (padded with copies of the first ray). A scan rotates a chunk into the scene
 //! frame on the stack, then runs each primitive over the whole chunk in a branch-free loop that
 //! the compiler vectorises; nothing is allocated per scan. A level pose (rotation about Z only)
 //! with a planar table (the LiDAR) takes a 2D fast path with no floor or height tests.
+//!
+//! Each chunk also carries a cone that holds all its directions; an obstacle that no direction
+//! in the cone can point at (or that lies beyond every lane's current hit) is skipped for the
+//! whole chunk, so a 16 deg LiDAR chunk usually tests one riser or none.
 
 use rapier3d::glamx::{Mat3, Vec3};
 
-use super::ray::{LANES, Lanes, OriginClass, RayScene, cast_ray};
+use super::ray::{Cone, LANES, Lanes, OriginClass, RayScene, cast_ray};
 use super::{LidarSpec, SensorPose, SonarSpec};
 
 /// A pose counts as level when the rotated sensor x and y axes rise or fall by at most this
@@ -22,6 +26,8 @@ struct DirTable {
     x: Vec<Lanes>,
     y: Vec<Lanes>,
     z: Vec<Lanes>,
+    /// Per chunk, a cone (sensor frame) that holds all its directions.
+    cones: Vec<Cone>,
     /// Number of real rays (the last chunk is padded).
     len: usize,
     /// Every ray lies in the sensor's xy plane.
@@ -36,6 +42,7 @@ impl DirTable {
             x: vec![[pad.x; LANES]; chunks],
             y: vec![[pad.y; LANES]; chunks],
             z: vec![[pad.z; LANES]; chunks],
+            cones: Vec::with_capacity(chunks),
             len: dirs.len(),
             planar: dirs.iter().all(|d| d.z == 0.0),
         };
@@ -44,6 +51,12 @@ impl DirTable {
             table.x[c][l] = d.x;
             table.y[c][l] = d.y;
             table.z[c][l] = d.z;
+        }
+        for c in 0..chunks {
+            let lanes: Vec<Vec3> = (0..LANES)
+                .map(|l| Vec3::new(table.x[c][l], table.y[c][l], table.z[c][l]))
+                .collect();
+            table.cones.push(bounding_cone(&lanes));
         }
         table
     }
@@ -77,7 +90,8 @@ impl DirTable {
                         dx[i] = ax.x * vx[i] + ay.x * vy[i];
                         dy[i] = ax.y * vx[i] + ay.y * vy[i];
                     }
-                    scene.cast_chunk_level(o, &dx, &dy, max, &mut t);
+                    let cone = self.world_cone(k, &m);
+                    scene.cast_chunk_level(o, &cone, &dx, &dy, max, &mut t);
                 }
                 _ => {
                     for i in 0..LANES {
@@ -86,7 +100,8 @@ impl DirTable {
                         dz[i] = ax.z * vx[i] + ay.z * vy[i] + az.z * vz[i];
                     }
                     if class == OriginClass::Tank {
-                        scene.cast_chunk(o, &dx, &dy, &dz, max, &mut t);
+                        let cone = self.world_cone(k, &m);
+                        scene.cast_chunk(o, &cone, &dx, &dy, &dz, max, &mut t);
                     } else {
                         // Above the wall top: rare, so the scalar path handles its extra cases.
                         for i in 0..LANES {
@@ -97,6 +112,48 @@ impl DirTable {
             }
             sink(k, &t);
         }
+    }
+
+    /// Chunk `k`'s cone in the scene frame.
+    fn world_cone(&self, k: usize, m: &Mat3) -> Cone {
+        let c = self.cones[k];
+        Cone {
+            axis: *m * c.axis,
+            ..c
+        }
+    }
+}
+
+/// A cone around the mean direction that holds every direction given (unit vectors), slightly
+/// widened for rounding; [`Cone::ANY`] when wider than a hemisphere.
+fn bounding_cone(dirs: &[Vec3]) -> Cone {
+    let sum = dirs.iter().fold([0.0f64; 3], |s, d| {
+        [s[0] + d.x as f64, s[1] + d.y as f64, s[2] + d.z as f64]
+    });
+    let n = (sum[0] * sum[0] + sum[1] * sum[1] + sum[2] * sum[2]).sqrt();
+    let any = Cone {
+        axis: Vec3::X,
+        sin_half: Cone::ANY,
+    };
+    if n.is_nan() || n <= 1e-9 {
+        return any;
+    }
+    let axis = [sum[0] / n, sum[1] / n, sum[2] / n];
+    let min_cos = dirs
+        .iter()
+        .map(|d| {
+            let len = (d.length() as f64).max(1e-30);
+            (axis[0] * d.x as f64 + axis[1] * d.y as f64 + axis[2] * d.z as f64) / len
+        })
+        .fold(1.0f64, f64::min);
+    // Half-angle plus 1e-6 rad for the rounding of f32 directions.
+    let half = min_cos.clamp(-1.0, 1.0).acos() + 1e-6;
+    if half >= std::f64::consts::FRAC_PI_2 {
+        return any;
+    }
+    Cone {
+        axis: Vec3::new(axis[0] as f32, axis[1] as f32, axis[2] as f32),
+        sin_half: half.sin() as f32,
     }
 }
 
@@ -160,9 +217,8 @@ impl CpuLidar {
 pub struct CpuSonar {
     spec: SonarSpec,
     angles_rad: Vec<f32>,
+    /// Rays stored beam by beam, `spec.rays_per_beam()` each.
     table: DirTable,
-    /// The beam each ray belongs to (rays are stored beam by beam).
-    beam_of_ray: Vec<u32>,
 }
 
 impl CpuSonar {
@@ -171,15 +227,13 @@ impl CpuSonar {
     pub fn new(spec: SonarSpec) -> Self {
         let angles_rad: Vec<f32> = (0..spec.beams).map(|j| spec.beam_angle_rad(j)).collect();
         let mut dirs = Vec::with_capacity(spec.beams * spec.rays_per_beam());
-        let mut beam_of_ray = Vec::with_capacity(dirs.capacity());
-        for (j, &beam) in angles_rad.iter().enumerate() {
+        for &beam in &angles_rad {
             for k in 0..spec.rays_vertical {
                 let (se, ce) = (spec.ray_elevation_rad(k) as f64).sin_cos();
                 for m in 0..spec.rays_horizontal {
                     let az = beam as f64 + spec.ray_azimuth_offset_rad(m) as f64;
                     let (sa, ca) = az.sin_cos();
                     dirs.push(Vec3::new((ce * ca) as f32, (ce * sa) as f32, se as f32));
-                    beam_of_ray.push(j as u32);
                 }
             }
         }
@@ -187,7 +241,6 @@ impl CpuSonar {
             spec,
             angles_rad,
             table: DirTable::new(&dirs),
-            beam_of_ray,
         }
     }
 
@@ -213,16 +266,37 @@ impl CpuSonar {
         );
         let max = self.spec.max_range_m;
         out.fill(if max > 0.0 { max } else { 0.0 });
-        let n_rays = self.table.len;
+        let (n_rays, per_beam) = (self.table.len, self.spec.rays_per_beam());
+        if n_rays == 0 {
+            return;
+        }
         self.table.cast(scene, pose, max, |k, t| {
+            // The chunk's rays [start, end) cover beams first..=last, each in part or whole.
             let start = k * LANES;
-            let n = LANES.min(n_rays - start);
-            for (&beam, &r) in self.beam_of_ray[start..start + n].iter().zip(&t[..n]) {
-                let slot = &mut out[beam as usize];
-                if r < *slot {
-                    *slot = r;
-                }
+            let end = n_rays.min(start + LANES);
+            let (first, last) = (start / per_beam, (end - 1) / per_beam);
+            for (beam, slot) in out.iter_mut().enumerate().take(last + 1).skip(first) {
+                let lo = (beam * per_beam).max(start) - start;
+                let hi = ((beam + 1) * per_beam).min(end) - start;
+                *slot = slot.min(lanes_min(&t[lo..hi]));
             }
         });
     }
+}
+
+/// The smallest of a few ranges; eight running minima so that the loop vectorises instead of
+/// forming one long dependency chain. NaN lanes are skipped (there are none in practice).
+#[inline]
+fn lanes_min(t: &[f32]) -> f32 {
+    let mut m = [f32::INFINITY; 8];
+    let groups = t.chunks_exact(8);
+    let rest = groups.remainder();
+    for group in groups {
+        for (m, &v) in m.iter_mut().zip(group) {
+            *m = if v < *m { v } else { *m };
+        }
+    }
+    rest.iter()
+        .chain(&m)
+        .fold(f32::INFINITY, |a, &v| if v < a { v } else { a })
 }

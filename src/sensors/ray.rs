@@ -183,7 +183,7 @@ impl RayScene {
         if o.z > self.wall_top_m {
             // Above the open top: the ray reaches the tank only by coming down through the
             // plane of the wall top; outside the footprint it lands on top of a wall.
-            if !(d.z < 0.0) {
+            if d.z.is_nan() || d.z >= 0.0 {
                 return INF;
             }
             let t0 = (self.wall_top_m - o.z) / d.z;
@@ -205,11 +205,13 @@ impl RayScene {
         )
     }
 
-    /// Casts one chunk of level rays (`dz = 0`, unit horizontal directions) from `o`, which must
-    /// be [`OriginClass::Tank`]. Writes `min(max, hit)` per lane into `t`.
+    /// Casts one chunk of level rays (`dz = 0`, unit horizontal directions, all within
+    /// `cone`) from `o`, which must be [`OriginClass::Tank`]. Writes `min(max, hit)` per lane
+    /// into `t`.
     pub(crate) fn cast_chunk_level(
         &self,
         o: Vec3,
+        cone: &Cone,
         dx: &Lanes,
         dy: &Lanes,
         max_range_m: f32,
@@ -230,8 +232,8 @@ impl RayScene {
                 continue; // a level ray passes over it
             }
             let (ocx, ocy, r) = (c.cx_m[k] - o.x, c.cy_m[k] - o.y, c.radius_m[k]);
-            if ocx.hypot(ocy) - r > reach {
-                continue; // cannot beat any lane's current hit
+            if !cone.may_hit_column(ocx, ocy, r, reach) {
+                continue;
             }
             let r2 = r * r;
             for i in 0..LANES {
@@ -242,13 +244,11 @@ impl RayScene {
 
         let b = &self.boxes;
         for k in 0..b.cx_m.len() {
-            if o.z > b.z_top_m[k] {
+            let (ocx, ocy) = (b.cx_m[k] - o.x, b.cy_m[k] - o.y);
+            if o.z > b.z_top_m[k] || !cone.may_hit_column(ocx, ocy, b.bound_radius_m[k], reach) {
                 continue;
             }
             let (lox, loy) = b.to_local(k, o.x, o.y);
-            if lox.hypot(loy) - b.bound_radius_m[k] > reach {
-                continue;
-            }
             let bx = b.prim(k, lox, loy);
             for i in 0..LANES {
                 t[i] = fmin(t[i], box_side(&bx, o.z, dx[i], dy[i], 0.0));
@@ -257,11 +257,13 @@ impl RayScene {
         }
     }
 
-    /// Casts one chunk of unit rays in any direction from `o`, which must be
-    /// [`OriginClass::Tank`]. Writes `min(max, hit)` per lane into `t`.
+    /// Casts one chunk of unit rays in any direction (all within `cone`) from `o`, which must
+    /// be [`OriginClass::Tank`]. Writes `min(max, hit)` per lane into `t`.
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn cast_chunk(
         &self,
         o: Vec3,
+        cone: &Cone,
         dx: &Lanes,
         dy: &Lanes,
         dz: &Lanes,
@@ -269,23 +271,29 @@ impl RayScene {
         t: &mut Lanes,
     ) {
         let (hx, hy, top) = (self.half_x_m, self.half_y_m, self.wall_top_m);
-        // 1 / |d_xy|^2, shared by every cylinder test.
-        let mut inv_a = [0.0f32; LANES];
         for i in 0..LANES {
             t[i] = fmin(
                 max_range_m,
                 walls_floor(hx, hy, top, o, dx[i], dy[i], dz[i]),
             );
-            inv_a[i] = 1.0 / (dx[i] * dx[i] + dy[i] * dy[i]);
         }
         let mut reach = chunk_max(t);
+        // 1 / |d_xy|^2, shared by every cylinder test; computed for the first cylinder the
+        // chunk cannot rule out.
+        let mut inv_a = [0.0f32; LANES];
+        let mut have_inv_a = false;
 
         let c = &self.cylinders;
         for k in 0..c.cx_m.len() {
             let (ocx, ocy, r) = (c.cx_m[k] - o.x, c.cy_m[k] - o.y, c.radius_m[k]);
-            // |d_xy| <= 1, so a hit at t is at most t away in the floor plane.
-            if ocx.hypot(ocy) - r > reach {
+            if !cone.may_hit_column(ocx, ocy, r, reach) {
                 continue;
+            }
+            if !have_inv_a {
+                for i in 0..LANES {
+                    inv_a[i] = 1.0 / (dx[i] * dx[i] + dy[i] * dy[i]);
+                }
+                have_inv_a = true;
             }
             let cyl = CylPrim {
                 ocx,
@@ -311,10 +319,11 @@ impl RayScene {
 
         let b = &self.boxes;
         for k in 0..b.cx_m.len() {
-            let (lox, loy) = b.to_local(k, o.x, o.y);
-            if lox.hypot(loy) - b.bound_radius_m[k] > reach {
+            let (ocx, ocy) = (b.cx_m[k] - o.x, b.cy_m[k] - o.y);
+            if !cone.may_hit_column(ocx, ocy, b.bound_radius_m[k], reach) {
                 continue;
             }
+            let (lox, loy) = b.to_local(k, o.x, o.y);
             let bx = b.prim(k, lox, loy);
             if o.z <= bx.z_top {
                 for i in 0..LANES {
@@ -329,6 +338,57 @@ impl RayScene {
             }
             reach = chunk_max(t);
         }
+    }
+}
+
+/// A cone that holds every direction of a chunk: unit `axis` (scene frame) and the sine of
+/// the half-angle. Lets a chunk skip the obstacles none of its rays can point at.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Cone {
+    pub axis: Vec3,
+    /// `sin(half angle)`, or [`Cone::ANY`] when the half-angle exceeds 90 deg.
+    pub sin_half: f32,
+}
+
+impl Cone {
+    /// A `sin_half` that makes every test pass (no culling).
+    pub const ANY: f32 = 2.0;
+
+    /// Whether a ray in the cone, from the origin, could meet the vertical column of radius
+    /// `r` around the floor-plane offset `(vx, vy)` (column centre minus origin, m) within
+    /// `reach` (m). Conservative: `true` when unsure.
+    ///
+    /// A ray meets the column only if its direction's floor-plane azimuth is within
+    /// `alpha = asin(r / l)` of the offset's (`l = |v|`), i.e. the direction lies in the
+    /// vertical wedge between two half-spaces through the Z axis, with inward normals at
+    /// `+-(90 deg - alpha)` from `v`; the wedge also lies in the half-space `v . p >= 0`. A cone
+    /// reaches a half-space `{n . p >= 0}` only if `n . axis >= -sin(half angle)`; failing any
+    /// of the three rules the column out. Scaled by `l^2` so that one square root does.
+    #[inline]
+    pub(crate) fn may_hit_column(&self, vx: f32, vy: f32, r: f32, reach: f32) -> bool {
+        let l2 = vx * vx + vy * vy;
+        let r2 = r * r;
+        if l2 <= r2 {
+            return true; // the origin is over the column (above its top): any azimuth
+        }
+        // |d_xy| <= 1, so a hit at t is at most t away in the floor plane: the column is out
+        // of reach when l - r > reach.
+        if l2 > (reach + r) * (reach + r) {
+            return false;
+        }
+        // A little slack for rounding: culling must never drop a real hit.
+        let s = self.sin_half + 1e-4;
+        let (ax, ay) = (self.axis.x, self.axis.y);
+        // l (u . a) and l (u x a).
+        let p = vx * ax + vy * ay;
+        let q = vx * ay - vy * ax;
+        if p < 0.0 && p * p > s * s * l2 {
+            return false; // entirely behind
+        }
+        // l^2 (n . a) for the two edges: r p -+ sqrt(l^2 - r^2) q.
+        let (rp, wq) = (r * p, (l2 - r2).sqrt() * q);
+        let limit = -s * l2;
+        rp - wq >= limit && rp + wq >= limit
     }
 }
 
@@ -376,10 +436,17 @@ struct BoxPrim {
     z_top: f32,
 }
 
-/// The largest lane of a chunk (for early outs).
+/// The largest lane of a chunk (for early outs); eight running maxima so that the loop
+/// vectorises instead of forming one long dependency chain.
 #[inline(always)]
 fn chunk_max(t: &Lanes) -> f32 {
-    t.iter().fold(0.0, |m, &v| if v > m { v } else { m })
+    let mut m = [0.0f32; 8];
+    for group in t.chunks_exact(8) {
+        for (m, &v) in m.iter_mut().zip(group) {
+            *m = if v > *m { v } else { *m };
+        }
+    }
+    m.iter().fold(0.0, |a, &v| if v > a { v } else { a })
 }
 
 /// First wall or floor hit for a ray inside the tank's footprint (or entering it from above).
@@ -484,7 +551,7 @@ fn box_cap(b: &BoxPrim, oz: f32, dx: f32, dy: f32, dz: f32) -> f32 {
 ///   obstacle) returns 0.0, as does a non-finite origin. An origin above the wall top is free
 ///   space: its ray may come down into the tank or land on a wall's top.
 pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32) -> f32 {
-    if !(max_range_m > 0.0) {
+    if max_range_m.is_nan() || max_range_m <= 0.0 {
         return 0.0;
     }
     if scene.classify(origin) == OriginClass::Solid {
@@ -502,7 +569,7 @@ pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32
     for k in 0..c.cx_m.len() {
         let (ocx, ocy, r) = (c.cx_m[k] - o.x, c.cy_m[k] - o.y, c.radius_m[k]);
         let z_top = c.z_top_m[k];
-        if ocx.hypot(ocy) - r > best * len_xy || (o.z > z_top && !(d.z < 0.0)) {
+        if (ocx * ocx + ocy * ocy).sqrt() - r > best * len_xy || (o.z > z_top && d.z >= 0.0) {
             continue;
         }
         let cyl = CylPrim {
@@ -521,7 +588,8 @@ pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32
     for k in 0..b.cx_m.len() {
         let (lox, loy) = b.to_local(k, o.x, o.y);
         let bx = b.prim(k, lox, loy);
-        if lox.hypot(loy) - b.bound_radius_m[k] > best * len_xy || (o.z > bx.z_top && !(d.z < 0.0))
+        if (lox * lox + loy * loy).sqrt() - b.bound_radius_m[k] > best * len_xy
+            || (o.z > bx.z_top && d.z >= 0.0)
         {
             continue;
         }

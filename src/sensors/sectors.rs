@@ -47,13 +47,14 @@ impl SectorMap {
         self.sector_of_beam.len()
     }
 
-    /// The sector beam `i` belongs to.
+    /// The sector beam `i` belongs to (panics if `i >= n_beams()`).
     pub fn sector_of_beam(&self, i: usize) -> usize {
         self.sector_of_beam[i] as usize
     }
 
     /// Writes per sector `min(range in the sector) / common_max_m`, clipped to `[0, 1]`.
     /// Sectors no beam falls in read 1.0 (the common maximum); NaN readings are ignored.
+    /// `common_max_m` must be positive (scenes validate it).
     ///
     /// # Panics
     /// If `ranges_m` does not have one reading per beam or `out` one slot per sector.

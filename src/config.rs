@@ -1,0 +1,31 @@
+//! Reading TOML configuration files (scenes, vehicles) with errors that name the file.
+
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+
+use crate::error::{Error, Result};
+
+/// Parses `text`; `origin` names the source and `needs` says what a minimal file holds.
+pub(crate) fn parse_toml<T: DeserializeOwned>(text: &str, origin: &str, needs: &str) -> Result<T> {
+    // A file with no keys at all (empty, blank, only comments) gets its own message rather
+    // than serde's "missing field" for the first required key.
+    if toml::from_str::<toml::Table>(text).is_ok_and(|t| t.is_empty()) {
+        return Err(Error::Parse {
+            origin: origin.into(),
+            message: format!("file is empty: no keys ({needs})"),
+        });
+    }
+    toml::from_str(text).map_err(|e| Error::Parse {
+        origin: origin.into(),
+        message: e.to_string().trim_end().replace('\n', " | "),
+    })
+}
+
+/// Reads a whole text file, naming it in the error.
+pub(crate) fn read_text(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    })
+}
