@@ -157,3 +157,114 @@ pub fn bench_env(
         control_hz: task.control_hz,
     })
 }
+
+/// One row of `huauv bench sensors`.
+#[derive(Clone, Debug)]
+pub struct SensorBenchRow {
+    pub backend: String,
+    pub sensor: &'static str,
+    pub poses: usize,
+    pub rays_per_pose: usize,
+    pub seconds_per_call: f64,
+    /// Threads the CPU back end used (1 for a GPU).
+    pub threads: usize,
+}
+
+impl SensorBenchRow {
+    pub fn rays_per_s(&self) -> f64 {
+        (self.poses * self.rays_per_pose) as f64 / self.seconds_per_call
+    }
+}
+
+/// Times LiDAR scans, sonar first returns and sonar images on each back end for each batch
+/// size; each measurement repeats its call until it has run at least `min_seconds`.
+pub fn bench_sensors(
+    scene: &Scene,
+    backends: &[crate::sensors::bulk::BackendChoice],
+    batches: &[usize],
+    min_seconds: f64,
+) -> Result<Vec<SensorBenchRow>> {
+    use crate::sensors::SensorPose;
+    use crate::sensors::bulk::{BulkSensors, SensorConfig};
+    use rand::RngExt;
+
+    let mut rng = crate::rng::stream(0, "bench/poses");
+    let ray_scene = crate::sensors::RayScene::from_scene(scene);
+    let max_batch = batches.iter().copied().max().unwrap_or(1);
+    let mut poses = Vec::with_capacity(max_batch);
+    while poses.len() < max_batch {
+        let (hx, hy) = (scene.tank.half_x_m(), scene.tank.half_y_m());
+        let p = SensorPose::level(
+            rng.random_range(-hx..hx),
+            rng.random_range(-hy..hy),
+            scene.hold_z_m(Domain::Water),
+            rng.random_range(-std::f32::consts::PI..std::f32::consts::PI),
+        );
+        if ray_scene.is_free(p.position) {
+            poses.push(p);
+        }
+    }
+    let config = SensorConfig::paper(0);
+    let mut rows = Vec::new();
+    for &choice in backends {
+        let mut sensors = BulkSensors::new(scene, choice, config)?;
+        let threads = if sensors.is_gpu() {
+            1
+        } else {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        };
+        let backend = sensors.description().to_string();
+        let time = |f: &mut dyn FnMut() -> Result<()>| -> Result<f64> {
+            f()?; // warm-up (and, on a GPU, first-use buffer allocation)
+            let t0 = Instant::now();
+            let mut calls = 0u32;
+            while calls == 0 || t0.elapsed().as_secs_f64() < min_seconds {
+                f()?;
+                calls += 1;
+            }
+            Ok(t0.elapsed().as_secs_f64() / calls as f64)
+        };
+        for &n in batches {
+            let batch = &poses[..n];
+            let lidar_beams = config.lidar.beams;
+            let mut out = vec![0.0; n * lidar_beams];
+            let s = time(&mut || sensors.lidar_scans(batch, 0, &mut out))?;
+            rows.push(SensorBenchRow {
+                backend: backend.clone(),
+                sensor: "lidar",
+                poses: n,
+                rays_per_pose: lidar_beams,
+                seconds_per_call: s,
+                threads: if n < 16 { 1 } else { threads },
+            });
+            let sonar_beams = config.sonar.beams;
+            let mut out = vec![0.0; n * sonar_beams];
+            let s = time(&mut || sensors.sonar_first_returns(batch, &mut out))?;
+            rows.push(SensorBenchRow {
+                backend: backend.clone(),
+                sensor: "sonar first returns",
+                poses: n,
+                rays_per_pose: sonar_beams * config.sonar.rays_per_beam(),
+                seconds_per_call: s,
+                threads: if n < 16 { 1 } else { threads },
+            });
+            // Images are 1 MB each: time them on batches of at most 64 poses, once per size.
+            let m = n.min(64);
+            if rows.iter().any(|r: &SensorBenchRow| {
+                r.backend == backend && r.sensor == "sonar image" && r.poses == m
+            }) {
+                continue;
+            }
+            let s = time(&mut || sensors.sonar_images(&poses[..m], 0).map(|_| ()))?;
+            rows.push(SensorBenchRow {
+                backend: backend.clone(),
+                sensor: "sonar image",
+                poses: m,
+                rays_per_pose: sonar_beams * config.sonar_image.rays_per_beam(),
+                seconds_per_call: s,
+                threads: if m == 1 { 1 } else { threads },
+            });
+        }
+    }
+    Ok(rows)
+}

@@ -35,6 +35,10 @@ pub enum Error {
     /// A call was made in a state that does not allow it (for example `step` before `reset`).
     #[error("{0}")]
     State(String),
+    /// The GPU back end failed: no adapter, no device, a shader or pipeline that did not
+    /// build, a lost device, a failed readback. The message names the step that failed.
+    #[error("GPU: {0}")]
+    Gpu(String),
 }
 
 /// Convenience alias used across the crate.

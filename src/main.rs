@@ -35,6 +35,8 @@ enum Command {
         #[command(subcommand)]
         command: SceneCommand,
     },
+    /// Bulk sensing: LiDAR scans or sonar frames for many poses at once.
+    Sense(SenseArgs),
     /// Benchmarks (figures go in the README; tests never time anything).
     Bench {
         #[command(subcommand)]
@@ -64,6 +66,37 @@ struct RunArgs {
     vehicle: Option<PathBuf>,
 }
 
+#[derive(clap::Args)]
+struct SenseArgs {
+    /// A built-in scene (env1, env2) or a path to a scene .toml file.
+    #[arg(long, default_value = "env2")]
+    scene: String,
+    /// lidar or sonar.
+    #[arg(long)]
+    sensor: String,
+    /// CSV with the header `x,y,z,yaw` (m, m, m, rad; the sensor's pose in the scene frame).
+    #[arg(long)]
+    poses: PathBuf,
+    /// Output: a CSV (one row per pose, one column per beam, ranges in m) or a `.npy` file.
+    #[arg(long)]
+    out: PathBuf,
+    /// Sonar only: also write one PNG of the intensity image per pose into this folder.
+    #[arg(long)]
+    images: Option<PathBuf>,
+    /// cpu, gpu or auto (a hardware GPU when present, else the CPU).
+    #[arg(long, default_value = "auto")]
+    backend: String,
+    /// LiDAR only: add the UST-10LX range noise (20 mm) and 0.1 % dropouts.
+    #[arg(long)]
+    noise: bool,
+    /// Sonar only: no speckle and no noise floor.
+    #[arg(long)]
+    noiseless: bool,
+    /// Seed of the sensor noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
 #[derive(Subcommand)]
 enum SceneCommand {
     /// Validate a scene (a file or a built-in name) and print what it holds.
@@ -78,6 +111,20 @@ enum SceneCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Rays per second of each sensor on each back end, for batches of 1 to 8192 poses.
+    Sensors {
+        #[arg(long, default_value = "env2")]
+        scene: String,
+        /// Comma-separated back ends: cpu, gpu, auto.
+        #[arg(long, default_value = "cpu,gpu")]
+        backends: String,
+        /// Comma-separated batch sizes (poses per call).
+        #[arg(long, default_value = "1,64,1024,8192")]
+        batches: String,
+        /// Minimum time per measurement (s).
+        #[arg(long, default_value_t = 0.5)]
+        seconds: f64,
+    },
     /// Environment steps per second on one thread: physics + sensor + targets + observation.
     Env {
         #[arg(long, default_value = "env2")]
@@ -108,6 +155,16 @@ fn main() -> ExitCode {
         Some(Command::Scene {
             command: SceneCommand::Check { file, json },
         }) => scene_check(&file, json),
+        Some(Command::Sense(args)) => sense(&args),
+        Some(Command::Bench {
+            command:
+                BenchCommand::Sensors {
+                    scene,
+                    backends,
+                    batches,
+                    seconds,
+                },
+        }) => bench_sensors(&scene, &backends, &batches, seconds),
         Some(Command::Bench {
             command:
                 BenchCommand::Env {
@@ -256,6 +313,134 @@ fn bench(scene: &str, domain: &str, policy: &str, steps: u64, seed: u64) -> Resu
     for d in domains {
         let report = bench_env(&scene, d, &vehicle, policy, steps, seed)?;
         print!("{report}");
+    }
+    Ok(())
+}
+
+fn sense(args: &SenseArgs) -> Result<()> {
+    use huauv::sensors::bulk::{BackendChoice, BulkSensors, SensorConfig};
+    use huauv::sensors::{LidarNoise, io};
+
+    let scene = Scene::load(&args.scene)?;
+    let lidar = match args.sensor.as_str() {
+        "lidar" => true,
+        "sonar" => false,
+        other => {
+            return Err(huauv::Error::Unknown {
+                kind: "sensor",
+                name: other.into(),
+                expected: "lidar, sonar".into(),
+            });
+        }
+    };
+    if lidar && args.images.is_some() {
+        return Err(huauv::Error::State("--images is for --sensor sonar".into()));
+    }
+    let backend: BackendChoice = args.backend.parse()?;
+    let poses = io::read_poses_csv(&args.poses, &scene)?;
+    let mut config = SensorConfig::paper(args.seed);
+    if args.noise {
+        config.lidar_noise = Some(LidarNoise::ust10lx(args.seed));
+    }
+    if args.noiseless {
+        config.sonar_image = config.sonar_image.noiseless();
+    }
+    let mut sensors = BulkSensors::new(&scene, backend, config)?;
+    eprintln!(
+        "sense: {} poses, {} on {}",
+        poses.len(),
+        args.sensor,
+        sensors.description()
+    );
+    if let Some(dir) = &args.images {
+        std::fs::create_dir_all(dir).map_err(|source| huauv::Error::Io {
+            path: dir.clone(),
+            source,
+        })?;
+    }
+
+    let beams = if lidar {
+        config.lidar.beams
+    } else {
+        config.sonar.beams
+    };
+    let batch = if lidar { 1024 } else { 64 };
+    let mut ranges = vec![0.0f32; poses.len() * beams];
+    let bar = indicatif::ProgressBar::new(poses.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} poses, {per_sec}, eta {eta}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let digits = poses.len().to_string().len().max(5);
+    for (k, chunk) in poses.chunks(batch).enumerate() {
+        let first = k * batch;
+        let out = &mut ranges[first * beams..(first + chunk.len()) * beams];
+        if lidar {
+            sensors.lidar_scans(chunk, first as u32, out)?;
+        } else {
+            let images = sensors.sonar_images(chunk, first as u32)?;
+            for (i, img) in images.iter().enumerate() {
+                out[i * beams..(i + 1) * beams].copy_from_slice(&img.first_return_m);
+                if let Some(dir) = &args.images {
+                    img.write_png(&dir.join(format!("sonar_{:0digits$}.png", first + i)))?;
+                }
+            }
+        }
+        bar.inc(chunk.len() as u64);
+    }
+    bar.finish_and_clear();
+    if args.out.extension().is_some_and(|e| e == "npy") {
+        io::write_npy(&args.out, &ranges, poses.len(), beams)?;
+    } else {
+        io::write_rows_csv(&args.out, &ranges, beams)?;
+    }
+    println!(
+        "wrote {} x {} ranges (m) to {}{}",
+        poses.len(),
+        beams,
+        args.out.display(),
+        args.images
+            .as_ref()
+            .map(|d| format!(" and {} PNG images to {}", poses.len(), d.display()))
+            .unwrap_or_default()
+    );
+    Ok(())
+}
+
+fn bench_sensors(scene: &str, backends: &str, batches: &str, seconds: f64) -> Result<()> {
+    use huauv::sensors::bulk::BackendChoice;
+    let scene = Scene::load(scene)?;
+    let backends: Vec<BackendChoice> = backends
+        .split(',')
+        .map(|b| b.parse())
+        .collect::<Result<_>>()?;
+    let batches: Vec<usize> = batches
+        .split(',')
+        .map(|b| {
+            b.trim()
+                .parse::<usize>()
+                .ok()
+                .filter(|n| *n > 0)
+                .ok_or_else(|| {
+                    huauv::Error::State(format!("--batches: `{b}` is not a positive whole number"))
+                })
+        })
+        .collect::<Result<_>>()?;
+    let rows = huauv::bench::bench_sensors(&scene, &backends, &batches, seconds)?;
+    println!(
+        "{:<44} {:<20} {:>6} {:>12} {:>14} {:>16}",
+        "backend", "sensor", "poses", "ms/call", "Mrays/s", "Mrays/s/thread"
+    );
+    for r in rows {
+        println!(
+            "{:<44} {:<20} {:>6} {:>12.4} {:>14.1} {:>16.1}",
+            r.backend,
+            r.sensor,
+            r.poses,
+            r.seconds_per_call * 1e3,
+            r.rays_per_s() / 1e6,
+            r.rays_per_s() / 1e6 / r.threads as f64
+        );
     }
     Ok(())
 }

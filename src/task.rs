@@ -43,6 +43,7 @@ use crate::math::{EulerRot, Vec2};
 use crate::physics::{SetPoint, StartPose, VehicleParams, World};
 use crate::rng::{self, SimRng};
 use crate::scene::{Domain, Scene};
+use crate::sensors::bulk::{BackendChoice, BulkSensors, SensorConfig};
 use crate::sensors::cpu::{CpuLidar, CpuSonar};
 use crate::sensors::{LidarSpec, RayScene, SectorMap, SensorPose, SonarSpec};
 use crate::targets::{TargetSet, Visit};
@@ -127,7 +128,7 @@ impl Observation {
 }
 
 /// Everything about a step besides the observation and reward.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct StepInfo {
     /// Control steps taken in this episode.
     pub step: u32,
@@ -142,6 +143,24 @@ pub struct StepInfo {
     pub pursued: usize,
     /// Whether the action was clamped to its bounds.
     pub action_clamped: bool,
+}
+
+/// A step whose physics, targets and reward are done and whose observation waits for the
+/// sensor (see [`MonitoringEnv::advance`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct PendingStep {
+    reward: f32,
+    terminated: bool,
+    truncated: bool,
+    /// False after a physics blow-up: the last good observation is repeated.
+    needs_observation: bool,
+    info: StepInfo,
+}
+
+impl PendingStep {
+    pub fn needs_observation(&self) -> bool {
+        self.needs_observation
+    }
 }
 
 /// The Gymnasium-style return of [`MonitoringEnv::step`].
@@ -329,11 +348,17 @@ impl MonitoringEnv {
             },
             pursued_distance_m: 0.0,
         };
-        let obs = self.observe(&mut episode);
         episode.pursued_distance_m = pursued_distance(&episode);
-        episode.last_observation = obs.clone();
         self.episode = Some(episode);
-        obs
+        self.sense();
+        let pending = PendingStep {
+            reward: 0.0,
+            terminated: false,
+            truncated: false,
+            needs_observation: true,
+            info: StepInfo::default(),
+        };
+        self.complete(pending).observation
     }
 
     /// A level start at hold height with `start_clearance_m` from walls and obstacles.
@@ -374,24 +399,39 @@ impl MonitoringEnv {
         }
     }
 
-    /// Advances one control period.
+    /// Advances one control period: [`MonitoringEnv::advance`], the domain's sensor, then
+    /// [`MonitoringEnv::complete`].
     pub fn step(&mut self, action: Action) -> Result<StepResult> {
+        let pending = self.advance(action)?;
+        if pending.needs_observation {
+            self.sense();
+        }
+        Ok(self.complete(pending))
+    }
+
+    /// The first half of a step: physics, targets, uncertainty, reward and statistics. The
+    /// observation waits for the ranges: sense with this env's own sensor ([`step`] does), or
+    /// for many envs at once in one batch ([`VecMonitoringEnv`]) and hand them over with
+    /// [`MonitoringEnv::set_ranges`], then call [`MonitoringEnv::complete`].
+    ///
+    /// [`step`]: MonitoringEnv::step
+    pub fn advance(&mut self, action: Action) -> Result<PendingStep> {
         if !action.v_m_s.is_finite() || !action.w_rad_s.is_finite() {
             return Err(Error::Action(format!(
                 "non-finite action (v = {} m/s, w = {} rad/s) refused; nothing was simulated",
                 action.v_m_s, action.w_rad_s
             )));
         }
-        let Some(mut episode) = self.episode.take() else {
+        let task = &self.scene.task;
+        let hold_z_m = self.scene.hold_z_m(self.domain);
+        let Some(episode) = self.episode.as_mut() else {
             return Err(Error::State("step called before reset".into()));
         };
         if episode.done {
-            self.episode = Some(episode);
             return Err(Error::State(
                 "the episode is over (terminated or truncated); call reset".into(),
             ));
         }
-        let task = self.scene.task.clone();
         let v = action.v_m_s.clamp(0.0, task.v_max_m_s);
         let w = action.w_rad_s.clamp(-task.w_max_rad_s, task.w_max_rad_s);
         let action_clamped = v != action.v_m_s || w != action.w_rad_s;
@@ -399,7 +439,7 @@ impl MonitoringEnv {
         let set_point = SetPoint {
             v_m_s: v,
             w_rad_s: w,
-            hold_z_m: self.scene.hold_z_m(self.domain),
+            hold_z_m,
         };
         let report = episode.world.step(&set_point, task.physics_substeps);
         let dt = task.control_dt_s();
@@ -407,13 +447,13 @@ impl MonitoringEnv {
 
         let mut reward = 0.0f32;
         let mut error = None;
-        let observation = if report.non_finite {
+        self.visits.clear();
+        if report.non_finite {
             error = Some(format!(
                 "physics blow-up: {} at t = {:.3} s",
                 report.non_finite_cause,
                 episode.world.time_s()
             ));
-            episode.last_observation.clone()
         } else {
             let p = episode.world.body_state().position;
             episode.targets.update_uncertainty(
@@ -425,12 +465,11 @@ impl MonitoringEnv {
             for visit in &self.visits {
                 reward += task.reward_per_sigma * visit.sigma_before;
             }
-            let distance = pursued_distance(&episode);
             if task.approach_reward_per_m != 0.0 {
+                let distance = pursued_distance(episode);
                 reward += task.approach_reward_per_m * (episode.pursued_distance_m - distance);
             }
-            self.observe(&mut episode)
-        };
+        }
         if report.collided {
             reward += task.collision_reward;
         }
@@ -461,103 +500,143 @@ impl MonitoringEnv {
         }
         let (step, time_s) = (stats.steps, stats.time_s);
         episode.done = terminated || truncated;
-        episode.pursued_distance_m = pursued_distance(&episode);
-        episode.last_observation = observation.clone();
-        let info = StepInfo {
-            step,
-            time_s,
-            collided: report.collided,
-            error,
-            visits: self.visits.clone(),
-            pursued: episode.targets.pursued(),
-            action_clamped,
-        };
-        self.episode = Some(episode);
-        Ok(StepResult {
-            observation,
+        episode.pursued_distance_m = pursued_distance(episode);
+        Ok(PendingStep {
             reward,
             terminated,
             truncated,
-            info,
+            needs_observation: !report.non_finite,
+            info: StepInfo {
+                step,
+                time_s,
+                collided: report.collided,
+                error,
+                visits: self.visits.clone(),
+                pursued: episode.targets.pursued(),
+                action_clamped,
+            },
         })
+    }
+
+    /// Where the domain's sensor is now (None before the first reset).
+    pub fn sensor_pose(&self) -> Option<SensorPose> {
+        let body = self.episode.as_ref()?.world.body_state();
+        Some(SensorPose {
+            position: body.position,
+            rotation: body.rotation,
+        })
+    }
+
+    /// Hands over ranges (m) sensed elsewhere for the current pose, in the sensor's beam order.
+    pub fn set_ranges(&mut self, ranges_m: &[f32]) -> Result<()> {
+        if ranges_m.len() != self.ranges_m.len() {
+            return Err(Error::State(format!(
+                "set_ranges: {} ranges given, the {} sensor has {} beams",
+                ranges_m.len(),
+                self.domain,
+                self.ranges_m.len()
+            )));
+        }
+        self.ranges_m.copy_from_slice(ranges_m);
+        Ok(())
+    }
+
+    /// The second half of a step: the observation from the latest ranges (or, after a physics
+    /// blow-up, the last good observation).
+    pub fn complete(&mut self, pending: PendingStep) -> StepResult {
+        let observation = match self.episode.as_mut() {
+            Some(episode) if pending.needs_observation => {
+                let obs = build_observation(&self.scene, &self.sectors, &self.ranges_m, episode);
+                episode.last_observation = obs.clone();
+                obs
+            }
+            Some(episode) => episode.last_observation.clone(),
+            None => Observation {
+                values: Vec::new(),
+                n_targets: 0,
+            },
+        };
+        StepResult {
+            observation,
+            reward: pending.reward,
+            terminated: pending.terminated,
+            truncated: pending.truncated,
+            info: pending.info,
+        }
+    }
+
+    /// Runs the domain's own sensor at the current pose into the range buffer.
+    fn sense(&mut self) {
+        if let Some(pose) = self.sensor_pose() {
+            self.sensor
+                .sense(&self.ray_scene, &pose, &mut self.ranges_m);
+        }
     }
 
     /// Re-runs the domain's sensor at the current pose and returns the ranges (m); for
     /// benchmarks and tools. Empty before the first reset.
     pub fn rescan(&mut self) -> &[f32] {
-        let Some(episode) = &self.episode else {
+        if self.episode.is_none() {
             return &[];
-        };
-        let body = episode.world.body_state();
-        let pose = SensorPose {
-            position: body.position,
-            rotation: body.rotation,
-        };
-        self.sensor
-            .sense(&self.ray_scene, &pose, &mut self.ranges_m);
+        }
+        self.sense();
         &self.ranges_m
     }
+}
 
-    /// Senses and builds the observation vector.
-    fn observe(&mut self, episode: &mut Episode) -> Observation {
-        let task = &self.scene.task;
-        let body = episode.world.body_state();
-        let pose = SensorPose {
-            position: body.position,
-            rotation: body.rotation,
-        };
-        self.sensor
-            .sense(&self.ray_scene, &pose, &mut self.ranges_m);
-
-        let n = episode.targets.targets.len();
-        let mut values = Vec::with_capacity(Observation::len_for(n, task.range_sectors));
-        let (yaw, _, _) = body.rotation.to_euler(EulerRot::ZYX);
-        let (sin_yaw, cos_yaw) = yaw.sin_cos();
-        let forward = body.linvel_m_s.x * cos_yaw + body.linvel_m_s.y * sin_yaw;
-        let yaw_rate = (body.rotation.inverse() * body.angvel_rad_s).z;
+/// The observation vector from the episode's state and the latest ranges (see the module docs).
+fn build_observation(
+    scene: &Scene,
+    sectors: &SectorMap,
+    ranges_m: &[f32],
+    episode: &mut Episode,
+) -> Observation {
+    let task = &scene.task;
+    let body = episode.world.body_state();
+    let n = episode.targets.targets.len();
+    let mut values = Vec::with_capacity(Observation::len_for(n, task.range_sectors));
+    let (yaw, _, _) = body.rotation.to_euler(EulerRot::ZYX);
+    let (sin_yaw, cos_yaw) = yaw.sin_cos();
+    let forward = body.linvel_m_s.x * cos_yaw + body.linvel_m_s.y * sin_yaw;
+    let yaw_rate = (body.rotation.inverse() * body.angvel_rad_s).z;
+    values.extend_from_slice(&[
+        body.position.x / scene.tank.half_x_m(),
+        body.position.y / scene.tank.half_y_m(),
+        cos_yaw,
+        sin_yaw,
+        forward / task.v_max_m_s,
+        yaw_rate / task.w_max_rad_s,
+    ]);
+    let pursued = episode.targets.pursued();
+    let noise = (task.target_position_noise_m > 0.0)
+        .then(|| Normal::new(0.0f32, task.target_position_noise_m).ok())
+        .flatten();
+    let me = Vec2::new(body.position.x, body.position.y);
+    for (i, t) in episode.targets.targets.iter().enumerate() {
+        let mut seen = t.position_m;
+        if let Some(noise) = &noise {
+            seen += Vec2::new(
+                noise.sample(&mut episode.observation_rng),
+                noise.sample(&mut episode.observation_rng),
+            );
+        }
+        let d = seen - me;
+        let bearing = d.y.atan2(d.x) - yaw;
+        let (sin_b, cos_b) = bearing.sin_cos();
         values.extend_from_slice(&[
-            body.position.x / self.scene.tank.half_x_m(),
-            body.position.y / self.scene.tank.half_y_m(),
-            cos_yaw,
-            sin_yaw,
-            forward / task.v_max_m_s,
-            yaw_rate / task.w_max_rad_s,
+            d.length() / task.common_max_range_m,
+            cos_b,
+            sin_b,
+            episode.targets.sigma[i],
+            if i == pursued { 1.0 } else { 0.0 },
         ]);
-        let pursued = episode.targets.pursued();
-        let noise = (task.target_position_noise_m > 0.0)
-            .then(|| Normal::new(0.0f32, task.target_position_noise_m).ok())
-            .flatten();
-        let me = Vec2::new(body.position.x, body.position.y);
-        for (i, t) in episode.targets.targets.iter().enumerate() {
-            let mut seen = t.position_m;
-            if let Some(noise) = &noise {
-                seen += Vec2::new(
-                    noise.sample(&mut episode.observation_rng),
-                    noise.sample(&mut episode.observation_rng),
-                );
-            }
-            let d = seen - me;
-            let bearing = d.y.atan2(d.x) - yaw;
-            let (sin_b, cos_b) = bearing.sin_cos();
-            values.extend_from_slice(&[
-                d.length() / task.common_max_range_m,
-                cos_b,
-                sin_b,
-                episode.targets.sigma[i],
-                if i == pursued { 1.0 } else { 0.0 },
-            ]);
-        }
-        let start = values.len();
-        values.resize(start + task.range_sectors, 1.0);
-        self.sectors.reduce(
-            &self.ranges_m,
-            task.common_max_range_m,
-            &mut values[start..],
-        );
-        Observation {
-            values,
-            n_targets: n,
-        }
+    }
+    let start = values.len();
+    values.resize(start + task.range_sectors, 1.0);
+    sectors.reduce(ranges_m, task.common_max_range_m, &mut values[start..]);
+    Observation {
+        values,
+        n_targets: n,
     }
 }
 
@@ -566,4 +645,125 @@ fn pursued_distance(episode: &Episode) -> f32 {
     let p = episode.world.body_state().position;
     let t = &episode.targets.targets[episode.targets.pursued()];
     t.position_m.distance(Vec2::new(p.x, p.y))
+}
+
+/// Several environments of one scene and domain stepped together, their sensing done in one
+/// batch through [`BulkSensors`] (on the CPU's cores or a GPU): physics for every env, then one
+/// sensor call for all their poses, then every observation.
+pub struct VecMonitoringEnv {
+    envs: Vec<MonitoringEnv>,
+    sensors: BulkSensors,
+    poses: Vec<SensorPose>,
+    ranges_m: Vec<f32>,
+}
+
+impl VecMonitoringEnv {
+    pub fn new(
+        scene: Scene,
+        domain: Domain,
+        vehicle: VehicleParams,
+        n_envs: usize,
+        backend: BackendChoice,
+    ) -> Result<VecMonitoringEnv> {
+        if n_envs == 0 {
+            return Err(Error::State(
+                "a vector environment needs at least one env".into(),
+            ));
+        }
+        let sensors = BulkSensors::new(&scene, backend, SensorConfig::paper(0))?;
+        let envs = (0..n_envs)
+            .map(|_| MonitoringEnv::new(scene.clone(), domain, vehicle.clone()))
+            .collect();
+        Ok(VecMonitoringEnv {
+            envs,
+            sensors,
+            poses: Vec::with_capacity(n_envs),
+            ranges_m: Vec::new(),
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.envs.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.envs.is_empty()
+    }
+
+    pub fn envs(&self) -> &[MonitoringEnv] {
+        &self.envs
+    }
+
+    /// The sensor back end, in words.
+    pub fn backend_description(&self) -> &str {
+        self.sensors.description()
+    }
+
+    /// Resets env i with `seeds[i]`.
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Observation>> {
+        if seeds.len() != self.envs.len() {
+            return Err(Error::State(format!(
+                "reset: {} seeds for {} envs",
+                seeds.len(),
+                self.envs.len()
+            )));
+        }
+        Ok(self
+            .envs
+            .iter_mut()
+            .zip(seeds)
+            .map(|(e, s)| e.reset(*s))
+            .collect())
+    }
+
+    /// Steps env i with `actions[i]`; an env whose episode is over, or whose action is refused,
+    /// gets its error in its slot and the others go on.
+    pub fn step(&mut self, actions: &[Action]) -> Result<Vec<Result<StepResult>>> {
+        if actions.len() != self.envs.len() {
+            return Err(Error::State(format!(
+                "step: {} actions for {} envs",
+                actions.len(),
+                self.envs.len()
+            )));
+        }
+        let pending: Vec<Result<PendingStep>> = self
+            .envs
+            .iter_mut()
+            .zip(actions)
+            .map(|(e, a)| e.advance(*a))
+            .collect();
+        self.poses.clear();
+        let mut sensed = Vec::with_capacity(self.envs.len());
+        for (i, p) in pending.iter().enumerate() {
+            if let Ok(p) = p
+                && p.needs_observation()
+                && let Some(pose) = self.envs[i].sensor_pose()
+            {
+                self.poses.push(pose);
+                sensed.push(i);
+            }
+        }
+        let domain = self.envs[0].domain();
+        let beams = self.envs[0].ranges_m().len();
+        self.ranges_m.resize(self.poses.len() * beams, 0.0);
+        match domain {
+            Domain::Air => {
+                let first_id = self.envs[0].stats().map_or(0, |s| s.steps);
+                self.sensors
+                    .lidar_scans(&self.poses, first_id, &mut self.ranges_m)?
+            }
+            Domain::Water => self
+                .sensors
+                .sonar_first_returns(&self.poses, &mut self.ranges_m)?,
+        }
+        for (k, i) in sensed.iter().enumerate() {
+            self.envs[*i].set_ranges(&self.ranges_m[k * beams..(k + 1) * beams])?;
+        }
+        Ok(self
+            .envs
+            .iter_mut()
+            .zip(pending)
+            .map(|(e, p)| p.map(|p| e.complete(p)))
+            .collect())
+    }
 }

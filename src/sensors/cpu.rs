@@ -22,7 +22,7 @@ const LEVEL_TOL: f32 = 1e-6;
 
 /// Ray directions in the sensor frame, in chunks of [`LANES`].
 #[derive(Clone, Debug, PartialEq)]
-struct DirTable {
+pub(crate) struct DirTable {
     x: Vec<Lanes>,
     y: Vec<Lanes>,
     z: Vec<Lanes>,
@@ -35,7 +35,7 @@ struct DirTable {
 }
 
 impl DirTable {
-    fn new(dirs: &[Vec3]) -> Self {
+    pub(crate) fn new(dirs: &[Vec3]) -> Self {
         let chunks = dirs.len().div_ceil(LANES);
         let pad = dirs.first().copied().unwrap_or(Vec3::X);
         let mut table = DirTable {
@@ -63,7 +63,7 @@ impl DirTable {
 
     /// Casts every ray from `pose` and hands each chunk's ranges (m, at most `max_range_m`) to
     /// `sink(chunk_index, ranges)`; lanes past [`DirTable::len`] are padding.
-    fn cast(
+    pub(crate) fn cast(
         &self,
         scene: &RayScene,
         pose: &SensorPose,

@@ -20,13 +20,20 @@
 //! [`SectorMap`] reduces a scan to the observation's range sectors (minimum per sector,
 //! normalised by a common maximum range shared by both sensors).
 
+pub mod bulk;
 pub mod cpu;
+pub mod gpu;
+pub mod io;
+pub mod noise;
 mod ray;
 mod sectors;
+pub mod sonar_image;
 
 pub use cpu::{CpuLidar, CpuSonar};
-pub use ray::{RayScene, cast_ray};
+pub use noise::LidarNoise;
+pub use ray::{RayScene, SurfaceKind, cast_ray};
 pub use sectors::SectorMap;
+pub use sonar_image::{CpuSonarImager, SonarImage, SonarImageModel};
 
 use rapier3d::glamx::{Quat, Vec3};
 use serde::{Deserialize, Serialize};

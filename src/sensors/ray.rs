@@ -61,6 +61,23 @@ struct Boxes {
     z_top_m: Vec<f32>,
 }
 
+/// The surface [`RayScene::surface_at`] settled on.
+enum Winner {
+    /// Floor (0) or a wall face (1..=4: +x, -x, +y, -y).
+    Tank(usize),
+    CylinderSide(usize),
+    BoxSide(Vec3),
+    Cap,
+}
+
+/// What a ray hit, for the sonar's reflectivity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum SurfaceKind {
+    Floor,
+    Wall,
+    Obstacle,
+}
+
 /// Where a ray starts, which decides how the tank is tested.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) enum OriginClass {
@@ -142,6 +159,110 @@ impl RayScene {
     /// Number of boxes.
     pub fn box_count(&self) -> usize {
         self.boxes.cx_m.len()
+    }
+
+    /// Cylinders as `[cx, cy, radius, z_top]` (m), in scene order; for packing into GPU buffers.
+    pub(crate) fn cylinder_params(&self) -> impl Iterator<Item = [f32; 4]> + '_ {
+        let c = &self.cylinders;
+        (0..c.cx_m.len()).map(|i| [c.cx_m[i], c.cy_m[i], c.radius_m[i], c.z_top_m[i]])
+    }
+
+    /// Boxes as `[cx, cy, half_x, half_y, cos_yaw, sin_yaw, z_top]` (m), in scene order.
+    pub(crate) fn box_params(&self) -> impl Iterator<Item = [f32; 7]> + '_ {
+        let b = &self.boxes;
+        (0..b.cx_m.len()).map(|i| {
+            [
+                b.cx_m[i],
+                b.cy_m[i],
+                b.half_x_m[i],
+                b.half_y_m[i],
+                b.cos_yaw[i],
+                b.sin_yaw[i],
+                b.z_top_m[i],
+            ]
+        })
+    }
+
+    /// The surface a hit point `p` lies on: the nearest of the floor, the four inner wall faces,
+    /// and each obstacle's side and top cap, by distance from `p` to each surface (ties go to
+    /// the earlier one in that order). Returns the outward unit normal (pointing into free
+    /// space) and the surface's kind. Used by the sonar image for the incidence angle and the
+    /// reflectivity; the GPU shader applies the same rule.
+    pub fn surface_at(&self, p: Vec3) -> (Vec3, SurfaceKind) {
+        // Distances only; the normal is built once, for the winner.
+        let walls = [
+            p.z.abs(),
+            (self.half_x_m - p.x).abs(),
+            (p.x + self.half_x_m).abs(),
+            (self.half_y_m - p.y).abs(),
+            (p.y + self.half_y_m).abs(),
+        ];
+        let mut best_d = walls[0];
+        let mut best = Winner::Tank(0);
+        for (k, d) in walls.iter().enumerate().skip(1) {
+            if *d < best_d {
+                best_d = *d;
+                best = Winner::Tank(k);
+            }
+        }
+        let c = &self.cylinders;
+        for i in 0..c.cx_m.len() {
+            let (dx, dy) = (p.x - c.cx_m[i], p.y - c.cy_m[i]);
+            let r = c.radius_m[i];
+            // Outside the cylinder's bounding square by more than the best distance so far,
+            // it cannot win: skip the square root.
+            if dx.abs() - r > best_d || dy.abs() - r > best_d {
+                continue;
+            }
+            let rho = (dx * dx + dy * dy).sqrt();
+            if (rho - r).abs() < best_d {
+                best_d = (rho - r).abs();
+                best = Winner::CylinderSide(i);
+            }
+            if rho <= r && (p.z - c.z_top_m[i]).abs() < best_d {
+                best_d = (p.z - c.z_top_m[i]).abs();
+                best = Winner::Cap;
+            }
+        }
+        let b = &self.boxes;
+        for i in 0..b.cx_m.len() {
+            let (lx, ly) = b.to_local(i, p.x, p.y);
+            let (hx, hy) = (b.half_x_m[i], b.half_y_m[i]);
+            let (cos, sin) = (b.cos_yaw[i], b.sin_yaw[i]);
+            if ly.abs() <= hy && (lx.abs() - hx).abs() < best_d {
+                best_d = (lx.abs() - hx).abs();
+                best = Winner::BoxSide(Vec3::new(cos, sin, 0.0) * lx.signum());
+            }
+            if lx.abs() <= hx {
+                if (ly.abs() - hy).abs() < best_d {
+                    best_d = (ly.abs() - hy).abs();
+                    best = Winner::BoxSide(Vec3::new(-sin, cos, 0.0) * ly.signum());
+                }
+                if ly.abs() <= hy && (p.z - b.z_top_m[i]).abs() < best_d {
+                    best_d = (p.z - b.z_top_m[i]).abs();
+                    best = Winner::Cap;
+                }
+            }
+        }
+        match best {
+            Winner::Tank(0) => (Vec3::Z, SurfaceKind::Floor),
+            Winner::Tank(1) => (-Vec3::X, SurfaceKind::Wall),
+            Winner::Tank(2) => (Vec3::X, SurfaceKind::Wall),
+            Winner::Tank(3) => (-Vec3::Y, SurfaceKind::Wall),
+            Winner::Tank(_) => (Vec3::Y, SurfaceKind::Wall),
+            Winner::CylinderSide(i) => {
+                let (dx, dy) = (p.x - c.cx_m[i], p.y - c.cy_m[i]);
+                let rho = (dx * dx + dy * dy).sqrt();
+                let n = if rho > 0.0 {
+                    Vec3::new(dx / rho, dy / rho, 0.0)
+                } else {
+                    Vec3::X
+                };
+                (n, SurfaceKind::Obstacle)
+            }
+            Winner::BoxSide(n) => (n, SurfaceKind::Obstacle),
+            Winner::Cap => (Vec3::Z, SurfaceKind::Obstacle),
+        }
     }
 
     /// Whether `p` (m, scene frame) is in free space: inside the tank or above the wall top,

@@ -1,0 +1,386 @@
+// Shared by every range-sensor kernel: the bindings, the scene's primitives, the analytic ray
+// tests, `surface_at` and the counter-based hash noise. WGSL has no #include: the Rust side
+// (src/sensors/gpu.rs) compiles `common.wgsl` + one sensor file as one module.
+//
+// Each function mirrors its CPU reference in src/sensors/ray.rs and src/sensors/noise.rs
+// (same formulas, same order of operations, same rules); keep them in step.
+//
+// No infinities or NaNs are ever made here (WGSL lets implementations assume there are none):
+// `BIG` stands for "no hit", divisions by a direction component that may be zero are guarded,
+// and square roots only see non-negative arguments.
+
+const BIG: f32 = 3.0e38;
+
+const CLASS_TANK: u32 = 0u;
+const CLASS_ABOVE: u32 = 1u;
+const CLASS_SOLID: u32 = 2u;
+
+const KIND_FLOOR: u32 = 0u;
+const KIND_WALL: u32 = 1u;
+const KIND_OBSTACLE: u32 = 2u;
+
+// Stream ids of the noise draws (src/sensors/noise.rs).
+const STREAM_LIDAR_RANGE_A: u32 = 1u;
+const STREAM_LIDAR_RANGE_B: u32 = 2u;
+const STREAM_LIDAR_DROPOUT: u32 = 3u;
+const STREAM_SONAR_SPECKLE: u32 = 4u;
+const STREAM_SONAR_FLOOR: u32 = 5u;
+
+// Params.flags bits.
+const FLAG_LIDAR_NOISE: u32 = 1u;
+const FLAG_SPECKLE: u32 = 2u;
+
+// One chunk's settings; the Rust twin is `Params` in gpu.rs (32 words).
+struct Params {
+    half_x: f32,
+    half_y: f32,
+    wall_top: f32,
+    max_range: f32,
+    n_cyl: u32,
+    n_box: u32,
+    n_beams: u32,
+    n_poses: u32,
+    rays_per_beam: u32,
+    first_pose_id: u32,
+    seed: u32,
+    flags: u32,
+    range_std: f32,
+    dropout_p: f32,
+    bins: u32,
+    bins_per_m: f32,
+    bin_m: f32,
+    gain: f32,
+    absorption: f32,
+    weight: f32,
+    refl_wall: f32,
+    refl_floor: f32,
+    refl_obstacle: f32,
+    noise_floor: f32,
+    threshold: f32,
+    // Where the first returns start in `out` (image kernel only).
+    first_return_base: u32,
+    _pad0: u32,
+    _pad1: u32,
+    _pad2: u32,
+    _pad3: u32,
+    _pad4: u32,
+    _pad5: u32,
+}
+
+// A pose: the position and the columns of the rotation matrix (sensor x, y, z axes in the
+// scene frame); the fourth components are unused.
+struct Pose {
+    position: vec4<f32>,
+    x_axis: vec4<f32>,
+    y_axis: vec4<f32>,
+    z_axis: vec4<f32>,
+}
+
+@group(0) @binding(0) var<uniform> P: Params;
+// Cylinders first, one vec4 each: (cx, cy, radius, z_top); then boxes, two vec4 each:
+// (cx, cy, half_x, half_y), (cos_yaw, sin_yaw, z_top, bound_radius).
+@group(0) @binding(1) var<storage, read> prims: array<vec4<f32>>;
+// The sensor-frame ray table (xyz; w unused).
+@group(0) @binding(2) var<storage, read> dirs: array<vec4<f32>>;
+@group(0) @binding(3) var<storage, read> poses: array<Pose>;
+@group(0) @binding(4) var<storage, read_write> out: array<f32>;
+
+// `min(a, b)` that keeps `a` unless `b` is smaller (ray.rs `fmin`).
+fn fmin(a: f32, b: f32) -> f32 {
+    return select(a, b, b < a);
+}
+
+fn is_finite(x: f32) -> bool {
+    return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
+}
+
+// Scene-frame direction of sensor-frame `v` for pose `ps` (glam's `Mat3 * Vec3` order).
+fn rotate(ps: Pose, v: vec3<f32>) -> vec3<f32> {
+    return vec3<f32>(
+        ps.x_axis.x * v.x + ps.y_axis.x * v.y + ps.z_axis.x * v.z,
+        ps.x_axis.y * v.x + ps.y_axis.y * v.y + ps.z_axis.y * v.z,
+        ps.x_axis.z * v.x + ps.y_axis.z * v.y + ps.z_axis.z * v.z,
+    );
+}
+
+// A floor-plane point in box frame: (c dx + s dy, c dy - s dx), relative to the box centre.
+fn box_local(b0: vec4<f32>, b1: vec4<f32>, x: f32, y: f32) -> vec2<f32> {
+    let dx = x - b0.x;
+    let dy = y - b0.y;
+    return vec2<f32>(b1.x * dx + b1.y * dy, b1.x * dy - b1.y * dx);
+}
+
+// RayScene::classify.
+fn classify(o: vec3<f32>) -> u32 {
+    if (!(is_finite(o.x) && is_finite(o.y) && is_finite(o.z))) {
+        return CLASS_SOLID;
+    }
+    var cls = CLASS_TANK;
+    if (o.z > P.wall_top) {
+        cls = CLASS_ABOVE;
+    } else if (!(o.z >= 0.0 && abs(o.x) <= P.half_x && abs(o.y) <= P.half_y)) {
+        return CLASS_SOLID;
+    }
+    for (var i = 0u; i < P.n_cyl; i++) {
+        let c = prims[i];
+        let dx = o.x - c.x;
+        let dy = o.y - c.y;
+        if (o.z <= c.w && dx * dx + dy * dy <= c.z * c.z) {
+            return CLASS_SOLID;
+        }
+    }
+    for (var i = 0u; i < P.n_box; i++) {
+        let b0 = prims[P.n_cyl + 2u * i];
+        let b1 = prims[P.n_cyl + 2u * i + 1u];
+        let l = box_local(b0, b1, o.x, o.y);
+        if (o.z <= b1.z && abs(l.x) <= b0.z && abs(l.y) <= b0.w) {
+            return CLASS_SOLID;
+        }
+    }
+    return cls;
+}
+
+// ray.rs `walls_floor`: the wall a ray leaves the footprint through, unless above the wall
+// top, and the floor.
+fn walls_floor(o: vec3<f32>, d: vec3<f32>) -> f32 {
+    var tw = BIG;
+    if (d.x != 0.0) {
+        tw = fmin(tw, (select(-P.half_x, P.half_x, d.x > 0.0) - o.x) / d.x);
+    }
+    if (d.y != 0.0) {
+        tw = fmin(tw, (select(-P.half_y, P.half_y, d.y > 0.0) - o.y) / d.y);
+    }
+    if (!(o.z + tw * d.z <= P.wall_top)) {
+        tw = BIG;
+    }
+    var tf = BIG;
+    if (d.z < 0.0) {
+        tf = -o.z / d.z;
+    }
+    return fmin(tw, tf);
+}
+
+// RayScene::tank_hit: walls and floor for a ray from anywhere in free space.
+fn tank_hit(o: vec3<f32>, d: vec3<f32>) -> f32 {
+    if (o.z > P.wall_top) {
+        if (!(d.z < 0.0)) {
+            return BIG;
+        }
+        let t0 = (P.wall_top - o.z) / d.z;
+        let px = o.x + t0 * d.x;
+        let py = o.y + t0 * d.y;
+        if (!(abs(px) <= P.half_x && abs(py) <= P.half_y)) {
+            return t0; // lands on a wall's top
+        }
+    }
+    return walls_floor(o, d);
+}
+
+// ray.rs `cylinder_side`: the closest-approach form (no catastrophic cancellation on grazing
+// rays). (ocx, ocy) = centre - origin, inv_a = 1 / (dx^2 + dy^2).
+fn cylinder_side(ocx: f32, ocy: f32, r2: f32, z_top: f32, oz: f32, d: vec3<f32>, inv_a: f32) -> f32 {
+    let tc = (ocx * d.x + ocy * d.y) * inv_a;
+    let px = tc * d.x - ocx;
+    let py = tc * d.y - ocy;
+    let disc = r2 - (px * px + py * py);
+    if (!(disc >= 0.0)) {
+        return BIG;
+    }
+    let t = tc - sqrt(disc * inv_a);
+    let z = oz + t * d.z;
+    if (t >= 0.0 && z >= 0.0 && z <= z_top) {
+        return t;
+    }
+    return BIG;
+}
+
+// ray.rs `cylinder_cap`, for an origin above the cap.
+fn cylinder_cap(ocx: f32, ocy: f32, r2: f32, z_top: f32, oz: f32, d: vec3<f32>) -> f32 {
+    if (!(d.z < 0.0)) {
+        return BIG;
+    }
+    let t = (z_top - oz) / d.z;
+    let px = t * d.x - ocx;
+    let py = t * d.y - ocy;
+    if (px * px + py * py <= r2) {
+        return t;
+    }
+    return BIG;
+}
+
+// One slab of the box test: (enter, exit) along the ray for |lo + t ld| <= h. A direction
+// parallel to the slab is inside it everywhere (|lo| < h) or nowhere, as the CPU's
+// +-inf / NaN arithmetic decides.
+fn slab(lo: f32, ld: f32, h: f32) -> vec2<f32> {
+    if (ld == 0.0) {
+        if (abs(lo) < h) {
+            return vec2<f32>(-BIG, BIG);
+        }
+        return vec2<f32>(BIG, -BIG);
+    }
+    let i = 1.0 / ld;
+    let t1 = (-h - lo) * i;
+    let t2 = (h - lo) * i;
+    return vec2<f32>(min(t1, t2), max(t1, t2));
+}
+
+// ray.rs `box_side`: the slab test in the box frame. `l` = origin in box frame.
+fn box_side(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) -> f32 {
+    let ldx = b1.x * d.x + b1.y * d.y;
+    let ldy = b1.x * d.y - b1.y * d.x;
+    let sx = slab(l.x, ldx, b0.z);
+    let sy = slab(l.y, ldy, b0.w);
+    let t_near = max(sx.x, sy.x);
+    let t_far = min(sx.y, sy.y);
+    let z = oz + t_near * d.z;
+    if (t_near <= t_far && t_near >= 0.0 && z >= 0.0 && z <= b1.z) {
+        return t_near;
+    }
+    return BIG;
+}
+
+// ray.rs `box_cap`, for an origin above the cap.
+fn box_cap(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) -> f32 {
+    if (!(d.z < 0.0)) {
+        return BIG;
+    }
+    let t = (b1.z - oz) / d.z;
+    let lx = l.x + t * (b1.x * d.x + b1.y * d.y);
+    let ly = l.y + t * (b1.x * d.y - b1.y * d.x);
+    if (abs(lx) <= b0.z && abs(ly) <= b0.w) {
+        return t;
+    }
+    return BIG;
+}
+
+// ray.rs `cast_ray` for an origin already classified (`cls = classify(o)`): the distance
+// to the first solid, exactly `max_range` when nothing is hit in range, 0 from inside a solid
+// or when `max_range` is not positive.
+fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
+    if (!(max_range > 0.0) || cls == CLASS_SOLID) {
+        return 0.0;
+    }
+    var best = fmin(max_range, tank_hit(o, d));
+    let a = d.x * d.x + d.y * d.y;
+    // A (numerically) vertical ray never meets a side (the CPU's 0 * inf is NaN there).
+    let has_xy = a > 0.0;
+    let inv_a = 1.0 / max(a, 1.0e-30);
+    let len_xy = sqrt(a);
+
+    for (var k = 0u; k < P.n_cyl; k++) {
+        let c = prims[k];
+        let ocx = c.x - o.x;
+        let ocy = c.y - o.y;
+        let r = c.z;
+        let z_top = c.w;
+        if (sqrt(ocx * ocx + ocy * ocy) - r > best * len_xy || (o.z > z_top && d.z >= 0.0)) {
+            continue;
+        }
+        let r2 = r * r;
+        if (has_xy) {
+            best = fmin(best, cylinder_side(ocx, ocy, r2, z_top, o.z, d, inv_a));
+        }
+        if (o.z > z_top) {
+            best = fmin(best, cylinder_cap(ocx, ocy, r2, z_top, o.z, d));
+        }
+    }
+
+    for (var k = 0u; k < P.n_box; k++) {
+        let b0 = prims[P.n_cyl + 2u * k];
+        let b1 = prims[P.n_cyl + 2u * k + 1u];
+        let l = box_local(b0, b1, o.x, o.y);
+        if (sqrt(l.x * l.x + l.y * l.y) - b1.w > best * len_xy || (o.z > b1.z && d.z >= 0.0)) {
+            continue;
+        }
+        best = fmin(best, box_side(b0, b1, l, o.z, d));
+        if (o.z > b1.z) {
+            best = fmin(best, box_cap(b0, b1, l, o.z, d));
+        }
+    }
+    return best;
+}
+
+fn cast_ray(o: vec3<f32>, d: vec3<f32>, max_range: f32) -> f32 {
+    return cast_ray_from(o, classify(o), d, max_range);
+}
+
+// RayScene::surface_at: the nearest surface to a hit point (ties to the earlier candidate).
+struct Surface {
+    dist: f32,
+    normal: vec3<f32>,
+    kind: u32,
+}
+
+fn consider(best: ptr<function, Surface>, dist: f32, normal: vec3<f32>, kind: u32) {
+    if (dist < (*best).dist) {
+        (*best).dist = dist;
+        (*best).normal = normal;
+        (*best).kind = kind;
+    }
+}
+
+// Rust's `f32::signum` (-0.0 gives -1).
+fn signum(x: f32) -> f32 {
+    return select(1.0, -1.0, (bitcast<u32>(x) & 0x80000000u) != 0u);
+}
+
+fn surface_at(p: vec3<f32>) -> Surface {
+    var best = Surface(abs(p.z), vec3<f32>(0.0, 0.0, 1.0), KIND_FLOOR);
+    consider(&best, abs(P.half_x - p.x), vec3<f32>(-1.0, 0.0, 0.0), KIND_WALL);
+    consider(&best, abs(p.x + P.half_x), vec3<f32>(1.0, 0.0, 0.0), KIND_WALL);
+    consider(&best, abs(P.half_y - p.y), vec3<f32>(0.0, -1.0, 0.0), KIND_WALL);
+    consider(&best, abs(p.y + P.half_y), vec3<f32>(0.0, 1.0, 0.0), KIND_WALL);
+    for (var k = 0u; k < P.n_cyl; k++) {
+        let c = prims[k];
+        let dx = p.x - c.x;
+        let dy = p.y - c.y;
+        let rho = sqrt(dx * dx + dy * dy);
+        var n = vec3<f32>(1.0, 0.0, 0.0);
+        if (rho > 0.0) {
+            n = vec3<f32>(dx / rho, dy / rho, 0.0);
+        }
+        consider(&best, abs(rho - c.z), n, KIND_OBSTACLE);
+        if (rho <= c.z) {
+            consider(&best, abs(p.z - c.w), vec3<f32>(0.0, 0.0, 1.0), KIND_OBSTACLE);
+        }
+    }
+    for (var k = 0u; k < P.n_box; k++) {
+        let b0 = prims[P.n_cyl + 2u * k];
+        let b1 = prims[P.n_cyl + 2u * k + 1u];
+        let dx = p.x - b0.x;
+        let dy = p.y - b0.y;
+        let c = b1.x;
+        let s = b1.y;
+        let lx = c * dx + s * dy;
+        let ly = -s * dx + c * dy;
+        let ax = vec3<f32>(c, s, 0.0);
+        let ay = vec3<f32>(-s, c, 0.0);
+        if (abs(ly) <= b0.w) {
+            consider(&best, abs(abs(lx) - b0.z), ax * signum(lx), KIND_OBSTACLE);
+        }
+        if (abs(lx) <= b0.z) {
+            consider(&best, abs(abs(ly) - b0.w), ay * signum(ly), KIND_OBSTACLE);
+            if (abs(ly) <= b0.w) {
+                consider(&best, abs(p.z - b1.z), vec3<f32>(0.0, 0.0, 1.0), KIND_OBSTACLE);
+            }
+        }
+    }
+    return best;
+}
+
+// noise.rs: PCG's RXS-M-XS permutation (u32 arithmetic wraps in WGSL, as wrapping_* in Rust).
+fn hash32(v: u32) -> u32 {
+    let state = v * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+// noise.rs `key`: h(h(h(h(seed ^ stream) ^ pose) ^ beam) ^ bin).
+fn noise_key(seed: u32, stream: u32, pose: u32, beam: u32, bin: u32) -> u32 {
+    return hash32(hash32(hash32(hash32(seed ^ stream) ^ pose) ^ beam) ^ bin);
+}
+
+// noise.rs `unit`: the top 24 bits as a uniform draw in [0, 1), exact in f32.
+fn unit(h: u32) -> f32 {
+    return f32(h >> 8u) * (1.0 / 16777216.0);
+}

@@ -1,0 +1,273 @@
+//! Bulk sensing: N poses in, N scans out, on the CPU (all cores) or a GPU.
+//!
+//! `auto` picks a hardware GPU when one is present and the CPU otherwise: on a machine without
+//! one, software adapters (lavapipe, llvmpipe) run the same shaders 2-5x slower than the CPU
+//! path, so they are for testing the shaders, not for speed.
+
+use std::fmt;
+use std::str::FromStr;
+
+use super::cpu::{CpuLidar, CpuSonar};
+use super::gpu::GpuSensors;
+use super::noise::LidarNoise;
+use super::sonar_image::{CpuSonarImager, SonarImage, SonarImageModel};
+use super::{LidarSpec, RayScene, SensorPose, SonarSpec};
+use crate::error::{Error, Result};
+use crate::scene::Scene;
+
+/// Which back end casts the rays.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum BackendChoice {
+    Cpu,
+    Gpu,
+    /// A hardware GPU if present, else the CPU.
+    Auto,
+}
+
+impl FromStr for BackendChoice {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim().to_ascii_lowercase().as_str() {
+            "cpu" => Ok(BackendChoice::Cpu),
+            "gpu" => Ok(BackendChoice::Gpu),
+            "auto" => Ok(BackendChoice::Auto),
+            _ => Err(Error::Unknown {
+                kind: "backend",
+                name: s.into(),
+                expected: "cpu, gpu, auto".into(),
+            }),
+        }
+    }
+}
+
+/// The sensors' configuration, shared by every back end.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SensorConfig {
+    pub lidar: LidarSpec,
+    /// None: exact ranges.
+    pub lidar_noise: Option<LidarNoise>,
+    pub sonar: SonarSpec,
+    pub sonar_image: SonarImageModel,
+}
+
+impl SensorConfig {
+    /// The paper's sensors, LiDAR noise off, sonar image with speckle seeded by `seed`.
+    pub fn paper(seed: u64) -> Self {
+        SensorConfig {
+            lidar: LidarSpec::hokuyo_ust10lx(),
+            lidar_noise: None,
+            sonar: SonarSpec::paper(),
+            sonar_image: SonarImageModel::paper(seed),
+        }
+    }
+}
+
+/// The CPU back end: the reference sensors, with poses spread over all cores.
+struct CpuBackend {
+    scene: RayScene,
+    lidar: CpuLidar,
+    sonar: CpuSonar,
+    imager: CpuSonarImager,
+    threads: usize,
+}
+
+enum Backend {
+    Cpu(Box<CpuBackend>),
+    Gpu(Box<GpuSensors>),
+}
+
+/// Sensors for one scene, on one back end.
+pub struct BulkSensors {
+    backend: Backend,
+    config: SensorConfig,
+    description: String,
+}
+
+impl BulkSensors {
+    pub fn new(scene: &Scene, choice: BackendChoice, config: SensorConfig) -> Result<BulkSensors> {
+        let ray_scene = RayScene::from_scene(scene);
+        let use_gpu = match choice {
+            BackendChoice::Cpu => false,
+            BackendChoice::Gpu => true,
+            BackendChoice::Auto => super::gpu::hardware_adapter_available(),
+        };
+        if use_gpu {
+            let gpu = GpuSensors::new(&ray_scene, config.lidar, config.sonar, config.sonar_image)?;
+            let description = format!("gpu: {}", gpu.adapter_description());
+            return Ok(BulkSensors {
+                backend: Backend::Gpu(Box::new(gpu)),
+                config,
+                description,
+            });
+        }
+        let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let reason = if choice == BackendChoice::Auto {
+            " (auto: no hardware GPU found)"
+        } else {
+            ""
+        };
+        Ok(BulkSensors {
+            backend: Backend::Cpu(Box::new(CpuBackend {
+                lidar: CpuLidar::new(config.lidar),
+                sonar: CpuSonar::new(config.sonar),
+                imager: CpuSonarImager::new(config.sonar, config.sonar_image),
+                scene: ray_scene,
+                threads,
+            })),
+            config,
+            description: format!("cpu: {threads} threads{reason}"),
+        })
+    }
+
+    /// Which back end and adapter were picked, in words.
+    pub fn description(&self) -> &str {
+        &self.description
+    }
+
+    pub fn is_gpu(&self) -> bool {
+        matches!(self.backend, Backend::Gpu(_))
+    }
+
+    pub fn config(&self) -> &SensorConfig {
+        &self.config
+    }
+
+    /// LiDAR scans of `poses`, pose-major (`poses.len() * beams` ranges, m). `first_pose_id`
+    /// keys the noise of the first pose (the next ones count up).
+    pub fn lidar_scans(
+        &mut self,
+        poses: &[SensorPose],
+        first_pose_id: u32,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let beams = self.config.lidar.beams;
+        check_len("lidar_scans", out.len(), poses.len() * beams)?;
+        let noise = self.config.lidar_noise;
+        match &mut self.backend {
+            Backend::Gpu(gpu) => gpu.lidar_scans(poses, noise.as_ref(), first_pose_id, out),
+            Backend::Cpu(cpu) => {
+                let cpu = &**cpu;
+                let max = cpu.lidar.spec().max_range_m;
+                par_chunks(cpu.threads, poses, out, beams, |i, pose, scan| {
+                    cpu.lidar.scan(&cpu.scene, pose, scan);
+                    if let Some(noise) = &noise {
+                        let id = first_pose_id.wrapping_add(i as u32);
+                        for (b, r) in scan.iter_mut().enumerate() {
+                            *r = noise.apply(*r, max, id, b as u32);
+                        }
+                    }
+                });
+                Ok(())
+            }
+        }
+    }
+
+    /// Sonar first returns (the nearest hit of each beam's rays), pose-major.
+    pub fn sonar_first_returns(&mut self, poses: &[SensorPose], out: &mut [f32]) -> Result<()> {
+        let beams = self.config.sonar.beams;
+        check_len("sonar_first_returns", out.len(), poses.len() * beams)?;
+        match &mut self.backend {
+            Backend::Gpu(gpu) => gpu.sonar_first_returns(poses, out),
+            Backend::Cpu(cpu) => {
+                let cpu = &**cpu;
+                par_chunks(cpu.threads, poses, out, beams, |_, pose, scan| {
+                    cpu.sonar.first_returns(&cpu.scene, pose, scan);
+                });
+                Ok(())
+            }
+        }
+    }
+
+    /// Sonar images of `poses` (one [`SonarImage`] each); `first_pose_id` keys the speckle.
+    pub fn sonar_images(
+        &mut self,
+        poses: &[SensorPose],
+        first_pose_id: u32,
+    ) -> Result<Vec<SonarImage>> {
+        let spec = self.config.sonar;
+        let (beams, bins) = (spec.beams, spec.bins);
+        let mut images: Vec<SonarImage> = poses.iter().map(|_| SonarImage::new(&spec)).collect();
+        match &mut self.backend {
+            Backend::Gpu(gpu) => {
+                let mut intensity = vec![0.0; poses.len() * beams * bins];
+                let mut first = vec![0.0; poses.len() * beams];
+                gpu.sonar_images(poses, first_pose_id, &mut intensity, &mut first)?;
+                for (k, img) in images.iter_mut().enumerate() {
+                    img.intensity
+                        .copy_from_slice(&intensity[k * beams * bins..(k + 1) * beams * bins]);
+                    img.first_return_m
+                        .copy_from_slice(&first[k * beams..(k + 1) * beams]);
+                }
+            }
+            Backend::Cpu(cpu) => {
+                let cpu = &**cpu;
+                let per_thread = poses.len().div_ceil(cpu.threads.max(1)).max(1);
+                std::thread::scope(|s| {
+                    for (c, (ps, imgs)) in poses
+                        .chunks(per_thread)
+                        .zip(images.chunks_mut(per_thread))
+                        .enumerate()
+                    {
+                        s.spawn(move || {
+                            for (i, (pose, img)) in ps.iter().zip(imgs.iter_mut()).enumerate() {
+                                let id = first_pose_id.wrapping_add((c * per_thread + i) as u32);
+                                cpu.imager.render(&cpu.scene, pose, id, img);
+                            }
+                        });
+                    }
+                });
+            }
+        }
+        Ok(images)
+    }
+}
+
+impl fmt::Debug for BulkSensors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("BulkSensors")
+            .field("backend", &self.description)
+            .finish()
+    }
+}
+
+fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
+    if got != want {
+        return Err(Error::State(format!(
+            "{what}: the output holds {got} values but the poses need {want}"
+        )));
+    }
+    Ok(())
+}
+
+/// Runs `f(pose_index, pose, output_row)` over the poses on up to `threads` threads.
+fn par_chunks(
+    threads: usize,
+    poses: &[SensorPose],
+    out: &mut [f32],
+    per_pose: usize,
+    f: impl Fn(usize, &SensorPose, &mut [f32]) + Sync,
+) {
+    // Small batches are not worth a thread.
+    let threads = threads.clamp(1, poses.len().div_ceil(16).max(1));
+    let per_thread = poses.len().div_ceil(threads).max(1);
+    if threads == 1 {
+        for (i, (pose, row)) in poses.iter().zip(out.chunks_mut(per_pose)).enumerate() {
+            f(i, pose, row);
+        }
+        return;
+    }
+    let f = &f;
+    std::thread::scope(|s| {
+        for (c, (ps, rows)) in poses
+            .chunks(per_thread)
+            .zip(out.chunks_mut(per_thread * per_pose))
+            .enumerate()
+        {
+            s.spawn(move || {
+                for (i, (pose, row)) in ps.iter().zip(rows.chunks_mut(per_pose)).enumerate() {
+                    f(c * per_thread + i, pose, row);
+                }
+            });
+        }
+    });
+}

@@ -1,0 +1,163 @@
+//! Files for bulk sensing: pose lists in (CSV with the header `x,y,z,yaw`), scans out (CSV or
+//! `.npy`). Errors name the file, the line and the column.
+
+use std::io::Write;
+use std::path::Path;
+
+use super::SensorPose;
+use crate::error::{Error, Result};
+use crate::scene::Scene;
+
+const COLUMNS: [&str; 4] = ["x", "y", "z", "yaw"];
+
+/// Reads sensor poses (x, y, z in m, yaw in rad, scene frame) and checks that each lies inside
+/// the tank and outside every obstacle. Blank lines and lines starting with `#` are skipped.
+pub fn read_poses_csv(path: &Path, scene: &Scene) -> Result<Vec<SensorPose>> {
+    let text = crate::config::read_text(path)?;
+    parse_poses_csv(&text, &path.display().to_string(), scene)
+}
+
+/// [`read_poses_csv`] on text; `origin` names the source in errors.
+pub fn parse_poses_csv(text: &str, origin: &str, scene: &Scene) -> Result<Vec<SensorPose>> {
+    let err = |line: usize, msg: String| Error::Parse {
+        origin: format!("{origin} line {line}"),
+        message: msg,
+    };
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l.trim()))
+        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
+    let Some((header_line, header)) = lines.next() else {
+        return Err(Error::Parse {
+            origin: origin.into(),
+            message: "file is empty: expected the header `x,y,z,yaw` and one pose per line".into(),
+        });
+    };
+    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let mut index = [usize::MAX; 4];
+    for (col, name) in names.iter().enumerate() {
+        match COLUMNS.iter().position(|c| c == name) {
+            Some(k) if index[k] == usize::MAX => index[k] = col,
+            Some(_) => return Err(err(header_line, format!("column `{name}` appears twice"))),
+            None => {
+                return Err(err(
+                    header_line,
+                    format!("unknown column `{name}` (the header must be `x,y,z,yaw`)"),
+                ));
+            }
+        }
+    }
+    if let Some(k) = index.iter().position(|i| *i == usize::MAX) {
+        return Err(err(
+            header_line,
+            format!(
+                "missing column `{}` (the header must be `x,y,z,yaw`)",
+                COLUMNS[k]
+            ),
+        ));
+    }
+    let (hx, hy, top) = (
+        scene.tank.half_x_m(),
+        scene.tank.half_y_m(),
+        scene.tank.height_m,
+    );
+    let mut poses = Vec::new();
+    for (n, line) in lines {
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != names.len() {
+            return Err(err(
+                n,
+                format!("{} values, the header has {}", fields.len(), names.len()),
+            ));
+        }
+        let mut v = [0f32; 4];
+        for k in 0..4 {
+            let raw = fields[index[k]];
+            let value: f32 = raw.parse().map_err(|_| {
+                err(
+                    n,
+                    format!("column `{}`: `{raw}` is not a number", COLUMNS[k]),
+                )
+            })?;
+            if !value.is_finite() {
+                return Err(err(
+                    n,
+                    format!("column `{}`: {raw} is not finite", COLUMNS[k]),
+                ));
+            }
+            v[k] = value;
+        }
+        let [x, y, z, yaw] = v;
+        if x.abs() > hx || y.abs() > hy || !(0.0..=top).contains(&z) {
+            return Err(err(
+                n,
+                format!(
+                    "pose ({x}, {y}, {z}) m is outside the tank (x in [{}, {hx}], y in [{}, {hy}], z in [0, {top}] m)",
+                    -hx, -hy
+                ),
+            ));
+        }
+        if let Some(i) = scene
+            .obstacles
+            .iter()
+            .position(|o| z <= o.height_m(&scene.tank) && o.signed_distance_m([x, y]) <= 0.0)
+        {
+            return Err(err(
+                n,
+                format!("pose ({x}, {y}, {z}) m is inside obstacles[{i}]"),
+            ));
+        }
+        poses.push(SensorPose::level(x, y, z, yaw));
+    }
+    if poses.is_empty() {
+        return Err(Error::Parse {
+            origin: origin.into(),
+            message: "no poses after the header".into(),
+        });
+    }
+    Ok(poses)
+}
+
+/// Writes `rows x cols` values (row-major) as CSV with a header `beam_0, beam_1, ...`;
+/// atomically.
+pub fn write_rows_csv(path: &Path, values: &[f32], cols: usize) -> Result<()> {
+    crate::config::write_atomically(path, |tmp| {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+        let header: Vec<String> = (0..cols).map(|b| format!("beam_{b}")).collect();
+        writeln!(w, "{}", header.join(","))?;
+        for row in values.chunks(cols) {
+            let mut first = true;
+            for v in row {
+                if !first {
+                    w.write_all(b",")?;
+                }
+                first = false;
+                write!(w, "{v}")?;
+            }
+            w.write_all(b"\n")?;
+        }
+        w.flush()
+    })
+}
+
+/// Writes `rows x cols` little-endian f32 values as a NumPy `.npy` file (format 1.0);
+/// atomically.
+pub fn write_npy(path: &Path, values: &[f32], rows: usize, cols: usize) -> Result<()> {
+    let mut header =
+        format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({rows}, {cols}), }}");
+    // Magic (6) + version (2) + length (2) + header + '\n' is padded to a multiple of 64.
+    let pad = (64 - (10 + header.len() + 1) % 64) % 64;
+    header.push_str(&" ".repeat(pad));
+    header.push('\n');
+    crate::config::write_atomically(path, |tmp| {
+        let mut w = std::io::BufWriter::new(std::fs::File::create(tmp)?);
+        w.write_all(b"\x93NUMPY\x01\x00")?;
+        w.write_all(&(header.len() as u16).to_le_bytes())?;
+        w.write_all(header.as_bytes())?;
+        for v in values {
+            w.write_all(&v.to_le_bytes())?;
+        }
+        w.flush()
+    })
+}
