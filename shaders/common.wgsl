@@ -67,8 +67,8 @@ struct Params {
     _pad5: u32,
 }
 
-// A pose: the position and the columns of the rotation matrix (sensor x, y, z axes in the
-// scene frame); the fourth components are unused.
+// A pose: the position (w: the origin's class, CLASS_*, from RayScene::classify on the host)
+// and the columns of the rotation matrix (sensor x, y, z axes in the scene frame; w unused).
 struct Pose {
     position: vec4<f32>,
     x_axis: vec4<f32>,
@@ -90,10 +90,6 @@ fn fmin(a: f32, b: f32) -> f32 {
     return select(a, b, b < a);
 }
 
-fn is_finite(x: f32) -> bool {
-    return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000u;
-}
-
 // Scene-frame direction of sensor-frame `v` for pose `ps` (glam's `Mat3 * Vec3` order).
 fn rotate(ps: Pose, v: vec3<f32>) -> vec3<f32> {
     return vec3<f32>(
@@ -108,36 +104,6 @@ fn box_local(b0: vec4<f32>, b1: vec4<f32>, x: f32, y: f32) -> vec2<f32> {
     let dx = x - b0.x;
     let dy = y - b0.y;
     return vec2<f32>(b1.x * dx + b1.y * dy, b1.x * dy - b1.y * dx);
-}
-
-// RayScene::classify.
-fn classify(o: vec3<f32>) -> u32 {
-    if (!(is_finite(o.x) && is_finite(o.y) && is_finite(o.z))) {
-        return CLASS_SOLID;
-    }
-    var cls = CLASS_TANK;
-    if (o.z > P.wall_top) {
-        cls = CLASS_ABOVE;
-    } else if (!(o.z >= 0.0 && abs(o.x) <= P.half_x && abs(o.y) <= P.half_y)) {
-        return CLASS_SOLID;
-    }
-    for (var i = 0u; i < P.n_cyl; i++) {
-        let c = prims[i];
-        let dx = o.x - c.x;
-        let dy = o.y - c.y;
-        if (o.z <= c.w && dx * dx + dy * dy <= c.z * c.z) {
-            return CLASS_SOLID;
-        }
-    }
-    for (var i = 0u; i < P.n_box; i++) {
-        let b0 = prims[P.n_cyl + 2u * i];
-        let b1 = prims[P.n_cyl + 2u * i + 1u];
-        let l = box_local(b0, b1, o.x, o.y);
-        if (o.z <= b1.z && abs(l.x) <= b0.z && abs(l.y) <= b0.w) {
-            return CLASS_SOLID;
-        }
-    }
-    return cls;
 }
 
 // ray.rs `walls_floor`: the wall a ray leaves the footprint through, unless above the wall
@@ -253,9 +219,10 @@ fn box_cap(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) ->
     return BIG;
 }
 
-// ray.rs `cast_ray` for an origin already classified (`cls = classify(o)`): the distance
-// to the first solid, exactly `max_range` when nothing is hit in range, 0 from inside a solid
-// or when `max_range` is not positive.
+// ray.rs `cast_ray` for an origin of class `cls` (RayScene::classify, computed on the host
+// once per pose and passed in Pose.position.w): the distance to the first solid, exactly
+// `max_range` when nothing is hit in range, 0 from inside a solid or when `max_range` is not
+// positive.
 fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
     if (!(max_range > 0.0) || cls == CLASS_SOLID) {
         return 0.0;
@@ -300,8 +267,9 @@ fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
     return best;
 }
 
-fn cast_ray(o: vec3<f32>, d: vec3<f32>, max_range: f32) -> f32 {
-    return cast_ray_from(o, classify(o), d, max_range);
+// The origin class of a pose.
+fn pose_class(ps: Pose) -> u32 {
+    return u32(ps.position.w);
 }
 
 // RayScene::surface_at: the nearest surface to a hit point (ties to the earlier candidate).

@@ -16,7 +16,10 @@ fn lidar_noise(range_m: f32, max_range_m: f32, pose: u32, beam: u32) -> f32 {
     let u1 = unit(noise_key(seed, STREAM_LIDAR_RANGE_A, pose, beam, 0u));
     let u2 = unit(noise_key(seed, STREAM_LIDAR_RANGE_B, pose, beam, 0u));
     let radius = sqrt(-2.0 * log(1.0 - u1));
-    let gauss = radius * cos(6.283185307179586 * u2);
+    // cos(TAU u2) as the CPU has it, with the argument brought into [-pi, pi] first: WGSL
+    // bounds `cos`'s error only there (hardware cosines are approximations).
+    let x = 6.283185307179586 * u2;
+    let gauss = radius * cos(select(x, x - 6.283185307179586, x > 3.141592653589793));
     return clamp(range_m + P.range_std * gauss, 0.0, max_range_m);
 }
 
@@ -30,7 +33,7 @@ fn lidar_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ps = poses[pose];
     let o = ps.position.xyz;
     let d = rotate(ps, dirs[beam].xyz);
-    var t = cast_ray(o, d, P.max_range);
+    var t = cast_ray_from(o, pose_class(ps), d, P.max_range);
     if ((P.flags & FLAG_LIDAR_NOISE) != 0u) {
         t = lidar_noise(t, P.max_range, P.first_pose_id + pose, beam);
     }

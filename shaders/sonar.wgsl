@@ -16,7 +16,7 @@ fn sonar_first_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let ps = poses[pose];
     let o = ps.position.xyz;
-    let cls = classify(o);
+    let cls = pose_class(ps);
     let max_range = P.max_range;
     var best = select(0.0, max_range, max_range > 0.0);
     let base = beam * P.rays_per_beam;
@@ -46,7 +46,7 @@ fn sonar_image_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     }
     let ps = poses[pose];
     let o = ps.position.xyz;
-    let cls = classify(o);
+    let cls = pose_class(ps);
     let max_range = P.max_range;
     let bins = P.bins;
     let row = (pose * P.n_beams + beam) * bins;

@@ -255,7 +255,8 @@ pub fn bench_sensors(
             }) {
                 continue;
             }
-            let s = time(&mut || sensors.sonar_images(&poses[..m], 0).map(|_| ()))?;
+            let mut images = Vec::new();
+            let s = time(&mut || sensors.sonar_images_into(&poses[..m], 0, &mut images))?;
             rows.push(SensorBenchRow {
                 backend: backend.clone(),
                 sensor: "sonar image",

@@ -35,6 +35,15 @@ enum Command {
         #[command(subcommand)]
         command: SceneCommand,
     },
+    /// Evaluate a policy over trials in every scene x domain cell (the paper's Table I).
+    Eval(EvalArgs),
+    /// Paired differences and ratios between two evaluation folders.
+    Compare {
+        /// The first results folder (A).
+        a: PathBuf,
+        /// The second results folder (B).
+        b: PathBuf,
+    },
     /// Bulk sensing: LiDAR scans or sonar frames for many poses at once.
     Sense(SenseArgs),
     /// Benchmarks (figures go in the README; tests never time anything).
@@ -64,6 +73,37 @@ struct RunArgs {
     /// A vehicle .toml file instead of the embedded assets/vehicle.toml.
     #[arg(long)]
     vehicle: Option<PathBuf>,
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Policy: idle, random, bug2, oracle.
+    #[arg(long, default_value = "bug2")]
+    policy: String,
+    /// Comma-separated scenes: built-in names or .toml paths.
+    #[arg(long, default_value = "env1,env2")]
+    scenes: String,
+    /// Comma-separated domains: air, water.
+    #[arg(long, default_value = "air,water")]
+    domains: String,
+    /// Trials per cell.
+    #[arg(long, default_value_t = 100)]
+    trials: u32,
+    /// Episode horizon T (control steps).
+    #[arg(long, default_value_t = 5000)]
+    horizon: u32,
+    /// Base seed: trial k of every cell and every policy uses the same seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Output folder.
+    #[arg(long)]
+    out: PathBuf,
+    /// Replace the results already in the output folder.
+    #[arg(long)]
+    force: bool,
+    /// Worker threads (0 = one per core).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
 }
 
 #[derive(clap::Args)]
@@ -156,6 +196,8 @@ fn main() -> ExitCode {
             command: SceneCommand::Check { file, json },
         }) => scene_check(&file, json),
         Some(Command::Sense(args)) => sense(&args),
+        Some(Command::Eval(args)) => eval(&args).map(|_| ()),
+        Some(Command::Compare { a, b }) => compare(&a, &b),
         Some(Command::Bench {
             command:
                 BenchCommand::Sensors {
@@ -442,5 +484,81 @@ fn bench_sensors(scene: &str, backends: &str, batches: &str, seconds: f64) -> Re
             r.rays_per_s() / 1e6 / r.threads as f64
         );
     }
+    Ok(())
+}
+
+fn parse_list<T>(what: &str, text: &str, parse: impl Fn(&str) -> Result<T>) -> Result<Vec<T>> {
+    let items: Vec<T> = text
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(parse)
+        .collect::<Result<_>>()?;
+    if items.is_empty() {
+        return Err(huauv::Error::State(format!("--{what}: give at least one")));
+    }
+    Ok(items)
+}
+
+fn eval(args: &EvalArgs) -> Result<huauv::eval::EvalOutput> {
+    use huauv::eval::harness::EvalSpec;
+    use std::sync::atomic::AtomicBool;
+
+    let scenes = parse_list("scenes", &args.scenes, Scene::load)?;
+    let domains = parse_list("domains", &args.domains, |d| d.parse())?;
+    if args.trials == 0 {
+        return Err(huauv::Error::State("--trials must be at least 1".into()));
+    }
+    // Fail on an unknown policy before any work.
+    policy_by_name(&args.policy, &scenes[0].task)?;
+    let spec = EvalSpec {
+        policy: args.policy.clone(),
+        scenes,
+        domains,
+        trials: args.trials,
+        horizon_steps: args.horizon,
+        seed: args.seed,
+        threads: args.threads,
+    };
+    let cells = spec.scenes.len() * spec.domains.len();
+    let total = cells as u64 * spec.trials as u64;
+    let bar = indicatif::ProgressBar::new(total);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "eval {msg} {bar:40} {pos}/{len} trials, {elapsed} elapsed, eta {eta}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message(args.policy.clone());
+    let t0 = Instant::now();
+    let cancel = AtomicBool::new(false);
+    let output = huauv::eval::evaluate(
+        &spec,
+        &VehicleParams::builtin(),
+        &|scene| policy_by_name(&args.policy, &scene.task),
+        &args.out,
+        args.force,
+        &|_| bar.inc(1),
+        &cancel,
+    )?;
+    bar.finish_and_clear();
+    println!("{}", output.table_md);
+    println!(
+        "{} trials in {:.1} s; results in {}/ (trials.csv, summary.csv, table.md, {} plots)",
+        total,
+        t0.elapsed().as_secs_f64(),
+        args.out.display(),
+        output
+            .files
+            .iter()
+            .filter(|f| f.extension().is_some_and(|e| e == "png"))
+            .count()
+    );
+    Ok(output)
+}
+
+fn compare(a: &std::path::Path, b: &std::path::Path) -> Result<()> {
+    let dt_s = Scene::builtin("env1")?.task.control_dt_s() as f64;
+    print!("{}", huauv::eval::compare::compare_dirs(a, b, dt_s)?);
     Ok(())
 }

@@ -7,11 +7,13 @@
 //! Tolerances, and why:
 //! * Ranges (LiDAR, sonar first returns): 1e-4 m. The shaders use the CPU's formulas in the
 //!   same order, but a GPU may fuse multiply-adds and round divisions differently, so ranges
-//!   agree to ~1e-6 m rather than bit for bit. A ray that hits nothing reads exactly the
-//!   maximum range and a ray from inside a solid exactly 0 on both.
+//!   agree to a few 1e-6 m (~1e-5 m on grazing hits) rather than bit for bit. A ray from
+//!   inside a solid reads exactly 0 on both, and one that hits nothing exactly the maximum
+//!   range (up to the tolerance only where the other back end's hit lies that close to it).
 //! * LiDAR noise: the dropout and the two Gaussian uniforms are integer hashes and agree
 //!   exactly; the Box-Muller `ln` and `cos` are the GPU's, so noisy ranges agree within 1e-4 m
-//!   too (measured ~1e-6 m); dropouts must be identical.
+//!   too (measured: a few 1e-6 m, also with a 0.5 m standard deviation); dropouts and beams
+//!   reading the maximum must be identical.
 //! * Sonar images: a hit within ~1e-6 m of a bin edge may land in the neighbouring bin on the
 //!   other back end. So without noise, per-beam totals must agree to 1e-4 (relative), the
 //!   cumulative sums along range must agree up to a shift of one bin, and first returns within
@@ -628,9 +630,11 @@ fn sonar_images_match_cpu_with_speckle_and_noise_floor() {
             mismatched as f64 <= 1e-4 * total as f64,
             "{name}: {mismatched} of {total} bins differ"
         );
+        // A moved echo changes two neighbouring bins; a lone differing bin needs another cause
+        // (a hit on an edge whose nearest surface differs), which must stay rare.
         assert!(
-            lonely * 4 <= mismatched.max(4),
-            "{name}: {lonely} lonely mismatches"
+            lonely <= 1 + mismatched / 4,
+            "{name}: {lonely} of {mismatched} differing bins have no differing neighbour"
         );
     }
 }

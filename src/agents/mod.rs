@@ -6,7 +6,7 @@ use rand::RngExt;
 use crate::error::{Error, Result};
 use crate::rng::{self, SimRng};
 use crate::scene::TaskConfig;
-use crate::task::{Action, Observation};
+use crate::task::{Action, MonitoringEnv, Observation};
 
 /// A controller for the monitoring task.
 pub trait Policy: Send {
@@ -16,6 +16,12 @@ pub trait Policy: Send {
     fn reset(&mut self, _seed: u64) {}
     /// The action for this observation.
     fn act(&mut self, observation: &Observation) -> Action;
+    /// The action, for a policy allowed to read the simulator's ground truth (true target
+    /// positions and future paths, the scene). Only reference policies such as the oracle
+    /// override this; every other policy sees just the observation. The runners call this.
+    fn act_privileged(&mut self, observation: &Observation, _env: &MonitoringEnv) -> Action {
+        self.act(observation)
+    }
 }
 
 /// Holds still: zero speed, zero yaw rate (the controller still holds height and level).

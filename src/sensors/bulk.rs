@@ -81,6 +81,8 @@ pub struct BulkSensors {
     backend: Backend,
     config: SensorConfig,
     description: String,
+    /// Readback buffers for GPU images, reused across calls.
+    gpu_scratch: (Vec<f32>, Vec<f32>),
 }
 
 impl BulkSensors {
@@ -98,6 +100,7 @@ impl BulkSensors {
                 backend: Backend::Gpu(Box::new(gpu)),
                 config,
                 description,
+                gpu_scratch: Default::default(),
             });
         }
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -116,6 +119,7 @@ impl BulkSensors {
             })),
             config,
             description: format!("cpu: {threads} threads{reason}"),
+            gpu_scratch: Default::default(),
         })
     }
 
@@ -184,14 +188,31 @@ impl BulkSensors {
         poses: &[SensorPose],
         first_pose_id: u32,
     ) -> Result<Vec<SonarImage>> {
+        let mut images = Vec::new();
+        self.sonar_images_into(poses, first_pose_id, &mut images)?;
+        Ok(images)
+    }
+
+    /// [`BulkSensors::sonar_images`] into reused buffers: `images` is resized to one frame per
+    /// pose and overwritten (1 MB each, so reuse spares the allocator and the page faults).
+    pub fn sonar_images_into(
+        &mut self,
+        poses: &[SensorPose],
+        first_pose_id: u32,
+        images: &mut Vec<SonarImage>,
+    ) -> Result<()> {
         let spec = self.config.sonar;
         let (beams, bins) = (spec.beams, spec.bins);
-        let mut images: Vec<SonarImage> = poses.iter().map(|_| SonarImage::new(&spec)).collect();
+        images.truncate(poses.len());
+        while images.len() < poses.len() {
+            images.push(SonarImage::new(&spec));
+        }
         match &mut self.backend {
             Backend::Gpu(gpu) => {
-                let mut intensity = vec![0.0; poses.len() * beams * bins];
-                let mut first = vec![0.0; poses.len() * beams];
-                gpu.sonar_images(poses, first_pose_id, &mut intensity, &mut first)?;
+                let (intensity, first) = &mut self.gpu_scratch;
+                intensity.resize(poses.len() * beams * bins, 0.0);
+                first.resize(poses.len() * beams, 0.0);
+                gpu.sonar_images(poses, first_pose_id, intensity, first)?;
                 for (k, img) in images.iter_mut().enumerate() {
                     img.intensity
                         .copy_from_slice(&intensity[k * beams * bins..(k + 1) * beams * bins]);
@@ -201,7 +222,19 @@ impl BulkSensors {
             }
             Backend::Cpu(cpu) => {
                 let cpu = &**cpu;
-                let per_thread = poses.len().div_ceil(cpu.threads.max(1)).max(1);
+                let threads = cpu.threads.clamp(1, poses.len().max(1));
+                let per_thread = poses.len().div_ceil(threads).max(1);
+                if threads == 1 {
+                    for (i, (pose, img)) in poses.iter().zip(images.iter_mut()).enumerate() {
+                        cpu.imager.render(
+                            &cpu.scene,
+                            pose,
+                            first_pose_id.wrapping_add(i as u32),
+                            img,
+                        );
+                    }
+                    return Ok(());
+                }
                 std::thread::scope(|s| {
                     for (c, (ps, imgs)) in poses
                         .chunks(per_thread)
@@ -218,7 +251,7 @@ impl BulkSensors {
                 });
             }
         }
-        Ok(images)
+        Ok(())
     }
 }
 

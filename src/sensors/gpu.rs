@@ -28,8 +28,17 @@
 //!
 //! The shaders compute in f32 with the CPU's formulas and order of operations, but GPU
 //! arithmetic may fuse multiply-adds and its `exp`, `log`, `cos` and division are not
-//! correctly rounded; ranges agree with the CPU to about 1e-6 m, not bit for bit (see
-//! `tests/gpu.rs` for the measured figures). Noise draws are integer hashes and agree exactly.
+//! correctly rounded; ranges agree with the CPU to a few 1e-6 m (about 1e-5 m on rays that
+//! graze a cylinder), not bit for bit; `tests/gpu.rs` holds the tolerances. Noise draws are
+//! integer hashes and agree exactly. Each pose's origin class (in the tank, above the wall
+//! top, inside a solid) is computed on the host with the CPU's own `RayScene::classify`.
+//!
+//! # Cost on a software adapter
+//!
+//! On lavapipe (2 cores) the LiDAR casts ~20-27 Mrays/s in large batches (~0.2 ms per call
+//! for one pose) and a paper sonar image takes ~2-3 ms: several times slower than the CPU back
+//! end, whose chunked kernels cull obstacles per chunk. Software adapters are for testing; the
+//! `auto` back end picks the GPU only when [`hardware_adapter_available`].
 
 use std::sync::atomic::{AtomicU8, Ordering};
 use std::sync::{Arc, Mutex, OnceLock};
@@ -39,7 +48,7 @@ use rapier3d::glamx::{Mat3, Vec3};
 use wgpu::util::DeviceExt;
 
 use super::noise::{LidarNoise, fold_seed};
-use super::ray::RayScene;
+use super::ray::{OriginClass, RayScene};
 use super::sonar_image::{CpuSonarImager, SonarImageModel};
 use super::{LidarSpec, SensorPose, SonarSpec};
 use crate::error::{Error, Result};
@@ -98,15 +107,23 @@ struct Params {
 }
 
 const PARAMS_SIZE: u64 = std::mem::size_of::<Params>() as u64;
-/// One pose on the GPU: position, then the rotation's three columns (vec4 each).
+/// One pose on the GPU: position and origin class, then the rotation's three columns (vec4
+/// each).
 type PoseGpu = [f32; 16];
 const POSE_SIZE: u64 = std::mem::size_of::<PoseGpu>() as u64;
 
-fn pose_gpu(p: &SensorPose) -> PoseGpu {
+fn pose_gpu(scene: &RayScene, p: &SensorPose) -> PoseGpu {
+    // CLASS_* in common.wgsl: the CPU's own classification, so both back ends agree on which
+    // origins are inside a solid (and read 0) or above the wall top.
+    let class = match scene.classify(p.position) {
+        OriginClass::Tank => 0.0,
+        OriginClass::Above => 1.0,
+        OriginClass::Solid => 2.0,
+    };
     let m = Mat3::from_quat(p.rotation);
     let (o, x, y, z) = (p.position, m.x_axis, m.y_axis, m.z_axis);
     [
-        o.x, o.y, o.z, 0.0, x.x, x.y, x.z, 0.0, y.x, y.y, y.z, 0.0, z.x, z.y, z.z, 0.0,
+        o.x, o.y, o.z, class, x.x, x.y, x.z, 0.0, y.x, y.y, y.z, 0.0, z.x, z.y, z.z, 0.0,
     ]
 }
 
@@ -161,6 +178,8 @@ pub struct GpuSensors {
     queue: wgpu::Queue,
     info: wgpu::AdapterInfo,
     faults: Arc<Mutex<DeviceFaults>>,
+    /// The scene, for classifying each pose's origin on the host.
+    scene: RayScene,
     /// Set when a call failed in a way that leaves the device or a buffer unusable.
     broken: Option<String>,
     layout: wgpu::BindGroupLayout,
@@ -570,6 +589,7 @@ impl GpuSensors {
             queue,
             info,
             faults,
+            scene: scene.clone(),
             broken: None,
             layout,
             prims,
@@ -840,7 +860,9 @@ impl GpuSensors {
         consume: impl FnOnce(&[f32]),
     ) -> Result<()> {
         self.staging.clear();
-        self.staging.extend(poses.iter().map(pose_gpu));
+        let scene = &self.scene;
+        self.staging
+            .extend(poses.iter().map(|p| pose_gpu(scene, p)));
         let k = match which {
             Which::Lidar => &self.lidar,
             Which::SonarFirst => &self.sonar_first,

@@ -30,6 +30,7 @@ mod sectors;
 pub mod sonar_image;
 
 pub use cpu::{CpuLidar, CpuSonar};
+pub use gpu::GpuSensors;
 pub use noise::LidarNoise;
 pub use ray::{RayScene, SurfaceKind, cast_ray};
 pub use sectors::SectorMap;

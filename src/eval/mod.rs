@@ -1,0 +1,294 @@
+//! Running policies in the environment and summarising what happened: single episodes, and
+//! the paper's evaluation (trials in parallel over scene x domain cells, Table I, Fig. 3).
+
+pub mod compare;
+pub mod harness;
+pub mod plots;
+pub mod report;
+pub mod stats;
+
+use std::fmt;
+
+use crate::agents::Policy;
+use crate::error::Result;
+use crate::task::{MonitoringEnv, StepResult};
+
+/// How an episode ended.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Ending {
+    /// The horizon (or the step limit) was reached.
+    Truncated,
+    /// The vehicle touched a wall, the floor or an obstacle.
+    Collision,
+    /// The physics blew up; the message says how.
+    Error(String),
+    /// Stopped by the caller's step limit before the horizon.
+    StepLimit,
+}
+
+/// One episode, summarised.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    pub scene: String,
+    pub domain: String,
+    pub policy: String,
+    pub seed: u64,
+    pub steps: u32,
+    pub time_s: f64,
+    pub collisions: u32,
+    pub total_reward: f64,
+    pub mean_sigma: Vec<f64>,
+    pub first_visit_s: Vec<Option<f64>>,
+    pub visits: Vec<u32>,
+    pub max_revisit_s: Vec<f64>,
+    pub ending: Ending,
+}
+
+/// Runs one episode from `reset(seed)` until it ends or `max_steps` control steps have passed.
+pub fn run_episode(
+    env: &mut MonitoringEnv,
+    policy: &mut dyn Policy,
+    seed: u64,
+    max_steps: Option<u32>,
+) -> Result<EpisodeSummary> {
+    run_episode_observed(env, policy, seed, max_steps, &mut |_, _| {})
+}
+
+/// [`run_episode`], calling `observe(env, step)` after every step (for traces and telemetry).
+pub fn run_episode_observed(
+    env: &mut MonitoringEnv,
+    policy: &mut dyn Policy,
+    seed: u64,
+    max_steps: Option<u32>,
+    observe: &mut dyn FnMut(&MonitoringEnv, &StepResult),
+) -> Result<EpisodeSummary> {
+    let mut observation = env.reset(seed);
+    policy.reset(seed);
+    let limit = max_steps.unwrap_or(u32::MAX);
+    let mut ending = Ending::StepLimit;
+    for _ in 0..limit {
+        let action = policy.act_privileged(&observation, env);
+        let result = env.step(action)?;
+        observe(env, &result);
+        observation = result.observation;
+        if let Some(e) = result.info.error {
+            ending = Ending::Error(e);
+            break;
+        }
+        if result.info.collided {
+            ending = Ending::Collision;
+            break;
+        }
+        if result.truncated {
+            ending = Ending::Truncated;
+            break;
+        }
+    }
+    let stats = env.stats().cloned().expect("reset was called");
+    Ok(EpisodeSummary {
+        scene: env.scene().name.clone(),
+        domain: env.domain().to_string(),
+        policy: policy.name().to_string(),
+        seed,
+        steps: stats.steps,
+        time_s: stats.time_s,
+        collisions: stats.collisions,
+        total_reward: stats.total_reward,
+        mean_sigma: stats.mean_sigma(),
+        first_visit_s: stats.first_visit_s.clone(),
+        visits: stats.visits.clone(),
+        max_revisit_s: stats.max_revisit_s.clone(),
+        ending,
+    })
+}
+
+impl fmt::Display for EpisodeSummary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let ending = match &self.ending {
+            Ending::Truncated => "horizon reached (truncated)".to_string(),
+            Ending::Collision => "collision (terminated)".to_string(),
+            Ending::Error(e) => format!("error: {e}"),
+            Ending::StepLimit => "step limit reached".to_string(),
+        };
+        writeln!(
+            f,
+            "episode: scene {} | domain {} | policy {} | seed {}",
+            self.scene, self.domain, self.policy, self.seed
+        )?;
+        writeln!(
+            f,
+            "  steps {} ({:.1} s simulated) | collisions {} | return {:.2} | ended: {ending}",
+            self.steps, self.time_s, self.collisions, self.total_reward
+        )?;
+        writeln!(
+            f,
+            "  target | mean sigma | first visit (s) | visits | max revisit (s)"
+        )?;
+        for i in 0..self.mean_sigma.len() {
+            let first = self.first_visit_s[i]
+                .map(|t| format!("{t:.1}"))
+                .unwrap_or_else(|| "never".into());
+            writeln!(
+                f,
+                "  {:>6} | {:>10.4} | {:>15} | {:>6} | {:>15.1}",
+                i + 1,
+                self.mean_sigma[i],
+                first,
+                self.visits[i],
+                self.max_revisit_s[i]
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// What [`evaluate`] produced.
+#[derive(Clone, Debug)]
+pub struct EvalOutput {
+    pub records: Vec<harness::TrialRecord>,
+    pub cells: Vec<report::CellSummary>,
+    /// The Markdown table (also in `table.md`).
+    pub table_md: String,
+    /// Every file written, inside the output folder.
+    pub files: Vec<std::path::PathBuf>,
+}
+
+/// Runs an evaluation and writes its results into `out_dir`: `trials.csv`, `summary.csv`,
+/// `table.md`, and per cell the uncertainty plot and top view of its median trial.
+///
+/// Everything is written into a temporary folder beside `out_dir` that is renamed into place
+/// at the end, so an interrupted run leaves no half-written results. A folder that already
+/// holds results is refused unless `force`.
+pub fn evaluate(
+    spec: &harness::EvalSpec,
+    vehicle: &crate::physics::VehicleParams,
+    make_policy: &harness::PolicyFactory<'_>,
+    out_dir: &std::path::Path,
+    force: bool,
+    on_trial: &(dyn Fn(&harness::TrialRecord) + Sync),
+    cancel: &std::sync::atomic::AtomicBool,
+) -> Result<EvalOutput> {
+    use crate::error::Error;
+    let io_err = |path: &std::path::Path, source| Error::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    if out_dir.join("trials.csv").exists() {
+        if !force {
+            return Err(Error::State(format!(
+                "{} already holds results (trials.csv); pass --force to replace them",
+                out_dir.display()
+            )));
+        }
+    } else if out_dir.is_file() || std::fs::read_dir(out_dir).is_ok_and(|mut d| d.next().is_some())
+    {
+        // Never replace a folder that is not ours, even with --force.
+        return Err(Error::State(format!(
+            "{} exists and is not an evaluation folder (no trials.csv); choose another --out",
+            out_dir.display()
+        )));
+    }
+    let records = harness::run_trials(spec, vehicle, make_policy, on_trial, cancel)?;
+    let dt_s = spec
+        .scenes
+        .first()
+        .map_or(0.1, |s| s.task.control_dt_s() as f64);
+    let cells = report::summarise(&records, dt_s);
+    let title = format!(
+        "{} over {} trials, T = {} steps, seed {}",
+        spec.policy.to_uppercase(),
+        spec.trials,
+        spec.horizon_steps,
+        spec.seed
+    );
+    let table_md = report::table_md(&cells, &title);
+
+    let name = out_dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "results".into());
+    let parent = out_dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(std::path::Path::new("."));
+    std::fs::create_dir_all(parent).map_err(|e| io_err(parent, e))?;
+    let staging = parent.join(format!(".{name}.partial-{}", std::process::id()));
+    if staging.exists() {
+        std::fs::remove_dir_all(&staging).map_err(|e| io_err(&staging, e))?;
+    }
+    std::fs::create_dir_all(&staging).map_err(|e| io_err(&staging, e))?;
+    let written = (|| -> Result<Vec<String>> {
+        let mut files = vec![
+            "trials.csv".to_string(),
+            "summary.csv".into(),
+            "table.md".into(),
+        ];
+        report::write_text(&staging, "trials.csv", &report::trials_csv(&records))?;
+        report::write_text(&staging, "summary.csv", &report::summary_csv(&cells))?;
+        report::write_text(&staging, "table.md", &table_md)?;
+        for cell in &cells {
+            let scene = spec
+                .scenes
+                .iter()
+                .find(|s| s.name == cell.cell.scene)
+                .map(|s| harness::with_horizon(s, spec.horizon_steps))
+                .ok_or_else(|| Error::State(format!("scene {} vanished", cell.cell.scene)))?;
+            // The median trial by mean sigma stands for the cell.
+            let mut rs: Vec<&harness::TrialRecord> =
+                records.iter().filter(|r| r.cell() == cell.cell).collect();
+            rs.sort_by(|a, b| report::trial_sigma(a).total_cmp(&report::trial_sigma(b)));
+            let Some(median) = rs.get(rs.len() / 2) else {
+                continue;
+            };
+            let mut policy = make_policy(&scene)?;
+            let (_, trace) = harness::trace_trial(
+                &scene,
+                cell.cell.domain,
+                vehicle,
+                policy.as_mut(),
+                median.seed,
+            )?;
+            let stem = format!("{}_{}", cell.cell.scene, cell.cell.domain);
+            let label = format!(
+                "{} {} {}, trial {} (median mean sigma {:.3})",
+                spec.policy.to_uppercase(),
+                cell.cell.scene,
+                cell.cell.domain,
+                median.trial,
+                report::trial_sigma(median)
+            );
+            plots::uncertainty_png(
+                &staging.join(format!("uncertainty_{stem}.png")),
+                &label,
+                &trace,
+            )?;
+            plots::top_view_png(
+                &staging.join(format!("topview_{stem}.png")),
+                &label,
+                &scene,
+                &trace,
+            )?;
+            files.push(format!("uncertainty_{stem}.png"));
+            files.push(format!("topview_{stem}.png"));
+        }
+        Ok(files)
+    })();
+    let files = match written {
+        Ok(f) => f,
+        Err(e) => {
+            let _ = std::fs::remove_dir_all(&staging);
+            return Err(e);
+        }
+    };
+    // Swap the finished folder into place.
+    if out_dir.exists() {
+        std::fs::remove_dir_all(out_dir).map_err(|e| io_err(out_dir, e))?;
+    }
+    std::fs::rename(&staging, out_dir).map_err(|e| io_err(out_dir, e))?;
+    Ok(EvalOutput {
+        records,
+        cells,
+        table_md,
+        files: files.into_iter().map(|f| out_dir.join(f)).collect(),
+    })
+}
