@@ -1,0 +1,261 @@
+//! The evaluation harness: determinism, pairing, outputs, refusals, and `huauv compare`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::AtomicBool;
+
+use huauv::agents::policy_by_name;
+use huauv::eval::harness::{EvalSpec, run_trials, trial_seed};
+use huauv::eval::report::{read_trials_csv, summarise, trials_csv};
+use huauv::physics::VehicleParams;
+use huauv::{Domain, Scene};
+
+fn spec(policy: &str, trials: u32, threads: usize) -> EvalSpec {
+    EvalSpec {
+        policy: policy.into(),
+        scenes: vec![
+            Scene::builtin("env1").unwrap(),
+            Scene::builtin("env2").unwrap(),
+        ],
+        domains: Domain::ALL.to_vec(),
+        trials,
+        horizon_steps: 300,
+        seed: 11,
+        threads,
+    }
+}
+
+fn run(policy: &str, trials: u32, threads: usize) -> Vec<huauv::eval::harness::TrialRecord> {
+    let s = spec(policy, trials, threads);
+    run_trials(
+        &s,
+        &VehicleParams::builtin(),
+        &|scene| policy_by_name(policy, &scene.task),
+        &|_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap()
+}
+
+#[test]
+fn same_spec_gives_the_same_numbers_whatever_the_threads() {
+    let a = run("random", 6, 1);
+    let b = run("random", 6, 2);
+    assert_eq!(trials_csv(&a), trials_csv(&b));
+    assert_eq!(a.len(), 4 * 6);
+}
+
+#[test]
+fn trial_k_has_the_same_seed_in_every_cell_and_for_every_policy() {
+    let a = run("idle", 3, 0);
+    let b = run("random", 3, 0);
+    for (x, y) in a.iter().zip(&b) {
+        assert_eq!(
+            (&x.scene, x.domain, x.trial, x.seed),
+            (&y.scene, y.domain, y.trial, y.seed)
+        );
+        assert_eq!(x.seed, trial_seed(11, x.trial));
+    }
+    let seeds: std::collections::HashSet<u64> = a.iter().map(|r| r.seed).collect();
+    assert_eq!(
+        seeds.len(),
+        3,
+        "one seed per trial index, shared by the cells"
+    );
+}
+
+#[test]
+fn trials_csv_round_trips_and_summaries_count_collisions() {
+    let records = run("random", 5, 0);
+    let dir = tmp("roundtrip");
+    std::fs::write(dir.join("trials.csv"), trials_csv(&records)).unwrap();
+    let back = read_trials_csv(&dir.join("trials.csv")).unwrap();
+    assert_eq!(trials_csv(&back), trials_csv(&records));
+    let cells = summarise(&records, 0.1);
+    assert_eq!(cells.len(), 4);
+    for c in &cells {
+        let collided = records
+            .iter()
+            .filter(|r| r.cell() == c.cell && r.collided)
+            .count();
+        assert_eq!(c.collisions, collided);
+        assert!(
+            c.collision_ci95.0 <= c.collision_rate() && c.collision_rate() <= c.collision_ci95.1
+        );
+        assert_eq!(c.trials, 5);
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("huauv-eval-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn huauv(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap()
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// How many pixels of a PNG differ from white.
+fn inked(path: &Path) -> usize {
+    image::open(path)
+        .unwrap()
+        .to_rgb8()
+        .pixels()
+        .filter(|p| p.0 != [255, 255, 255])
+        .count()
+}
+
+#[test]
+fn eval_command_writes_results_and_refuses_to_overwrite() {
+    let base = tmp("cli");
+    let out = base.join("idle");
+    let o = out.to_str().unwrap();
+    let args = [
+        "eval",
+        "--policy",
+        "idle",
+        "--scenes",
+        "env1,env2",
+        "--domains",
+        "air,water",
+        "--trials",
+        "3",
+        "--horizon",
+        "200",
+        "--seed",
+        "5",
+        "--out",
+        o,
+    ];
+    let first = huauv(&args);
+    assert!(first.status.success(), "{}", stderr(&first));
+    let stdout = String::from_utf8_lossy(&first.stdout);
+    assert!(
+        stdout.contains("| IDLE (Env1) |") && stdout.contains("| IDLE (Env2) |"),
+        "{stdout}"
+    );
+    for f in [
+        "trials.csv",
+        "summary.csv",
+        "table.md",
+        "uncertainty_env2_water.png",
+        "topview_env1_air.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("trials.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        1 + 4 * 3
+    );
+    assert!(
+        inked(&out.join("uncertainty_env1_air.png")) > 5000,
+        "the plot has content"
+    );
+    assert!(inked(&out.join("topview_env2_air.png")) > 5000);
+    // No staging folders left behind.
+    assert!(
+        std::fs::read_dir(&base).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with('.'))
+    );
+
+    let again = huauv(&args);
+    assert!(
+        !again.status.success() && stderr(&again).contains("--force"),
+        "{}",
+        stderr(&again)
+    );
+    let mut forced = args.to_vec();
+    forced.push("--force");
+    assert!(huauv(&forced).status.success());
+
+    // A folder that is not ours is never replaced, even with --force.
+    let foreign = base.join("foreign");
+    std::fs::create_dir_all(&foreign).unwrap();
+    std::fs::write(foreign.join("notes.txt"), "mine").unwrap();
+    let f = foreign.to_str().unwrap();
+    let o2 = huauv(&[
+        "eval",
+        "--policy",
+        "idle",
+        "--trials",
+        "1",
+        "--horizon",
+        "10",
+        "--out",
+        f,
+        "--force",
+    ]);
+    assert!(!o2.status.success() && stderr(&o2).contains("not an evaluation folder"));
+    assert!(foreign.join("notes.txt").is_file());
+
+    // Compare against a second policy on the same seeds.
+    let rand_out = base.join("random");
+    let r = rand_out.to_str().unwrap();
+    let mut rargs = args.to_vec();
+    rargs[2] = "random";
+    let last = rargs.len() - 1;
+    rargs[last] = r;
+    assert!(huauv(&rargs).status.success());
+    let cmp = huauv(&["compare", o, r]);
+    let text = String::from_utf8_lossy(&cmp.stdout);
+    assert!(cmp.status.success(), "{}", stderr(&cmp));
+    assert!(
+        text.contains("| env1 | air | 3 |") && text.contains("| env2 | water | 3 |"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(base).ok();
+}
+
+#[test]
+fn eval_refuses_bad_input() {
+    let base = tmp("bad");
+    let o = base.join("x");
+    let o = o.to_str().unwrap();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["eval", "--policy", "genius", "--out", o],
+            "unknown policy `genius`",
+        ),
+        (
+            vec!["eval", "--scenes", "env1,env9", "--out", o],
+            "unknown scene `env9`",
+        ),
+        (
+            vec!["eval", "--domains", "air,space", "--out", o],
+            "unknown domain `space`",
+        ),
+        (
+            vec!["eval", "--trials", "0", "--out", o],
+            "--trials must be at least 1",
+        ),
+        (
+            vec!["compare", "/no/such/a", "/no/such/b"],
+            "/no/such/a/trials.csv",
+        ),
+    ];
+    for (args, needle) in cases {
+        let out = huauv(&args);
+        assert!(!out.status.success(), "{args:?}");
+        assert!(stderr(&out).contains(needle), "{args:?}: {}", stderr(&out));
+        assert!(!stderr(&out).contains("panicked"));
+    }
+    assert!(!Path::new(o).exists(), "nothing written on refusal");
+    std::fs::remove_dir_all(base).ok();
+}
