@@ -189,6 +189,12 @@ fn main() -> ExitCode {
     unsafe {
         libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
+    // Probing GPU adapters loads the Wayland client library, which prints a spurious
+    // "XDG_RUNTIME_DIR is invalid or not set" on headless hosts: give it a directory.
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none() {
+        // SAFETY: still single-threaded here; nothing else reads the environment yet.
+        unsafe { std::env::set_var("XDG_RUNTIME_DIR", std::env::temp_dir()) };
+    }
     let cli = Cli::parse();
     let outcome = match cli.command {
         Some(Command::Run(args)) => run(&args),

@@ -264,10 +264,24 @@ fn compute_adapters(instance: &wgpu::Instance, backends: wgpu::Backends) -> Vec<
 pub fn hardware_adapter_available() -> bool {
     static HARDWARE: OnceLock<bool> = OnceLock::new();
     *HARDWARE.get_or_init(|| {
-        let backends = wgpu::Backends::VULKAN | wgpu::Backends::GL;
-        compute_adapters(&new_instance(backends), backends)
-            .iter()
-            .any(|a| a.get_info().device_type != wgpu::DeviceType::Cpu)
+        let hardware = |adapters: &[wgpu::Adapter]| {
+            adapters
+                .iter()
+                .any(|a| a.get_info().device_type != wgpu::DeviceType::Cpu)
+        };
+        // Vulkan first: where it lists any adapter it also lists the hardware ones. GL is
+        // asked only when Vulkan has none, since probing EGL prints noise on headless hosts.
+        let vulkan = compute_adapters(
+            &new_instance(wgpu::Backends::VULKAN),
+            wgpu::Backends::VULKAN,
+        );
+        if !vulkan.is_empty() {
+            return hardware(&vulkan);
+        }
+        hardware(&compute_adapters(
+            &new_instance(wgpu::Backends::GL),
+            wgpu::Backends::GL,
+        ))
     })
 }
 
