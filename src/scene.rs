@@ -147,14 +147,15 @@ impl Obstacle {
         }
     }
 
-    /// The outline's corners (box) or a polygon of 32 points (cylinder), for overlap tests.
-    fn outline(&self) -> Vec<[f32; 2]> {
+    /// The outline in the floor plane (m): a box's four corners, counter-clockwise, or a
+    /// cylinder's circle as a polygon of `segments` points.
+    pub fn outline(&self, segments: usize) -> Vec<[f32; 2]> {
         match self {
             Obstacle::Cylinder {
                 center_m, radius_m, ..
-            } => (0..32)
+            } => (0..segments)
                 .map(|k| {
-                    let a = k as f32 * std::f32::consts::TAU / 32.0;
+                    let a = k as f32 * std::f32::consts::TAU / segments as f32;
                     [
                         center_m[0] + radius_m * a.cos(),
                         center_m[1] + radius_m * a.sin(),
@@ -517,7 +518,7 @@ impl Scene {
                 }
             }
             if let Some(p) = o
-                .outline()
+                .outline(32)
                 .iter()
                 .find(|p| p[0].abs() > hx || p[1].abs() > hy)
             {
@@ -692,8 +693,8 @@ fn obstacles_overlap(a: &Obstacle, b: &Obstacle) -> bool {
         (Obstacle::Box { .. }, Obstacle::Box { .. }) => {
             // Two convex polygons overlap iff a vertex of one is inside the other or their
             // edges cross; for rectangles the separating-axis test over both boxes' axes is exact.
-            let pa = a.outline();
-            let pb = b.outline();
+            let pa = a.outline(4);
+            let pb = b.outline(4);
             let axes = |p: &[[f32; 2]]| {
                 [
                     [p[1][0] - p[0][0], p[1][1] - p[0][1]],

@@ -11,7 +11,7 @@ use plotters::prelude::*;
 use super::harness::Trace;
 use crate::config::write_atomically;
 use crate::error::{Error, Result};
-use crate::scene::{Obstacle, Scene};
+use crate::scene::Scene;
 
 const FONT: &[u8] = include_bytes!("../../assets/fonts/DejaVuSans.ttf");
 const TARGET_COLOURS: [RGBColor; 6] = [
@@ -127,40 +127,7 @@ pub fn top_view_png(path: &Path, title: &str, scene: &Scene, trace: &Trace) -> R
             .map_err(|e| plot_err(title, e))?;
         let grey = RGBColor(120, 120, 120);
         for o in &scene.obstacles {
-            let outline: Vec<(f32, f32)> = match o {
-                Obstacle::Cylinder {
-                    center_m, radius_m, ..
-                } => (0..=48)
-                    .map(|k| {
-                        let a = k as f32 * std::f32::consts::TAU / 48.0;
-                        (
-                            center_m[0] + radius_m * a.cos(),
-                            center_m[1] + radius_m * a.sin(),
-                        )
-                    })
-                    .collect(),
-                Obstacle::Box {
-                    center_m,
-                    half_extents_m,
-                    yaw_rad,
-                    ..
-                } => {
-                    let (s, c) = yaw_rad.sin_cos();
-                    [
-                        (-1.0, -1.0),
-                        (1.0, -1.0),
-                        (1.0, 1.0),
-                        (-1.0, 1.0),
-                        (-1.0, -1.0),
-                    ]
-                    .iter()
-                    .map(|(sx, sy)| {
-                        let (lx, ly) = (sx * half_extents_m[0], sy * half_extents_m[1]);
-                        (center_m[0] + c * lx - s * ly, center_m[1] + s * lx + c * ly)
-                    })
-                    .collect()
-                }
-            };
+            let outline: Vec<(f32, f32)> = o.outline(48).iter().map(|p| (p[0], p[1])).collect();
             chart
                 .draw_series(std::iter::once(Polygon::new(outline, grey.filled())))
                 .map_err(|e| plot_err(title, e))?;

@@ -169,17 +169,10 @@ impl CpuLidar {
     /// Precomputes the beams' directions in the sensor frame (in its xy plane).
     pub fn new(spec: LidarSpec) -> Self {
         let angles_rad: Vec<f32> = (0..spec.beams).map(|i| spec.beam_angle_rad(i)).collect();
-        let dirs: Vec<Vec3> = angles_rad
-            .iter()
-            .map(|&a| {
-                let (s, c) = (a as f64).sin_cos();
-                Vec3::new(c as f32, s as f32, 0.0)
-            })
-            .collect();
         CpuLidar {
             spec,
             angles_rad,
-            table: DirTable::new(&dirs),
+            table: DirTable::new(&spec.beam_directions()),
         }
     }
 
@@ -226,17 +219,7 @@ impl CpuSonar {
     /// azimuth `beam_angle(j) + ray_azimuth_offset(m)` and elevation `ray_elevation(k)`.
     pub fn new(spec: SonarSpec) -> Self {
         let angles_rad: Vec<f32> = (0..spec.beams).map(|j| spec.beam_angle_rad(j)).collect();
-        let mut dirs = Vec::with_capacity(spec.beams * spec.rays_per_beam());
-        for &beam in &angles_rad {
-            for k in 0..spec.rays_vertical {
-                let (se, ce) = (spec.ray_elevation_rad(k) as f64).sin_cos();
-                for m in 0..spec.rays_horizontal {
-                    let az = beam as f64 + spec.ray_azimuth_offset_rad(m) as f64;
-                    let (sa, ca) = az.sin_cos();
-                    dirs.push(Vec3::new((ce * ca) as f32, (ce * sa) as f32, se as f32));
-                }
-            }
-        }
+        let dirs = spec.ray_directions();
         CpuSonar {
             spec,
             angles_rad,

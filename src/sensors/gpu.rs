@@ -304,33 +304,6 @@ fn dirs_bytes(dirs: &[Vec3]) -> Vec<[f32; 4]> {
     v
 }
 
-/// CpuLidar's beam table.
-fn lidar_dirs(spec: &LidarSpec) -> Vec<Vec3> {
-    (0..spec.beams)
-        .map(|i| {
-            let (s, c) = (spec.beam_angle_rad(i) as f64).sin_cos();
-            Vec3::new(c as f32, s as f32, 0.0)
-        })
-        .collect()
-}
-
-/// CpuSonar's ray table (beam by beam, row k, column m).
-fn sonar_dirs(spec: &SonarSpec) -> Vec<Vec3> {
-    let mut dirs = Vec::with_capacity(spec.beams * spec.rays_per_beam());
-    for j in 0..spec.beams {
-        let beam = spec.beam_angle_rad(j);
-        for k in 0..spec.rays_vertical {
-            let (se, ce) = (spec.ray_elevation_rad(k) as f64).sin_cos();
-            for m in 0..spec.rays_horizontal {
-                let az = beam as f64 + spec.ray_azimuth_offset_rad(m) as f64;
-                let (sa, ca) = az.sin_cos();
-                dirs.push(Vec3::new((ce * ca) as f32, (ce * sa) as f32, se as f32));
-            }
-        }
-    }
-    dirs
-}
-
 fn to_u32(n: usize, what: &str) -> Result<u32> {
     u32::try_from(n).map_err(|_| gpu_err(format!("{what} ({n}) does not fit in 32 bits")))
 }
@@ -574,7 +547,7 @@ impl GpuSensors {
             "huauv lidar",
             &lidar_module,
             "lidar_main",
-            &lidar_dirs(&lidar_spec),
+            &lidar_spec.beam_directions(),
             lidar_spec.beams,
             lidar_spec.beams,
             MAX_CHUNK_RANGES,
@@ -583,7 +556,7 @@ impl GpuSensors {
             "huauv sonar first returns",
             &sonar_module,
             "sonar_first_main",
-            &sonar_dirs(&sonar_spec),
+            &sonar_spec.ray_directions(),
             sonar_spec.beams,
             sonar_spec.beams,
             MAX_CHUNK_RANGES,

@@ -92,6 +92,16 @@ impl LidarSpec {
         // exactly -+fov/2.
         (self.fov_rad as f64 * (i as f64 / (self.beams - 1) as f64 - 0.5)) as f32
     }
+    /// Every beam's unit direction in the sensor frame (in its xy plane), in beam order: the
+    /// table every back end casts.
+    pub fn beam_directions(&self) -> Vec<Vec3> {
+        (0..self.beams)
+            .map(|i| {
+                let (s, c) = (self.beam_angle_rad(i) as f64).sin_cos();
+                Vec3::new(c as f32, s as f32, 0.0)
+            })
+            .collect()
+    }
 }
 
 /// A multibeam forward-looking sonar: `beams` fan beams side by side over `h_fov_rad`, each
@@ -157,5 +167,23 @@ impl SonarSpec {
     /// slices of `[-v_fov/2, v_fov/2]`.
     pub fn ray_elevation_rad(&self, k: usize) -> f32 {
         (self.v_fov_rad as f64 * ((k as f64 + 0.5) / self.rays_vertical as f64 - 0.5)) as f32
+    }
+
+    /// Every ray's unit direction in the sensor frame, beam by beam, then row `k`, then column
+    /// `m`: azimuth `beam_angle(j) + ray_azimuth_offset(m)`, elevation `ray_elevation(k)`. The
+    /// table every back end casts.
+    pub fn ray_directions(&self) -> Vec<Vec3> {
+        let mut dirs = Vec::with_capacity(self.beams * self.rays_per_beam());
+        for j in 0..self.beams {
+            let beam = self.beam_angle_rad(j) as f64;
+            for k in 0..self.rays_vertical {
+                let (se, ce) = (self.ray_elevation_rad(k) as f64).sin_cos();
+                for m in 0..self.rays_horizontal {
+                    let (sa, ca) = (beam + self.ray_azimuth_offset_rad(m) as f64).sin_cos();
+                    dirs.push(Vec3::new((ce * ca) as f32, (ce * sa) as f32, se as f32));
+                }
+            }
+        }
+        dirs
     }
 }

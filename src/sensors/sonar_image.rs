@@ -155,21 +155,13 @@ pub struct CpuSonarImager {
 
 impl CpuSonarImager {
     pub fn new(spec: SonarSpec, model: SonarImageModel) -> Self {
-        let w = spec.beam_width_rad() as f64;
-        let mut dirs = Vec::with_capacity(spec.beams * model.rays_per_beam());
-        for j in 0..spec.beams {
-            let beam = spec.beam_angle_rad(j) as f64;
-            for k in 0..model.rays_vertical {
-                let el =
-                    spec.v_fov_rad as f64 * ((k as f64 + 0.5) / model.rays_vertical as f64 - 0.5);
-                let (se, ce) = el.sin_cos();
-                for m in 0..model.rays_horizontal {
-                    let az = beam + w * ((m as f64 + 0.5) / model.rays_horizontal as f64 - 0.5);
-                    let (sa, ca) = az.sin_cos();
-                    dirs.push(Vec3::new((ce * ca) as f32, (ce * sa) as f32, se as f32));
-                }
-            }
+        // The image's own ray grid, laid out by the same rule as the spec's.
+        let dirs = SonarSpec {
+            rays_vertical: model.rays_vertical,
+            rays_horizontal: model.rays_horizontal,
+            ..spec
         }
+        .ray_directions();
         let table = DirTable::new(&dirs);
         CpuSonarImager {
             spec,
