@@ -26,6 +26,7 @@ pub(crate) fn parse_toml<T: DeserializeOwned>(text: &str, origin: &str, needs: &
 pub(crate) fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|source| Error::Io {
         path: path.to_path_buf(),
+        action: "read file",
         source,
     })
 }
@@ -43,6 +44,7 @@ pub(crate) fn write_atomically(
     let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
     let io_err = |source| Error::Io {
         path: path.to_path_buf(),
+        action: "write file",
         source,
     };
     if let Err(e) = write(&tmp) {

@@ -5,10 +5,12 @@ use std::path::PathBuf;
 /// Errors raised while loading inputs or running the simulator.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A file could not be read.
-    #[error("{path}: cannot read file: {source}")]
+    /// A file or folder could not be read, written or created.
+    #[error("{path}: cannot {action}: {source}")]
     Io {
         path: PathBuf,
+        /// What was attempted ("read file", "write file", "create folder", ...).
+        action: &'static str,
         #[source]
         source: std::io::Error,
     },

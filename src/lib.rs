@@ -15,6 +15,7 @@ mod config;
 pub mod error;
 pub mod eval;
 pub mod physics;
+pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod sensors;

@@ -171,6 +171,7 @@ pub fn evaluate(
     use crate::error::Error;
     let io_err = |path: &std::path::Path, source| Error::Io {
         path: path.to_path_buf(),
+        action: "write results in",
         source,
     };
     if out_dir.join("trials.csv").exists() {

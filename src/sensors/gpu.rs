@@ -203,7 +203,7 @@ fn gpu_err(what: impl Into<String>) -> Error {
 }
 
 /// Preference of an adapter: lower is better (hardware first, Vulkan before GL).
-fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
+pub(crate) fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
     let kind = match info.device_type {
         wgpu::DeviceType::DiscreteGpu => 0,
         wgpu::DeviceType::IntegratedGpu => 1,
@@ -219,7 +219,7 @@ fn adapter_rank(info: &wgpu::AdapterInfo) -> (u8, u8) {
     (kind, backend)
 }
 
-fn describe(info: &wgpu::AdapterInfo) -> String {
+pub(crate) fn describe(info: &wgpu::AdapterInfo) -> String {
     let mut s = format!(
         "{} ({}, {:?}",
         info.name,
@@ -238,7 +238,7 @@ fn describe(info: &wgpu::AdapterInfo) -> String {
     s
 }
 
-fn new_instance(backends: wgpu::Backends) -> wgpu::Instance {
+pub(crate) fn new_instance(backends: wgpu::Backends) -> wgpu::Instance {
     let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
     desc.backends = backends;
     wgpu::Instance::new(desc)
