@@ -8,7 +8,6 @@ use clap::{Parser, Subcommand};
 
 use huauv::agents::policy_by_name;
 use huauv::bench::bench_env;
-use huauv::eval::run_episode;
 use huauv::physics::VehicleParams;
 use huauv::{Domain, MonitoringEnv, Result, Scene};
 
@@ -61,7 +60,7 @@ struct RunArgs {
     /// air or water: sets the medium, its disturbance and its sensor.
     #[arg(long, default_value = "water")]
     domain: String,
-    /// Policy: idle or random.
+    /// Policy: idle, random, bug2, oracle.
     #[arg(long, default_value = "random")]
     policy: String,
     /// Control steps to run at most (the scene's horizon ends the episode earlier).
@@ -73,6 +72,18 @@ struct RunArgs {
     /// A vehicle .toml file instead of the embedded assets/vehicle.toml.
     #[arg(long)]
     vehicle: Option<PathBuf>,
+    /// Write rendered frames (off-screen, GPU or software adapter) as PNGs into this folder.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// With --png: a frame every K control steps.
+    #[arg(long, default_value_t = 10)]
+    every: u32,
+    /// With --png: chase, top or both.
+    #[arg(long, default_value = "both")]
+    camera: String,
+    /// With --png: image size, WIDTHxHEIGHT in pixels.
+    #[arg(long, default_value = "640x480")]
+    size: String,
 }
 
 #[derive(clap::Args)]
@@ -242,13 +253,78 @@ fn load_vehicle(path: &Option<PathBuf>) -> Result<VehicleParams> {
 }
 
 fn run(args: &RunArgs) -> Result<()> {
+    use huauv::render::{CameraView, Renderer, frame_from_env, write_png};
+
     let scene = Scene::load(&args.scene)?;
     let domain: Domain = args.domain.parse()?;
     let vehicle = load_vehicle(&args.vehicle)?;
     let mut policy = policy_by_name(&args.policy, &scene.task)?;
+    let views: Vec<(CameraView, &str)> = match args.camera.as_str() {
+        "chase" => vec![(CameraView::Chase, "chase")],
+        "top" => vec![(CameraView::Top, "top")],
+        "both" => vec![(CameraView::Chase, "chase"), (CameraView::Top, "top")],
+        other => {
+            return Err(huauv::Error::Unknown {
+                kind: "camera",
+                name: other.into(),
+                expected: "chase, top, both".into(),
+            });
+        }
+    };
+    let (width, height) = args
+        .size
+        .split_once('x')
+        .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
+        .filter(|(w, h)| *w > 0 && *h > 0)
+        .ok_or_else(|| huauv::Error::State(format!("--size `{}`: expected WIDTHxHEIGHT, e.g. 640x480", args.size)))?;
+    if args.every == 0 {
+        return Err(huauv::Error::State("--every must be at least 1".into()));
+    }
+    // Frames are optional: with no adapter at all, say so and run the episode anyway.
+    let mut renderer = match &args.png {
+        None => None,
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(|source| huauv::Error::Io {
+                path: dir.clone(),
+                action: "create folder",
+                source,
+            })?;
+            match Renderer::new(&scene, domain, width, height) {
+                Ok(r) => {
+                    eprintln!("render: {} frames every {} steps on {}", args.camera, args.every, r.adapter_description());
+                    Some(r)
+                }
+                Err(e) => {
+                    eprintln!("warning: no frames will be written: {e}");
+                    None
+                }
+            }
+        }
+    };
     let mut env = MonitoringEnv::new(scene, domain, vehicle);
+    let mut frame_error: Option<huauv::Error> = None;
+    let mut frames = 0usize;
     let t0 = Instant::now();
-    let summary = run_episode(&mut env, policy.as_mut(), args.seed, args.steps)?;
+    let summary = huauv::eval::run_episode_observed(&mut env, policy.as_mut(), args.seed, args.steps, &mut |env, step| {
+        let (Some(r), Some(dir), None) = (renderer.as_mut(), args.png.as_ref(), frame_error.as_ref()) else {
+            return;
+        };
+        if step.info.step % args.every != 0 && !(step.terminated || step.truncated) {
+            return;
+        }
+        let Some(frame) = frame_from_env(env) else {
+            return;
+        };
+        for (view, name) in &views {
+            let written = r
+                .render(&frame, *view)
+                .and_then(|img| write_png(&img, &dir.join(format!("{name}_{:06}.png", step.info.step))));
+            match written {
+                Ok(()) => frames += 1,
+                Err(e) => frame_error = Some(e),
+            }
+        }
+    })?;
     let wall = t0.elapsed().as_secs_f64();
     print!("{summary}");
     println!(
@@ -256,6 +332,12 @@ fn run(args: &RunArgs) -> Result<()> {
         wall,
         summary.steps as f64 / wall.max(1e-9)
     );
+    if let Some(dir) = &args.png {
+        println!("  {frames} PNG frames in {}", dir.display());
+    }
+    if let Some(e) = frame_error {
+        eprintln!("warning: frames stopped early: {e}");
+    }
     Ok(())
 }
 
@@ -276,6 +358,10 @@ fn demo() -> Result<()> {
             steps: None,
             seed: 0,
             vehicle: None,
+            png: None,
+            every: 10,
+            camera: "both".into(),
+            size: "640x480".into(),
         })?;
         println!();
     }
@@ -403,6 +489,7 @@ fn sense(args: &SenseArgs) -> Result<()> {
     if let Some(dir) = &args.images {
         std::fs::create_dir_all(dir).map_err(|source| huauv::Error::Io {
             path: dir.clone(),
+            action: "create folder",
             source,
         })?;
     }
