@@ -80,7 +80,8 @@ pub fn bench_env(
     // Warm up caches and the branch predictor.
     let mut obs = env.reset(seed);
     for _ in 0..200 {
-        let r = env.step(policy.act(&obs))?;
+        let action = policy.act_privileged(&obs, &env);
+        let r = env.step(action)?;
         obs = if r.terminated || r.truncated {
             env.reset(seed)
         } else {
@@ -94,7 +95,8 @@ pub fn bench_env(
     policy.reset(episode_seed);
     let t0 = Instant::now();
     for _ in 0..steps {
-        let r = env.step(policy.act(&obs))?;
+        let action = policy.act_privileged(&obs, &env);
+        let r = env.step(action)?;
         obs = if r.terminated || r.truncated {
             episodes += 1;
             episode_seed += 1;

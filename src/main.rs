@@ -18,7 +18,7 @@ use huauv::{Domain, MonitoringEnv, Result, Scene};
     about = "Simulator and learning stack for hybrid aerial-underwater vehicles",
     long_about = "Persistent monitoring of moving targets by a hybrid aerial-underwater vehicle in a \
                   10 m x 10 m tank, in air (LiDAR) or under water (sonar). With no command, runs \
-                  the default demo: one episode in Env 2 in each domain, with its summary."
+                  the default demo: a short Bug2 evaluation in Env 2 in both domains, with its table and plots."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -276,7 +276,12 @@ fn run(args: &RunArgs) -> Result<()> {
         .split_once('x')
         .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
         .filter(|(w, h)| *w > 0 && *h > 0)
-        .ok_or_else(|| huauv::Error::State(format!("--size `{}`: expected WIDTHxHEIGHT, e.g. 640x480", args.size)))?;
+        .ok_or_else(|| {
+            huauv::Error::State(format!(
+                "--size `{}`: expected WIDTHxHEIGHT, e.g. 640x480",
+                args.size
+            ))
+        })?;
     if args.every == 0 {
         return Err(huauv::Error::State("--every must be at least 1".into()));
     }
@@ -291,7 +296,12 @@ fn run(args: &RunArgs) -> Result<()> {
             })?;
             match Renderer::new(&scene, domain, width, height) {
                 Ok(r) => {
-                    eprintln!("render: {} frames every {} steps on {}", args.camera, args.every, r.adapter_description());
+                    eprintln!(
+                        "render: {} frames every {} steps on {}",
+                        args.camera,
+                        args.every,
+                        r.adapter_description()
+                    );
                     Some(r)
                 }
                 Err(e) => {
@@ -305,26 +315,34 @@ fn run(args: &RunArgs) -> Result<()> {
     let mut frame_error: Option<huauv::Error> = None;
     let mut frames = 0usize;
     let t0 = Instant::now();
-    let summary = huauv::eval::run_episode_observed(&mut env, policy.as_mut(), args.seed, args.steps, &mut |env, step| {
-        let (Some(r), Some(dir), None) = (renderer.as_mut(), args.png.as_ref(), frame_error.as_ref()) else {
-            return;
-        };
-        if step.info.step % args.every != 0 && !(step.terminated || step.truncated) {
-            return;
-        }
-        let Some(frame) = frame_from_env(env) else {
-            return;
-        };
-        for (view, name) in &views {
-            let written = r
-                .render(&frame, *view)
-                .and_then(|img| write_png(&img, &dir.join(format!("{name}_{:06}.png", step.info.step))));
-            match written {
-                Ok(()) => frames += 1,
-                Err(e) => frame_error = Some(e),
+    let summary = huauv::eval::run_episode_observed(
+        &mut env,
+        policy.as_mut(),
+        args.seed,
+        args.steps,
+        &mut |env, step| {
+            let (Some(r), Some(dir), None) =
+                (renderer.as_mut(), args.png.as_ref(), frame_error.as_ref())
+            else {
+                return;
+            };
+            if step.info.step % args.every != 0 && !(step.terminated || step.truncated) {
+                return;
             }
-        }
-    })?;
+            let Some(frame) = frame_from_env(env) else {
+                return;
+            };
+            for (view, name) in &views {
+                let written = r.render(&frame, *view).and_then(|img| {
+                    write_png(&img, &dir.join(format!("{name}_{:06}.png", step.info.step)))
+                });
+                match written {
+                    Ok(()) => frames += 1,
+                    Err(e) => frame_error = Some(e),
+                }
+            }
+        },
+    )?;
     let wall = t0.elapsed().as_secs_f64();
     print!("{summary}");
     println!(
@@ -344,26 +362,30 @@ fn run(args: &RunArgs) -> Result<()> {
 /// The default job: one episode of Env 2 in each domain, summarised.
 fn demo() -> Result<()> {
     println!(
-        "huauv demo: Env 2 (four risers), the vehicle hovering in place (idle policy), seed 0, \
-         in air and under water (where the current makes it drift)"
+        "huauv demo: a short evaluation of the Bug2 baseline in Env 2 (four risers), in air \
+         (LiDAR) and under water (sonar), 10 paired trials of T = 5000 steps each.\n\
+         The full paper evaluation: huauv eval --policy bug2 --trials 100 --out results/bug2\n"
     );
-    println!(
-        "(see `huauv --help`; `huauv run --scene env1 --domain air --policy random` runs another episode)\n"
-    );
-    for domain in ["air", "water"] {
-        run(&RunArgs {
-            scene: "env2".into(),
-            domain: domain.into(),
-            policy: "idle".into(),
-            steps: None,
-            seed: 0,
-            vehicle: None,
-            png: None,
-            every: 10,
-            camera: "both".into(),
-            size: "640x480".into(),
-        })?;
-        println!();
+    let out = PathBuf::from("results/demo");
+    let output = eval(&EvalArgs {
+        policy: "bug2".into(),
+        scenes: "env2".into(),
+        domains: "air,water".into(),
+        trials: 10,
+        horizon: 5000,
+        seed: 0,
+        out: out.clone(),
+        // results/demo is the demo's own folder: rerunning the demo replaces it.
+        force: true,
+        threads: 0,
+    })?;
+    println!("\nplots (uncertainty through time, like the paper's Fig. 3, and top views):");
+    for f in output
+        .files
+        .iter()
+        .filter(|f| f.extension().is_some_and(|e| e == "png"))
+    {
+        println!("  {}", f.display());
     }
     Ok(())
 }

@@ -1,50 +1,470 @@
+//! The Bug2 baseline and the privileged oracle, through the public API: collisions, visits and
+//! uncertainty over seeded full episodes, and Bug2's m-line logic on hand-made observations.
+//!
+//! Episode runs are shared between tests (each (policy, scene, domain) cell runs once per test
+//! binary), so that the file stays well under half a minute in release.
+//!
+//! `cargo test --release --test agents -- --ignored --nocapture report` prints the table of
+//! every cell (idle, bug2, oracle x env1, env2 x air, water): collision rate, mean sigma, the
+//! share of episodes that visit every target, and each policy's cost per step. The number of
+//! seeds is `HUAUV_AGENTS_REPORT_SEEDS` (default 20).
+
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::Instant;
+
+use huauv::agents::bug2::{Bug2Mode, Bug2Policy, MLine, may_leave_boundary};
+use huauv::agents::oracle::OraclePolicy;
+use huauv::agents::{POLICY_NAMES, Policy, policy_by_name};
+use huauv::eval::{Ending, EpisodeSummary, run_episode};
+use huauv::math::Vec2;
 use huauv::physics::VehicleParams;
-use huauv::task::Action;
+use huauv::task::{Action, Observation};
 use huauv::{Domain, MonitoringEnv, Scene};
 
+/// Paired seeds: every policy runs the same episodes (targets, start, wind or current).
+const SEEDS: std::ops::Range<u64> = 0..12;
+/// The paper's horizon: every run is a full episode unless it ends in a collision.
+const HORIZON_STEPS: u32 = 5000;
+
+fn env(scene: &str, domain: Domain) -> MonitoringEnv {
+    MonitoringEnv::new(
+        Scene::builtin(scene).expect("built-in scene"),
+        domain,
+        VehicleParams::builtin(),
+    )
+}
+
+type RunKey = (&'static str, &'static str, Domain);
+type RunCell = Arc<OnceLock<Vec<EpisodeSummary>>>;
+
+/// Full episodes of `policy` in `scene` / `domain` over [`SEEDS`], run once per test binary.
+fn runs(policy: &'static str, scene: &'static str, domain: Domain) -> RunCell {
+    static CACHE: OnceLock<Mutex<HashMap<RunKey, RunCell>>> = OnceLock::new();
+    let cell = CACHE
+        .get_or_init(Default::default)
+        .lock()
+        .expect("run cache")
+        .entry((policy, scene, domain))
+        .or_default()
+        .clone();
+    cell.get_or_init(|| {
+        let mut env = env(scene, domain);
+        let mut agent = policy_by_name(policy, &env.scene().task).expect("known policy");
+        SEEDS
+            .map(|seed| run_episode(&mut env, agent.as_mut(), seed, None).expect("episode runs"))
+            .collect()
+    });
+    cell
+}
+
+fn episodes(cell: &RunCell) -> &[EpisodeSummary] {
+    cell.get().expect("runs computed")
+}
+
+/// Mean over targets of the mean sigma of one episode.
+fn sigma(summary: &EpisodeSummary) -> f64 {
+    summary.mean_sigma.iter().sum::<f64>() / summary.mean_sigma.len().max(1) as f64
+}
+
+fn mean_sigma(episodes: &[EpisodeSummary]) -> f64 {
+    episodes.iter().map(sigma).sum::<f64>() / episodes.len().max(1) as f64
+}
+
+fn collisions(episodes: &[EpisodeSummary]) -> usize {
+    episodes
+        .iter()
+        .filter(|e| e.ending == Ending::Collision)
+        .count()
+}
+
+fn assert_full_episodes_without_collision(policy: &'static str, scene: &'static str) {
+    for domain in Domain::ALL {
+        let cell = runs(policy, scene, domain);
+        for e in episodes(&cell) {
+            assert_eq!(
+                e.ending,
+                Ending::Truncated,
+                "{policy} in {scene} {domain}, seed {}: ended {:?} after {} steps",
+                e.seed,
+                e.ending,
+                e.steps
+            );
+            assert_eq!(e.steps, HORIZON_STEPS);
+        }
+    }
+}
+
+#[test]
+fn bug2_and_oracle_are_known_policies() {
+    let task = Scene::builtin("env1").expect("env1").task;
+    for name in ["bug2", "oracle"] {
+        assert!(
+            POLICY_NAMES.contains(&name),
+            "{name} missing from POLICY_NAMES"
+        );
+        let policy = policy_by_name(name, &task).expect("policy by name");
+        assert_eq!(policy.name(), name);
+    }
+}
+
+#[test]
+fn bug2_does_not_collide_in_env1() {
+    assert_full_episodes_without_collision("bug2", "env1");
+}
+
+#[test]
+fn bug2_visits_every_target_and_keeps_sigma_well_below_idle() {
+    for domain in Domain::ALL {
+        let bug2 = runs("bug2", "env1", domain);
+        let idle = runs("idle", "env1", domain);
+        let (bug2, idle) = (episodes(&bug2), episodes(&idle));
+        let all_visited = bug2
+            .iter()
+            .filter(|e| e.visits.iter().all(|&v| v > 0))
+            .count();
+        assert!(
+            all_visited * 10 >= bug2.len() * 8,
+            "{domain}: every target visited in only {all_visited} of {} episodes",
+            bug2.len()
+        );
+        let (b, i) = (mean_sigma(bug2), mean_sigma(idle));
+        println!("env1 {domain}: mean sigma bug2 {b:.3}, idle {i:.3}");
+        assert!(
+            b < 0.5 * i,
+            "{domain}: Bug2's mean sigma {b:.3} is not clearly below idle's {i:.3}"
+        );
+    }
+}
+
+/// Env 2's risers leave no room for a collision-free guarantee from sectors alone (the sonar
+/// cannot see beside the vehicle, and the current pushes it), so the rate is measured. The
+/// bound allows 2 of 12 seeds: slack for rare close calls, and still far below a Bug2 that
+/// follows boundaries without remembering them (which collided in every Env 2 water episode
+/// during development). Measured: 0 of 150 seeds (0-49, 100-199) in either domain.
+#[test]
+fn bug2_collision_rate_in_env2_is_low() {
+    for domain in Domain::ALL {
+        let cell = runs("bug2", "env2", domain);
+        let runs = episodes(&cell);
+        let rate = collisions(runs) as f64 / runs.len() as f64;
+        println!(
+            "env2 {domain}: Bug2 collision rate {:.1} % ({} of {}), mean sigma {:.3}",
+            100.0 * rate,
+            collisions(runs),
+            runs.len(),
+            mean_sigma(runs)
+        );
+        assert!(rate <= 0.2, "{domain}: collision rate {rate:.2} above 0.2");
+    }
+}
+
+#[test]
+fn oracle_does_not_collide_in_env1() {
+    assert_full_episodes_without_collision("oracle", "env1");
+}
+
+#[test]
+fn oracle_beats_bug2_on_paired_seeds_in_air() {
+    for scene in ["env1", "env2"] {
+        let oracle = runs("oracle", scene, Domain::Air);
+        let bug2 = runs("bug2", scene, Domain::Air);
+        let (oracle, bug2) = (episodes(&oracle), episodes(&bug2));
+        let wins = oracle
+            .iter()
+            .zip(bug2)
+            .filter(|(o, b)| sigma(o) < sigma(b))
+            .count();
+        let (o, b) = (mean_sigma(oracle), mean_sigma(bug2));
+        println!(
+            "{scene} air: mean sigma oracle {o:.3}, bug2 {b:.3}; oracle lower on {wins} of {} seeds",
+            oracle.len()
+        );
+        assert!(o < b, "{scene}: oracle {o:.3} not below Bug2 {b:.3}");
+        assert!(
+            wins * 2 > oracle.len(),
+            "{scene}: oracle lower on only {wins} of {} seeds",
+            oracle.len()
+        );
+    }
+}
+
+#[test]
+fn oracle_without_privileged_access_holds_still() {
+    let mut env = env("env1", Domain::Air);
+    let mut oracle = OraclePolicy::for_task(&env.scene().task);
+    let observation = env.reset(3);
+    assert_eq!(oracle.act(&observation), Action::IDLE);
+    // An env that was never reset has no world to read either.
+    let fresh = self::env("env1", Domain::Air);
+    assert_eq!(oracle.act_privileged(&observation, &fresh), Action::IDLE);
+}
+
+#[test]
+fn bug2_reads_only_the_observation() {
+    let mut env = env("env2", Domain::Water);
+    let mut a = Bug2Policy::for_task(&env.scene().task);
+    let mut b = a.clone();
+    let mut observation = env.reset(5);
+    for _ in 0..300 {
+        let action = a.act(&observation);
+        assert_eq!(action, b.act_privileged(&observation, &env));
+        observation = env.step(action).expect("step").observation;
+    }
+}
+
+// ---- Bug2's m-line logic on hand-made observations -------------------------------------
+
+/// The tank's half size (m) the policy's defaults assume, and the observation's range scale.
+const HALF_M: f32 = 5.0;
+const MAX_RANGE_M: f32 = 10.0;
+
+/// A real observation's layout (3 targets, 24 sectors) to write hand-made values into.
+fn blank() -> Observation {
+    env("env1", Domain::Air).reset(0)
+}
+
+/// Writes the vehicle at `p_m` with `yaw_rad`, `pursued` as the pursued target at `goal_m`,
+/// the other targets far off, and each sector's range from `sector_m` (None: nothing).
+fn observe(
+    p_m: Vec2,
+    yaw_rad: f32,
+    goal_m: Vec2,
+    pursued: usize,
+    sector_m: impl Fn(usize) -> Option<f32>,
+) -> Observation {
+    let mut o = blank();
+    o.values[..6].copy_from_slice(&[
+        p_m.x / HALF_M,
+        p_m.y / HALF_M,
+        yaw_rad.cos(),
+        yaw_rad.sin(),
+        0.0,
+        0.0,
+    ]);
+    for i in 0..o.n_targets() {
+        let at = if i == pursued {
+            goal_m
+        } else {
+            Vec2::new(-4.0, -4.0 + i as f32)
+        };
+        let d = at - p_m;
+        let bearing = d.y.atan2(d.x) - yaw_rad;
+        let k = Observation::VEHICLE_LEN + Observation::TARGET_LEN * i;
+        o.values[k..k + 5].copy_from_slice(&[
+            d.length() / MAX_RANGE_M,
+            bearing.cos(),
+            bearing.sin(),
+            if i == pursued { 0.5 } else { 0.1 },
+            if i == pursued { 1.0 } else { 0.0 },
+        ]);
+    }
+    let start = Observation::VEHICLE_LEN + Observation::TARGET_LEN * o.n_targets();
+    for (k, v) in o.values[start..].iter_mut().enumerate() {
+        *v = sector_m(k).map_or(1.0, |r| r / MAX_RANGE_M);
+    }
+    o
+}
+
+/// A wall 0.8 m ahead: the front sectors (k = 11, 12 span -15..15 deg) return.
+fn wall_ahead(k: usize) -> Option<f32> {
+    (k == 11 || k == 12).then_some(0.8)
+}
+
+fn clear(_k: usize) -> Option<f32> {
+    None
+}
+
+fn close(a: Vec2, b: Vec2) -> bool {
+    a.distance(b) < 1e-3
+}
+
+/// A policy that has hit the wall ahead on its way from (0, 0) to the goal at (4, 0).
+fn following() -> Bug2Policy {
+    let mut policy = Bug2Policy::for_task(&Scene::builtin("env1").expect("env1").task);
+    let goal = Vec2::new(4.0, 0.0);
+    let action = policy.act(&observe(Vec2::ZERO, 0.0, goal, 0, wall_ahead));
+    match policy.mode() {
+        Bug2Mode::FollowBoundary {
+            hit_goal_distance_m,
+            ..
+        } => assert!((hit_goal_distance_m - 4.0).abs() < 1e-3),
+        mode => panic!("expected a hit, got {mode:?}"),
+    }
+    let line = policy.m_line().expect("m-line");
+    assert!(close(line.anchor_m, Vec2::ZERO) && close(line.goal_m, goal));
+    // Obstacle kept on the right: the vehicle turns left.
+    assert!(action.w_rad_s > 0.0, "{action:?}");
+    policy
+}
+
+#[test]
+fn m_line_distance_and_reanchor_rule() {
+    let line = MLine {
+        anchor_m: Vec2::ZERO,
+        goal_m: Vec2::new(4.0, 0.0),
+        target: 0,
+    };
+    assert!((line.distance_m(Vec2::new(2.0, 0.3)) - 0.3).abs() < 1e-6);
+    // Beyond the ends the distance is to the end point.
+    assert!((line.distance_m(Vec2::new(-3.0, 4.0)) - 5.0).abs() < 1e-6);
+    assert!((line.distance_m(Vec2::new(7.0, 4.0)) - 5.0).abs() < 1e-6);
+    assert!(!line.needs_reanchor(0, Vec2::new(4.3, 0.0), 0.5));
+    assert!(line.needs_reanchor(0, Vec2::new(4.0, 0.6), 0.5));
+    assert!(line.needs_reanchor(1, Vec2::new(4.0, 0.0), 0.5));
+}
+
+#[test]
+fn leave_rule_needs_the_m_line_progress_and_a_clear_way() {
+    // On the line, 0.5 m closer than the hit point, clear: leave.
+    assert!(may_leave_boundary(0.1, 3.5, 4.0, true, 0.15, 0.25));
+    assert!(
+        !may_leave_boundary(0.2, 3.5, 4.0, true, 0.15, 0.25),
+        "off the line"
+    );
+    assert!(
+        !may_leave_boundary(0.1, 3.9, 4.0, true, 0.15, 0.25),
+        "not closer enough"
+    );
+    assert!(
+        !may_leave_boundary(0.1, 3.5, 4.0, false, 0.15, 0.25),
+        "way blocked"
+    );
+}
+
+#[test]
+fn bug2_leaves_the_boundary_only_on_the_m_line_closer_to_the_goal() {
+    let goal = Vec2::new(4.0, 0.0);
+    // Off the m-line, though closer and clear: keeps following.
+    let mut policy = following();
+    policy.act(&observe(Vec2::new(2.0, 1.0), 0.0, goal, 0, clear));
+    assert!(matches!(policy.mode(), Bug2Mode::FollowBoundary { .. }));
+    // On the m-line but not closer than the hit point by the progress margin: keeps following.
+    let mut policy = following();
+    policy.act(&observe(Vec2::new(0.1, 0.0), 0.0, goal, 0, clear));
+    assert!(matches!(policy.mode(), Bug2Mode::FollowBoundary { .. }));
+    // On the m-line, 2 m closer, the way clear: leaves for the goal.
+    let mut policy = following();
+    policy.act(&observe(Vec2::new(2.0, 0.05), 0.0, goal, 0, clear));
+    assert_eq!(policy.mode(), Bug2Mode::MotionToGoal);
+    // The m-line is kept when leaving.
+    let line = policy.m_line().expect("m-line");
+    assert!(close(line.anchor_m, Vec2::ZERO) && close(line.goal_m, goal));
+    // On the m-line and closer, but the way blocked: keeps following.
+    let mut policy = following();
+    policy.act(&observe(Vec2::new(2.0, 0.05), 0.0, goal, 0, wall_ahead));
+    assert!(matches!(policy.mode(), Bug2Mode::FollowBoundary { .. }));
+}
+
+#[test]
+fn bug2_reanchors_when_the_goal_moves_or_the_target_changes() {
+    let p = Vec2::new(1.0, 0.0);
+    let reanchor_m = Bug2Policy::for_task(&Scene::builtin("env1").expect("env1").task)
+        .config()
+        .reanchor_distance_m;
+    // A goal that moved less than the re-anchor distance keeps the line.
+    let mut policy = following();
+    let nudged = Vec2::new(4.0, 0.5 * reanchor_m);
+    policy.act(&observe(p, 0.0, nudged, 0, wall_ahead));
+    let line = *policy.m_line().expect("m-line");
+    assert!(close(line.anchor_m, Vec2::ZERO) && close(line.goal_m, Vec2::new(4.0, 0.0)));
+
+    // Moved further, the way still blocked: a new line from here, still following, with
+    // here as its hit point.
+    let moved = Vec2::new(4.0, 2.0 * reanchor_m);
+    policy.act(&observe(p, 0.0, moved, 0, wall_ahead));
+    let line = *policy.m_line().expect("m-line");
+    assert!(close(line.anchor_m, p) && close(line.goal_m, moved));
+    match policy.mode() {
+        Bug2Mode::FollowBoundary {
+            hit_goal_distance_m,
+            ..
+        } => assert!((hit_goal_distance_m - p.distance(moved)).abs() < 1e-3),
+        mode => panic!("expected to keep following, got {mode:?}"),
+    }
+
+    // Moved, the way clear: a new run from here, in motion to goal.
+    let mut policy = following();
+    policy.act(&observe(p, 0.0, moved, 0, clear));
+    assert_eq!(policy.mode(), Bug2Mode::MotionToGoal);
+    assert!(close(policy.m_line().expect("m-line").anchor_m, p));
+
+    // Another target pursued: a new line to it, in motion to goal even with the wall ahead
+    // (the new goal lies behind, away from it).
+    let mut policy = following();
+    let other = Vec2::new(-2.0, -3.0);
+    policy.act(&observe(Vec2::ZERO, 0.0, other, 1, wall_ahead));
+    let line = *policy.m_line().expect("m-line");
+    assert_eq!(line.target, 1);
+    assert!(close(line.anchor_m, Vec2::ZERO) && close(line.goal_m, other));
+    assert_eq!(policy.mode(), Bug2Mode::MotionToGoal);
+}
+
+// ---- The measurements behind the report -------------------------------------------------
+
+/// Prints, per cell, collision rate, mean sigma (+- std over episodes), the share of episodes
+/// that visit every target, and the policy's and the whole step's cost.
 #[test]
 #[ignore]
-fn probe() {
-    for domain in Domain::ALL {
-        let mut env = MonitoringEnv::new(
-            Scene::builtin("env1").unwrap(),
-            domain,
-            VehicleParams::builtin(),
-        );
-        // find a seed starting near center
-        let mut obs = env.reset(3);
-        println!("{domain}: start {:?}", &obs.values[..6]);
-        let mut prev = obs.values.clone();
-        for k in 0..80 {
-            let a = if k < 40 {
-                Action {
-                    v_m_s: 0.5,
-                    w_rad_s: 0.0,
+fn report() {
+    let n: u64 = std::env::var("HUAUV_AGENTS_REPORT_SEEDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
+    println!(
+        "{:<6} {:<6} {:<7} {:>9} {:>16} {:>11} {:>14} {:>13}",
+        "scene",
+        "domain",
+        "policy",
+        "collided",
+        "mean sigma",
+        "all visited",
+        "policy us/step",
+        "step us/step"
+    );
+    for scene in ["env1", "env2"] {
+        for domain in Domain::ALL {
+            for name in ["idle", "bug2", "oracle"] {
+                let mut env = env(scene, domain);
+                let mut policy = policy_by_name(name, &env.scene().task).expect("policy");
+                let (mut policy_s, mut total_s, mut steps) = (0.0f64, 0.0f64, 0u64);
+                let mut sigmas = Vec::new();
+                let (mut collided, mut all_visited) = (0, 0);
+                for seed in 0..n {
+                    let t0 = Instant::now();
+                    let mut observation = env.reset(seed);
+                    policy.reset(seed);
+                    loop {
+                        let t = Instant::now();
+                        let action = policy.act_privileged(&observation, &env);
+                        policy_s += t.elapsed().as_secs_f64();
+                        let r = env.step(action).expect("step");
+                        steps += 1;
+                        observation = r.observation;
+                        if r.terminated || r.truncated {
+                            break;
+                        }
+                    }
+                    total_s += t0.elapsed().as_secs_f64();
+                    let stats = env.stats().expect("stats");
+                    collided += (stats.collisions > 0) as u32;
+                    all_visited += stats.visits.iter().all(|&v| v > 0) as u32;
+                    sigmas.push(stats.mean_sigma().iter().sum::<f64>() / 3.0);
                 }
-            } else {
-                Action {
-                    v_m_s: 0.0,
-                    w_rad_s: 0.5,
-                }
-            };
-            let r = env.step(a).unwrap();
-            obs = r.observation;
-            if k % 4 == 0 || k == 41 || k == 42 {
-                let b = env.world().unwrap().body_state();
+                let mean = sigmas.iter().sum::<f64>() / n as f64;
+                let std = (sigmas.iter().map(|s| (s - mean).powi(2)).sum::<f64>()
+                    / (n as f64 - 1.0).max(1.0))
+                .sqrt();
                 println!(
-                    "{k:3} u={:.3} r={:.3} pos=({:.2},{:.2}) coll={}",
-                    obs.values[4] * 0.5,
-                    obs.values[5] * 0.5,
-                    b.position.x,
-                    b.position.y,
-                    r.info.collided
+                    "{scene:<6} {domain:<6} {name:<7} {:>8.0}% {:>8.3} +- {:.3} {:>10.0}% {:>14.2} {:>13.1}",
+                    100.0 * collided as f64 / n as f64,
+                    mean,
+                    std,
+                    100.0 * all_visited as f64 / n as f64,
+                    1e6 * policy_s / steps as f64,
+                    1e6 * total_s / steps as f64
                 );
             }
-            if r.terminated {
-                break;
-            }
-            prev = obs.values.clone();
         }
-        let _ = prev;
     }
 }

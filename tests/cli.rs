@@ -66,14 +66,37 @@ fn run_is_reproducible_from_the_command_line() {
 }
 
 #[test]
-fn demo_runs_with_no_arguments() {
-    let out = huauv(&[]);
+fn demo_runs_a_short_bug2_evaluation_with_no_arguments() {
+    // The demo writes into results/demo under the working directory: run it in a scratch one.
+    let dir = std::env::temp_dir().join(format!("huauv-demo-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .current_dir(&dir)
+        .output()
+        .unwrap();
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("| BUG2 (Env2) |"), "{stdout}");
+    for f in [
+        "trials.csv",
+        "summary.csv",
+        "table.md",
+        "uncertainty_env2_air.png",
+        "topview_env2_water.png",
+    ] {
+        assert!(dir.join("results/demo").join(f).is_file(), "{f}");
+    }
     assert!(
-        stdout.contains("domain air") && stdout.contains("domain water"),
-        "{stdout}"
+        stdout.contains("results/demo/uncertainty_env2_air.png"),
+        "the demo says where the plots are"
     );
+    // Running it again replaces its own results.
+    let again = Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .current_dir(&dir)
+        .output()
+        .unwrap();
+    assert!(again.status.success(), "{}", text(&again).1);
+    std::fs::remove_dir_all(&dir).ok();
 }
 
 #[test]
@@ -152,5 +175,51 @@ fn bad_inputs_fail_with_clear_errors() {
             assert!(stderr.contains(n), "{args:?}: `{n}` not in: {stderr}");
         }
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn run_writes_png_sequences_of_the_episode() {
+    let dir = std::env::temp_dir().join(format!("huauv-png-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let out = huauv(&[
+        "run", "--scene", "env2", "--domain", "air", "--policy", "idle", "--steps", "40", "--png",
+        d, "--every", "20", "--size", "160x120",
+    ]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .map(|r| {
+            r.map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    if stderr.contains("no frames will be written") {
+        // No adapter at all: the run still works and says why (CI always has lavapipe).
+        assert_ne!(
+            std::env::var("CI").as_deref(),
+            Ok("true"),
+            "CI must render: {stderr}"
+        );
+        assert!(names.is_empty());
+    } else {
+        let mut names = names;
+        names.sort();
+        assert_eq!(
+            names,
+            [
+                "chase_000020.png",
+                "chase_000040.png",
+                "top_000020.png",
+                "top_000040.png"
+            ],
+            "{stdout}"
+        );
+        let img = image::open(dir.join("top_000040.png")).unwrap();
+        assert_eq!((img.width(), img.height()), (160, 120));
+    }
+    let bad = huauv(&["run", "--steps", "5", "--png", d, "--camera", "side"]);
+    assert!(!bad.status.success() && text(&bad).1.contains("unknown camera `side`"));
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -1,6 +1,9 @@
 //! Policies: everything that turns an observation into an action. Every controller (idle,
 //! random, and later Bug2 and DSAC) reads the same [`Observation`] the learned policy gets.
 
+pub mod bug2;
+pub mod oracle;
+
 use rand::RngExt;
 
 use crate::error::{Error, Result};
@@ -71,13 +74,15 @@ impl Policy for RandomPolicy {
 }
 
 /// Names accepted by [`policy_by_name`].
-pub const POLICY_NAMES: &[&str] = &["idle", "random"];
+pub const POLICY_NAMES: &[&str] = &["idle", "random", "bug2", "oracle"];
 
 /// A policy from its command-line name.
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
     match name {
         "idle" => Ok(Box::new(IdlePolicy)),
         "random" => Ok(Box::new(RandomPolicy::new(task))),
+        "bug2" => Ok(Box::new(bug2::Bug2Policy::for_task(task))),
+        "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
         _ => Err(Error::Unknown {
             kind: "policy",
             name: name.into(),

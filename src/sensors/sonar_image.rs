@@ -202,7 +202,8 @@ impl CpuSonarImager {
         self.table.cast(scene, pose, max, |chunk, t| {
             for (lane, &t) in t.iter().enumerate() {
                 let ray = chunk * LANES + lane;
-                if ray >= self.dirs.len() || !(t < max) || t <= 0.0 {
+                // Written so that a NaN range is skipped too.
+                if ray >= self.dirs.len() || t.is_nan() || t >= max || t <= 0.0 {
                     continue;
                 }
                 let d = rot * self.dirs[ray];
