@@ -47,7 +47,7 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
 use crate::scene::{Domain, Scene};
-use crate::sensors::gpu::{adapter_rank, describe, new_instance};
+use crate::sensors::gpu::{DeviceFaults, adapter_rank, describe, new_instance, open_device};
 use crate::sensors::{LidarSpec, SonarSpec};
 use crate::task::MonitoringEnv;
 use mesh::{Mesh, Vertex};
@@ -240,15 +240,6 @@ struct Globals {
 
 const GLOBALS_SIZE: u64 = std::mem::size_of::<Globals>() as u64;
 
-/// What the device's callbacks report.
-#[derive(Default)]
-struct DeviceFaults {
-    /// The first uncaptured error (validation, out of memory, internal).
-    error: Option<String>,
-    /// Set when the device is lost.
-    lost: Option<String>,
-}
-
 /// Readback status values.
 const MAP_PENDING: u8 = 0;
 const MAP_DONE: u8 = 1;
@@ -393,31 +384,7 @@ impl Renderer {
                 describe(&info)
             )));
         }
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("huauv renderer"),
-            required_features: wgpu::Features::empty(),
-            required_limits: limits,
-            ..Default::default()
-        }))
-        .map_err(|e| gpu_err(format!("request_device on {}: {e}", describe(&info))))?;
-
-        let faults = Arc::new(Mutex::new(DeviceFaults::default()));
-        {
-            let faults = faults.clone();
-            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-                let mut f = faults.lock().unwrap_or_else(|p| p.into_inner());
-                if f.error.is_none() {
-                    f.error = Some(e.to_string());
-                }
-            }));
-        }
-        {
-            let faults = faults.clone();
-            device.set_device_lost_callback(move |reason, message| {
-                let mut f = faults.lock().unwrap_or_else(|p| p.into_inner());
-                f.lost = Some(format!("{reason:?}: {message}"));
-            });
-        }
+        let (device, queue, faults) = open_device(&adapter, "huauv renderer")?;
 
         // Scopes pop in reverse order: validation first, then out-of-memory.
         let oom = device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);

@@ -162,11 +162,47 @@ struct Kernel {
 
 /// What the device's callbacks report.
 #[derive(Default)]
-struct DeviceFaults {
+pub(crate) struct DeviceFaults {
     /// The first uncaptured error (validation, out of memory, internal).
-    error: Option<String>,
+    pub(crate) error: Option<String>,
     /// Set when the device is lost.
-    lost: Option<String>,
+    pub(crate) lost: Option<String>,
+}
+
+/// Opens a device on `adapter` with the default limits (no better than the adapter's) and
+/// routes its uncaptured errors and loss into [`DeviceFaults`], so that they come back as
+/// errors instead of panics. Shared by the sensors and the renderer.
+pub(crate) fn open_device(
+    adapter: &wgpu::Adapter,
+    label: &str,
+) -> Result<(wgpu::Device, wgpu::Queue, Arc<Mutex<DeviceFaults>>)> {
+    let info = adapter.get_info();
+    let limits = wgpu::Limits::default().or_worse_values_from(&adapter.limits());
+    let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+        label: Some(label),
+        required_features: wgpu::Features::empty(),
+        required_limits: limits,
+        ..Default::default()
+    }))
+    .map_err(|e| gpu_err(format!("request_device on {}: {e}", describe(&info))))?;
+    let faults = Arc::new(Mutex::new(DeviceFaults::default()));
+    {
+        let faults = faults.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut f = faults.lock().unwrap_or_else(|p| p.into_inner());
+            if f.error.is_none() {
+                f.error = Some(e.to_string());
+            }
+        }));
+    }
+    {
+        let faults = faults.clone();
+        device.set_device_lost_callback(move |reason, message| {
+            let mut f = faults.lock().unwrap_or_else(|p| p.into_inner());
+            f.lost = Some(format!("{reason:?}: {message}"));
+        });
+    }
+    Ok((device, queue, faults))
 }
 
 /// The range sensors on a GPU, for one scene and one set of sensor settings.
@@ -343,32 +379,7 @@ impl GpuSensors {
             )));
         };
         let info = adapter.get_info();
-        let limits = wgpu::Limits::default().or_worse_values_from(&adapter.limits());
-        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
-            label: Some("huauv sensors"),
-            required_features: wgpu::Features::empty(),
-            required_limits: limits,
-            ..Default::default()
-        }))
-        .map_err(|e| gpu_err(format!("request_device on {}: {e}", describe(&info))))?;
-
-        let faults = Arc::new(Mutex::new(DeviceFaults::default()));
-        {
-            let faults = faults.clone();
-            device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
-                let mut f = faults.lock().unwrap_or_else(|p| p.into_inner());
-                if f.error.is_none() {
-                    f.error = Some(e.to_string());
-                }
-            }));
-        }
-        {
-            let faults = faults.clone();
-            device.set_device_lost_callback(move |reason, message| {
-                let mut f = faults.lock().unwrap_or_else(|p| p.into_inner());
-                f.lost = Some(format!("{reason:?}: {message}"));
-            });
-        }
+        let (device, queue, faults) = open_device(&adapter, "huauv sensors")?;
 
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
         let built = Self::build(device, queue, info, faults, scene, lidar, sonar, image)?;
