@@ -91,7 +91,7 @@ pub struct TargetObservation {
 }
 
 impl Observation {
-    /// Values for the vehicle, for each target, and per... (see module docs).
+    /// Lengths of the vehicle block and of each target's block (layout in the module docs).
     pub const VEHICLE_LEN: usize = 6;
     pub const TARGET_LEN: usize = 5;
     pub const LAYOUT: &'static str = "x/hx, y/hy, cos(yaw), sin(yaw), u/v_max, r/w_max, \
@@ -748,9 +748,10 @@ impl VecMonitoringEnv {
         self.ranges_m.resize(self.poses.len() * beams, 0.0);
         match domain {
             Domain::Air => {
-                let first_id = self.envs[0].stats().map_or(0, |s| s.steps);
+                // The environments' LiDAR is exact (no noise), so the noise key's pose id
+                // plays no part.
                 self.sensors
-                    .lidar_scans(&self.poses, first_id, &mut self.ranges_m)?
+                    .lidar_scans(&self.poses, 0, &mut self.ranges_m)?
             }
             Domain::Water => self
                 .sensors
