@@ -47,7 +47,9 @@ use wgpu::util::DeviceExt;
 
 use crate::error::{Error, Result};
 use crate::scene::{Domain, Scene};
-use crate::sensors::gpu::{DeviceFaults, adapter_rank, describe, new_instance, open_device};
+use crate::sensors::gpu::{
+    DeviceFaults, adapter_rank, check_faults, describe, new_instance, open_device,
+};
 use crate::sensors::{LidarSpec, SonarSpec};
 use crate::task::MonitoringEnv;
 use mesh::{Mesh, Vertex};
@@ -871,20 +873,7 @@ impl Renderer {
 
     /// Errors the device reported through its callbacks.
     fn check_faults(&self, when: &str) -> Result<()> {
-        let f = self.faults.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(lost) = &f.lost {
-            return Err(gpu_err(format!(
-                "device {} lost ({when}): {lost}",
-                describe(&self.info)
-            )));
-        }
-        if let Some(e) = &f.error {
-            return Err(gpu_err(format!(
-                "device {} reported an error ({when}): {e}",
-                describe(&self.info)
-            )));
-        }
-        Ok(())
+        check_faults(&self.faults, &self.info, when)
     }
 }
 

@@ -169,6 +169,29 @@ pub(crate) struct DeviceFaults {
     pub(crate) lost: Option<String>,
 }
 
+/// The error the device reported through its callbacks (loss first), naming the device and
+/// `when` it was noticed.
+pub(crate) fn check_faults(
+    faults: &Mutex<DeviceFaults>,
+    info: &wgpu::AdapterInfo,
+    when: &str,
+) -> Result<()> {
+    let f = faults.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(lost) = &f.lost {
+        return Err(gpu_err(format!(
+            "device {} lost ({when}): {lost}",
+            describe(info)
+        )));
+    }
+    if let Some(e) = &f.error {
+        return Err(gpu_err(format!(
+            "device {} reported an error ({when}): {e}",
+            describe(info)
+        )));
+    }
+    Ok(())
+}
+
 /// Opens a device on `adapter` with the default limits (no better than the adapter's) and
 /// routes its uncaptured errors and loss into [`DeviceFaults`], so that they come back as
 /// errors instead of panics. Shared by the sensors and the renderer.
@@ -935,20 +958,7 @@ impl GpuSensors {
 
     /// Errors the device reported through its callbacks.
     fn check_faults(&self, when: &str) -> Result<()> {
-        let f = self.faults.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(lost) = &f.lost {
-            return Err(gpu_err(format!(
-                "device {} lost ({when}): {lost}",
-                describe(&self.info)
-            )));
-        }
-        if let Some(e) = &f.error {
-            return Err(gpu_err(format!(
-                "device {} reported an error ({when}): {e}",
-                describe(&self.info)
-            )));
-        }
-        Ok(())
+        check_faults(&self.faults, &self.info, when)
     }
 }
 
