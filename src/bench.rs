@@ -271,3 +271,107 @@ pub fn bench_sensors(
     }
     Ok(rows)
 }
+
+/// Figures of `huauv bench telemetry`.
+#[derive(Clone, Debug)]
+pub struct TelemetryBenchReport {
+    pub scene: String,
+    pub domain: Domain,
+    pub steps: u64,
+    /// Wall time per step with no observer (telemetry off) (us).
+    pub off_us_per_step: f64,
+    /// Wall time per step logging everything to the sinks (frames excluded) (us).
+    pub on_us_per_step: f64,
+    pub sinks: String,
+    /// Bytes written to `.rrd` files, if any.
+    pub file_bytes: u64,
+}
+
+impl fmt::Display for TelemetryBenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "bench telemetry: scene {} | domain {} | {} steps | sinks {}",
+            self.scene, self.domain, self.steps, self.sinks
+        )?;
+        writeln!(f, "  telemetry off   {:>9.2} us/step", self.off_us_per_step)?;
+        writeln!(
+            f,
+            "  telemetry on    {:>9.2} us/step   (+{:.2} us/step; {:.1} kB/step written)",
+            self.on_us_per_step,
+            self.on_us_per_step - self.off_us_per_step,
+            self.file_bytes as f64 / self.steps as f64 / 1e3
+        )
+    }
+}
+
+/// Steps episodes of `policy_name` for `steps` steps twice: without an observer, then logging
+/// every step to `sinks` (state, sonar images every `image_every` steps; no rendered frames).
+pub fn bench_telemetry(
+    scene: &Scene,
+    domain: Domain,
+    vehicle: &VehicleParams,
+    policy_name: &str,
+    steps: u64,
+    seed: u64,
+    sinks: &[crate::telemetry::SinkSpec],
+    image_every: u32,
+) -> Result<TelemetryBenchReport> {
+    use crate::eval::{NoObserver, run_episode_observed};
+    use crate::telemetry::{EpisodeLogOptions, EpisodeRecorder, SinkSpec, Telemetry};
+
+    let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+    let mut policy: Box<dyn Policy> = policy_by_name(policy_name, &scene.task)?;
+    let run = |env: &mut MonitoringEnv,
+               policy: &mut dyn Policy,
+               observer: &mut dyn crate::eval::EpisodeObserver|
+     -> Result<f64> {
+        let t0 = Instant::now();
+        let mut done = 0u64;
+        let mut episode_seed = seed;
+        while done < steps {
+            let left = (steps - done).min(u32::MAX as u64) as u32;
+            let s = run_episode_observed(env, policy, episode_seed, Some(left), observer)?;
+            done += s.steps.max(1) as u64;
+            episode_seed += 1;
+        }
+        Ok(t0.elapsed().as_secs_f64() * 1e6 / steps as f64)
+    };
+    // Warm-up, then telemetry off.
+    run(&mut env, policy.as_mut(), &mut NoObserver)?;
+    let off_us_per_step = run(&mut env, policy.as_mut(), &mut NoObserver)?;
+
+    let mut telemetry = Telemetry::open("bench telemetry", sinks, Default::default())?;
+    let on_us_per_step = {
+        let mut recorder = EpisodeRecorder::new(
+            Some(&mut telemetry),
+            None,
+            EpisodeLogOptions {
+                root: String::new(),
+                image_every,
+                image_seed: seed,
+            },
+        );
+        run(&mut env, policy.as_mut(), &mut recorder)?
+    };
+    let report = telemetry.finish()?;
+    let file_bytes = report
+        .files
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len())
+        .sum();
+    Ok(TelemetryBenchReport {
+        scene: scene.name.clone(),
+        domain,
+        steps,
+        off_us_per_step,
+        on_us_per_step,
+        sinks: sinks
+            .iter()
+            .map(SinkSpec::to_string)
+            .collect::<Vec<_>>()
+            .join(", "),
+        file_bytes,
+    })
+}

@@ -7,7 +7,8 @@
 //! Data flows one way, and each stage is a module:
 //! [`scene`] (what the world is, immutable) -> [`physics`] (rapier3d world, fluid forces,
 //! low-level controller) -> [`sensors`] (LiDAR, sonar) -> [`task`] (observation, reward) ->
-//! [`agents`] (policies) -> action -> [`physics`].
+//! [`agents`] (policies) -> action -> [`physics`]. Around it: [`eval`] (trials, tables, plots),
+//! [`render`] (off-screen frames) and [`telemetry`] (Rerun recordings and live streams).
 
 pub mod agents;
 pub mod bench;
@@ -21,6 +22,7 @@ pub mod scene;
 pub mod sensors;
 pub mod targets;
 pub mod task;
+pub mod telemetry;
 
 pub use error::{Error, Result};
 pub use scene::{Domain, Scene};

@@ -75,15 +75,44 @@ struct RunArgs {
     /// Write rendered frames (off-screen, GPU or software adapter) as PNGs into this folder.
     #[arg(long)]
     png: Option<PathBuf>,
-    /// With --png: a frame every K control steps.
+    /// Frames (PNG files and Rerun images) every K control steps, and at the last step.
     #[arg(long, default_value_t = 10)]
     every: u32,
-    /// With --png: chase, top or both.
+    /// Cameras of the frames: chase, top, both, or none (no frames sent to Rerun).
     #[arg(long, default_value = "both")]
     camera: String,
-    /// With --png: image size, WIDTHxHEIGHT in pixels.
+    /// With --png or --rerun: image size, WIDTHxHEIGHT in pixels.
     #[arg(long, default_value = "640x480")]
     size: String,
+    #[command(flatten)]
+    rerun: RerunArgs,
+    /// Watch the episode live in a desktop window (the renderer's chase camera; C switches
+    /// camera, Space pauses, Esc closes).
+    #[cfg(feature = "window")]
+    #[arg(long)]
+    window: bool,
+    /// With --window: simulated seconds per wall-clock second (0: as fast as it draws).
+    #[cfg(feature = "window")]
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+}
+
+/// Telemetry to Rerun (see the README for the entity paths).
+#[derive(clap::Args, Clone, Default)]
+struct RerunArgs {
+    /// save:PATH.rrd (a recording file) or connect:HOST:PORT (a viewer's gRPC proxy; plain
+    /// `connect` is 127.0.0.1:9876). Repeat it to record and stream at once.
+    #[arg(long = "rerun", value_name = "SINK")]
+    sinks: Vec<String>,
+    /// With --rerun, in water: log the sonar image every K steps; 0: never.
+    #[arg(long, default_value_t = 10, value_name = "K")]
+    rerun_image_every: u32,
+}
+
+impl RerunArgs {
+    fn sinks(&self) -> Result<Vec<huauv::telemetry::SinkSpec>> {
+        self.sinks.iter().map(|s| s.parse()).collect()
+    }
 }
 
 #[derive(clap::Args)]
@@ -115,6 +144,12 @@ struct EvalArgs {
     /// Worker threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// With --rerun: the trial recorded (rerun after the evaluation, the same episode bit for
+    /// bit) in every cell, under eval/<scene>/<domain>/.
+    #[arg(long, default_value_t = 0)]
+    rerun_trial: u32,
+    #[command(flatten)]
+    rerun: RerunArgs,
 }
 
 #[derive(clap::Args)]
@@ -176,6 +211,27 @@ enum BenchCommand {
         #[arg(long, default_value_t = 0.5)]
         seconds: f64,
     },
+    /// Cost of telemetry per step: the same episodes with it off, then logging to Rerun.
+    Telemetry {
+        #[arg(long, default_value = "env2")]
+        scene: String,
+        #[arg(long, default_value = "water")]
+        domain: String,
+        #[arg(long, default_value = "bug2")]
+        policy: String,
+        #[arg(long, default_value_t = 5000)]
+        steps: u64,
+        /// Where to log: save:PATH.rrd or connect:HOST:PORT (repeatable).
+        #[arg(
+            long = "rerun",
+            value_name = "SINK",
+            default_value = "save:bench_telemetry.rrd"
+        )]
+        sinks: Vec<String>,
+        /// Sonar images every K steps (water); 0: none.
+        #[arg(long, default_value_t = 10)]
+        image_every: u32,
+    },
     /// Environment steps per second on one thread: physics + sensor + targets + observation.
     Env {
         #[arg(long, default_value = "env2")]
@@ -234,6 +290,34 @@ fn main() -> ExitCode {
                     seed,
                 },
         }) => bench(&scene, &domain, &policy, steps, seed),
+        Some(Command::Bench {
+            command:
+                BenchCommand::Telemetry {
+                    scene,
+                    domain,
+                    policy,
+                    steps,
+                    sinks,
+                    image_every,
+                },
+        }) => (|| {
+            let sinks = sinks
+                .iter()
+                .map(|s| s.parse())
+                .collect::<Result<Vec<_>>>()?;
+            let report = huauv::bench::bench_telemetry(
+                &Scene::load(&scene)?,
+                domain.parse()?,
+                &VehicleParams::builtin(),
+                &policy,
+                steps,
+                0,
+                &sinks,
+                image_every,
+            )?;
+            print!("{report}");
+            Ok(())
+        })(),
         None => demo(),
     };
     match outcome {
@@ -252,123 +336,237 @@ fn load_vehicle(path: &Option<PathBuf>) -> Result<VehicleParams> {
     }
 }
 
+fn parse_size(text: &str) -> Result<(u32, u32)> {
+    text.split_once('x')
+        .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
+        .filter(|(w, h)| *w > 0 && *h > 0)
+        .ok_or_else(|| {
+            huauv::Error::State(format!(
+                "--size `{text}`: expected WIDTHxHEIGHT, e.g. 640x480"
+            ))
+        })
+}
+
+/// Frames of an episode, if any are wanted; with no adapter at all, says so and goes on.
+fn open_frames(
+    scene: &Scene,
+    domain: Domain,
+    views: Vec<huauv::render::CameraView>,
+    size: (u32, u32),
+    every: u32,
+    dir: Option<PathBuf>,
+) -> Result<Option<huauv::render::FrameSequence>> {
+    use huauv::render::{FrameSequence, Renderer};
+    if views.is_empty() {
+        return Ok(None);
+    }
+    if every == 0 {
+        return Err(huauv::Error::State("--every must be at least 1".into()));
+    }
+    match Renderer::new(scene, domain, size.0, size.1) {
+        Ok(r) => {
+            eprintln!(
+                "render: {} frames every {every} steps on {}",
+                views.iter().map(|v| v.name()).collect::<Vec<_>>().join("+"),
+                r.adapter_description()
+            );
+            Ok(Some(FrameSequence::new(r, views, every, dir)?))
+        }
+        Err(e) => {
+            eprintln!("warning: no frames will be rendered (the run goes on without them): {e}");
+            Ok(None)
+        }
+    }
+}
+
+/// One episode, recorded to Rerun and/or rendered as frames.
+struct RecordedEpisode {
+    summary: huauv::eval::EpisodeSummary,
+    wall_s: f64,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn record_episode(
+    env: &mut MonitoringEnv,
+    policy: &mut dyn huauv::agents::Policy,
+    seed: u64,
+    steps: Option<u32>,
+    telemetry: Option<&mut huauv::telemetry::Telemetry>,
+    frames: Option<&mut huauv::render::FrameSequence>,
+    root: &str,
+    image_every: u32,
+) -> Result<RecordedEpisode> {
+    use huauv::telemetry::{EpisodeLogOptions, EpisodeRecorder};
+    let t0 = Instant::now();
+    let mut recorder = EpisodeRecorder::new(
+        telemetry,
+        frames,
+        EpisodeLogOptions {
+            root: root.into(),
+            image_every,
+            image_seed: seed,
+        },
+    );
+    let summary = huauv::eval::run_episode_observed(env, policy, seed, steps, &mut recorder)?;
+    let wall_s = t0.elapsed().as_secs_f64();
+    if let Some(e) = recorder.frame_error.take() {
+        eprintln!("warning: frames stopped early: {e}");
+    }
+    drop(recorder);
+    Ok(RecordedEpisode { summary, wall_s })
+}
+
+fn open_telemetry(name: &str, rerun: &RerunArgs) -> Result<Option<huauv::telemetry::Telemetry>> {
+    use huauv::telemetry::{Telemetry, TelemetryOptions};
+    let sinks = rerun.sinks()?;
+    if sinks.is_empty() {
+        return Ok(None);
+    }
+    let t = Telemetry::open(name, &sinks, TelemetryOptions::default())?;
+    for s in &sinks {
+        eprintln!("rerun: recording to {s}");
+    }
+    Ok(Some(t))
+}
+
+fn finish_telemetry(telemetry: Option<huauv::telemetry::Telemetry>) -> Result<()> {
+    if let Some(t) = telemetry {
+        eprint!("{}", t.finish()?);
+    }
+    Ok(())
+}
+
 fn run(args: &RunArgs) -> Result<()> {
-    use huauv::render::{CameraView, Renderer, frame_from_env, write_png};
+    use huauv::render::CameraView;
 
     let scene = Scene::load(&args.scene)?;
     let domain: Domain = args.domain.parse()?;
     let vehicle = load_vehicle(&args.vehicle)?;
     let mut policy = policy_by_name(&args.policy, &scene.task)?;
-    let views: Vec<(CameraView, &str)> = match args.camera.as_str() {
-        "chase" => vec![(CameraView::Chase, "chase")],
-        "top" => vec![(CameraView::Top, "top")],
-        "both" => vec![(CameraView::Chase, "chase"), (CameraView::Top, "top")],
-        other => {
-            return Err(huauv::Error::Unknown {
-                kind: "camera",
-                name: other.into(),
-                expected: "chase, top, both".into(),
-            });
-        }
+    let views = match args.camera.as_str() {
+        "none" => Vec::new(),
+        other => CameraView::parse_list(other)?,
     };
-    let (width, height) = args
-        .size
-        .split_once('x')
-        .and_then(|(w, h)| Some((w.parse::<u32>().ok()?, h.parse::<u32>().ok()?)))
-        .filter(|(w, h)| *w > 0 && *h > 0)
-        .ok_or_else(|| {
-            huauv::Error::State(format!(
-                "--size `{}`: expected WIDTHxHEIGHT, e.g. 640x480",
-                args.size
-            ))
-        })?;
-    if args.every == 0 {
-        return Err(huauv::Error::State("--every must be at least 1".into()));
+    let size = parse_size(&args.size)?;
+    #[cfg(feature = "window")]
+    if args.window {
+        use huauv::render::window::{LiveViewOptions, run_live_view};
+        let mut env = MonitoringEnv::new(scene, domain, vehicle);
+        let steps = run_live_view(
+            &mut env,
+            policy.as_mut(),
+            args.seed,
+            LiveViewOptions {
+                view: views.first().copied().unwrap_or(CameraView::Chase),
+                size,
+                speed: args.speed,
+                max_steps: args.steps,
+            },
+        )?;
+        println!("live view: {steps} steps");
+        return Ok(());
     }
-    // Frames are optional: with no adapter at all, say so and run the episode anyway.
-    let mut renderer = match &args.png {
-        None => None,
-        Some(dir) => {
-            std::fs::create_dir_all(dir).map_err(|source| huauv::Error::Io {
-                path: dir.clone(),
-                action: "create folder",
-                source,
-            })?;
-            match Renderer::new(&scene, domain, width, height) {
-                Ok(r) => {
-                    eprintln!(
-                        "render: {} frames every {} steps on {}",
-                        args.camera,
-                        args.every,
-                        r.adapter_description()
-                    );
-                    Some(r)
-                }
-                Err(e) => {
-                    eprintln!("warning: no frames will be written: {e}");
-                    None
-                }
-            }
-        }
+    let mut telemetry = open_telemetry(
+        &format!(
+            "run {} {domain} {} seed {}",
+            scene.name, args.policy, args.seed
+        ),
+        &args.rerun,
+    )?;
+    // Frames are rendered for PNG files, for Rerun, or both.
+    let want_frames = args.png.is_some() || telemetry.is_some();
+    let mut frames = if want_frames {
+        open_frames(&scene, domain, views, size, args.every, args.png.clone())?
+    } else {
+        None
     };
     let mut env = MonitoringEnv::new(scene, domain, vehicle);
-    let mut frame_error: Option<huauv::Error> = None;
-    let mut frames = 0usize;
-    let t0 = Instant::now();
-    let summary = huauv::eval::run_episode_observed(
+    let recorded = record_episode(
         &mut env,
         policy.as_mut(),
         args.seed,
         args.steps,
-        &mut |env, step| {
-            let (Some(r), Some(dir), None) =
-                (renderer.as_mut(), args.png.as_ref(), frame_error.as_ref())
-            else {
-                return;
-            };
-            if step.info.step % args.every != 0 && !(step.terminated || step.truncated) {
-                return;
-            }
-            let Some(frame) = frame_from_env(env) else {
-                return;
-            };
-            for (view, name) in &views {
-                let written = r.render(&frame, *view).and_then(|img| {
-                    write_png(&img, &dir.join(format!("{name}_{:06}.png", step.info.step)))
-                });
-                match written {
-                    Ok(()) => frames += 1,
-                    Err(e) => frame_error = Some(e),
-                }
-            }
-        },
+        telemetry.as_mut(),
+        frames.as_mut(),
+        "",
+        args.rerun.rerun_image_every,
     )?;
-    let wall = t0.elapsed().as_secs_f64();
+    let summary = &recorded.summary;
     print!("{summary}");
     println!(
         "  wall time {:.3} s ({:.0} steps/s)",
-        wall,
-        summary.steps as f64 / wall.max(1e-9)
+        recorded.wall_s,
+        summary.steps as f64 / recorded.wall_s.max(1e-9)
     );
-    if let Some(dir) = &args.png {
-        println!("  {frames} PNG frames in {}", dir.display());
+    if let (Some(dir), Some(f)) = (&args.png, &frames) {
+        println!("  {} PNG frames in {}", f.written(), dir.display());
     }
-    if let Some(e) = frame_error {
-        eprintln!("warning: frames stopped early: {e}");
-    }
-    Ok(())
+    finish_telemetry(telemetry)
 }
 
-/// The default job: one episode of Env 2 in each domain, summarised.
+/// The default job: an episode of the best available policy in Env 2, recorded to demo.rrd
+/// and rendered as a PNG sequence, then the short evaluation table.
 fn demo() -> Result<()> {
-    println!(
-        "huauv demo: a short evaluation of the Bug2 baseline in Env 2 (four risers), in air \
-         (LiDAR) and under water (sonar), 10 paired trials of T = 5000 steps each.\n\
-         The full paper evaluation: huauv eval --policy bug2 --trials 100 --out results/bug2\n"
-    );
+    use huauv::render::CameraView;
+    use huauv::telemetry::{SinkSpec, Telemetry, TelemetryOptions};
+
+    let policy_name = "bug2";
     let out = PathBuf::from("results/demo");
+    let rrd = PathBuf::from("demo.rrd");
+    // Not inside results/demo: the evaluation replaces that folder as a whole.
+    let frames_dir = PathBuf::from("results/demo_episode/frames");
+    println!(
+        "huauv demo: one episode of the {policy_name} policy in Env 2 (four risers) under water \
+         (sonar), recorded to {} with rendered frames in {}/, then a short evaluation in air \
+         (LiDAR) and water: 10 paired trials of T = 5000 steps per cell.\n",
+        rrd.display(),
+        frames_dir.display()
+    );
+    let scene = Scene::builtin("env2")?;
+    let domain = Domain::Water;
+    let mut telemetry = Telemetry::open(
+        &format!("demo: {policy_name} in env2 water, seed 0"),
+        &[SinkSpec::Save(rrd.clone())],
+        TelemetryOptions::default(),
+    )?;
+    // Start the frames from a clean folder, so that no frame of an older run is left in it.
+    if frames_dir.is_dir() {
+        std::fs::remove_dir_all(&frames_dir).map_err(|source| huauv::Error::Io {
+            path: frames_dir.clone(),
+            action: "clear the old frames",
+            source,
+        })?;
+    }
+    let mut frames = open_frames(
+        &scene,
+        domain,
+        vec![CameraView::Chase, CameraView::Top],
+        (640, 480),
+        25,
+        Some(frames_dir.clone()),
+    )?;
+    let mut env = MonitoringEnv::new(scene.clone(), domain, VehicleParams::builtin());
+    let mut policy = policy_by_name(policy_name, &scene.task)?;
+    let recorded = record_episode(
+        &mut env,
+        policy.as_mut(),
+        0,
+        None,
+        Some(&mut telemetry),
+        frames.as_mut(),
+        "",
+        // A sonar frame every 5 s keeps the recording near 50 MB.
+        50,
+    )?;
+    print!("{}", recorded.summary);
+    println!("  recorded in {:.1} s", recorded.wall_s);
+    let report = telemetry.finish()?;
+    if let Some(f) = &frames {
+        println!("  {} PNG frames in {}/", f.written(), frames_dir.display());
+    }
+    println!();
     let output = eval(&EvalArgs {
-        policy: "bug2".into(),
+        policy: policy_name.into(),
         scenes: "env2".into(),
         domains: "air,water".into(),
         trials: 10,
@@ -378,6 +576,8 @@ fn demo() -> Result<()> {
         // results/demo is the demo's own folder: rerunning the demo replaces it.
         force: true,
         threads: 0,
+        rerun_trial: 0,
+        rerun: RerunArgs::default(),
     })?;
     println!("\nplots (uncertainty through time, like the paper's Fig. 3, and top views):");
     for f in output
@@ -387,6 +587,17 @@ fn demo() -> Result<()> {
     {
         println!("  {}", f.display());
     }
+    println!("\nlook at the episode:");
+    for f in &report.files {
+        println!(
+            "  rerun {}                 (a local viewer: pip install rerun-sdk==0.36.3)",
+            f.display()
+        );
+    }
+    println!(
+        "  huauv run --scene env2 --domain water --policy {policy_name} --rerun connect:HOST:PORT\n\
+         \x20                                 (streams live to a viewer started with `rerun` on HOST, port 9876)"
+    );
     Ok(())
 }
 
@@ -624,8 +835,9 @@ fn eval(args: &EvalArgs) -> Result<huauv::eval::EvalOutput> {
     if args.trials == 0 {
         return Err(huauv::Error::State("--trials must be at least 1".into()));
     }
-    // Fail on an unknown policy before any work.
+    // Fail on an unknown policy or a malformed sink before any work.
     policy_by_name(&args.policy, &scenes[0].task)?;
+    args.rerun.sinks()?;
     let spec = EvalSpec {
         policy: args.policy.clone(),
         scenes,
@@ -657,6 +869,7 @@ fn eval(args: &EvalArgs) -> Result<huauv::eval::EvalOutput> {
         &cancel,
     )?;
     bar.finish_and_clear();
+    record_eval_trials(args, &spec)?;
     println!("{}", output.table_md);
     println!(
         "{} trials in {:.1} s; results in {}/ (trials.csv, summary.csv, table.md, {} plots)",
@@ -670,6 +883,47 @@ fn eval(args: &EvalArgs) -> Result<huauv::eval::EvalOutput> {
             .count()
     );
     Ok(output)
+}
+
+/// With --rerun: trial `--rerun-trial` of every cell again (the same episode, bit for bit),
+/// recorded under eval/<scene>/<domain>/.
+fn record_eval_trials(args: &EvalArgs, spec: &huauv::eval::harness::EvalSpec) -> Result<()> {
+    use huauv::eval::harness::{trial_seed, with_horizon};
+    let Some(mut telemetry) = open_telemetry(
+        &format!("eval {} trial {}", args.policy, args.rerun_trial),
+        &args.rerun,
+    )?
+    else {
+        return Ok(());
+    };
+    if args.rerun_trial >= args.trials {
+        return Err(huauv::Error::State(format!(
+            "--rerun-trial {} is not one of the {} trials (0 to {})",
+            args.rerun_trial,
+            args.trials,
+            args.trials - 1
+        )));
+    }
+    let seed = trial_seed(args.seed, args.rerun_trial);
+    for scene in &spec.scenes {
+        for &domain in &spec.domains {
+            let scene = with_horizon(scene, spec.horizon_steps);
+            let mut policy = policy_by_name(&args.policy, &scene.task)?;
+            let root = format!("eval/{}/{domain}/", scene.name);
+            let mut env = MonitoringEnv::new(scene, domain, VehicleParams::builtin());
+            record_episode(
+                &mut env,
+                policy.as_mut(),
+                seed,
+                None,
+                Some(&mut telemetry),
+                None,
+                &root,
+                args.rerun.rerun_image_every,
+            )?;
+        }
+    }
+    finish_telemetry(Some(telemetry))
 }
 
 fn compare(a: &std::path::Path, b: &std::path::Path) -> Result<()> {

@@ -90,6 +90,16 @@ fn demo_runs_a_short_bug2_evaluation_with_no_arguments() {
         stdout.contains("results/demo/uncertainty_env2_air.png"),
         "the demo says where the plots are"
     );
+    // The recorded episode and its frames, and how to look at them.
+    assert!(dir.join("demo.rrd").is_file(), "{stdout}");
+    assert!(!dir.join("demo.rrd.partial").exists());
+    assert!(stdout.contains("rerun demo.rrd"), "{stdout}");
+    assert!(stdout.contains("--rerun connect:HOST:PORT"), "{stdout}");
+    let frames = dir.join("results/demo_episode/frames");
+    if !stderr.contains("no frames will be rendered") {
+        assert!(frames.join("top_000000.png").is_file(), "{stderr}");
+        assert!(frames.join("chase_005000.png").is_file(), "{stderr}");
+    }
     // Running it again replaces its own results.
     let again = Command::new(env!("CARGO_BIN_EXE_huauv"))
         .current_dir(&dir)
@@ -195,7 +205,7 @@ fn run_writes_png_sequences_of_the_episode() {
                 .collect()
         })
         .unwrap_or_default();
-    if stderr.contains("no frames will be written") {
+    if stderr.contains("no frames will be rendered") {
         // No adapter at all: the run still works and says why (CI always has lavapipe).
         assert_ne!(
             std::env::var("CI").as_deref(),
@@ -209,8 +219,10 @@ fn run_writes_png_sequences_of_the_episode() {
         assert_eq!(
             names,
             [
+                "chase_000000.png",
                 "chase_000020.png",
                 "chase_000040.png",
+                "top_000000.png",
                 "top_000020.png",
                 "top_000040.png"
             ],
@@ -222,4 +234,55 @@ fn run_writes_png_sequences_of_the_episode() {
     let bad = huauv(&["run", "--steps", "5", "--png", d, "--camera", "side"]);
     assert!(!bad.status.success() && text(&bad).1.contains("unknown camera `side`"));
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn run_records_to_rerun_files_and_names_bad_sinks() {
+    let dir = std::env::temp_dir().join(format!("huauv-rrd-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let rrd = dir.join("sub/run.rrd");
+    let sink = format!("save:{}", rrd.display());
+    let out = huauv(&[
+        "run", "--scene", "env2", "--domain", "water", "--policy", "bug2", "--steps", "30",
+        "--rerun", &sink, "--camera", "none",
+    ]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("steps 30"), "{stdout}");
+    assert!(rrd.is_file(), "{stderr}");
+    assert!(!dir.join("sub/run.rrd.partial").exists());
+    assert!(stderr.contains("rerun: wrote"), "{stderr}");
+    for (bad, needle) in [
+        ("save:x.txt", "must end in .rrd"),
+        ("connect:host", "no port"),
+        ("viewer", "unknown sink"),
+    ] {
+        let out = huauv(&["run", "--steps", "5", "--rerun", bad]);
+        let (_, stderr) = text(&out);
+        assert!(!out.status.success(), "{bad}");
+        assert!(
+            stderr.contains(needle) && stderr.contains("--rerun"),
+            "{bad}: {stderr}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn an_unreachable_viewer_does_not_stop_a_run() {
+    // A port with nothing behind it.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let sink = format!("connect:127.0.0.1:{port}");
+    let out = huauv(&[
+        "run", "--scene", "env1", "--domain", "air", "--policy", "bug2", "--steps", "200",
+        "--rerun", &sink, "--camera", "none",
+    ]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("steps 200"), "{stdout}");
+    assert!(stderr.contains("slow or unreachable"), "{stderr}");
 }

@@ -11,7 +11,7 @@ use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::rng::mix64;
 use crate::scene::{Domain, Scene};
-use crate::task::MonitoringEnv;
+use crate::task::{MonitoringEnv, StepResult};
 
 /// What to evaluate.
 #[derive(Clone, Debug)]
@@ -239,15 +239,21 @@ pub fn trace_trial(
         vehicle_xy: Vec::new(),
         targets_xy: vec![Vec::new(); n],
     };
-    let summary = run_episode_observed(&mut env, policy, seed, None, &mut |env, _| {
-        if let (Some(world), Some(targets)) = (env.world(), env.targets()) {
-            let p = world.body_state().position;
-            trace.vehicle_xy.push([p.x, p.y]);
-            for (i, t) in targets.targets.iter().enumerate() {
-                trace.sigma[i].push(targets.sigma[i]);
-                trace.targets_xy[i].push(t.position_m.to_array());
+    let summary = run_episode_observed(
+        &mut env,
+        policy,
+        seed,
+        None,
+        &mut |env: &MonitoringEnv, _: &StepResult| {
+            if let (Some(world), Some(targets)) = (env.world(), env.targets()) {
+                let p = world.body_state().position;
+                trace.vehicle_xy.push([p.x, p.y]);
+                for (i, t) in targets.targets.iter().enumerate() {
+                    trace.sigma[i].push(targets.sigma[i]);
+                    trace.targets_xy[i].push(t.position_m.to_array());
+                }
             }
-        }
-    })?;
+        },
+    )?;
     Ok((summary, trace))
 }

@@ -11,7 +11,7 @@ use std::fmt;
 
 use crate::agents::Policy;
 use crate::error::Result;
-use crate::task::{MonitoringEnv, StepResult};
+use crate::task::{Action, MonitoringEnv, StepResult};
 
 /// How an episode ended.
 #[derive(Clone, Debug, PartialEq)]
@@ -51,25 +51,50 @@ pub fn run_episode(
     seed: u64,
     max_steps: Option<u32>,
 ) -> Result<EpisodeSummary> {
-    run_episode_observed(env, policy, seed, max_steps, &mut |_, _| {})
+    run_episode_observed(env, policy, seed, max_steps, &mut NoObserver)
 }
 
-/// [`run_episode`], calling `observe(env, step)` after every step (for traces and telemetry).
+/// Watches an episode as [`run_episode_observed`] runs it (traces, telemetry, frames).
+pub trait EpisodeObserver {
+    /// Right after `env.reset`.
+    fn on_reset(&mut self, _env: &MonitoringEnv) {}
+    /// After every step, with the action that was taken.
+    fn on_step(&mut self, env: &MonitoringEnv, action: &Action, result: &StepResult);
+    /// Once, after the last step (whatever ended the episode).
+    fn on_end(&mut self, _env: &MonitoringEnv) {}
+}
+
+/// Observes nothing.
+pub struct NoObserver;
+
+impl EpisodeObserver for NoObserver {
+    fn on_step(&mut self, _: &MonitoringEnv, _: &Action, _: &StepResult) {}
+}
+
+/// A closure observes the steps.
+impl<F: FnMut(&MonitoringEnv, &StepResult)> EpisodeObserver for F {
+    fn on_step(&mut self, env: &MonitoringEnv, _action: &Action, result: &StepResult) {
+        self(env, result)
+    }
+}
+
+/// [`run_episode`], with `observer` told of the reset, every step and the end.
 pub fn run_episode_observed(
     env: &mut MonitoringEnv,
     policy: &mut dyn Policy,
     seed: u64,
     max_steps: Option<u32>,
-    observe: &mut dyn FnMut(&MonitoringEnv, &StepResult),
+    observer: &mut dyn EpisodeObserver,
 ) -> Result<EpisodeSummary> {
     let mut observation = env.reset(seed);
     policy.reset(seed);
+    observer.on_reset(env);
     let limit = max_steps.unwrap_or(u32::MAX);
     let mut ending = Ending::StepLimit;
     for _ in 0..limit {
         let action = policy.act_privileged(&observation, env);
         let result = env.step(action)?;
-        observe(env, &result);
+        observer.on_step(env, &action, &result);
         observation = result.observation;
         if let Some(e) = result.info.error {
             ending = Ending::Error(e);
@@ -84,6 +109,7 @@ pub fn run_episode_observed(
             break;
         }
     }
+    observer.on_end(env);
     let stats = env.stats().cloned().expect("reset was called");
     Ok(EpisodeSummary {
         scene: env.scene().name.clone(),

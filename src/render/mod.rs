@@ -34,6 +34,9 @@
 //! output values (no sRGB encoding); [`shade_rgb8`] predicts the colour of an opaque surface.
 
 mod mesh;
+mod sequence;
+#[cfg(feature = "window")]
+pub mod window;
 
 use std::ops::Range;
 use std::path::Path;
@@ -53,6 +56,7 @@ use crate::sensors::gpu::{
 use crate::sensors::{LidarSpec, SonarSpec};
 use crate::task::MonitoringEnv;
 use mesh::{Mesh, Vertex};
+pub use sequence::{CapturedFrame, FrameSequence};
 
 const RENDER_WGSL: &str = include_str!("../../shaders/render.wgsl");
 
@@ -892,19 +896,25 @@ fn to_u32(n: usize) -> Result<u32> {
     u32::try_from(n).map_err(|_| gpu_err(format!("{n} vertices do not fit in 32 bits")))
 }
 
+/// Encodes `image` as PNG bytes (fast compression: rendered frames are mostly flat colour).
+pub fn encode_png(image: &image::RgbaImage) -> Result<Vec<u8>> {
+    use image::ImageEncoder as _;
+    use image::codecs::png::{CompressionType, FilterType, PngEncoder};
+    let mut bytes = Vec::new();
+    PngEncoder::new_with_quality(&mut bytes, CompressionType::Fast, FilterType::Adaptive)
+        .write_image(
+            image.as_raw(),
+            image.width(),
+            image.height(),
+            image::ExtendedColorType::Rgba8,
+        )
+        .map_err(|e| Error::State(format!("cannot encode a frame as PNG: {e}")))?;
+    Ok(bytes)
+}
+
 /// Writes `image` as a PNG at `path`, atomically: into a temporary file beside it, then
 /// renamed over it, so that a reader never sees half an image.
 pub fn write_png(image: &image::RgbaImage, path: &Path) -> Result<()> {
-    let mut bytes = Vec::new();
-    image
-        .write_to(
-            &mut std::io::Cursor::new(&mut bytes),
-            image::ImageFormat::Png,
-        )
-        .map_err(|e| Error::Io {
-            path: path.to_path_buf(),
-            action: "encode PNG",
-            source: std::io::Error::other(e.to_string()),
-        })?;
+    let bytes = encode_png(image)?;
     crate::config::write_atomically(path, |tmp| std::fs::write(tmp, &bytes))
 }
