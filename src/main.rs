@@ -837,7 +837,14 @@ fn eval(args: &EvalArgs) -> Result<huauv::eval::EvalOutput> {
     }
     // Fail on an unknown policy or a malformed sink before any work.
     policy_by_name(&args.policy, &scenes[0].task)?;
-    args.rerun.sinks()?;
+    if !args.rerun.sinks()?.is_empty() && args.rerun_trial >= args.trials {
+        return Err(huauv::Error::State(format!(
+            "--rerun-trial {} is not one of the {} trials (0 to {})",
+            args.rerun_trial,
+            args.trials,
+            args.trials - 1
+        )));
+    }
     let spec = EvalSpec {
         policy: args.policy.clone(),
         scenes,
@@ -896,14 +903,6 @@ fn record_eval_trials(args: &EvalArgs, spec: &huauv::eval::harness::EvalSpec) ->
     else {
         return Ok(());
     };
-    if args.rerun_trial >= args.trials {
-        return Err(huauv::Error::State(format!(
-            "--rerun-trial {} is not one of the {} trials (0 to {})",
-            args.rerun_trial,
-            args.trials,
-            args.trials - 1
-        )));
-    }
     let seed = trial_seed(args.seed, args.rerun_trial);
     for scene in &spec.scenes {
         for &domain in &spec.domains {

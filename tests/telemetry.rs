@@ -571,3 +571,76 @@ fn stuck_server_never_stalls_the_run() {
     assert!(s.dropped > 0 || !s.flushed, "{s:?}");
     drop(holder);
 }
+
+#[test]
+fn eval_records_the_chosen_trial_of_every_cell_under_its_root() {
+    let Some(bin) = rerun_bin("eval_recording") else {
+        return;
+    };
+    let dir = tmp_dir("eval");
+    let rrd = dir.join("eval.rrd");
+    let out = Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .args([
+            "eval",
+            "--policy",
+            "bug2",
+            "--scenes",
+            "env1,env2",
+            "--domains",
+            "air,water",
+            "--trials",
+            "3",
+            "--horizon",
+            "40",
+            "--rerun-trial",
+            "2",
+            "--out",
+        ])
+        .arg(dir.join("results"))
+        .arg("--rerun")
+        .arg(format!("save:{}", rrd.display()))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    verify(&bin, &rrd);
+    let rows = rows_per_entity(&bin, &rrd);
+    for cell in ["env1/air", "env1/water", "env2/air", "env2/water"] {
+        for (path, n) in [
+            ("world/vehicle", 41),
+            ("metrics/sigma/target_3", 41),
+            ("world", 1),
+        ] {
+            let p = format!("/eval/{cell}/{path}");
+            assert_eq!(rows.get(&p).copied(), Some(n), "{p}");
+        }
+    }
+    assert!(rows.contains_key("/eval/env2/water/sonar/fan"));
+    assert!(!rows.contains_key("/eval/env2/air/sonar/fan"));
+    // Asking for a trial that was not run is an error.
+    let bad = Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .args([
+            "eval",
+            "--policy",
+            "bug2",
+            "--scenes",
+            "env1",
+            "--domains",
+            "air",
+            "--trials",
+            "2",
+            "--horizon",
+            "10",
+            "--rerun-trial",
+            "5",
+            "--force",
+            "--out",
+        ])
+        .arg(dir.join("results2"))
+        .arg("--rerun")
+        .arg(format!("save:{}", dir.join("x.rrd").display()))
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--rerun-trial 5"));
+}
