@@ -375,3 +375,82 @@ pub fn bench_telemetry(
         file_bytes,
     })
 }
+
+/// Figures of `huauv bench dsac`: one full DSAC update (both critics, the actor, the
+/// temperature, the target update) on a random batch.
+#[derive(Clone, Debug)]
+pub struct DsacBenchReport {
+    pub batch_size: usize,
+    pub hidden: usize,
+    pub quantiles: usize,
+    pub updates: usize,
+    pub ms_per_update: f64,
+    /// Mean ms of the five steps: target, critics, actor, temperature, soft update.
+    pub phase_ms: [f64; 5],
+}
+
+impl fmt::Display for DsacBenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "bench dsac: batch {}, hidden {}x{}, {} quantiles, {} updates (burn flex backend)",
+            self.batch_size, self.hidden, self.hidden, self.quantiles, self.updates
+        )?;
+        writeln!(
+            f,
+            "  one update       {:>8.2} ms   ({:.1} updates/s)",
+            self.ms_per_update,
+            1e3 / self.ms_per_update
+        )?;
+        let names = ["target", "critics", "actor", "temperature", "soft update"];
+        for (n, ms) in names.iter().zip(self.phase_ms) {
+            writeln!(f, "  {n:<16} {ms:>8.2} ms")?;
+        }
+        Ok(())
+    }
+}
+
+/// Times `updates` DSAC updates (after 3 warm-up ones) on seeded random batches.
+pub fn bench_dsac(
+    config: &crate::agents::dsac::DsacConfig,
+    obs_dim: usize,
+    updates: usize,
+) -> DsacBenchReport {
+    use crate::agents::dsac::algorithm::{Batch, Learner};
+    use rand::RngExt;
+    use rand_distr::{Distribution, StandardNormal};
+
+    let b = config.batch_size;
+    let mut rng = crate::rng::stream(config.seed, "bench/dsac");
+    let mut normal = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
+    let batch = Batch {
+        obs: normal(b * obs_dim),
+        action: normal(b * 2).iter().map(|v| v.tanh()).collect(),
+        reward: normal(b),
+        next_obs: normal(b * obs_dim),
+        done: vec![0.0; b],
+    };
+    let eps: Vec<f32> = normal(b * 2);
+    let mut learner = Learner::new(config.clone(), obs_dim, 2);
+    for _ in 0..3 {
+        learner.update(&batch, &eps, &eps);
+    }
+    let mut phase = [0.0f64; 5];
+    let t0 = Instant::now();
+    for _ in 0..updates {
+        let s = learner.update(&batch, &eps, &eps);
+        for (p, ms) in phase.iter_mut().zip(s.phase_ms) {
+            *p += ms as f64;
+        }
+    }
+    let ms_per_update = t0.elapsed().as_secs_f64() * 1e3 / updates.max(1) as f64;
+    let _ = rng.random_range(0..1u8);
+    DsacBenchReport {
+        batch_size: b,
+        hidden: config.hidden,
+        quantiles: config.quantiles,
+        updates,
+        ms_per_update,
+        phase_ms: phase.map(|p| p / updates.max(1) as f64),
+    }
+}

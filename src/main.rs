@@ -36,6 +36,9 @@ enum Command {
     },
     /// Evaluate a policy over trials in every scene x domain cell (the paper's Table I).
     Eval(EvalArgs),
+    /// Train DSAC (in air, on LiDAR, by default) with parallel workers; checkpoints and metrics
+    /// go into the run folder.
+    Train(TrainArgs),
     /// Paired differences and ratios between two evaluation folders.
     Compare {
         /// The first results folder (A).
@@ -153,6 +156,57 @@ struct EvalArgs {
 }
 
 #[derive(clap::Args)]
+struct TrainArgs {
+    /// A built-in scene (env1, env2) or a path to a scene .toml file.
+    #[arg(long, default_value = "env1")]
+    scene: String,
+    /// The training domain (the paper trains in air only).
+    #[arg(long, default_value = "air")]
+    domain: String,
+    /// Stop when this many episodes have finished (all workers together; a resumed run counts
+    /// the episodes it already has).
+    #[arg(long, default_value_t = 2500)]
+    episodes: u64,
+    /// The run folder (new); or give --resume instead.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this folder from its checkpoint.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// A TOML file of DSAC settings (any subset; see `DsacConfig`). Flags below override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Parallel workers K.
+    #[arg(long)]
+    workers: Option<usize>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Control steps per training episode (default: the scene's horizon).
+    #[arg(long)]
+    episode_steps: Option<u32>,
+    /// Updates per environment step (the update-to-data ratio).
+    #[arg(long)]
+    updates_per_step: Option<f32>,
+    #[arg(long)]
+    warmup_steps: Option<u64>,
+    #[arg(long)]
+    batch_size: Option<usize>,
+    #[arg(long)]
+    hidden: Option<usize>,
+    #[arg(long)]
+    quantiles: Option<usize>,
+    /// A checkpoint every this many updates.
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// With --rerun: record a deterministic episode of the current actor every N episodes.
+    #[arg(long, default_value_t = 100)]
+    record_every: u64,
+    /// save:PATH.rrd or connect:HOST:PORT (repeatable): training metrics and recorded episodes.
+    #[arg(long = "rerun", value_name = "SINK")]
+    sinks: Vec<String>,
+}
+
+#[derive(clap::Args)]
 struct SenseArgs {
     /// A built-in scene (env1, env2) or a path to a scene .toml file.
     #[arg(long, default_value = "env2")]
@@ -210,6 +264,17 @@ enum BenchCommand {
         /// Minimum time per measurement (s).
         #[arg(long, default_value_t = 0.5)]
         seconds: f64,
+    },
+    /// Time of one full DSAC update (batch 256, hidden 256x256, 64 quantiles by default).
+    Dsac {
+        #[arg(long, default_value_t = 50)]
+        updates: usize,
+        #[arg(long, default_value_t = 256)]
+        batch_size: usize,
+        #[arg(long, default_value_t = 256)]
+        hidden: usize,
+        #[arg(long, default_value_t = 64)]
+        quantiles: usize,
     },
     /// Cost of telemetry per step: the same episodes with it off, then logging to Rerun.
     Telemetry {
@@ -271,6 +336,7 @@ fn main() -> ExitCode {
         Some(Command::Sense(args)) => sense(&args),
         Some(Command::Eval(args)) => eval(&args).map(|_| ()),
         Some(Command::Compare { a, b }) => compare(&a, &b),
+        Some(Command::Train(args)) => train(&args),
         Some(Command::Bench {
             command:
                 BenchCommand::Sensors {
@@ -318,6 +384,24 @@ fn main() -> ExitCode {
             print!("{report}");
             Ok(())
         })(),
+        Some(Command::Bench {
+            command:
+                BenchCommand::Dsac {
+                    updates,
+                    batch_size,
+                    hidden,
+                    quantiles,
+                },
+        }) => {
+            let config = huauv::agents::dsac::DsacConfig {
+                batch_size,
+                hidden,
+                quantiles,
+                ..Default::default()
+            };
+            print!("{}", huauv::bench::bench_dsac(&config, 45, updates));
+            Ok(())
+        }
         None => demo(),
     };
     match outcome {
@@ -923,6 +1007,183 @@ fn record_eval_trials(args: &EvalArgs, spec: &huauv::eval::harness::EvalSpec) ->
         }
     }
     finish_telemetry(Some(telemetry))
+}
+
+fn train(args: &TrainArgs) -> Result<()> {
+    use huauv::agents::dsac::DsacConfig;
+    use huauv::agents::dsac::train::{TrainSpec, train as run_training};
+
+    let (out, resume) = match (&args.out, &args.resume) {
+        (Some(o), None) => (o.clone(), false),
+        (None, Some(r)) => (r.clone(), true),
+        _ => {
+            return Err(huauv::Error::State(
+                "train: give either --out NEW_FOLDER or --resume RUN_FOLDER".into(),
+            ));
+        }
+    };
+    let mut config = match &args.config {
+        Some(p) => DsacConfig::from_file(p)?,
+        None => DsacConfig::default(),
+    };
+    macro_rules! set {
+        ($($field:ident),*) => { $( if let Some(v) = args.$field { config.$field = v; } )* };
+    }
+    set!(workers, seed, updates_per_step, warmup_steps, batch_size, hidden, quantiles, checkpoint_every);
+    if args.episode_steps.is_some() {
+        config.episode_steps = args.episode_steps;
+    }
+    config.validate("the command line")?;
+    let scene = Scene::load(&args.scene)?;
+    let domain: Domain = args.domain.parse()?;
+    let sinks = args
+        .sinks
+        .iter()
+        .map(|s| s.parse())
+        .collect::<Result<Vec<huauv::telemetry::SinkSpec>>>()?;
+    let mut telemetry = if sinks.is_empty() {
+        None
+    } else {
+        Some(huauv::telemetry::Telemetry::open(
+            &format!("train {}", out.display()),
+            &sinks,
+            Default::default(),
+        )?)
+    };
+    let notes = format!(
+        "huauv {} ({}); command: {}",
+        env!("CARGO_PKG_VERSION"),
+        option_env!("HUAUV_GIT_REVISION").unwrap_or("revision not recorded"),
+        std::env::args().collect::<Vec<_>>().join(" ")
+    );
+    let spec = TrainSpec {
+        scene: scene.clone(),
+        domain,
+        vehicle: VehicleParams::builtin(),
+        config,
+        episodes: args.episodes,
+        out: out.clone(),
+        resume,
+        notes,
+    };
+    let bar = indicatif::ProgressBar::new(args.episodes);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "train {bar:30} {pos}/{len} episodes, {elapsed} elapsed, eta {eta} | {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let t0 = Instant::now();
+    let mut observer = TrainProgress {
+        bar: &bar,
+        telemetry: telemetry.as_mut(),
+        scene: &scene,
+        domain,
+        record_every: args.record_every.max(1),
+        last_recorded: 0,
+        last_return: f64::NAN,
+        last_sigma: f64::NAN,
+    };
+    let summary = run_training(&spec, &mut observer)?;
+    bar.finish_and_clear();
+    let p = &summary.progress;
+    println!(
+        "trained {} episodes ({} env steps, {} updates) in {:.0} s; checkpoint {}",
+        p.episodes,
+        p.env_steps,
+        p.updates,
+        t0.elapsed().as_secs_f64(),
+        summary.checkpoint.display()
+    );
+    println!(
+        "evaluate it: huauv eval --policy dsac:{} --scenes env1,env2 --domains air,water --trials 100 --out results/dsac",
+        out.display()
+    );
+    finish_telemetry(telemetry)
+}
+
+/// Progress bar and telemetry of a training run.
+struct TrainProgress<'a> {
+    bar: &'a indicatif::ProgressBar,
+    telemetry: Option<&'a mut huauv::telemetry::Telemetry>,
+    scene: &'a Scene,
+    domain: Domain,
+    record_every: u64,
+    last_recorded: u64,
+    last_return: f64,
+    last_sigma: f64,
+}
+
+impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
+    fn on_episode(
+        &mut self,
+        record: &huauv::agents::dsac::train::EpisodeRecord,
+        progress: &huauv::agents::dsac::checkpoint::Progress,
+    ) {
+        self.bar.set_position(progress.episodes);
+        self.last_return = record.episode_return;
+        self.last_sigma = record.mean_sigma;
+        if let Some(t) = self.telemetry.as_deref() {
+            t.stream().set_time_sequence("episode", progress.episodes as i64);
+            t.scalar("train/episode/return", record.episode_return);
+            t.scalar("train/episode/mean_sigma", record.mean_sigma);
+        }
+    }
+
+    fn on_update(
+        &mut self,
+        stats: &huauv::agents::dsac::algorithm::UpdateStats,
+        progress: &huauv::agents::dsac::checkpoint::Progress,
+    ) {
+        if progress.updates % 10 != 0 {
+            return;
+        }
+        self.bar.set_message(format!(
+            "return {:.1}, sigma {:.3} | critic {:.3}, actor {:.2}, alpha {:.3}, spread {:.2} | {} updates",
+            self.last_return,
+            self.last_sigma,
+            stats.critic_loss,
+            stats.actor_loss,
+            stats.alpha,
+            stats.quantile_spread,
+            progress.updates
+        ));
+        if let Some(t) = self.telemetry.as_deref() {
+            t.stream().set_time_sequence("update", progress.updates as i64);
+            t.scalar("train/loss/critic", stats.critic_loss as f64);
+            t.scalar("train/loss/actor", stats.actor_loss as f64);
+            t.scalar("train/alpha", stats.alpha as f64);
+            t.scalar("train/q_mean", stats.q_mean as f64);
+            t.scalar("train/quantile_spread", stats.quantile_spread as f64);
+            t.scalar("train/entropy", stats.entropy as f64);
+        }
+    }
+
+    fn on_round(
+        &mut self,
+        actor: &huauv::agents::dsac::nets::InferenceActor,
+        progress: &huauv::agents::dsac::checkpoint::Progress,
+    ) {
+        let Some(t) = self.telemetry.as_deref_mut() else {
+            return;
+        };
+        let due = progress.episodes / self.record_every;
+        if due == self.last_recorded || progress.updates == 0 {
+            return;
+        }
+        self.last_recorded = due;
+        // The current actor, deterministic, on a fixed seed: comparable across the run.
+        let mut policy = huauv::agents::dsac::DsacPolicy::new(
+            actor.clone(),
+            &self.scene.task,
+            "dsac (training)".into(),
+        );
+        let mut env = MonitoringEnv::new(self.scene.clone(), self.domain, VehicleParams::builtin());
+        let root = format!("train/episodes/{}/", progress.episodes);
+        if let Err(e) = record_episode(&mut env, &mut policy, 0, None, Some(t), None, &root, 0) {
+            eprintln!("warning: recording a training episode failed: {e}");
+        }
+    }
 }
 
 fn compare(a: &std::path::Path, b: &std::path::Path) -> Result<()> {

@@ -2,6 +2,7 @@
 //! random, and later Bug2 and DSAC) reads the same [`Observation`] the learned policy gets.
 
 pub mod bug2;
+pub mod dsac;
 pub mod oracle;
 
 use rand::RngExt;
@@ -74,7 +75,7 @@ impl Policy for RandomPolicy {
 }
 
 /// Names accepted by [`policy_by_name`].
-pub const POLICY_NAMES: &[&str] = &["idle", "random", "bug2", "oracle"];
+pub const POLICY_NAMES: &[&str] = &["idle", "random", "bug2", "oracle", "dsac:PATH"];
 
 /// A policy from its command-line name.
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
@@ -83,6 +84,11 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
         "random" => Ok(Box::new(RandomPolicy::new(task))),
         "bug2" => Ok(Box::new(bug2::Bug2Policy::for_task(task))),
         "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
+        // A trained actor: a run folder (its latest checkpoint) or a policy folder.
+        _ if name.starts_with("dsac:") => Ok(Box::new(dsac::DsacPolicy::load(
+            std::path::Path::new(&name["dsac:".len()..]),
+            task,
+        )?)),
         _ => Err(Error::Unknown {
             kind: "policy",
             name: name.into(),

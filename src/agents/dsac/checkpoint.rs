@@ -1,0 +1,293 @@
+//! Checkpoints: everything a run needs to continue, written atomically, checked on load.
+//!
+//! A checkpoint is a folder (`runs/NAME/checkpoint/`):
+//! * `actor.bpk`, `critic1.bpk`, `critic2.bpk`, `target1.bpk`, `target2.bpk`: the networks
+//!   (burnpack files);
+//! * `actor_optim.bin`, `critic1_optim.bin`, `critic2_optim.bin`: the Adam states;
+//! * `state.json`: the format version, the configuration, the counters (updates, environment
+//!   steps, episodes, rounds), log alpha and its Adam state, the shapes, and the size and FNV-1a
+//!   hash of every other file, so that a truncated or altered file is named on load instead of
+//!   loading garbage.
+//!
+//! It is written into `checkpoint.partial/` and renamed into place (the previous checkpoint is
+//! moved aside first and removed after), so an interrupted write never leaves a half checkpoint
+//! under the real name. The random streams are derived from the seed and the counters, so the
+//! counters are the RNG state.
+
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::prelude::*;
+use burn::store::{BurnpackStore, ModuleSnapshot};
+use serde::{Deserialize, Serialize};
+
+use super::DsacConfig;
+use super::algorithm::{Learner, ScalarAdam, adam};
+use super::nets::{Actor, InferenceActor};
+use crate::error::{Error, Result};
+
+pub const CHECKPOINT_DIR: &str = "checkpoint";
+pub const STATE_FILE: &str = "state.json";
+pub const FORMAT_VERSION: u32 = 1;
+
+const NETWORKS: [&str; 5] = ["actor", "critic1", "critic2", "target1", "target2"];
+const OPTIMISERS: [&str; 3] = ["actor_optim", "critic1_optim", "critic2_optim"];
+
+/// Counters of a run at a checkpoint.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    pub updates: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub rounds: u64,
+    /// Episodes started by each worker (their seeds follow from it).
+    pub worker_episodes: Vec<u64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct FileDigest {
+    name: String,
+    bytes: u64,
+    fnv1a64: String,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+struct State {
+    format_version: u32,
+    config: DsacConfig,
+    obs_dim: usize,
+    action_dim: usize,
+    log_alpha: f32,
+    alpha_optim: ScalarAdam,
+    progress: Progress,
+    files: Vec<FileDigest>,
+    /// Free-form provenance (command, code revision), not checked.
+    #[serde(default)]
+    notes: String,
+}
+
+/// FNV-1a, 64 bits: enough to notice a truncated or altered file.
+pub fn fnv1a64(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
+        (h ^ *b as u64).wrapping_mul(0x0100_0000_01B3)
+    })
+}
+
+fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> Error + 'a {
+    move |source| Error::Io {
+        path: path.to_path_buf(),
+        action,
+        source,
+    }
+}
+
+fn corrupt(path: &Path, why: impl std::fmt::Display) -> Error {
+    Error::Parse {
+        origin: path.display().to_string(),
+        message: format!("corrupt or mismatched checkpoint: {why}"),
+    }
+}
+
+fn network_bytes<M: Module>(m: &M, what: &str) -> Result<Vec<u8>> {
+    let mut store = BurnpackStore::from_bytes(None);
+    m.save_into(&mut store)
+        .map_err(|e| Error::State(format!("cannot encode {what}: {e}")))?;
+    let bytes = store
+        .get_bytes()
+        .map_err(|e| Error::State(format!("cannot encode {what}: {e}")))?;
+    Ok(bytes.to_vec())
+}
+
+fn load_network<M: Module>(m: &mut M, bytes: Vec<u8>, path: &Path) -> Result<()> {
+    let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
+    let applied = m.load_from(&mut store).map_err(|e| corrupt(path, e))?;
+    if !applied.errors.is_empty() || !applied.missing.is_empty() {
+        return Err(corrupt(
+            path,
+            format!(
+                "tensors missing or of the wrong shape: {:?} {:?}",
+                applied.missing, applied.errors
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// Writes `learner` and `progress` as the checkpoint of `run_dir`.
+pub fn save(run_dir: &Path, learner: &Learner, progress: &Progress, notes: &str) -> Result<PathBuf> {
+    let final_dir = run_dir.join(CHECKPOINT_DIR);
+    let partial = run_dir.join(format!("{CHECKPOINT_DIR}.partial"));
+    let old = run_dir.join(format!("{CHECKPOINT_DIR}.old"));
+    if partial.exists() {
+        std::fs::remove_dir_all(&partial).map_err(io(&partial, "remove a stale partial checkpoint"))?;
+    }
+    std::fs::create_dir_all(&partial).map_err(io(&partial, "create folder"))?;
+    let mut files = Vec::new();
+    let mut write = |name: String, bytes: Vec<u8>| -> Result<()> {
+        let path = partial.join(&name);
+        std::fs::write(&path, &bytes).map_err(io(&path, "write file"))?;
+        files.push(FileDigest {
+            name,
+            bytes: bytes.len() as u64,
+            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+        });
+        Ok(())
+    };
+    let nets: [(&str, Vec<u8>); 5] = [
+        ("actor", network_bytes(&learner.actor, "the actor")?),
+        ("critic1", network_bytes(&learner.critic1, "critic 1")?),
+        ("critic2", network_bytes(&learner.critic2, "critic 2")?),
+        ("target1", network_bytes(&learner.target1, "target 1")?),
+        ("target2", network_bytes(&learner.target2, "target 2")?),
+    ];
+    for (name, bytes) in nets {
+        write(format!("{name}.bpk"), bytes)?;
+    }
+    let optims = [
+        ("actor_optim", &learner.actor_optim),
+        ("critic1_optim", &learner.critic1_optim),
+        ("critic2_optim", &learner.critic2_optim),
+    ];
+    for (name, o) in optims {
+        let bytes = o
+            .clone()
+            .into_bytes()
+            .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))?;
+        write(format!("{name}.bin"), bytes.to_vec())?;
+    }
+    let state = State {
+        format_version: FORMAT_VERSION,
+        config: learner.config.clone(),
+        obs_dim: learner.obs_dim,
+        action_dim: learner.action_dim,
+        log_alpha: learner.log_alpha,
+        alpha_optim: learner.alpha_optim,
+        progress: progress.clone(),
+        files,
+        notes: notes.to_string(),
+    };
+    let json = serde_json::to_string_pretty(&state)
+        .map_err(|e| Error::State(format!("cannot encode the checkpoint state: {e}")))?;
+    let state_path = partial.join(STATE_FILE);
+    std::fs::write(&state_path, json).map_err(io(&state_path, "write file"))?;
+    // Swap it in: the old one aside, the new one in, the old one away.
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old, "remove an old checkpoint"))?;
+    }
+    if final_dir.exists() {
+        std::fs::rename(&final_dir, &old).map_err(io(&final_dir, "move the previous checkpoint aside"))?;
+    }
+    std::fs::rename(&partial, &final_dir).map_err(io(&final_dir, "move the checkpoint into place"))?;
+    if old.exists() {
+        std::fs::remove_dir_all(&old).map_err(io(&old, "remove the previous checkpoint"))?;
+    }
+    Ok(final_dir)
+}
+
+/// Reads `state.json` and checks every file it lists (size and hash).
+fn read_state(dir: &Path) -> Result<(State, Vec<(String, Vec<u8>)>)> {
+    let state_path = dir.join(STATE_FILE);
+    let text = crate::config::read_text(&state_path)?;
+    let state: State = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
+    if state.format_version != FORMAT_VERSION {
+        return Err(corrupt(
+            &state_path,
+            format!(
+                "format version {} (this build reads {FORMAT_VERSION})",
+                state.format_version
+            ),
+        ));
+    }
+    let mut contents = Vec::new();
+    for f in &state.files {
+        let path = dir.join(&f.name);
+        let bytes = std::fs::read(&path).map_err(io(&path, "read file"))?;
+        let hash = format!("{:016x}", fnv1a64(&bytes));
+        if bytes.len() as u64 != f.bytes || hash != f.fnv1a64 {
+            return Err(corrupt(
+                &path,
+                format!(
+                    "{} bytes with hash {hash}, state.json expects {} bytes with hash {} (truncated or altered)",
+                    bytes.len(),
+                    f.bytes,
+                    f.fnv1a64
+                ),
+            ));
+        }
+        contents.push((f.name.clone(), bytes));
+    }
+    Ok((state, contents))
+}
+
+fn take(contents: &mut Vec<(String, Vec<u8>)>, name: &str, dir: &Path) -> Result<Vec<u8>> {
+    let i = contents
+        .iter()
+        .position(|(n, _)| n == name)
+        .ok_or_else(|| corrupt(&dir.join(STATE_FILE), format!("it lists no {name}")))?;
+    Ok(contents.swap_remove(i).1)
+}
+
+/// The learner and progress of the checkpoint in `dir` (a `checkpoint/` folder).
+pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
+    let (state, mut contents) = read_state(dir)?;
+    state.config.validate(&dir.join(STATE_FILE).display().to_string())?;
+    let mut learner = Learner::new(state.config.clone(), state.obs_dim, state.action_dim);
+    for name in NETWORKS {
+        let file = format!("{name}.bpk");
+        let bytes = take(&mut contents, &file, dir)?;
+        let path = dir.join(&file);
+        match name {
+            "actor" => load_network(&mut learner.actor, bytes, &path)?,
+            "critic1" => load_network(&mut learner.critic1, bytes, &path)?,
+            "critic2" => load_network(&mut learner.critic2, bytes, &path)?,
+            "target1" => load_network(&mut learner.target1, bytes, &path)?,
+            _ => load_network(&mut learner.target2, bytes, &path)?,
+        }
+    }
+    for name in OPTIMISERS {
+        let file = format!("{name}.bin");
+        let bytes = take(&mut contents, &file, dir)?;
+        let path = dir.join(&file);
+        let optim = adam()
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| corrupt(&path, e))?;
+        match name {
+            "actor_optim" => learner.actor_optim = optim,
+            "critic1_optim" => learner.critic1_optim = optim,
+            _ => learner.critic2_optim = optim,
+        }
+    }
+    learner.log_alpha = state.log_alpha;
+    learner.alpha_optim = state.alpha_optim;
+    learner.updates = state.progress.updates;
+    Ok((learner, state.progress, state.notes))
+}
+
+/// Only the actor of the checkpoint or policy folder `dir`, ready to act.
+pub fn load_actor(dir: &Path) -> Result<InferenceActor> {
+    let (state, mut contents) = read_state(dir)?;
+    let bytes = take(&mut contents, "actor.bpk", dir)?;
+    let device = Device::flex();
+    let mut actor = Actor::new(
+        state.obs_dim,
+        state.config.hidden,
+        state.action_dim,
+        &device,
+    );
+    load_network(&mut actor, bytes, &dir.join("actor.bpk"))?;
+    Ok(InferenceActor::from_actor(&actor))
+}
+
+/// Writes just the actor and its state (a policy to ship, e.g. in `assets/policies/`).
+pub fn export_policy(checkpoint_dir: &Path, out_dir: &Path, notes: &str) -> Result<()> {
+    let (mut state, mut contents) = read_state(checkpoint_dir)?;
+    let actor = take(&mut contents, "actor.bpk", checkpoint_dir)?;
+    std::fs::create_dir_all(out_dir).map_err(io(out_dir, "create folder"))?;
+    state.files.retain(|f| f.name == "actor.bpk");
+    state.notes = notes.to_string();
+    let actor_path = out_dir.join("actor.bpk");
+    crate::config::write_atomically(&actor_path, |tmp| std::fs::write(tmp, &actor))?;
+    let json = serde_json::to_string_pretty(&state)
+        .map_err(|e| Error::State(format!("cannot encode the policy state: {e}")))?;
+    crate::config::write_atomically(&out_dir.join(STATE_FILE), |tmp| std::fs::write(tmp, json))
+}

@@ -1,0 +1,192 @@
+//! DSAC: distributional soft actor-critic with quantile critics (Ma et al. 2020), trained in
+//! air on LiDAR by parallel workers feeding one replay buffer, and run under water on sonar with
+//! no retraining (both sensors reduce to the same observation).
+//!
+//! * [`algorithm`]: one update, the math in the paper's order.
+//! * [`nets`]: the actor and critic networks (burn), and the actor in plain Rust for acting.
+//! * [`replay`]: the bounded replay buffer.
+//! * [`train`]: workers, the learner, metrics and checkpoints (`huauv train`).
+//! * [`checkpoint`]: saving and loading everything a run needs to continue.
+
+pub mod algorithm;
+pub mod checkpoint;
+pub mod nets;
+pub mod replay;
+pub mod train;
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::Policy;
+use crate::error::{Error, Result};
+use crate::scene::TaskConfig;
+use crate::task::{Action, Observation};
+use nets::InferenceActor;
+
+/// Every setting of a DSAC run (`huauv train --config FILE`, or flags). Defaults are the
+/// paper's where it gives them (N = 64, Adam, lr 1e-3, batch 256) and the reference code's
+/// otherwise (hidden 256, gamma 0.99, soft update 5e-3, buffer 1e6).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DsacConfig {
+    /// Width of both hidden layers of every network.
+    pub hidden: usize,
+    /// Quantiles per critic (N).
+    pub quantiles: usize,
+    pub gamma: f32,
+    /// Polyak factor of the target critics (tau).
+    pub soft_update: f32,
+    pub lr_actor: f64,
+    pub lr_critic: f64,
+    pub lr_alpha: f64,
+    pub batch_size: usize,
+    /// Huber threshold kappa of the quantile loss.
+    pub kappa: f32,
+    pub initial_alpha: f32,
+    /// Target entropy; -dim(A) when absent.
+    pub target_entropy: Option<f32>,
+    /// Transitions the replay buffer keeps.
+    pub replay_capacity: usize,
+    /// Environment steps with uniform random actions before learning starts.
+    pub warmup_steps: u64,
+    /// Updates per environment step after the warm-up (the update-to-data ratio).
+    pub updates_per_step: f32,
+    /// Parallel workers (K), each with its own environment and seed.
+    pub workers: usize,
+    /// Environment steps each worker takes between weight syncs.
+    pub steps_per_sync: usize,
+    /// Control steps per training episode (the scene's horizon when absent).
+    pub episode_steps: Option<u32>,
+    /// A checkpoint every this many updates (and at the end).
+    pub checkpoint_every: u64,
+    pub seed: u64,
+}
+
+impl Default for DsacConfig {
+    fn default() -> Self {
+        DsacConfig {
+            hidden: 256,
+            quantiles: 64,
+            gamma: 0.99,
+            soft_update: 0.005,
+            lr_actor: 1e-3,
+            lr_critic: 1e-3,
+            lr_alpha: 1e-3,
+            batch_size: 256,
+            kappa: 1.0,
+            initial_alpha: 0.2,
+            target_entropy: None,
+            replay_capacity: 1_000_000,
+            warmup_steps: 5_000,
+            updates_per_step: 1.0,
+            workers: 5,
+            steps_per_sync: 50,
+            episode_steps: None,
+            checkpoint_every: 5_000,
+            seed: 0,
+        }
+    }
+}
+
+impl DsacConfig {
+    /// Reads a TOML file of settings (any subset; the rest keep their defaults).
+    pub fn from_file(path: &Path) -> Result<DsacConfig> {
+        let text = crate::config::read_text(path)?;
+        let origin = path.display().to_string();
+        let config: DsacConfig = toml::from_str(&text).map_err(|e| Error::Parse {
+            origin: origin.clone(),
+            message: e.to_string().trim_end().replace('\n', " | "),
+        })?;
+        config.validate(&origin)?;
+        Ok(config)
+    }
+
+    pub fn validate(&self, origin: &str) -> Result<()> {
+        let positive = [
+            ("hidden", self.hidden),
+            ("quantiles", self.quantiles),
+            ("batch_size", self.batch_size),
+            ("replay_capacity", self.replay_capacity),
+            ("workers", self.workers),
+            ("steps_per_sync", self.steps_per_sync),
+        ];
+        for (field, v) in positive {
+            if v == 0 {
+                return Err(Error::invalid(origin, field, "must be at least 1"));
+            }
+        }
+        let unit = |field: &str, v: f32, lo: f32, hi: f32| {
+            if !(v.is_finite() && v >= lo && v <= hi) {
+                Err(Error::invalid(origin, field, format!("must be in [{lo}, {hi}], got {v}")))
+            } else {
+                Ok(())
+            }
+        };
+        unit("gamma", self.gamma, 0.0, 1.0)?;
+        unit("soft_update", self.soft_update, 0.0, 1.0)?;
+        unit("kappa", self.kappa, 1e-6, 1e6)?;
+        unit("initial_alpha", self.initial_alpha, 1e-8, 1e3)?;
+        unit("updates_per_step", self.updates_per_step, 0.0, 1e3)?;
+        for (field, lr) in [
+            ("lr_actor", self.lr_actor),
+            ("lr_critic", self.lr_critic),
+            ("lr_alpha", self.lr_alpha),
+        ] {
+            if !(lr.is_finite() && lr > 0.0 && lr < 1.0) {
+                return Err(Error::invalid(origin, field, format!("must be in (0, 1), got {lr}")));
+            }
+        }
+        if self.checkpoint_every == 0 {
+            return Err(Error::invalid(origin, "checkpoint_every", "must be at least 1"));
+        }
+        Ok(())
+    }
+}
+
+/// A trained DSAC actor as a [`Policy`]: the mean action tanh(mu), deterministic.
+#[derive(Clone, Debug)]
+pub struct DsacPolicy {
+    actor: InferenceActor,
+    v_max_m_s: f32,
+    w_max_rad_s: f32,
+    name: String,
+}
+
+impl DsacPolicy {
+    pub fn new(actor: InferenceActor, task: &TaskConfig, name: String) -> Self {
+        DsacPolicy {
+            actor,
+            v_max_m_s: task.v_max_m_s,
+            w_max_rad_s: task.w_max_rad_s,
+            name,
+        }
+    }
+
+    /// Loads the actor of a run folder (`runs/NAME`: its latest checkpoint) or of a policy
+    /// folder (`assets/policies/NAME`: `actor.bpk` beside `policy.json`).
+    pub fn load(path: &Path, task: &TaskConfig) -> Result<DsacPolicy> {
+        let actor = checkpoint::load_actor(&policy_dir(path))?;
+        Ok(DsacPolicy::new(actor, task, format!("dsac:{}", path.display())))
+    }
+
+    pub fn actor(&self) -> &InferenceActor {
+        &self.actor
+    }
+}
+
+/// Where the actor of `path` is: a run's `checkpoint/` folder, or `path` itself.
+pub fn policy_dir(path: &Path) -> PathBuf {
+    let in_run = path.join(checkpoint::CHECKPOINT_DIR);
+    if in_run.is_dir() { in_run } else { path.to_path_buf() }
+}
+
+impl Policy for DsacPolicy {
+    fn name(&self) -> &str {
+        &self.name
+    }
+    fn act(&mut self, observation: &Observation) -> Action {
+        let a = self.actor.act_mean(&observation.values);
+        Action::from_unit([a[0], a[1]], self.v_max_m_s, self.w_max_rad_s)
+    }
+}

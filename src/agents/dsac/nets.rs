@@ -1,0 +1,191 @@
+//! The networks: a tanh-squashed Gaussian actor and a quantile critic (burn modules), and a
+//! plain-Rust copy of the actor for acting (workers and evaluation: no tensors, no locks).
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+
+/// log sigma is kept in this range (the reference implementation's bounds).
+pub const LOG_STD_MIN: f32 = -20.0;
+pub const LOG_STD_MAX: f32 = 2.0;
+/// Keeps log(1 - tanh^2) finite at the edges of the action box.
+const TANH_EPS: f32 = 1e-6;
+
+/// pi(a | s): two hidden ReLU layers, then the means and log standard deviations of a
+/// Gaussian whose sample is squashed by tanh into [-1, 1]^A.
+#[derive(Module, Debug)]
+pub struct Actor {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub out: Linear,
+    pub action_dim: usize,
+}
+
+impl Actor {
+    pub fn new(obs_dim: usize, hidden: usize, action_dim: usize, device: &Device) -> Self {
+        Actor {
+            l1: LinearConfig::new(obs_dim, hidden).init(device),
+            l2: LinearConfig::new(hidden, hidden).init(device),
+            out: LinearConfig::new(hidden, 2 * action_dim).init(device),
+            action_dim,
+        }
+    }
+
+    /// (mean, log std), each [B, A].
+    pub fn forward(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let h = relu(self.l2.forward(relu(self.l1.forward(obs))));
+        let o = self.out.forward(h);
+        let mean = o.clone().narrow(1, 0, self.action_dim);
+        let log_std = o
+            .narrow(1, self.action_dim, self.action_dim)
+            .clamp(LOG_STD_MIN, LOG_STD_MAX);
+        (mean, log_std)
+    }
+
+    /// A reparameterised sample `a = tanh(mu + sigma eps)` [B, A] and its log-probability
+    /// [B, 1], with the tanh change of variables.
+    pub fn sample(&self, obs: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let (mean, log_std) = self.forward(obs);
+        let pre = mean + log_std.clone().exp() * eps.clone();
+        let a = pre.tanh();
+        let log_prob = (eps.square().mul_scalar(-0.5)
+            - log_std
+            - 0.5 * (2.0 * std::f32::consts::PI).ln()
+            - (a.clone().square().neg().add_scalar(1.0 + TANH_EPS)).log())
+        .sum_dim(1);
+        (a, log_prob)
+    }
+}
+
+/// Z(s, a): N quantile values of the return, from two hidden ReLU layers.
+#[derive(Module, Debug)]
+pub struct Critic {
+    pub l1: Linear,
+    pub l2: Linear,
+    pub out: Linear,
+}
+
+impl Critic {
+    pub fn new(obs_dim: usize, action_dim: usize, hidden: usize, quantiles: usize, device: &Device) -> Self {
+        Critic {
+            l1: LinearConfig::new(obs_dim + action_dim, hidden).init(device),
+            l2: LinearConfig::new(hidden, hidden).init(device),
+            out: LinearConfig::new(hidden, quantiles).init(device),
+        }
+    }
+
+    /// [B, N] quantile values.
+    pub fn forward(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        let x = Tensor::cat(vec![obs, action], 1);
+        self.out
+            .forward(relu(self.l2.forward(relu(self.l1.forward(x)))))
+    }
+}
+
+/// One dense layer's parameters: `weight[i * d_out + o]` (burn's [d_in, d_out] layout).
+#[derive(Clone, Debug, PartialEq)]
+pub struct DenseWeights {
+    pub d_in: usize,
+    pub d_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+}
+
+impl DenseWeights {
+    fn of(layer: &Linear) -> DenseWeights {
+        let w = layer.weight.val();
+        let [d_in, d_out] = w.dims();
+        let weight = w
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("linear weights are f32");
+        let bias = layer
+            .bias
+            .as_ref()
+            .map(|b| b.val().into_data().try_to_vec::<f32>().expect("f32 bias"))
+            .unwrap_or_else(|| vec![0.0; d_out]);
+        DenseWeights {
+            d_in,
+            d_out,
+            weight,
+            bias,
+        }
+    }
+
+    /// out = x W + b, optionally ReLU'd.
+    fn apply(&self, x: &[f32], out: &mut [f32], relu: bool) {
+        out.copy_from_slice(&self.bias);
+        for (i, &xi) in x.iter().enumerate() {
+            if xi == 0.0 {
+                continue; // ReLU zeros are common
+            }
+            let row = &self.weight[i * self.d_out..(i + 1) * self.d_out];
+            for (o, w) in out.iter_mut().zip(row) {
+                *o += xi * w;
+            }
+        }
+        if relu {
+            for o in out.iter_mut() {
+                *o = o.max(0.0);
+            }
+        }
+    }
+}
+
+/// The actor without burn: the same function, for acting in many threads at once.
+#[derive(Clone, Debug, PartialEq)]
+pub struct InferenceActor {
+    pub layers: [DenseWeights; 3],
+    pub action_dim: usize,
+}
+
+impl InferenceActor {
+    pub fn from_actor(actor: &Actor) -> InferenceActor {
+        InferenceActor {
+            layers: [
+                DenseWeights::of(&actor.l1),
+                DenseWeights::of(&actor.l2),
+                DenseWeights::of(&actor.out),
+            ],
+            action_dim: actor.action_dim,
+        }
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.layers[0].d_in
+    }
+
+    /// (mean, log std) for one observation.
+    pub fn forward(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
+        let [l1, l2, l3] = &self.layers;
+        let mut h1 = vec![0.0; l1.d_out];
+        let mut h2 = vec![0.0; l2.d_out];
+        let mut o = vec![0.0; l3.d_out];
+        l1.apply(obs, &mut h1, true);
+        l2.apply(&h1, &mut h2, true);
+        l3.apply(&h2, &mut o, false);
+        let a = self.action_dim;
+        let log_std = o[a..2 * a]
+            .iter()
+            .map(|v| v.clamp(LOG_STD_MIN, LOG_STD_MAX))
+            .collect();
+        o.truncate(a);
+        (o, log_std)
+    }
+
+    /// The deterministic action tanh(mu), for evaluation.
+    pub fn act_mean(&self, obs: &[f32]) -> Vec<f32> {
+        self.forward(obs).0.into_iter().map(f32::tanh).collect()
+    }
+
+    /// A sampled action tanh(mu + sigma eps), for exploration (`eps` standard normal).
+    pub fn act_sample(&self, obs: &[f32], eps: &[f32]) -> Vec<f32> {
+        let (mean, log_std) = self.forward(obs);
+        mean.iter()
+            .zip(&log_std)
+            .zip(eps)
+            .map(|((m, s), e)| (m + s.exp() * e).tanh())
+            .collect()
+    }
+}

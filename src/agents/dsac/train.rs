@@ -1,0 +1,425 @@
+//! Training: K workers, each with its own environment and seed, act with the current actor and
+//! feed one shared replay buffer; one learner updates the networks.
+//!
+//! Work goes in rounds, so that a run is reproducible from its seed whatever the thread timing:
+//! in a round every worker takes `steps_per_sync` steps in parallel (one thread each, acting
+//! with the round's copy of the actor); their transitions enter the buffer in worker order; the
+//! learner then makes the updates the update-to-data ratio allows; the workers get the new
+//! weights. The first `warmup_steps` steps use uniform random actions.
+//!
+//! Every random number is derived from the seed and a counter (worker and episode for the
+//! environments and the exploration noise, the update index for minibatches and the actor's
+//! noise), so the counters in a checkpoint are the whole random state. A resumed run refills
+//! the (unsaved) replay buffer with the current policy's steps before it updates again.
+
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+
+use rand_distr::{Distribution, StandardNormal};
+
+use super::DsacConfig;
+use super::algorithm::{Learner, UpdateStats};
+use super::checkpoint::{self, Progress};
+use super::nets::InferenceActor;
+use super::replay::{ReplayBuffer, Transition};
+use crate::error::{Error, Result};
+use crate::physics::VehicleParams;
+use crate::rng::{self, SimRng, mix64};
+use crate::scene::{Domain, Scene};
+use crate::task::{Action, MonitoringEnv, Observation};
+
+/// What to train.
+pub struct TrainSpec {
+    pub scene: Scene,
+    pub domain: Domain,
+    pub vehicle: VehicleParams,
+    pub config: DsacConfig,
+    /// Stop once this many episodes (all workers together) have finished.
+    pub episodes: u64,
+    /// The run folder: metrics, checkpoints.
+    pub out: PathBuf,
+    /// Continue the checkpoint in `out` instead of starting afresh.
+    pub resume: bool,
+    /// Recorded in the checkpoint (command line, code revision).
+    pub notes: String,
+}
+
+/// One finished training episode.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeRecord {
+    pub episode: u64,
+    pub worker: usize,
+    pub seed: u64,
+    pub steps: u32,
+    pub episode_return: f64,
+    pub mean_sigma: f64,
+    pub collided: bool,
+}
+
+/// What the caller is told as training goes (progress bars, telemetry).
+pub trait TrainObserver {
+    fn on_episode(&mut self, _record: &EpisodeRecord, _progress: &Progress) {}
+    fn on_update(&mut self, _stats: &UpdateStats, _progress: &Progress) {}
+    /// After each checkpoint is written.
+    fn on_checkpoint(&mut self, _dir: &Path, _progress: &Progress) {}
+    /// Once per round, with the actor the workers act with.
+    fn on_round(&mut self, _actor: &InferenceActor, _progress: &Progress) {}
+}
+
+pub struct NoTrainObserver;
+impl TrainObserver for NoTrainObserver {}
+
+/// The result of [`train`].
+#[derive(Clone, Debug)]
+pub struct TrainSummary {
+    pub progress: Progress,
+    pub checkpoint: PathBuf,
+    pub last_stats: UpdateStats,
+    pub actor: InferenceActor,
+}
+
+struct Worker {
+    id: usize,
+    env: MonitoringEnv,
+    observation: Observation,
+    episode_index: u64,
+    episode_seed: u64,
+    steps: u32,
+    episode_return: f64,
+    noise: SimRng,
+    v_max_m_s: f32,
+    w_max_rad_s: f32,
+}
+
+/// The seed of worker `worker`'s `episode`-th episode.
+pub fn episode_seed(seed: u64, worker: usize, episode: u64) -> u64 {
+    mix64(seed ^ mix64(((worker as u64) << 40) ^ episode ^ 0xD5AC))
+}
+
+impl Worker {
+    fn new(id: usize, scene: &Scene, domain: Domain, vehicle: &VehicleParams, seed: u64, episode_index: u64) -> Worker {
+        let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+        let episode_seed = episode_seed(seed, id, episode_index);
+        let observation = env.reset(episode_seed);
+        Worker {
+            id,
+            env,
+            observation,
+            episode_index,
+            episode_seed,
+            steps: 0,
+            episode_return: 0.0,
+            noise: rng::stream(episode_seed, "dsac/explore"),
+            v_max_m_s: scene.task.v_max_m_s,
+            w_max_rad_s: scene.task.w_max_rad_s,
+        }
+    }
+
+    fn start_episode(&mut self, seed: u64) {
+        self.episode_index += 1;
+        self.episode_seed = episode_seed(seed, self.id, self.episode_index);
+        self.observation = self.env.reset(self.episode_seed);
+        self.noise = rng::stream(self.episode_seed, "dsac/explore");
+        self.steps = 0;
+        self.episode_return = 0.0;
+    }
+
+    /// `steps` environment steps; transitions and finished episodes are appended.
+    fn run(
+        &mut self,
+        steps: usize,
+        actor: &InferenceActor,
+        random: bool,
+        seed: u64,
+        transitions: &mut Vec<Transition>,
+        finished: &mut Vec<EpisodeRecord>,
+    ) -> Result<()> {
+        for _ in 0..steps {
+            let unit: [f32; 2] = if random {
+                let u: [f32; 2] = std::array::from_fn(|_| {
+                    let v: f32 = rand::RngExt::random_range(&mut self.noise, -1.0..=1.0);
+                    v
+                });
+                u
+            } else {
+                let eps: [f32; 2] = std::array::from_fn(|_| StandardNormal.sample(&mut self.noise));
+                let a = actor.act_sample(&self.observation.values, &eps);
+                [a[0], a[1]]
+            };
+            let action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
+            let result = self.env.step(action)?;
+            self.steps += 1;
+            self.episode_return += result.reward as f64;
+            let failed = result.info.error.is_some();
+            let done = result.terminated || failed;
+            transitions.push(Transition {
+                obs: std::mem::take(&mut self.observation.values),
+                action: unit,
+                reward: result.reward,
+                next_obs: result.observation.values.clone(),
+                done,
+            });
+            self.observation = result.observation;
+            if done || result.truncated {
+                let stats = self.env.stats();
+                let mean_sigma = stats
+                    .map(|s| {
+                        let m = s.mean_sigma();
+                        m.iter().sum::<f64>() / m.len().max(1) as f64
+                    })
+                    .unwrap_or(0.0);
+                finished.push(EpisodeRecord {
+                    episode: 0, // numbered by the trainer, in worker order
+                    worker: self.id,
+                    seed: self.episode_seed,
+                    steps: self.steps,
+                    episode_return: self.episode_return,
+                    mean_sigma,
+                    collided: result.info.collided,
+                });
+                self.start_episode(seed);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The minibatch and actor noise of update number `update` (0-based).
+fn update_stream(seed: u64, update: u64) -> SimRng {
+    rng::stream(mix64(seed ^ mix64(update ^ 0xB47C)), "dsac/update")
+}
+
+fn normals(rng: &mut SimRng, n: usize) -> Vec<f32> {
+    (0..n).map(|_| StandardNormal.sample(rng)).collect()
+}
+
+/// Appends lines to a CSV file, writing the header when the file is new.
+struct CsvLog {
+    file: std::fs::File,
+    path: PathBuf,
+}
+
+impl CsvLog {
+    fn open(path: PathBuf, header: &str) -> Result<CsvLog> {
+        let new = !path.exists();
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(|source| Error::Io {
+                path: path.clone(),
+                action: "open for appending",
+                source,
+            })?;
+        if new {
+            writeln!(file, "{header}").map_err(|source| Error::Io {
+                path: path.clone(),
+                action: "write file",
+                source,
+            })?;
+        }
+        Ok(CsvLog { file, path })
+    }
+
+    fn line(&mut self, text: String) -> Result<()> {
+        writeln!(self.file, "{text}").map_err(|source| Error::Io {
+            path: self.path.clone(),
+            action: "write file",
+            source,
+        })
+    }
+}
+
+/// Trains (or resumes) a run; see the module docs.
+pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<TrainSummary> {
+    let out = &spec.out;
+    std::fs::create_dir_all(out).map_err(|source| Error::Io {
+        path: out.clone(),
+        action: "create folder",
+        source,
+    })?;
+    let ckpt_dir = out.join(checkpoint::CHECKPOINT_DIR);
+    let probe = MonitoringEnv::new(spec.scene.clone(), spec.domain, spec.vehicle.clone());
+    let obs_dim = probe.observation_len();
+    drop(probe);
+
+    let (mut learner, mut progress) = if spec.resume {
+        let (learner, progress, _) = checkpoint::load(&ckpt_dir)?;
+        if learner.obs_dim != obs_dim {
+            return Err(Error::Parse {
+                origin: ckpt_dir.join(checkpoint::STATE_FILE).display().to_string(),
+                message: format!(
+                    "mismatched checkpoint: its networks take {} observations, this scene gives {obs_dim}",
+                    learner.obs_dim
+                ),
+            });
+        }
+        (learner, progress)
+    } else {
+        if ckpt_dir.exists() {
+            return Err(Error::State(format!(
+                "{} already holds a run: continue it with --resume, or choose another --out",
+                out.display()
+            )));
+        }
+        spec.config.validate("the DSAC settings")?;
+        let learner = Learner::new(spec.config.clone(), obs_dim, 2);
+        (learner, Progress::default())
+    };
+    let config = learner.config.clone();
+    let seed = config.seed;
+    let mut scene = spec.scene.clone();
+    if let Some(steps) = config.episode_steps {
+        scene.task.horizon_steps = steps;
+    }
+
+    let k = config.workers;
+    progress.worker_episodes.resize(k, 0);
+    // A resumed worker starts its next episode (mid-episode states are not saved).
+    let mut workers: Vec<Worker> = (0..k)
+        .map(|i| {
+            let next = if spec.resume {
+                progress.worker_episodes[i] + 1
+            } else {
+                0
+            };
+            Worker::new(i, &scene, spec.domain, &spec.vehicle, seed, next)
+        })
+        .collect();
+    for w in &workers {
+        progress.worker_episodes[w.id] = w.episode_index;
+    }
+    let mut replay = ReplayBuffer::new(config.replay_capacity, obs_dim);
+    let mut episodes_log = CsvLog::open(
+        out.join("episodes.csv"),
+        "episode,worker,seed,steps,return,mean_sigma,collided,env_steps,updates",
+    )?;
+    let mut updates_log = CsvLog::open(
+        out.join("updates.csv"),
+        "update,env_steps,critic_loss,actor_loss,alpha,alpha_loss,q_mean,quantile_spread,entropy",
+    )?;
+    std::fs::write(
+        out.join("config.toml"),
+        toml::to_string(&config).unwrap_or_default(),
+    )
+    .map_err(|source| Error::Io {
+        path: out.join("config.toml"),
+        action: "write file",
+        source,
+    })?;
+
+    let fresh = !spec.resume;
+    // Updates wait for a buffer of `warmup_steps`; then run at `updates_per_step`.
+    let learn_from = config.warmup_steps.max(config.batch_size as u64) as usize;
+    let mut steps_learning = 0u64;
+    let updates_at_start = progress.updates;
+    let mut last_stats = UpdateStats::default();
+    let mut actor = InferenceActor::from_actor(&learner.actor);
+    let mut last_checkpoint = progress.updates;
+    while progress.episodes < spec.episodes {
+        let random = fresh && progress.env_steps < config.warmup_steps;
+        // 1. The workers, in parallel.
+        let results: Vec<Result<(Vec<Transition>, Vec<EpisodeRecord>)>> = std::thread::scope(|s| {
+            let handles: Vec<_> = workers
+                .iter_mut()
+                .map(|w| {
+                    let actor = &actor;
+                    s.spawn(move || {
+                        let mut t = Vec::with_capacity(config.steps_per_sync);
+                        let mut f = Vec::new();
+                        w.run(config.steps_per_sync, actor, random, seed, &mut t, &mut f)
+                            .map(|_| (t, f))
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(Error::State("a training worker panicked".into())))
+                })
+                .collect()
+        });
+        // 2. Into the shared buffer, in worker order.
+        for r in results {
+            let (transitions, finished) = r?;
+            for t in &transitions {
+                replay.push(t);
+            }
+            progress.env_steps += transitions.len() as u64;
+            if replay.len() >= learn_from {
+                steps_learning += transitions.len() as u64;
+            }
+            for mut e in finished {
+                e.episode = progress.episodes;
+                progress.episodes += 1;
+                episodes_log.line(format!(
+                    "{},{},{},{},{:.4},{:.6},{},{},{}",
+                    e.episode,
+                    e.worker,
+                    e.seed,
+                    e.steps,
+                    e.episode_return,
+                    e.mean_sigma,
+                    e.collided as u8,
+                    progress.env_steps,
+                    progress.updates
+                ))?;
+                observer.on_episode(&e, &progress);
+            }
+        }
+        for w in &workers {
+            progress.worker_episodes[w.id] = w.episode_index;
+        }
+        // 3. The learner.
+        if replay.len() >= learn_from {
+            let due = updates_at_start + (config.updates_per_step as f64 * steps_learning as f64) as u64;
+            while progress.updates < due {
+                let mut rng = update_stream(seed, progress.updates);
+                let batch = replay.sample(config.batch_size, &mut rng);
+                let eps_next = normals(&mut rng, config.batch_size * 2);
+                let eps_pi = normals(&mut rng, config.batch_size * 2);
+                last_stats = learner.update(&batch, &eps_next, &eps_pi);
+                progress.updates = learner.updates;
+                if progress.updates % 100 == 0 {
+                    let s = &last_stats;
+                    updates_log.line(format!(
+                        "{},{},{},{},{},{},{},{},{}",
+                        progress.updates,
+                        progress.env_steps,
+                        s.critic_loss,
+                        s.actor_loss,
+                        s.alpha,
+                        s.alpha_loss,
+                        s.q_mean,
+                        s.quantile_spread,
+                        s.entropy
+                    ))?;
+                }
+                observer.on_update(&last_stats, &progress);
+                if !last_stats.critic_loss.is_finite() || !last_stats.actor_loss.is_finite() {
+                    return Err(Error::State(format!(
+                        "training diverged at update {}: critic loss {}, actor loss {} (the last checkpoint is kept)",
+                        progress.updates, last_stats.critic_loss, last_stats.actor_loss
+                    )));
+                }
+            }
+            actor = InferenceActor::from_actor(&learner.actor);
+        }
+        progress.rounds += 1;
+        observer.on_round(&actor, &progress);
+        if progress.updates >= last_checkpoint + config.checkpoint_every {
+            let dir = checkpoint::save(out, &learner, &progress, &spec.notes)?;
+            last_checkpoint = progress.updates;
+            observer.on_checkpoint(&dir, &progress);
+        }
+    }
+    let dir = checkpoint::save(out, &learner, &progress, &spec.notes)?;
+    observer.on_checkpoint(&dir, &progress);
+    Ok(TrainSummary {
+        progress,
+        checkpoint: dir,
+        last_stats,
+        actor,
+    })
+}
