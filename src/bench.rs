@@ -422,7 +422,8 @@ pub fn bench_dsac(
 
     let b = config.batch_size;
     let mut rng = crate::rng::stream(config.seed, "bench/dsac");
-    let mut normal = |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
+    let mut normal =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
     let batch = Batch {
         obs: normal(b * obs_dim),
         action: normal(b * 2).iter().map(|v| v.tanh()).collect(),

@@ -1029,7 +1029,16 @@ fn train(args: &TrainArgs) -> Result<()> {
     macro_rules! set {
         ($($field:ident),*) => { $( if let Some(v) = args.$field { config.$field = v; } )* };
     }
-    set!(workers, seed, updates_per_step, warmup_steps, batch_size, hidden, quantiles, checkpoint_every);
+    set!(
+        workers,
+        seed,
+        updates_per_step,
+        warmup_steps,
+        batch_size,
+        hidden,
+        quantiles,
+        checkpoint_every
+    );
     if args.episode_steps.is_some() {
         config.episode_steps = args.episode_steps;
     }
@@ -1124,7 +1133,8 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
         self.last_return = record.episode_return;
         self.last_sigma = record.mean_sigma;
         if let Some(t) = self.telemetry.as_deref() {
-            t.stream().set_time_sequence("episode", progress.episodes as i64);
+            t.stream()
+                .set_time_sequence("episode", progress.episodes as i64);
             t.scalar("train/episode/return", record.episode_return);
             t.scalar("train/episode/mean_sigma", record.mean_sigma);
         }
@@ -1149,7 +1159,8 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
             progress.updates
         ));
         if let Some(t) = self.telemetry.as_deref() {
-            t.stream().set_time_sequence("update", progress.updates as i64);
+            t.stream()
+                .set_time_sequence("update", progress.updates as i64);
             t.scalar("train/loss/critic", stats.critic_loss as f64);
             t.scalar("train/loss/actor", stats.actor_loss as f64);
             t.scalar("train/alpha", stats.alpha as f64);

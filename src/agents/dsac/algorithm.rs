@@ -375,14 +375,10 @@ impl Learner {
             let grads = surrogate.backward();
             if k == 0 {
                 let g = GradientsParams::from_grads(grads, &self.critic1);
-                self.critic1 = self
-                    .critic1_optim
-                    .step(lr_critic, self.critic1.clone(), g);
+                self.critic1 = self.critic1_optim.step(lr_critic, self.critic1.clone(), g);
             } else {
                 let g = GradientsParams::from_grads(grads, &self.critic2);
-                self.critic2 = self
-                    .critic2_optim
-                    .step(lr_critic, self.critic2.clone(), g);
+                self.critic2 = self.critic2_optim.step(lr_critic, self.critic2.clone(), g);
             }
         }
 

@@ -114,12 +114,18 @@ fn load_network<M: Module>(m: &mut M, bytes: Vec<u8>, path: &Path) -> Result<()>
 }
 
 /// Writes `learner` and `progress` as the checkpoint of `run_dir`.
-pub fn save(run_dir: &Path, learner: &Learner, progress: &Progress, notes: &str) -> Result<PathBuf> {
+pub fn save(
+    run_dir: &Path,
+    learner: &Learner,
+    progress: &Progress,
+    notes: &str,
+) -> Result<PathBuf> {
     let final_dir = run_dir.join(CHECKPOINT_DIR);
     let partial = run_dir.join(format!("{CHECKPOINT_DIR}.partial"));
     let old = run_dir.join(format!("{CHECKPOINT_DIR}.old"));
     if partial.exists() {
-        std::fs::remove_dir_all(&partial).map_err(io(&partial, "remove a stale partial checkpoint"))?;
+        std::fs::remove_dir_all(&partial)
+            .map_err(io(&partial, "remove a stale partial checkpoint"))?;
     }
     std::fs::create_dir_all(&partial).map_err(io(&partial, "create folder"))?;
     let mut files = Vec::new();
@@ -175,9 +181,11 @@ pub fn save(run_dir: &Path, learner: &Learner, progress: &Progress, notes: &str)
         std::fs::remove_dir_all(&old).map_err(io(&old, "remove an old checkpoint"))?;
     }
     if final_dir.exists() {
-        std::fs::rename(&final_dir, &old).map_err(io(&final_dir, "move the previous checkpoint aside"))?;
+        std::fs::rename(&final_dir, &old)
+            .map_err(io(&final_dir, "move the previous checkpoint aside"))?;
     }
-    std::fs::rename(&partial, &final_dir).map_err(io(&final_dir, "move the checkpoint into place"))?;
+    std::fs::rename(&partial, &final_dir)
+        .map_err(io(&final_dir, "move the checkpoint into place"))?;
     if old.exists() {
         std::fs::remove_dir_all(&old).map_err(io(&old, "remove the previous checkpoint"))?;
     }
@@ -230,7 +238,9 @@ fn take(contents: &mut Vec<(String, Vec<u8>)>, name: &str, dir: &Path) -> Result
 /// The learner and progress of the checkpoint in `dir` (a `checkpoint/` folder).
 pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
     let (state, mut contents) = read_state(dir)?;
-    state.config.validate(&dir.join(STATE_FILE).display().to_string())?;
+    state
+        .config
+        .validate(&dir.join(STATE_FILE).display().to_string())?;
     let mut learner = Learner::new(state.config.clone(), state.obs_dim, state.action_dim);
     for name in NETWORKS {
         let file = format!("{name}.bpk");

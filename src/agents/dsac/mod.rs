@@ -118,7 +118,11 @@ impl DsacConfig {
         }
         let unit = |field: &str, v: f32, lo: f32, hi: f32| {
             if !(v.is_finite() && v >= lo && v <= hi) {
-                Err(Error::invalid(origin, field, format!("must be in [{lo}, {hi}], got {v}")))
+                Err(Error::invalid(
+                    origin,
+                    field,
+                    format!("must be in [{lo}, {hi}], got {v}"),
+                ))
             } else {
                 Ok(())
             }
@@ -134,11 +138,19 @@ impl DsacConfig {
             ("lr_alpha", self.lr_alpha),
         ] {
             if !(lr.is_finite() && lr > 0.0 && lr < 1.0) {
-                return Err(Error::invalid(origin, field, format!("must be in (0, 1), got {lr}")));
+                return Err(Error::invalid(
+                    origin,
+                    field,
+                    format!("must be in (0, 1), got {lr}"),
+                ));
             }
         }
         if self.checkpoint_every == 0 {
-            return Err(Error::invalid(origin, "checkpoint_every", "must be at least 1"));
+            return Err(Error::invalid(
+                origin,
+                "checkpoint_every",
+                "must be at least 1",
+            ));
         }
         Ok(())
     }
@@ -167,7 +179,11 @@ impl DsacPolicy {
     /// folder (`assets/policies/NAME`: `actor.bpk` beside `policy.json`).
     pub fn load(path: &Path, task: &TaskConfig) -> Result<DsacPolicy> {
         let actor = checkpoint::load_actor(&policy_dir(path))?;
-        Ok(DsacPolicy::new(actor, task, format!("dsac:{}", path.display())))
+        Ok(DsacPolicy::new(
+            actor,
+            task,
+            format!("dsac:{}", path.display()),
+        ))
     }
 
     pub fn actor(&self) -> &InferenceActor {
@@ -178,7 +194,11 @@ impl DsacPolicy {
 /// Where the actor of `path` is: a run's `checkpoint/` folder, or `path` itself.
 pub fn policy_dir(path: &Path) -> PathBuf {
     let in_run = path.join(checkpoint::CHECKPOINT_DIR);
-    if in_run.is_dir() { in_run } else { path.to_path_buf() }
+    if in_run.is_dir() {
+        in_run
+    } else {
+        path.to_path_buf()
+    }
 }
 
 impl Policy for DsacPolicy {

@@ -67,7 +67,13 @@ pub struct Critic {
 }
 
 impl Critic {
-    pub fn new(obs_dim: usize, action_dim: usize, hidden: usize, quantiles: usize, device: &Device) -> Self {
+    pub fn new(
+        obs_dim: usize,
+        action_dim: usize,
+        hidden: usize,
+        quantiles: usize,
+        device: &Device,
+    ) -> Self {
         Critic {
             l1: LinearConfig::new(obs_dim + action_dim, hidden).init(device),
             l2: LinearConfig::new(hidden, hidden).init(device),

@@ -101,7 +101,8 @@ impl ReplayBuffer {
         for _ in 0..size {
             let i = rng.random_range(0..self.len);
             b.obs.extend_from_slice(&self.obs[i * d..(i + 1) * d]);
-            b.next_obs.extend_from_slice(&self.next_obs[i * d..(i + 1) * d]);
+            b.next_obs
+                .extend_from_slice(&self.next_obs[i * d..(i + 1) * d]);
             b.action.extend_from_slice(&self.action[i * 2..(i + 1) * 2]);
             b.reward.push(self.reward[i]);
             b.done.push(self.done[i]);

@@ -97,7 +97,14 @@ pub fn episode_seed(seed: u64, worker: usize, episode: u64) -> u64 {
 }
 
 impl Worker {
-    fn new(id: usize, scene: &Scene, domain: Domain, vehicle: &VehicleParams, seed: u64, episode_index: u64) -> Worker {
+    fn new(
+        id: usize,
+        scene: &Scene,
+        domain: Domain,
+        vehicle: &VehicleParams,
+        seed: u64,
+        episode_index: u64,
+    ) -> Worker {
         let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let episode_seed = episode_seed(seed, id, episode_index);
         let observation = env.reset(episode_seed);
@@ -373,7 +380,8 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         }
         // 3. The learner.
         if replay.len() >= learn_from {
-            let due = updates_at_start + (config.updates_per_step as f64 * steps_learning as f64) as u64;
+            let due =
+                updates_at_start + (config.updates_per_step as f64 * steps_learning as f64) as u64;
             while progress.updates < due {
                 let mut rng = update_stream(seed, progress.updates);
                 let batch = replay.sample(config.batch_size, &mut rng);

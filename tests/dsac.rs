@@ -1,0 +1,373 @@
+//! DSAC: the loss against hand-computed values, the target, the soft update, checkpoints bit for
+//! bit (and clear errors for bad ones), and a short learning test on a tiny task.
+
+use huauv::agents::dsac::DsacConfig;
+use huauv::agents::dsac::algorithm::{
+    Batch, Learner, ScalarAdam, flat_parameters, quantile_fractions, quantile_huber, soft_update,
+    target_quantiles,
+};
+use huauv::agents::dsac::checkpoint::{self, Progress};
+use huauv::agents::dsac::nets::InferenceActor;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+fn tiny_config() -> DsacConfig {
+    DsacConfig {
+        hidden: 32,
+        quantiles: 8,
+        batch_size: 32,
+        seed: 5,
+        ..Default::default()
+    }
+}
+
+#[test]
+fn quantile_huber_matches_hand_computed_values() {
+    // One row, N = 2: tau = (0.25, 0.75); z = (0, 1); y = (0.5, 3).
+    let taus = quantile_fractions(2);
+    assert_eq!(taus, vec![0.25, 0.75]);
+    let (loss, grad) = quantile_huber(&[0.0, 1.0], &[0.5, 3.0], &taus, 1.0);
+    // Pairs (i, j): u = y_j - z_i.
+    // i=0 (tau .25): u = 0.5 -> .25 * .125 = .03125; u = 3 -> .25 * (3 - .5) = .625
+    // i=1 (tau .75): u = -0.5 -> .25 * .125 = .03125; u = 2 -> .75 * (2 - .5) = 1.125
+    // Sum 1.8125, divided by B * N = 2.
+    assert!((loss - 0.90625).abs() < 1e-6, "{loss}");
+    // dL/dz_0 = -(.25 * .5 + .25 * 1) / 2 = -0.1875
+    // dL/dz_1 = -(.25 * -.5 + .75 * 1) / 2 = -0.3125
+    assert!((grad[0] + 0.1875).abs() < 1e-6, "{grad:?}");
+    assert!((grad[1] + 0.3125).abs() < 1e-6, "{grad:?}");
+    // kappa scales the linear part: with kappa = 2, u = 3 gives 2 * (3 - 1) = 4.
+    let (loss2, _) = quantile_huber(&[0.0], &[3.0], &[0.5], 2.0);
+    assert!((loss2 - 0.5 * 4.0).abs() < 1e-6, "{loss2}");
+}
+
+#[test]
+fn quantile_huber_gradient_matches_finite_differences() {
+    let mut rng = ChaCha8Rng::seed_from_u64(1);
+    let n = 16;
+    let b = 8;
+    let z: Vec<f32> = (0..b * n)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
+    let y: Vec<f32> = (0..b * n)
+        .map(|_| {
+            let v: f32 = StandardNormal.sample(&mut rng);
+            2.0 * v
+        })
+        .collect();
+    let taus = quantile_fractions(n);
+    let (_, grad) = quantile_huber(&z, &y, &taus, 1.0);
+    for k in [0, 5, 37, 127] {
+        let h = 1e-2f32;
+        let mut zp = z.clone();
+        zp[k] += h;
+        let mut zm = z.clone();
+        zm[k] -= h;
+        let fd = (quantile_huber(&zp, &y, &taus, 1.0).0 as f64
+            - quantile_huber(&zm, &y, &taus, 1.0).0 as f64)
+            / (2.0 * h as f64);
+        assert!(
+            (fd - grad[k] as f64).abs() < 2e-4,
+            "{k}: fd {fd} vs {}",
+            grad[k]
+        );
+    }
+}
+
+#[test]
+fn target_takes_the_quantile_wise_minimum_and_the_entropy_term() {
+    // Two rows, N = 3.
+    let reward = [1.0, -1.0];
+    let done = [0.0, 1.0];
+    let z1 = [0.0, 2.0, 4.0, 10.0, 10.0, 10.0];
+    let z2 = [1.0, 1.0, 5.0, 0.0, 0.0, 0.0];
+    let log_prob = [-2.0, 7.0];
+    let y = target_quantiles(&reward, &done, &z1, &z2, &log_prob, 0.5, 0.9);
+    // Row 0: min per quantile (0, 1, 4), minus alpha log pi = +1: (1, 2, 5); r + 0.9 * that.
+    let want0 = [1.0 + 0.9 * 1.0, 1.0 + 0.9 * 2.0, 1.0 + 0.9 * 5.0];
+    for j in 0..3 {
+        assert!((y[j] - want0[j]).abs() < 1e-6, "{y:?}");
+    }
+    // Row 1 is terminal: just the reward.
+    assert_eq!(&y[3..], &[-1.0, -1.0, -1.0]);
+}
+
+#[test]
+fn soft_update_is_polyak_averaging() {
+    let a = Learner::new(tiny_config(), 6, 2);
+    let b = Learner::new(
+        DsacConfig {
+            seed: 99,
+            ..tiny_config()
+        },
+        6,
+        2,
+    );
+    let online = flat_parameters(&a.critic1);
+    let before = flat_parameters(&b.target1);
+    assert_ne!(online, before);
+    let updated = flat_parameters(&soft_update(&a.critic1, b.target1, 0.1));
+    for k in 0..online.len() {
+        let want = 0.1 * online[k] + 0.9 * before[k];
+        assert!(
+            (updated[k] - want).abs() <= 1e-6 * (1.0 + want.abs()),
+            "{k}"
+        );
+    }
+    // tau = 1 copies, tau = 0 keeps.
+    let c = Learner::new(tiny_config(), 6, 2);
+    assert_eq!(
+        flat_parameters(&soft_update(&a.critic1, c.target1.clone(), 1.0)),
+        online
+    );
+    let kept = flat_parameters(&c.target1);
+    assert_eq!(
+        flat_parameters(&soft_update(&a.critic1, c.target1, 0.0)),
+        kept
+    );
+}
+
+#[test]
+fn seeded_learners_are_identical_and_targets_start_as_copies() {
+    let a = Learner::new(tiny_config(), 6, 2);
+    let b = Learner::new(tiny_config(), 6, 2);
+    assert_eq!(flat_parameters(&a.actor), flat_parameters(&b.actor));
+    assert_eq!(flat_parameters(&a.critic1), flat_parameters(&a.target1));
+    assert_ne!(flat_parameters(&a.critic1), flat_parameters(&a.critic2));
+}
+
+#[test]
+fn scalar_adam_takes_a_learning_rate_sized_first_step() {
+    let mut adam = ScalarAdam::default();
+    // Bias correction makes the first step lr * sign(g).
+    assert!((adam.step(3.0, 0.01) - 0.01).abs() < 1e-9);
+    assert!((adam.step(-3.0, 0.01)).abs() < 0.01);
+}
+
+fn random_batch(rng: &mut ChaCha8Rng, b: usize, obs: usize) -> Batch {
+    let mut n = |k: usize| -> Vec<f32> { (0..k).map(|_| StandardNormal.sample(rng)).collect() };
+    Batch {
+        obs: n(b * obs),
+        action: n(b * 2).iter().map(|v| v.tanh()).collect(),
+        reward: n(b),
+        next_obs: n(b * obs),
+        done: vec![0.0; b],
+    }
+}
+
+#[test]
+fn checkpoint_round_trip_is_bit_for_bit_and_training_continues_identically() {
+    let dir = std::env::temp_dir().join(format!("huauv-ckpt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let mut a = Learner::new(tiny_config(), 6, 2);
+    let batches: Vec<Batch> = (0..6).map(|_| random_batch(&mut rng, 32, 6)).collect();
+    let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
+    for b in &batches[..3] {
+        a.update(b, &eps, &eps);
+    }
+    let progress = Progress {
+        updates: a.updates,
+        env_steps: 1234,
+        episodes: 7,
+        rounds: 3,
+        worker_episodes: vec![4, 3],
+    };
+    let ckpt = checkpoint::save(&dir, &a, &progress, "test").unwrap();
+    let (mut b, p, notes) = checkpoint::load(&ckpt).unwrap();
+    assert_eq!(p, progress);
+    assert_eq!(notes, "test");
+    assert_eq!(b.log_alpha.to_bits(), a.log_alpha.to_bits());
+    for (x, y) in [
+        (flat_parameters(&a.actor), flat_parameters(&b.actor)),
+        (flat_parameters(&a.critic1), flat_parameters(&b.critic1)),
+        (flat_parameters(&a.critic2), flat_parameters(&b.critic2)),
+        (flat_parameters(&a.target1), flat_parameters(&b.target1)),
+        (flat_parameters(&a.target2), flat_parameters(&b.target2)),
+    ] {
+        assert_eq!(x, y);
+    }
+    // Optimiser states too: the next updates are the same bit for bit.
+    for batch in &batches[3..] {
+        let sa = a.update(batch, &eps, &eps);
+        let sb = b.update(batch, &eps, &eps);
+        assert_eq!(sa.critic_loss.to_bits(), sb.critic_loss.to_bits());
+        assert_eq!(sa.actor_loss.to_bits(), sb.actor_loss.to_bits());
+    }
+    assert_eq!(flat_parameters(&a.actor), flat_parameters(&b.actor));
+    // The actor alone, for acting, matches the burn actor.
+    let actor = checkpoint::load_actor(&ckpt).unwrap();
+    let direct = InferenceActor::from_actor(&b.actor);
+    assert_eq!(actor.layers[0].weight.len(), direct.layers[0].weight.len());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
+    let dir = std::env::temp_dir().join(format!("huauv-ckpt-bad-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let a = Learner::new(tiny_config(), 6, 2);
+    let ckpt = checkpoint::save(&dir, &a, &Progress::default(), "").unwrap();
+    // Truncate a network file.
+    let critic = ckpt.join("critic1.bpk");
+    let bytes = std::fs::read(&critic).unwrap();
+    std::fs::write(&critic, &bytes[..bytes.len() / 2]).unwrap();
+    let e = checkpoint::load(&ckpt).err().unwrap().to_string();
+    assert!(e.contains("critic1.bpk") && e.contains("truncated"), "{e}");
+    std::fs::write(&critic, &bytes).unwrap();
+    // Flip a byte in the actor.
+    let actor = ckpt.join("actor.bpk");
+    let mut abytes = std::fs::read(&actor).unwrap();
+    let mid = abytes.len() / 2;
+    abytes[mid] ^= 0x55;
+    std::fs::write(&actor, &abytes).unwrap();
+    let e = checkpoint::load_actor(&ckpt).err().unwrap().to_string();
+    assert!(e.contains("actor.bpk") && e.contains("altered"), "{e}");
+    abytes[mid] ^= 0x55;
+    std::fs::write(&actor, &abytes).unwrap();
+    // Garbage state.
+    let state = ckpt.join("state.json");
+    let text = std::fs::read_to_string(&state).unwrap();
+    std::fs::write(&state, "{ not json").unwrap();
+    let e = checkpoint::load(&ckpt).err().unwrap().to_string();
+    assert!(e.contains("state.json"), "{e}");
+    // A missing folder.
+    let e = checkpoint::load(&dir.join("nope"))
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("nope"), "{e}");
+    // A network of the wrong shape, with matching hashes (a mismatched, not a damaged, file).
+    std::fs::write(&state, text).unwrap();
+    let other = Learner::new(
+        DsacConfig {
+            hidden: 16,
+            ..tiny_config()
+        },
+        6,
+        2,
+    );
+    let dir2 = dir.join("other");
+    let ckpt2 = checkpoint::save(&dir2, &other, &Progress::default(), "").unwrap();
+    std::fs::copy(ckpt2.join("actor.bpk"), &actor).unwrap();
+    let mut st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    let bytes = std::fs::read(&actor).unwrap();
+    for f in st["files"].as_array_mut().unwrap() {
+        if f["name"] == "actor.bpk" {
+            f["bytes"] = bytes.len().into();
+            f["fnv1a64"] = format!("{:016x}", checkpoint::fnv1a64(&bytes)).into();
+        }
+    }
+    std::fs::write(&state, serde_json::to_string(&st).unwrap()).unwrap();
+    let e = checkpoint::load(&ckpt).err().unwrap().to_string();
+    assert!(e.contains("actor.bpk"), "{e}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// A tiny task: a point on a line starts at a random x in [-1, 1] and must reach x = 0.5;
+/// the action moves it by 0.1 a per step; the reward is -|x - 0.5|; episodes last 20 steps.
+/// DSAC must learn to go to the goal and stay: its greedy return beats a do-nothing policy's
+/// by far within 1500 updates.
+#[test]
+fn dsac_learns_a_tiny_reaching_task() {
+    let config = DsacConfig {
+        hidden: 64,
+        quantiles: 16,
+        batch_size: 64,
+        lr_actor: 3e-3,
+        lr_critic: 3e-3,
+        lr_alpha: 3e-3,
+        gamma: 0.9,
+        seed: 11,
+        ..Default::default()
+    };
+    let obs_dim = 2; // x, and a constant 1
+    let mut learner = Learner::new(config.clone(), obs_dim, 2);
+    let mut rng = ChaCha8Rng::seed_from_u64(2);
+    let mut replay = huauv::agents::dsac::replay::ReplayBuffer::new(100_000, obs_dim);
+    let goal = 0.5f32;
+    let episode = |actor: Option<&InferenceActor>,
+                   rng: &mut ChaCha8Rng,
+                   replay: Option<&mut huauv::agents::dsac::replay::ReplayBuffer>|
+     -> f32 {
+        let mut x: f32 = rng.random_range(-1.0..=1.0);
+        let mut ret = 0.0;
+        let mut replay = replay;
+        for _ in 0..20 {
+            let obs = vec![x, 1.0];
+            let a: [f32; 2] = match actor {
+                None => [rng.random_range(-1.0..=1.0), rng.random_range(-1.0..=1.0)],
+                Some(act) if replay.is_some() => {
+                    let eps: Vec<f32> = (0..2).map(|_| StandardNormal.sample(rng)).collect();
+                    let a = act.act_sample(&obs, &eps);
+                    [a[0], a[1]]
+                }
+                Some(act) => {
+                    let a = act.act_mean(&obs);
+                    [a[0], a[1]]
+                }
+            };
+            let nx = (x + 0.1 * a[0]).clamp(-1.5, 1.5);
+            let r = -(nx - goal).abs();
+            ret += r;
+            if let Some(rb) = replay.as_deref_mut() {
+                rb.push(&huauv::agents::dsac::replay::Transition {
+                    obs,
+                    action: a,
+                    reward: r,
+                    next_obs: vec![nx, 1.0],
+                    done: false,
+                });
+            }
+            x = nx;
+        }
+        ret
+    };
+    // The do-nothing baseline from the same starts.
+    let mut eval_rng = ChaCha8Rng::seed_from_u64(77);
+    let idle: f32 = (0..50)
+        .map(|_| {
+            let x: f32 = eval_rng.random_range(-1.0..=1.0);
+            -20.0 * (x - goal).abs()
+        })
+        .sum::<f32>()
+        / 50.0;
+    for _ in 0..10 {
+        episode(None, &mut rng, Some(&mut replay));
+    }
+    let mut sampler = ChaCha8Rng::seed_from_u64(9);
+    let mut greedy = f32::NEG_INFINITY;
+    for round in 0..75 {
+        let actor = InferenceActor::from_actor(&learner.actor);
+        episode(Some(&actor), &mut rng, Some(&mut replay));
+        for _ in 0..20 {
+            let batch = replay.sample(config.batch_size, &mut sampler);
+            let e1: Vec<f32> = (0..config.batch_size * 2)
+                .map(|_| StandardNormal.sample(&mut sampler))
+                .collect();
+            let e2: Vec<f32> = (0..config.batch_size * 2)
+                .map(|_| StandardNormal.sample(&mut sampler))
+                .collect();
+            let s = learner.update(&batch, &e1, &e2);
+            assert!(s.critic_loss.is_finite() && s.actor_loss.is_finite());
+        }
+        if round % 15 == 14 {
+            let actor = InferenceActor::from_actor(&learner.actor);
+            let mut eval_rng = ChaCha8Rng::seed_from_u64(77);
+            greedy = (0..50)
+                .map(|_| episode(Some(&actor), &mut eval_rng, None))
+                .sum::<f32>()
+                / 50.0;
+            if greedy > 0.35 * idle {
+                break;
+            }
+        }
+    }
+    // idle is about -11; reaching the goal in a few steps and staying costs about -2.
+    assert!(
+        greedy > 0.35 * idle,
+        "greedy return {greedy} vs idle {idle}"
+    );
+}
