@@ -39,6 +39,14 @@ enum Command {
     /// Train DSAC (in air, on LiDAR, by default) with parallel workers; checkpoints and metrics
     /// go into the run folder.
     Train(TrainArgs),
+    /// Copy the actor of a training run's latest checkpoint into a policy folder (what
+    /// `--policy dsac:FOLDER` loads; assets/policies/ holds the shipped one).
+    ExportPolicy {
+        /// The run folder (runs/NAME).
+        run: PathBuf,
+        /// The policy folder to write.
+        out: PathBuf,
+    },
     /// Paired differences and ratios between two evaluation folders.
     Compare {
         /// The first results folder (A).
@@ -198,6 +206,10 @@ struct TrainArgs {
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
+    /// Reward shaping for training only: this much reward per metre of progress towards the
+    /// pursued target (the scene's `task.approach_reward_per_m`; evaluation never shapes).
+    #[arg(long)]
+    approach_reward: Option<f32>,
     /// With --rerun: record a deterministic episode of the current actor every N episodes.
     #[arg(long, default_value_t = 100)]
     record_every: u64,
@@ -337,6 +349,14 @@ fn main() -> ExitCode {
         Some(Command::Eval(args)) => eval(&args).map(|_| ()),
         Some(Command::Compare { a, b }) => compare(&a, &b),
         Some(Command::Train(args)) => train(&args),
+        Some(Command::ExportPolicy { run, out }) => (|| {
+            let dir = huauv::agents::dsac::policy_dir(&run);
+            let state = dir.join(huauv::agents::dsac::checkpoint::STATE_FILE);
+            let notes = format!("exported from {} by huauv export-policy", run.display());
+            huauv::agents::dsac::checkpoint::export_policy(&dir, &out, &notes)?;
+            println!("wrote {} (from {})", out.display(), state.display());
+            Ok(())
+        })(),
         Some(Command::Bench {
             command:
                 BenchCommand::Sensors {
@@ -1043,7 +1063,15 @@ fn train(args: &TrainArgs) -> Result<()> {
         config.episode_steps = args.episode_steps;
     }
     config.validate("the command line")?;
-    let scene = Scene::load(&args.scene)?;
+    let mut scene = Scene::load(&args.scene)?;
+    if let Some(r) = args.approach_reward {
+        if !r.is_finite() {
+            return Err(huauv::Error::State(
+                "--approach-reward must be finite".into(),
+            ));
+        }
+        scene.task.approach_reward_per_m = r;
+    }
     let domain: Domain = args.domain.parse()?;
     let sinks = args
         .sinks

@@ -371,3 +371,103 @@ fn dsac_learns_a_tiny_reaching_task() {
         "greedy return {greedy} vs idle {idle}"
     );
 }
+
+fn huauv(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .args(args)
+        .output()
+        .expect("the binary runs")
+}
+
+/// `huauv train` end to end on a tiny network: metrics, a checkpoint, `--resume` continuing
+/// the counts, refusing to overwrite a run, and `eval --policy dsac:RUN`.
+#[test]
+fn train_resume_and_evaluate_from_the_command_line() {
+    let dir = std::env::temp_dir().join(format!("huauv-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = dir.join("run");
+    let r = run.to_str().unwrap();
+    let small = [
+        "--episode-steps",
+        "40",
+        "--warmup-steps",
+        "60",
+        "--workers",
+        "2",
+        "--hidden",
+        "16",
+        "--quantiles",
+        "4",
+        "--batch-size",
+        "16",
+        "--checkpoint-every",
+        "50",
+    ];
+    let mut args = vec!["train", "--episodes", "4", "--out", r];
+    args.extend(small);
+    let out = huauv(&args);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let episodes = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let first = episodes.lines().count() - 1;
+    assert!(first >= 4, "{episodes}");
+    assert!(run.join("checkpoint/state.json").is_file());
+    // The same --out again is refused.
+    let again = huauv(&args);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+    // Resume to 8 episodes: the log goes on from where it was.
+    let out = huauv(&["train", "--episodes", "8", "--resume", r]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let episodes = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
+    let rows: Vec<&str> = episodes.lines().skip(1).collect();
+    assert!(rows.len() >= 8 && rows.len() > first, "{episodes}");
+    let numbers: Vec<u64> = rows
+        .iter()
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(
+        numbers.windows(2).all(|w| w[1] == w[0] + 1),
+        "episode numbers continue: {numbers:?}"
+    );
+    // Evaluate the run's actor through the harness.
+    let policy = format!("dsac:{r}");
+    let results = dir.join("results");
+    let out = huauv(&[
+        "eval",
+        "--policy",
+        &policy,
+        "--scenes",
+        "env1",
+        "--domains",
+        "air,water",
+        "--trials",
+        "2",
+        "--horizon",
+        "50",
+        "--out",
+        results.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(results.join("table.md").is_file());
+    // A damaged checkpoint is a clear error, not a panic.
+    std::fs::write(run.join("checkpoint/actor.bpk"), b"junk").unwrap();
+    let out = huauv(&["train", "--episodes", "9", "--resume", r]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("actor.bpk"),
+        "{stderr}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -75,7 +75,7 @@ impl Policy for RandomPolicy {
 }
 
 /// Names accepted by [`policy_by_name`].
-pub const POLICY_NAMES: &[&str] = &["idle", "random", "bug2", "oracle", "dsac:PATH"];
+pub const POLICY_NAMES: &[&str] = &["idle", "random", "bug2", "oracle", "dsac", "dsac:PATH"];
 
 /// A policy from its command-line name.
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
@@ -84,7 +84,8 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
         "random" => Ok(Box::new(RandomPolicy::new(task))),
         "bug2" => Ok(Box::new(bug2::Bug2Policy::for_task(task))),
         "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
-        // A trained actor: a run folder (its latest checkpoint) or a policy folder.
+        "dsac" => Ok(Box::new(dsac::DsacPolicy::shipped(task)?)),
+        // The shipped DSAC policy (embedded), or a trained actor: a run folder (its latest checkpoint) or a policy folder.
         _ if name.starts_with("dsac:") => Ok(Box::new(dsac::DsacPolicy::load(
             std::path::Path::new(&name["dsac:".len()..]),
             task,

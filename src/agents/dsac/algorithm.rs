@@ -339,48 +339,60 @@ impl Learner {
             .actor
             .valid()
             .sample(next_obs.clone(), self.plain(eps_next, b));
-        let next_z1 = self.target1.forward(next_obs.clone(), next_action.clone());
-        let next_z2 = self.target2.forward(next_obs, next_action);
+        // The two target critics are independent: one thread each.
+        let (next_z1, next_z2) = {
+            let (t1, t2) = (&self.target1, &self.target2);
+            let (o1, a1) = (next_obs.clone(), next_action.clone());
+            std::thread::scope(|s| {
+                let h = s.spawn(move || to_vec(t1.forward(o1, a1)));
+                let z2 = to_vec(t2.forward(next_obs, next_action));
+                (h.join().expect("target critic thread"), z2)
+            })
+        };
         let y = target_quantiles(
             &batch.reward,
             &batch.done,
-            &to_vec(next_z1),
-            &to_vec(next_z2),
+            &next_z1,
+            &next_z2,
             &to_vec(next_log_prob),
             alpha,
             gamma,
         );
         lap(0, &mut clock);
 
-        // 2. The critics: quantile Huber loss, its gradient by hand, one Adam step each.
-        let mut critic_loss = 0.0;
-        let mut q_mean = 0.0;
-        let mut quantile_spread = 0.0;
-        for k in 0..2 {
-            let critic = if k == 0 { &self.critic1 } else { &self.critic2 };
-            let z = critic.forward(obs.clone(), action.clone());
-            let z_values = to_vec(z.clone());
-            let (loss, grad) = quantile_huber(&z_values, &y, &self.taus, kappa);
-            critic_loss += loss;
-            if k == 0 {
-                let n = self.taus.len();
-                for row in z_values.chunks(n) {
-                    q_mean += row.iter().sum::<f32>() / n as f32;
-                    quantile_spread += row[n - 1] - row[0];
-                }
-                q_mean /= b as f32;
-                quantile_spread /= b as f32;
-            }
-            let surrogate = (z * self.tensor(&grad, b)).sum();
-            let grads = surrogate.backward();
-            if k == 0 {
-                let g = GradientsParams::from_grads(grads, &self.critic1);
-                self.critic1 = self.critic1_optim.step(lr_critic, self.critic1.clone(), g);
-            } else {
-                let g = GradientsParams::from_grads(grads, &self.critic2);
-                self.critic2 = self.critic2_optim.step(lr_critic, self.critic2.clone(), g);
-            }
+        // 2. The critics: quantile Huber loss, its gradient by hand, one Adam step each; the
+        // two are independent, so they run side by side.
+        let taus = &self.taus;
+        let device = &self.device;
+        let step_critic =
+            |critic: Critic, optim: &mut ModuleOptimizer| -> (Critic, f32, Vec<f32>) {
+                let z = critic.forward(obs.clone(), action.clone());
+                let z_values = to_vec(z.clone());
+                let (loss, grad) = quantile_huber(&z_values, &y, taus, kappa);
+                let n = taus.len();
+                let grad = Tensor::from_data(TensorData::new(grad, [b, n]), device);
+                let grads = (z * grad).sum().backward();
+                let g = GradientsParams::from_grads(grads, &critic);
+                (optim.step(lr_critic, critic, g), loss, z_values)
+            };
+        let (c1, c2) = (self.critic1.clone(), self.critic2.clone());
+        let (o1, o2) = (&mut self.critic1_optim, &mut self.critic2_optim);
+        let ((c1, loss1, z1), (c2, loss2, _)) = std::thread::scope(|s| {
+            let h = s.spawn(|| step_critic(c1, o1));
+            let second = step_critic(c2, o2);
+            (h.join().expect("critic thread"), second)
+        });
+        self.critic1 = c1;
+        self.critic2 = c2;
+        let critic_loss = loss1 + loss2;
+        let n = self.taus.len();
+        let (mut q_mean, mut quantile_spread) = (0.0f32, 0.0f32);
+        for row in z1.chunks(n) {
+            q_mean += row.iter().sum::<f32>() / n as f32;
+            quantile_spread += row[n - 1] - row[0];
         }
+        q_mean /= b as f32;
+        quantile_spread /= b as f32;
 
         lap(1, &mut clock);
 

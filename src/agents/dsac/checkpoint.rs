@@ -277,6 +277,29 @@ pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
 pub fn load_actor(dir: &Path) -> Result<InferenceActor> {
     let (state, mut contents) = read_state(dir)?;
     let bytes = take(&mut contents, "actor.bpk", dir)?;
+    actor_from(&state, bytes, dir)
+}
+
+/// The actor of a policy held in memory (`state.json` text and `actor.bpk` bytes), e.g. the
+/// one embedded in the binary; `origin` names it in errors.
+pub fn load_actor_from_bytes(
+    state_json: &str,
+    actor_bpk: &[u8],
+    origin: &Path,
+) -> Result<InferenceActor> {
+    let state: State = serde_json::from_str(state_json).map_err(|e| corrupt(origin, e))?;
+    let digest = state
+        .files
+        .iter()
+        .find(|f| f.name == "actor.bpk")
+        .ok_or_else(|| corrupt(origin, "it lists no actor.bpk"))?;
+    if digest.fnv1a64 != format!("{:016x}", fnv1a64(actor_bpk)) {
+        return Err(corrupt(origin, "actor.bpk does not match its hash"));
+    }
+    actor_from(&state, actor_bpk.to_vec(), origin)
+}
+
+fn actor_from(state: &State, bytes: Vec<u8>, dir: &Path) -> Result<InferenceActor> {
     let device = Device::flex();
     let mut actor = Actor::new(
         state.obs_dim,
@@ -294,7 +317,7 @@ pub fn export_policy(checkpoint_dir: &Path, out_dir: &Path, notes: &str) -> Resu
     let actor = take(&mut contents, "actor.bpk", checkpoint_dir)?;
     std::fs::create_dir_all(out_dir).map_err(io(out_dir, "create folder"))?;
     state.files.retain(|f| f.name == "actor.bpk");
-    state.notes = notes.to_string();
+    state.notes = format!("{}; {notes}", state.notes);
     let actor_path = out_dir.join("actor.bpk");
     crate::config::write_atomically(&actor_path, |tmp| std::fs::write(tmp, &actor))?;
     let json = serde_json::to_string_pretty(&state)

@@ -186,10 +186,24 @@ impl DsacPolicy {
         ))
     }
 
+    /// The policy shipped in `assets/policies/dsac_env1_air/` (embedded in the binary).
+    pub fn shipped(task: &TaskConfig) -> Result<DsacPolicy> {
+        let actor = checkpoint::load_actor_from_bytes(
+            SHIPPED_STATE,
+            SHIPPED_ACTOR,
+            Path::new("assets/policies/dsac_env1_air"),
+        )?;
+        Ok(DsacPolicy::new(actor, task, "dsac".into()))
+    }
+
     pub fn actor(&self) -> &InferenceActor {
         &self.actor
     }
 }
+
+/// The shipped policy: trained by `huauv train` in Env 1, air (see its `state.json` notes).
+const SHIPPED_STATE: &str = include_str!("../../../assets/policies/dsac_env1_air/state.json");
+const SHIPPED_ACTOR: &[u8] = include_bytes!("../../../assets/policies/dsac_env1_air/actor.bpk");
 
 /// Where the actor of `path` is: a run's `checkpoint/` folder, or `path` itself.
 pub fn policy_dir(path: &Path) -> PathBuf {
