@@ -223,7 +223,7 @@ pub fn evaluate(
     let cells = report::summarise(&records, dt_s);
     let title = format!(
         "{} over {} trials, T = {} steps, seed {}",
-        spec.policy.to_uppercase(),
+        spec.policy,
         spec.trials,
         spec.horizon_steps,
         spec.seed
@@ -278,7 +278,7 @@ pub fn evaluate(
             let stem = format!("{}_{}", cell.cell.scene, cell.cell.domain);
             let label = format!(
                 "{} {} {}, trial {} (median mean sigma {:.3})",
-                spec.policy.to_uppercase(),
+                report::model_label(&spec.policy),
                 cell.cell.scene,
                 cell.cell.domain,
                 median.trial,

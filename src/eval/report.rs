@@ -309,7 +309,7 @@ pub fn table_md(cells: &[CellSummary], title: &str) -> String {
             .find(|c| c.policy == p && c.cell.scene == s && c.cell.domain == d)
     };
     for (policy, scene) in &rows {
-        let _ = write!(out, "| {} ({}) |", policy.to_uppercase(), env_label(scene));
+        let _ = write!(out, "| {} ({}) |", model_label(policy), env_label(scene));
         for d in Domain::ALL {
             match find(policy, scene, d) {
                 Some(c) => {
@@ -341,7 +341,7 @@ pub fn table_md(cells: &[CellSummary], title: &str) -> String {
         let _ = writeln!(
             out,
             "| {} | {} | {} | {} | {:.3} [{:.3}, {:.3}] | {:.1} [{:.1}, {:.1}] | {:.1} % [{:.1}, {:.1}] | {} of {} |",
-            c.policy.to_uppercase(),
+            model_label(&c.policy),
             c.cell.scene,
             c.cell.domain,
             c.trials,
@@ -364,4 +364,9 @@ pub fn table_md(cells: &[CellSummary], title: &str) -> String {
 /// Writes `text` to `dir/name` atomically.
 pub fn write_text(dir: &Path, name: &str, text: &str) -> Result<()> {
     write_atomically(&dir.join(name), |tmp| std::fs::write(tmp, text))
+}
+
+/// A policy's name in tables: upper case, without the path of a `dsac:PATH` policy.
+pub fn model_label(policy: &str) -> String {
+    policy.split(':').next().unwrap_or(policy).to_uppercase()
 }
