@@ -471,3 +471,29 @@ fn train_resume_and_evaluate_from_the_command_line() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn a_policy_for_another_observation_size_is_refused_with_a_clear_error() {
+    let scene = huauv::Scene::from_toml_str(
+        &huauv::scene::BUILTIN_SCENES
+            .iter()
+            .find(|(n, _)| *n == "env1")
+            .unwrap()
+            .1
+            .replace("count = 3", "count = 4"),
+        "four targets",
+    )
+    .unwrap();
+    assert_eq!(scene.targets.count, 4, "the edit took");
+    let mut policy = huauv::agents::policy_by_name("dsac", &scene.task).unwrap();
+    let mut env = huauv::MonitoringEnv::new(
+        scene,
+        huauv::Domain::Air,
+        huauv::physics::VehicleParams::builtin(),
+    );
+    let e = huauv::eval::run_episode(&mut env, policy.as_mut(), 0, Some(10))
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(e.contains("45 observations") && e.contains("50"), "{e}");
+}

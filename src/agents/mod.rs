@@ -18,6 +18,11 @@ pub trait Policy: Send {
     fn name(&self) -> &str;
     /// Called at the start of each episode with the episode's seed.
     fn reset(&mut self, _seed: u64) {}
+    /// Whether this policy can drive `env` (a learned policy checks its input size); the
+    /// runners call it before the first step.
+    fn check(&self, _env: &MonitoringEnv) -> Result<()> {
+        Ok(())
+    }
     /// The action for this observation.
     fn act(&mut self, observation: &Observation) -> Action;
     /// The action, for a policy allowed to read the simulator's ground truth (true target

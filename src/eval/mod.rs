@@ -87,6 +87,7 @@ pub fn run_episode_observed(
     observer: &mut dyn EpisodeObserver,
 ) -> Result<EpisodeSummary> {
     let mut observation = env.reset(seed);
+    policy.check(env)?;
     policy.reset(seed);
     observer.on_reset(env);
     let limit = max_steps.unwrap_or(u32::MAX);
@@ -223,10 +224,7 @@ pub fn evaluate(
     let cells = report::summarise(&records, dt_s);
     let title = format!(
         "{} over {} trials, T = {} steps, seed {}",
-        spec.policy,
-        spec.trials,
-        spec.horizon_steps,
-        spec.seed
+        spec.policy, spec.trials, spec.horizon_steps, spec.seed
     );
     let table_md = report::table_md(&cells, &title);
 

@@ -219,7 +219,23 @@ impl Policy for DsacPolicy {
     fn name(&self) -> &str {
         &self.name
     }
+    fn check(&self, env: &crate::task::MonitoringEnv) -> Result<()> {
+        if env.observation_len() != self.actor.obs_dim() {
+            return Err(Error::State(format!(
+                "policy {}: its actor takes {} observations, scene `{}` gives {} (a different number of targets or sectors)",
+                self.name,
+                self.actor.obs_dim(),
+                env.scene().name,
+                env.observation_len()
+            )));
+        }
+        Ok(())
+    }
     fn act(&mut self, observation: &Observation) -> Action {
+        if observation.values.len() != self.actor.obs_dim() {
+            // `check` refuses such a scene before any step; never index out of bounds.
+            return Action::IDLE;
+        }
         let a = self.actor.act_mean(&observation.values);
         Action::from_unit([a[0], a[1]], self.v_max_m_s, self.w_max_rad_s)
     }
