@@ -417,7 +417,6 @@ pub fn bench_dsac(
     updates: usize,
 ) -> DsacBenchReport {
     use crate::agents::dsac::algorithm::{Batch, Learner};
-    use rand::RngExt;
     use rand_distr::{Distribution, StandardNormal};
 
     let b = config.batch_size;
@@ -445,7 +444,6 @@ pub fn bench_dsac(
         }
     }
     let ms_per_update = t0.elapsed().as_secs_f64() * 1e3 / updates.max(1) as f64;
-    let _ = rng.random_range(0..1u8);
     DsacBenchReport {
         batch_size: b,
         hidden: config.hidden,

@@ -119,12 +119,9 @@ impl SonarImage {
         }
     }
 
-    /// Writes the image as an 8-bit greyscale PNG: one column per beam (left to right as the
-    /// beams go, i.e. from the sonar's right to its left), one row per bin with the far range
-    /// at the top; intensities clamped to [0, 1]. Written to a temporary file and renamed, so
-    /// a reader never sees half a PNG.
-    pub fn write_png(&self, path: &Path) -> Result<()> {
-        let (w, h) = (self.beams as u32, self.bins as u32);
+    /// 8-bit greyscale pixels, `beams` wide and `bins` high, in the layout of
+    /// [`SonarImage::write_png`].
+    pub fn to_l8(&self) -> Vec<u8> {
         let mut pixels = vec![0u8; self.beams * self.bins];
         for beam in 0..self.beams {
             for bin in 0..self.bins {
@@ -133,7 +130,16 @@ impl SonarImage {
                 pixels[row * self.beams + beam] = (v * 255.0).round() as u8;
             }
         }
-        let img = image::GrayImage::from_raw(w, h, pixels)
+        pixels
+    }
+
+    /// Writes the image as an 8-bit greyscale PNG: one column per beam (left to right as the
+    /// beams go, i.e. from the sonar's right to its left), one row per bin with the far range
+    /// at the top; intensities clamped to [0, 1]. Written to a temporary file and renamed, so
+    /// a reader never sees half a PNG.
+    pub fn write_png(&self, path: &Path) -> Result<()> {
+        let (w, h) = (self.beams as u32, self.bins as u32);
+        let img = image::GrayImage::from_raw(w, h, self.to_l8())
             .ok_or_else(|| Error::State("sonar image buffer does not match its size".into()))?;
         crate::config::write_atomically(path, |tmp| {
             img.save_with_format(tmp, image::ImageFormat::Png)

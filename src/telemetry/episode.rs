@@ -340,10 +340,10 @@ impl EpisodeLogger {
             sonar
                 .imager
                 .render(env.ray_scene(), &pose, step, &mut sonar.image);
-            let (w, h, raw) = sonar.raw_l8();
+            let (w, h) = (sonar.image.beams as u32, sonar.image.bins as u32);
             telemetry.log(
                 &self.paths.sonar_image,
-                &rerun::Image::from_l8(raw, [w as u32, h as u32]),
+                &rerun::Image::from_l8(sonar.image.to_l8(), [w, h]),
             );
             let (w, h, fan) = sonar.fan_l8();
             telemetry.log(
@@ -499,8 +499,6 @@ fn log_scene(
 struct SonarViews {
     imager: CpuSonarImager,
     image: SonarImage,
-    raw: Vec<u8>,
-    fan: Vec<u8>,
     /// Per fan pixel, the intensity index it shows (`u32::MAX`: outside the fan).
     fan_lookup: Vec<u32>,
     fan_width: usize,
@@ -537,33 +535,23 @@ impl SonarViews {
         SonarViews {
             imager,
             image,
-            raw: vec![0; spec.beams * spec.bins],
-            fan: vec![0; w * h],
             fan_lookup: lookup,
             fan_width: w,
         }
     }
 
-    /// Beams x bins, far range at the top (the layout of [`SonarImage::write_png`]).
-    fn raw_l8(&mut self) -> (usize, usize, Vec<u8>) {
-        let (beams, bins) = (self.image.beams, self.image.bins);
-        for beam in 0..beams {
-            for bin in 0..bins {
-                let v = self.image.intensity[beam * bins + bin].clamp(0.0, 1.0);
-                self.raw[(bins - 1 - bin) * beams + beam] = (v * 255.0).round() as u8;
-            }
-        }
-        (beams, bins, self.raw.clone())
-    }
-
-    fn fan_l8(&mut self) -> (usize, usize, Vec<u8>) {
-        for (px, &k) in self.fan.iter_mut().zip(&self.fan_lookup) {
-            *px = if k == u32::MAX {
-                0
-            } else {
-                (self.image.intensity[k as usize].clamp(0.0, 1.0) * 255.0).round() as u8
-            };
-        }
-        (self.fan_width, FAN_HEIGHT_PX, self.fan.clone())
+    fn fan_l8(&self) -> (usize, usize, Vec<u8>) {
+        let fan = self
+            .fan_lookup
+            .iter()
+            .map(|&k| {
+                if k == u32::MAX {
+                    0
+                } else {
+                    (self.image.intensity[k as usize].clamp(0.0, 1.0) * 255.0).round() as u8
+                }
+            })
+            .collect();
+        (self.fan_width, FAN_HEIGHT_PX, fan)
     }
 }

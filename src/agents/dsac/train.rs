@@ -143,11 +143,7 @@ impl Worker {
     ) -> Result<()> {
         for _ in 0..steps {
             let unit: [f32; 2] = if random {
-                let u: [f32; 2] = std::array::from_fn(|_| {
-                    let v: f32 = rand::RngExt::random_range(&mut self.noise, -1.0..=1.0);
-                    v
-                });
-                u
+                std::array::from_fn(|_| rand::RngExt::random_range(&mut self.noise, -1.0..=1.0))
             } else {
                 let eps: [f32; 2] = std::array::from_fn(|_| StandardNormal.sample(&mut self.noise));
                 let a = actor.act_sample(&self.observation.values, &eps);
