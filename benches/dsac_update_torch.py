@@ -5,6 +5,7 @@ Run by hand (it is not part of the tests), on the same machine, one after the ot
 
     pip install torch
     python3 benches/dsac_update_torch.py --threads 2
+    python3 benches/dsac_update_torch.py --threads 2 --hand-gradient
     huauv bench dsac
 
 Same sizes (batch 256, observation 45, action 2, two hidden layers of 256, 64 quantiles), the
@@ -31,6 +32,10 @@ def main():
     p.add_argument("--batch", type=int, default=256)
     p.add_argument("--hidden", type=int, default=256)
     p.add_argument("--quantiles", type=int, default=64)
+    p.add_argument("--hand-gradient", action="store_true",
+                   help="the loss's gradient in the critics' outputs by hand, as huauv does, "
+                        "instead of autodiff through the N x N pairs; critics frozen in the "
+                        "actor step")
     a = p.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
@@ -65,14 +70,11 @@ def main():
             x = torch.cat([nobs, na], 1)
             z = torch.min(targets[0](x), targets[1](x))
             y = rew + 0.99 * (1 - done) * (z - alpha * nlogp)
-        for c, o in zip(critics, opt_c):
-            zc = c(torch.cat([obs, act], 1))
-            u = y.unsqueeze(1) - zc.unsqueeze(2)  # [B, i, j]
-            huber = torch.where(u.abs() <= 1.0, 0.5 * u.pow(2), u.abs() - 0.5)
-            loss = ((tau - (u < 0).float()).abs() * huber).sum(2).mean()
-            o.zero_grad()
-            loss.backward()
-            o.step()
+        # The actor through the critics as they are before this update's critic step, as
+        # huauv (and the reference code) does.
+        if a.hand_gradient:
+            for c in critics:
+                c.requires_grad_(False)
         pa, logp = sample(obs)
         x = torch.cat([obs, pa], 1)
         q = torch.min(critics[0](x).mean(1, keepdim=True), critics[1](x).mean(1, keepdim=True))
@@ -80,6 +82,24 @@ def main():
         opt_a.zero_grad()
         la.backward()
         opt_a.step()
+        if a.hand_gradient:
+            for c in critics:
+                c.requires_grad_(True)
+        for c, o in zip(critics, opt_c):
+            zc = c(torch.cat([obs, act], 1))
+            o.zero_grad()
+            if a.hand_gradient:
+                with torch.no_grad():
+                    u = y.unsqueeze(1) - zc.unsqueeze(2)  # [B, i, j]
+                    w = (tau - (u < 0).float()).abs()
+                    grad = -(w * u.clamp(-1.0, 1.0)).sum(2) / (B * N)
+                zc.backward(grad)
+            else:
+                u = y.unsqueeze(1) - zc.unsqueeze(2)  # [B, i, j]
+                huber = torch.where(u.abs() <= 1.0, 0.5 * u.pow(2), u.abs() - 0.5)
+                loss = ((tau - (u < 0).float()).abs() * huber).sum(2).mean()
+                loss.backward()
+            o.step()
         lalpha = -(log_alpha * (logp.detach() + (-A))).mean()
         opt_alpha.zero_grad()
         lalpha.backward()
@@ -95,8 +115,9 @@ def main():
     for _ in range(a.updates):
         update()
     ms = (time.perf_counter() - t0) * 1e3 / a.updates
-    print(f"pytorch {torch.__version__}, {a.threads} threads: one DSAC update {ms:.2f} ms "
-          f"(batch {B}, hidden {H}x{H}, {N} quantiles)")
+    how = "hand loss gradient" if a.hand_gradient else "autodiff through the pairs"
+    print(f"pytorch {torch.__version__}, {a.threads} threads, {how}: one DSAC update "
+          f"{ms:.2f} ms (batch {B}, hidden {H}x{H}, {N} quantiles)")
 
 
 if __name__ == "__main__":

@@ -385,8 +385,9 @@ pub struct DsacBenchReport {
     pub quantiles: usize,
     pub updates: usize,
     pub ms_per_update: f64,
-    /// Mean ms of the five steps: target, critics, actor, temperature, soft update.
-    pub phase_ms: [f64; 5],
+    /// Mean ms of the four phases: target; both critics and the actor (side by side);
+    /// temperature; soft update.
+    pub phase_ms: [f64; 4],
 }
 
 impl fmt::Display for DsacBenchReport {
@@ -402,7 +403,7 @@ impl fmt::Display for DsacBenchReport {
             self.ms_per_update,
             1e3 / self.ms_per_update
         )?;
-        let names = ["target", "critics", "actor", "temperature", "soft update"];
+        let names = ["target", "critics + actor", "temperature", "soft update"];
         for (n, ms) in names.iter().zip(self.phase_ms) {
             writeln!(f, "  {n:<16} {ms:>8.2} ms")?;
         }
@@ -435,7 +436,7 @@ pub fn bench_dsac(
     for _ in 0..3 {
         learner.update(&batch, &eps, &eps);
     }
-    let mut phase = [0.0f64; 5];
+    let mut phase = [0.0f64; 4];
     let t0 = Instant::now();
     for _ in 0..updates {
         let s = learner.update(&batch, &eps, &eps);

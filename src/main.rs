@@ -165,7 +165,8 @@ struct EvalArgs {
 
 #[derive(clap::Args)]
 struct TrainArgs {
-    /// A built-in scene (env1, env2) or a path to a scene .toml file.
+    /// A built-in scene (env1, env2) or a path to a scene .toml file; a comma-separated list
+    /// trains in several at once (worker i in the (i mod n)-th).
     #[arg(long, default_value = "env1")]
     scene: String,
     /// The training domain (the paper trains in air only).
@@ -1063,15 +1064,22 @@ fn train(args: &TrainArgs) -> Result<()> {
         config.episode_steps = args.episode_steps;
     }
     config.validate("the command line")?;
-    let mut scene = Scene::load(&args.scene)?;
+    let mut scenes = args
+        .scene
+        .split(',')
+        .map(|name| Scene::load(name.trim()))
+        .collect::<Result<Vec<Scene>>>()?;
     if let Some(r) = args.approach_reward {
         if !r.is_finite() {
             return Err(huauv::Error::State(
                 "--approach-reward must be finite".into(),
             ));
         }
-        scene.task.approach_reward_per_m = r;
+        for scene in &mut scenes {
+            scene.task.approach_reward_per_m = r;
+        }
     }
+    let scene = scenes[0].clone();
     let domain: Domain = args.domain.parse()?;
     let sinks = args
         .sinks
@@ -1094,7 +1102,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         std::env::args().collect::<Vec<_>>().join(" ")
     );
     let spec = TrainSpec {
-        scene: scene.clone(),
+        scenes,
         domain,
         vehicle: VehicleParams::builtin(),
         config,

@@ -129,6 +129,64 @@ fn soft_update_is_polyak_averaging() {
 }
 
 #[test]
+fn the_target_actor_trails_the_actor_by_polyak_averaging() {
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let config = DsacConfig {
+        target_actor: true,
+        soft_update: 0.25,
+        ..tiny_config()
+    };
+    let mut learner = Learner::new(config, 6, 2);
+    let start = flat_parameters(learner.target_actor.as_ref().unwrap());
+    assert_eq!(start, flat_parameters(&learner.actor), "starts as a copy");
+    let batch = random_batch(&mut rng, 32, 6);
+    let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
+    learner.update(&batch, &eps, &eps);
+    let actor = flat_parameters(&learner.actor);
+    let target = flat_parameters(learner.target_actor.as_ref().unwrap());
+    assert_ne!(actor, start, "the actor moved");
+    for k in 0..actor.len() {
+        let want = 0.25 * actor[k] + 0.75 * start[k];
+        assert!((target[k] - want).abs() <= 1e-6 * (1.0 + want.abs()), "{k}");
+    }
+}
+
+#[test]
+fn the_critics_action_gradient_matches_autodiff() {
+    use burn::prelude::*;
+    let learner = Learner::new(tiny_config(), 6, 2);
+    let device = learner.device.clone();
+    let mut rng = ChaCha8Rng::seed_from_u64(4);
+    let mut normal =
+        |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
+    let (obs, action) = (normal(5 * 6), normal(5 * 2));
+    let plain = device.clone().without_autodiff();
+    let t = |v: &[f32], cols: usize, d: &Device| {
+        Tensor::<2>::from_data(TensorData::new(v.to_vec(), [v.len() / cols, cols]), d)
+    };
+    let (q, grad) = learner
+        .critic1
+        .valid()
+        .q_and_action_gradient(t(&obs, 6, &plain), t(&action, 2, &plain));
+    let action_leaf = t(&action, 2, &device).require_grad();
+    let q_auto = learner
+        .critic1
+        .forward(t(&obs, 6, &device), action_leaf.clone())
+        .mean_dim(1);
+    let grads = q_auto.clone().sum().backward();
+    let want = action_leaf.grad(&grads).expect("a gradient for the action");
+    let to = |x: Tensor<2>| x.into_data().try_to_vec::<f32>().unwrap();
+    let (q, q_auto) = (to(q), to(q_auto.without_autodiff()));
+    let (grad, want) = (to(grad), to(want));
+    for (a, b) in q.iter().zip(&q_auto) {
+        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    }
+    for (a, b) in grad.iter().zip(&want) {
+        assert!((a - b).abs() < 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+    }
+}
+
+#[test]
 fn seeded_learners_are_identical_and_targets_start_as_copies() {
     let a = Learner::new(tiny_config(), 6, 2);
     let b = Learner::new(tiny_config(), 6, 2);
@@ -158,10 +216,24 @@ fn random_batch(rng: &mut ChaCha8Rng, b: usize, obs: usize) -> Batch {
 
 #[test]
 fn checkpoint_round_trip_is_bit_for_bit_and_training_continues_identically() {
-    let dir = std::env::temp_dir().join(format!("huauv-ckpt-{}", std::process::id()));
+    round_trip(false);
+}
+
+#[test]
+fn checkpoint_round_trip_with_a_target_actor() {
+    round_trip(true);
+}
+
+fn round_trip(target_actor: bool) {
+    let dir =
+        std::env::temp_dir().join(format!("huauv-ckpt-{}-{target_actor}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
-    let mut a = Learner::new(tiny_config(), 6, 2);
+    let config = DsacConfig {
+        target_actor,
+        ..tiny_config()
+    };
+    let mut a = Learner::new(config, 6, 2);
     let batches: Vec<Batch> = (0..6).map(|_| random_batch(&mut rng, 32, 6)).collect();
     let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
     for b in &batches[..3] {
@@ -188,6 +260,11 @@ fn checkpoint_round_trip_is_bit_for_bit_and_training_continues_identically() {
     ] {
         assert_eq!(x, y);
     }
+    assert_eq!(a.target_actor.is_some(), target_actor);
+    assert_eq!(
+        a.target_actor.as_ref().map(flat_parameters),
+        b.target_actor.as_ref().map(flat_parameters)
+    );
     // Optimiser states too: the next updates are the same bit for bit.
     for batch in &batches[3..] {
         let sa = a.update(batch, &eps, &eps);

@@ -1,6 +1,6 @@
 //! Distributional Soft Actor-Critic (Ma et al. 2020), one update, in the paper's order:
 //!
-//! 1. **Target.** a' ~ pi(.|s') with log pi(a'|s'); the target critics give Z1'(s', a') and
+//! 1. **Target.** a' ~ pi(.|s') (or the target actor's pi', an option) with log pi(a'|s'); the target critics give Z1'(s', a') and
 //!    Z2'(s', a'), N quantiles each; per quantile j,
 //!    `y_j = r + gamma (1 - done) (min(Z1'_j, Z2'_j) - alpha log pi(a'|s'))`
 //!    (the minimum is taken element-wise, quantile by quantile).
@@ -14,7 +14,8 @@
 //!    with `Q_k` the mean of critic k's quantiles; one Adam step on the actor only.
 //! 4. **Temperature.** `L_alpha = -mean(log alpha (log pi(a|s) + H_target))`, H_target =
 //!    -dim(A) by default; one Adam step on log alpha.
-//! 5. **Targets.** Polyak averaging, `theta' <- tau theta + (1 - tau) theta'`.
+//! 5. **Targets.** Polyak averaging, `theta' <- tau theta + (1 - tau) theta'`, for the target
+//!    critics (and the target actor when there is one).
 //!
 //! Quantile fractions are fixed: tau_i = (i + 0.5) / N, the midpoints of N equal bins (the
 //! reference code's `fix`).
@@ -39,55 +40,68 @@ pub fn quantile_huber(z: &[f32], y: &[f32], taus: &[f32], kappa: f32) -> (f32, V
     let n = taus.len();
     let batch = z.len() / n;
     assert_eq!(z.len(), y.len(), "z and y have the same shape");
-    let scale = 1.0 / (batch * n) as f32;
     let mut grad = vec![0.0f32; z.len()];
-    // Rows are independent: split them over the cores.
-    let threads = std::thread::available_parallelism()
-        .map(|t| t.get())
-        .unwrap_or(1)
-        .min(batch.max(1));
-    let rows_per = batch.div_ceil(threads.max(1)).max(1);
-    let losses: Vec<f64> = std::thread::scope(|s| {
-        let handles: Vec<_> = grad
-            .chunks_mut(rows_per * n)
-            .enumerate()
-            .map(|(c, g)| {
-                let first = c * rows_per;
-                s.spawn(move || {
-                    let mut loss = 0.0f64;
-                    for (r, g_row) in g.chunks_mut(n).enumerate() {
-                        let row = first + r;
-                        let zr = &z[row * n..(row + 1) * n];
-                        let yr = &y[row * n..(row + 1) * n];
-                        for i in 0..n {
-                            let (tau, zi) = (taus[i], zr[i]);
-                            let (mut li, mut gi) = (0.0f32, 0.0f32);
-                            for &yj in yr {
-                                let u = yj - zi;
-                                let w = if u < 0.0 { 1.0 - tau } else { tau };
-                                let a = u.abs();
-                                li += w * if a <= kappa {
-                                    0.5 * u * u
-                                } else {
-                                    kappa * (a - 0.5 * kappa)
-                                };
-                                // dH/du = clamp(u), du/dz = -1.
-                                gi -= w * u.clamp(-kappa, kappa);
-                            }
-                            loss += li as f64;
-                            g_row[i] = gi * scale;
-                        }
-                    }
-                    loss
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("loss thread"))
-            .collect()
-    });
-    ((losses.iter().sum::<f64>() * scale as f64) as f32, grad)
+    #[cfg(target_arch = "x86_64")]
+    let loss = if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2, checked just above.
+        unsafe { quantile_huber_avx2(z, y, taus, kappa, &mut grad) }
+    } else {
+        quantile_huber_rows(z, y, taus, kappa, &mut grad)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let loss = quantile_huber_rows(z, y, taus, kappa, &mut grad);
+    let scale = 1.0 / (batch * n) as f32;
+    for g in &mut grad {
+        *g *= scale;
+    }
+    ((loss * scale as f64) as f32, grad)
+}
+
+/// [`quantile_huber_rows`] compiled for AVX2 (8 lanes instead of SSE's 4); the same
+/// operations in the same order, so the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn quantile_huber_avx2(z: &[f32], y: &[f32], taus: &[f32], kappa: f32, grad: &mut [f32]) -> f64 {
+    quantile_huber_rows(z, y, taus, kappa, grad)
+}
+
+/// The unscaled loss (summed over rows, i and j) and gradient of every row.
+#[inline(always)]
+fn quantile_huber_rows(z: &[f32], y: &[f32], taus: &[f32], kappa: f32, grad: &mut [f32]) -> f64 {
+    let n = taus.len();
+    let mut row_loss = vec![0.0f32; n];
+    let mut loss = 0.0f64;
+    for ((zr, yr), g_row) in z.chunks(n).zip(y.chunks(n)).zip(grad.chunks_mut(n)) {
+        row_loss.fill(0.0);
+        g_row.fill(0.0);
+        // Target quantile j outside, online quantile i inside: the inner loop is element-wise
+        // over i with plain selects (not f32::min or clamp, whose NaN rules cost
+        // instructions), so it vectorises, and every i still sums over j in order, as a plain
+        // double loop would.
+        for &yj in yr {
+            for (((l, g), &zi), &tau) in row_loss.iter_mut().zip(g_row.iter_mut()).zip(zr).zip(taus)
+            {
+                let u = yj - zi;
+                let w = if u < 0.0 { 1.0 - tau } else { tau };
+                let a = u.abs();
+                // Huber: c (a - c/2) with c = min(a, kappa) is u^2/2 inside and
+                // kappa (a - kappa/2) outside, exactly so in f32 (a - a/2 is exact).
+                let c = if a < kappa { a } else { kappa };
+                *l += w * (c * (a - 0.5 * c));
+                // dH/du = clamp(u, -kappa, kappa), du/dz = -1.
+                let du = if u > kappa {
+                    kappa
+                } else if u < -kappa {
+                    -kappa
+                } else {
+                    u
+                };
+                *g -= w * du;
+            }
+        }
+        loss += row_loss.iter().map(|l| *l as f64).sum::<f64>();
+    }
+    loss
 }
 
 /// Step 1: `y_j = r + gamma (1 - done) (min(z1_j, z2_j) - alpha log_prob)`, all `[batch, n]`
@@ -149,9 +163,9 @@ pub struct UpdateStats {
     pub quantile_spread: f32,
     /// Mean -log pi of the actor's samples.
     pub entropy: f32,
-    /// Wall time of the update's five steps (target, critics, actor, temperature, soft
+    /// Wall time of the update's four phases (target; critics and actor, side by side; temperature; soft
     /// update), in ms.
-    pub phase_ms: [f32; 5],
+    pub phase_ms: [f32; 4],
 }
 
 /// Adam on one scalar (log alpha), the same update rule as burn's for tensors.
@@ -240,6 +254,8 @@ pub struct Learner {
     pub critic2: Critic,
     pub target1: Critic,
     pub target2: Critic,
+    /// The target actor, when `config.target_actor` is set (plain device).
+    pub target_actor: Option<Actor>,
     pub actor_optim: ModuleOptimizer,
     pub critic1_optim: ModuleOptimizer,
     pub critic2_optim: ModuleOptimizer,
@@ -271,6 +287,7 @@ impl Learner {
         // Targets never need gradients: they live on the plain (non-autodiff) device.
         let target1 = critic1.valid();
         let target2 = critic2.valid();
+        let target_actor = config.target_actor.then(|| actor.valid());
         let log_alpha = config.initial_alpha.ln();
         let taus = quantile_fractions(n);
         Learner {
@@ -283,6 +300,7 @@ impl Learner {
             critic2,
             target1,
             target2,
+            target_actor,
             actor_optim: adam(),
             critic1_optim: adam(),
             critic2_optim: adam(),
@@ -324,7 +342,7 @@ impl Learner {
         let (lr_actor, lr_critic, lr_alpha) = (cfg.lr_actor, cfg.lr_critic, cfg.lr_alpha);
         let alpha = self.alpha();
         let mut clock = std::time::Instant::now();
-        let mut phase_ms = [0.0f32; 5];
+        let mut phase_ms = [0.0f32; 4];
         let mut lap = |i: usize, clock: &mut std::time::Instant| {
             let now = std::time::Instant::now();
             phase_ms[i] = (now - *clock).as_secs_f32() * 1e3;
@@ -335,10 +353,12 @@ impl Learner {
         let next_obs = self.plain(&batch.next_obs, b);
 
         // 1. The target quantiles, all on the plain device: no gradients, no graph.
-        let (next_action, next_log_prob) = self
-            .actor
-            .valid()
-            .sample(next_obs.clone(), self.plain(eps_next, b));
+        let next_actor = match &self.target_actor {
+            Some(target) => target.clone(),
+            None => self.actor.valid(),
+        };
+        let (next_action, next_log_prob) =
+            next_actor.sample(next_obs.clone(), self.plain(eps_next, b));
         // The two target critics are independent: one thread each.
         let (next_z1, next_z2) = {
             let (t1, t2) = (&self.target1, &self.target2);
@@ -360,8 +380,11 @@ impl Learner {
         );
         lap(0, &mut clock);
 
-        // 2. The critics: quantile Huber loss, its gradient by hand, one Adam step each; the
-        // two are independent, so they run side by side.
+        // 2. The critics: quantile Huber loss, its gradient by hand, one Adam step each.
+        // 3. The actor, through the critics as they were before this update's critic step (the
+        // reference code's order): dQ/da by hand, then `alpha log pi - sum(a * dQ_min/da)`,
+        // whose gradient in the actor's weights is that of `alpha log pi - min_k Q_k`. The
+        // three steps are independent, so they run side by side.
         let taus = &self.taus;
         let device = &self.device;
         let step_critic =
@@ -375,15 +398,59 @@ impl Learner {
                 let g = GradientsParams::from_grads(grads, &critic);
                 (optim.step(lr_critic, critic, g), loss, z_values)
             };
-        let (c1, c2) = (self.critic1.clone(), self.critic2.clone());
-        let (o1, o2) = (&mut self.critic1_optim, &mut self.critic2_optim);
-        let ((c1, loss1, z1), (c2, loss2, _)) = std::thread::scope(|s| {
-            let h = s.spawn(|| step_critic(c1, o1));
-            let second = step_critic(c2, o2);
-            (h.join().expect("critic thread"), second)
-        });
+        let obs_plain = self.plain(&batch.obs, b);
+        let eps_pi = self.tensor(eps_pi, b);
+        let (critic1_plain, critic2_plain) = (self.critic1.valid(), self.critic2.valid());
+        let step_actor = |actor: Actor, optim: &mut ModuleOptimizer| -> (Actor, f32, Vec<f32>) {
+            let (pi_action, log_prob) = actor.sample(obs_plain.clone(), eps_pi);
+            let action_values = pi_action.clone().without_autodiff();
+            let (q1, g1) =
+                critic1_plain.q_and_action_gradient(obs_plain.clone(), action_values.clone());
+            let (q2, g2) = critic2_plain.q_and_action_gradient(obs_plain, action_values);
+            let (q1, q2, g1, g2) = (to_vec(q1), to_vec(q2), to_vec(g1), to_vec(g2));
+            let log_probs = to_vec(log_prob.clone());
+            let a_dim = g1.len() / b;
+            let mut dq_min = Vec::with_capacity(b * a_dim);
+            let mut actor_loss = 0.0f64;
+            for r in 0..b {
+                let (q, g) = if q1[r] <= q2[r] {
+                    (q1[r], &g1)
+                } else {
+                    (q2[r], &g2)
+                };
+                dq_min.extend_from_slice(&g[r * a_dim..(r + 1) * a_dim]);
+                actor_loss += (alpha * log_probs[r] - q) as f64;
+            }
+            let dq_min = Tensor::from_data(TensorData::new(dq_min, [b, a_dim]), device);
+            let surrogate = (log_prob.mul_scalar(alpha) - (pi_action * dq_min).sum_dim(1)).mean();
+            let g = GradientsParams::from_grads(surrogate.backward(), &actor);
+            let actor = optim.step(lr_actor, actor, g);
+            (actor, (actor_loss / b as f64) as f32, log_probs)
+        };
+        let (c1, c2, actor) = (
+            self.critic1.clone(),
+            self.critic2.clone(),
+            self.actor.clone(),
+        );
+        let (o1, o2, oa) = (
+            &mut self.critic1_optim,
+            &mut self.critic2_optim,
+            &mut self.actor_optim,
+        );
+        let ((c1, loss1, z1), (c2, loss2, _), (actor, actor_loss, log_probs)) =
+            std::thread::scope(|s| {
+                let h1 = s.spawn(|| step_critic(c1, o1));
+                let h2 = s.spawn(|| step_critic(c2, o2));
+                let actor_step = step_actor(actor, oa);
+                (
+                    h1.join().expect("critic thread"),
+                    h2.join().expect("critic thread"),
+                    actor_step,
+                )
+            });
         self.critic1 = c1;
         self.critic2 = c2;
+        self.actor = actor;
         let critic_loss = loss1 + loss2;
         let n = self.taus.len();
         let (mut q_mean, mut quantile_spread) = (0.0f32, 0.0f32);
@@ -396,42 +463,23 @@ impl Learner {
 
         lap(1, &mut clock);
 
-        // 3. The actor, through the updated critics held constant (plain copies: the gradient
-        // reaches the action, not the critics' weights).
-        let obs_plain = self.plain(&batch.obs, b);
-        let (pi_action, log_prob) = self.actor.sample(obs_plain.clone(), self.tensor(eps_pi, b));
-        let q1 = self
-            .critic1
-            .valid()
-            .forward(obs_plain.clone(), pi_action.clone())
-            .mean_dim(1);
-        let q2 = self
-            .critic2
-            .valid()
-            .forward(obs_plain, pi_action)
-            .mean_dim(1);
-        let actor_loss_t = (log_prob.clone().mul_scalar(alpha) - q1.min_pair(q2)).mean();
-        let actor_loss = actor_loss_t.clone().into_scalar::<f32>();
-        let g = GradientsParams::from_grads(actor_loss_t.backward(), &self.actor);
-        self.actor = self.actor_optim.step(lr_actor, self.actor.clone(), g);
-
-        lap(2, &mut clock);
-
         // 4. The temperature: d L_alpha / d log alpha = -mean(log pi + H_target).
-        let log_probs = to_vec(log_prob);
         let mean_log_prob = log_probs.iter().map(|v| *v as f64).sum::<f64>() / b as f64;
         let h_target = self.target_entropy() as f64;
         let alpha_grad = -(mean_log_prob + h_target);
         let alpha_loss = (-(self.log_alpha as f64) * (mean_log_prob + h_target)) as f32;
         self.log_alpha -= self.alpha_optim.step(alpha_grad, lr_alpha) as f32;
 
-        lap(3, &mut clock);
+        lap(2, &mut clock);
 
-        // 5. The target critics.
+        // 5. The target networks.
         self.target1 = soft_update(&self.critic1, self.target1.clone(), tau_soft);
         self.target2 = soft_update(&self.critic2, self.target2.clone(), tau_soft);
+        if let Some(target) = self.target_actor.take() {
+            self.target_actor = Some(soft_update(&self.actor, target, tau_soft));
+        }
         self.updates += 1;
-        lap(4, &mut clock);
+        lap(3, &mut clock);
 
         UpdateStats {
             critic_loss: 0.5 * critic_loss,

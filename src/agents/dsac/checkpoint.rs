@@ -1,8 +1,8 @@
 //! Checkpoints: everything a run needs to continue, written atomically, checked on load.
 //!
 //! A checkpoint is a folder (`runs/NAME/checkpoint/`):
-//! * `actor.bpk`, `critic1.bpk`, `critic2.bpk`, `target1.bpk`, `target2.bpk`: the networks
-//!   (burnpack files);
+//! * `actor.bpk`, `critic1.bpk`, `critic2.bpk`, `target1.bpk`, `target2.bpk` (and
+//!   `target_actor.bpk` when the run keeps one): the networks (burnpack files);
 //! * `actor_optim.bin`, `critic1_optim.bin`, `critic2_optim.bin`: the Adam states;
 //! * `state.json`: the format version, the configuration, the counters (updates, environment
 //!   steps, episodes, rounds), log alpha and its Adam state, the shapes, and the size and FNV-1a
@@ -149,6 +149,12 @@ pub fn save(
     for (name, bytes) in nets {
         write(format!("{name}.bpk"), bytes)?;
     }
+    if let Some(target) = &learner.target_actor {
+        write(
+            "target_actor.bpk".into(),
+            network_bytes(target, "the target actor")?,
+        )?;
+    }
     let optims = [
         ("actor_optim", &learner.actor_optim),
         ("critic1_optim", &learner.critic1_optim),
@@ -253,6 +259,10 @@ pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
             "target1" => load_network(&mut learner.target1, bytes, &path)?,
             _ => load_network(&mut learner.target2, bytes, &path)?,
         }
+    }
+    if let Some(target) = learner.target_actor.as_mut() {
+        let bytes = take(&mut contents, "target_actor.bpk", dir)?;
+        load_network(target, bytes, &dir.join("target_actor.bpk"))?;
     }
     for name in OPTIMISERS {
         let file = format!("{name}.bin");

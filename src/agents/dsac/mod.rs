@@ -35,8 +35,11 @@ pub struct DsacConfig {
     /// Quantiles per critic (N).
     pub quantiles: usize,
     pub gamma: f32,
-    /// Polyak factor of the target critics (tau).
+    /// Polyak factor of the target networks (tau).
     pub soft_update: f32,
+    /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
+    /// reference code does); off: a' comes from the online actor, as in SAC.
+    pub target_actor: bool,
     pub lr_actor: f64,
     pub lr_critic: f64,
     pub lr_alpha: f64,
@@ -70,6 +73,7 @@ impl Default for DsacConfig {
             quantiles: 64,
             gamma: 0.99,
             soft_update: 0.005,
+            target_actor: false,
             lr_actor: 1e-3,
             lr_critic: 1e-3,
             lr_alpha: 1e-3,

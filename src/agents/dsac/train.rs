@@ -30,7 +30,9 @@ use crate::task::{Action, MonitoringEnv, Observation};
 
 /// What to train.
 pub struct TrainSpec {
-    pub scene: Scene,
+    /// The training scenes: worker i trains in `scenes[i % len]` (one scene, or several side
+    /// by side; their observations must have the same size).
+    pub scenes: Vec<Scene>,
     pub domain: Domain,
     pub vehicle: VehicleParams,
     pub config: DsacConfig,
@@ -242,9 +244,23 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         source,
     })?;
     let ckpt_dir = out.join(checkpoint::CHECKPOINT_DIR);
-    let probe = MonitoringEnv::new(spec.scene.clone(), spec.domain, spec.vehicle.clone());
-    let obs_dim = probe.observation_len();
-    drop(probe);
+    let first = spec
+        .scenes
+        .first()
+        .ok_or_else(|| Error::State("train: no scene to train in".into()))?;
+    let obs_dim =
+        MonitoringEnv::new(first.clone(), spec.domain, spec.vehicle.clone()).observation_len();
+    for scene in &spec.scenes[1..] {
+        let len =
+            MonitoringEnv::new(scene.clone(), spec.domain, spec.vehicle.clone()).observation_len();
+        if len != obs_dim {
+            return Err(Error::State(format!(
+                "train: scene {} gives {len} observations, scene {} gives {obs_dim}: one policy \
+                 cannot train in both",
+                scene.name, first.name
+            )));
+        }
+    }
 
     let (mut learner, mut progress) = if spec.resume {
         let (learner, progress, _) = checkpoint::load(&ckpt_dir)?;
@@ -271,9 +287,11 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
     };
     let config = learner.config.clone();
     let seed = config.seed;
-    let mut scene = spec.scene.clone();
+    let mut scenes = spec.scenes.clone();
     if let Some(steps) = config.episode_steps {
-        scene.task.horizon_steps = steps;
+        for scene in &mut scenes {
+            scene.task.horizon_steps = steps;
+        }
     }
 
     let k = config.workers;
@@ -286,7 +304,8 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
             } else {
                 0
             };
-            Worker::new(i, &scene, spec.domain, &spec.vehicle, seed, next)
+            let scene = &scenes[i % scenes.len()];
+            Worker::new(i, scene, spec.domain, &spec.vehicle, seed, next)
         })
         .collect();
     for w in &workers {
