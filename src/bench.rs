@@ -384,6 +384,9 @@ pub struct DsacBenchReport {
     pub hidden: usize,
     pub quantiles: usize,
     pub updates: usize,
+    pub device: &'static str,
+    /// "fixed" or "iqn".
+    pub fractions: &'static str,
     pub ms_per_update: f64,
     /// Mean ms of the four phases: target; both critics and the actor (side by side);
     /// temperature; soft update.
@@ -394,8 +397,14 @@ impl fmt::Display for DsacBenchReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
             f,
-            "bench dsac: batch {}, hidden {}x{}, {} quantiles, {} updates (burn flex backend)",
-            self.batch_size, self.hidden, self.hidden, self.quantiles, self.updates
+            "bench dsac: batch {}, hidden {}x{}, {} {} quantiles, {} updates, on {}",
+            self.batch_size,
+            self.hidden,
+            self.hidden,
+            self.quantiles,
+            self.fractions,
+            self.updates,
+            self.device
         )?;
         writeln!(
             f,
@@ -416,7 +425,8 @@ pub fn bench_dsac(
     config: &crate::agents::dsac::DsacConfig,
     obs_dim: usize,
     updates: usize,
-) -> DsacBenchReport {
+    device: crate::agents::dsac::algorithm::LearnerDevice,
+) -> crate::error::Result<DsacBenchReport> {
     use crate::agents::dsac::algorithm::{Batch, Learner};
     use rand_distr::{Distribution, StandardNormal};
 
@@ -432,7 +442,7 @@ pub fn bench_dsac(
         done: vec![0.0; b],
     };
     let eps: Vec<f32> = normal(b * 2);
-    let mut learner = Learner::new(config.clone(), obs_dim, 2);
+    let mut learner = Learner::new_on(config.clone(), obs_dim, 2, device.burn_device()?);
     for _ in 0..3 {
         learner.update(&batch, &eps, &eps);
     }
@@ -445,12 +455,17 @@ pub fn bench_dsac(
         }
     }
     let ms_per_update = t0.elapsed().as_secs_f64() * 1e3 / updates.max(1) as f64;
-    DsacBenchReport {
+    Ok(DsacBenchReport {
         batch_size: b,
         hidden: config.hidden,
         quantiles: config.quantiles,
         updates,
+        device: device.name(),
+        fractions: match config.fractions {
+            crate::agents::dsac::QuantileFractions::Fixed => "fixed",
+            crate::agents::dsac::QuantileFractions::Iqn => "iqn",
+        },
         ms_per_update,
         phase_ms: phase.map(|p| p / updates.max(1) as f64),
-    }
+    })
 }

@@ -204,6 +204,12 @@ struct TrainArgs {
     hidden: Option<usize>,
     #[arg(long)]
     quantiles: Option<usize>,
+    /// Quantile fractions: fixed (midpoints; the default) or iqn (sampled per row).
+    #[arg(long)]
+    fractions: Option<String>,
+    /// Keep a soft-updated target actor for the target's next action.
+    #[arg(long)]
+    target_actor: bool,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -217,6 +223,10 @@ struct TrainArgs {
     /// save:PATH.rrd or connect:HOST:PORT (repeatable): training metrics and recorded episodes.
     #[arg(long = "rerun", value_name = "SINK")]
     sinks: Vec<String>,
+    /// Where the learner runs: cpu (burn flex), wgpu (needs the `gpu` cargo feature) or cuda
+    /// (the `cuda` feature). The workers act on the CPU either way.
+    #[arg(long, default_value = "cpu")]
+    device: String,
 }
 
 #[derive(clap::Args)]
@@ -288,6 +298,12 @@ enum BenchCommand {
         hidden: usize,
         #[arg(long, default_value_t = 64)]
         quantiles: usize,
+        /// cpu, wgpu (`gpu` feature) or cuda (`cuda` feature).
+        #[arg(long, default_value = "cpu")]
+        device: String,
+        /// fixed or iqn quantile fractions.
+        #[arg(long, default_value = "fixed")]
+        fractions: String,
     },
     /// Cost of telemetry per step: the same episodes with it off, then logging to Rerun.
     Telemetry {
@@ -412,17 +428,24 @@ fn main() -> ExitCode {
                     batch_size,
                     hidden,
                     quantiles,
+                    device,
+                    fractions,
                 },
-        }) => {
+        }) => (|| {
             let config = huauv::agents::dsac::DsacConfig {
                 batch_size,
                 hidden,
                 quantiles,
+                fractions: fractions.parse()?,
                 ..Default::default()
             };
-            print!("{}", huauv::bench::bench_dsac(&config, 45, updates));
+            let device: huauv::agents::dsac::algorithm::LearnerDevice = device.parse()?;
+            print!(
+                "{}",
+                huauv::bench::bench_dsac(&config, 45, updates, device)?
+            );
             Ok(())
-        }
+        })(),
         None => demo(),
     };
     match outcome {
@@ -1063,6 +1086,12 @@ fn train(args: &TrainArgs) -> Result<()> {
     if args.episode_steps.is_some() {
         config.episode_steps = args.episode_steps;
     }
+    if let Some(f) = &args.fractions {
+        config.fractions = f.parse()?;
+    }
+    if args.target_actor {
+        config.target_actor = true;
+    }
     config.validate("the command line")?;
     let mut scenes = args
         .scene
@@ -1110,6 +1139,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         out: out.clone(),
         resume,
         notes,
+        device: args.device.parse()?,
     };
     let bar = indicatif::ProgressBar::new(args.episodes);
     bar.set_style(

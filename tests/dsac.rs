@@ -1,13 +1,13 @@
 //! DSAC: the loss against hand-computed values, the target, the soft update, checkpoints bit for
 //! bit (and clear errors for bad ones), and a short learning test on a tiny task.
 
-use huauv::agents::dsac::DsacConfig;
 use huauv::agents::dsac::algorithm::{
-    Batch, Learner, ScalarAdam, flat_parameters, quantile_fractions, quantile_huber, soft_update,
-    target_quantiles,
+    Batch, Fractions, Learner, ScalarAdam, flat_parameters, quantile_fractions, quantile_huber,
+    quantile_huber_weighted, soft_update, target_quantiles,
 };
 use huauv::agents::dsac::checkpoint::{self, Progress};
 use huauv::agents::dsac::nets::InferenceActor;
+use huauv::agents::dsac::{DsacConfig, QuantileFractions};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -73,6 +73,73 @@ fn quantile_huber_gradient_matches_finite_differences() {
             grad[k]
         );
     }
+}
+
+#[test]
+fn sampled_fractions_are_ordered_midpoints_of_bins_that_sum_to_one() {
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let f = Fractions::sampled(3, 8, &mut rng);
+    assert_eq!((f.tau_hat.len(), f.width.len()), (24, 24));
+    for (taus, widths) in f.tau_hat.chunks(8).zip(f.width.chunks(8)) {
+        let total: f32 = widths.iter().sum();
+        assert!((total - 1.0).abs() < 1e-5, "{total}");
+        // U(0,1) + 0.1 normalised: no bin is narrower than 0.1 / (1.1 N) of the whole.
+        assert!(widths.iter().all(|w| *w > 0.1 / (1.1 * 8.0)), "{widths:?}");
+        let mut below = 0.0;
+        for (t, w) in taus.iter().zip(widths) {
+            assert!((t - (below + 0.5 * w)).abs() < 1e-6, "a midpoint");
+            below += w;
+        }
+        assert!(taus.windows(2).all(|p| p[0] < p[1]) && taus[0] > 0.0 && taus[7] < 1.0);
+    }
+    assert_ne!(
+        f.tau_hat[..8],
+        f.tau_hat[8..16],
+        "rows draw their own fractions"
+    );
+    let again = Fractions::sampled(3, 8, &mut ChaCha8Rng::seed_from_u64(21));
+    assert_eq!(f, again, "the same seed, the same fractions");
+    let fixed = Fractions::fixed(4);
+    assert_eq!(fixed.tau_hat, vec![0.125, 0.375, 0.625, 0.875]);
+    assert_eq!(fixed.width, vec![0.25; 4]);
+}
+
+#[test]
+fn the_weighted_quantile_loss_matches_hand_values_and_the_fixed_form() {
+    // Unit weights and shared fractions: bit for bit the fixed-fraction loss.
+    let mut rng = ChaCha8Rng::seed_from_u64(6);
+    let z: Vec<f32> = (0..4 * 8)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
+    let y: Vec<f32> = (0..4 * 8)
+        .map(|_| StandardNormal.sample(&mut rng))
+        .collect();
+    let taus = quantile_fractions(8);
+    let (l1, g1) = quantile_huber(&z, &y, &taus, 1.0);
+    let ones = vec![1.0f32; 32];
+    let (l2, g2) = quantile_huber_weighted(&z, &y, 8, &taus, Some(&ones), 1.0);
+    assert_eq!(l1.to_bits(), l2.to_bits());
+    assert_eq!(g1, g2);
+    // One row, two quantiles, per-row fractions (0.2, 0.7), target weights (0.5, 1.5):
+    // z = (0, 1), y = (0.5, 3). Pairs (i, j): u = y_j - z_i.
+    //   i=0 (tau 0.2): u = 0.5 -> w 0.2, H 0.125; u = 3 -> w 0.2, H 2.5
+    //   i=1 (tau 0.7): u = -0.5 -> w 0.3, H 0.125; u = 2 -> w 0.7, H 1.5
+    // L = 1/2 [0.5 (0.2*0.125 + 0.3*0.125) + 1.5 (0.2*2.5 + 0.7*1.5)] = 1.1781
+    let (loss, grad) = quantile_huber_weighted(
+        &[0.0, 1.0],
+        &[0.5, 3.0],
+        2,
+        &[0.2, 0.7],
+        Some(&[0.5, 1.5]),
+        1.0,
+    );
+    assert!((loss - 1.178_125).abs() < 1e-6, "{loss}");
+    // dL/dz_0 = -1/2 [0.5*0.2*0.5 + 1.5*0.2*1] = -0.175
+    // dL/dz_1 = -1/2 [0.5*0.3*(-0.5) + 1.5*0.7*1] = -0.4875
+    assert!(
+        (grad[0] + 0.175).abs() < 1e-6 && (grad[1] + 0.4875).abs() < 1e-6,
+        "{grad:?}"
+    );
 }
 
 #[test]
@@ -216,24 +283,26 @@ fn random_batch(rng: &mut ChaCha8Rng, b: usize, obs: usize) -> Batch {
 
 #[test]
 fn checkpoint_round_trip_is_bit_for_bit_and_training_continues_identically() {
-    round_trip(false);
+    round_trip(false, QuantileFractions::Fixed);
 }
 
 #[test]
-fn checkpoint_round_trip_with_a_target_actor() {
-    round_trip(true);
+fn checkpoint_round_trip_with_a_target_actor_and_iqn_critics() {
+    round_trip(true, QuantileFractions::Iqn);
 }
 
-fn round_trip(target_actor: bool) {
+fn round_trip(target_actor: bool, fractions: QuantileFractions) {
     let dir =
         std::env::temp_dir().join(format!("huauv-ckpt-{}-{target_actor}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let mut rng = ChaCha8Rng::seed_from_u64(3);
     let config = DsacConfig {
         target_actor,
+        fractions,
         ..tiny_config()
     };
     let mut a = Learner::new(config, 6, 2);
+    assert_eq!(a.critic1.is_iqn(), fractions == QuantileFractions::Iqn);
     let batches: Vec<Batch> = (0..6).map(|_| random_batch(&mut rng, 32, 6)).collect();
     let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
     for b in &batches[..3] {
@@ -349,7 +418,18 @@ fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
 /// by far within 1500 updates.
 #[test]
 fn dsac_learns_a_tiny_reaching_task() {
+    learns_a_tiny_reaching_task(QuantileFractions::Fixed, false);
+}
+
+#[test]
+fn dsac_with_iqn_fractions_and_a_target_actor_learns_the_tiny_task() {
+    learns_a_tiny_reaching_task(QuantileFractions::Iqn, true);
+}
+
+fn learns_a_tiny_reaching_task(fractions: QuantileFractions, target_actor: bool) {
     let config = DsacConfig {
+        fractions,
+        target_actor,
         hidden: 64,
         quantiles: 16,
         batch_size: 64,
@@ -496,8 +576,21 @@ fn train_resume_and_evaluate_from_the_command_line() {
     let again = huauv(&args);
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
-    // Resume to 8 episodes: the log goes on from where it was.
-    let out = huauv(&["train", "--episodes", "8", "--resume", r]);
+    // A run stopped after its last checkpoint logged episodes that the resumed run does again:
+    // they go, so that no episode is in the log twice.
+    let mut log = episodes.clone();
+    log.push_str(&format!("{first},0,777,40,0,0,0,0,0\n"));
+    std::fs::write(run.join("episodes.csv"), log).unwrap();
+    // Resume to 8 episodes, now in both scenes side by side: the log goes on from where it was.
+    let out = huauv(&[
+        "train",
+        "--episodes",
+        "8",
+        "--resume",
+        r,
+        "--scene",
+        "env2,env1",
+    ]);
     assert!(
         out.status.success(),
         "{}",
@@ -506,6 +599,10 @@ fn train_resume_and_evaluate_from_the_command_line() {
     let episodes = std::fs::read_to_string(run.join("episodes.csv")).unwrap();
     let rows: Vec<&str> = episodes.lines().skip(1).collect();
     assert!(rows.len() >= 8 && rows.len() > first, "{episodes}");
+    assert!(
+        !episodes.contains(",777,"),
+        "the stale row is gone: {episodes}"
+    );
     let numbers: Vec<u64> = rows
         .iter()
         .map(|l| l.split(',').next().unwrap().parse().unwrap())

@@ -17,8 +17,10 @@
 //! 5. **Targets.** Polyak averaging, `theta' <- tau theta + (1 - tau) theta'`, for the target
 //!    critics (and the target actor when there is one).
 //!
-//! Quantile fractions are fixed: tau_i = (i + 0.5) / N, the midpoints of N equal bins (the
-//! reference code's `fix`).
+//! Quantile fractions ([`Fractions`]) are fixed, tau_i = (i + 0.5) / N, the midpoints of N
+//! equal bins (the reference code's `fix`, and the default), or IQN-style: drawn afresh per
+//! row for the target, the critics and the actor, with critics that take the fraction as
+//! input, each target quantile weighted by its bin's width (the reference code's `iqn`).
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -37,19 +39,46 @@ pub fn quantile_fractions(n: usize) -> Vec<f32> {
 /// `L = 1/(B N) sum_b sum_i sum_j |tau_i - 1{u < 0}| H_kappa(u)`, `u = y_bj - z_bi`,
 /// `H_kappa(u) = u^2 / 2` for `|u| <= kappa`, else `kappa (|u| - kappa / 2)`.
 pub fn quantile_huber(z: &[f32], y: &[f32], taus: &[f32], kappa: f32) -> (f32, Vec<f32>) {
-    let n = taus.len();
-    let batch = z.len() / n;
+    quantile_huber_weighted(z, y, taus.len(), taus, None, kappa)
+}
+
+/// [`quantile_huber`] for sampled (IQN) fractions: `n` quantiles per row; `taus` holds the
+/// online fractions tau_i, shared (`[n]`) or per row (`[batch, n]`); `target_weights`, when
+/// given (`[batch, n]`), weighs target quantile j by `N * width_j` of its fraction's bin (so
+/// that fixed fractions, all of width 1/N, weigh 1), as the reference code weighs by the
+/// bins' widths.
+pub fn quantile_huber_weighted(
+    z: &[f32],
+    y: &[f32],
+    n: usize,
+    taus: &[f32],
+    target_weights: Option<&[f32]>,
+    kappa: f32,
+) -> (f32, Vec<f32>) {
     assert_eq!(z.len(), y.len(), "z and y have the same shape");
+    assert!(
+        taus.len() == n || taus.len() == z.len(),
+        "taus are [n] or [batch, n]"
+    );
+    let batch = z.len() / n;
     let mut grad = vec![0.0f32; z.len()];
+    let args = HuberArgs {
+        z,
+        y,
+        n,
+        taus,
+        weights: target_weights,
+        kappa,
+    };
     #[cfg(target_arch = "x86_64")]
     let loss = if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2, checked just above.
-        unsafe { quantile_huber_avx2(z, y, taus, kappa, &mut grad) }
+        unsafe { quantile_huber_avx2(&args, &mut grad) }
     } else {
-        quantile_huber_rows(z, y, taus, kappa, &mut grad)
+        quantile_huber_rows(&args, &mut grad)
     };
     #[cfg(not(target_arch = "x86_64"))]
-    let loss = quantile_huber_rows(z, y, taus, kappa, &mut grad);
+    let loss = quantile_huber_rows(&args, &mut grad);
     let scale = 1.0 / (batch * n) as f32;
     for g in &mut grad {
         *g *= scale;
@@ -57,32 +86,57 @@ pub fn quantile_huber(z: &[f32], y: &[f32], taus: &[f32], kappa: f32) -> (f32, V
     ((loss * scale as f64) as f32, grad)
 }
 
+struct HuberArgs<'a> {
+    z: &'a [f32],
+    y: &'a [f32],
+    n: usize,
+    taus: &'a [f32],
+    weights: Option<&'a [f32]>,
+    kappa: f32,
+}
+
 /// [`quantile_huber_rows`] compiled for AVX2 (8 lanes instead of SSE's 4); the same
 /// operations in the same order, so the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-fn quantile_huber_avx2(z: &[f32], y: &[f32], taus: &[f32], kappa: f32, grad: &mut [f32]) -> f64 {
-    quantile_huber_rows(z, y, taus, kappa, grad)
+fn quantile_huber_avx2(args: &HuberArgs, grad: &mut [f32]) -> f64 {
+    quantile_huber_rows(args, grad)
 }
 
 /// The unscaled loss (summed over rows, i and j) and gradient of every row.
 #[inline(always)]
-fn quantile_huber_rows(z: &[f32], y: &[f32], taus: &[f32], kappa: f32, grad: &mut [f32]) -> f64 {
-    let n = taus.len();
+fn quantile_huber_rows(args: &HuberArgs, grad: &mut [f32]) -> f64 {
+    let HuberArgs {
+        z,
+        y,
+        n,
+        taus,
+        weights,
+        kappa,
+    } = *args;
     let mut row_loss = vec![0.0f32; n];
     let mut loss = 0.0f64;
-    for ((zr, yr), g_row) in z.chunks(n).zip(y.chunks(n)).zip(grad.chunks_mut(n)) {
+    let rows = z.chunks(n).zip(y.chunks(n)).zip(grad.chunks_mut(n));
+    for (row, ((zr, yr), g_row)) in rows.enumerate() {
+        let taus = if taus.len() == n {
+            taus
+        } else {
+            &taus[row * n..(row + 1) * n]
+        };
+        let weights = weights.map(|w| &w[row * n..(row + 1) * n]);
         row_loss.fill(0.0);
         g_row.fill(0.0);
         // Target quantile j outside, online quantile i inside: the inner loop is element-wise
         // over i with plain selects (not f32::min or clamp, whose NaN rules cost
         // instructions), so it vectorises, and every i still sums over j in order, as a plain
         // double loop would.
-        for &yj in yr {
+        for (j, &yj) in yr.iter().enumerate() {
+            // Fixed fractions weigh 1; multiplying by 1 is exact, so both forms agree.
+            let wj = weights.map_or(1.0, |w| w[j]);
             for (((l, g), &zi), &tau) in row_loss.iter_mut().zip(g_row.iter_mut()).zip(zr).zip(taus)
             {
                 let u = yj - zi;
-                let w = if u < 0.0 { 1.0 - tau } else { tau };
+                let w = wj * if u < 0.0 { 1.0 - tau } else { tau };
                 let a = u.abs();
                 // Huber: c (a - c/2) with c = min(a, kappa) is u^2/2 inside and
                 // kappa (a - kappa/2) outside, exactly so in f32 (a - a/2 is exact).
@@ -102,6 +156,72 @@ fn quantile_huber_rows(z: &[f32], y: &[f32], taus: &[f32], kappa: f32, grad: &mu
         loss += row_loss.iter().map(|l| *l as f64).sum::<f64>();
     }
     loss
+}
+
+/// Quantile fractions for a minibatch, per row: the fractions tau_hat_i (midpoints of N bins)
+/// at which a critic is evaluated and the bins' widths (summing to 1).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fractions {
+    /// `[n]` shared by every row (fixed), or `[batch, n]` (sampled).
+    pub tau_hat: Vec<f32>,
+    /// Same shape as `tau_hat`.
+    pub width: Vec<f32>,
+}
+
+impl Fractions {
+    /// tau_hat_i = (i + 0.5) / N, widths 1/N.
+    pub fn fixed(n: usize) -> Fractions {
+        Fractions {
+            tau_hat: quantile_fractions(n),
+            width: vec![1.0 / n as f32; n],
+        }
+    }
+
+    /// IQN-style fractions, as the reference code draws them: per row, widths
+    /// `U(0, 1) + 0.1` normalised to sum to 1, tau = their running sum, tau_hat the midpoints.
+    pub fn sampled(batch: usize, n: usize, rng: &mut impl rand::RngExt) -> Fractions {
+        let (mut tau_hat, mut width) =
+            (Vec::with_capacity(batch * n), Vec::with_capacity(batch * n));
+        let mut row = vec![0.0f32; n];
+        for _ in 0..batch {
+            for w in row.iter_mut() {
+                *w = rng.random::<f32>() + 0.1;
+            }
+            let total: f32 = row.iter().sum();
+            let mut below = 0.0f32;
+            for w in &row {
+                let w = w / total;
+                tau_hat.push(below + 0.5 * w);
+                width.push(w);
+                below += w;
+            }
+        }
+        Fractions { tau_hat, width }
+    }
+
+    /// The widths times N: the target weights of [`quantile_huber_weighted`].
+    fn target_weights(&self, n: usize) -> Vec<f32> {
+        self.width.iter().map(|w| w * n as f32).collect()
+    }
+
+    /// The cosine embeddings of every row's fractions, [batch * n, E], for IQN critics.
+    fn cosines(&self, batch: usize, n: usize, device: &Device) -> Tensor<2> {
+        let taus: Vec<f32> = if self.tau_hat.len() == n {
+            self.tau_hat
+                .iter()
+                .copied()
+                .cycle()
+                .take(batch * n)
+                .collect()
+        } else {
+            self.tau_hat.clone()
+        };
+        let e = super::nets::TAU_EMBEDDING;
+        Tensor::from_data(
+            TensorData::new(super::nets::tau_cosines(&taus), [batch * n, e]),
+            device,
+        )
+    }
 }
 
 /// Step 1: `y_j = r + gamma (1 - done) (min(z1_j, z2_j) - alpha log_prob)`, all `[batch, n]`
@@ -243,6 +363,85 @@ pub fn flat_parameters<M: Module>(module: &M) -> Vec<f32> {
         .collect()
 }
 
+/// Where the learner's tensors live. `cpu` is burn's pure-Rust `flex` backend, always built;
+/// `wgpu` (any Vulkan, Metal or DX12 GPU, or a software adapter) needs the cargo feature
+/// `gpu`, and `cuda` the feature `cuda`. Acting (workers, evaluation) stays in plain Rust on
+/// the CPU either way. A run is bit-for-bit reproducible on one device kind, not across them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum LearnerDevice {
+    #[default]
+    Cpu,
+    Wgpu,
+    Cuda,
+}
+
+impl std::str::FromStr for LearnerDevice {
+    type Err = crate::error::Error;
+    fn from_str(s: &str) -> crate::error::Result<Self> {
+        match s {
+            "cpu" => Ok(LearnerDevice::Cpu),
+            "wgpu" | "gpu" => Ok(LearnerDevice::Wgpu),
+            "cuda" => Ok(LearnerDevice::Cuda),
+            other => Err(crate::error::Error::State(format!(
+                "unknown learner device {other:?}: expected cpu, wgpu or cuda"
+            ))),
+        }
+    }
+}
+
+impl LearnerDevice {
+    pub fn name(self) -> &'static str {
+        match self {
+            LearnerDevice::Cpu => "cpu (burn flex)",
+            LearnerDevice::Wgpu => "wgpu (burn cubecl-wgpu)",
+            LearnerDevice::Cuda => "cuda (burn cubecl-cuda)",
+        }
+    }
+
+    /// The burn device, or an error naming the cargo feature this build lacks, or saying
+    /// that no such device answers.
+    pub fn burn_device(self) -> crate::error::Result<Device> {
+        let missing = |feature: &str| {
+            crate::error::Error::State(format!(
+                "this huauv was built without the `{feature}` feature: rebuild with \
+                 `cargo build --release --features {feature}` for --device {}",
+                match self {
+                    LearnerDevice::Cuda => "cuda",
+                    _ => "wgpu",
+                }
+            ))
+        };
+        match self {
+            LearnerDevice::Cpu => Ok(Device::flex()),
+            #[cfg(feature = "gpu")]
+            LearnerDevice::Wgpu => {
+                self.probe(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
+            }
+            #[cfg(not(feature = "gpu"))]
+            LearnerDevice::Wgpu => Err(missing("gpu")),
+            #[cfg(feature = "cuda")]
+            LearnerDevice::Cuda => self.probe(Device::cuda(0)),
+            #[cfg(not(feature = "cuda"))]
+            LearnerDevice::Cuda => Err(missing("cuda")),
+        }
+    }
+
+    /// burn opens a device lazily and panics when there is none: one tiny op here makes a
+    /// missing GPU an error, not a crash mid-training.
+    #[allow(dead_code)] // only with the `gpu` or `cuda` feature
+    fn probe(self, device: Device) -> crate::error::Result<Device> {
+        let probe = device.clone();
+        std::panic::catch_unwind(move || {
+            let t = Tensor::<1>::from_data(TensorData::new(vec![1.0f32, 2.0], [2]), &probe);
+            t.sum().into_scalar::<f32>()
+        })
+        .map_err(|_| {
+            crate::error::Error::State(format!("no {} device answers on this machine", self.name()))
+        })?;
+        Ok(device)
+    }
+}
+
 /// The learner: networks, target networks, optimisers and the temperature.
 pub struct Learner {
     pub config: DsacConfig,
@@ -273,12 +472,27 @@ pub fn adam() -> ModuleOptimizer {
 impl Learner {
     /// Fresh networks, initialised from `config.seed`.
     pub fn new(config: DsacConfig, obs_dim: usize, action_dim: usize) -> Learner {
-        let device = Device::flex().autodiff();
+        Learner::new_on(config, obs_dim, action_dim, Device::flex())
+    }
+
+    /// Fresh networks on `device` (a plain device; see [`LearnerDevice`]).
+    pub fn new_on(
+        config: DsacConfig,
+        obs_dim: usize,
+        action_dim: usize,
+        device: Device,
+    ) -> Learner {
+        let device = device.autodiff();
         device.seed(config.seed);
         let (h, n) = (config.hidden, config.quantiles);
         let actor = Actor::new(obs_dim, h, action_dim, &device);
-        let critic1 = Critic::new(obs_dim, action_dim, h, n, &device);
-        let critic2 = Critic::new(obs_dim, action_dim, h, n, &device);
+        let iqn = config.fractions == super::QuantileFractions::Iqn;
+        let new_critic = || match iqn {
+            true => Critic::new_iqn(obs_dim, action_dim, h, &device),
+            false => Critic::new(obs_dim, action_dim, h, n, &device),
+        };
+        let critic1 = new_critic();
+        let critic2 = new_critic();
         // Parameters are initialised lazily: touch them now, in a fixed order, so that the seed
         // decides them; the targets start as exact copies.
         let _ = flat_parameters(&actor);
@@ -336,6 +550,7 @@ impl Learner {
     /// One update on `batch`; `eps_next` and `eps_pi` (`[batch, action_dim]`, standard normal)
     /// are the actor's noise for the target action and for the actor loss.
     pub fn update(&mut self, batch: &Batch, eps_next: &[f32], eps_pi: &[f32]) -> UpdateStats {
+        flush_subnormals_to_zero();
         let b = batch.len();
         let cfg = &self.config;
         let (gamma, kappa, tau_soft) = (cfg.gamma, cfg.kappa, cfg.soft_update);
@@ -351,6 +566,24 @@ impl Learner {
         let obs = self.tensor(&batch.obs, b);
         let action = self.tensor(&batch.action, b);
         let next_obs = self.plain(&batch.next_obs, b);
+        let n = self.taus.len();
+        let plain_device = self.device.clone().without_autodiff();
+        // Fractions for the target, the critics and the actor: fixed, or drawn from a stream
+        // keyed by the update's number (so a resumed run draws the same ones).
+        let iqn = self.config.fractions == super::QuantileFractions::Iqn;
+        let (next_fr, fr, pi_fr) = if iqn {
+            let key = self.config.seed ^ crate::rng::mix64(self.updates);
+            let mut rng = crate::rng::stream(key, "dsac/fractions");
+            (
+                Fractions::sampled(b, n, &mut rng),
+                Fractions::sampled(b, n, &mut rng),
+                Fractions::sampled(b, n, &mut rng),
+            )
+        } else {
+            let f = Fractions::fixed(n);
+            (f.clone(), f.clone(), f)
+        };
+        let cosines = |f: &Fractions, d: &Device| iqn.then(|| f.cosines(b, n, d));
 
         // 1. The target quantiles, all on the plain device: no gradients, no graph.
         let next_actor = match &self.target_actor {
@@ -363,9 +596,14 @@ impl Learner {
         let (next_z1, next_z2) = {
             let (t1, t2) = (&self.target1, &self.target2);
             let (o1, a1) = (next_obs.clone(), next_action.clone());
+            let next_cos = cosines(&next_fr, &plain_device);
+            let next_cos1 = next_cos.clone();
             std::thread::scope(|s| {
-                let h = s.spawn(move || to_vec(t1.forward(o1, a1)));
-                let z2 = to_vec(t2.forward(next_obs, next_action));
+                let h = s.spawn(move || {
+                    flush_subnormals_to_zero();
+                    to_vec(t1.forward_at(o1, a1, next_cos1))
+                });
+                let z2 = to_vec(t2.forward_at(next_obs, next_action, next_cos));
                 (h.join().expect("target critic thread"), z2)
             })
         };
@@ -385,14 +623,21 @@ impl Learner {
         // reference code's order): dQ/da by hand, then `alpha log pi - sum(a * dQ_min/da)`,
         // whose gradient in the actor's weights is that of `alpha log pi - min_k Q_k`. The
         // three steps are independent, so they run side by side.
-        let taus = &self.taus;
         let device = &self.device;
+        let target_weights = iqn.then(|| next_fr.target_weights(n));
+        let critic_cos = cosines(&fr, device);
         let step_critic =
             |critic: Critic, optim: &mut ModuleOptimizer| -> (Critic, f32, Vec<f32>) {
-                let z = critic.forward(obs.clone(), action.clone());
+                let z = critic.forward_at(obs.clone(), action.clone(), critic_cos.clone());
                 let z_values = to_vec(z.clone());
-                let (loss, grad) = quantile_huber(&z_values, &y, taus, kappa);
-                let n = taus.len();
+                let (loss, grad) = quantile_huber_weighted(
+                    &z_values,
+                    &y,
+                    n,
+                    &fr.tau_hat,
+                    target_weights.as_deref(),
+                    kappa,
+                );
                 let grad = Tensor::from_data(TensorData::new(grad, [b, n]), device);
                 let grads = (z * grad).sum().backward();
                 let g = GradientsParams::from_grads(grads, &critic);
@@ -401,7 +646,27 @@ impl Learner {
         let obs_plain = self.plain(&batch.obs, b);
         let eps_pi = self.tensor(eps_pi, b);
         let (critic1_plain, critic2_plain) = (self.critic1.valid(), self.critic2.valid());
+        let pi_cos = cosines(&pi_fr, &plain_device);
         let step_actor = |actor: Actor, optim: &mut ModuleOptimizer| -> (Actor, f32, Vec<f32>) {
+            if iqn {
+                // IQN critics: Q_k = sum_j width_j Z_k(tau_hat_j), through burn's autodiff.
+                let (pi_action, log_prob) = actor.sample(obs_plain.clone(), eps_pi);
+                let width = Tensor::<2>::from_data(
+                    TensorData::new(pi_fr.width.clone(), [b, n]),
+                    &plain_device,
+                );
+                let q = |c: &Critic| {
+                    (c.forward_at(obs_plain.clone(), pi_action.clone(), pi_cos.clone())
+                        * width.clone())
+                    .sum_dim(1)
+                };
+                let q_min = q(&critic1_plain).min_pair(q(&critic2_plain));
+                let loss = (log_prob.clone().mul_scalar(alpha) - q_min).mean();
+                let actor_loss = loss.clone().into_scalar::<f32>();
+                let log_probs = to_vec(log_prob);
+                let g = GradientsParams::from_grads(loss.backward(), &actor);
+                return (optim.step(lr_actor, actor, g), actor_loss, log_probs);
+            }
             let (pi_action, log_prob) = actor.sample(obs_plain.clone(), eps_pi);
             let action_values = pi_action.clone().without_autodiff();
             let (q1, g1) =
@@ -439,8 +704,14 @@ impl Learner {
         );
         let ((c1, loss1, z1), (c2, loss2, _), (actor, actor_loss, log_probs)) =
             std::thread::scope(|s| {
-                let h1 = s.spawn(|| step_critic(c1, o1));
-                let h2 = s.spawn(|| step_critic(c2, o2));
+                let h1 = s.spawn(|| {
+                    flush_subnormals_to_zero();
+                    step_critic(c1, o1)
+                });
+                let h2 = s.spawn(|| {
+                    flush_subnormals_to_zero();
+                    step_critic(c2, o2)
+                });
                 let actor_step = step_actor(actor, oa);
                 (
                     h1.join().expect("critic thread"),
@@ -452,10 +723,14 @@ impl Learner {
         self.critic2 = c2;
         self.actor = actor;
         let critic_loss = loss1 + loss2;
-        let n = self.taus.len();
         let (mut q_mean, mut quantile_spread) = (0.0f32, 0.0f32);
-        for row in z1.chunks(n) {
-            q_mean += row.iter().sum::<f32>() / n as f32;
+        for (r, row) in z1.chunks(n).enumerate() {
+            let width = if fr.width.len() == n {
+                &fr.width[..]
+            } else {
+                &fr.width[r * n..(r + 1) * n]
+            };
+            q_mean += row.iter().zip(width).map(|(z, w)| z * w).sum::<f32>();
             quantile_spread += row[n - 1] - row[0];
         }
         q_mean /= b as f32;
@@ -490,6 +765,25 @@ impl Learner {
             quantile_spread,
             entropy: -mean_log_prob as f32,
             phase_ms,
+        }
+    }
+}
+
+/// Sets this thread's SSE unit to flush subnormal floats to zero (FTZ and DAZ, as GPUs and
+/// most deep-learning stacks do). Why: after ~70k updates Adam's second moments of dead ReLU
+/// units decay into the subnormal range, where every arithmetic op costs ~100 cycles; that made
+/// a long run's updates twice as slow. Every learner thread calls it, so runs stay
+/// reproducible.
+pub fn flush_subnormals_to_zero() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut csr: u32 = 0;
+        // SAFETY: stmxcsr/ldmxcsr read and write this thread's SSE control register only;
+        // bits 15 (FTZ) and 6 (DAZ) change how subnormals are treated, nothing else.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
+            csr |= (1 << 15) | (1 << 6);
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack, readonly));
         }
     }
 }

@@ -241,13 +241,23 @@ fn take(contents: &mut Vec<(String, Vec<u8>)>, name: &str, dir: &Path) -> Result
     Ok(contents.swap_remove(i).1)
 }
 
-/// The learner and progress of the checkpoint in `dir` (a `checkpoint/` folder).
+/// The learner and progress of the checkpoint in `dir` (a `checkpoint/` folder), on the CPU.
 pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
+    load_on(dir, Device::flex())
+}
+
+/// [`load`] onto `device`.
+pub fn load_on(dir: &Path, device: Device) -> Result<(Learner, Progress, String)> {
     let (state, mut contents) = read_state(dir)?;
     state
         .config
         .validate(&dir.join(STATE_FILE).display().to_string())?;
-    let mut learner = Learner::new(state.config.clone(), state.obs_dim, state.action_dim);
+    let mut learner = Learner::new_on(
+        state.config.clone(),
+        state.obs_dim,
+        state.action_dim,
+        device,
+    );
     for name in NETWORKS {
         let file = format!("{name}.bpk");
         let bytes = take(&mut contents, &file, dir)?;

@@ -34,6 +34,10 @@ pub struct DsacConfig {
     pub hidden: usize,
     /// Quantiles per critic (N).
     pub quantiles: usize,
+    /// `fixed`: the midpoints of N equal bins, one critic output each; `iqn`: N fractions
+    /// drawn afresh for every row of every minibatch, fed to critics that take a fraction as
+    /// input (about N times the critics' cost: meant for a GPU).
+    pub fractions: QuantileFractions,
     pub gamma: f32,
     /// Polyak factor of the target networks (tau).
     pub soft_update: f32,
@@ -66,11 +70,34 @@ pub struct DsacConfig {
     pub seed: u64,
 }
 
+/// How the quantile fractions are chosen (the reference code's `fix` and `iqn`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QuantileFractions {
+    #[default]
+    Fixed,
+    Iqn,
+}
+
+impl std::str::FromStr for QuantileFractions {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "fixed" | "fix" => Ok(QuantileFractions::Fixed),
+            "iqn" => Ok(QuantileFractions::Iqn),
+            other => Err(Error::State(format!(
+                "unknown quantile fractions {other:?}: expected fixed or iqn"
+            ))),
+        }
+    }
+}
+
 impl Default for DsacConfig {
     fn default() -> Self {
         DsacConfig {
             hidden: 256,
             quantiles: 64,
+            fractions: QuantileFractions::Fixed,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,

@@ -44,6 +44,8 @@ pub struct TrainSpec {
     pub resume: bool,
     /// Recorded in the checkpoint (command line, code revision).
     pub notes: String,
+    /// Where the learner's tensors live.
+    pub device: super::algorithm::LearnerDevice,
 }
 
 /// One finished training episode.
@@ -226,6 +228,27 @@ impl CsvLog {
         Ok(CsvLog { file, path })
     }
 
+    /// Drops the rows written after the checkpoint a run resumes from (their first column, an
+    /// episode or update number, is `>= first_dropped`): they are done again, and a log must
+    /// not hold two versions of one episode.
+    fn truncate_after_checkpoint(path: &Path, first_dropped: u64) -> Result<()> {
+        let Ok(text) = std::fs::read_to_string(path) else {
+            return Ok(()); // no log yet
+        };
+        let mut kept = String::with_capacity(text.len());
+        for (i, line) in text.lines().enumerate() {
+            let number = line.split(',').next().and_then(|f| f.parse::<u64>().ok());
+            if i == 0 || number.is_some_and(|n| n < first_dropped) {
+                kept.push_str(line);
+                kept.push('\n');
+            }
+        }
+        if kept.len() == text.len() {
+            return Ok(());
+        }
+        crate::config::write_atomically(path, |tmp| std::fs::write(tmp, &kept))
+    }
+
     fn line(&mut self, text: String) -> Result<()> {
         writeln!(self.file, "{text}").map_err(|source| Error::Io {
             path: self.path.clone(),
@@ -263,7 +286,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
     }
 
     let (mut learner, mut progress) = if spec.resume {
-        let (learner, progress, _) = checkpoint::load(&ckpt_dir)?;
+        let (learner, progress, _) = checkpoint::load_on(&ckpt_dir, spec.device.burn_device()?)?;
         if learner.obs_dim != obs_dim {
             return Err(Error::Parse {
                 origin: ckpt_dir.join(checkpoint::STATE_FILE).display().to_string(),
@@ -282,7 +305,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
             )));
         }
         spec.config.validate("the DSAC settings")?;
-        let learner = Learner::new(spec.config.clone(), obs_dim, 2);
+        let learner = Learner::new_on(spec.config.clone(), obs_dim, 2, spec.device.burn_device()?);
         (learner, Progress::default())
     };
     let config = learner.config.clone();
@@ -312,6 +335,10 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         progress.worker_episodes[w.id] = w.episode_index;
     }
     let mut replay = ReplayBuffer::new(config.replay_capacity, obs_dim);
+    if spec.resume {
+        CsvLog::truncate_after_checkpoint(&out.join("episodes.csv"), progress.episodes)?;
+        CsvLog::truncate_after_checkpoint(&out.join("updates.csv"), progress.updates + 1)?;
+    }
     let mut episodes_log = CsvLog::open(
         out.join("episodes.csv"),
         "episode,worker,seed,steps,return,mean_sigma,collided,env_steps,updates",
