@@ -1066,6 +1066,33 @@ fn train(args: &TrainArgs) -> Result<()> {
             ));
         }
     };
+    if resume {
+        // A resumed run keeps its own settings (the checkpoint's, as in runs/NAME/config.toml),
+        // but for its schedule (episode steps, update-to-data ratio, checkpoint interval): any
+        // other setting given now would be ignored, so it is refused instead.
+        let given: Vec<&str> = [
+            ("--config", args.config.is_some()),
+            ("--workers", args.workers.is_some()),
+            ("--seed", args.seed.is_some()),
+            ("--warmup-steps", args.warmup_steps.is_some()),
+            ("--batch-size", args.batch_size.is_some()),
+            ("--hidden", args.hidden.is_some()),
+            ("--quantiles", args.quantiles.is_some()),
+            ("--fractions", args.fractions.is_some()),
+            ("--target-actor", args.target_actor),
+        ]
+        .into_iter()
+        .filter_map(|(flag, set)| set.then_some(flag))
+        .collect();
+        if !given.is_empty() {
+            return Err(huauv::Error::State(format!(
+                "train --resume continues with the run's own settings (its config.toml) but for \
+                 --episode-steps, --updates-per-step and --checkpoint-every; {} cannot change \
+                 them",
+                given.join(", ")
+            )));
+        }
+    }
     let mut config = match &args.config {
         Some(p) => DsacConfig::from_file(p)?,
         None => DsacConfig::default(),
@@ -1140,6 +1167,11 @@ fn train(args: &TrainArgs) -> Result<()> {
         resume,
         notes,
         device: args.device.parse()?,
+        resume_schedule: huauv::agents::dsac::train::ResumeSchedule {
+            episode_steps: args.episode_steps,
+            updates_per_step: args.updates_per_step,
+            checkpoint_every: args.checkpoint_every,
+        },
     };
     let bar = indicatif::ProgressBar::new(args.episodes);
     bar.set_style(

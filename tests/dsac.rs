@@ -582,6 +582,7 @@ fn train_resume_and_evaluate_from_the_command_line() {
     log.push_str(&format!("{first},0,777,40,0,0,0,0,0\n"));
     std::fs::write(run.join("episodes.csv"), log).unwrap();
     // Resume to 8 episodes, now in both scenes side by side: the log goes on from where it was.
+    // The schedule may change on resume: here, longer episodes.
     let out = huauv(&[
         "train",
         "--episodes",
@@ -590,6 +591,8 @@ fn train_resume_and_evaluate_from_the_command_line() {
         r,
         "--scene",
         "env2,env1",
+        "--episode-steps",
+        "45",
     ]);
     assert!(
         out.status.success(),
@@ -610,6 +613,21 @@ fn train_resume_and_evaluate_from_the_command_line() {
     assert!(
         numbers.windows(2).all(|w| w[1] == w[0] + 1),
         "episode numbers continue: {numbers:?}"
+    );
+    // A setting given with --resume would be ignored: it is refused, by name.
+    let out = huauv(&[
+        "train",
+        "--episodes",
+        "9",
+        "--resume",
+        r,
+        "--batch-size",
+        "8",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("--batch-size"),
+        "{stderr}"
     );
     // Evaluate the run's actor through the harness.
     let policy = format!("dsac:{r}");
@@ -670,4 +688,50 @@ fn a_policy_for_another_observation_size_is_refused_with_a_clear_error() {
         .expect("refused")
         .to_string();
     assert!(e.contains("45 observations") && e.contains("50"), "{e}");
+}
+
+#[test]
+fn sampled_dsac_actions_are_seeded_per_episode() {
+    let dir = std::env::temp_dir().join(format!("huauv-sampled-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let trials = |policy: &str, name: &str| -> String {
+        let out_dir = dir.join(name);
+        let out = huauv(&[
+            "eval",
+            "--policy",
+            policy,
+            "--scenes",
+            "env1",
+            "--domains",
+            "air",
+            "--trials",
+            "2",
+            "--horizon",
+            "60",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        std::fs::read_to_string(out_dir.join("trials.csv")).unwrap()
+    };
+    let a = trials("dsac-sampled", "a");
+    let b = trials("dsac-sampled", "b");
+    let deterministic = trials("dsac", "c");
+    assert_eq!(a, b, "the same seeds, the same sampled episodes");
+    let numbers = |t: &str| -> Vec<String> {
+        t.lines()
+            .skip(1)
+            .map(|l| l.split(',').skip(3).collect::<Vec<_>>().join(","))
+            .collect()
+    };
+    assert_ne!(
+        numbers(&a),
+        numbers(&deterministic),
+        "sampled actions are not the mean actions"
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -80,7 +80,16 @@ impl Policy for RandomPolicy {
 }
 
 /// Names accepted by [`policy_by_name`].
-pub const POLICY_NAMES: &[&str] = &["idle", "random", "bug2", "oracle", "dsac", "dsac:PATH"];
+pub const POLICY_NAMES: &[&str] = &[
+    "idle",
+    "random",
+    "bug2",
+    "oracle",
+    "dsac",
+    "dsac:PATH",
+    "dsac-sampled",
+    "dsac-sampled:PATH",
+];
 
 /// A policy from its command-line name.
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
@@ -95,6 +104,12 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
             std::path::Path::new(&name["dsac:".len()..]),
             task,
         )?)),
+        // The same actors acting as trained, with sampled actions (seeded per episode).
+        "dsac-sampled" => Ok(Box::new(dsac::DsacPolicy::shipped(task)?.into_sampled())),
+        _ if name.starts_with("dsac-sampled:") => Ok(Box::new(
+            dsac::DsacPolicy::load(std::path::Path::new(&name["dsac-sampled:".len()..]), task)?
+                .into_sampled(),
+        )),
         _ => Err(Error::Unknown {
             kind: "policy",
             name: name.into(),

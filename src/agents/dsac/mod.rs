@@ -194,12 +194,16 @@ pub struct DsacPolicy {
     v_max_m_s: f32,
     w_max_rad_s: f32,
     name: String,
+    /// Sampled actions `tanh(mu + sigma eps)` (the policy as trained) instead of the
+    /// deterministic `tanh(mu)`; the noise stream is reseeded from every episode's seed.
+    sampled: Option<crate::rng::SimRng>,
 }
 
 impl DsacPolicy {
     pub fn new(actor: InferenceActor, task: &TaskConfig, name: String) -> Self {
         DsacPolicy {
             actor,
+            sampled: None,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
             name,
@@ -230,6 +234,13 @@ impl DsacPolicy {
     pub fn actor(&self) -> &InferenceActor {
         &self.actor
     }
+
+    /// This policy acting with sampled actions (`dsac-sampled`, `dsac-sampled:PATH`).
+    pub fn into_sampled(mut self) -> DsacPolicy {
+        self.name = self.name.replacen("dsac", "dsac-sampled", 1);
+        self.sampled = Some(crate::rng::stream(0, "dsac/action-noise"));
+        self
+    }
 }
 
 /// The shipped policy: trained by `huauv train` in Env 1, air (see its `state.json` notes).
@@ -250,6 +261,11 @@ impl Policy for DsacPolicy {
     fn name(&self) -> &str {
         &self.name
     }
+    fn reset(&mut self, seed: u64) {
+        if let Some(rng) = self.sampled.as_mut() {
+            *rng = crate::rng::stream(seed, "dsac/action-noise");
+        }
+    }
     fn check(&self, env: &crate::task::MonitoringEnv) -> Result<()> {
         if env.observation_len() != self.actor.obs_dim() {
             return Err(Error::State(format!(
@@ -267,7 +283,16 @@ impl Policy for DsacPolicy {
             // `check` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;
         }
-        let a = self.actor.act_mean(&observation.values);
+        let a = match self.sampled.as_mut() {
+            Some(rng) => {
+                use rand_distr::{Distribution, StandardNormal};
+                let eps: Vec<f32> = (0..self.actor.action_dim)
+                    .map(|_| StandardNormal.sample(rng))
+                    .collect();
+                self.actor.act_sample(&observation.values, &eps)
+            }
+            None => self.actor.act_mean(&observation.values),
+        };
         Action::from_unit([a[0], a[1]], self.v_max_m_s, self.w_max_rad_s)
     }
 }

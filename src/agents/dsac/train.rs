@@ -46,6 +46,17 @@ pub struct TrainSpec {
     pub notes: String,
     /// Where the learner's tensors live.
     pub device: super::algorithm::LearnerDevice,
+    /// With `resume`: schedule settings that may change from the run's own (the networks and
+    /// the seed may not).
+    pub resume_schedule: ResumeSchedule,
+}
+
+/// What a resumed run may change: how it goes on, not what it learns with.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ResumeSchedule {
+    pub episode_steps: Option<u32>,
+    pub updates_per_step: Option<f32>,
+    pub checkpoint_every: Option<u64>,
 }
 
 /// One finished training episode.
@@ -308,6 +319,14 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         let learner = Learner::new_on(spec.config.clone(), obs_dim, 2, spec.device.burn_device()?);
         (learner, Progress::default())
     };
+    if spec.resume {
+        let r = &spec.resume_schedule;
+        let c = &mut learner.config;
+        c.episode_steps = r.episode_steps.or(c.episode_steps);
+        c.updates_per_step = r.updates_per_step.unwrap_or(c.updates_per_step);
+        c.checkpoint_every = r.checkpoint_every.unwrap_or(c.checkpoint_every);
+        c.validate("the command line")?;
+    }
     let config = learner.config.clone();
     let seed = config.seed;
     let mut scenes = spec.scenes.clone();
