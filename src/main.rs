@@ -223,8 +223,8 @@ struct TrainArgs {
     /// save:PATH.rrd or connect:HOST:PORT (repeatable): training metrics and recorded episodes.
     #[arg(long = "rerun", value_name = "SINK")]
     sinks: Vec<String>,
-    /// Where the learner runs: cpu (burn flex), wgpu (needs the `gpu` cargo feature) or cuda
-    /// (the `cuda` feature). The workers act on the CPU either way.
+    /// Where the learner runs: cpu (burn flex) or wgpu (needs the `gpu` cargo feature). The
+    /// workers act on the CPU either way.
     #[arg(long, default_value = "cpu")]
     device: String,
 }
@@ -298,7 +298,7 @@ enum BenchCommand {
         hidden: usize,
         #[arg(long, default_value_t = 64)]
         quantiles: usize,
-        /// cpu, wgpu (`gpu` feature) or cuda (`cuda` feature).
+        /// cpu or wgpu (`gpu` feature).
         #[arg(long, default_value = "cpu")]
         device: String,
         /// fixed or iqn quantile fractions.

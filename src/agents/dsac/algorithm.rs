@@ -365,14 +365,14 @@ pub fn flat_parameters<M: Module>(module: &M) -> Vec<f32> {
 
 /// Where the learner's tensors live. `cpu` is burn's pure-Rust `flex` backend, always built;
 /// `wgpu` (any Vulkan, Metal or DX12 GPU, or a software adapter) needs the cargo feature
-/// `gpu`, and `cuda` the feature `cuda`. Acting (workers, evaluation) stays in plain Rust on
+/// `gpu`. (burn's CUDA backend is not offered: its build downloads an LLVM bundle, which fails
+/// on machines without internet access.) Acting (workers, evaluation) stays in plain Rust on
 /// the CPU either way. A run is bit-for-bit reproducible on one device kind, not across them.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum LearnerDevice {
     #[default]
     Cpu,
     Wgpu,
-    Cuda,
 }
 
 impl std::str::FromStr for LearnerDevice {
@@ -381,9 +381,8 @@ impl std::str::FromStr for LearnerDevice {
         match s {
             "cpu" => Ok(LearnerDevice::Cpu),
             "wgpu" | "gpu" => Ok(LearnerDevice::Wgpu),
-            "cuda" => Ok(LearnerDevice::Cuda),
             other => Err(crate::error::Error::State(format!(
-                "unknown learner device {other:?}: expected cpu, wgpu or cuda"
+                "unknown learner device {other:?}: expected cpu or wgpu"
             ))),
         }
     }
@@ -394,23 +393,12 @@ impl LearnerDevice {
         match self {
             LearnerDevice::Cpu => "cpu (burn flex)",
             LearnerDevice::Wgpu => "wgpu (burn cubecl-wgpu)",
-            LearnerDevice::Cuda => "cuda (burn cubecl-cuda)",
         }
     }
 
     /// The burn device, or an error naming the cargo feature this build lacks, or saying
     /// that no such device answers.
     pub fn burn_device(self) -> crate::error::Result<Device> {
-        let missing = |feature: &str| {
-            crate::error::Error::State(format!(
-                "this huauv was built without the `{feature}` feature: rebuild with \
-                 `cargo build --release --features {feature}` for --device {}",
-                match self {
-                    LearnerDevice::Cuda => "cuda",
-                    _ => "wgpu",
-                }
-            ))
-        };
         match self {
             LearnerDevice::Cpu => Ok(Device::flex()),
             #[cfg(feature = "gpu")]
@@ -418,17 +406,17 @@ impl LearnerDevice {
                 self.probe(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice))
             }
             #[cfg(not(feature = "gpu"))]
-            LearnerDevice::Wgpu => Err(missing("gpu")),
-            #[cfg(feature = "cuda")]
-            LearnerDevice::Cuda => self.probe(Device::cuda(0)),
-            #[cfg(not(feature = "cuda"))]
-            LearnerDevice::Cuda => Err(missing("cuda")),
+            LearnerDevice::Wgpu => Err(crate::error::Error::State(
+                "this huauv was built without the `gpu` feature: rebuild with \
+                 `cargo build --release --features gpu` for --device wgpu"
+                    .into(),
+            )),
         }
     }
 
     /// burn opens a device lazily and panics when there is none: one tiny op here makes a
     /// missing GPU an error, not a crash mid-training.
-    #[allow(dead_code)] // only with the `gpu` or `cuda` feature
+    #[allow(dead_code)] // only with the `gpu` feature
     fn probe(self, device: Device) -> crate::error::Result<Device> {
         let probe = device.clone();
         std::panic::catch_unwind(move || {
