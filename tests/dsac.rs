@@ -7,6 +7,7 @@ use huauv::agents::dsac::algorithm::{
 };
 use huauv::agents::dsac::checkpoint::{self, Progress};
 use huauv::agents::dsac::nets::InferenceActor;
+use huauv::agents::dsac::replay::{ReplayBuffer, Transition};
 use huauv::agents::dsac::{DsacConfig, QuantileFractions};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -315,7 +316,7 @@ fn round_trip(target_actor: bool, fractions: QuantileFractions) {
         rounds: 3,
         worker_episodes: vec![4, 3],
     };
-    let ckpt = checkpoint::save(&dir, &a, &progress, "test").unwrap();
+    let ckpt = checkpoint::save(&dir, &a, &progress, "test", None).unwrap();
     let (mut b, p, notes) = checkpoint::load(&ckpt).unwrap();
     assert_eq!(p, progress);
     assert_eq!(notes, "test");
@@ -350,11 +351,65 @@ fn round_trip(target_actor: bool, fractions: QuantileFractions) {
 }
 
 #[test]
+fn the_replay_buffer_is_saved_with_the_checkpoint_and_read_back_exactly() {
+    let dir = std::env::temp_dir().join(format!("huauv-replay-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    // A buffer that has wrapped around: capacity 5, 8 pushed.
+    let mut buffer = ReplayBuffer::new(5, 3);
+    for i in 0..8 {
+        let obs: Vec<f32> = (0..3).map(|_| rng.random_range(-1.0..1.0)).collect();
+        buffer.push(&Transition {
+            next_obs: obs.iter().map(|x| x + 0.5).collect(),
+            obs,
+            action: [i as f32 * 0.1, -0.2],
+            reward: i as f32,
+            done: i % 3 == 0,
+        });
+    }
+    let learner = Learner::new(tiny_config(), 3, 2);
+    let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", Some(&buffer)).unwrap();
+    let back = checkpoint::load_replay(&ckpt)
+        .unwrap()
+        .expect("a saved buffer");
+    assert_eq!(back, buffer);
+    assert_eq!((back.len(), back.pushed()), (5, 8));
+    // Both sample the same minibatch from the same stream.
+    let mut r1 = huauv::rng::stream(3, "test");
+    let mut r2 = huauv::rng::stream(3, "test");
+    assert_eq!(back.sample(4, &mut r1).obs, buffer.sample(4, &mut r2).obs);
+    // Loading the actor does not need the buffer.
+    std::fs::remove_file(ckpt.join(checkpoint::REPLAY_FILE)).unwrap();
+    assert!(checkpoint::load_actor(&ckpt).is_ok());
+    let err = checkpoint::load_replay(&ckpt).unwrap_err().to_string();
+    assert!(err.contains("replay.bin"), "{err}");
+    // A truncated buffer is named.
+    let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", Some(&buffer)).unwrap();
+    let path = ckpt.join(checkpoint::REPLAY_FILE);
+    let bytes = std::fs::read(&path).unwrap();
+    std::fs::write(&path, &bytes[..bytes.len() - 4]).unwrap();
+    let err = checkpoint::load_replay(&ckpt).unwrap_err().to_string();
+    assert!(
+        err.contains("replay.bin") && err.contains("truncated"),
+        "{err}"
+    );
+    // Bytes that are not a buffer are refused by the reader itself.
+    assert!(ReplayBuffer::from_bytes(b"HUAUVRB1 too short").is_err());
+    let mut forged = bytes.clone();
+    forged[8 + 16..8 + 24].copy_from_slice(&9u64.to_le_bytes()); // len > capacity
+    assert!(ReplayBuffer::from_bytes(&forged).is_err());
+    // A checkpoint saved without a buffer (an older run) has none.
+    let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
+    assert!(checkpoint::load_replay(&ckpt).unwrap().is_none());
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
 fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
     let dir = std::env::temp_dir().join(format!("huauv-ckpt-bad-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let a = Learner::new(tiny_config(), 6, 2);
-    let ckpt = checkpoint::save(&dir, &a, &Progress::default(), "").unwrap();
+    let ckpt = checkpoint::save(&dir, &a, &Progress::default(), "", None).unwrap();
     // Truncate a network file.
     let critic = ckpt.join("critic1.bpk");
     let bytes = std::fs::read(&critic).unwrap();
@@ -395,7 +450,7 @@ fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
         2,
     );
     let dir2 = dir.join("other");
-    let ckpt2 = checkpoint::save(&dir2, &other, &Progress::default(), "").unwrap();
+    let ckpt2 = checkpoint::save(&dir2, &other, &Progress::default(), "", None).unwrap();
     std::fs::copy(ckpt2.join("actor.bpk"), &actor).unwrap();
     let mut st: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
@@ -572,6 +627,12 @@ fn train_resume_and_evaluate_from_the_command_line() {
     let first = episodes.lines().count() - 1;
     assert!(first >= 4, "{episodes}");
     assert!(run.join("checkpoint/state.json").is_file());
+    // The checkpoint holds every transition so far (the buffer has not wrapped).
+    let (_, progress, _) = checkpoint::load(&run.join("checkpoint")).unwrap();
+    let saved = checkpoint::load_replay(&run.join("checkpoint"))
+        .unwrap()
+        .expect("the run's buffer");
+    assert_eq!(saved.len() as u64, progress.env_steps);
     // The same --out again is refused.
     let again = huauv(&args);
     assert!(!again.status.success());

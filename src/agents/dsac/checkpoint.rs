@@ -4,6 +4,8 @@
 //! * `actor.bpk`, `critic1.bpk`, `critic2.bpk`, `target1.bpk`, `target2.bpk` (and
 //!   `target_actor.bpk` when the run keeps one): the networks (burnpack files);
 //! * `actor_optim.bin`, `critic1_optim.bin`, `critic2_optim.bin`: the Adam states;
+//! * `replay.bin`: the replay buffer, so that a resumed run learns from the data it had
+//!   (without it, a resumed learner would fit a nearly empty buffer of fresh episodes);
 //! * `state.json`: the format version, the configuration, the counters (updates, environment
 //!   steps, episodes, rounds), log alpha and its Adam state, the shapes, and the size and FNV-1a
 //!   hash of every other file, so that a truncated or altered file is named on load instead of
@@ -24,6 +26,7 @@ use serde::{Deserialize, Serialize};
 use super::DsacConfig;
 use super::algorithm::{Learner, ScalarAdam, adam};
 use super::nets::{Actor, InferenceActor};
+use super::replay::ReplayBuffer;
 use crate::error::{Error, Result};
 
 pub const CHECKPOINT_DIR: &str = "checkpoint";
@@ -64,7 +67,13 @@ struct State {
     /// Free-form provenance (command, code revision), not checked.
     #[serde(default)]
     notes: String,
+    /// `replay.bin`, checked only when a run resumes (loading an actor does not read it).
+    /// Absent in checkpoints written before it was saved, and in exported policies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    replay: Option<FileDigest>,
 }
+
+pub const REPLAY_FILE: &str = "replay.bin";
 
 /// FNV-1a, 64 bits: enough to notice a truncated or altered file.
 pub fn fnv1a64(bytes: &[u8]) -> u64 {
@@ -113,12 +122,14 @@ fn load_network<M: Module>(m: &mut M, bytes: Vec<u8>, path: &Path) -> Result<()>
     Ok(())
 }
 
-/// Writes `learner` and `progress` as the checkpoint of `run_dir`.
+/// Writes `learner`, `progress` and (when given) the replay buffer as the checkpoint of
+/// `run_dir`.
 pub fn save(
     run_dir: &Path,
     learner: &Learner,
     progress: &Progress,
     notes: &str,
+    replay: Option<&ReplayBuffer>,
 ) -> Result<PathBuf> {
     let final_dir = run_dir.join(CHECKPOINT_DIR);
     let partial = run_dir.join(format!("{CHECKPOINT_DIR}.partial"));
@@ -167,6 +178,14 @@ pub fn save(
             .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))?;
         write(format!("{name}.bin"), bytes.to_vec())?;
     }
+    let replay = match replay {
+        Some(buffer) => {
+            let bytes = buffer.to_bytes();
+            write(REPLAY_FILE.into(), bytes)?;
+            files.pop()
+        }
+        None => None,
+    };
     let state = State {
         format_version: FORMAT_VERSION,
         config: learner.config.clone(),
@@ -177,6 +196,7 @@ pub fn save(
         progress: progress.clone(),
         files,
         notes: notes.to_string(),
+        replay,
     };
     let json = serde_json::to_string_pretty(&state)
         .map_err(|e| Error::State(format!("cannot encode the checkpoint state: {e}")))?;
@@ -293,6 +313,43 @@ pub fn load_on(dir: &Path, device: Device) -> Result<(Learner, Progress, String)
     Ok((learner, state.progress, state.notes))
 }
 
+/// The replay buffer saved with the checkpoint in `dir`, checked against its size and hash;
+/// `None` for a checkpoint saved without one.
+pub fn load_replay(dir: &Path) -> Result<Option<ReplayBuffer>> {
+    let state_path = dir.join(STATE_FILE);
+    let text = crate::config::read_text(&state_path)?;
+    let state: State = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
+    let Some(digest) = state.replay else {
+        return Ok(None);
+    };
+    let path = dir.join(&digest.name);
+    let bytes = std::fs::read(&path).map_err(io(&path, "read file"))?;
+    let hash = format!("{:016x}", fnv1a64(&bytes));
+    if bytes.len() as u64 != digest.bytes || hash != digest.fnv1a64 {
+        return Err(corrupt(
+            &path,
+            format!(
+                "{} bytes with hash {hash}, state.json expects {} bytes with hash {} (truncated or altered)",
+                bytes.len(),
+                digest.bytes,
+                digest.fnv1a64
+            ),
+        ));
+    }
+    let buffer = ReplayBuffer::from_bytes(&bytes).map_err(|why| corrupt(&path, why))?;
+    if buffer.obs_dim() != state.obs_dim {
+        return Err(corrupt(
+            &path,
+            format!(
+                "its transitions have {} observations, the networks take {}",
+                buffer.obs_dim(),
+                state.obs_dim
+            ),
+        ));
+    }
+    Ok(Some(buffer))
+}
+
 /// Only the actor of the checkpoint or policy folder `dir`, ready to act.
 pub fn load_actor(dir: &Path) -> Result<InferenceActor> {
     let (state, mut contents) = read_state(dir)?;
@@ -337,6 +394,7 @@ pub fn export_policy(checkpoint_dir: &Path, out_dir: &Path, notes: &str) -> Resu
     let actor = take(&mut contents, "actor.bpk", checkpoint_dir)?;
     std::fs::create_dir_all(out_dir).map_err(io(out_dir, "create folder"))?;
     state.files.retain(|f| f.name == "actor.bpk");
+    state.replay = None;
     state.notes = format!("{}; {notes}", state.notes);
     let actor_path = out_dir.join("actor.bpk");
     crate::config::write_atomically(&actor_path, |tmp| std::fs::write(tmp, &actor))?;

@@ -17,7 +17,7 @@ pub struct Transition {
 }
 
 /// A ring buffer of transitions, stored flat.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,
@@ -108,5 +108,94 @@ impl ReplayBuffer {
             b.done.push(self.done[i]);
         }
         b
+    }
+}
+
+/// The first bytes of a saved buffer (`replay.bin` in a checkpoint).
+const REPLAY_MAGIC: &[u8; 8] = b"HUAUVRB1";
+
+impl ReplayBuffer {
+    /// The buffer as bytes: a header (magic, capacity, obs_dim, len, head, pushed as u64 LE),
+    /// then the stored observations, next observations, actions, rewards and done flags as f32
+    /// LE. A run resumed from it samples the same transitions it would have sampled.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let floats = self.obs.len() + self.next_obs.len() + self.action.len() + 2 * self.len;
+        let mut out = Vec::with_capacity(8 + 5 * 8 + 4 * floats);
+        out.extend_from_slice(REPLAY_MAGIC);
+        for v in [
+            self.capacity as u64,
+            self.obs_dim as u64,
+            self.len as u64,
+            self.head as u64,
+            self.pushed,
+        ] {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        for part in [
+            &self.obs,
+            &self.next_obs,
+            &self.action,
+            &self.reward,
+            &self.done,
+        ] {
+            for x in part.iter() {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// Reads [`ReplayBuffer::to_bytes`]; the error says what does not fit.
+    pub fn from_bytes(bytes: &[u8]) -> std::result::Result<ReplayBuffer, String> {
+        let header = 8 + 5 * 8;
+        if bytes.len() < header || &bytes[..8] != REPLAY_MAGIC {
+            return Err("not a replay buffer (bad magic or too short)".into());
+        }
+        let word = |i: usize| {
+            let at = 8 + 8 * i;
+            u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"))
+        };
+        let (capacity, obs_dim, len, head, pushed) = (word(0), word(1), word(2), word(3), word(4));
+        if capacity == 0 || len > capacity || head >= capacity || pushed < len || obs_dim == 0 {
+            return Err(format!(
+                "inconsistent header: capacity {capacity}, obs_dim {obs_dim}, len {len}, head {head}, pushed {pushed}"
+            ));
+        }
+        let (len_u, d) = (len as usize, obs_dim as usize);
+        let floats = len_u
+            .checked_mul(2 * d + 4)
+            .ok_or("the header's sizes overflow")?;
+        if bytes.len() != header + 4 * floats {
+            return Err(format!(
+                "{} bytes, the header's sizes need {}",
+                bytes.len(),
+                header + 4 * floats
+            ));
+        }
+        let mut at = header;
+        let mut read = |n: usize| -> Vec<f32> {
+            let v = bytes[at..at + 4 * n]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect();
+            at += 4 * n;
+            v
+        };
+        Ok(ReplayBuffer {
+            capacity: capacity as usize,
+            obs_dim: d,
+            obs: read(len_u * d),
+            next_obs: read(len_u * d),
+            action: read(len_u * 2),
+            reward: read(len_u),
+            done: read(len_u),
+            len: len_u,
+            head: head as usize,
+            pushed,
+        })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.obs_dim
     }
 }

@@ -355,6 +355,11 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
     }
     let mut replay = ReplayBuffer::new(config.replay_capacity, obs_dim);
     if spec.resume {
+        // The buffer the run had; a checkpoint from before buffers were saved starts empty
+        // (and then waits for the warm-up's worth of fresh transitions before learning).
+        if let Some(saved) = checkpoint::load_replay(&ckpt_dir)? {
+            replay = saved;
+        }
         CsvLog::truncate_after_checkpoint(&out.join("episodes.csv"), progress.episodes)?;
         CsvLog::truncate_after_checkpoint(&out.join("updates.csv"), progress.updates + 1)?;
     }
@@ -478,12 +483,12 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         progress.rounds += 1;
         observer.on_round(&actor, &progress);
         if progress.updates >= last_checkpoint + config.checkpoint_every {
-            let dir = checkpoint::save(out, &learner, &progress, &spec.notes)?;
+            let dir = checkpoint::save(out, &learner, &progress, &spec.notes, Some(&replay))?;
             last_checkpoint = progress.updates;
             observer.on_checkpoint(&dir, &progress);
         }
     }
-    let dir = checkpoint::save(out, &learner, &progress, &spec.notes)?;
+    let dir = checkpoint::save(out, &learner, &progress, &spec.notes, Some(&replay))?;
     observer.on_checkpoint(&dir, &progress);
     Ok(TrainSummary {
         progress,
