@@ -210,6 +210,10 @@ struct TrainArgs {
     /// Keep a soft-updated target actor for the target's next action.
     #[arg(long)]
     target_actor: bool,
+    /// How the networks see the targets: pursued-first (the default: the pursued target's
+    /// values first, the others by falling sigma) or given (the environment's order).
+    #[arg(long)]
+    target_order: Option<String>,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -1080,6 +1084,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             ("--quantiles", args.quantiles.is_some()),
             ("--fractions", args.fractions.is_some()),
             ("--target-actor", args.target_actor),
+            ("--target-order", args.target_order.is_some()),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -1115,6 +1120,9 @@ fn train(args: &TrainArgs) -> Result<()> {
     }
     if let Some(f) = &args.fractions {
         config.fractions = f.parse()?;
+    }
+    if let Some(order) = &args.target_order {
+        config.target_order = order.parse()?;
     }
     if args.target_actor {
         config.target_actor = true;
@@ -1271,6 +1279,7 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
     fn on_round(
         &mut self,
         actor: &huauv::agents::dsac::nets::InferenceActor,
+        target_order: huauv::agents::dsac::TargetOrder,
         progress: &huauv::agents::dsac::checkpoint::Progress,
     ) {
         let Some(t) = self.telemetry.as_deref_mut() else {
@@ -1284,6 +1293,7 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
         // The current actor, deterministic, on a fixed seed: comparable across the run.
         let mut policy = huauv::agents::dsac::DsacPolicy::new(
             actor.clone(),
+            target_order,
             &self.scene.task,
             "dsac (training)".into(),
         );

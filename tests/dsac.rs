@@ -8,7 +8,7 @@ use huauv::agents::dsac::algorithm::{
 use huauv::agents::dsac::checkpoint::{self, Progress};
 use huauv::agents::dsac::nets::InferenceActor;
 use huauv::agents::dsac::replay::{ReplayBuffer, Transition};
-use huauv::agents::dsac::{DsacConfig, QuantileFractions};
+use huauv::agents::dsac::{DsacConfig, QuantileFractions, TargetOrder};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -795,4 +795,67 @@ fn sampled_dsac_actions_are_seeded_per_episode() {
         "sampled actions are not the mean actions"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
+    use huauv::scene::{Domain, Scene};
+    use huauv::task::{MonitoringEnv, Observation};
+    let mut env = MonitoringEnv::new(
+        Scene::builtin("env1").unwrap(),
+        Domain::Air,
+        huauv::physics::VehicleParams::builtin(),
+    );
+    let observation = env.reset(4);
+    let (v, t) = (Observation::VEHICLE_LEN, Observation::TARGET_LEN);
+    let n = observation.n_targets();
+    assert_eq!(n, 3);
+    // A hand-made observation: target 1 pursued, sigmas 0.3, 0.2, 0.5.
+    let mut values = observation.values.clone();
+    for (i, (sigma, pursued)) in [(0.3, 0.0), (0.2, 1.0), (0.5, 0.0)].iter().enumerate() {
+        let block = &mut values[v + i * t..v + (i + 1) * t];
+        block.copy_from_slice(&[0.1 * (i + 1) as f32, 1.0, 0.0, *sigma, *pursued]);
+    }
+    let original = values.clone();
+    TargetOrder::Given.apply(&mut values, n);
+    assert_eq!(values, original);
+    TargetOrder::PursuedFirst.apply(&mut values, n);
+    let ranges: Vec<f32> = (0..n).map(|i| values[v + i * t]).collect();
+    assert_eq!(
+        ranges,
+        vec![0.2, 0.3, 0.1],
+        "pursued (1), then sigma 0.5 (2), then 0.3 (0)"
+    );
+    assert_eq!(values[..v], original[..v], "the vehicle's values stay");
+    assert_eq!(
+        values[v + n * t..],
+        original[v + n * t..],
+        "the sectors stay"
+    );
+    // Applying it again changes nothing (it is a canonical order).
+    let once = values.clone();
+    TargetOrder::PursuedFirst.apply(&mut values, n);
+    assert_eq!(values, once);
+    // Equal sigmas keep the environment's order.
+    let mut tied = original.clone();
+    for i in 0..n {
+        tied[v + i * t + 3] = 0.25;
+        tied[v + i * t + 4] = 0.0;
+    }
+    let before = tied.clone();
+    TargetOrder::PursuedFirst.apply(&mut tied, n);
+    assert_eq!(tied, before);
+    // An environment observation: the pursued flag is on the first block afterwards.
+    let input = TargetOrder::PursuedFirst.input(&observation);
+    assert_eq!(input.len(), observation.values.len());
+    assert_eq!(input[v + 4], 1.0);
+    assert!((1..n).all(|i| input[v + i * t + 4] == 0.0), "{input:?}");
+    assert!(input[v + t + 3] >= input[v + 2 * t + 3], "{input:?}");
+    // New runs order the targets; the shipped policy (trained before the option) does not.
+    assert_eq!(
+        DsacConfig::default().target_order,
+        TargetOrder::PursuedFirst
+    );
+    assert_eq!("given".parse::<TargetOrder>().unwrap(), TargetOrder::Given);
+    assert!("sorted".parse::<TargetOrder>().is_err());
 }

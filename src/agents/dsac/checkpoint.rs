@@ -218,6 +218,25 @@ pub fn save(
     Ok(final_dir)
 }
 
+/// The file `digest` names in `dir`, if its size and hash are what `state.json` recorded.
+fn read_checked(dir: &Path, digest: &FileDigest) -> Result<Vec<u8>> {
+    let path = dir.join(&digest.name);
+    let bytes = std::fs::read(&path).map_err(io(&path, "read file"))?;
+    let hash = format!("{:016x}", fnv1a64(&bytes));
+    if bytes.len() as u64 != digest.bytes || hash != digest.fnv1a64 {
+        return Err(corrupt(
+            &path,
+            format!(
+                "{} bytes with hash {hash}, state.json expects {} bytes with hash {} (truncated or altered)",
+                bytes.len(),
+                digest.bytes,
+                digest.fnv1a64
+            ),
+        ));
+    }
+    Ok(bytes)
+}
+
 /// Reads `state.json` and checks every file it lists (size and hash).
 fn read_state(dir: &Path) -> Result<(State, Vec<(String, Vec<u8>)>)> {
     let state_path = dir.join(STATE_FILE);
@@ -234,20 +253,7 @@ fn read_state(dir: &Path) -> Result<(State, Vec<(String, Vec<u8>)>)> {
     }
     let mut contents = Vec::new();
     for f in &state.files {
-        let path = dir.join(&f.name);
-        let bytes = std::fs::read(&path).map_err(io(&path, "read file"))?;
-        let hash = format!("{:016x}", fnv1a64(&bytes));
-        if bytes.len() as u64 != f.bytes || hash != f.fnv1a64 {
-            return Err(corrupt(
-                &path,
-                format!(
-                    "{} bytes with hash {hash}, state.json expects {} bytes with hash {} (truncated or altered)",
-                    bytes.len(),
-                    f.bytes,
-                    f.fnv1a64
-                ),
-            ));
-        }
+        let bytes = read_checked(dir, f)?;
         contents.push((f.name.clone(), bytes));
     }
     Ok((state, contents))
@@ -323,19 +329,7 @@ pub fn load_replay(dir: &Path) -> Result<Option<ReplayBuffer>> {
         return Ok(None);
     };
     let path = dir.join(&digest.name);
-    let bytes = std::fs::read(&path).map_err(io(&path, "read file"))?;
-    let hash = format!("{:016x}", fnv1a64(&bytes));
-    if bytes.len() as u64 != digest.bytes || hash != digest.fnv1a64 {
-        return Err(corrupt(
-            &path,
-            format!(
-                "{} bytes with hash {hash}, state.json expects {} bytes with hash {} (truncated or altered)",
-                bytes.len(),
-                digest.bytes,
-                digest.fnv1a64
-            ),
-        ));
-    }
+    let bytes = read_checked(dir, &digest)?;
     let buffer = ReplayBuffer::from_bytes(&bytes).map_err(|why| corrupt(&path, why))?;
     if buffer.obs_dim() != state.obs_dim {
         return Err(corrupt(
@@ -352,9 +346,15 @@ pub fn load_replay(dir: &Path) -> Result<Option<ReplayBuffer>> {
 
 /// Only the actor of the checkpoint or policy folder `dir`, ready to act.
 pub fn load_actor(dir: &Path) -> Result<InferenceActor> {
+    Ok(load_policy(dir)?.0)
+}
+
+/// The actor of the checkpoint or policy folder `dir` and the settings it was trained with
+/// (which say how it sees the observation).
+pub fn load_policy(dir: &Path) -> Result<(InferenceActor, DsacConfig)> {
     let (state, mut contents) = read_state(dir)?;
     let bytes = take(&mut contents, "actor.bpk", dir)?;
-    actor_from(&state, bytes, dir)
+    Ok((actor_from(&state, bytes, dir)?, state.config))
 }
 
 /// The actor of a policy held in memory (`state.json` text and `actor.bpk` bytes), e.g. the
@@ -364,6 +364,15 @@ pub fn load_actor_from_bytes(
     actor_bpk: &[u8],
     origin: &Path,
 ) -> Result<InferenceActor> {
+    Ok(load_policy_from_bytes(state_json, actor_bpk, origin)?.0)
+}
+
+/// [`load_policy`] from memory, as [`load_actor_from_bytes`].
+pub fn load_policy_from_bytes(
+    state_json: &str,
+    actor_bpk: &[u8],
+    origin: &Path,
+) -> Result<(InferenceActor, DsacConfig)> {
     let state: State = serde_json::from_str(state_json).map_err(|e| corrupt(origin, e))?;
     let digest = state
         .files
@@ -373,7 +382,10 @@ pub fn load_actor_from_bytes(
     if digest.fnv1a64 != format!("{:016x}", fnv1a64(actor_bpk)) {
         return Err(corrupt(origin, "actor.bpk does not match its hash"));
     }
-    actor_from(&state, actor_bpk.to_vec(), origin)
+    Ok((
+        actor_from(&state, actor_bpk.to_vec(), origin)?,
+        state.config,
+    ))
 }
 
 fn actor_from(state: &State, bytes: Vec<u8>, dir: &Path) -> Result<InferenceActor> {

@@ -41,6 +41,11 @@ pub struct DsacConfig {
     pub gamma: f32,
     /// Polyak factor of the target networks (tau).
     pub soft_update: f32,
+    /// The order of the targets' blocks in the networks' input: `pursued-first` puts the
+    /// pursued target's block first and the others after it by falling sigma, so that "steer
+    /// towards the first block" is one fixed set of weights instead of a gate on the pursued
+    /// flag; `given` keeps the environment's order (policies trained before this option).
+    pub target_order: TargetOrder,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
     pub target_actor: bool,
@@ -79,6 +84,65 @@ pub enum QuantileFractions {
     Iqn,
 }
 
+/// How DSAC orders the targets' blocks of an observation before its networks see it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TargetOrder {
+    /// The environment's order (target 0, 1, 2).
+    Given,
+    /// The pursued target first, then the others by falling sigma (ties: lower index first).
+    #[default]
+    PursuedFirst,
+}
+
+impl std::str::FromStr for TargetOrder {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "given" => Ok(TargetOrder::Given),
+            "pursued-first" => Ok(TargetOrder::PursuedFirst),
+            other => Err(Error::State(format!(
+                "unknown target order {other:?}: expected pursued-first or given"
+            ))),
+        }
+    }
+}
+
+impl TargetOrder {
+    /// The networks' input for `observation` (the same length; only the targets' blocks of
+    /// [`Observation::TARGET_LEN`] values move).
+    pub fn input(self, observation: &Observation) -> Vec<f32> {
+        let mut values = observation.values.clone();
+        self.apply(&mut values, observation.n_targets());
+        values
+    }
+
+    /// [`TargetOrder::input`] in place on a flat observation of `n_targets` targets.
+    pub fn apply(self, values: &mut [f32], n_targets: usize) {
+        if self == TargetOrder::Given || n_targets < 2 {
+            return;
+        }
+        let (start, block) = (Observation::VEHICLE_LEN, Observation::TARGET_LEN);
+        let end = start + n_targets * block;
+        if values.len() < end {
+            return; // not an observation of this layout; the policy's check refuses it
+        }
+        let targets = &values[start..end];
+        let mut order: Vec<usize> = (0..n_targets).collect();
+        // The pursued flag first, then sigma, both falling; a stable sort keeps ties in index order.
+        order.sort_by(|&i, &j| {
+            let key = |k: usize| (targets[k * block + 4], targets[k * block + 3]);
+            let (a, b) = (key(i), key(j));
+            b.0.total_cmp(&a.0).then(b.1.total_cmp(&a.1))
+        });
+        let sorted: Vec<f32> = order
+            .iter()
+            .flat_map(|&k| targets[k * block..(k + 1) * block].iter().copied())
+            .collect();
+        values[start..end].copy_from_slice(&sorted);
+    }
+}
+
 impl std::str::FromStr for QuantileFractions {
     type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
@@ -98,6 +162,7 @@ impl Default for DsacConfig {
             hidden: 256,
             quantiles: 64,
             fractions: QuantileFractions::Fixed,
+            target_order: TargetOrder::PursuedFirst,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
@@ -191,6 +256,8 @@ impl DsacConfig {
 #[derive(Clone, Debug)]
 pub struct DsacPolicy {
     actor: InferenceActor,
+    /// How the actor was trained to see the targets (from its `state.json`).
+    target_order: TargetOrder,
     v_max_m_s: f32,
     w_max_rad_s: f32,
     name: String,
@@ -200,9 +267,15 @@ pub struct DsacPolicy {
 }
 
 impl DsacPolicy {
-    pub fn new(actor: InferenceActor, task: &TaskConfig, name: String) -> Self {
+    pub fn new(
+        actor: InferenceActor,
+        target_order: TargetOrder,
+        task: &TaskConfig,
+        name: String,
+    ) -> Self {
         DsacPolicy {
             actor,
+            target_order,
             sampled: None,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
@@ -213,9 +286,10 @@ impl DsacPolicy {
     /// Loads the actor of a run folder (`runs/NAME`: its latest checkpoint) or of a policy
     /// folder (`assets/policies/NAME`: `actor.bpk` beside `policy.json`).
     pub fn load(path: &Path, task: &TaskConfig) -> Result<DsacPolicy> {
-        let actor = checkpoint::load_actor(&policy_dir(path))?;
+        let (actor, config) = checkpoint::load_policy(&policy_dir(path))?;
         Ok(DsacPolicy::new(
             actor,
+            config.target_order,
             task,
             format!("dsac:{}", path.display()),
         ))
@@ -223,12 +297,17 @@ impl DsacPolicy {
 
     /// The policy shipped in `assets/policies/dsac_env1_air/` (embedded in the binary).
     pub fn shipped(task: &TaskConfig) -> Result<DsacPolicy> {
-        let actor = checkpoint::load_actor_from_bytes(
+        let (actor, config) = checkpoint::load_policy_from_bytes(
             SHIPPED_STATE,
             SHIPPED_ACTOR,
-            Path::new("assets/policies/dsac_env1_air"),
+            Path::new(SHIPPED_DIR),
         )?;
-        Ok(DsacPolicy::new(actor, task, "dsac".into()))
+        Ok(DsacPolicy::new(
+            actor,
+            config.target_order,
+            task,
+            "dsac".into(),
+        ))
     }
 
     pub fn actor(&self) -> &InferenceActor {
@@ -244,6 +323,7 @@ impl DsacPolicy {
 }
 
 /// The shipped policy: trained by `huauv train` in Env 1, air (see its `state.json` notes).
+const SHIPPED_DIR: &str = "assets/policies/dsac_env1_air";
 const SHIPPED_STATE: &str = include_str!("../../../assets/policies/dsac_env1_air/state.json");
 const SHIPPED_ACTOR: &[u8] = include_bytes!("../../../assets/policies/dsac_env1_air/actor.bpk");
 
@@ -283,15 +363,16 @@ impl Policy for DsacPolicy {
             // `check` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;
         }
+        let input = self.target_order.input(observation);
         let a = match self.sampled.as_mut() {
             Some(rng) => {
                 use rand_distr::{Distribution, StandardNormal};
                 let eps: Vec<f32> = (0..self.actor.action_dim)
                     .map(|_| StandardNormal.sample(rng))
                     .collect();
-                self.actor.act_sample(&observation.values, &eps)
+                self.actor.act_sample(&input, &eps)
             }
-            None => self.actor.act_mean(&observation.values),
+            None => self.actor.act_mean(&input),
         };
         Action::from_unit([a[0], a[1]], self.v_max_m_s, self.w_max_rad_s)
     }
