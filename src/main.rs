@@ -214,6 +214,10 @@ struct TrainArgs {
     /// values first, the others by falling sigma) or given (the environment's order).
     #[arg(long)]
     target_order: Option<String>,
+    /// How the range sectors enter the networks: linear (as observed; the default) or sqrt
+    /// (more resolution near obstacles).
+    #[arg(long)]
+    sector_scale: Option<String>,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -1085,6 +1089,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             ("--fractions", args.fractions.is_some()),
             ("--target-actor", args.target_actor),
             ("--target-order", args.target_order.is_some()),
+            ("--sector-scale", args.sector_scale.is_some()),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -1123,6 +1128,9 @@ fn train(args: &TrainArgs) -> Result<()> {
     }
     if let Some(order) = &args.target_order {
         config.target_order = order.parse()?;
+    }
+    if let Some(scale) = &args.sector_scale {
+        config.sector_scale = scale.parse()?;
     }
     if args.target_actor {
         config.target_actor = true;
@@ -1279,7 +1287,7 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
     fn on_round(
         &mut self,
         actor: &huauv::agents::dsac::nets::InferenceActor,
-        target_order: huauv::agents::dsac::TargetOrder,
+        input: huauv::agents::dsac::NetworkInput,
         progress: &huauv::agents::dsac::checkpoint::Progress,
     ) {
         let Some(t) = self.telemetry.as_deref_mut() else {
@@ -1293,7 +1301,7 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
         // The current actor, deterministic, on a fixed seed: comparable across the run.
         let mut policy = huauv::agents::dsac::DsacPolicy::new(
             actor.clone(),
-            target_order,
+            input,
             &self.scene.task,
             "dsac (training)".into(),
         );

@@ -8,7 +8,7 @@ use huauv::agents::dsac::algorithm::{
 use huauv::agents::dsac::checkpoint::{self, Progress};
 use huauv::agents::dsac::nets::InferenceActor;
 use huauv::agents::dsac::replay::{ReplayBuffer, Transition};
-use huauv::agents::dsac::{DsacConfig, QuantileFractions, TargetOrder};
+use huauv::agents::dsac::{DsacConfig, NetworkInput, QuantileFractions, SectorScale, TargetOrder};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -851,6 +851,24 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     assert_eq!(input[v + 4], 1.0);
     assert!((1..n).all(|i| input[v + i * t + 4] == 0.0), "{input:?}");
     assert!(input[v + t + 3] >= input[v + 2 * t + 3], "{input:?}");
+    // The sectors on a square-root scale: only they change, and only in value.
+    let sqrt = NetworkInput {
+        target_order: TargetOrder::PursuedFirst,
+        sector_scale: SectorScale::Sqrt,
+    };
+    let mapped = sqrt.input(&observation);
+    let start = v + n * t;
+    assert_eq!(mapped[..start], input[..start]);
+    for (m, o) in mapped[start..].iter().zip(&observation.values[start..]) {
+        assert_eq!(m.to_bits(), o.sqrt().to_bits());
+        assert!((0.0..=1.0).contains(m));
+    }
+    let mut near = observation.values.clone();
+    near[start] = 0.03; // 0.3 m of the 10 m common maximum
+    sqrt.apply(&mut near, n);
+    assert!((near[start] - 0.1732).abs() < 1e-3, "{}", near[start]);
+    assert_eq!("sqrt".parse::<SectorScale>().unwrap(), SectorScale::Sqrt);
+    assert!("log".parse::<SectorScale>().is_err());
     // New runs order the targets; the shipped policy (trained before the option) does not.
     assert_eq!(
         DsacConfig::default().target_order,
@@ -858,4 +876,42 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     );
     assert_eq!("given".parse::<TargetOrder>().unwrap(), TargetOrder::Given);
     assert!("sorted".parse::<TargetOrder>().is_err());
+}
+
+#[test]
+fn a_loaded_policy_acts_on_the_input_its_networks_were_trained_on() {
+    use huauv::agents::Policy;
+    use huauv::scene::{Domain, Scene};
+    use huauv::task::{Action, MonitoringEnv};
+    let dir = std::env::temp_dir().join(format!("huauv-input-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let scene = Scene::builtin("env2").unwrap();
+    let mut env = MonitoringEnv::new(
+        scene.clone(),
+        Domain::Air,
+        huauv::physics::VehicleParams::builtin(),
+    );
+    let observation = env.reset(9);
+    let config = DsacConfig {
+        sector_scale: SectorScale::Sqrt,
+        ..tiny_config()
+    };
+    let learner = Learner::new(config.clone(), env.observation_len(), 2);
+    let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
+    let mut policy = huauv::agents::dsac::DsacPolicy::load(&dir, &scene.task).unwrap();
+    assert!(ckpt.is_dir());
+    let actor = InferenceActor::from_actor(&learner.actor);
+    let unit = actor.act_mean(&NetworkInput::of(&config).input(&observation));
+    let expected = Action::from_unit(
+        [unit[0], unit[1]],
+        scene.task.v_max_m_s,
+        scene.task.w_max_rad_s,
+    );
+    let acted = policy.act(&observation);
+    assert_eq!(acted.v_m_s.to_bits(), expected.v_m_s.to_bits());
+    assert_eq!(acted.w_rad_s.to_bits(), expected.w_rad_s.to_bits());
+    // The raw observation would give another action: the mapping is not a no-op here.
+    let raw = actor.act_mean(&observation.values);
+    assert_ne!(raw, unit);
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -46,6 +46,10 @@ pub struct DsacConfig {
     /// towards the first block" is one fixed set of weights instead of a gate on the pursued
     /// flag; `given` keeps the environment's order (policies trained before this option).
     pub target_order: TargetOrder,
+    /// How the range sectors enter the networks: `linear` as observed (range / 10 m), or
+    /// `sqrt` (the square root, which spreads the last metres before an obstacle: 0.3 m reads
+    /// 0.17 instead of 0.03, 1 m 0.32 instead of 0.1; far ranges keep their order).
+    pub sector_scale: SectorScale,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
     pub target_actor: bool,
@@ -82,6 +86,66 @@ pub enum QuantileFractions {
     #[default]
     Fixed,
     Iqn,
+}
+
+/// How the range sectors of an observation enter DSAC's networks.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SectorScale {
+    /// As observed: range / common maximum, in [0, 1].
+    #[default]
+    Linear,
+    /// The square root of the observed value, still in [0, 1].
+    Sqrt,
+}
+
+impl std::str::FromStr for SectorScale {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "linear" => Ok(SectorScale::Linear),
+            "sqrt" => Ok(SectorScale::Sqrt),
+            other => Err(Error::State(format!(
+                "unknown sector scale {other:?}: expected linear or sqrt"
+            ))),
+        }
+    }
+}
+
+/// What DSAC's networks see of an observation: the same values, the targets' blocks in
+/// [`TargetOrder`] and the sectors on [`SectorScale`]. Training and acting both go through it,
+/// and a checkpoint's settings say which one its networks learned on.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct NetworkInput {
+    pub target_order: TargetOrder,
+    pub sector_scale: SectorScale,
+}
+
+impl NetworkInput {
+    pub fn of(config: &DsacConfig) -> NetworkInput {
+        NetworkInput {
+            target_order: config.target_order,
+            sector_scale: config.sector_scale,
+        }
+    }
+
+    /// The networks' input for `observation`.
+    pub fn input(self, observation: &Observation) -> Vec<f32> {
+        let mut values = observation.values.clone();
+        self.apply(&mut values, observation.n_targets());
+        values
+    }
+
+    /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets.
+    pub fn apply(self, values: &mut [f32], n_targets: usize) {
+        self.target_order.apply(values, n_targets);
+        if self.sector_scale == SectorScale::Sqrt {
+            let start = Observation::VEHICLE_LEN + Observation::TARGET_LEN * n_targets;
+            for v in values.iter_mut().skip(start) {
+                *v = v.max(0.0).sqrt();
+            }
+        }
+    }
 }
 
 /// How DSAC orders the targets' blocks of an observation before its networks see it.
@@ -163,6 +227,7 @@ impl Default for DsacConfig {
             quantiles: 64,
             fractions: QuantileFractions::Fixed,
             target_order: TargetOrder::PursuedFirst,
+            sector_scale: SectorScale::Linear,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
@@ -256,8 +321,8 @@ impl DsacConfig {
 #[derive(Clone, Debug)]
 pub struct DsacPolicy {
     actor: InferenceActor,
-    /// How the actor was trained to see the targets (from its `state.json`).
-    target_order: TargetOrder,
+    /// How the actor was trained to see observations (from its `state.json`).
+    input: NetworkInput,
     v_max_m_s: f32,
     w_max_rad_s: f32,
     name: String,
@@ -269,13 +334,13 @@ pub struct DsacPolicy {
 impl DsacPolicy {
     pub fn new(
         actor: InferenceActor,
-        target_order: TargetOrder,
+        input: NetworkInput,
         task: &TaskConfig,
         name: String,
     ) -> Self {
         DsacPolicy {
             actor,
-            target_order,
+            input,
             sampled: None,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
@@ -289,7 +354,7 @@ impl DsacPolicy {
         let (actor, config) = checkpoint::load_policy(&policy_dir(path))?;
         Ok(DsacPolicy::new(
             actor,
-            config.target_order,
+            NetworkInput::of(&config),
             task,
             format!("dsac:{}", path.display()),
         ))
@@ -304,7 +369,7 @@ impl DsacPolicy {
         )?;
         Ok(DsacPolicy::new(
             actor,
-            config.target_order,
+            NetworkInput::of(&config),
             task,
             "dsac".into(),
         ))
@@ -363,7 +428,7 @@ impl Policy for DsacPolicy {
             // `check` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;
         }
-        let input = self.target_order.input(observation);
+        let input = self.input.input(observation);
         let a = match self.sampled.as_mut() {
             Some(rng) => {
                 use rand_distr::{Distribution, StandardNormal};

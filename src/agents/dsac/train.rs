@@ -21,7 +21,7 @@ use super::algorithm::{Learner, UpdateStats};
 use super::checkpoint::{self, Progress};
 use super::nets::InferenceActor;
 use super::replay::{ReplayBuffer, Transition};
-use super::{DsacConfig, TargetOrder};
+use super::{DsacConfig, NetworkInput};
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::rng::{self, SimRng, mix64};
@@ -78,7 +78,7 @@ pub trait TrainObserver {
     /// After each checkpoint is written.
     fn on_checkpoint(&mut self, _dir: &Path, _progress: &Progress) {}
     /// Once per round, with the actor the workers act with and how it orders the targets.
-    fn on_round(&mut self, _actor: &InferenceActor, _order: TargetOrder, _progress: &Progress) {}
+    fn on_round(&mut self, _actor: &InferenceActor, _input: NetworkInput, _progress: &Progress) {}
 }
 
 pub struct NoTrainObserver;
@@ -104,8 +104,8 @@ struct Worker {
     noise: SimRng,
     v_max_m_s: f32,
     w_max_rad_s: f32,
-    /// How the networks see the targets: every observation is reordered as it arrives.
-    target_order: TargetOrder,
+    /// What the networks see: every observation is mapped as it arrives.
+    input: NetworkInput,
 }
 
 /// The seed of worker `worker`'s `episode`-th episode.
@@ -121,15 +121,15 @@ impl Worker {
         vehicle: &VehicleParams,
         seed: u64,
         episode_index: u64,
-        target_order: TargetOrder,
+        input: NetworkInput,
     ) -> Worker {
         let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let episode_seed = episode_seed(seed, id, episode_index);
         let mut observation = env.reset(episode_seed);
         let n = observation.n_targets();
-        target_order.apply(&mut observation.values, n);
+        input.apply(&mut observation.values, n);
         Worker {
-            target_order,
+            input,
             id,
             env,
             observation,
@@ -148,7 +148,7 @@ impl Worker {
         self.episode_seed = episode_seed(seed, self.id, self.episode_index);
         self.observation = self.env.reset(self.episode_seed);
         let n = self.observation.n_targets();
-        self.target_order.apply(&mut self.observation.values, n);
+        self.input.apply(&mut self.observation.values, n);
         self.noise = rng::stream(self.episode_seed, "dsac/explore");
         self.steps = 0;
         self.episode_return = 0.0;
@@ -175,7 +175,7 @@ impl Worker {
             let action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
             let mut result = self.env.step(action)?;
             let n = result.observation.n_targets();
-            self.target_order.apply(&mut result.observation.values, n);
+            self.input.apply(&mut result.observation.values, n);
             self.steps += 1;
             self.episode_return += result.reward as f64;
             let failed = result.info.error.is_some();
@@ -364,7 +364,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
                 &spec.vehicle,
                 seed,
                 next,
-                config.target_order,
+                NetworkInput::of(&config),
             )
         })
         .collect();
@@ -499,7 +499,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
             actor = InferenceActor::from_actor(&learner.actor);
         }
         progress.rounds += 1;
-        observer.on_round(&actor, config.target_order, &progress);
+        observer.on_round(&actor, NetworkInput::of(&config), &progress);
         if progress.updates >= last_checkpoint + config.checkpoint_every {
             let dir = checkpoint::save(out, &learner, &progress, &spec.notes, Some(&replay))?;
             last_checkpoint = progress.updates;
