@@ -225,6 +225,13 @@ struct TrainArgs {
     /// pursued target (the scene's `task.approach_reward_per_m`; evaluation never shapes).
     #[arg(long)]
     approach_reward: Option<f32>,
+    /// Reward shaping for training only: this much reward per metre that the sensor's nearest
+    /// reading is inside --clearance-margin (negative: a penalty; `task.clearance_reward_per_m`).
+    #[arg(long, allow_hyphen_values = true)]
+    clearance_reward: Option<f32>,
+    /// The clearance (m) inside which --clearance-reward applies.
+    #[arg(long)]
+    clearance_margin: Option<f32>,
     /// With --rerun: record a deterministic episode of the current actor every N episodes.
     #[arg(long, default_value_t = 100)]
     record_every: u64,
@@ -1149,6 +1156,29 @@ fn train(args: &TrainArgs) -> Result<()> {
         }
         for scene in &mut scenes {
             scene.task.approach_reward_per_m = r;
+        }
+    }
+    for (flag, value) in [
+        ("--clearance-reward", args.clearance_reward),
+        ("--clearance-margin", args.clearance_margin),
+    ] {
+        let Some(v) = value else { continue };
+        if !v.is_finite() || (flag == "--clearance-margin" && v < 0.0) {
+            return Err(huauv::Error::State(format!(
+                "{flag} must be finite{}, got {v}",
+                if flag == "--clearance-margin" {
+                    " and >= 0"
+                } else {
+                    ""
+                }
+            )));
+        }
+        for scene in &mut scenes {
+            if flag == "--clearance-reward" {
+                scene.task.clearance_reward_per_m = v;
+            } else {
+                scene.task.clearance_margin_m = v;
+            }
         }
     }
     let scene = scenes[0].clone();

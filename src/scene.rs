@@ -236,6 +236,12 @@ pub struct TaskConfig {
     pub collision_reward: f32,
     /// Optional shaping: reward per metre of progress towards the pursued target (0 = off).
     pub approach_reward_per_m: f32,
+    /// Optional shaping: reward per metre that the nearest range reading of the domain's
+    /// sensor is inside `clearance_margin_m`, each step (negative to penalise closeness; 0 =
+    /// off). A dense warning before the collision penalty, for training.
+    pub clearance_reward_per_m: f32,
+    /// The clearance (m, from the sensor) inside which `clearance_reward_per_m` applies.
+    pub clearance_margin_m: f32,
     /// Number of range sectors in the observation, spread evenly over 360 deg.
     pub range_sectors: usize,
     /// Common range (m) at which every sensor's readings are clipped and by which they are
@@ -261,6 +267,8 @@ impl Default for TaskConfig {
             reward_per_sigma: 100.0,
             collision_reward: -100.0,
             approach_reward_per_m: 0.0,
+            clearance_reward_per_m: 0.0,
+            clearance_margin_m: 1.0,
             range_sectors: 24,
             common_max_range_m: 10.0,
             target_position_noise_m: 0.0,
@@ -607,6 +615,8 @@ impl Scene {
         check.finite("task.reward_per_sigma", k.reward_per_sigma)?;
         check.finite("task.collision_reward", k.collision_reward)?;
         check.finite("task.approach_reward_per_m", k.approach_reward_per_m)?;
+        check.finite("task.clearance_reward_per_m", k.clearance_reward_per_m)?;
+        check.non_negative("task.clearance_margin_m", k.clearance_margin_m)?;
         if k.range_sectors == 0 || k.range_sectors > 360 {
             return Err(Error::invalid(
                 origin,

@@ -30,7 +30,8 @@
 //! - `collision_reward` (negative) on touching a wall, the floor or an obstacle; the episode
 //!   terminates;
 //! - shaping, off by default: `approach_reward_per_m` times the metres of progress towards the
-//!   pursued target this step.
+//!   pursued target this step, and `clearance_reward_per_m` times the metres by which the
+//!   sensor's nearest reading is inside `clearance_margin_m`.
 //!
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
 //! terminates it with the reason in `info.error`.
@@ -544,8 +545,18 @@ impl MonitoringEnv {
     /// The second half of a step: the observation from the latest ranges (or, after a physics
     /// blow-up, the last good observation).
     pub fn complete(&mut self, pending: PendingStep) -> StepResult {
+        let mut reward = pending.reward;
         let observation = match self.episode.as_mut() {
             Some(episode) if pending.needs_observation => {
+                let task = &self.scene.task;
+                if task.clearance_reward_per_m != 0.0 {
+                    // On this step's scan, so it is the clearance of the state reached.
+                    let nearest_m = self.ranges_m.iter().copied().fold(f32::INFINITY, f32::min);
+                    let inside_m = (task.clearance_margin_m - nearest_m).max(0.0);
+                    let shaping = task.clearance_reward_per_m * inside_m;
+                    reward += shaping;
+                    episode.stats.total_reward += shaping as f64;
+                }
                 let obs = build_observation(&self.scene, &self.sectors, &self.ranges_m, episode);
                 episode.last_observation = obs.clone();
                 obs
@@ -558,7 +569,7 @@ impl MonitoringEnv {
         };
         StepResult {
             observation,
-            reward: pending.reward,
+            reward,
             terminated: pending.terminated,
             truncated: pending.truncated,
             info: pending.info,

@@ -338,3 +338,47 @@ fn physics_blow_up_ends_the_episode_with_an_error_not_a_panic() {
     );
     assert!(matches!(e.step(Action::IDLE), Err(Error::State(_))));
 }
+
+#[test]
+fn clearance_shaping_charges_the_metres_inside_the_margin_on_the_new_scan() {
+    let plain = Scene::builtin("env2").unwrap();
+    let mut shaped = plain.clone();
+    // A margin wider than the tank: every step is inside it, by (margin - nearest range).
+    shaped.task.clearance_reward_per_m = -0.5;
+    shaped.task.clearance_margin_m = 20.0;
+    let mut a = MonitoringEnv::new(plain, Domain::Air, VehicleParams::builtin());
+    let mut b = MonitoringEnv::new(shaped.clone(), Domain::Air, VehicleParams::builtin());
+    a.reset(3);
+    b.reset(3);
+    let action = Action {
+        v_m_s: 0.3,
+        w_rad_s: 0.1,
+    };
+    for _ in 0..30 {
+        let (ra, rb) = (a.step(action).unwrap(), b.step(action).unwrap());
+        assert_eq!(bits(&ra.observation.values), bits(&rb.observation.values));
+        let nearest = b.ranges_m().iter().copied().fold(f32::INFINITY, f32::min);
+        let expected = ra.reward + -0.5 * (20.0 - nearest);
+        assert!(
+            (rb.reward - expected).abs() < 1e-4,
+            "{} vs {expected}",
+            rb.reward
+        );
+        assert!(rb.reward < ra.reward);
+        if ra.terminated {
+            break;
+        }
+    }
+    // With a margin of 0 m nothing is ever inside it: no shaping.
+    let mut far = shaped.clone();
+    far.task.clearance_margin_m = 0.0;
+    let mut c = MonitoringEnv::new(far, Domain::Air, VehicleParams::builtin());
+    c.reset(3);
+    a.reset(3);
+    let (ra, rc) = (a.step(action).unwrap(), c.step(action).unwrap());
+    assert_eq!(ra.reward.to_bits(), rc.reward.to_bits());
+    // A negative margin is refused when the scene is checked.
+    let mut bad = shaped;
+    bad.task.clearance_margin_m = -1.0;
+    assert!(bad.validate("test").is_err());
+}
