@@ -360,7 +360,7 @@ impl DsacPolicy {
         ))
     }
 
-    /// The policy shipped in `assets/policies/dsac_env1_air/` (embedded in the binary).
+    /// The policy shipped in `assets/policies/dsac_air/` (embedded in the binary).
     pub fn shipped(task: &TaskConfig) -> Result<DsacPolicy> {
         let (actor, config) = checkpoint::load_policy_from_bytes(
             SHIPPED_STATE,
@@ -387,10 +387,11 @@ impl DsacPolicy {
     }
 }
 
-/// The shipped policy: trained by `huauv train` in Env 1, air (see its `state.json` notes).
-const SHIPPED_DIR: &str = "assets/policies/dsac_env1_air";
-const SHIPPED_STATE: &str = include_str!("../../../assets/policies/dsac_env1_air/state.json");
-const SHIPPED_ACTOR: &[u8] = include_bytes!("../../../assets/policies/dsac_env1_air/actor.bpk");
+/// The shipped policy: trained by `huauv train` in air, in Env 1 and Env 2 side by side (see its
+/// README and `state.json` notes).
+const SHIPPED_DIR: &str = "assets/policies/dsac_air";
+const SHIPPED_STATE: &str = include_str!("../../../assets/policies/dsac_air/state.json");
+const SHIPPED_ACTOR: &[u8] = include_bytes!("../../../assets/policies/dsac_air/actor.bpk");
 
 /// Where the actor of `path` is: a run's `checkpoint/` folder, or `path` itself.
 pub fn policy_dir(path: &Path) -> PathBuf {
