@@ -1158,27 +1158,24 @@ fn train(args: &TrainArgs) -> Result<()> {
             scene.task.approach_reward_per_m = r;
         }
     }
-    for (flag, value) in [
-        ("--clearance-reward", args.clearance_reward),
-        ("--clearance-margin", args.clearance_margin),
-    ] {
-        let Some(v) = value else { continue };
-        if !v.is_finite() || (flag == "--clearance-margin" && v < 0.0) {
+    if let Some(c) = args.clearance_reward {
+        if !c.is_finite() {
             return Err(huauv::Error::State(format!(
-                "{flag} must be finite{}, got {v}",
-                if flag == "--clearance-margin" {
-                    " and >= 0"
-                } else {
-                    ""
-                }
+                "--clearance-reward must be finite, got {c}"
             )));
         }
         for scene in &mut scenes {
-            if flag == "--clearance-reward" {
-                scene.task.clearance_reward_per_m = v;
-            } else {
-                scene.task.clearance_margin_m = v;
-            }
+            scene.task.clearance_reward_per_m = c;
+        }
+    }
+    if let Some(m) = args.clearance_margin {
+        if !(m.is_finite() && m >= 0.0) {
+            return Err(huauv::Error::State(format!(
+                "--clearance-margin must be finite and >= 0, got {m}"
+            )));
+        }
+        for scene in &mut scenes {
+            scene.task.clearance_margin_m = m;
         }
     }
     let scene = scenes[0].clone();

@@ -846,7 +846,11 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     TargetOrder::PursuedFirst.apply(&mut tied, n);
     assert_eq!(tied, before);
     // An environment observation: the pursued flag is on the first block afterwards.
-    let input = TargetOrder::PursuedFirst.input(&observation);
+    let input = NetworkInput {
+        target_order: TargetOrder::PursuedFirst,
+        sector_scale: SectorScale::Linear,
+    }
+    .input(&observation);
     assert_eq!(input.len(), observation.values.len());
     assert_eq!(input[v + 4], 1.0);
     assert!((1..n).all(|i| input[v + i * t + 4] == 0.0), "{input:?}");

@@ -182,6 +182,7 @@ pub fn save(
         Some(buffer) => {
             let bytes = buffer.to_bytes();
             write(REPLAY_FILE.into(), bytes)?;
+            // Its digest goes in `state.replay`, not `files`: loading an actor must not read it.
             files.pop()
         }
         None => None,

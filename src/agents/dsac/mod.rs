@@ -173,15 +173,8 @@ impl std::str::FromStr for TargetOrder {
 }
 
 impl TargetOrder {
-    /// The networks' input for `observation` (the same length; only the targets' blocks of
-    /// [`Observation::TARGET_LEN`] values move).
-    pub fn input(self, observation: &Observation) -> Vec<f32> {
-        let mut values = observation.values.clone();
-        self.apply(&mut values, observation.n_targets());
-        values
-    }
-
-    /// [`TargetOrder::input`] in place on a flat observation of `n_targets` targets.
+    /// Reorders the targets' blocks of a flat observation of `n_targets` targets in place (the
+    /// same length; only the blocks of [`Observation::TARGET_LEN`] values move).
     pub fn apply(self, values: &mut [f32], n_targets: usize) {
         if self == TargetOrder::Given || n_targets < 2 {
             return;
@@ -191,19 +184,20 @@ impl TargetOrder {
         if values.len() < end {
             return; // not an observation of this layout; the policy's check refuses it
         }
-        let targets = &values[start..end];
-        let mut order: Vec<usize> = (0..n_targets).collect();
-        // The pursued flag first, then sigma, both falling; a stable sort keeps ties in index order.
-        order.sort_by(|&i, &j| {
-            let key = |k: usize| (targets[k * block + 4], targets[k * block + 3]);
-            let (a, b) = (key(i), key(j));
-            b.0.total_cmp(&a.0).then(b.1.total_cmp(&a.1))
-        });
-        let sorted: Vec<f32> = order
-            .iter()
-            .flat_map(|&k| targets[k * block..(k + 1) * block].iter().copied())
-            .collect();
-        values[start..end].copy_from_slice(&sorted);
+        let targets = &mut values[start..end];
+        // The pursued flag first, then sigma, both falling. An insertion sort on the blocks in
+        // place: stable (ties keep index order) and free of allocation on the step path.
+        let key = |t: &[f32], k: usize| (t[k * block + 4], t[k * block + 3]);
+        let before =
+            |a: (f32, f32), b: (f32, f32)| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)).is_gt();
+        for i in 1..n_targets {
+            let mut j = i;
+            while j > 0 && before(key(targets, j), key(targets, j - 1)) {
+                let (head, tail) = targets.split_at_mut(j * block);
+                head[(j - 1) * block..].swap_with_slice(&mut tail[..block]);
+                j -= 1;
+            }
+        }
     }
 }
 
