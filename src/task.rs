@@ -16,10 +16,14 @@
 //! | 2, 3 | cos(yaw), sin(yaw) |
 //! | 4 | forward speed / v_max |
 //! | 5 | yaw rate / w_max |
-//! | 6 + 5i .. 6 + 5i + 4 | target i: range / common_max, cos(bearing), sin(bearing), sigma_i, 1 if pursued else 0 |
-//! | 6 + 5N .. | range sectors: per sector, the closest return / common_max in [0, 1] |
+//! | 6 + 7i .. 6 + 7i + 6 | target i: range / common_max, cos(bearing), sin(bearing), sigma_i, 1 if pursued else 0, velocity forward / v_max, velocity leftward / v_max |
+//! | 6 + 7N .. | range sectors: per sector, the closest return / common_max in [0, 1] |
 //!
-//! Bearings are relative to the vehicle's heading, counter-clockwise positive. Sector k spans
+//! Bearings and target velocities are relative to the vehicle's heading, counter-clockwise
+//! positive. A target's velocity is its motion over the next control step (m/s), in the
+//! vehicle's frame: what a tracker of its (noiseless) position estimates gives; the paper's
+//! observation lists positions only, so a policy can ignore these two values (DSAC's
+//! `target_velocity = false`). Sector k spans
 //! `[-pi + k w, -pi + (k+1) w)` around the heading, `w = 2 pi / n`; LiDAR (270 deg) and sonar
 //! (90 deg) readings go through the same reduction, and sectors outside a sensor's field of
 //! view read 1.0, the common maximum, so one policy runs in both domains.
@@ -89,14 +93,17 @@ pub struct TargetObservation {
     pub bearing_rad: f32,
     pub sigma: f32,
     pub pursued: bool,
+    /// The target's velocity in the vehicle's frame (forward, leftward) / v_max.
+    pub velocity_norm: [f32; 2],
 }
 
 impl Observation {
     /// Lengths of the vehicle block and of each target's block (layout in the module docs).
     pub const VEHICLE_LEN: usize = 6;
-    pub const TARGET_LEN: usize = 5;
+    pub const TARGET_LEN: usize = 7;
     pub const LAYOUT: &'static str = "x/hx, y/hy, cos(yaw), sin(yaw), u/v_max, r/w_max, \
-        then per target [range/max, cos(bearing), sin(bearing), sigma, pursued], then sectors";
+        then per target [range/max, cos(bearing), sin(bearing), sigma, pursued, \
+        v_forward/v_max, v_left/v_max], then sectors";
 
     /// Length of the vector for `n_targets` targets and `n_sectors` range sectors.
     pub fn len_for(n_targets: usize, n_sectors: usize) -> usize {
@@ -119,6 +126,7 @@ impl Observation {
             bearing_rad: v[2].atan2(v[1]),
             sigma: v[3],
             pursued: v[4] > 0.5,
+            velocity_norm: [v[5], v[6]],
         }
     }
 
@@ -634,12 +642,16 @@ fn build_observation(
         let d = seen - me;
         let bearing = d.y.atan2(d.x) - yaw;
         let (sin_b, cos_b) = bearing.sin_cos();
+        let dt_s = task.control_dt_s();
+        let velocity = (t.position_after_m(dt_s as f64) - t.position_m) / dt_s;
         values.extend_from_slice(&[
             d.length() / task.common_max_range_m,
             cos_b,
             sin_b,
             episode.targets.sigma[i],
             if i == pursued { 1.0 } else { 0.0 },
+            (velocity.x * cos_yaw + velocity.y * sin_yaw) / task.v_max_m_s,
+            (velocity.y * cos_yaw - velocity.x * sin_yaw) / task.v_max_m_s,
         ]);
     }
     let start = values.len();

@@ -748,7 +748,11 @@ fn a_policy_for_another_observation_size_is_refused_with_a_clear_error() {
         .err()
         .expect("refused")
         .to_string();
-    assert!(e.contains("45 observations") && e.contains("50"), "{e}");
+    // Four targets of positions-only blocks: 6 + 4 x 5 + 24 = 50 inputs, not the 45 it takes.
+    assert!(
+        e.contains("takes 45 inputs") && e.contains("gives 50"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -814,7 +818,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     let mut values = observation.values.clone();
     for (i, (sigma, pursued)) in [(0.3, 0.0), (0.2, 1.0), (0.5, 0.0)].iter().enumerate() {
         let block = &mut values[v + i * t..v + (i + 1) * t];
-        block.copy_from_slice(&[0.1 * (i + 1) as f32, 1.0, 0.0, *sigma, *pursued]);
+        block.copy_from_slice(&[0.1 * (i + 1) as f32, 1.0, 0.0, *sigma, *pursued, 0.1, -0.2]);
     }
     let original = values.clone();
     TargetOrder::Given.apply(&mut values, n);
@@ -849,6 +853,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     let input = NetworkInput {
         target_order: TargetOrder::PursuedFirst,
         sector_scale: SectorScale::Linear,
+        target_velocity: true,
     }
     .input(&observation);
     assert_eq!(input.len(), observation.values.len());
@@ -859,6 +864,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     let sqrt = NetworkInput {
         target_order: TargetOrder::PursuedFirst,
         sector_scale: SectorScale::Sqrt,
+        target_velocity: true,
     };
     let mapped = sqrt.input(&observation);
     let start = v + n * t;
@@ -880,6 +886,55 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     );
     assert_eq!("given".parse::<TargetOrder>().unwrap(), TargetOrder::Given);
     assert!("sorted".parse::<TargetOrder>().is_err());
+}
+
+#[test]
+fn without_target_velocity_the_input_is_the_positions_only_layout() {
+    use huauv::scene::{Domain, Scene};
+    use huauv::task::{MonitoringEnv, Observation};
+    let mut env = MonitoringEnv::new(
+        Scene::builtin("env2").unwrap(),
+        Domain::Air,
+        huauv::physics::VehicleParams::builtin(),
+    );
+    let observation = env.reset(8);
+    let (v, t, n) = (Observation::VEHICLE_LEN, Observation::TARGET_LEN, 3);
+    for order in [TargetOrder::Given, TargetOrder::PursuedFirst] {
+        for sector_scale in [SectorScale::Linear, SectorScale::Sqrt] {
+            let with = NetworkInput {
+                target_order: order,
+                sector_scale,
+                target_velocity: true,
+            };
+            let without = NetworkInput {
+                target_velocity: false,
+                ..with
+            };
+            let full = with.input(&observation);
+            let short = without.input(&observation);
+            assert_eq!(full.len(), observation.values.len());
+            assert_eq!(short.len(), full.len() - 2 * n);
+            assert_eq!(short.len(), without.input_len(observation.values.len(), n));
+            // The same vehicle values, each target's first five values in the same order,
+            // then the same sectors: only the velocities are gone.
+            let mut expected = full[..v].to_vec();
+            for i in 0..n {
+                expected.extend_from_slice(&full[v + i * t..v + i * t + 5]);
+            }
+            expected.extend_from_slice(&full[v + n * t..]);
+            assert_eq!(short, expected, "{order:?} {sector_scale:?}");
+        }
+    }
+    // New runs see the velocities; the shipped policy, trained before them, does not.
+    assert!(DsacConfig::default().target_velocity);
+    let shipped = huauv::agents::dsac::DsacPolicy::shipped(&env.scene().task).unwrap();
+    use huauv::agents::Policy;
+    shipped.check(&env).unwrap();
+    assert_eq!(
+        shipped.actor().obs_dim(),
+        env.observation_len() - 2 * n,
+        "the shipped actor takes the positions-only input"
+    );
 }
 
 #[test]

@@ -87,6 +87,60 @@ fn trials_csv_round_trips_and_summaries_count_collisions() {
     std::fs::remove_dir_all(dir).ok();
 }
 
+/// Drives straight ahead at full speed: into a wall, in the end.
+struct Ram;
+
+impl huauv::agents::Policy for Ram {
+    fn name(&self) -> &str {
+        "ram"
+    }
+    fn act(&mut self, _: &huauv::Observation) -> huauv::Action {
+        huauv::Action {
+            v_m_s: 0.5,
+            w_rad_s: 0.0,
+        }
+    }
+}
+
+#[test]
+fn a_lost_vehicle_leaves_its_targets_uncertainty_growing_to_the_horizon() {
+    let horizon = 2000;
+    let mut scene = Scene::builtin("env1").unwrap();
+    scene.task.horizon_steps = horizon;
+    let growth = (scene.task.sigma_growth_per_s / scene.task.control_hz) as f64;
+    let mut env = huauv::MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+    let summary = huauv::eval::run_episode(&mut env, &mut Ram, 3, None).unwrap();
+    assert_eq!(summary.ending, huauv::eval::Ending::Collision);
+    let stats = env.stats().unwrap();
+    let steps = stats.steps as f64;
+    assert!(
+        stats.steps < horizon / 2,
+        "it hits a wall early: {steps} steps"
+    );
+    for (i, mean) in summary.mean_sigma.iter().enumerate() {
+        // By hand: the steps it ran, then sigma growing by lambda dt per step for the rest.
+        let last = env.targets().unwrap().sigma[i] as f64;
+        let mut sum = stats.sigma_sum[i];
+        let mut sigma = last;
+        for _ in stats.steps..horizon {
+            sigma += growth;
+            sum += sigma;
+        }
+        let expected = sum / horizon as f64;
+        assert!(
+            (mean - expected).abs() < 1e-9,
+            "target {i}: {mean} vs {expected}"
+        );
+        // Far above the mean over the steps it ran.
+        assert!(*mean > stats.mean_sigma()[i] + 0.5 * growth * (horizon as f64 - steps));
+    }
+    // An episode that reaches the horizon keeps the plain mean.
+    let mut idle = huauv::agents::policy_by_name("idle", &env.scene().task).unwrap();
+    let summary = huauv::eval::run_episode(&mut env, idle.as_mut(), 3, None).unwrap();
+    assert_eq!(summary.ending, huauv::eval::Ending::Truncated);
+    assert_eq!(summary.mean_sigma, env.stats().unwrap().mean_sigma());
+}
+
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("huauv-eval-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);

@@ -273,6 +273,48 @@ fn observation_layout_is_as_documented() {
     }
 }
 
+fn target_positions(e: &MonitoringEnv) -> Vec<huauv::math::Vec2> {
+    let targets = &e.targets().unwrap().targets;
+    targets.iter().map(|t| t.position_m).collect()
+}
+
+#[test]
+fn target_velocities_are_the_next_steps_motion_in_the_vehicles_frame() {
+    let mut e = env("env1", Domain::Air);
+    let mut obs = e.reset(5);
+    let task = e.scene().task.clone();
+    let dt = task.control_dt_s();
+    for _ in 0..30 {
+        let (cos_yaw, sin_yaw) = (obs.vehicle()[2], obs.vehicle()[3]);
+        let before = target_positions(&e);
+        let r = e
+            .step(Action {
+                v_m_s: 0.2,
+                w_rad_s: 0.3,
+            })
+            .unwrap();
+        let after = target_positions(&e);
+        for i in 0..3 {
+            // What the observation said the target would do is what it then did.
+            let moved = (after[i] - before[i]) / dt;
+            let (forward, left) = (
+                moved.x * cos_yaw + moved.y * sin_yaw,
+                moved.y * cos_yaw - moved.x * sin_yaw,
+            );
+            let seen = obs.target(i).velocity_norm;
+            assert!(
+                (seen[0] * task.v_max_m_s - forward).abs() < 1e-3
+                    && (seen[1] * task.v_max_m_s - left).abs() < 1e-3,
+                "target {i}: observed {seen:?}, moved ({forward}, {left}) m/s"
+            );
+            // Its speed is the target's own speed along its path, U(0.1, 0.25) m/s.
+            let speed = moved.length();
+            assert!((0.09..=0.26).contains(&speed), "target {i}: {speed} m/s");
+        }
+        obs = r.observation;
+    }
+}
+
 #[test]
 fn visits_reward_the_uncertainty_they_remove() {
     // Hover (idle) until a target passes within the sensing radius.

@@ -13,6 +13,33 @@ use crate::agents::Policy;
 use crate::error::Result;
 use crate::task::{Action, MonitoringEnv, StepResult};
 
+/// Mean sigma_i over the horizon: the steps taken, plus, after a lost vehicle, the steps it
+/// did not live to take, in which every sigma_i grows by lambda dt per step from its last value.
+fn mean_sigma_to_horizon(
+    env: &MonitoringEnv,
+    stats: &crate::task::EpisodeStats,
+    ending: &Ending,
+) -> Vec<f64> {
+    let horizon = env.scene().task.horizon_steps;
+    let lost = matches!(ending, Ending::Collision | Ending::Error(_));
+    let (Some(targets), true) = (env.targets(), lost && stats.steps < horizon) else {
+        return stats.mean_sigma();
+    };
+    let task = &env.scene().task;
+    let growth = (task.sigma_growth_per_s * task.control_dt_s()) as f64;
+    let missed = (horizon - stats.steps) as f64;
+    stats
+        .sigma_sum
+        .iter()
+        .zip(&targets.sigma)
+        .map(|(sum, &last)| {
+            // sum over k = 1..=missed of (last + growth k)
+            let unmonitored = missed * last as f64 + growth * missed * (missed + 1.0) / 2.0;
+            (sum + unmonitored) / horizon as f64
+        })
+        .collect()
+}
+
 /// How an episode ended.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Ending {
@@ -37,6 +64,10 @@ pub struct EpisodeSummary {
     pub time_s: f64,
     pub collisions: u32,
     pub total_reward: f64,
+    /// Mean sigma_i over the horizon T. An episode that ended early because the vehicle was
+    /// lost (a collision, a physics failure) counts its targets' uncertainty as growing
+    /// unchecked from their values at the end until T: losing the vehicle is not a way to
+    /// stop the clock.
     pub mean_sigma: Vec<f64>,
     pub first_visit_s: Vec<Option<f64>>,
     pub visits: Vec<u32>,
@@ -121,7 +152,7 @@ pub fn run_episode_observed(
         time_s: stats.time_s,
         collisions: stats.collisions,
         total_reward: stats.total_reward,
-        mean_sigma: stats.mean_sigma(),
+        mean_sigma: mean_sigma_to_horizon(env, &stats, &ending),
         first_visit_s: stats.first_visit_s.clone(),
         visits: stats.visits.clone(),
         max_revisit_s: stats.max_revisit_s.clone(),

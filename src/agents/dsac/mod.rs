@@ -50,6 +50,9 @@ pub struct DsacConfig {
     /// `sqrt` (the square root, which spreads the last metres before an obstacle: 0.3 m reads
     /// 0.17 instead of 0.03, 1 m 0.32 instead of 0.1; far ranges keep their order).
     pub sector_scale: SectorScale,
+    /// Whether the networks see the targets' velocities (in the observation since they were
+    /// added; the paper's input has positions only, as have policies trained before).
+    pub target_velocity: bool,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
     pub target_actor: bool,
@@ -112,20 +115,43 @@ impl std::str::FromStr for SectorScale {
     }
 }
 
-/// What DSAC's networks see of an observation: the same values, the targets' blocks in
-/// [`TargetOrder`] and the sectors on [`SectorScale`]. Training and acting both go through it,
-/// and a checkpoint's settings say which one its networks learned on.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+/// What DSAC's networks see of an observation: the targets' blocks in [`TargetOrder`], with
+/// or without the targets' velocities, and the sectors on [`SectorScale`]. Training and acting
+/// both go through it, and a checkpoint's settings say which one its networks learned on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct NetworkInput {
     pub target_order: TargetOrder,
     pub sector_scale: SectorScale,
+    /// Keep each target's velocity (the last two values of its block); off, they are dropped
+    /// and the networks see the paper's positions-only input.
+    pub target_velocity: bool,
 }
+
+impl Default for NetworkInput {
+    fn default() -> Self {
+        NetworkInput::of(&DsacConfig::default())
+    }
+}
+
+/// Values of a target's block that come before its velocity.
+const TARGET_LEN_NO_VELOCITY: usize = Observation::TARGET_LEN - 2;
 
 impl NetworkInput {
     pub fn of(config: &DsacConfig) -> NetworkInput {
         NetworkInput {
             target_order: config.target_order,
             sector_scale: config.sector_scale,
+            target_velocity: config.target_velocity,
+        }
+    }
+
+    /// The length of the networks' input for an observation of `observation_len` values and
+    /// `n_targets` targets.
+    pub fn input_len(self, observation_len: usize, n_targets: usize) -> usize {
+        if self.target_velocity {
+            observation_len
+        } else {
+            observation_len.saturating_sub(2 * n_targets)
         }
     }
 
@@ -136,12 +162,29 @@ impl NetworkInput {
         values
     }
 
-    /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets.
-    pub fn apply(self, values: &mut [f32], n_targets: usize) {
+    /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets (no
+    /// allocation: dropping the velocities shifts the values down and truncates).
+    pub fn apply(self, values: &mut Vec<f32>, n_targets: usize) {
+        let (start, block) = (Observation::VEHICLE_LEN, Observation::TARGET_LEN);
+        if values.len() < start + n_targets * block {
+            return; // not an observation of this layout; the policy's check refuses it
+        }
         self.target_order.apply(values, n_targets);
+        let mut block_out = block;
+        if !self.target_velocity {
+            for i in 0..n_targets {
+                let from = start + i * block;
+                let to = start + i * TARGET_LEN_NO_VELOCITY;
+                values.copy_within(from..from + TARGET_LEN_NO_VELOCITY, to);
+            }
+            let sectors = start + n_targets * block;
+            let to = start + n_targets * TARGET_LEN_NO_VELOCITY;
+            values.copy_within(sectors.., to);
+            values.truncate(values.len() - 2 * n_targets);
+            block_out = TARGET_LEN_NO_VELOCITY;
+        }
         if self.sector_scale == SectorScale::Sqrt {
-            let start = Observation::VEHICLE_LEN + Observation::TARGET_LEN * n_targets;
-            for v in values.iter_mut().skip(start) {
+            for v in values.iter_mut().skip(start + n_targets * block_out) {
                 *v = v.max(0.0).sqrt();
             }
         }
@@ -222,6 +265,7 @@ impl Default for DsacConfig {
             fractions: QuantileFractions::Fixed,
             target_order: TargetOrder::PursuedFirst,
             sector_scale: SectorScale::Linear,
+            target_velocity: true,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
@@ -407,23 +451,26 @@ impl Policy for DsacPolicy {
         }
     }
     fn check(&self, env: &crate::task::MonitoringEnv) -> Result<()> {
-        if env.observation_len() != self.actor.obs_dim() {
+        let n_targets = env.scene().targets.count;
+        let input_len = self.input.input_len(env.observation_len(), n_targets);
+        if input_len != self.actor.obs_dim() {
             return Err(Error::State(format!(
-                "policy {}: its actor takes {} observations, scene `{}` gives {} (a different number of targets or sectors)",
+                "policy {}: its actor takes {} inputs, scene `{}` gives {input_len} (a different \
+                 number of targets or sectors, or a checkpoint older than the target velocities \
+                 in the observation)",
                 self.name,
                 self.actor.obs_dim(),
                 env.scene().name,
-                env.observation_len()
             )));
         }
         Ok(())
     }
     fn act(&mut self, observation: &Observation) -> Action {
-        if observation.values.len() != self.actor.obs_dim() {
+        let input = self.input.input(observation);
+        if input.len() != self.actor.obs_dim() {
             // `check` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;
         }
-        let input = self.input.input(observation);
         let a = match self.sampled.as_mut() {
             Some(rng) => {
                 use rand_distr::{Distribution, StandardNormal};

@@ -292,14 +292,14 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         .scenes
         .first()
         .ok_or_else(|| Error::State("train: no scene to train in".into()))?;
-    let obs_dim =
+    let observation_len =
         MonitoringEnv::new(first.clone(), spec.domain, spec.vehicle.clone()).observation_len();
     for scene in &spec.scenes[1..] {
         let len =
             MonitoringEnv::new(scene.clone(), spec.domain, spec.vehicle.clone()).observation_len();
-        if len != obs_dim {
+        if len != observation_len || scene.targets.count != first.targets.count {
             return Err(Error::State(format!(
-                "train: scene {} gives {len} observations, scene {} gives {obs_dim}: one policy \
+                "train: scene {} gives {len} observations, scene {} gives {observation_len}: one policy \
                  cannot train in both",
                 scene.name, first.name
             )));
@@ -308,6 +308,8 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
 
     let (mut learner, mut progress) = if spec.resume {
         let (learner, progress, _) = checkpoint::load_on(&ckpt_dir, spec.device.burn_device()?)?;
+        let obs_dim =
+            NetworkInput::of(&learner.config).input_len(observation_len, first.targets.count);
         if learner.obs_dim != obs_dim {
             return Err(Error::Parse {
                 origin: ckpt_dir.join(checkpoint::STATE_FILE).display().to_string(),
@@ -326,6 +328,8 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
             )));
         }
         spec.config.validate("the DSAC settings")?;
+        let obs_dim =
+            NetworkInput::of(&spec.config).input_len(observation_len, first.targets.count);
         let learner = Learner::new_on(spec.config.clone(), obs_dim, 2, spec.device.burn_device()?);
         (learner, Progress::default())
     };
@@ -371,7 +375,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
     for w in &workers {
         progress.worker_episodes[w.id] = w.episode_index;
     }
-    let mut replay = ReplayBuffer::new(config.replay_capacity, obs_dim);
+    let mut replay = ReplayBuffer::new(config.replay_capacity, learner.obs_dim);
     if spec.resume {
         // The buffer the run had; a checkpoint from before buffers were saved starts empty
         // (and then waits for the warm-up's worth of fresh transitions before learning).
