@@ -127,8 +127,9 @@ fn a_lost_vehicle_leaves_its_targets_uncertainty_growing_to_the_horizon() {
             sum += sigma;
         }
         let expected = sum / horizon as f64;
+        // (equal to the f32 rounding of lambda dt)
         assert!(
-            (mean - expected).abs() < 1e-9,
+            (mean - expected).abs() < 1e-6,
             "target {i}: {mean} vs {expected}"
         );
         // Far above the mean over the steps it ran.
