@@ -284,7 +284,7 @@ fn env_label(scene: &str) -> String {
 pub fn table_md(cells: &[CellSummary], title: &str) -> String {
     let n = cells.first().map_or(0, |c| c.sigma.len());
     let mut out = format!("# {title}\n\n");
-    out.push_str("Time to first visit: mean +- std over trials and targets (s). Mean uncertainty per target over the episode.\n\n");
+    out.push_str("Time to first visit: mean +- std over trials and targets (s). Mean uncertainty per target over the horizon T (after a collision, the targets' uncertainty grows unchecked until T).\n\n");
     out.push_str("| Model | t_air (s) | t_water (s) |");
     for d in ["air", "water"] {
         for i in 1..=n {
