@@ -218,10 +218,10 @@ struct TrainArgs {
     /// (more resolution near obstacles).
     #[arg(long)]
     sector_scale: Option<String>,
-    /// Leave the targets' velocities out of the networks' input (the paper's positions-only
-    /// observation); by default they are in it.
+    /// Give the networks the targets' velocities too (by default they see the paper's
+    /// positions-only input).
     #[arg(long)]
-    no_target_velocity: bool,
+    target_velocity: bool,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -1101,7 +1101,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             ("--target-actor", args.target_actor),
             ("--target-order", args.target_order.is_some()),
             ("--sector-scale", args.sector_scale.is_some()),
-            ("--no-target-velocity", args.no_target_velocity),
+            ("--target-velocity", args.target_velocity),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -1147,8 +1147,8 @@ fn train(args: &TrainArgs) -> Result<()> {
     if args.target_actor {
         config.target_actor = true;
     }
-    if args.no_target_velocity {
-        config.target_velocity = false;
+    if args.target_velocity {
+        config.target_velocity = true;
     }
     config.validate("the command line")?;
     let mut scenes = args

@@ -925,8 +925,8 @@ fn without_target_velocity_the_input_is_the_positions_only_layout() {
             assert_eq!(short, expected, "{order:?} {sector_scale:?}");
         }
     }
-    // New runs see the velocities; the shipped policy, trained before them, does not.
-    assert!(DsacConfig::default().target_velocity);
+    // By default the networks see the paper's positions-only input, as the shipped policy does.
+    assert!(!DsacConfig::default().target_velocity);
     let shipped = huauv::agents::dsac::DsacPolicy::shipped(&env.scene().task).unwrap();
     use huauv::agents::Policy;
     shipped.check(&env).unwrap();
@@ -955,7 +955,8 @@ fn a_loaded_policy_acts_on_the_input_its_networks_were_trained_on() {
         sector_scale: SectorScale::Sqrt,
         ..tiny_config()
     };
-    let learner = Learner::new(config.clone(), env.observation_len(), 2);
+    let inputs = NetworkInput::of(&config).input_len(env.observation_len(), 3);
+    let learner = Learner::new(config.clone(), inputs, 2);
     let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
     let mut policy = huauv::agents::dsac::DsacPolicy::load(&dir, &scene.task).unwrap();
     assert!(ckpt.is_dir());
@@ -969,8 +970,11 @@ fn a_loaded_policy_acts_on_the_input_its_networks_were_trained_on() {
     let acted = policy.act(&observation);
     assert_eq!(acted.v_m_s.to_bits(), expected.v_m_s.to_bits());
     assert_eq!(acted.w_rad_s.to_bits(), expected.w_rad_s.to_bits());
-    // The raw observation would give another action: the mapping is not a no-op here.
-    let raw = actor.act_mean(&observation.values);
-    assert_ne!(raw, unit);
+    // The sectors as observed would give another action: the mapping is not a no-op here.
+    let linear = NetworkInput {
+        sector_scale: SectorScale::Linear,
+        ..NetworkInput::of(&config)
+    };
+    assert_ne!(actor.act_mean(&linear.input(&observation)), unit);
     std::fs::remove_dir_all(&dir).ok();
 }

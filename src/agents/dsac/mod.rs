@@ -50,8 +50,8 @@ pub struct DsacConfig {
     /// `sqrt` (the square root, which spreads the last metres before an obstacle: 0.3 m reads
     /// 0.17 instead of 0.03, 1 m 0.32 instead of 0.1; far ranges keep their order).
     pub sector_scale: SectorScale,
-    /// Whether the networks see the targets' velocities (in the observation since they were
-    /// added; the paper's input has positions only, as have policies trained before).
+    /// Whether the networks see the targets' velocities. Off by default: the paper's input
+    /// has positions only, and the runs here that used them did no better (README).
     pub target_velocity: bool,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
@@ -265,7 +265,7 @@ impl Default for DsacConfig {
             fractions: QuantileFractions::Fixed,
             target_order: TargetOrder::PursuedFirst,
             sector_scale: SectorScale::Linear,
-            target_velocity: true,
+            target_velocity: false,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
