@@ -631,6 +631,7 @@ fn build_observation(
         .then(|| Normal::new(0.0f32, task.target_position_noise_m).ok())
         .flatten();
     let me = Vec2::new(body.position.x, body.position.y);
+    let dt_s = task.control_dt_s();
     for (i, t) in episode.targets.targets.iter().enumerate() {
         let mut seen = t.position_m;
         if let Some(noise) = &noise {
@@ -642,7 +643,6 @@ fn build_observation(
         let d = seen - me;
         let bearing = d.y.atan2(d.x) - yaw;
         let (sin_b, cos_b) = bearing.sin_cos();
-        let dt_s = task.control_dt_s();
         let velocity = (t.position_after_m(dt_s as f64) - t.position_m) / dt_s;
         values.extend_from_slice(&[
             d.length() / task.common_max_range_m,

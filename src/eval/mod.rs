@@ -20,12 +20,12 @@ fn mean_sigma_to_horizon(
     stats: &crate::task::EpisodeStats,
     ending: &Ending,
 ) -> Vec<f64> {
-    let horizon = env.scene().task.horizon_steps;
+    let task = &env.scene().task;
+    let horizon = task.horizon_steps;
     let lost = matches!(ending, Ending::Collision | Ending::Error(_));
-    let (Some(targets), true) = (env.targets(), lost && stats.steps < horizon) else {
+    let Some(targets) = env.targets().filter(|_| lost && stats.steps < horizon) else {
         return stats.mean_sigma();
     };
-    let task = &env.scene().task;
     let growth = (task.sigma_growth_per_s * task.control_dt_s()) as f64;
     let missed = (horizon - stats.steps) as f64;
     stats
