@@ -222,6 +222,10 @@ struct TrainArgs {
     /// positions-only input).
     #[arg(long)]
     target_velocity: bool,
+    /// Train through the safety guard (Bug2's escape reflex and braking cap) that the policy
+    /// will act under (`--policy guarded:dsac:RUN`).
+    #[arg(long)]
+    guarded: bool,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -1102,6 +1106,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             ("--target-order", args.target_order.is_some()),
             ("--sector-scale", args.sector_scale.is_some()),
             ("--target-velocity", args.target_velocity),
+            ("--guarded", args.guarded),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -1149,6 +1154,9 @@ fn train(args: &TrainArgs) -> Result<()> {
     }
     if args.target_velocity {
         config.target_velocity = true;
+    }
+    if args.guarded {
+        config.guarded = true;
     }
     config.validate("the command line")?;
     let mut scenes = args

@@ -75,6 +75,14 @@ impl Action {
             w_rad_s: a[1] * w_max_rad_s,
         }
     }
+
+    /// The inverse of [`Action::from_unit`], clamped to [-1, 1]^2.
+    pub fn to_unit(self, v_max_m_s: f32, w_max_rad_s: f32) -> [f32; 2] {
+        [
+            (2.0 * self.v_m_s / v_max_m_s.max(1e-6) - 1.0).clamp(-1.0, 1.0),
+            (self.w_rad_s / w_max_rad_s.max(1e-6)).clamp(-1.0, 1.0),
+        ]
+    }
 }
 
 /// The observation vector; see the module docs for its layout.

@@ -14,8 +14,10 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::time::Instant;
 
 use huauv::agents::bug2::{Bug2Mode, Bug2Policy, MLine, may_leave_boundary};
+use huauv::agents::guard::SafetyGuard;
 use huauv::agents::oracle::OraclePolicy;
 use huauv::agents::{POLICY_NAMES, Policy, policy_by_name};
+use huauv::eval::report::model_label;
 use huauv::eval::{Ending, EpisodeSummary, run_episode};
 use huauv::math::Vec2;
 use huauv::physics::VehicleParams;
@@ -467,4 +469,126 @@ fn report() {
             }
         }
     }
+}
+
+/// A fixed command, whatever it sees.
+struct Fixed(Action);
+
+impl Policy for Fixed {
+    fn name(&self) -> &str {
+        "fixed"
+    }
+    fn act(&mut self, _observation: &Observation) -> Action {
+        self.0
+    }
+}
+
+fn guarded_fixed(action: Action) -> SafetyGuard {
+    let task = Scene::builtin("env1").expect("env1").task;
+    SafetyGuard::new(Box::new(Fixed(action)), &task)
+}
+
+#[test]
+fn guarded_policies_are_named_on_the_command_line_and_in_tables() {
+    let task = Scene::builtin("env2").expect("env2").task;
+    assert!(POLICY_NAMES.contains(&"guarded:NAME"));
+    for inner in ["bug2", "random", "dsac"] {
+        let name = format!("guarded:{inner}");
+        let policy = policy_by_name(&name, &task).expect("guarded policy by name");
+        assert_eq!(policy.name(), name);
+    }
+    assert!(policy_by_name("guarded:nonsense", &task).is_err());
+    assert_eq!(model_label("guarded:dsac:runs/x"), "DSAC+GUARD");
+    assert_eq!(model_label("dsac:runs/x"), "DSAC");
+}
+
+#[test]
+fn the_guard_leaves_commands_alone_with_nothing_near_and_stops_short_of_a_wall() {
+    let cruise = Action {
+        v_m_s: 0.4,
+        w_rad_s: 0.1,
+    };
+    let goal = Vec2::new(4.0, 0.0);
+    let mut guard = guarded_fixed(cruise);
+    for _ in 0..5 {
+        let a = guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, clear));
+        assert_eq!(a, cruise);
+    }
+    assert_eq!(guard.interventions(), 0);
+    // A wall 2 m ahead caps nothing at 0.4 m/s (its braking distance is 0.08 m).
+    let far = |k: usize| (k == 11 || k == 12).then_some(2.0);
+    assert_eq!(guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, far)), cruise);
+    // 0.6 m ahead, inside footprint + margin + stop distance: stop and turn on the spot.
+    guard.reset(0);
+    let near = |k: usize| (k == 11 || k == 12).then_some(0.6);
+    let a = guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, near));
+    assert_eq!(a.v_m_s, 0.0, "{a:?}");
+    assert!(a.w_rad_s.abs() >= 0.25, "turns away: {a:?}");
+    assert_eq!(guard.interventions(), 1);
+    // A return beside the vehicle within the escape distance (0.5 m in air) and ahead of
+    // abeam: turn the stern to it, away from its side.
+    guard.reset(0);
+    let left = |k: usize| (k == 14).then_some(0.4); // 30..45 deg, on the left
+    let a = guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, left));
+    assert_eq!(a.v_m_s, 0.0, "{a:?}");
+    assert!(a.w_rad_s < 0.0, "turns right, away from it: {a:?}");
+}
+
+#[test]
+fn a_non_finite_command_passes_the_guard_and_the_environment_refuses_it() {
+    let mut guard = guarded_fixed(Action {
+        v_m_s: f32::NAN,
+        w_rad_s: 0.0,
+    });
+    let mut env = env("env1", Domain::Air);
+    let observation = env.reset(3);
+    let action = guard.act(&observation);
+    assert!(action.v_m_s.is_nan());
+    let err = env.step(action).expect_err("a NaN command is refused");
+    assert!(err.to_string().contains("non-finite"), "{err}");
+}
+
+#[test]
+fn guarded_policies_that_crash_bare_do_not_collide() {
+    // Full speed straight on, and uniformly random commands: both hit walls and risers
+    // without the guard, in every cell.
+    let straight = || {
+        Box::new(Fixed(Action {
+            v_m_s: 0.5,
+            w_rad_s: 0.0,
+        })) as Box<dyn Policy>
+    };
+    let mut failures = Vec::new();
+    for scene in ["env1", "env2"] {
+        for domain in Domain::ALL {
+            let mut env = env(scene, domain);
+            let task = env.scene().task.clone();
+            let random = || policy_by_name("random", &task).expect("random");
+            let mut bare_collisions = 0;
+            for (what, make) in [
+                ("straight", &straight as &dyn Fn() -> Box<dyn Policy>),
+                ("random", &random),
+            ] {
+                for seed in 0..3u64 {
+                    let mut bare = make();
+                    let e = run_episode(&mut env, bare.as_mut(), seed, Some(3000)).expect("runs");
+                    bare_collisions += (e.ending == Ending::Collision) as usize;
+                    let mut guarded = SafetyGuard::new(make(), &task);
+                    let e = run_episode(&mut env, &mut guarded, seed, Some(3000)).expect("runs");
+                    if e.ending != Ending::StepLimit {
+                        failures.push(format!(
+                            "guarded {what} in {scene} {domain}, seed {seed}: {:?} after {} steps",
+                            e.ending, e.steps
+                        ));
+                    }
+                    assert!(guarded.interventions() > 0);
+                }
+            }
+            assert!(
+                bare_collisions >= 3,
+                "{scene} {domain}: the bare policies hit something"
+            );
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -1,6 +1,9 @@
 //! DSAC: the loss against hand-computed values, the target, the soft update, checkpoints bit for
 //! bit (and clear errors for bad ones), and a short learning test on a tiny task.
 
+mod common;
+
+use common::random_batch;
 use huauv::agents::dsac::algorithm::{
     Batch, Fractions, Learner, ScalarAdam, flat_parameters, quantile_fractions, quantile_huber,
     quantile_huber_weighted, soft_update, target_quantiles,
@@ -269,17 +272,6 @@ fn scalar_adam_takes_a_learning_rate_sized_first_step() {
     // Bias correction makes the first step lr * sign(g).
     assert!((adam.step(3.0, 0.01) - 0.01).abs() < 1e-9);
     assert!((adam.step(-3.0, 0.01)).abs() < 0.01);
-}
-
-fn random_batch(rng: &mut ChaCha8Rng, b: usize, obs: usize) -> Batch {
-    let mut n = |k: usize| -> Vec<f32> { (0..k).map(|_| StandardNormal.sample(rng)).collect() };
-    Batch {
-        obs: n(b * obs),
-        action: n(b * 2).iter().map(|v| v.tanh()).collect(),
-        reward: n(b),
-        next_obs: n(b * obs),
-        done: vec![0.0; b],
-    }
 }
 
 #[test]
@@ -976,5 +968,76 @@ fn a_loaded_policy_acts_on_the_input_its_networks_were_trained_on() {
         ..NetworkInput::of(&config)
     };
     assert_ne!(actor.act_mean(&linear.input(&observation)), unit);
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guards_commands() {
+    let dir = std::env::temp_dir().join(format!("huauv-guarded-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    // Random actions throughout (warm-up longer than the run), in Env 2: bare, they hit a
+    // wall or a riser within a few hundred steps.
+    let run = |name: &str, guarded: bool| {
+        let out_dir = dir.join(name);
+        let o = out_dir.to_str().unwrap().to_string();
+        let mut args = vec![
+            "train",
+            "--scene",
+            "env2",
+            "--episodes",
+            "4",
+            "--out",
+            &o,
+            "--episode-steps",
+            "1500",
+            "--warmup-steps",
+            "100000",
+            "--workers",
+            "2",
+            "--hidden",
+            "16",
+            "--quantiles",
+            "4",
+            "--batch-size",
+            "16",
+            "--seed",
+            "5",
+        ];
+        if guarded {
+            args.push("--guarded");
+        }
+        let out = huauv(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let episodes = std::fs::read_to_string(out_dir.join("episodes.csv")).unwrap();
+        let collisions = episodes
+            .lines()
+            .skip(1)
+            .filter(|l| l.split(',').nth(6) == Some("1"))
+            .count();
+        (out_dir, collisions)
+    };
+    let (_, bare) = run("bare", false);
+    assert!(bare >= 2, "random exploration without the guard collides");
+    let (guarded_dir, guarded) = run("guarded", true);
+    assert_eq!(guarded, 0, "no collision through the guard");
+    let ckpt = guarded_dir.join("checkpoint");
+    let (learner, _, _) = checkpoint::load(&ckpt).unwrap();
+    assert!(learner.config.guarded, "the setting is kept with the run");
+    // The buffer holds the guard's commands: a stop is exactly v = 0, unit -1, which uniform
+    // random actions never give.
+    let replay = checkpoint::load_replay(&ckpt).unwrap().expect("buffer");
+    let mut rng = huauv::rng::stream(1, "test");
+    let batch = replay.sample(replay.len().min(4000), &mut rng);
+    let stops = batch.action.chunks(2).filter(|a| a[0] == -1.0).count();
+    assert!(stops > 0, "some stored commands are the guard's stops");
+    // And it is a setting of the run, not of its schedule: refused on resume.
+    let g = guarded_dir.to_str().unwrap();
+    let out = huauv(&["train", "--resume", g, "--episodes", "5", "--guarded"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--guarded"));
     std::fs::remove_dir_all(&dir).ok();
 }

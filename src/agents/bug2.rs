@@ -363,35 +363,27 @@ pub struct Bug2Policy {
     config: Bug2Config,
     mode: Bug2Mode,
     m_line: Option<MLine>,
-    /// Half angle of the field of view learnt so far this episode (rad).
-    fov_half_rad: f32,
     /// The last boundary point seen on the follow side (world frame, m) and the control
     /// steps since.
     boundary: Option<(Vec2, u32)>,
-    /// Recent near returns in the world frame (m) and the control steps since each was seen,
-    /// at most [`MEMORY_POINTS`].
-    memory: Vec<(Vec2, u32)>,
-    /// While escaping, the sign of the turn chosen when the escape began.
-    escape_turn: Option<f32>,
+    /// The sectors read this step and the returns remembered.
+    surroundings: Surroundings,
+    /// The escape reflex and the braking cap.
+    safety: SafetyLayer,
     /// Sign of the last non-zero yaw-rate command (0 before any).
     last_turn: f32,
-    /// Scratch: this step's near returns.
-    near: Vec<NearReturn>,
 }
 
 impl Bug2Policy {
     pub fn new(config: Bug2Config) -> Self {
-        let fov_half_rad = config.assumed_fov_half_deg.to_radians();
         Bug2Policy {
+            surroundings: Surroundings::new(&config),
             config,
             mode: Bug2Mode::MotionToGoal,
             m_line: None,
-            fov_half_rad,
             boundary: None,
-            memory: Vec::with_capacity(MEMORY_POINTS),
-            escape_turn: None,
+            safety: SafetyLayer::default(),
             last_turn: 0.0,
-            near: Vec::with_capacity(32),
         }
     }
 
@@ -416,24 +408,157 @@ impl Bug2Policy {
 
     /// Half angle (rad) of the field of view learnt from the observations so far.
     pub fn fov_half_rad(&self) -> f32 {
-        self.fov_half_rad
+        self.surroundings.fov_half_rad
     }
 
-    fn limits(&self) -> MotionLimits {
-        if self.fov_half_rad <= self.config.narrow_fov_max_half_deg.to_radians() + 1e-3 {
-            self.config.narrow_fov
-        } else {
-            self.config.wide_fov
+    /// Boundary following: the bearing to steer at, or None when no obstacle is seen on the
+    /// follow side (the boundary is lost). Scans from the follow side's edge of the field of
+    /// view (at most abeam) towards the other side and takes the first clear direction past
+    /// the first blocked one; if none is clear, the far edge (turn away on the spot).
+    fn follow_bearing_rad(&self) -> Option<f32> {
+        let side = self.config.follow_side.sign();
+        let edge = self.surroundings.fov_half_rad.min(0.5 * PI);
+        let far = self.surroundings.fov_half_rad;
+        let step = self.config.scan_step_deg.to_radians().max(1e-3);
+        let steps = ((edge + far) / step).ceil() as usize;
+        let mut seen_blocked = false;
+        for i in 0..=steps {
+            let bearing = side * (edge - (i as f32 * step).min(edge + far));
+            let clear = self.surroundings.free_distance_m(&self.config, bearing)
+                >= self.config.follow_clearance_m;
+            if !clear {
+                seen_blocked = true;
+            } else if seen_blocked {
+                return Some(bearing);
+            }
+        }
+        // Nothing blocked in the scan: lost. Everything blocked past the first block: turn
+        // towards the far side.
+        seen_blocked.then_some(-side * far)
+    }
+
+    /// Remembers the closest return on the follow side (or ahead) within following reach, in
+    /// the world frame, and ages the memory otherwise.
+    fn remember_boundary(&mut self, view: &View) {
+        let side = self.config.follow_side.sign();
+        let reach_m = self.config.corridor_half_width_m() + self.config.follow_clearance_m;
+        let ahead_rad = 15f32.to_radians();
+        let closest = self
+            .surroundings
+            .near
+            .iter()
+            .filter(|r| r.range_m < reach_m)
+            .map(|r| (r, 0.5 * (r.lo_rad + r.hi_rad)))
+            .filter(|(_, mid)| mid * side > 0.0 || mid.abs() < ahead_rad)
+            .min_by(|a, b| a.0.range_m.total_cmp(&b.0.range_m));
+        match closest {
+            Some((r, mid)) => {
+                let heading = view.yaw_rad + mid;
+                let point = view.position_m + Vec2::new(heading.cos(), heading.sin()) * r.range_m;
+                self.boundary = Some((point, 0));
+            }
+            None => {
+                if let Some((_, age)) = self.boundary.as_mut() {
+                    *age = age.saturating_add(1);
+                }
+            }
         }
     }
 
+    /// Lost boundary: orbit the remembered boundary point at the standoff distance, keeping
+    /// it on the follow side; None when nothing recent is remembered.
+    fn orbit_bearing_rad(&self, view: &View) -> Option<f32> {
+        let cfg = &self.config;
+        let (point, age) = self.boundary?;
+        if age as f32 * cfg.control_dt_s > cfg.boundary_memory_s {
+            return None;
+        }
+        let to = point - view.position_m;
+        let distance_m = to.length();
+        let bearing = wrap_angle_rad(to.y.atan2(to.x) - view.yaw_rad);
+        // Tangent (90 deg off the point) at the standoff; nearer turns away, farther towards.
+        let offset = (0.5 * PI + cfg.orbit_gain_rad_per_m * (cfg.orbit_standoff_m - distance_m))
+            .clamp(PI / 6.0, 2.0 * PI / 3.0);
+        Some(wrap_angle_rad(bearing - cfg.follow_side.sign() * offset))
+    }
+
+    /// Whether the way along `bearing_rad` (relative) is blocked short of `needed_m`: by the
+    /// sectors inside the field of view; outside it, by the remembered returns, each standing
+    /// for an obstacle [`Bug2Config::memory_point_radius_m`] wide (what was followed is still
+    /// there when it drops out of the sonar's view).
+    fn way_blocked(&self, view: &View, bearing_rad: f32, needed_m: f32) -> bool {
+        if bearing_rad.abs() <= self.surroundings.fov_half_rad {
+            return self.surroundings.free_distance_m(&self.config, bearing_rad) < needed_m;
+        }
+        let cfg = &self.config;
+        let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
+        let heading = view.yaw_rad + bearing_rad;
+        let dir = Vec2::new(heading.cos(), heading.sin());
+        self.surroundings.memory.iter().any(|(point, _)| {
+            let to = *point - view.position_m;
+            let along = to.dot(dir);
+            let lateral = to.perp_dot(dir).abs();
+            along > 0.0
+                && lateral < half
+                && along - (half * half - lateral * lateral).sqrt() < needed_m
+        })
+    }
+
+    /// Re-draws the m-line from `p_m` to `goal_m`.
+    fn anchor(&mut self, p_m: Vec2, goal_m: Vec2, target: usize) {
+        self.m_line = Some(MLine {
+            anchor_m: p_m,
+            goal_m,
+            target,
+        });
+    }
+}
+
+/// What the range sectors say about the vehicle's surroundings, this step and remembered:
+/// the field of view learnt so far, the near returns, and recent returns in the world frame.
+/// Shared by Bug2 and the [`SafetyGuard`](super::guard::SafetyGuard).
+#[derive(Clone, Debug)]
+pub(super) struct Surroundings {
+    /// Half angle of the field of view learnt so far this episode (rad).
+    pub(super) fov_half_rad: f32,
+    /// Recent near returns in the world frame (m) and the control steps since each was seen,
+    /// at most [`MEMORY_POINTS`].
+    pub(super) memory: Vec<(Vec2, u32)>,
+    /// This step's near returns.
+    near: Vec<NearReturn>,
+}
+
+impl Surroundings {
+    pub(super) fn new(cfg: &Bug2Config) -> Self {
+        Surroundings {
+            fov_half_rad: cfg.assumed_fov_half_deg.to_radians(),
+            memory: Vec::with_capacity(MEMORY_POINTS),
+            near: Vec::with_capacity(32),
+        }
+    }
+
+    /// Forgets everything, for a new episode.
+    pub(super) fn reset(&mut self, cfg: &Bug2Config) {
+        self.memory.clear();
+        self.near.clear();
+        self.fov_half_rad = cfg.assumed_fov_half_deg.to_radians();
+    }
+
+    /// The motion limits for the field of view learnt so far.
+    pub(super) fn limits(&self, cfg: &Bug2Config) -> MotionLimits {
+        if self.fov_half_rad <= cfg.narrow_fov_max_half_deg.to_radians() + 1e-3 {
+            cfg.narrow_fov
+        } else {
+            cfg.wide_fov
+        }
+    }
     /// Widens the learnt field of view to every sector that returns something, and collects
     /// the returns near enough to matter.
-    fn read_sectors(&mut self, sectors: &[f32]) {
+    pub(super) fn read_sectors(&mut self, cfg: &Bug2Config, sectors: &[f32]) {
         let n = sectors.len();
         let width = TAU / n as f32;
-        let max_m = self.config.common_max_range_m;
-        let near_m = self.config.lookahead_cap_m + self.config.corridor_half_width_m();
+        let max_m = cfg.common_max_range_m;
+        let near_m = cfg.lookahead_cap_m + cfg.corridor_half_width_m();
         // 1.0 is "nothing in range" or "outside the field of view": no return.
         let returns = |value: f32| value.is_finite() && value < 1.0 - 1e-6;
         self.near.clear();
@@ -463,11 +588,10 @@ impl Bug2Policy {
             }
         }
     }
-
     /// Free distance (m, at most the look-ahead cap) of the corridor along `bearing_rad`
     /// (relative to the heading), against this step's near returns.
-    fn free_distance_m(&self, bearing_rad: f32) -> f32 {
-        let half = self.config.corridor_half_width_m();
+    pub(super) fn free_distance_m(&self, cfg: &Bug2Config, bearing_rad: f32) -> f32 {
+        let half = cfg.corridor_half_width_m();
         let dir = Vec2::new(bearing_rad.cos(), bearing_rad.sin());
         // Where the corridor first comes within reach of a point (m), if it does.
         let blocked_by = |point: Vec2| {
@@ -476,7 +600,7 @@ impl Bug2Policy {
             (along > 0.0 && lateral < half)
                 .then(|| along - (half * half - lateral * lateral).sqrt())
         };
-        let mut free = self.config.lookahead_cap_m;
+        let mut free = cfg.lookahead_cap_m;
         for r in &self.near {
             let blocked_at = if r.at_lo || r.at_hi {
                 let lo = r.at_lo.then(|| blocked_by(r.lo_point)).flatten();
@@ -502,69 +626,16 @@ impl Bug2Policy {
         }
         free
     }
-
-    /// Boundary following: the bearing to steer at, or None when no obstacle is seen on the
-    /// follow side (the boundary is lost). Scans from the follow side's edge of the field of
-    /// view (at most abeam) towards the other side and takes the first clear direction past
-    /// the first blocked one; if none is clear, the far edge (turn away on the spot).
-    fn follow_bearing_rad(&self) -> Option<f32> {
-        let side = self.config.follow_side.sign();
-        let edge = self.fov_half_rad.min(0.5 * PI);
-        let far = self.fov_half_rad;
-        let step = self.config.scan_step_deg.to_radians().max(1e-3);
-        let steps = ((edge + far) / step).ceil() as usize;
-        let mut seen_blocked = false;
-        for i in 0..=steps {
-            let bearing = side * (edge - (i as f32 * step).min(edge + far));
-            let clear = self.free_distance_m(bearing) >= self.config.follow_clearance_m;
-            if !clear {
-                seen_blocked = true;
-            } else if seen_blocked {
-                return Some(bearing);
-            }
-        }
-        // Nothing blocked in the scan: lost. Everything blocked past the first block: turn
-        // towards the far side.
-        seen_blocked.then_some(-side * far)
-    }
-
-    /// Remembers the closest return on the follow side (or ahead) within following reach, in
-    /// the world frame, and ages the memory otherwise.
-    fn remember_boundary(&mut self, view: &View) {
-        let side = self.config.follow_side.sign();
-        let reach_m = self.config.corridor_half_width_m() + self.config.follow_clearance_m;
-        let ahead_rad = 15f32.to_radians();
-        let closest = self
-            .near
-            .iter()
-            .filter(|r| r.range_m < reach_m)
-            .map(|r| (r, 0.5 * (r.lo_rad + r.hi_rad)))
-            .filter(|(_, mid)| mid * side > 0.0 || mid.abs() < ahead_rad)
-            .min_by(|a, b| a.0.range_m.total_cmp(&b.0.range_m));
-        match closest {
-            Some((r, mid)) => {
-                let heading = view.yaw_rad + mid;
-                let point = view.position_m + Vec2::new(heading.cos(), heading.sin()) * r.range_m;
-                self.boundary = Some((point, 0));
-            }
-            None => {
-                if let Some((_, age)) = self.boundary.as_mut() {
-                    *age = age.saturating_add(1);
-                }
-            }
-        }
-    }
-
     /// Adds this step's near returns (at their wedge's middle) to the memory, ages the rest
     /// and forgets what is too old.
-    fn remember_returns(&mut self, view: &View) {
-        let max_age = (self.config.boundary_memory_s / self.config.control_dt_s.max(1e-3)) as u32;
+    pub(super) fn remember_returns(&mut self, cfg: &Bug2Config, view: &View) {
+        let max_age = (cfg.boundary_memory_s / cfg.control_dt_s.max(1e-3)) as u32;
         for (_, age) in self.memory.iter_mut() {
             *age = age.saturating_add(1);
         }
         self.memory.retain(|(_, age)| *age <= max_age);
         for r in &self.near {
-            if r.range_m >= self.config.memory_reach_m {
+            if r.range_m >= cfg.memory_reach_m {
                 continue;
             }
             let heading = view.yaw_rad + 0.5 * (r.lo_rad + r.hi_rad);
@@ -585,63 +656,97 @@ impl Bug2Policy {
             }
         }
     }
-
     /// The nearest remembered return (this step's included) as (bearing relative to the
     /// heading (rad), distance (m)).
-    fn nearest_return(&self, view: &View) -> Option<(f32, f32)> {
+    pub(super) fn nearest_return(&self, view: &View) -> Option<(f32, f32)> {
         self.memory
             .iter()
             .map(|(q, _)| *q - view.position_m)
             .min_by(|a, b| a.length_squared().total_cmp(&b.length_squared()))
             .map(|to| (wrap_angle_rad(to.y.atan2(to.x) - view.yaw_rad), to.length()))
     }
+}
 
-    /// Lost boundary: orbit the remembered boundary point at the standoff distance, keeping
-    /// it on the follow side; None when nothing recent is remembered.
-    fn orbit_bearing_rad(&self, view: &View) -> Option<f32> {
-        let cfg = &self.config;
-        let (point, age) = self.boundary?;
-        if age as f32 * cfg.control_dt_s > cfg.boundary_memory_s {
-            return None;
+/// How the escape reflex of [`SafetyLayer::apply`] judges the nearest return.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct EscapeRule {
+    pub(super) also_near: Option<(f32, f32)>,
+    pub(super) behind_rad: f32,
+}
+
+impl EscapeRule {
+    /// Bug2's: the sensed and remembered returns only; moves off once the return is abeam.
+    pub(super) const BUG2: EscapeRule = EscapeRule {
+        also_near: None,
+        behind_rad: 0.5 * PI,
+    };
+}
+
+/// The escape reflex and the braking cap, applied over any command: Bug2's own, and any
+/// policy's through the [`SafetyGuard`](super::guard::SafetyGuard).
+#[derive(Clone, Debug, Default)]
+pub(super) struct SafetyLayer {
+    /// While escaping, the sign of the turn chosen when the escape began.
+    escape_turn: Option<f32>,
+}
+
+impl SafetyLayer {
+    /// The command `(v, w)` made safe. `away_when_stopped` is the turn's sign when the way
+    /// ahead is blocked and the command turns too slowly; None: towards the freer side.
+    /// `escape.also_near` is a return known besides the sensed and remembered ones (bearing
+    /// relative to the heading (rad), distance (m)), and an escape turns on the spot until
+    /// the nearest return lies at least `escape.behind_rad` off the bow, then moves off.
+    pub(super) fn apply(
+        &mut self,
+        surroundings: &Surroundings,
+        cfg: &Bug2Config,
+        limits: &MotionLimits,
+        view: &View,
+        (mut v, mut w): (f32, f32),
+        away_when_stopped: Option<f32>,
+        escape: EscapeRule,
+    ) -> (f32, f32) {
+        // Escape: something (seen or remembered) too close: turn the stern to it, then move
+        // off. Turning on the spot is still safe this far out (the footprint's corners sweep
+        // a circle smaller than the escape distance).
+        // The turn's direction is kept until the escape is over, so that two close returns on
+        // either side cannot make it dither on the spot.
+        let escape_until_m = match self.escape_turn {
+            Some(_) => limits.escape_distance_m + cfg.escape_hysteresis_m,
+            None => limits.escape_distance_m,
+        };
+        let nearest = match (surroundings.nearest_return(view), escape.also_near) {
+            (Some(a), Some(b)) => Some(if b.1 < a.1 { b } else { a }),
+            (a, b) => a.or(b),
+        };
+        match nearest {
+            Some((bearing, distance_m)) if distance_m < escape_until_m => {
+                let turn = *self.escape_turn.get_or_insert(-bearing.signum());
+                if bearing.abs() >= escape.behind_rad {
+                    (v, w) = (limits.follow_speed_m_s, 0.0);
+                } else {
+                    (v, w) = (0.0, turn * limits.max_turn_rate_rad_s);
+                }
+            }
+            _ => self.escape_turn = None,
         }
-        let to = point - view.position_m;
-        let distance_m = to.length();
-        let bearing = wrap_angle_rad(to.y.atan2(to.x) - view.yaw_rad);
-        // Tangent (90 deg off the point) at the standoff; nearer turns away, farther towards.
-        let offset = (0.5 * PI + cfg.orbit_gain_rad_per_m * (cfg.orbit_standoff_m - distance_m))
-            .clamp(PI / 6.0, 2.0 * PI / 3.0);
-        Some(wrap_angle_rad(bearing - cfg.follow_side.sign() * offset))
-    }
 
-    /// Whether the way along `bearing_rad` (relative) is blocked short of `needed_m`: by the
-    /// sectors inside the field of view; outside it, by the remembered returns, each standing
-    /// for an obstacle [`Bug2Config::memory_point_radius_m`] wide (what was followed is still
-    /// there when it drops out of the sonar's view).
-    fn way_blocked(&self, view: &View, bearing_rad: f32, needed_m: f32) -> bool {
-        if bearing_rad.abs() <= self.fov_half_rad {
-            return self.free_distance_m(bearing_rad) < needed_m;
+        // Safety layer: brake for what is straight ahead; stop and turn away when close.
+        let ahead_m = surroundings.free_distance_m(cfg, 0.0) - cfg.stop_distance_m;
+        if ahead_m <= 0.0 {
+            v = 0.0;
+            if w.abs() < 0.5 * limits.max_turn_rate_rad_s {
+                let away = away_when_stopped.unwrap_or_else(|| {
+                    let left = surroundings.free_distance_m(cfg, 0.5);
+                    let right = surroundings.free_distance_m(cfg, -0.5);
+                    if left >= right { 1.0 } else { -1.0 }
+                });
+                w = away * limits.max_turn_rate_rad_s;
+            }
+        } else {
+            v = v.min((2.0 * limits.brake_decel_m_s2 * ahead_m).sqrt());
         }
-        let cfg = &self.config;
-        let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
-        let heading = view.yaw_rad + bearing_rad;
-        let dir = Vec2::new(heading.cos(), heading.sin());
-        self.memory.iter().any(|(point, _)| {
-            let to = *point - view.position_m;
-            let along = to.dot(dir);
-            let lateral = to.perp_dot(dir).abs();
-            along > 0.0
-                && lateral < half
-                && along - (half * half - lateral * lateral).sqrt() < needed_m
-        })
-    }
-
-    /// Re-draws the m-line from `p_m` to `goal_m`.
-    fn anchor(&mut self, p_m: Vec2, goal_m: Vec2, target: usize) {
-        self.m_line = Some(MLine {
-            anchor_m: p_m,
-            goal_m,
-            target,
-        });
+        (v, w)
     }
 }
 
@@ -657,16 +762,16 @@ pub(super) fn wrap_angle_rad(a: f32) -> f32 {
 }
 
 /// The vehicle and goal as the observation shows them (metres, radians).
-struct View {
-    position_m: Vec2,
-    yaw_rad: f32,
+pub(super) struct View {
+    pub(super) position_m: Vec2,
+    pub(super) yaw_rad: f32,
     goal_index: usize,
     goal_m: Vec2,
 }
 
 impl View {
     /// None if the observation is too short for its layout (a broken caller).
-    fn decode(observation: &Observation, config: &Bug2Config) -> Option<View> {
+    pub(super) fn decode(observation: &Observation, config: &Bug2Config) -> Option<View> {
         let n = observation.n_targets();
         if n == 0 || observation.values.len() < Observation::len_for(n, 1) {
             return None;
@@ -711,10 +816,9 @@ impl Policy for Bug2Policy {
         self.mode = Bug2Mode::MotionToGoal;
         self.m_line = None;
         self.boundary = None;
-        self.memory.clear();
-        self.escape_turn = None;
+        self.surroundings.reset(&self.config);
+        self.safety = SafetyLayer::default();
         self.last_turn = 0.0;
-        self.fov_half_rad = self.config.assumed_fov_half_deg.to_radians();
     }
 
     /// Bug2's action; `Action::IDLE` for an observation too short for its layout.
@@ -722,12 +826,13 @@ impl Policy for Bug2Policy {
         let Some(view) = View::decode(observation, &self.config) else {
             return Action::IDLE;
         };
-        self.read_sectors(observation.sectors());
+        self.surroundings
+            .read_sectors(&self.config, observation.sectors());
         self.remember_boundary(&view);
-        self.remember_returns(&view);
+        self.surroundings.remember_returns(&self.config, &view);
         // A copy (plain numbers) so that the state can change below.
         let cfg = self.config;
-        let limits = self.limits();
+        let limits = self.surroundings.limits(&self.config);
         let p = view.position_m;
         let goal_distance_m = p.distance(view.goal_m);
 
@@ -842,45 +947,21 @@ impl Policy for Bug2Policy {
             },
         };
 
-        // Escape: something (seen or remembered) too close: turn the stern to it, then move
-        // off. Turning on the spot is still safe this far out (the footprint's corners sweep
-        // a circle smaller than the escape distance).
-        // The turn's direction is kept until the escape is over, so that two close returns on
-        // either side cannot make it dither on the spot.
-        let escape_until_m = match self.escape_turn {
-            Some(_) => limits.escape_distance_m + cfg.escape_hysteresis_m,
-            None => limits.escape_distance_m,
+        // The safety layer, over every mode; stopped for what is ahead, a boundary follower
+        // turns away from its follow side, motion to goal towards the freer side.
+        let away_when_stopped = match self.mode {
+            Bug2Mode::FollowBoundary { .. } => Some(-side),
+            Bug2Mode::MotionToGoal => None,
         };
-        match self.nearest_return(&view) {
-            Some((bearing, distance_m)) if distance_m < escape_until_m => {
-                let turn = *self.escape_turn.get_or_insert(-bearing.signum());
-                if bearing.abs() >= 0.5 * PI {
-                    (v, w) = (limits.follow_speed_m_s, 0.0);
-                } else {
-                    (v, w) = (0.0, turn * limits.max_turn_rate_rad_s);
-                }
-            }
-            _ => self.escape_turn = None,
-        }
-
-        // Safety layer: brake for what is straight ahead; stop and turn away when close.
-        let ahead_m = self.free_distance_m(0.0) - cfg.stop_distance_m;
-        if ahead_m <= 0.0 {
-            v = 0.0;
-            if w.abs() < 0.5 * limits.max_turn_rate_rad_s {
-                let away = match self.mode {
-                    Bug2Mode::FollowBoundary { .. } => -side,
-                    Bug2Mode::MotionToGoal => {
-                        let left = self.free_distance_m(0.5);
-                        let right = self.free_distance_m(-0.5);
-                        if left >= right { 1.0 } else { -1.0 }
-                    }
-                };
-                w = away * limits.max_turn_rate_rad_s;
-            }
-        } else {
-            v = v.min((2.0 * limits.brake_decel_m_s2 * ahead_m).sqrt());
-        }
+        (v, w) = self.safety.apply(
+            &self.surroundings,
+            &cfg,
+            &limits,
+            &view,
+            (v, w),
+            away_when_stopped,
+            EscapeRule::BUG2,
+        );
         if w != 0.0 {
             self.last_turn = w.signum();
         }

@@ -3,6 +3,7 @@
 
 pub mod bug2;
 pub mod dsac;
+pub mod guard;
 pub mod oracle;
 
 use rand::RngExt;
@@ -89,6 +90,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "dsac:PATH",
     "dsac-sampled",
     "dsac-sampled:PATH",
+    "guarded:NAME",
 ];
 
 /// A policy from its command-line name.
@@ -110,6 +112,11 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
             dsac::DsacPolicy::load(std::path::Path::new(&name["dsac-sampled:".len()..]), task)?
                 .into_sampled(),
         )),
+        // Any of these under Bug2's safety layer (see `guard`).
+        _ if name.starts_with(guard::GUARDED_PREFIX) => Ok(Box::new(guard::SafetyGuard::new(
+            policy_by_name(&name[guard::GUARDED_PREFIX.len()..], task)?,
+            task,
+        ))),
         _ => Err(Error::Unknown {
             kind: "policy",
             name: name.into(),

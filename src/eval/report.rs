@@ -366,7 +366,11 @@ pub fn write_text(dir: &Path, name: &str, text: &str) -> Result<()> {
     write_atomically(&dir.join(name), |tmp| std::fs::write(tmp, text))
 }
 
-/// A policy's name in tables: upper case, without the path of a `dsac:PATH` policy.
+/// A policy's name in tables: upper case, without the path of a `dsac:PATH` policy; a
+/// guarded policy (`guarded:NAME`) reads `NAME+GUARD`.
 pub fn model_label(policy: &str) -> String {
+    if let Some(inner) = policy.strip_prefix(crate::agents::guard::GUARDED_PREFIX) {
+        return format!("{}+GUARD", model_label(inner));
+    }
     policy.split(':').next().unwrap_or(policy).to_uppercase()
 }

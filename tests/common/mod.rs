@@ -34,3 +34,20 @@ pub fn edited_builtin(name: &str, edit: impl Fn(String) -> String) -> huauv::Res
         .expect("built-in scene exists");
     Scene::from_toml_str(&edit(text), "edited")
 }
+
+/// A minibatch of standard-normal observations, rewards and tanh-squashed actions, not done.
+pub fn random_batch(
+    rng: &mut rand_chacha::ChaCha8Rng,
+    b: usize,
+    obs: usize,
+) -> huauv::agents::dsac::algorithm::Batch {
+    use rand_distr::{Distribution, StandardNormal};
+    let mut n = |k: usize| -> Vec<f32> { (0..k).map(|_| StandardNormal.sample(rng)).collect() };
+    huauv::agents::dsac::algorithm::Batch {
+        obs: n(b * obs),
+        action: n(b * 2).iter().map(|v| v.tanh()).collect(),
+        reward: n(b),
+        next_obs: n(b * obs),
+        done: vec![0.0; b],
+    }
+}

@@ -53,6 +53,10 @@ pub struct DsacConfig {
     /// Whether the networks see the targets' velocities. Off by default: the paper's input
     /// has positions only, and the runs here that used them did no better (README).
     pub target_velocity: bool,
+    /// Train through the safety guard (`agents::guard`, Bug2's safety layer): the workers'
+    /// commands pass the guard before the environment, and the buffer holds the commands it
+    /// let through. A policy trained so is meant to act as `guarded:dsac:PATH`.
+    pub guarded: bool,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
     pub target_actor: bool,
@@ -266,6 +270,7 @@ impl Default for DsacConfig {
             target_order: TargetOrder::PursuedFirst,
             sector_scale: SectorScale::Linear,
             target_velocity: false,
+            guarded: false,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,

@@ -22,6 +22,7 @@ use super::checkpoint::{self, Progress};
 use super::nets::InferenceActor;
 use super::replay::{ReplayBuffer, Transition};
 use super::{DsacConfig, NetworkInput};
+use crate::agents::guard::Guard;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::rng::{self, SimRng, mix64};
@@ -106,6 +107,9 @@ struct Worker {
     w_max_rad_s: f32,
     /// What the networks see: every observation is mapped as it arrives.
     input: NetworkInput,
+    /// With `guarded`: the safety guard, and the environment's own (unmapped) observation,
+    /// which is what the guard reads.
+    guard: Option<(Guard, Observation)>,
 }
 
 /// The seed of worker `worker`'s `episode`-th episode.
@@ -122,10 +126,12 @@ impl Worker {
         seed: u64,
         episode_index: u64,
         input: NetworkInput,
+        guarded: bool,
     ) -> Worker {
         let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let episode_seed = episode_seed(seed, id, episode_index);
         let mut observation = env.reset(episode_seed);
+        let guard = guarded.then(|| (Guard::for_task(&scene.task), observation.clone()));
         let n = observation.n_targets();
         input.apply(&mut observation.values, n);
         Worker {
@@ -140,6 +146,7 @@ impl Worker {
             noise: rng::stream(episode_seed, "dsac/explore"),
             v_max_m_s: scene.task.v_max_m_s,
             w_max_rad_s: scene.task.w_max_rad_s,
+            guard,
         }
     }
 
@@ -147,6 +154,10 @@ impl Worker {
         self.episode_index += 1;
         self.episode_seed = episode_seed(seed, self.id, self.episode_index);
         self.observation = self.env.reset(self.episode_seed);
+        if let Some((guard, raw)) = self.guard.as_mut() {
+            guard.reset();
+            raw.clone_from(&self.observation);
+        }
         let n = self.observation.n_targets();
         self.input.apply(&mut self.observation.values, n);
         self.noise = rng::stream(self.episode_seed, "dsac/explore");
@@ -172,8 +183,21 @@ impl Worker {
                 let a = actor.act_sample(&self.observation.values, &eps);
                 [a[0], a[1]]
             };
-            let action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
+            let mut unit = unit;
+            let mut action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
+            if let Some((guard, raw)) = self.guard.as_mut() {
+                let safe = guard.filter(raw, action);
+                if safe != action {
+                    // The buffer holds what was done: the critics learn the value of the
+                    // guard's command, not of the one it overrode.
+                    action = safe;
+                    unit = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                }
+            }
             let mut result = self.env.step(action)?;
+            if let Some((_, raw)) = self.guard.as_mut() {
+                raw.clone_from(&result.observation);
+            }
             let n = result.observation.n_targets();
             self.input.apply(&mut result.observation.values, n);
             self.steps += 1;
@@ -369,6 +393,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
                 seed,
                 next,
                 NetworkInput::of(&config),
+                config.guarded,
             )
         })
         .collect();
