@@ -592,3 +592,29 @@ fn guarded_policies_that_crash_bare_do_not_collide() {
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
+
+#[test]
+fn the_shipped_dsac_policy_was_trained_through_the_guard_and_runs_under_it() {
+    let task = Scene::builtin("env2").expect("env2").task;
+    let shipped = huauv::agents::dsac::DsacPolicy::shipped(&task).expect("shipped policy");
+    assert!(
+        shipped.trained_guarded(),
+        "its state.json says guarded = true"
+    );
+    let mut guarded = policy_by_name("guarded:dsac", &task).expect("guarded:dsac");
+    assert_eq!(guarded.name(), "guarded:dsac");
+    for domain in Domain::ALL {
+        let mut env = env("env2", domain);
+        for seed in 0..2u64 {
+            let e = run_episode(&mut env, guarded.as_mut(), seed, Some(2000)).expect("runs");
+            assert_eq!(
+                e.ending,
+                Ending::StepLimit,
+                "guarded:dsac in env2 {domain}, seed {seed}: {:?} after {} steps",
+                e.ending,
+                e.steps
+            );
+            assert!(sigma(&e) < 0.5, "it monitors: mean sigma {}", sigma(&e));
+        }
+    }
+}

@@ -871,7 +871,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
     assert!((near[start] - 0.1732).abs() < 1e-3, "{}", near[start]);
     assert_eq!("sqrt".parse::<SectorScale>().unwrap(), SectorScale::Sqrt);
     assert!("log".parse::<SectorScale>().is_err());
-    // New runs order the targets; the shipped policy (trained before the option) does not.
+    // New runs order the targets (policies trained before the option did not).
     assert_eq!(
         DsacConfig::default().target_order,
         TargetOrder::PursuedFirst

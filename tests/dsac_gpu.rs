@@ -45,6 +45,10 @@ fn the_wgpu_learner_makes_the_same_update_as_the_cpu_learner() {
             return;
         }
     };
+    eprintln!(
+        "wgpu adapters here: {:?}",
+        huauv::sensors::gpu::available_adapters()
+    );
     let config = DsacConfig {
         hidden: 64,
         quantiles: 16,

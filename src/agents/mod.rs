@@ -95,32 +95,52 @@ pub const POLICY_NAMES: &[&str] = &[
 
 /// A policy from its command-line name.
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
+    if let Some(policy) = dsac_by_name(name, task)? {
+        if policy.trained_guarded() {
+            eprintln!(
+                "note: {name} was trained through the safety guard and runs without it here; \
+                 `guarded:{name}` runs it as it learned"
+            );
+        }
+        return Ok(Box::new(policy));
+    }
     match name {
         "idle" => Ok(Box::new(IdlePolicy)),
         "random" => Ok(Box::new(RandomPolicy::new(task))),
         "bug2" => Ok(Box::new(bug2::Bug2Policy::for_task(task))),
         "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
-        "dsac" => Ok(Box::new(dsac::DsacPolicy::shipped(task)?)),
-        // The shipped DSAC policy (embedded), or a trained actor: a run folder (its latest checkpoint) or a policy folder.
-        _ if name.starts_with("dsac:") => Ok(Box::new(dsac::DsacPolicy::load(
-            std::path::Path::new(&name["dsac:".len()..]),
-            task,
-        )?)),
-        // The same actors acting as trained, with sampled actions (seeded per episode).
-        "dsac-sampled" => Ok(Box::new(dsac::DsacPolicy::shipped(task)?.into_sampled())),
-        _ if name.starts_with("dsac-sampled:") => Ok(Box::new(
-            dsac::DsacPolicy::load(std::path::Path::new(&name["dsac-sampled:".len()..]), task)?
-                .into_sampled(),
-        )),
         // Any of these under Bug2's safety layer (see `guard`).
-        _ if name.starts_with(guard::GUARDED_PREFIX) => Ok(Box::new(guard::SafetyGuard::new(
-            policy_by_name(&name[guard::GUARDED_PREFIX.len()..], task)?,
-            task,
-        ))),
+        _ if name.starts_with(guard::GUARDED_PREFIX) => {
+            let inner_name = &name[guard::GUARDED_PREFIX.len()..];
+            let inner: Box<dyn Policy> = match dsac_by_name(inner_name, task)? {
+                Some(policy) => Box::new(policy),
+                None => policy_by_name(inner_name, task)?,
+            };
+            Ok(Box::new(guard::SafetyGuard::new(inner, task)))
+        }
         _ => Err(Error::Unknown {
             kind: "policy",
             name: name.into(),
             expected: POLICY_NAMES.join(", "),
         }),
     }
+}
+
+/// The DSAC forms of [`policy_by_name`]; None for any other name. `dsac`: the shipped policy
+/// (embedded); `dsac:PATH`: a trained actor, from a run folder (its latest checkpoint) or a
+/// policy folder; `dsac-sampled[:PATH]`: the same actors acting as trained, with sampled
+/// actions (seeded per episode).
+fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy>> {
+    use std::path::Path;
+    Ok(Some(match name {
+        "dsac" => dsac::DsacPolicy::shipped(task)?,
+        "dsac-sampled" => dsac::DsacPolicy::shipped(task)?.into_sampled(),
+        _ if name.starts_with("dsac:") => {
+            dsac::DsacPolicy::load(Path::new(&name["dsac:".len()..]), task)?
+        }
+        _ if name.starts_with("dsac-sampled:") => {
+            dsac::DsacPolicy::load(Path::new(&name["dsac-sampled:".len()..]), task)?.into_sampled()
+        }
+        _ => return Ok(None),
+    }))
 }

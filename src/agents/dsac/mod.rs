@@ -372,6 +372,9 @@ pub struct DsacPolicy {
     /// Sampled actions `tanh(mu + sigma eps)` (the policy as trained) instead of the
     /// deterministic `tanh(mu)`; the noise stream is reseeded from every episode's seed.
     sampled: Option<crate::rng::SimRng>,
+    /// Whether the actor was trained through the safety guard (`guarded` in its config): it
+    /// learned to lean on it, so it belongs under `guarded:`.
+    trained_guarded: bool,
 }
 
 impl DsacPolicy {
@@ -385,6 +388,7 @@ impl DsacPolicy {
             actor,
             input,
             sampled: None,
+            trained_guarded: false,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
             name,
@@ -395,12 +399,14 @@ impl DsacPolicy {
     /// folder (`assets/policies/NAME`: `actor.bpk` beside `policy.json`).
     pub fn load(path: &Path, task: &TaskConfig) -> Result<DsacPolicy> {
         let (actor, config) = checkpoint::load_policy(&policy_dir(path))?;
-        Ok(DsacPolicy::new(
+        let mut policy = DsacPolicy::new(
             actor,
             NetworkInput::of(&config),
             task,
             format!("dsac:{}", path.display()),
-        ))
+        );
+        policy.trained_guarded = config.guarded;
+        Ok(policy)
     }
 
     /// The policy shipped in `assets/policies/dsac_air/` (embedded in the binary).
@@ -410,12 +416,15 @@ impl DsacPolicy {
             SHIPPED_ACTOR,
             Path::new(SHIPPED_DIR),
         )?;
-        Ok(DsacPolicy::new(
-            actor,
-            NetworkInput::of(&config),
-            task,
-            "dsac".into(),
-        ))
+        let mut policy = DsacPolicy::new(actor, NetworkInput::of(&config), task, "dsac".into());
+        policy.trained_guarded = config.guarded;
+        Ok(policy)
+    }
+
+    /// Whether the actor was trained through the safety guard (and so is meant to act as
+    /// `guarded:dsac...`).
+    pub fn trained_guarded(&self) -> bool {
+        self.trained_guarded
     }
 
     pub fn actor(&self) -> &InferenceActor {
