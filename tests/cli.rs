@@ -286,3 +286,46 @@ fn an_unreachable_viewer_does_not_stop_a_run() {
     assert!(stdout.contains("steps 200"), "{stdout}");
     assert!(stderr.contains("slow or unreachable"), "{stderr}");
 }
+
+#[test]
+fn a_policy_trained_through_the_guard_says_once_when_it_runs_without_it() {
+    let dir = std::env::temp_dir().join(format!("huauv-note-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let eval = |policy: &str, out: &str| {
+        let out_dir = dir.join(out);
+        huauv(&[
+            "eval",
+            "--policy",
+            policy,
+            "--scenes",
+            "env1",
+            "--domains",
+            "air",
+            "--trials",
+            "4",
+            "--horizon",
+            "200",
+            "--out",
+            out_dir.to_str().unwrap(),
+        ])
+    };
+    let bare = eval("dsac", "bare");
+    let (_, stderr) = text(&bare);
+    assert!(bare.status.success(), "{stderr}");
+    assert_eq!(
+        stderr.matches("trained through the safety guard").count(),
+        1,
+        "{stderr}"
+    );
+    assert!(stderr.contains("`guarded:dsac`"), "{stderr}");
+    let guarded = eval("guarded:dsac", "guarded");
+    let (_, stderr) = text(&guarded);
+    assert!(guarded.status.success(), "{stderr}");
+    assert!(
+        !stderr.contains("trained through the safety guard"),
+        "{stderr}"
+    );
+    let table = std::fs::read_to_string(dir.join("guarded/table.md")).unwrap();
+    assert!(table.contains("DSAC+GUARD (Env1)"), "{table}");
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -97,10 +97,7 @@ pub const POLICY_NAMES: &[&str] = &[
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
     if let Some(policy) = dsac_by_name(name, task)? {
         if policy.trained_guarded() {
-            eprintln!(
-                "note: {name} was trained through the safety guard and runs without it here; \
-                 `guarded:{name}` runs it as it learned"
-            );
+            note_unguarded(name);
         }
         return Ok(Box::new(policy));
     }
@@ -123,6 +120,22 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
             name: name.into(),
             expected: POLICY_NAMES.join(", "),
         }),
+    }
+}
+
+/// Says once per process and name that a policy trained through the guard runs without it
+/// (the evaluation builds one policy per worker thread).
+fn note_unguarded(name: &str) {
+    static NOTED: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+    let mut noted = NOTED
+        .lock()
+        .unwrap_or_else(|poisoned| poisoned.into_inner());
+    if !noted.iter().any(|n| n == name) {
+        noted.push(name.to_string());
+        eprintln!(
+            "note: {name} was trained through the safety guard and runs without it here; \
+             `guarded:{name}` runs it as it learned"
+        );
     }
 }
 
