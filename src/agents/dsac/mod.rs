@@ -399,14 +399,12 @@ impl DsacPolicy {
     /// folder (`assets/policies/NAME`: `actor.bpk` beside `policy.json`).
     pub fn load(path: &Path, task: &TaskConfig) -> Result<DsacPolicy> {
         let (actor, config) = checkpoint::load_policy(&policy_dir(path))?;
-        let mut policy = DsacPolicy::new(
+        Ok(DsacPolicy::trained(
             actor,
-            NetworkInput::of(&config),
+            &config,
             task,
             format!("dsac:{}", path.display()),
-        );
-        policy.trained_guarded = config.guarded;
-        Ok(policy)
+        ))
     }
 
     /// The policy shipped in `assets/policies/dsac_air/` (embedded in the binary).
@@ -416,9 +414,21 @@ impl DsacPolicy {
             SHIPPED_ACTOR,
             Path::new(SHIPPED_DIR),
         )?;
-        let mut policy = DsacPolicy::new(actor, NetworkInput::of(&config), task, "dsac".into());
-        policy.trained_guarded = config.guarded;
-        Ok(policy)
+        Ok(DsacPolicy::trained(actor, &config, task, "dsac".into()))
+    }
+
+    /// An actor with the run's settings that decide how it acts: its input mapping, and
+    /// whether it was trained through the guard.
+    fn trained(
+        actor: InferenceActor,
+        config: &DsacConfig,
+        task: &TaskConfig,
+        name: String,
+    ) -> DsacPolicy {
+        DsacPolicy {
+            trained_guarded: config.guarded,
+            ..DsacPolicy::new(actor, NetworkInput::of(config), task, name)
+        }
     }
 
     /// Whether the actor was trained through the safety guard (and so is meant to act as
