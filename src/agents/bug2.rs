@@ -490,18 +490,9 @@ impl Bug2Policy {
         if bearing_rad.abs() <= self.surroundings.fov_half_rad {
             return self.surroundings.free_distance_m(&self.config, bearing_rad) < needed_m;
         }
-        let cfg = &self.config;
-        let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
-        let heading = view.yaw_rad + bearing_rad;
-        let dir = Vec2::new(heading.cos(), heading.sin());
-        self.surroundings.memory.iter().any(|(point, _)| {
-            let to = *point - view.position_m;
-            let along = to.dot(dir);
-            let lateral = to.perp_dot(dir).abs();
-            along > 0.0
-                && lateral < half
-                && along - (half * half - lateral * lateral).sqrt() < needed_m
-        })
+        self.surroundings
+            .remembered_free_distance_m(&self.config, view, bearing_rad)
+            < needed_m
     }
 
     /// Re-draws the m-line from `p_m` to `goal_m`.
@@ -656,6 +647,23 @@ impl Surroundings {
             }
         }
     }
+    /// Free distance (m; infinite when nothing blocks it) of the corridor along `bearing_rad`
+    /// (relative to the heading) against the remembered returns, each standing for an
+    /// obstacle [`Bug2Config::memory_point_radius_m`] wide.
+    pub(super) fn remembered_free_distance_m(
+        &self,
+        cfg: &Bug2Config,
+        view: &View,
+        bearing_rad: f32,
+    ) -> f32 {
+        corridor_free_distance_m(
+            self.memory.iter().map(|(point, _)| *point),
+            cfg,
+            view,
+            bearing_rad,
+        )
+    }
+
     /// The nearest remembered return (this step's included) as (bearing relative to the
     /// heading (rad), distance (m)).
     pub(super) fn nearest_return(&self, view: &View) -> Option<(f32, f32)> {
@@ -665,6 +673,29 @@ impl Surroundings {
             .min_by(|a, b| a.length_squared().total_cmp(&b.length_squared()))
             .map(|to| (wrap_angle_rad(to.y.atan2(to.x) - view.yaw_rad), to.length()))
     }
+}
+
+/// Free distance (m; infinite when nothing blocks it) of the corridor along `bearing_rad`
+/// (relative to the heading) against `points` (world frame), each standing for an obstacle
+/// [`Bug2Config::memory_point_radius_m`] wide.
+fn corridor_free_distance_m(
+    points: impl Iterator<Item = Vec2>,
+    cfg: &Bug2Config,
+    view: &View,
+    bearing_rad: f32,
+) -> f32 {
+    let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
+    let heading = view.yaw_rad + bearing_rad;
+    let dir = Vec2::new(heading.cos(), heading.sin());
+    points
+        .filter_map(|point| {
+            let to = point - view.position_m;
+            let along = to.dot(dir);
+            let lateral = to.perp_dot(dir).abs();
+            (along > 0.0 && lateral < half)
+                .then(|| along - (half * half - lateral * lateral).sqrt())
+        })
+        .fold(f32::INFINITY, f32::min)
 }
 
 /// How the escape reflex of [`SafetyLayer::apply`] judges the nearest return.
