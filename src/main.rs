@@ -71,8 +71,9 @@ struct RunArgs {
     /// air or water: sets the medium, its disturbance and its sensor.
     #[arg(long, default_value = "water")]
     domain: String,
-    /// Policy: idle, random, bug2, oracle, dsac (the shipped one), dsac:PATH (a run or policy
-    /// folder), dsac-sampled[:PATH], or guarded:NAME (any of these under Bug2's safety layer).
+    /// Policy: idle, random, bug2, oracle, pursuit, dsac (the shipped one), dsac:PATH (a run or
+    /// policy folder), dsac-sampled[:PATH], or guarded:NAME (any of these under the safety
+    /// guard).
     #[arg(long, default_value = "random")]
     policy: String,
     /// Control steps to run at most (the scene's horizon ends the episode earlier).
@@ -129,8 +130,9 @@ impl RerunArgs {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// Policy: idle, random, bug2, oracle, dsac (the shipped one), dsac:PATH (a run or policy
-    /// folder), dsac-sampled[:PATH], or guarded:NAME (any of these under Bug2's safety layer).
+    /// Policy: idle, random, bug2, oracle, pursuit, dsac (the shipped one), dsac:PATH (a run or
+    /// policy folder), dsac-sampled[:PATH], or guarded:NAME (any of these under the safety
+    /// guard).
     #[arg(long, default_value = "bug2")]
     policy: String,
     /// Comma-separated scenes: built-in names or .toml paths.

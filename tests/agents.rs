@@ -16,6 +16,7 @@ use std::time::Instant;
 use huauv::agents::bug2::{Bug2Mode, Bug2Policy, MLine, may_leave_boundary};
 use huauv::agents::guard::SafetyGuard;
 use huauv::agents::oracle::OraclePolicy;
+use huauv::agents::pursuit::PursuitPolicy;
 use huauv::agents::{POLICY_NAMES, Policy, policy_by_name};
 use huauv::eval::report::model_label;
 use huauv::eval::{Ending, EpisodeSummary, run_episode};
@@ -643,29 +644,28 @@ fn the_guard_refuses_a_tank_of_another_size_by_name() {
     );
 }
 
-/// Full speed towards the pursued target, turning onto it: the greedy pursuit that leaves a
-/// guard stopped in front of a riser when the target is behind it.
-struct Greedy;
-
-impl Policy for Greedy {
-    fn name(&self) -> &str {
-        "greedy"
-    }
-    fn act(&mut self, observation: &Observation) -> Action {
-        let pursued = (0..observation.n_targets())
-            .map(|i| observation.target(i))
-            .find(|t| t.pursued)
-            .expect("a pursued target");
-        Action {
-            v_m_s: 0.5,
-            w_rad_s: (1.5 * pursued.bearing_rad).clamp(-0.5, 0.5),
-        }
-    }
+#[test]
+fn pursuit_drives_at_full_speed_onto_the_flagged_target() {
+    let task = Scene::builtin("env1").expect("env1").task;
+    let mut pursuit = policy_by_name("pursuit", &task).expect("pursuit");
+    assert_eq!(pursuit.name(), "pursuit");
+    assert!(POLICY_NAMES.contains(&"pursuit"));
+    let clear = |_: usize| None;
+    // Target 1 flagged, 15 deg to the left: full speed, turning left at 1.5 /s x 15 deg.
+    let left = 15f32.to_radians();
+    let goal = Vec2::new(left.cos(), left.sin()) * 2.0;
+    let a = pursuit.act(&observe(Vec2::ZERO, 0.0, goal, 1, clear));
+    assert_eq!(a.v_m_s, task.v_max_m_s);
+    assert!((a.w_rad_s - 1.5 * left).abs() < 1e-4, "{a:?}");
+    // Far to the right: the turn is clamped to the bound.
+    let a = pursuit.act(&observe(Vec2::ZERO, 0.0, Vec2::new(0.0, -3.0), 2, clear));
+    assert_eq!(a.w_rad_s, -task.w_max_rad_s);
+    assert_eq!(model_label("guarded:pursuit"), "PURSUIT+GUARD");
 }
 
 #[test]
 fn the_guard_deflects_round_a_riser_where_braking_alone_stalls() {
-    // Greedy pursuit in Env 2: braking alone holds the vehicle in front of a riser while the
+    // Pursuit in Env 2: braking alone holds the vehicle in front of a riser while the
     // target it heads for is behind it; the deflection slides it round. Worst gap between
     // visits (s) over the targets, per episode.
     let worst_gap = |deflects: bool, domain: Domain| {
@@ -673,7 +673,7 @@ fn the_guard_deflects_round_a_riser_where_braking_alone_stalls() {
         let task = env.scene().task.clone();
         (0..4u64)
             .map(|seed| {
-                let mut guarded = SafetyGuard::new(Box::new(Greedy), &task);
+                let mut guarded = SafetyGuard::new(Box::new(PursuitPolicy::for_task(&task)), &task);
                 if !deflects {
                     guarded = guarded.without_deflection();
                 }
@@ -681,7 +681,7 @@ fn the_guard_deflects_round_a_riser_where_braking_alone_stalls() {
                 assert_eq!(
                     e.ending,
                     Ending::StepLimit,
-                    "guarded greedy (deflects {deflects}) in env2 {domain}, seed {seed}"
+                    "guarded pursuit (deflects {deflects}) in env2 {domain}, seed {seed}"
                 );
                 e.max_revisit_s.iter().copied().fold(0.0f64, f64::max)
             })

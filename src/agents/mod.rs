@@ -1,10 +1,11 @@
 //! Policies: everything that turns an observation into an action. Every controller (idle,
-//! random, and later Bug2 and DSAC) reads the same [`Observation`] the learned policy gets.
+//! random, pursuit, Bug2 and DSAC) reads the same [`Observation`] the learned policy gets.
 
 pub mod bug2;
 pub mod dsac;
 pub mod guard;
 pub mod oracle;
+pub mod pursuit;
 
 use rand::RngExt;
 
@@ -86,6 +87,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "random",
     "bug2",
     "oracle",
+    "pursuit",
     "dsac",
     "dsac:PATH",
     "dsac-sampled",
@@ -106,6 +108,7 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
         "random" => Ok(Box::new(RandomPolicy::new(task))),
         "bug2" => Ok(Box::new(bug2::Bug2Policy::for_task(task))),
         "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
+        "pursuit" => Ok(Box::new(pursuit::PursuitPolicy::for_task(task))),
         // Any of these under Bug2's safety layer (see `guard`).
         _ if name.starts_with(guard::GUARDED_PREFIX) => {
             let inner_name = &name[guard::GUARDED_PREFIX.len()..];

@@ -1,0 +1,53 @@
+//! Pure pursuit of the flagged target, a reference policy not in the paper: full speed ahead,
+//! turning onto the bearing of the target the observation flags as pursued (the one with the
+//! highest uncertainty). It reads only the observation and knows nothing of obstacles, so
+//! bare it drives into them; `guarded:pursuit` runs it under the [`guard`](super::guard).
+//!
+//! It answers the question a learned policy has to answer for: how much does learning add
+//! over the simplest controller that heads for the same target, under the same guard?
+
+use crate::scene::TaskConfig;
+use crate::task::{Action, Observation};
+
+use super::Policy;
+
+/// Yaw-rate set-point per radian of bearing (1/s): Bug2's heading gain.
+const HEADING_GAIN_PER_S: f32 = 1.5;
+
+/// See the module docs.
+#[derive(Clone, Debug)]
+pub struct PursuitPolicy {
+    v_max_m_s: f32,
+    w_max_rad_s: f32,
+}
+
+impl PursuitPolicy {
+    /// With the action bounds of `task`.
+    pub fn for_task(task: &TaskConfig) -> Self {
+        PursuitPolicy {
+            v_max_m_s: task.v_max_m_s,
+            w_max_rad_s: task.w_max_rad_s,
+        }
+    }
+}
+
+impl Policy for PursuitPolicy {
+    fn name(&self) -> &str {
+        "pursuit"
+    }
+
+    /// Holds still if no target is flagged (an observation without targets).
+    fn act(&mut self, observation: &Observation) -> Action {
+        let Some(target) = (0..observation.n_targets())
+            .map(|i| observation.target(i))
+            .find(|t| t.pursued)
+        else {
+            return Action::IDLE;
+        };
+        Action {
+            v_m_s: self.v_max_m_s,
+            w_rad_s: (HEADING_GAIN_PER_S * target.bearing_rad)
+                .clamp(-self.w_max_rad_s, self.w_max_rad_s),
+        }
+    }
+}
