@@ -18,7 +18,9 @@ use huauv::{Domain, MonitoringEnv, Result, Scene};
     about = "Simulator and learning stack for hybrid aerial-underwater vehicles",
     long_about = "Persistent monitoring of moving targets by a hybrid aerial-underwater vehicle in a \
                   10 m x 10 m tank, in air (LiDAR) or under water (sonar). With no command, runs \
-                  the default demo: a short Bug2 evaluation in Env 2 in both domains, with its table and plots."
+                  the default demo: one recorded episode of the shipped DSAC policy under its safety \
+                  guard in Env 2 under water, then a short evaluation in Env 2 in both domains beside \
+                  Bug2, paired trial by trial, with the tables and plots."
 )]
 struct Cli {
     #[command(subcommand)]
@@ -659,21 +661,25 @@ fn run(args: &RunArgs) -> Result<()> {
     finish_telemetry(telemetry)
 }
 
-/// The default job: an episode of the best available policy in Env 2, recorded to demo.rrd
-/// and rendered as a PNG sequence, then the short evaluation table.
+/// The default job: an episode of the shipped learned policy (under its guard) in Env 2,
+/// recorded to demo.rrd and rendered as a PNG sequence, then a short evaluation beside Bug2's
+/// on the same trials, and their paired comparison.
 fn demo() -> Result<()> {
     use huauv::render::CameraView;
     use huauv::telemetry::{SinkSpec, Telemetry, TelemetryOptions};
 
-    let policy_name = "bug2";
+    let policy_name = "guarded:dsac";
+    let baseline_name = "bug2";
     let out = PathBuf::from("results/demo");
+    let baseline_out = PathBuf::from("results/demo_bug2");
     let rrd = PathBuf::from("demo.rrd");
     // Not inside results/demo: the evaluation replaces that folder as a whole.
     let frames_dir = PathBuf::from("results/demo_episode/frames");
     println!(
-        "huauv demo: one episode of the {policy_name} policy in Env 2 (four risers) under water \
-         (sonar), recorded to {} with rendered frames in {}/, then a short evaluation in air \
-         (LiDAR) and water: 10 paired trials of T = 5000 steps per cell.\n",
+        "huauv demo: one episode of the {policy_name} policy (the shipped DSAC policy, trained \
+         in air, under its safety guard) in Env 2 (four risers) under water (sonar), recorded \
+         to {} with rendered frames in {}/, then a short evaluation in air (LiDAR) and water \
+         beside {baseline_name}: 10 paired trials of T = 5000 steps per cell.\n",
         rrd.display(),
         frames_dir.display()
     );
@@ -720,20 +726,27 @@ fn demo() -> Result<()> {
         println!("  {} PNG frames in {}/", f.written(), frames_dir.display());
     }
     println!();
-    let output = eval(&EvalArgs {
-        policy: policy_name.into(),
-        scenes: "env2".into(),
-        domains: "air,water".into(),
-        trials: 10,
-        horizon: 5000,
-        seed: 0,
-        out: out.clone(),
-        // results/demo is the demo's own folder: rerunning the demo replaces it.
-        force: true,
-        threads: 0,
-        rerun_trial: 0,
-        rerun: RerunArgs::default(),
-    })?;
+    let short_eval = |policy: &str, out: &PathBuf| {
+        eval(&EvalArgs {
+            policy: policy.into(),
+            scenes: "env2".into(),
+            domains: "air,water".into(),
+            trials: 10,
+            horizon: 5000,
+            seed: 0,
+            out: out.clone(),
+            // The demo's own folders: rerunning the demo replaces them.
+            force: true,
+            threads: 0,
+            rerun_trial: 0,
+            rerun: RerunArgs::default(),
+        })
+    };
+    let output = short_eval(policy_name, &out)?;
+    println!();
+    short_eval(baseline_name, &baseline_out)?;
+    println!("\npaired by trial (A / B below 1: A keeps the uncertainty lower):\n");
+    compare(&out, &baseline_out)?;
     println!("\nplots (uncertainty through time, like the paper's Fig. 3, and top views):");
     for f in output
         .files

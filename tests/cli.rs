@@ -66,7 +66,7 @@ fn run_is_reproducible_from_the_command_line() {
 }
 
 #[test]
-fn demo_runs_a_short_bug2_evaluation_with_no_arguments() {
+fn demo_runs_the_shipped_policy_beside_bug2_with_no_arguments() {
     // The demo writes into results/demo under the working directory: run it in a scratch one.
     let dir = std::env::temp_dir().join(format!("huauv-demo-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
@@ -76,6 +76,7 @@ fn demo_runs_a_short_bug2_evaluation_with_no_arguments() {
         .unwrap();
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("| DSAC+GUARD (Env2) |"), "{stdout}");
     assert!(stdout.contains("| BUG2 (Env2) |"), "{stdout}");
     for f in [
         "trials.csv",
@@ -85,6 +86,12 @@ fn demo_runs_a_short_bug2_evaluation_with_no_arguments() {
         "topview_env2_water.png",
     ] {
         assert!(dir.join("results/demo").join(f).is_file(), "{f}");
+        assert!(dir.join("results/demo_bug2").join(f).is_file(), "{f}");
+    }
+    // The paired comparison, one row per cell.
+    assert!(stdout.contains("ratio A / B"), "{stdout}");
+    for cell in ["| env2 | air | 10 |", "| env2 | water | 10 |"] {
+        assert!(stdout.contains(cell), "{cell}: {stdout}");
     }
     assert!(
         stdout.contains("results/demo/uncertainty_env2_air.png"),
