@@ -536,6 +536,50 @@ fn the_guard_leaves_commands_alone_with_nothing_near_and_stops_short_of_a_wall()
 }
 
 #[test]
+fn the_guard_deflects_a_command_towards_the_side_it_turns_to() {
+    // A return 0.9 m dead ahead (sectors 11 and 12: -15..15 deg): the corridor is blocked
+    // within the 0.7 m the deflection asks for, but the brake does not bind yet. A far return
+    // behind (sector 0) shows the LiDAR's all-round view.
+    let ahead = |k: usize| match k {
+        11 | 12 => Some(0.9),
+        0 => Some(5.0),
+        _ => None,
+    };
+    let goal = Vec2::new(4.0, 0.0);
+    for turn in [0.2f32, -0.2] {
+        let command = Action {
+            v_m_s: 0.4,
+            w_rad_s: turn,
+        };
+        let mut guard = guarded_fixed(command);
+        let a = guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, ahead));
+        assert!(
+            a.w_rad_s * turn.signum() > turn.abs(),
+            "turns harder the way it was turning ({turn}): {a:?}"
+        );
+        assert!(a.v_m_s < command.v_m_s, "slows for the turn: {a:?}");
+        assert_eq!(guard.interventions(), 1);
+    }
+    // Slow commands are turns, left alone while nothing is within the stop distance.
+    let slow = Action {
+        v_m_s: 0.1,
+        w_rad_s: 0.2,
+    };
+    let mut guard = guarded_fixed(slow);
+    assert_eq!(guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, ahead)), slow);
+    // With braking alone, the same fast command goes on as it was (the brake does not bind).
+    let command = Action {
+        v_m_s: 0.4,
+        w_rad_s: 0.2,
+    };
+    let mut braked = guarded_fixed(command).without_deflection();
+    assert_eq!(
+        braked.act(&observe(Vec2::ZERO, 0.0, goal, 0, ahead)),
+        command
+    );
+}
+
+#[test]
 fn a_non_finite_command_passes_the_guard_and_the_environment_refuses_it() {
     let mut guard = guarded_fixed(Action {
         v_m_s: f32::NAN,
