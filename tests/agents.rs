@@ -673,19 +673,24 @@ fn the_shipped_dsac_policy_was_trained_through_the_guard_and_runs_under_it() {
 }
 
 #[test]
-fn the_guard_refuses_a_tank_of_another_size_by_name() {
+fn the_guard_and_bug2_refuse_a_tank_of_another_size_by_name() {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/env1.toml"))
         .expect("env1.toml")
         .replace("size_x_m = 10.0", "size_x_m = 12.0");
     let scene = Scene::from_toml_str(&text, "wide.toml").expect("a 12 m x 10 m tank");
     let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
-    let mut guarded = policy_by_name("guarded:bug2", &env.scene().task.clone()).expect("guarded");
-    let err = run_episode(&mut env, guarded.as_mut(), 0, Some(10)).expect_err("refused");
-    let message = err.to_string();
-    assert!(
-        message.contains("12 m x 10 m") && message.contains("env1"),
-        "{message}"
-    );
+    for name in ["guarded:pursuit", "bug2"] {
+        let mut policy = policy_by_name(name, &env.scene().task.clone()).expect(name);
+        let err = run_episode(&mut env, policy.as_mut(), 0, Some(10)).expect_err("refused");
+        let message = err.to_string();
+        assert!(
+            message.contains("12 m x 10 m")
+                && message.contains("10 m x 10 m")
+                && message.contains("env1")
+                && message.contains(name.trim_start_matches("guarded:")),
+            "{name}: {message}"
+        );
+    }
 }
 
 #[test]

@@ -59,9 +59,10 @@
 
 use std::f32::consts::{PI, TAU};
 
+use crate::error::{Error, Result};
 use crate::math::Vec2;
 use crate::scene::TaskConfig;
-use crate::task::{Action, Observation};
+use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
 
@@ -240,6 +241,25 @@ impl Bug2Config {
                 escape_distance_m: 0.6,
             },
         }
+    }
+
+    /// Refuses a scene whose tank is not the size that positions are decoded for
+    /// ([`Bug2Config::tank_half_size_m`]): `what` would place itself and the walls wrongly.
+    pub fn check_tank(&self, what: &str, env: &MonitoringEnv) -> Result<()> {
+        let tank = &env.scene().tank;
+        let [hx, hy] = self.tank_half_size_m;
+        if (tank.half_x_m() - hx).abs() > 1e-3 || (tank.half_y_m() - hy).abs() > 1e-3 {
+            return Err(Error::State(format!(
+                "{what} decodes positions for a {} m x {} m tank \
+                 (Bug2Config.tank_half_size_m), scene `{}` has a {} m x {} m one",
+                2.0 * hx,
+                2.0 * hy,
+                env.scene().name,
+                tank.size_x_m,
+                tank.size_y_m
+            )));
+        }
+        Ok(())
     }
 
     /// Half width of the corridor a path needs (m).
@@ -841,6 +861,12 @@ impl View {
 impl Policy for Bug2Policy {
     fn name(&self) -> &str {
         "bug2"
+    }
+
+    /// Refuses a tank of another size than the configured one (see
+    /// [`Bug2Config::check_tank`]).
+    fn check(&self, env: &MonitoringEnv) -> Result<()> {
+        self.config.check_tank("policy bug2", env)
     }
 
     fn reset(&mut self, _seed: u64) {

@@ -35,7 +35,7 @@
 //! A non-finite command is passed on untouched, so that the environment refuses it with its
 //! usual error instead of the guard hiding it.
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::scene::TaskConfig;
 use crate::task::{Action, MonitoringEnv, Observation};
 
@@ -330,20 +330,9 @@ impl Policy for SafetyGuard {
     /// Also refuses a scene whose tank is not the size the guard places the walls for: it
     /// would stop at walls that are not there, or miss those that are.
     fn check(&self, env: &MonitoringEnv) -> Result<()> {
-        let tank = &env.scene().tank;
-        let [hx, hy] = self.guard.config.tank_half_size_m;
-        if (tank.half_x_m() - hx).abs() > 1e-3 || (tank.half_y_m() - hy).abs() > 1e-3 {
-            return Err(Error::State(format!(
-                "policy {}: the safety guard places the walls of a {} m x {} m tank \
-                 (Bug2Config.tank_half_size_m), scene `{}` has a {} m x {} m one",
-                self.name,
-                2.0 * hx,
-                2.0 * hy,
-                env.scene().name,
-                tank.size_x_m,
-                tank.size_y_m
-            )));
-        }
+        self.guard
+            .config
+            .check_tank(&format!("policy {} (its safety guard)", self.name), env)?;
         self.inner.check(env)
     }
 
