@@ -1041,3 +1041,31 @@ fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guard
     assert!(String::from_utf8_lossy(&out.stderr).contains("--guarded"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn the_recommended_training_recipe_reads_and_keeps_the_papers_hyper_parameters() {
+    let path = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/assets/train/recommended.toml"
+    ));
+    let config = DsacConfig::from_file(path).expect("the recipe reads");
+    config.validate("recommended.toml").expect("and is valid");
+    assert!(config.guarded);
+    assert_eq!(config.updates_per_step, 0.5);
+    assert_eq!(config.episode_steps, Some(2000));
+    let paper = DsacConfig::default();
+    assert_eq!(
+        (
+            config.lr_actor,
+            config.lr_critic,
+            config.batch_size,
+            config.quantiles
+        ),
+        (
+            paper.lr_actor,
+            paper.lr_critic,
+            paper.batch_size,
+            paper.quantiles
+        )
+    );
+}
