@@ -205,9 +205,7 @@ impl Guard {
         }
         safe
     }
-}
 
-impl Guard {
     /// The deflection of the module docs: `(v, w)` turned onto the free direction nearest the
     /// one it heads for, or unchanged when that one is free (or the command does not drive on).
     fn deflect(&mut self, view: &View, limits: &MotionLimits, (v, w): (f32, f32)) -> (f32, f32) {
