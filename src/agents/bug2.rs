@@ -263,7 +263,7 @@ impl Bug2Config {
     }
 
     /// Half width of the corridor a path needs (m).
-    fn corridor_half_width_m(&self) -> f32 {
+    pub(super) fn corridor_half_width_m(&self) -> f32 {
         self.footprint_radius_m + self.clearance_margin_m
     }
 }
@@ -676,12 +676,19 @@ impl Surroundings {
         view: &View,
         bearing_rad: f32,
     ) -> f32 {
-        corridor_free_distance_m(
-            self.memory.iter().map(|(point, _)| *point),
-            cfg,
-            view,
-            bearing_rad,
-        )
+        let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
+        let heading = view.yaw_rad + bearing_rad;
+        let dir = Vec2::new(heading.cos(), heading.sin());
+        self.memory
+            .iter()
+            .filter_map(|(point, _)| {
+                let to = *point - view.position_m;
+                let along = to.dot(dir);
+                let lateral = to.perp_dot(dir).abs();
+                (along > 0.0 && lateral < half)
+                    .then(|| along - (half * half - lateral * lateral).sqrt())
+            })
+            .fold(f32::INFINITY, f32::min)
     }
 
     /// The nearest remembered return (this step's included) as (bearing relative to the
@@ -693,29 +700,6 @@ impl Surroundings {
             .min_by(|a, b| a.length_squared().total_cmp(&b.length_squared()))
             .map(|to| (wrap_angle_rad(to.y.atan2(to.x) - view.yaw_rad), to.length()))
     }
-}
-
-/// Free distance (m; infinite when nothing blocks it) of the corridor along `bearing_rad`
-/// (relative to the heading) against `points` (world frame), each standing for an obstacle
-/// [`Bug2Config::memory_point_radius_m`] wide.
-fn corridor_free_distance_m(
-    points: impl Iterator<Item = Vec2>,
-    cfg: &Bug2Config,
-    view: &View,
-    bearing_rad: f32,
-) -> f32 {
-    let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
-    let heading = view.yaw_rad + bearing_rad;
-    let dir = Vec2::new(heading.cos(), heading.sin());
-    points
-        .filter_map(|point| {
-            let to = point - view.position_m;
-            let along = to.dot(dir);
-            let lateral = to.perp_dot(dir).abs();
-            (along > 0.0 && lateral < half)
-                .then(|| along - (half * half - lateral * lateral).sqrt())
-        })
-        .fold(f32::INFINITY, f32::min)
 }
 
 /// How the escape reflex of [`SafetyLayer::apply`] judges the nearest return.

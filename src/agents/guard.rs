@@ -89,7 +89,7 @@ fn nearest_wall(cfg: &Bug2Config, view: &View) -> (f32, f32) {
 /// (relative to the heading) before its edge, footprint + margin to the side, reaches a
 /// tank wall.
 fn wall_free_distance_m(cfg: &Bug2Config, view: &View, bearing_rad: f32) -> f32 {
-    let half = cfg.footprint_radius_m + cfg.clearance_margin_m;
+    let half = cfg.corridor_half_width_m();
     let heading = view.yaw_rad + bearing_rad;
     let dir = [heading.cos(), heading.sin()];
     let p = [view.position_m.x, view.position_m.y];

@@ -10,15 +10,15 @@ use crate::scene::TaskConfig;
 use crate::task::{Action, Observation};
 
 use super::Policy;
-
-/// Yaw-rate set-point per radian of bearing (1/s): Bug2's heading gain.
-const HEADING_GAIN_PER_S: f32 = 1.5;
+use super::bug2::Bug2Config;
 
 /// See the module docs.
 #[derive(Clone, Debug)]
 pub struct PursuitPolicy {
     v_max_m_s: f32,
     w_max_rad_s: f32,
+    /// Yaw-rate set-point per radian of bearing (1/s): Bug2's heading gain.
+    heading_gain_per_s: f32,
 }
 
 impl PursuitPolicy {
@@ -27,6 +27,7 @@ impl PursuitPolicy {
         PursuitPolicy {
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
+            heading_gain_per_s: Bug2Config::for_task(task).heading_gain_per_s,
         }
     }
 }
@@ -46,7 +47,7 @@ impl Policy for PursuitPolicy {
         };
         Action {
             v_m_s: self.v_max_m_s,
-            w_rad_s: (HEADING_GAIN_PER_S * target.bearing_rad)
+            w_rad_s: (self.heading_gain_per_s * target.bearing_rad)
                 .clamp(-self.w_max_rad_s, self.w_max_rad_s),
         }
     }
