@@ -228,15 +228,19 @@ struct TrainArgs {
     /// positions-only input).
     #[arg(long)]
     target_velocity: bool,
-    /// Train through the safety guard (Bug2's escape reflex and braking cap) that the policy
-    /// will act under (`--policy guarded:dsac:RUN`).
-    #[arg(long)]
+    /// Train through the safety guard (Bug2's escape reflex, braking cap and deflection) that
+    /// the policy will act under (`--policy guarded:dsac:RUN`). The default; the flag is kept
+    /// so that older command lines still run.
+    #[arg(long, conflicts_with = "unguarded")]
     guarded: bool,
+    /// Train the bare network, without the safety guard (`guarded = false`).
+    #[arg(long)]
+    unguarded: bool,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
     /// Reward shaping for training only: this much reward per metre of progress towards the
-    /// pursued target (the scene's `task.approach_reward_per_m`; evaluation never shapes).
+    /// pursued target (`approach_reward_per_m`, 2 by default; evaluation never shapes).
     #[arg(long)]
     approach_reward: Option<f32>,
     /// Reward shaping for training only: this much reward per metre that the sensor's nearest
@@ -1108,7 +1112,8 @@ fn train(args: &TrainArgs) -> Result<()> {
     };
     if resume {
         // A resumed run keeps its own settings (the checkpoint's, as in runs/NAME/config.toml),
-        // but for its schedule (episode steps, update-to-data ratio, checkpoint interval): any
+        // but for its schedule (episode steps, update-to-data ratio, checkpoint interval,
+        // approach shaping): any
         // other setting given now would be ignored, so it is refused instead.
         let given: Vec<&str> = [
             ("--config", args.config.is_some()),
@@ -1124,6 +1129,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             ("--sector-scale", args.sector_scale.is_some()),
             ("--target-velocity", args.target_velocity),
             ("--guarded", args.guarded),
+            ("--unguarded", args.unguarded),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -1131,8 +1137,8 @@ fn train(args: &TrainArgs) -> Result<()> {
         if !given.is_empty() {
             return Err(huauv::Error::State(format!(
                 "train --resume continues with the run's own settings (its config.toml) but for \
-                 --episode-steps, --updates-per-step and --checkpoint-every; {} cannot change \
-                 them",
+                 --episode-steps, --updates-per-step, --checkpoint-every and --approach-reward; {} \
+                 cannot change them",
                 given.join(", ")
             )));
         }
@@ -1175,22 +1181,18 @@ fn train(args: &TrainArgs) -> Result<()> {
     if args.guarded {
         config.guarded = true;
     }
+    if args.unguarded {
+        config.guarded = false;
+    }
+    if let Some(r) = args.approach_reward {
+        config.approach_reward_per_m = Some(r);
+    }
     config.validate("the command line")?;
     let mut scenes = args
         .scene
         .split(',')
         .map(|name| Scene::load(name.trim()))
         .collect::<Result<Vec<Scene>>>()?;
-    if let Some(r) = args.approach_reward {
-        if !r.is_finite() {
-            return Err(huauv::Error::State(
-                "--approach-reward must be finite".into(),
-            ));
-        }
-        for scene in &mut scenes {
-            scene.task.approach_reward_per_m = r;
-        }
-    }
     if let Some(c) = args.clearance_reward {
         if !c.is_finite() {
             return Err(huauv::Error::State(format!(
@@ -1247,6 +1249,7 @@ fn train(args: &TrainArgs) -> Result<()> {
             episode_steps: args.episode_steps,
             updates_per_step: args.updates_per_step,
             checkpoint_every: args.checkpoint_every,
+            approach_reward_per_m: args.approach_reward,
         },
     };
     let bar = indicatif::ProgressBar::new(args.episodes);
@@ -1278,8 +1281,14 @@ fn train(args: &TrainArgs) -> Result<()> {
         t0.elapsed().as_secs_f64(),
         summary.checkpoint.display()
     );
+    // A policy trained through the guard leans on it: it is evaluated under it too.
+    let prefix = if summary.config.guarded {
+        "guarded:"
+    } else {
+        ""
+    };
     println!(
-        "evaluate it: huauv eval --policy dsac:{} --scenes env1,env2 --domains air,water --trials 100 --out results/dsac",
+        "evaluate it: huauv eval --policy {prefix}dsac:{} --scenes env1,env2 --domains air,water --trials 100 --out results/dsac",
         out.display()
     );
     finish_telemetry(telemetry)

@@ -1003,9 +1003,7 @@ fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guard
             "--seed",
             "5",
         ];
-        if guarded {
-            args.push("--guarded");
-        }
+        args.push(if guarded { "--guarded" } else { "--unguarded" });
         let out = huauv(&args);
         assert!(
             out.status.success(),
@@ -1043,29 +1041,68 @@ fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guard
 }
 
 #[test]
-fn the_recommended_training_recipe_reads_and_keeps_the_papers_hyper_parameters() {
-    let path = std::path::Path::new(concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/assets/train/recommended.toml"
-    ));
-    let config = DsacConfig::from_file(path).expect("the recipe reads");
-    config.validate("recommended.toml").expect("and is valid");
-    assert!(config.guarded);
-    assert_eq!(config.updates_per_step, 0.5);
-    assert_eq!(config.episode_steps, Some(2000));
-    let paper = DsacConfig::default();
+fn the_defaults_are_the_papers_hyper_parameters_with_the_recipe_that_beat_bug2() {
+    let d = DsacConfig::default();
     assert_eq!(
         (
-            config.lr_actor,
-            config.lr_critic,
-            config.batch_size,
-            config.quantiles
+            d.lr_actor,
+            d.lr_critic,
+            d.batch_size,
+            d.quantiles,
+            d.workers
         ),
-        (
-            paper.lr_actor,
-            paper.lr_critic,
-            paper.batch_size,
-            paper.quantiles
-        )
+        (1e-3, 1e-3, 256, 64, 5)
     );
+    assert!(d.guarded);
+    assert_eq!(d.updates_per_step, 0.5);
+    assert_eq!(d.episode_steps, Some(2000));
+    assert_eq!(d.approach_reward_per_m, Some(2.0));
+}
+
+#[test]
+fn the_shipped_recipe_file_gives_the_shipped_policys_settings() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut recipe =
+        DsacConfig::from_file(&root.join("assets/train/shipped.toml")).expect("the recipe reads");
+    let policy = root.join("assets/policies/dsac_air");
+    let (_, shipped) = checkpoint::load_policy(&policy).expect("the shipped policy loads");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(policy.join("state.json")).unwrap()).unwrap();
+    let notes = state["notes"].as_str().unwrap();
+    // Its checkpoint is older than the approach setting: it shaped through the scene, with
+    // the flag its command line records.
+    assert_eq!(shipped.approach_reward_per_m, None);
+    assert!(notes.contains("--approach-reward 2 "), "{notes}");
+    assert_eq!(recipe.approach_reward_per_m, Some(2.0));
+    recipe.approach_reward_per_m = None;
+    assert_eq!(recipe, shipped);
+}
+
+#[test]
+fn an_older_checkpoint_reads_with_the_settings_it_was_trained_with() {
+    let dir = std::env::temp_dir().join(format!("huauv-legacy-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let learner = Learner::new(tiny_config(), 6, 2);
+    let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
+    let state = ckpt.join("state.json");
+    let mut st: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    assert_eq!(st["config"]["guarded"], true, "written in full");
+    // Written before these settings existed: unguarded, the scene's shaping.
+    let config = st["config"].as_object_mut().unwrap();
+    config.remove("guarded");
+    config.remove("approach_reward_per_m");
+    std::fs::write(&state, serde_json::to_string(&st).unwrap()).unwrap();
+    let (old, _, _) = checkpoint::load(&ckpt).unwrap();
+    assert!(!old.config.guarded);
+    assert_eq!(old.config.approach_reward_per_m, None);
+    assert_eq!(
+        DsacConfig {
+            guarded: true,
+            approach_reward_per_m: Some(2.0),
+            ..old.config.clone()
+        },
+        learner.config
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -238,11 +238,31 @@ fn read_checked(dir: &Path, digest: &FileDigest) -> Result<Vec<u8>> {
     Ok(bytes)
 }
 
+/// Settings whose default changed after checkpoints without them were written, with the value
+/// such a checkpoint was trained with: every run before `guarded` existed was unguarded, and
+/// every run before `approach_reward_per_m` existed took its shaping from the scene.
+const LEGACY_SETTINGS: [(&str, serde_json::Value); 2] = [
+    ("guarded", serde_json::Value::Bool(false)),
+    ("approach_reward_per_m", serde_json::Value::Null),
+];
+
+/// `state.json` text as a [`State`], reading an older checkpoint's settings as it was trained.
+fn parse_state(text: &str, origin: &Path) -> Result<State> {
+    let mut value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| corrupt(origin, e))?;
+    if let Some(config) = value.get_mut("config").and_then(|c| c.as_object_mut()) {
+        for (field, trained_with) in LEGACY_SETTINGS {
+            config.entry(field).or_insert(trained_with);
+        }
+    }
+    serde_json::from_value(value).map_err(|e| corrupt(origin, e))
+}
+
 /// Reads `state.json` and checks every file it lists (size and hash).
 fn read_state(dir: &Path) -> Result<(State, Vec<(String, Vec<u8>)>)> {
     let state_path = dir.join(STATE_FILE);
     let text = crate::config::read_text(&state_path)?;
-    let state: State = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
+    let state = parse_state(&text, &state_path)?;
     if state.format_version != FORMAT_VERSION {
         return Err(corrupt(
             &state_path,
@@ -325,7 +345,7 @@ pub fn load_on(dir: &Path, device: Device) -> Result<(Learner, Progress, String)
 pub fn load_replay(dir: &Path) -> Result<Option<ReplayBuffer>> {
     let state_path = dir.join(STATE_FILE);
     let text = crate::config::read_text(&state_path)?;
-    let state: State = serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
+    let state = parse_state(&text, &state_path)?;
     let Some(digest) = state.replay else {
         return Ok(None);
     };
@@ -374,7 +394,7 @@ pub fn load_policy_from_bytes(
     actor_bpk: &[u8],
     origin: &Path,
 ) -> Result<(InferenceActor, DsacConfig)> {
-    let state: State = serde_json::from_str(state_json).map_err(|e| corrupt(origin, e))?;
+    let state = parse_state(state_json, origin)?;
     let digest = state
         .files
         .iter()

@@ -26,7 +26,10 @@ use nets::InferenceActor;
 
 /// Every setting of a DSAC run (`huauv train --config FILE`, or flags). Defaults are the
 /// paper's where it gives them (N = 64, Adam, lr 1e-3, batch 256) and the reference code's
-/// otherwise (hidden 256, gamma 0.99, soft update 5e-3, buffer 1e6).
+/// otherwise (hidden 256, gamma 0.99, soft update 5e-3, buffer 1e6); the training recipe
+/// around them is the one that beat Bug2 here (README, "Time to beat Bug2"): through the
+/// safety guard, half an update per environment step, 2000-step episodes, and a shaping reward
+/// of 2 per metre of progress towards the pursued target.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DsacConfig {
@@ -55,7 +58,9 @@ pub struct DsacConfig {
     pub target_velocity: bool,
     /// Train through the safety guard (`agents::guard`, Bug2's safety layer): the workers'
     /// commands pass the guard before the environment, and the buffer holds the commands it
-    /// let through. A policy trained so is meant to act as `guarded:dsac:PATH`.
+    /// let through. A policy trained so is meant to act as `guarded:dsac:PATH`. On by default
+    /// (`huauv train --unguarded` for the bare network): bare, the networks here collided in
+    /// 14-99 % of trials, and with the guard they beat Bug2 (README).
     pub guarded: bool,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
@@ -73,14 +78,23 @@ pub struct DsacConfig {
     pub replay_capacity: usize,
     /// Environment steps with uniform random actions before learning starts.
     pub warmup_steps: u64,
-    /// Updates per environment step after the warm-up (the update-to-data ratio).
+    /// Updates per environment step after the warm-up (the update-to-data ratio). 0.5 by
+    /// default: the five workers then gather twice the data per update, which beat Bug2 sooner
+    /// in wall-clock time than 1.
     pub updates_per_step: f32,
     /// Parallel workers (K), each with its own environment and seed.
     pub workers: usize,
     /// Environment steps each worker takes between weight syncs.
     pub steps_per_sync: usize,
-    /// Control steps per training episode (the scene's horizon when absent).
+    /// Control steps per training episode (the scene's horizon when absent). 2000 by default:
+    /// shorter than the 5000-step evaluation horizon, so that the workers start afresh, from
+    /// new random positions, more often.
     pub episode_steps: Option<u32>,
+    /// Reward shaping while training (evaluation never shapes): this much reward per metre of
+    /// progress towards the pursued target, in place of the scene's `task.approach_reward_per_m`
+    /// (the scene's when absent; only checkpoints from before this setting lack it). 2 by
+    /// default: every run that beat Bug2 here trained with it.
+    pub approach_reward_per_m: Option<f32>,
     /// A checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
     pub seed: u64,
@@ -270,7 +284,7 @@ impl Default for DsacConfig {
             target_order: TargetOrder::PursuedFirst,
             sector_scale: SectorScale::Linear,
             target_velocity: false,
-            guarded: false,
+            guarded: true,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
@@ -283,10 +297,11 @@ impl Default for DsacConfig {
             target_entropy: None,
             replay_capacity: 1_000_000,
             warmup_steps: 5_000,
-            updates_per_step: 1.0,
+            updates_per_step: 0.5,
             workers: 5,
             steps_per_sync: 50,
-            episode_steps: None,
+            episode_steps: Some(2000),
+            approach_reward_per_m: Some(2.0),
             checkpoint_every: 5_000,
             seed: 0,
         }
@@ -336,6 +351,9 @@ impl DsacConfig {
         unit("kappa", self.kappa, 1e-6, 1e6)?;
         unit("initial_alpha", self.initial_alpha, 1e-8, 1e3)?;
         unit("updates_per_step", self.updates_per_step, 0.0, 1e3)?;
+        if let Some(r) = self.approach_reward_per_m {
+            unit("approach_reward_per_m", r, -1e6, 1e6)?;
+        }
         for (field, lr) in [
             ("lr_actor", self.lr_actor),
             ("lr_critic", self.lr_critic),

@@ -262,7 +262,12 @@ impl InferenceActor {
         self.layers[0].d_in
     }
 
-    /// (mean, log std) for one observation.
+    /// (mean, log std) for one observation of [`Self::obs_dim`] values.
+    ///
+    /// # Panics
+    /// On an observation of another length: a caller's bug, not bad input, since
+    /// `DsacPolicy` refuses a scene of another observation length before its first step and
+    /// checks every input's length before it acts.
     pub fn forward(&self, obs: &[f32]) -> (Vec<f32>, Vec<f32>) {
         let [l1, l2, l3] = &self.layers;
         let mut h1 = vec![0.0; l1.d_out];

@@ -58,6 +58,7 @@ pub struct ResumeSchedule {
     pub episode_steps: Option<u32>,
     pub updates_per_step: Option<f32>,
     pub checkpoint_every: Option<u64>,
+    pub approach_reward_per_m: Option<f32>,
 }
 
 /// One finished training episode.
@@ -92,6 +93,8 @@ pub struct TrainSummary {
     pub checkpoint: PathBuf,
     pub last_stats: UpdateStats,
     pub actor: InferenceActor,
+    /// The run's settings (a resumed run's are its checkpoint's).
+    pub config: DsacConfig,
 }
 
 struct Worker {
@@ -363,14 +366,18 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         c.episode_steps = r.episode_steps.or(c.episode_steps);
         c.updates_per_step = r.updates_per_step.unwrap_or(c.updates_per_step);
         c.checkpoint_every = r.checkpoint_every.unwrap_or(c.checkpoint_every);
+        c.approach_reward_per_m = r.approach_reward_per_m.or(c.approach_reward_per_m);
         c.validate("the command line")?;
     }
     let config = learner.config.clone();
     let seed = config.seed;
     let mut scenes = spec.scenes.clone();
-    if let Some(steps) = config.episode_steps {
-        for scene in &mut scenes {
+    for scene in &mut scenes {
+        if let Some(steps) = config.episode_steps {
             scene.task.horizon_steps = steps;
+        }
+        if let Some(reward) = config.approach_reward_per_m {
+            scene.task.approach_reward_per_m = reward;
         }
     }
 
@@ -542,5 +549,6 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         checkpoint: dir,
         last_stats,
         actor,
+        config,
     })
 }
