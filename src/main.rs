@@ -1113,8 +1113,7 @@ fn train(args: &TrainArgs) -> Result<()> {
     if resume {
         // A resumed run keeps its own settings (the checkpoint's, as in runs/NAME/config.toml),
         // but for its schedule (episode steps, update-to-data ratio, checkpoint interval,
-        // approach shaping): any
-        // other setting given now would be ignored, so it is refused instead.
+        // approach shaping): any other setting given now would be ignored, so it is refused.
         let given: Vec<&str> = [
             ("--config", args.config.is_some()),
             ("--workers", args.workers.is_some()),

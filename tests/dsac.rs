@@ -444,8 +444,7 @@ fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
     let dir2 = dir.join("other");
     let ckpt2 = checkpoint::save(&dir2, &other, &Progress::default(), "", None).unwrap();
     std::fs::copy(ckpt2.join("actor.bpk"), &actor).unwrap();
-    let mut st: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    let mut st = read_json(&state);
     let bytes = std::fs::read(&actor).unwrap();
     for f in st["files"].as_array_mut().unwrap() {
         if f["name"] == "actor.bpk" {
@@ -574,6 +573,11 @@ fn learns_a_tiny_reaching_task(fractions: QuantileFractions, target_actor: bool)
         greedy > 0.35 * idle,
         "greedy return {greedy} vs idle {idle}"
     );
+}
+
+/// A JSON file (a checkpoint's `state.json`) as a value to look into or edit.
+fn read_json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 fn huauv(args: &[&str]) -> std::process::Output {
@@ -1066,8 +1070,7 @@ fn the_shipped_recipe_file_gives_the_shipped_policys_settings() {
         DsacConfig::from_file(&root.join("assets/train/shipped.toml")).expect("the recipe reads");
     let policy = root.join("assets/policies/dsac_air");
     let (_, shipped) = checkpoint::load_policy(&policy).expect("the shipped policy loads");
-    let state: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(policy.join("state.json")).unwrap()).unwrap();
+    let state = read_json(&policy.join("state.json"));
     let notes = state["notes"].as_str().unwrap();
     // Its checkpoint is older than the approach setting: it shaped through the scene, with
     // the flag its command line records.
@@ -1085,8 +1088,7 @@ fn an_older_checkpoint_reads_with_the_settings_it_was_trained_with() {
     let learner = Learner::new(tiny_config(), 6, 2);
     let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
     let state = ckpt.join("state.json");
-    let mut st: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&state).unwrap()).unwrap();
+    let mut st = read_json(&state);
     assert_eq!(st["config"]["guarded"], true, "written in full");
     // Written before these settings existed: unguarded, the scene's shaping.
     let config = st["config"].as_object_mut().unwrap();
