@@ -234,8 +234,15 @@ pub struct TaskConfig {
     pub reward_per_sigma: f32,
     /// Reward on a collision (negative; the episode terminates).
     pub collision_reward: f32,
-    /// Optional shaping: reward per metre of progress towards the pursued target (0 = off).
+    /// Optional shaping: reward per metre of progress towards the pursued target (0 = off),
+    /// potential-based: each step pays `approach_discount * Phi(s') - Phi(s)`, with
+    /// `Phi(s) = -approach_reward_per_m * (distance (m) to the target pursued in s)` and
+    /// `Phi = 0` once the episode has terminated, so (Ng et al. 1999) it cannot change which
+    /// policy is optimal for a learner that discounts by `approach_discount`.
     pub approach_reward_per_m: f32,
+    /// The discount gamma of the learner the approach shaping is for (`huauv train` sets its
+    /// own); 0.99 by default, the discount of DSAC's defaults and of Stable-Baselines3's SAC.
+    pub approach_discount: f32,
     /// Optional shaping: reward per metre that the nearest range reading of the domain's
     /// sensor is inside `clearance_margin_m`, each step (negative to penalise closeness; 0 =
     /// off). A dense warning before the collision penalty, for training.
@@ -267,6 +274,7 @@ impl Default for TaskConfig {
             reward_per_sigma: 100.0,
             collision_reward: -100.0,
             approach_reward_per_m: 0.0,
+            approach_discount: 0.99,
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
             range_sectors: 24,
@@ -670,6 +678,13 @@ impl Scene {
         check.finite("task.reward_per_sigma", k.reward_per_sigma)?;
         check.finite("task.collision_reward", k.collision_reward)?;
         check.finite("task.approach_reward_per_m", k.approach_reward_per_m)?;
+        if !(0.0..=1.0).contains(&k.approach_discount) {
+            return Err(Error::invalid(
+                origin,
+                "task.approach_discount",
+                format!("must be in [0, 1] (got {})", k.approach_discount),
+            ));
+        }
         check.finite("task.clearance_reward_per_m", k.clearance_reward_per_m)?;
         check.non_negative("task.clearance_margin_m", k.clearance_margin_m)?;
         if k.range_sectors == 0 || k.range_sectors > 360 {

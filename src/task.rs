@@ -20,10 +20,11 @@
 //! | 6 + 7N .. | range sectors: per sector, the closest return / common_max in [0, 1] |
 //!
 //! Bearings and target velocities are relative to the vehicle's heading, counter-clockwise
-//! positive. A target's velocity is its motion over the next control step (m/s), in the
-//! vehicle's frame: what a tracker of its (noiseless) position estimates gives; the paper's
-//! observation lists positions only, so a policy can ignore these two values (DSAC's
-//! `target_velocity = false`). Sector k spans
+//! positive. A target's velocity (m/s, in the vehicle's current frame) is the change of its
+//! *observed* position over the last control step, divided by the step: what the observation
+//! itself could tell (with position noise, it is as noisy as two noisy fixes); 0 at the reset.
+//! The paper's observation lists positions only, so a policy can ignore these two values
+//! (DSAC's `target_velocity = false`). Sector k spans
 //! `[-pi + k w, -pi + (k+1) w)` around the heading, `w = 2 pi / n`; LiDAR (270 deg) and sonar
 //! (90 deg) readings go through the same reduction, and sectors outside a sensor's field of
 //! view read 1.0, the common maximum, so one policy runs in both domains.
@@ -34,7 +35,9 @@
 //! - `collision_reward` (negative) on touching a wall, the floor or an obstacle; the episode
 //!   terminates;
 //! - shaping, off by default: `approach_reward_per_m` times the metres of progress towards the
-//!   pursued target this step, and `clearance_reward_per_m` times the metres by which the
+//!   pursued target this step, potential-based (`gamma Phi(s') - Phi(s)` with
+//!   `Phi = -approach_reward_per_m * distance to the pursued target`, `gamma =
+//!   task.approach_discount`, `Phi = 0` after a termination), and `clearance_reward_per_m` times the metres by which the
 //!   sensor's nearest reading is inside `clearance_margin_m`.
 //!
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
@@ -220,7 +223,8 @@ pub struct EpisodeStats {
     pub visits: Vec<u32>,
     /// Longest stretch without a reset for each target (s), counting the open one at the end.
     pub max_revisit_s: Vec<f64>,
-    last_reset_s: Vec<f64>,
+    /// Time of each target's latest reset (s; 0 before the first).
+    pub last_reset_s: Vec<f64>,
 }
 
 impl EpisodeStats {
@@ -280,7 +284,10 @@ struct Episode {
     stats: EpisodeStats,
     done: bool,
     last_observation: Observation,
-    pursued_distance_m: f32,
+    /// The approach shaping's potential Phi of the current state (see the module docs).
+    potential: f32,
+    /// Each target's position (m) as the last observation saw it (None before the first).
+    last_seen_m: Option<Vec<Vec2>>,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -418,9 +425,10 @@ impl MonitoringEnv {
                 values: Vec::new(),
                 n_targets: n,
             },
-            pursued_distance_m: 0.0,
+            potential: 0.0,
+            last_seen_m: None,
         };
-        episode.pursued_distance_m = pursued_distance(&episode);
+        episode.potential = approach_potential(task, &episode);
         self.episode = Some(episode);
         self.sense();
         let pending = PendingStep {
@@ -537,15 +545,21 @@ impl MonitoringEnv {
             for visit in &self.visits {
                 reward += task.reward_per_sigma * visit.sigma_before;
             }
-            if task.approach_reward_per_m != 0.0 {
-                let distance = pursued_distance(episode);
-                reward += task.approach_reward_per_m * (episode.pursued_distance_m - distance);
-            }
         }
         if report.collided {
             reward += task.collision_reward;
         }
         let terminated = report.collided || report.non_finite;
+        if task.approach_reward_per_m != 0.0 && !report.non_finite {
+            // The terminal state's potential is 0: the learner does not bootstrap past it.
+            let next = if terminated {
+                0.0
+            } else {
+                approach_potential(task, episode)
+            };
+            reward += task.approach_discount * next - episode.potential;
+            episode.potential = next;
+        }
 
         let stats = &mut episode.stats;
         stats.steps += 1;
@@ -572,7 +586,6 @@ impl MonitoringEnv {
         }
         let (step, time_s) = (stats.steps, stats.time_s);
         episode.done = terminated || truncated;
-        episode.pursued_distance_m = pursued_distance(episode);
         Ok(PendingStep {
             reward,
             terminated,
@@ -696,6 +709,7 @@ fn build_observation(
         .flatten();
     let me = Vec2::new(body.position.x, body.position.y);
     let dt_s = task.control_dt_s();
+    let mut seen_now = Vec::with_capacity(n);
     for (i, t) in episode.targets.targets.iter().enumerate() {
         let mut seen = t.position_m;
         if let Some(noise) = &noise {
@@ -704,10 +718,14 @@ fn build_observation(
                 noise.sample(&mut episode.observation_rng),
             );
         }
+        seen_now.push(seen);
         let d = seen - me;
         let bearing = d.y.atan2(d.x) - yaw;
         let (sin_b, cos_b) = bearing.sin_cos();
-        let velocity = (t.position_after_m(dt_s as f64) - t.position_m) / dt_s;
+        let velocity = match &episode.last_seen_m {
+            Some(before) => (seen - before[i]) / dt_s,
+            None => Vec2::ZERO,
+        };
         values.extend_from_slice(&[
             d.length() / task.common_max_range_m,
             cos_b,
@@ -718,6 +736,7 @@ fn build_observation(
             (velocity.y * cos_yaw - velocity.x * sin_yaw) / task.v_max_m_s,
         ]);
     }
+    episode.last_seen_m = Some(seen_now);
     let start = values.len();
     values.resize(start + task.range_sectors, 1.0);
     sectors.reduce(ranges_m, task.common_max_range_m, &mut values[start..]);
@@ -727,11 +746,12 @@ fn build_observation(
     }
 }
 
-/// Planar distance (m) from the vehicle to the pursued target.
-fn pursued_distance(episode: &Episode) -> f32 {
+/// The approach shaping's potential: minus `approach_reward_per_m` times the planar distance
+/// (m) from the vehicle to the target pursued now.
+fn approach_potential(task: &crate::scene::TaskConfig, episode: &Episode) -> f32 {
     let p = episode.world.body_state().position;
     let t = &episode.targets.targets[episode.targets.pursued()];
-    t.position_m.distance(Vec2::new(p.x, p.y))
+    -task.approach_reward_per_m * t.position_m.distance(Vec2::new(p.x, p.y))
 }
 
 /// Several environments of one scene and domain stepped together, their sensing done in one

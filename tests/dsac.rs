@@ -1108,3 +1108,120 @@ fn an_older_checkpoint_reads_with_the_settings_it_was_trained_with() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// log(1 - tanh(x)^2) in f64, in a form that is exact for any |x|.
+fn log_tanh_derivative_f64(x: f64) -> f64 {
+    2.0 * (std::f64::consts::LN_2 - x.abs() - (-2.0 * x.abs()).exp().ln_1p())
+}
+
+#[test]
+fn the_squashed_log_probability_stays_exact_where_tanh_saturates() {
+    use burn::prelude::*;
+    use huauv::agents::dsac::nets::{Actor, log_tanh_derivative};
+    let device = Device::flex();
+    let xs: Vec<f32> = vec![
+        -30.0, -12.0, -9.0, -3.0, -0.5, 0.0, 0.7, 4.0, 9.5, 15.0, 40.0,
+    ];
+    let t = Tensor::<2>::from_data(TensorData::new(xs.clone(), [1, xs.len()]), &device);
+    let got = log_tanh_derivative(t)
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap();
+    for (x, g) in xs.iter().zip(&got) {
+        let want = log_tanh_derivative_f64(*x as f64);
+        assert!(
+            (*g as f64 - want).abs() <= 1e-5 * (1.0 + want.abs()),
+            "log(1 - tanh^2({x})) = {g}, want {want}"
+        );
+    }
+    // Through the actor: observations scaled up push the pre-squash values far past the
+    // saturation of f32 tanh; the log-probability must still be the exact Gaussian one minus
+    // the exact log-Jacobian (the old `log(1 - tanh^2 + 1e-6)` floored it at log(1e-6)).
+    let actor =
+        huauv::agents::dsac::algorithm::seeded_parameters(Actor::new(6, 16, 2, &device), 3, "t");
+    let obs: Vec<f32> = (0..4 * 6)
+        .map(|i| ((i * 7 % 11) as f32 - 5.0) * 40.0)
+        .collect();
+    let eps: Vec<f32> = (0..4 * 2).map(|i| (i as f32 - 3.5) * 0.3).collect();
+    let obs_t = Tensor::<2>::from_data(TensorData::new(obs.clone(), [4, 6]), &device);
+    let eps_t = Tensor::<2>::from_data(TensorData::new(eps.clone(), [4, 2]), &device);
+    let (mean, log_std) = actor.forward(obs_t.clone());
+    let (_, log_prob) = actor.sample(obs_t, eps_t);
+    let mean = mean.into_data().try_to_vec::<f32>().unwrap();
+    let log_std = log_std.into_data().try_to_vec::<f32>().unwrap();
+    let log_prob = log_prob.into_data().try_to_vec::<f32>().unwrap();
+    let mut saturated = 0;
+    for row in 0..4 {
+        let mut want = 0.0f64;
+        for k in 0..2 {
+            let i = row * 2 + k;
+            let (m, s, e) = (mean[i] as f64, log_std[i] as f64, eps[i] as f64);
+            let pre = m + s.exp() * e;
+            saturated += (pre.abs() > 9.0) as usize;
+            want += -0.5 * e * e
+                - s
+                - 0.5 * (2.0 * std::f64::consts::PI).ln()
+                - log_tanh_derivative_f64(pre);
+        }
+        assert!(
+            (log_prob[row] as f64 - want).abs() <= 1e-4 * (1.0 + want.abs()),
+            "row {row}: log pi = {}, want {want}",
+            log_prob[row]
+        );
+    }
+    assert!(saturated >= 2, "the test must reach tanh's saturation");
+}
+
+#[test]
+fn learners_built_at_once_in_many_threads_get_their_seeds_networks() {
+    use burn::nn::LinearConfig;
+    use burn::prelude::*;
+    // Other threads keep drawing from burn's process-wide generator meanwhile (as other tests
+    // and burn's own initialisers do): a learner's networks must depend on its seed alone.
+    let reference = Learner::new(tiny_config(), 6, 2);
+    let want = (
+        flat_parameters(&reference.actor),
+        flat_parameters(&reference.critic1),
+        flat_parameters(&reference.critic2),
+    );
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let built: Vec<_> = std::thread::scope(|s| {
+        for _ in 0..2 {
+            s.spawn(|| {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let noise = LinearConfig::new(8, 8).init(&Device::flex());
+                    let _ = flat_parameters(&noise);
+                }
+            });
+        }
+        let builders: Vec<_> = (0..4)
+            .map(|_| {
+                s.spawn(|| {
+                    (0..5)
+                        .map(|_| {
+                            let l = Learner::new(tiny_config(), 6, 2);
+                            (
+                                flat_parameters(&l.actor),
+                                flat_parameters(&l.critic1),
+                                flat_parameters(&l.critic2),
+                            )
+                        })
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        let built = builders
+            .into_iter()
+            .flat_map(|b| b.join().unwrap())
+            .collect();
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        built
+    });
+    let differing = built.iter().filter(|got| **got != want).count();
+    assert_eq!(
+        differing,
+        0,
+        "{differing} of {} learners' networks changed with what other threads drew",
+        built.len()
+    );
+}

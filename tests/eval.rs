@@ -142,6 +142,97 @@ fn a_lost_vehicle_leaves_its_targets_uncertainty_growing_to_the_horizon() {
     assert_eq!(summary.mean_sigma, env.stats().unwrap().mean_sigma());
 }
 
+#[test]
+fn a_lost_vehicle_waits_for_its_unvisited_targets_until_the_horizon() {
+    let horizon = 2000;
+    let mut scene = Scene::builtin("env1").unwrap();
+    scene.task.horizon_steps = horizon;
+    let dt = scene.task.control_dt_s() as f64;
+    let mut env = huauv::MonitoringEnv::new(scene.clone(), Domain::Air, VehicleParams::builtin());
+    let summary = huauv::eval::run_episode(&mut env, &mut Ram, 3, None).unwrap();
+    assert_eq!(summary.ending, huauv::eval::Ending::Collision);
+    assert!(summary.steps < horizon / 2);
+    assert_eq!(summary.horizon_steps, horizon);
+    let never: Vec<usize> = (0..3)
+        .filter(|&i| summary.first_visit_s[i].is_none())
+        .collect();
+    assert!(
+        !never.is_empty(),
+        "ramming a wall at once leaves a target unvisited"
+    );
+    // Its longest wait without a visit runs to T as well.
+    let t_s = horizon as f64 * dt;
+    for i in &never {
+        assert!(
+            (summary.max_revisit_s[*i] - t_s).abs() < 1e-6,
+            "{:?}",
+            summary.max_revisit_s
+        );
+    }
+    // Through the harness and trials.csv: a never-visited target counts as T, not as the
+    // collision's step, so losing the vehicle early cannot shorten the time to first visit.
+    let spec = EvalSpec {
+        policy: "ram".into(),
+        scenes: vec![scene],
+        domains: vec![Domain::Air],
+        trials: 4,
+        horizon_steps: horizon,
+        seed: 2,
+        threads: 1,
+    };
+    let records = run_trials(
+        &spec,
+        &VehicleParams::builtin(),
+        &|_| Ok(Box::new(Ram)),
+        &|_| {},
+        &AtomicBool::new(false),
+    )
+    .unwrap();
+    assert!(
+        records
+            .iter()
+            .all(|r| r.collided && r.horizon_steps == horizon)
+    );
+    let dir = tmp("lost_first_visit");
+    std::fs::write(dir.join("trials.csv"), trials_csv(&records)).unwrap();
+    let back = read_trials_csv(&dir.join("trials.csv")).unwrap();
+    assert_eq!(trials_csv(&back), trials_csv(&records));
+    for r in &back {
+        let want: f64 = r
+            .first_visit_s
+            .iter()
+            .map(|v| v.unwrap_or(t_s))
+            .sum::<f64>()
+            / 3.0;
+        let got = huauv::eval::report::trial_first_visit_s(r, dt);
+        assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+        assert!(got > r.steps as f64 * dt, "counted past the collision");
+    }
+    let cell = &summarise(&back, dt)[0];
+    let all: Vec<f64> = back
+        .iter()
+        .flat_map(|r| r.first_visit_s.iter().map(|v| v.unwrap_or(t_s)))
+        .collect();
+    let mean = all.iter().sum::<f64>() / all.len() as f64;
+    assert!((cell.first_visit_s.mean - mean).abs() < 1e-9);
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn trials_csv_from_before_the_horizon_column_still_reads() {
+    // Two trials of an older file: one reached T = 300, one collided at step 40.
+    let old = "policy,scene,domain,trial,seed,steps,collided,ending,first_visit_1_s,first_visit_2_s,\
+               mean_sigma_1,mean_sigma_2,max_revisit_1_s,max_revisit_2_s,visits_1,visits_2\n\
+               bug2,env1,air,0,5,300,0,horizon,3.500,,0.1,0.2,20.0,30.0,1,0\n\
+               bug2,env1,air,1,6,40,1,collision,,,0.3,0.4,4.0,4.0,0,0\n";
+    let records = huauv::eval::report::parse_trials_csv(old, "old.csv").unwrap();
+    assert_eq!(records.len(), 2);
+    assert!(records.iter().all(|r| r.horizon_steps == 300));
+    assert_eq!(records[0].first_visit_s, vec![Some(3.5), None]);
+    let f = huauv::eval::report::trial_first_visit_s(&records[1], 0.1);
+    assert!((f - 30.0).abs() < 1e-9, "{f}");
+}
+
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("huauv-eval-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);

@@ -114,6 +114,18 @@ fn a_run_trained_through_the_library_loads_as_a_policy_and_evaluates() {
     assert_eq!(config.episode_steps, Some(40));
     let state = std::fs::read_to_string(run.join("checkpoint/state.json")).unwrap();
     assert!(state.contains("library_jobs test"), "{state}");
+    // And the code it was built from (the build script's git revision), when built from git.
+    let head = Command::new("git")
+        .args(["rev-parse", "HEAD"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .ok()
+        .filter(|o| o.status.success())
+        .map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string());
+    if let Some(head) = head {
+        assert!(state.contains(&head), "revision {head} not in {state}");
+        assert!(!state.contains("revision not recorded"), "{state}");
+    }
     // The closing lines name the checkpoint and the policy that evaluates it (the guard is on
     // by default).
     assert_eq!(
@@ -337,4 +349,36 @@ fn run_with_an_unreachable_viewer_says_so_and_succeeds() {
     ] {
         assert!(stderr.contains(needle), "{needle}: {stderr}");
     }
+}
+
+#[test]
+fn training_through_the_guard_refuses_a_tank_it_was_not_built_for() {
+    let dir = tmp_dir("guard_tank");
+    let scene = dir.join("wide.toml");
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/env1.toml"))
+        .unwrap()
+        .replace("size_x_m = 10.0", "size_x_m = 14.0")
+        .replace("name = \"env1\"", "name = \"wide\"");
+    std::fs::write(&scene, text).unwrap();
+    let options = TrainOptions {
+        scene: scene.display().to_string(),
+        ..tiny_run(&dir.join("run"))
+    };
+    let err = train::run(&options, &mut Counts::default())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("training through the safety guard") && err.contains("14 m x 10 m"),
+        "{err}"
+    );
+    assert!(!dir.join("run/checkpoint").exists(), "nothing trained");
+    // Unguarded, the same tank trains.
+    let options = TrainOptions {
+        scene: scene.display().to_string(),
+        guarded: Some(false),
+        episodes: 1,
+        ..tiny_run(&dir.join("run_bare"))
+    };
+    train::run(&options, &mut Counts::default()).unwrap();
+    std::fs::remove_dir_all(dir).ok();
 }

@@ -278,41 +278,159 @@ fn target_positions(e: &MonitoringEnv) -> Vec<huauv::math::Vec2> {
     targets.iter().map(|t| t.position_m).collect()
 }
 
+/// Where observation `obs` puts target `i` (m, world frame), from its range and bearing.
+fn observed_position(e: &MonitoringEnv, obs: &Observation, i: usize) -> huauv::math::Vec2 {
+    let (scene, v) = (e.scene(), obs.vehicle());
+    let me = huauv::math::Vec2::new(v[0] * scene.tank.half_x_m(), v[1] * scene.tank.half_y_m());
+    let t = obs.target(i);
+    let yaw = v[3].atan2(v[2]);
+    let range = t.range_norm * scene.task.common_max_range_m;
+    me + range * huauv::math::Vec2::new((yaw + t.bearing_rad).cos(), (yaw + t.bearing_rad).sin())
+}
+
 #[test]
-fn target_velocities_are_the_next_steps_motion_in_the_vehicles_frame() {
-    let mut e = env("env1", Domain::Air);
-    let mut obs = e.reset(5);
-    let task = e.scene().task.clone();
-    let dt = task.control_dt_s();
-    for _ in 0..30 {
-        let (cos_yaw, sin_yaw) = (obs.vehicle()[2], obs.vehicle()[3]);
-        let before = target_positions(&e);
-        let r = e
-            .step(Action {
-                v_m_s: 0.2,
-                w_rad_s: 0.3,
-            })
-            .unwrap();
-        let after = target_positions(&e);
+fn target_velocities_are_the_last_steps_observed_motion_in_the_vehicles_frame() {
+    for noise_m in [0.0, 0.05] {
+        let mut scene = Scene::builtin("env1").unwrap();
+        scene.task.target_position_noise_m = noise_m;
+        let mut e = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+        let mut obs = e.reset(5);
+        let task = e.scene().task.clone();
+        let dt = task.control_dt_s();
         for i in 0..3 {
-            // What the observation said the target would do is what it then did.
-            let moved = (after[i] - before[i]) / dt;
-            let (forward, left) = (
-                moved.x * cos_yaw + moved.y * sin_yaw,
-                moved.y * cos_yaw - moved.x * sin_yaw,
+            assert_eq!(
+                obs.target(i).velocity_norm,
+                [0.0, 0.0],
+                "nothing seen before the reset"
             );
-            let seen = obs.target(i).velocity_norm;
-            assert!(
-                (seen[0] * task.v_max_m_s - forward).abs() < 1e-3
-                    && (seen[1] * task.v_max_m_s - left).abs() < 1e-3,
-                "target {i}: observed {seen:?}, moved ({forward}, {left}) m/s"
-            );
-            // Its speed is the target's own speed along its path, U(0.1, 0.25) m/s.
-            let speed = moved.length();
-            assert!((0.09..=0.26).contains(&speed), "target {i}: {speed} m/s");
         }
-        obs = r.observation;
+        for _ in 0..30 {
+            let before: Vec<_> = (0..3).map(|i| observed_position(&e, &obs, i)).collect();
+            let true_before = target_positions(&e);
+            let r = e
+                .step(Action {
+                    v_m_s: 0.2,
+                    w_rad_s: 0.3,
+                })
+                .unwrap();
+            obs = r.observation;
+            let (cos_yaw, sin_yaw) = (obs.vehicle()[2], obs.vehicle()[3]);
+            let true_after = target_positions(&e);
+            for i in 0..3 {
+                // The change of what the observations saw, nothing the vehicle could not know.
+                let moved = (observed_position(&e, &obs, i) - before[i]) / dt;
+                let (forward, left) = (
+                    moved.x * cos_yaw + moved.y * sin_yaw,
+                    moved.y * cos_yaw - moved.x * sin_yaw,
+                );
+                let seen = obs.target(i).velocity_norm;
+                assert!(
+                    (seen[0] * task.v_max_m_s - forward).abs() < 2e-3
+                        && (seen[1] * task.v_max_m_s - left).abs() < 2e-3,
+                    "noise {noise_m} m, target {i}: observed {seen:?}, moved ({forward}, {left}) m/s"
+                );
+                if noise_m == 0.0 {
+                    // Exact fixes: the target's own speed along its path, U(0.1, 0.25) m/s.
+                    let speed = ((true_after[i] - true_before[i]) / dt).length();
+                    assert!((0.09..=0.26).contains(&speed), "target {i}: {speed} m/s");
+                    assert!((moved.length() - speed).abs() < 2e-3);
+                }
+            }
+        }
     }
+}
+
+/// The approach shaping's potential of an observed state: minus the reward per metre times
+/// the distance to the pursued target (noise-free observations give the true distance).
+fn approach_potential(e: &MonitoringEnv, obs: &Observation) -> f64 {
+    let task = &e.scene().task;
+    let pursued = (0..3).find(|&i| obs.target(i).pursued).unwrap();
+    -(task.approach_reward_per_m as f64)
+        * (obs.target(pursued).range_norm as f64 * task.common_max_range_m as f64)
+}
+
+/// With only the approach shaping switched on, runs `policy` for up to `steps` steps and
+/// checks that the discounted sum of rewards is `gamma^T Phi(s_T) - Phi(s_0)` (Phi = 0 after
+/// a termination); returns (visits seen, terminated).
+fn check_shaping_telescopes(
+    seed: u64,
+    steps: usize,
+    gamma: f32,
+    policy: &mut dyn Policy,
+) -> (usize, bool) {
+    let mut scene = Scene::builtin("env2").unwrap();
+    scene.task.reward_per_sigma = 0.0;
+    scene.task.collision_reward = 0.0;
+    scene.task.approach_reward_per_m = 2.0;
+    scene.task.approach_discount = gamma;
+    let mut e = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+    policy.reset(seed);
+    let mut obs = e.reset(seed);
+    let phi_0 = approach_potential(&e, &obs);
+    let (mut discounted, mut discount, mut visits) = (0.0f64, 1.0f64, 0);
+    let mut end = None;
+    for _ in 0..steps {
+        let r = e.step(policy.act(&obs)).unwrap();
+        discounted += discount * r.reward as f64;
+        discount *= gamma as f64;
+        visits += r.info.visits.len();
+        obs = r.observation;
+        if r.terminated || r.truncated {
+            end = Some(r.terminated);
+            break;
+        }
+    }
+    let terminated = end == Some(true);
+    let phi_t = if terminated {
+        0.0
+    } else {
+        approach_potential(&e, &obs)
+    };
+    let want = discount * phi_t - phi_0;
+    assert!(
+        (discounted - want).abs() < 2e-3 * (1.0 + want.abs()),
+        "seed {seed}: discounted shaping {discounted}, gamma^T Phi(s_T) - Phi(s_0) = {want}"
+    );
+    (visits, terminated)
+}
+
+#[test]
+fn approach_shaping_is_potential_based_with_the_learners_discount() {
+    let task = Scene::builtin("env2").unwrap().task;
+    // Pursuit visits targets, so the pursued target (part of the state) changes on the way.
+    let mut visits = 0;
+    for seed in 0..3 {
+        let mut pursuit = huauv::agents::pursuit::PursuitPolicy::for_task(&task);
+        visits += check_shaping_telescopes(seed, 1500, 0.95, &mut pursuit).0;
+    }
+    assert!(
+        visits >= 3,
+        "the trajectories must switch the pursued target"
+    );
+    // Driving straight on ends in a collision: the terminal state's potential is 0.
+    struct Straight;
+    impl Policy for Straight {
+        fn name(&self) -> &str {
+            "straight"
+        }
+        fn act(&mut self, _: &Observation) -> Action {
+            Action {
+                v_m_s: 0.5,
+                w_rad_s: 0.0,
+            }
+        }
+    }
+    let mut terminated = false;
+    for seed in 0..3 {
+        terminated |= check_shaping_telescopes(seed, 1500, 0.99, &mut Straight).1;
+    }
+    assert!(
+        terminated,
+        "some straight run must end at a wall or a riser"
+    );
+    // A random policy, discount 1 (the plain difference of distances).
+    let mut random = RandomPolicy::new(&task);
+    check_shaping_telescopes(7, 400, 1.0, &mut random);
 }
 
 #[test]

@@ -163,6 +163,7 @@ fn record_dict<'py>(py: Python<'py>, r: &TrialRecord) -> PyResult<Bound<'py, PyD
     d.set_item("steps", r.steps)?;
     d.set_item("collided", r.collided)?;
     d.set_item("ending", &r.ending)?;
+    d.set_item("horizon_steps", r.horizon_steps)?;
     d.set_item("mean_sigma", r.mean_sigma.clone())?;
     d.set_item("first_visit_s", r.first_visit_s.clone())?;
     d.set_item("max_revisit_s", r.max_revisit_s.clone())?;

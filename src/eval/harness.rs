@@ -46,6 +46,9 @@ pub struct TrialRecord {
     pub steps: u32,
     pub collided: bool,
     pub ending: String,
+    /// The steps the trial's statistics stand for ([`EpisodeSummary::horizon_steps`]): T,
+    /// also when the vehicle was lost earlier.
+    pub horizon_steps: u32,
     /// Time to first visit per target (s); None if never visited.
     pub first_visit_s: Vec<Option<f64>>,
     pub mean_sigma: Vec<f64>,
@@ -78,6 +81,7 @@ impl TrialRecord {
             steps: s.steps,
             collided: s.collisions > 0,
             ending,
+            horizon_steps: s.horizon_steps,
             first_visit_s: s.first_visit_s,
             mean_sigma: s.mean_sigma,
             max_revisit_s: s.max_revisit_s,

@@ -69,9 +69,15 @@ pub struct EpisodeSummary {
     /// unchecked from their values at the end until T: losing the vehicle is not a way to
     /// stop the clock.
     pub mean_sigma: Vec<f64>,
+    /// Time to first visit per target (s); None if never visited.
     pub first_visit_s: Vec<Option<f64>>,
     pub visits: Vec<u32>,
+    /// Longest time without a visit per target (s); for a lost vehicle, counted to T.
     pub max_revisit_s: Vec<f64>,
+    /// The control steps this episode's statistics stand for: the horizon T, also for a vehicle
+    /// lost before it (so a target it never reached counts as unvisited until T, as in the
+    /// sigma rule); the steps it ran when a step limit cut it.
+    pub horizon_steps: u32,
     pub ending: Ending,
 }
 
@@ -157,6 +163,20 @@ impl EpisodeSummary {
             .stats()
             .cloned()
             .unwrap_or_else(|| crate::task::EpisodeStats::new(env.scene().targets.count));
+        let task = &env.scene().task;
+        let lost = matches!(ending, Ending::Collision | Ending::Error(_));
+        let horizon_steps = if lost {
+            stats.steps.max(task.horizon_steps)
+        } else {
+            stats.steps
+        };
+        let horizon_s = horizon_steps as f64 * task.control_dt_s() as f64;
+        let max_revisit_s = stats
+            .max_revisit_s
+            .iter()
+            .zip(&stats.last_reset_s)
+            .map(|(&longest, &last)| longest.max(horizon_s - last))
+            .collect();
         EpisodeSummary {
             scene: env.scene().name.clone(),
             domain: env.domain().to_string(),
@@ -169,7 +189,8 @@ impl EpisodeSummary {
             mean_sigma: mean_sigma_to_horizon(env, &stats, &ending),
             first_visit_s: stats.first_visit_s.clone(),
             visits: stats.visits.clone(),
-            max_revisit_s: stats.max_revisit_s.clone(),
+            max_revisit_s,
+            horizon_steps,
             ending,
         }
     }

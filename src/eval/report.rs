@@ -36,14 +36,18 @@ impl CellSummary {
     }
 }
 
-/// Per-trial time to first visit, averaged over targets, censored at the episode's length.
+/// Per-trial time to first visit, averaged over targets; a target never visited counts as
+/// visited at the horizon (also when the vehicle was lost before it: colliding early must not
+/// look like a short wait).
 pub fn trial_first_visit_s(r: &TrialRecord, dt_s: f64) -> f64 {
-    let t: f64 = r
-        .first_visit_s
-        .iter()
-        .map(|v| v.unwrap_or(r.steps as f64 * dt_s))
-        .sum();
+    let t: f64 = censored_first_visits_s(r, dt_s).sum();
     t / r.first_visit_s.len().max(1) as f64
+}
+
+/// Each target's time to first visit (s), a target never visited counting as the horizon.
+fn censored_first_visits_s(r: &TrialRecord, dt_s: f64) -> impl Iterator<Item = f64> + '_ {
+    let horizon_s = r.horizon_steps.max(r.steps) as f64 * dt_s;
+    r.first_visit_s.iter().map(move |v| v.unwrap_or(horizon_s))
 }
 
 /// Per-trial mean sigma over targets.
@@ -70,11 +74,7 @@ pub fn summarise(records: &[TrialRecord], dt_s: f64) -> Vec<CellSummary> {
             let n_targets = rs.first().map_or(0, |r| r.mean_sigma.len());
             let firsts: Vec<f64> = rs
                 .iter()
-                .flat_map(|r| {
-                    r.first_visit_s
-                        .iter()
-                        .map(move |v| v.unwrap_or(r.steps as f64 * dt_s))
-                })
+                .flat_map(|r| censored_first_visits_s(r, dt_s))
                 .collect();
             let never = rs
                 .iter()
@@ -109,10 +109,24 @@ fn opt(v: Option<f64>) -> String {
     v.map(|t| format!("{t:.3}")).unwrap_or_default()
 }
 
+/// The columns of `trials.csv` before the per-target ones. Files written before
+/// `horizon_steps` existed lack it; they are read with the file's longest trial as T.
+const FIXED_COLUMNS: [&str; 9] = [
+    "policy",
+    "scene",
+    "domain",
+    "trial",
+    "seed",
+    "steps",
+    "collided",
+    "ending",
+    "horizon_steps",
+];
+
 /// `trials.csv`: one row per trial.
 pub fn trials_csv(records: &[TrialRecord]) -> String {
     let n = records.first().map_or(0, |r| r.mean_sigma.len());
-    let mut out = String::from("policy,scene,domain,trial,seed,steps,collided,ending");
+    let mut out = String::from(FIXED_COLUMNS.join(","));
     for (name, unit) in [
         ("first_visit", "_s"),
         ("mean_sigma", ""),
@@ -127,8 +141,16 @@ pub fn trials_csv(records: &[TrialRecord]) -> String {
     for r in records {
         let _ = write!(
             out,
-            "{},{},{},{},{},{},{},{}",
-            r.policy, r.scene, r.domain, r.trial, r.seed, r.steps, r.collided as u8, r.ending
+            "{},{},{},{},{},{},{},{},{}",
+            r.policy,
+            r.scene,
+            r.domain,
+            r.trial,
+            r.seed,
+            r.steps,
+            r.collided as u8,
+            r.ending,
+            r.horizon_steps
         );
         for v in &r.first_visit_s {
             let _ = write!(out, ",{}", opt(*v));
@@ -168,16 +190,13 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
         });
     };
     let cols: Vec<&str> = header.split(',').collect();
-    if cols.len() < 8
-        || cols[..8]
-            != [
-                "policy", "scene", "domain", "trial", "seed", "steps", "collided", "ending",
-            ]
-    {
+    if cols.len() < 8 || cols[..8] != FIXED_COLUMNS[..8] {
         return Err(err(1, "not a huauv trials.csv header".into()));
     }
-    let n = (cols.len() - 8) / 4;
-    if n == 0 || 8 + 4 * n != cols.len() {
+    let has_horizon = cols.get(8) == Some(&FIXED_COLUMNS[8]);
+    let fixed = if has_horizon { 9 } else { 8 };
+    let n = (cols.len() - fixed) / 4;
+    if n == 0 || fixed + 4 * n != cols.len() {
         return Err(err(1, "the per-target columns do not come in fours".into()));
     }
     let mut records = Vec::new();
@@ -206,13 +225,14 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
             .map_err(|e: Error| err(line_no, e.to_string()))?;
         let first_visit_s = (0..n)
             .map(|k| {
-                if f[8 + k].is_empty() {
+                if f[fixed + k].is_empty() {
                     Ok(None)
                 } else {
-                    num(8 + k).map(Some)
+                    num(fixed + k).map(Some)
                 }
             })
             .collect::<Result<Vec<_>>>()?;
+        let steps = num(5)? as u32;
         records.push(TrialRecord {
             policy: f[0].to_string(),
             scene: f[1].to_string(),
@@ -221,16 +241,27 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
             seed: f[4]
                 .parse()
                 .map_err(|_| err(line_no, format!("column `seed`: `{}`", f[4])))?,
-            steps: num(5)? as u32,
+            steps,
             collided: f[6] == "1",
             ending: f[7].to_string(),
+            horizon_steps: if has_horizon { num(8)? as u32 } else { steps },
             first_visit_s,
-            mean_sigma: (0..n).map(|k| num(8 + n + k)).collect::<Result<_>>()?,
-            max_revisit_s: (0..n).map(|k| num(8 + 2 * n + k)).collect::<Result<_>>()?,
+            mean_sigma: (0..n).map(|k| num(fixed + n + k)).collect::<Result<_>>()?,
+            max_revisit_s: (0..n)
+                .map(|k| num(fixed + 2 * n + k))
+                .collect::<Result<_>>()?,
             visits: (0..n)
-                .map(|k| num(8 + 3 * n + k).map(|v| v as u32))
+                .map(|k| num(fixed + 3 * n + k).map(|v| v as u32))
                 .collect::<Result<_>>()?,
         });
+    }
+    if !has_horizon {
+        // An older file: every trial of an evaluation has the same T, which its longest
+        // trial reached (a lost vehicle's cannot be recovered otherwise).
+        let horizon = records.iter().map(|r| r.steps).max().unwrap_or(0);
+        for r in &mut records {
+            r.horizon_steps = horizon;
+        }
     }
     Ok(records)
 }

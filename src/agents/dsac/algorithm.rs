@@ -354,6 +354,44 @@ pub fn soft_update<M: Module>(online: &M, target: M, tau: f32) -> M {
     target.map(&mut polyak)
 }
 
+/// Draws every parameter afresh from a seeded generator of its own, with burn's default
+/// `Linear` initialisation (uniform in +-1/sqrt(fan_in), weights `[fan_in, fan_out]`, each bias
+/// after its weight). burn's own initialisers draw from one process-wide generator, so two
+/// learners built at once in two threads (tests, several runs in one process) would take each
+/// other's numbers; this keeps a seed's networks the same whatever else runs.
+struct SeededInit {
+    rng: crate::rng::SimRng,
+    fan_in: usize,
+}
+
+impl ModuleMapper for SeededInit {
+    fn map_float<const D: usize>(&mut self, p: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        use rand::RngExt;
+        p.map(|t| {
+            let dims = t.dims();
+            if D == 2 {
+                self.fan_in = dims[0];
+            }
+            let bound = 1.0 / (self.fan_in.max(1) as f32).sqrt();
+            let n: usize = dims.iter().product();
+            let values: Vec<f32> = (0..n)
+                .map(|_| self.rng.random_range(-bound..=bound))
+                .collect();
+            let require_grad = t.is_require_grad();
+            Tensor::from_data(TensorData::new(values, dims), &t.device())
+                .set_require_grad(require_grad)
+        })
+    }
+}
+
+/// `module` with every parameter drawn from stream `name` of `seed` (see [`SeededInit`]).
+pub fn seeded_parameters<M: Module>(module: M, seed: u64, name: &str) -> M {
+    module.map(&mut SeededInit {
+        rng: crate::rng::stream(seed, name),
+        fan_in: 1,
+    })
+}
+
 /// Every float parameter of `module`, flattened in visiting order (for tests and checks).
 pub fn flat_parameters<M: Module>(module: &M) -> Vec<f32> {
     let mut c = Collect::default();
@@ -471,21 +509,21 @@ impl Learner {
         device: Device,
     ) -> Learner {
         let device = device.autodiff();
-        device.seed(config.seed);
         let (h, n) = (config.hidden, config.quantiles);
+        // Each network from a stream of the seed of its own (not burn's global generator).
         let actor = Actor::new(obs_dim, h, action_dim, &device);
+        let actor = seeded_parameters(actor, config.seed, "init actor");
         let iqn = config.fractions == super::QuantileFractions::Iqn;
-        let new_critic = || match iqn {
-            true => Critic::new_iqn(obs_dim, action_dim, h, &device),
-            false => Critic::new(obs_dim, action_dim, h, n, &device),
+        let new_critic = |name| {
+            let critic = match iqn {
+                true => Critic::new_iqn(obs_dim, action_dim, h, &device),
+                false => Critic::new(obs_dim, action_dim, h, n, &device),
+            };
+            seeded_parameters(critic, config.seed, name)
         };
-        let critic1 = new_critic();
-        let critic2 = new_critic();
-        // Parameters are initialised lazily: touch them now, in a fixed order, so that the seed
-        // decides them; the targets start as exact copies.
-        let _ = flat_parameters(&actor);
-        let _ = flat_parameters(&critic1);
-        let _ = flat_parameters(&critic2);
+        let critic1 = new_critic("init critic 1");
+        let critic2 = new_critic("init critic 2");
+        // The targets start as exact copies.
         // Targets never need gradients: they live on the plain (non-autodiff) device.
         let target1 = critic1.valid();
         let target2 = critic2.valid();

@@ -4,13 +4,11 @@
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
-use burn::tensor::activation::relu;
+use burn::tensor::activation::{relu, softplus};
 
 /// log sigma is kept in this range (the reference implementation's bounds).
 pub const LOG_STD_MIN: f32 = -20.0;
 pub const LOG_STD_MAX: f32 = 2.0;
-/// Keeps log(1 - tanh^2) finite at the edges of the action box.
-const TANH_EPS: f32 = 1e-6;
 
 /// pi(a | s): two hidden ReLU layers, then the means and log standard deviations of a
 /// Gaussian whose sample is squashed by tanh into [-1, 1]^A.
@@ -48,14 +46,24 @@ impl Actor {
     pub fn sample(&self, obs: Tensor<2>, eps: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
         let (mean, log_std) = self.forward(obs);
         let pre = mean + log_std.clone().exp() * eps.clone();
-        let a = pre.tanh();
+        let a = pre.clone().tanh();
         let log_prob = (eps.square().mul_scalar(-0.5)
             - log_std
             - 0.5 * (2.0 * std::f32::consts::PI).ln()
-            - (a.clone().square().neg().add_scalar(1.0 + TANH_EPS)).log())
+            - log_tanh_derivative(pre))
         .sum_dim(1);
         (a, log_prob)
     }
+}
+
+/// `log(1 - tanh(x)^2)`, the log-Jacobian of the tanh squashing, as
+/// `2 (log 2 - x - softplus(-2x))`: exact in f32 for any x. The textbook
+/// `log(1 - tanh(x)^2 + eps)` saturates at `log(eps)` once |x| passes ~8, where its gradient
+/// (and with it the entropy term's pull back towards the box's interior) vanishes.
+pub fn log_tanh_derivative(x: Tensor<2>) -> Tensor<2> {
+    (x.clone().neg() - softplus(x.mul_scalar(-2.0), 1.0))
+        .add_scalar(std::f32::consts::LN_2)
+        .mul_scalar(2.0)
 }
 
 /// Z(s, a): quantile values of the return, from two hidden ReLU layers.

@@ -379,6 +379,14 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         if let Some(reward) = config.approach_reward_per_m {
             scene.task.approach_reward_per_m = reward;
         }
+        // The shaping is potential-based for this learner's discount only.
+        scene.task.approach_discount = config.gamma;
+        if config.guarded {
+            // As the guarded evaluation refuses it: the guard would place the walls wrongly.
+            let env = MonitoringEnv::new(scene.clone(), spec.domain, spec.vehicle.clone());
+            crate::agents::bug2::Bug2Config::for_task(&scene.task)
+                .check_tank("training through the safety guard", &env)?;
+        }
     }
 
     let k = config.workers;
