@@ -257,6 +257,21 @@ struct TrainArgs {
     /// Train the bare network, without the safety guard (`guarded = false`).
     #[arg(long)]
     unguarded: bool,
+    /// Through the guard: which command the buffer holds where the guard overrides the
+    /// network: executed (the guard's; the default) or proposed (the network's own, the guard
+    /// being part of the environment).
+    #[arg(long)]
+    guard_action: Option<String>,
+    /// Through the guard: reward added on each step the guard changes the command (negative:
+    /// a penalty, so the network learns to need it less; 0 by default).
+    #[arg(long, allow_hyphen_values = true)]
+    guard_penalty: Option<f32>,
+    /// When a training episode ends: fixed (after --episode-steps or a collision; the
+    /// default), first-visit (at the first uncertainty reset or a collision: the paper's
+    /// goal-reaching episodes) or visit-continue (each reset is terminal for the learner, but
+    /// the vehicle carries on).
+    #[arg(long)]
+    episode_end: Option<String>,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -310,6 +325,9 @@ impl TrainArgs {
                 (_, true) => Some(false),
                 _ => None,
             },
+            guard_action: self.guard_action.clone(),
+            guard_penalty: self.guard_penalty,
+            episode_end: self.episode_end.clone(),
             checkpoint_every: self.checkpoint_every,
             approach_reward: self.approach_reward,
             clearance_reward: self.clearance_reward,

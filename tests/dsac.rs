@@ -1225,3 +1225,34 @@ fn learners_built_at_once_in_many_threads_get_their_seeds_networks() {
         built.len()
     );
 }
+
+#[test]
+fn episode_end_and_guard_settings_parse_and_bad_combinations_are_refused() {
+    use huauv::agents::dsac::{EpisodeEnd, GuardAction};
+    let c = DsacConfig::from_toml_str(
+        "episode_end = \"visit-continue\"\nguard_action = \"proposed\"\nguard_penalty = -0.5\n",
+        "run.toml",
+    )
+    .unwrap();
+    assert_eq!(c.episode_end, EpisodeEnd::VisitContinue);
+    assert_eq!(
+        (c.guard_action, c.guard_penalty),
+        (GuardAction::Proposed, -0.5)
+    );
+    let err = DsacConfig::from_toml_str("guarded = false\nguard_penalty = -1.0\n", "run.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("run.toml") && err.contains("guarded training only"),
+        "{err}"
+    );
+    let err = DsacConfig::from_toml_str("episode_end = \"sometimes\"\n", "run.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("run.toml") && err.contains("episode_end"),
+        "{err}"
+    );
+    assert!("first-visit".parse::<EpisodeEnd>().is_ok());
+    assert!("sometimes".parse::<EpisodeEnd>().is_err());
+}

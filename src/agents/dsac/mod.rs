@@ -62,6 +62,17 @@ pub struct DsacConfig {
     /// (`huauv train --unguarded` for the bare network): bare, the networks here collided in
     /// 14-99 % of trials, and with the guard they beat Bug2 (README).
     pub guarded: bool,
+    /// With `guarded`: which command the buffer holds where the guard overrides the network.
+    /// `executed` (the default): the guard's, so the critics learn the value of what was done;
+    /// the actor then maximises Q at commands the buffer never holds where the guard acts.
+    /// `proposed`: the network's own action, the guard being part of the environment's
+    /// dynamics (shielding, Alshiekh et al. 2018).
+    pub guard_action: GuardAction,
+    /// With `guarded`: reward added on every step on which the guard changes the command
+    /// (negative: a penalty, so that the network learns to need it less); 0 by default.
+    pub guard_penalty: f32,
+    /// When a training episode ends (see [`EpisodeEnd`]); `fixed` by default.
+    pub episode_end: EpisodeEnd,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
     pub target_actor: bool,
@@ -98,6 +109,65 @@ pub struct DsacConfig {
     /// A checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
     pub seed: u64,
+}
+
+/// Which command a guarded worker stores where the guard overrides the network
+/// ([`DsacConfig::guard_action`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum GuardAction {
+    /// The guard's command: what was done.
+    #[default]
+    Executed,
+    /// The network's own action: the guard is part of the environment.
+    Proposed,
+}
+
+impl std::str::FromStr for GuardAction {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "executed" => Ok(GuardAction::Executed),
+            "proposed" => Ok(GuardAction::Proposed),
+            other => Err(Error::State(format!(
+                "unknown guard action {other:?}: expected executed or proposed"
+            ))),
+        }
+    }
+}
+
+/// When a training episode ends ([`DsacConfig::episode_end`]). The paper says both that the
+/// agents "train until they reset at least one of the target's uncertainty or until they
+/// collide" and that they train for 2500 episodes of 5000 steps; `fixed` follows the second
+/// reading (the evaluation's task), the others the first.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EpisodeEnd {
+    /// After `episode_steps` steps (truncated: the critics bootstrap), or at a collision.
+    #[default]
+    Fixed,
+    /// At the first uncertainty reset, with its reward (terminal), or at a collision; the
+    /// next episode starts afresh from a random pose.
+    FirstVisit,
+    /// Every uncertainty reset is terminal for the learner (the critics value the way to the
+    /// next visit), but the vehicle carries on from where it is, so the buffer also holds the
+    /// states that follow a visit; the environment's episode still ends after `episode_steps`
+    /// or at a collision.
+    VisitContinue,
+}
+
+impl std::str::FromStr for EpisodeEnd {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "fixed" => Ok(EpisodeEnd::Fixed),
+            "first-visit" => Ok(EpisodeEnd::FirstVisit),
+            "visit-continue" => Ok(EpisodeEnd::VisitContinue),
+            other => Err(Error::State(format!(
+                "unknown episode end {other:?}: expected fixed, first-visit or visit-continue"
+            ))),
+        }
+    }
 }
 
 /// How the quantile fractions are chosen (the reference code's `fix` and `iqn`).
@@ -285,6 +355,9 @@ impl Default for DsacConfig {
             sector_scale: SectorScale::Linear,
             target_velocity: false,
             guarded: true,
+            guard_action: GuardAction::Executed,
+            guard_penalty: 0.0,
+            episode_end: EpisodeEnd::Fixed,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
@@ -357,6 +430,16 @@ impl DsacConfig {
         unit("updates_per_step", self.updates_per_step, 0.0, 1e3)?;
         if let Some(r) = self.approach_reward_per_m {
             unit("approach_reward_per_m", r, -1e6, 1e6)?;
+        }
+        unit("guard_penalty", self.guard_penalty, -1e6, 1e6)?;
+        if !self.guarded
+            && (self.guard_penalty != 0.0 || self.guard_action != GuardAction::Executed)
+        {
+            return Err(Error::invalid(
+                origin,
+                "guard_action",
+                "guard_action and guard_penalty apply to guarded training only (guarded = true)",
+            ));
         }
         for (field, lr) in [
             ("lr_actor", self.lr_actor),

@@ -21,7 +21,7 @@ use super::algorithm::{Learner, UpdateStats};
 use super::checkpoint::{self, Progress};
 use super::nets::InferenceActor;
 use super::replay::{ReplayBuffer, Transition};
-use super::{DsacConfig, NetworkInput};
+use super::{DsacConfig, EpisodeEnd, GuardAction, NetworkInput};
 use crate::agents::guard::Guard;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
@@ -113,6 +113,10 @@ struct Worker {
     /// With `guarded`: the safety guard, and the environment's own (unmapped) observation,
     /// which is what the guard reads.
     guard: Option<(Guard, Observation)>,
+    /// What the buffer holds where the guard acts, and what that costs.
+    guard_action: GuardAction,
+    guard_penalty: f32,
+    episode_end: EpisodeEnd,
 }
 
 /// The seed of worker `worker`'s `episode`-th episode.
@@ -128,13 +132,15 @@ impl Worker {
         vehicle: &VehicleParams,
         seed: u64,
         episode_index: u64,
-        input: NetworkInput,
-        guarded: bool,
+        config: &DsacConfig,
     ) -> Worker {
+        let input = NetworkInput::of(config);
         let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let episode_seed = episode_seed(seed, id, episode_index);
         let mut observation = env.reset(episode_seed);
-        let guard = guarded.then(|| (Guard::for_task(&scene.task), observation.clone()));
+        let guard = config
+            .guarded
+            .then(|| (Guard::for_task(&scene.task), observation.clone()));
         let n = observation.n_targets();
         input.apply(&mut observation.values, n);
         Worker {
@@ -150,6 +156,9 @@ impl Worker {
             v_max_m_s: scene.task.v_max_m_s,
             w_max_rad_s: scene.task.w_max_rad_s,
             guard,
+            guard_action: config.guard_action,
+            guard_penalty: config.guard_penalty,
+            episode_end: config.episode_end,
         }
     }
 
@@ -188,16 +197,23 @@ impl Worker {
             };
             let mut unit = unit;
             let mut action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
+            let mut intervened = false;
             if let Some((guard, raw)) = self.guard.as_mut() {
                 let safe = guard.filter(raw, action);
                 if safe != action {
-                    // The buffer holds what was done: the critics learn the value of the
-                    // guard's command, not of the one it overrode.
+                    intervened = true;
                     action = safe;
-                    unit = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                    if self.guard_action == GuardAction::Executed {
+                        // The buffer holds what was done: the critics learn the value of the
+                        // guard's command, not of the one it overrode.
+                        unit = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                    }
                 }
             }
             let mut result = self.env.step(action)?;
+            if intervened {
+                result.reward += self.guard_penalty;
+            }
             if let Some((_, raw)) = self.guard.as_mut() {
                 raw.clone_from(&result.observation);
             }
@@ -206,7 +222,9 @@ impl Worker {
             self.steps += 1;
             self.episode_return += result.reward as f64;
             let failed = result.info.error.is_some();
-            let done = result.terminated || failed;
+            // A goal-reaching episode ends at its first uncertainty reset, for the learner.
+            let reached = self.episode_end != EpisodeEnd::Fixed && !result.info.visits.is_empty();
+            let done = result.terminated || failed || reached;
             transitions.push(Transition {
                 obs: std::mem::take(&mut self.observation.values),
                 action: unit,
@@ -215,7 +233,10 @@ impl Worker {
                 done,
             });
             self.observation = result.observation;
-            if done || result.truncated {
+            let carry_on = reached
+                && self.episode_end == EpisodeEnd::VisitContinue
+                && !(result.terminated || failed || result.truncated);
+            if (done || result.truncated) && !carry_on {
                 let stats = self.env.stats();
                 let mean_sigma = stats
                     .map(|s| {
@@ -400,16 +421,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
                 0
             };
             let scene = &scenes[i % scenes.len()];
-            Worker::new(
-                i,
-                scene,
-                spec.domain,
-                &spec.vehicle,
-                seed,
-                next,
-                NetworkInput::of(&config),
-                config.guarded,
-            )
+            Worker::new(i, scene, spec.domain, &spec.vehicle, seed, next, &config)
         })
         .collect();
     for w in &workers {
@@ -600,6 +612,12 @@ pub struct TrainOptions {
     /// Train through the safety guard (`Some(true)`, `--guarded`) or bare (`Some(false)`,
     /// `--unguarded`).
     pub guarded: Option<bool>,
+    /// `executed` or `proposed` ([`DsacConfig::guard_action`]).
+    pub guard_action: Option<String>,
+    /// [`DsacConfig::guard_penalty`].
+    pub guard_penalty: Option<f32>,
+    /// `fixed`, `first-visit` or `visit-continue` ([`DsacConfig::episode_end`]).
+    pub episode_end: Option<String>,
     pub checkpoint_every: Option<u64>,
     /// Training-only shaping: reward per metre of progress towards the pursued target.
     pub approach_reward: Option<f32>,
@@ -640,6 +658,9 @@ impl Default for TrainOptions {
             sector_scale: None,
             target_velocity: false,
             guarded: None,
+            guard_action: None,
+            guard_penalty: None,
+            episode_end: None,
             checkpoint_every: None,
             approach_reward: None,
             clearance_reward: None,
@@ -737,6 +758,9 @@ impl TrainOptions {
             ("--target-velocity", self.target_velocity),
             ("--guarded", self.guarded == Some(true)),
             ("--unguarded", self.guarded == Some(false)),
+            ("--guard-action", self.guard_action.is_some()),
+            ("--guard-penalty", self.guard_penalty.is_some()),
+            ("--episode-end", self.episode_end.is_some()),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -787,6 +811,15 @@ impl TrainOptions {
         config.target_velocity |= self.target_velocity;
         if let Some(guarded) = self.guarded {
             config.guarded = guarded;
+        }
+        if let Some(a) = &self.guard_action {
+            config.guard_action = a.parse()?;
+        }
+        if let Some(p) = self.guard_penalty {
+            config.guard_penalty = p;
+        }
+        if let Some(end) = &self.episode_end {
+            config.episode_end = end.parse()?;
         }
         if let Some(r) = self.approach_reward {
             config.approach_reward_per_m = Some(r);
@@ -917,4 +950,125 @@ pub fn run(options: &TrainOptions, observer: &mut dyn TrainObserver) -> Result<T
         wall_s,
         telemetry: crate::telemetry::finish_telemetry(telemetry)?,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agents::dsac::nets::Actor;
+
+    /// Random driving with a wide sensing radius visits often; without shaping, a step's
+    /// reward is positive exactly when it resets an uncertainty (and -100 on a collision).
+    fn visiting_scene() -> Scene {
+        let mut scene = Scene::builtin("env1").unwrap();
+        scene.task.sense_radius_m = 3.0;
+        scene.task.horizon_steps = 400;
+        scene
+    }
+
+    fn rollout(
+        scene: &Scene,
+        config: &DsacConfig,
+        steps: usize,
+    ) -> (Vec<Transition>, Vec<EpisodeRecord>) {
+        let vehicle = VehicleParams::builtin();
+        let mut w = Worker::new(0, scene, Domain::Air, &vehicle, 7, 0, config);
+        let device = burn::prelude::Device::flex();
+        let actor = Actor::new(w.observation.values.len(), 8, 2, &device);
+        let actor = InferenceActor::from_actor(&actor);
+        let (mut transitions, mut finished) = (Vec::new(), Vec::new());
+        w.run(steps, &actor, true, 7, &mut transitions, &mut finished)
+            .unwrap();
+        (transitions, finished)
+    }
+
+    fn bare(episode_end: EpisodeEnd) -> DsacConfig {
+        DsacConfig {
+            guarded: false,
+            episode_end,
+            ..DsacConfig::default()
+        }
+    }
+
+    #[test]
+    fn first_visit_episodes_end_at_the_first_reset_and_start_afresh() {
+        let scene = visiting_scene();
+        let (fixed, _) = rollout(&scene, &bare(EpisodeEnd::Fixed), 2000);
+        assert!(
+            fixed.iter().any(|t| t.reward > 0.0 && !t.done),
+            "fixed-length episodes go on past a visit"
+        );
+        let (t, finished) = rollout(&scene, &bare(EpisodeEnd::FirstVisit), 2000);
+        let visits = t.iter().filter(|t| t.reward > 0.0).count();
+        assert!(visits >= 5, "only {visits} visits");
+        for (k, tr) in t.iter().enumerate() {
+            if tr.reward > 0.0 {
+                assert!(
+                    tr.done,
+                    "step {k}: a visit ends the episode, with its reward"
+                );
+                if let Some(next) = t.get(k + 1) {
+                    assert_ne!(next.obs, tr.next_obs, "step {k}: the next episode is reset");
+                }
+            }
+        }
+        // One record per episode, and each visit ended one.
+        assert!(
+            finished.len() >= visits,
+            "{} records, {visits} visits",
+            finished.len()
+        );
+        assert!(finished.iter().all(|r| r.steps <= 400));
+    }
+
+    #[test]
+    fn visit_continue_marks_each_reset_terminal_but_the_vehicle_carries_on() {
+        let scene = visiting_scene();
+        let (t, finished) = rollout(&scene, &bare(EpisodeEnd::VisitContinue), 2000);
+        let mut continued = 0;
+        for (k, tr) in t.iter().enumerate() {
+            if tr.reward > 0.0 {
+                assert!(tr.done, "step {k}: a reset is terminal for the learner");
+                if let Some(next) = t.get(k + 1) {
+                    if next.obs == tr.next_obs {
+                        continued += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            continued >= 3,
+            "only {continued} visits carried on from where they were"
+        );
+        // Only the environment's episodes (horizon or collision) are records.
+        let collisions = t.iter().filter(|t| t.reward < 0.0).count();
+        assert!(finished.len() <= collisions + 2000 / 400 + 1);
+        assert!(finished.iter().any(|r| r.steps == 400 || r.collided));
+    }
+
+    #[test]
+    fn proposed_guard_actions_keep_the_networks_command_and_pay_the_penalty() {
+        let mut scene = Scene::builtin("env2").unwrap();
+        scene.task.horizon_steps = 3000;
+        let executed = DsacConfig::default();
+        let proposed = DsacConfig {
+            guard_action: GuardAction::Proposed,
+            guard_penalty: -1.0,
+            ..DsacConfig::default()
+        };
+        let (a, _) = rollout(&scene, &executed, 1500);
+        let (b, _) = rollout(&scene, &proposed, 1500);
+        let mut interventions = 0;
+        for (k, (x, y)) in a.iter().zip(&b).enumerate() {
+            // The same commands reach the environment, so the same states follow.
+            assert_eq!(x.next_obs, y.next_obs, "step {k}");
+            if x.action != y.action {
+                interventions += 1;
+                assert!((y.reward - (x.reward - 1.0)).abs() < 1e-4, "step {k}");
+            } else {
+                assert_eq!(x.reward, y.reward, "step {k}");
+            }
+        }
+        assert!(interventions >= 5, "only {interventions} interventions");
+    }
 }
