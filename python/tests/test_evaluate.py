@@ -37,6 +37,8 @@ def test_a_named_policy_writes_what_the_cli_writes(tmp_path):
     assert (tmp_path / "py" / "trials.csv").read_text() == (tmp_path / "cli" / "trials.csv").read_text()
     assert (tmp_path / "py" / "table.md").read_text() == (tmp_path / "cli" / "table.md").read_text()
     assert len(result["trials"]) == 12 and len(result["cells"]) == 4
+    # Every trial stands for the horizon, also one whose vehicle was lost before it.
+    assert all(t["horizon_steps"] == 200 for t in result["trials"])
 
 
 def test_a_python_callable_is_scored_on_the_same_seeds_and_compare_pairs_it(tmp_path):
