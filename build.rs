@@ -15,19 +15,19 @@ fn git(args: &[&str]) -> Option<String> {
 
 fn main() {
     // Rerun when the commit moves (HEAD, the branch ref, packed refs) or a source changes
-    // (which may make the tree dirty); not on every build.
+    // (which may make the tree dirty); not on every build. Only paths that exist: cargo
+    // counts a missing one as changed, and would rebuild the crate on every build.
+    let watch = |path: &Path| {
+        if path.exists() {
+            println!("cargo:rerun-if-changed={}", path.display());
+        }
+    };
     if let Some(git_dir) = git(&["rev-parse", "--absolute-git-dir"]) {
         let git_dir = Path::new(&git_dir);
-        println!("cargo:rerun-if-changed={}", git_dir.join("HEAD").display());
-        println!(
-            "cargo:rerun-if-changed={}",
-            git_dir.join("packed-refs").display()
-        );
+        watch(&git_dir.join("HEAD"));
+        watch(&git_dir.join("packed-refs"));
         if let Some(reference) = git(&["symbolic-ref", "-q", "HEAD"]) {
-            println!(
-                "cargo:rerun-if-changed={}",
-                git_dir.join(reference).display()
-            );
+            watch(&git_dir.join(reference));
         }
     }
     for path in [
@@ -38,7 +38,7 @@ fn main() {
         "Cargo.toml",
         "build.rs",
     ] {
-        println!("cargo:rerun-if-changed={path}");
+        watch(Path::new(path));
     }
     let Some(commit) = git(&["rev-parse", "HEAD"]) else {
         return;
