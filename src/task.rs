@@ -36,9 +36,10 @@
 //!   terminates;
 //! - shaping, off by default: `approach_reward_per_m` times the metres of progress towards the
 //!   pursued target this step, potential-based (`gamma Phi(s') - Phi(s)` with
-//!   `Phi = -approach_reward_per_m * distance to the pursued target`, `gamma =
-//!   task.approach_discount`, `Phi = 0` after a termination), and `clearance_reward_per_m` times the metres by which the
-//!   sensor's nearest reading is inside `clearance_margin_m`.
+//!   `Phi = -approach_reward_per_m * distance to the pursued target`,
+//!   `gamma = task.approach_discount`, `Phi = 0` after a termination), and
+//!   `clearance_reward_per_m` times the metres by which the sensor's nearest reading is inside
+//!   `clearance_margin_m`.
 //!
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
 //! terminates it with the reason in `info.error`.
@@ -286,8 +287,8 @@ struct Episode {
     last_observation: Observation,
     /// The approach shaping's potential Phi of the current state (see the module docs).
     potential: f32,
-    /// Each target's position (m) as the last observation saw it (None before the first).
-    last_seen_m: Option<Vec<Vec2>>,
+    /// Each target's position (m) as the last observation saw it (empty before the first).
+    last_seen_m: Vec<Vec2>,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -426,7 +427,7 @@ impl MonitoringEnv {
                 n_targets: n,
             },
             potential: 0.0,
-            last_seen_m: None,
+            last_seen_m: Vec::with_capacity(n),
         };
         episode.potential = approach_potential(task, &episode);
         self.episode = Some(episode);
@@ -709,7 +710,7 @@ fn build_observation(
         .flatten();
     let me = Vec2::new(body.position.x, body.position.y);
     let dt_s = task.control_dt_s();
-    let mut seen_now = Vec::with_capacity(n);
+    let first_observation = episode.last_seen_m.is_empty();
     for (i, t) in episode.targets.targets.iter().enumerate() {
         let mut seen = t.position_m;
         if let Some(noise) = &noise {
@@ -718,13 +719,15 @@ fn build_observation(
                 noise.sample(&mut episode.observation_rng),
             );
         }
-        seen_now.push(seen);
         let d = seen - me;
         let bearing = d.y.atan2(d.x) - yaw;
         let (sin_b, cos_b) = bearing.sin_cos();
-        let velocity = match &episode.last_seen_m {
-            Some(before) => (seen - before[i]) / dt_s,
-            None => Vec2::ZERO,
+        let velocity = if first_observation {
+            episode.last_seen_m.push(seen);
+            Vec2::ZERO
+        } else {
+            let before = std::mem::replace(&mut episode.last_seen_m[i], seen);
+            (seen - before) / dt_s
         };
         values.extend_from_slice(&[
             d.length() / task.common_max_range_m,
@@ -736,7 +739,6 @@ fn build_observation(
             (velocity.y * cos_yaw - velocity.x * sin_yaw) / task.v_max_m_s,
         ]);
     }
-    episode.last_seen_m = Some(seen_now);
     let start = values.len();
     values.resize(start + task.range_sectors, 1.0);
     sectors.reduce(ranges_m, task.common_max_range_m, &mut values[start..]);

@@ -61,7 +61,7 @@ use std::f32::consts::{PI, TAU};
 
 use crate::error::{Error, Result};
 use crate::math::Vec2;
-use crate::scene::TaskConfig;
+use crate::scene::{Scene, TaskConfig};
 use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
@@ -245,8 +245,8 @@ impl Bug2Config {
 
     /// Refuses a scene whose tank is not the size that positions are decoded for
     /// ([`Bug2Config::tank_half_size_m`]): `what` would place itself and the walls wrongly.
-    pub fn check_tank(&self, what: &str, env: &MonitoringEnv) -> Result<()> {
-        let tank = &env.scene().tank;
+    pub fn check_tank(&self, what: &str, scene: &Scene) -> Result<()> {
+        let tank = &scene.tank;
         let [hx, hy] = self.tank_half_size_m;
         if (tank.half_x_m() - hx).abs() > 1e-3 || (tank.half_y_m() - hy).abs() > 1e-3 {
             return Err(Error::State(format!(
@@ -254,7 +254,7 @@ impl Bug2Config {
                  (Bug2Config.tank_half_size_m), scene `{}` has a {} m x {} m one",
                 2.0 * hx,
                 2.0 * hy,
-                env.scene().name,
+                scene.name,
                 tank.size_x_m,
                 tank.size_y_m
             )));
@@ -850,7 +850,7 @@ impl Policy for Bug2Policy {
     /// Refuses a tank of another size than the configured one (see
     /// [`Bug2Config::check_tank`]).
     fn check(&self, env: &MonitoringEnv) -> Result<()> {
-        self.config.check_tank("policy bug2", env)
+        self.config.check_tank("policy bug2", env.scene())
     }
 
     fn reset(&mut self, _seed: u64) {

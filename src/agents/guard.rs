@@ -328,9 +328,10 @@ impl Policy for SafetyGuard {
     /// Also refuses a scene whose tank is not the size the guard places the walls for: it
     /// would stop at walls that are not there, or miss those that are.
     fn check(&self, env: &MonitoringEnv) -> Result<()> {
-        self.guard
-            .config
-            .check_tank(&format!("policy {} (its safety guard)", self.name), env)?;
+        self.guard.config.check_tank(
+            &format!("policy {} (its safety guard)", self.name),
+            env.scene(),
+        )?;
         self.inner.check(env)
     }
 

@@ -22,8 +22,10 @@ fn mean_sigma_to_horizon(
 ) -> Vec<f64> {
     let task = &env.scene().task;
     let horizon = task.horizon_steps;
-    let lost = matches!(ending, Ending::Collision | Ending::Error(_));
-    let Some(targets) = env.targets().filter(|_| lost && stats.steps < horizon) else {
+    let Some(targets) = env
+        .targets()
+        .filter(|_| ending.is_lost() && stats.steps < horizon)
+    else {
         return stats.mean_sigma();
     };
     let growth = (task.sigma_growth_per_s * task.control_dt_s()) as f64;
@@ -51,6 +53,14 @@ pub enum Ending {
     Error(String),
     /// Stopped by the caller's step limit before the horizon.
     StepLimit,
+}
+
+impl Ending {
+    /// The vehicle was lost before the horizon (a collision or a physics failure): its
+    /// statistics run on to T as if it had stayed away (the horizon rule).
+    pub fn is_lost(&self) -> bool {
+        matches!(self, Ending::Collision | Ending::Error(_))
+    }
 }
 
 /// One episode, summarised.
@@ -164,8 +174,7 @@ impl EpisodeSummary {
             .cloned()
             .unwrap_or_else(|| crate::task::EpisodeStats::new(env.scene().targets.count));
         let task = &env.scene().task;
-        let lost = matches!(ending, Ending::Collision | Ending::Error(_));
-        let horizon_steps = if lost {
+        let horizon_steps = if ending.is_lost() {
             stats.steps.max(task.horizon_steps)
         } else {
             stats.steps

@@ -404,9 +404,8 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         scene.task.approach_discount = config.gamma;
         if config.guarded {
             // As the guarded evaluation refuses it: the guard would place the walls wrongly.
-            let env = MonitoringEnv::new(scene.clone(), spec.domain, spec.vehicle.clone());
             crate::agents::bug2::Bug2Config::for_task(&scene.task)
-                .check_tank("training through the safety guard", &env)?;
+                .check_tank("training through the safety guard", scene)?;
         }
     }
 
