@@ -1,12 +1,16 @@
-"""Environment steps per second per core: Rust (`huauv bench env`), the single Gymnasium env from
-Python, Gymnasium's SyncVectorEnv over it, and the native vector env at 1, 16, 64 and 256 envs.
+"""Environment steps per second per core: Rust (`huauv bench env`, and `huauv bench vector`, the
+engine under the native vector env), the single Gymnasium env from Python, Gymnasium's
+SyncVectorEnv over it, and the native vector env at 1, 16, 64 and 256 envs.
 
     pip install ./python && cargo build --release
-    python benches/python_env.py [--scene env2 --domain air --seconds 3 --csv results.csv]
+    python benches/python_env.py [--scene env2 --domain air --rounds 5 --seconds 0.8 --csv results.csv]
 
 Actions are drawn beforehand (uniform in [-1, 1]), so the figures are the environment's cost.
 "Per core" divides by the threads a configuration uses (the native env is also run with one
-thread, the fair comparison with the single-threaded Rust figure)."""
+thread, the fair comparison with the single-threaded Rust figure). The machine's speed drifts
+(a shared VM here, by up to a third within a minute), so the figures come in rounds: each round
+runs `huauv bench env` and then every configuration, each ratio is taken within its round, and
+the table gives the median over rounds and the ratio's range."""
 
 from __future__ import annotations
 
@@ -27,11 +31,30 @@ import huauv
 REPO = Path(__file__).resolve().parents[1]
 
 
-def rust_steps_per_s(scene: str, domain: str, steps: int) -> float:
+def huauv_exe() -> Path:
     target = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target"))
-    exe = target / "release" / "huauv"
+    return target / "release" / "huauv"
+
+
+def rust_vector_steps_per_s(scene: str, domain: str, envs: list[int], seconds: float) -> dict[int, float]:
     out = subprocess.run(
-        [str(exe), "bench", "env", "--scene", scene, "--domain", domain, "--policy", "random", "--steps", str(steps)],
+        [str(huauv_exe()), "bench", "vector", "--scene", scene, "--domain", domain, "--threads", "1",
+         "--envs", ",".join(map(str, envs)), "--seconds", str(seconds)],
+        capture_output=True, text=True, check=True,
+    ).stdout
+    rows = {}
+    for line in out.splitlines():
+        cols = line.split()
+        if len(cols) == 4 and cols[0].isdigit():
+            rows[int(cols[0])] = float(cols[2])
+    if len(rows) != len(envs):
+        raise RuntimeError(f"could not read `huauv bench vector` from:\n{out}")
+    return rows
+
+
+def rust_steps_per_s(scene: str, domain: str, steps: int) -> float:
+    out = subprocess.run(
+        [str(huauv_exe()), "bench", "env", "--scene", scene, "--domain", domain, "--policy", "random", "--steps", str(steps)],
         capture_output=True, text=True, check=True,
     ).stdout
     m = re.search(r"env steps/s\s+([\d,._]+)", out)
@@ -54,20 +77,20 @@ def main() -> None:
     p = argparse.ArgumentParser()
     p.add_argument("--scene", default="env2")
     p.add_argument("--domain", default="air")
-    p.add_argument("--seconds", type=float, default=3.0)
+    p.add_argument("--seconds", type=float, default=0.8, help="per configuration and round")
+    p.add_argument("--rounds", type=int, default=5)
     p.add_argument("--csv", type=Path)
     args = p.parse_args()
     cores = os.cpu_count() or 1
     rng = np.random.default_rng(0)
-    rows = []
+    k = [0]
 
-    rust = rust_steps_per_s(args.scene, args.domain, 60_000)
-    rows.append(("rust: huauv bench env", 1, 1, rust))
-
+    # Every configuration, built once; each is a (name, envs, threads, step) with `step()`
+    # returning how many env steps it took.
+    configs = []
     env = huauv.MonitoringEnv(args.scene, args.domain)
     env.reset(seed=0)
     actions = rng.uniform(-1, 1, (4096, 2)).astype(np.float32)
-    k = [0]
 
     def single():
         _, _, term, trunc, _ = env.step(actions[k[0] % 4096])
@@ -76,47 +99,76 @@ def main() -> None:
             env.reset()
         return 1
 
-    rows.append(("python: MonitoringEnv.step", 1, 1, timed(single, args.seconds)))
+    configs.append(("python: MonitoringEnv.step", 1, 1, single))
 
-    for n in (16,):
-        sync = gym.vector.SyncVectorEnv([lambda: huauv.MonitoringEnv(args.scene, args.domain) for _ in range(n)])
-        sync.reset(seed=0)
-        batch = rng.uniform(-1, 1, (64, n, 2)).astype(np.float32)
+    n_sync = 16
+    sync = gym.vector.SyncVectorEnv([lambda: huauv.MonitoringEnv(args.scene, args.domain) for _ in range(n_sync)])
+    sync.reset(seed=0)
+    sync_batch = rng.uniform(-1, 1, (64, n_sync, 2)).astype(np.float32)
 
-        def sync_step():
-            sync.step(batch[k[0] % 64])
+    def sync_step():
+        sync.step(sync_batch[k[0] % 64])
+        k[0] += 1
+        return n_sync
+
+    configs.append((f"python: SyncVectorEnv x {n_sync}", n_sync, 1, sync_step))
+
+    def vector_config(n: int, threads: int):
+        venv = huauv.VectorMonitoringEnv(num_envs=n, scene=args.scene, domain=args.domain, threads=threads)
+        venv.reset(seed=0)
+        used = venv.threads if threads == 0 else 1
+        used = min(used, max(1, -(-n // 4)))
+        batch = rng.uniform(-1, 1, (16, n, 2)).astype(np.float32)
+
+        def vec_step():
+            venv.step(batch[k[0] % 16])
             k[0] += 1
             return n
 
-        rows.append((f"python: SyncVectorEnv x {n}", n, 1, timed(sync_step, args.seconds)))
-        sync.close()
+        return (f"python: native vector env x {n}", n, used, vec_step)
 
     for threads in (1, 0):
         for n in (1, 16, 64, 256):
-            venv = huauv.VectorMonitoringEnv(num_envs=n, scene=args.scene, domain=args.domain, threads=threads)
-            venv.reset(seed=0)
-            used = venv.threads if threads == 0 else 1
-            used = min(used, max(1, -(-n // 4)))
-            batch = rng.uniform(-1, 1, (16, n, 2)).astype(np.float32)
+            configs.append(vector_config(n, threads))
 
-            def vec_step():
-                venv.step(batch[k[0] % 16])
-                k[0] += 1
-                return n
+    vector_sizes = [1, 16, 64, 256]
+    names = ["rust: huauv bench env"] + [f"rust: huauv bench vector x {n}" for n in vector_sizes]
+    names += [c[0] + (" (all cores)" if c[2] > 1 else "") for c in configs]
+    shape = [(1, 1)] + [(n, 1) for n in vector_sizes] + [(c[1], c[2]) for c in configs]
+    # The machine's speed drifts between seconds: every round measures every configuration
+    # and the Rust reference, and each ratio is taken within its round.
+    per_round = []
+    for r in range(args.rounds):
+        reference = rust_steps_per_s(args.scene, args.domain, max(5000, int(25000 * args.seconds)))
+        row = [reference]
+        row += list(rust_vector_steps_per_s(args.scene, args.domain, vector_sizes, args.seconds).values())
+        row += [timed(c[3], args.seconds) for c in configs]
+        per_round.append(row)
+        print(f"round {r + 1}/{args.rounds}: huauv bench env {reference:,.0f} steps/s", file=sys.stderr)
+    sync.close()
+    sps = np.array(per_round)  # rounds x configurations
+    median = np.median(sps, axis=0)
+    per_core = sps / np.array([t for _, t in shape])
+    ratio = per_core / sps[:, :1]
+    ratio_median = np.median(ratio, axis=0)
+    ratio_lo, ratio_hi = ratio.min(axis=0), ratio.max(axis=0)
 
-            rows.append((f"python: native vector env x {n}", n, used, timed(vec_step, args.seconds)))
-
-    print(f"{args.scene} {args.domain}, {cores} cores ({sys.platform}), huauv {huauv.__version__}\n")
-    print("| configuration | envs | threads | steps/s | steps/s per core | vs Rust per core |")
-    print("|---|---|---|---|---|---|")
-    for name, n, threads, sps in rows:
-        print(f"| {name} | {n} | {threads} | {sps:,.0f} | {sps / threads:,.0f} | {sps / threads / rust:.0%} |")
+    print(f"{args.scene} {args.domain}, {cores} cores ({sys.platform}), huauv {huauv.__version__}, "
+          f"{args.rounds} rounds of {args.seconds} s per configuration; medians, and the ratio's range over rounds\n")
+    print("| configuration | envs | threads | steps/s | steps/s per core | vs Rust per core | range |")
+    print("|---|---|---|---|---|---|---|")
+    for i, (name, (n, threads)) in enumerate(zip(names, shape)):
+        print(f"| {name} | {n} | {threads} | {median[i]:,.0f} | {median[i] / threads:,.0f} | "
+              f"{ratio_median[i]:.0%} | {ratio_lo[i]:.0%}-{ratio_hi[i]:.0%} |")
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(["configuration", "envs", "threads", "steps_per_s", "steps_per_s_per_core"])
-            for name, n, threads, sps in rows:
-                w.writerow([name, n, threads, f"{sps:.1f}", f"{sps / threads:.1f}"])
+            w.writerow(["configuration", "envs", "threads", "round", "steps_per_s", "steps_per_s_per_core",
+                        "ratio_to_rust_per_core"])
+            for r in range(args.rounds):
+                for i, (name, (n, threads)) in enumerate(zip(names, shape)):
+                    w.writerow([name, n, threads, r, f"{sps[r, i]:.1f}", f"{per_core[r, i]:.1f}",
+                                f"{ratio[r, i]:.4f}"])
 
 
 if __name__ == "__main__":

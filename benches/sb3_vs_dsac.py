@@ -72,11 +72,13 @@ def train_sb3(out: Path, minutes: float, seed: int, every_s: float) -> list[dict
     return snaps
 
 
-def train_dsac(out: Path, minutes: float, seed: int, every_s: float) -> list[dict]:
+def train_dsac(out: Path, minutes: float, seed: int, every_s: float, flags: tuple[str, ...] = ("--unguarded",),
+               learner: str = "dsac") -> list[dict]:
+    """`huauv train FLAGS` for `minutes`, exporting a snapshot every `every_s` seconds."""
     run = out / "run"
     if run.exists():
         shutil.rmtree(run)
-    cmd = [str(EXE), "train", "--unguarded", "--seed", str(seed), "--out", str(run), "--episodes", "100000",
+    cmd = [str(EXE), "train", *flags, "--seed", str(seed), "--out", str(run), "--episodes", "1000000",
            "--checkpoint-every", "2000"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     snaps: list[dict] = []
@@ -101,9 +103,9 @@ def train_dsac(out: Path, minutes: float, seed: int, every_s: float) -> list[dic
             if done.returncode != 0:
                 print("export failed:", done.stderr.strip(), flush=True)
                 continue
-            snaps.append({"learner": "dsac", "seed": seed, "path": str(snap), "minutes": (time.time() - start) / 60,
+            snaps.append({"learner": learner, "seed": seed, "path": str(snap), "minutes": (time.time() - start) / 60,
                           "env_steps": progress.get("env_steps"), "updates": progress.get("updates")})
-            print(f"dsac seed {seed}: snapshot {len(snaps)} at {snaps[-1]['minutes']:.1f} min, {seen} updates",
+            print(f"{learner} seed {seed}: snapshot {len(snaps)} at {snaps[-1]['minutes']:.1f} min, {seen} updates",
                   flush=True)
     finally:
         proc.terminate()

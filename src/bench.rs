@@ -469,3 +469,67 @@ pub fn bench_dsac(
         phase_ms: phase.map(|p| p / updates.max(1) as f64),
     })
 }
+
+/// One row of `huauv bench vector`: a [`VectorEnv`](crate::vector::VectorEnv) of `envs`
+/// envs on `threads` threads, stepped with pre-drawn uniform actions in [-1, 1]^2.
+#[derive(Clone, Debug)]
+pub struct VectorBenchRow {
+    pub envs: usize,
+    pub threads: usize,
+    pub env_steps_per_s: f64,
+}
+
+impl VectorBenchRow {
+    /// Threads that actually step envs (the vector env gives each thread a few envs at least).
+    pub fn threads_used(&self) -> usize {
+        self.threads.min(self.envs.div_ceil(4)).max(1)
+    }
+    pub fn env_steps_per_s_per_core(&self) -> f64 {
+        self.env_steps_per_s / self.threads_used() as f64
+    }
+}
+
+/// Steps per second of the vector env that Python's native vector env wraps, for each count
+/// in `envs`: the Rust side of `benches/python_env.py`, so the two figures separate Python's
+/// overhead from the cost of many worlds (each env's physics, sensor and targets fall out of
+/// the core's caches between its steps once there are a few dozen).
+pub fn bench_vector_env(
+    scene: &Scene,
+    domain: Domain,
+    vehicle: &VehicleParams,
+    envs: &[usize],
+    threads: usize,
+    seconds: f64,
+    seed: u64,
+) -> Result<Vec<VectorBenchRow>> {
+    use crate::vector::{AutoReset, StepBuffers, VectorEnv};
+    use rand::RngExt;
+    let mut rows = Vec::with_capacity(envs.len());
+    for &n in envs {
+        let mut venv = VectorEnv::new(scene, domain, vehicle, n, AutoReset::NextStep, threads)?;
+        let mut buffers = StepBuffers::for_env(&venv);
+        let seeds: Vec<Option<u64>> = (0..n).map(|i| Some(seed + i as u64)).collect();
+        venv.reset(&seeds, buffers.rows())?;
+        let mut rng = crate::rng::stream(seed, "bench/vector");
+        let batches: Vec<Vec<f32>> = (0..16)
+            .map(|_| (0..2 * n).map(|_| rng.random_range(-1.0..=1.0)).collect())
+            .collect();
+        for b in batches.iter().cycle().take(3) {
+            venv.step(b, buffers.rows())?;
+        }
+        let (mut steps, t0) = (0u64, Instant::now());
+        for b in batches.iter().cycle() {
+            venv.step(b, buffers.rows())?;
+            steps += n as u64;
+            if t0.elapsed().as_secs_f64() >= seconds {
+                break;
+            }
+        }
+        rows.push(VectorBenchRow {
+            envs: n,
+            threads: venv.threads(),
+            env_steps_per_s: steps as f64 / t0.elapsed().as_secs_f64(),
+        });
+    }
+    Ok(rows)
+}

@@ -437,6 +437,24 @@ enum BenchCommand {
         #[arg(long, default_value_t = 10)]
         image_every: u32,
     },
+    /// Steps per second of the vector env under Python's native vector env, at several sizes.
+    Vector {
+        #[arg(long, default_value = "env2")]
+        scene: String,
+        #[arg(long, default_value = "air")]
+        domain: String,
+        /// Comma-separated env counts.
+        #[arg(long, default_value = "1,16,64,256")]
+        envs: String,
+        /// Worker threads (0: one per core).
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+        /// Minimum time per measurement (s).
+        #[arg(long, default_value_t = 2.0)]
+        seconds: f64,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Environment steps per second on one thread: physics + sensor + targets + observation.
     Env {
         #[arg(long, default_value = "env2")]
@@ -452,6 +470,12 @@ enum BenchCommand {
         seed: u64,
     },
 }
+
+/// rapier allocates and frees small buffers every physics substep; mimalloc serves them from
+/// thread-local pages (about 8 % more env steps per second than glibc's malloc here). The
+/// library leaves the allocator to the program that links it.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 fn main() -> ExitCode {
     // Rust ignores SIGPIPE, which turns `huauv ... | head` into a panic on the next print;
@@ -506,6 +530,17 @@ fn main() -> ExitCode {
                     seed,
                 },
         }) => bench(&scene, &domain, &policy, steps, seed),
+        Some(Command::Bench {
+            command:
+                BenchCommand::Vector {
+                    scene,
+                    domain,
+                    envs,
+                    threads,
+                    seconds,
+                    seed,
+                },
+        }) => bench_vector(&scene, &domain, &envs, threads, seconds, seed),
         Some(Command::Bench {
             command:
                 BenchCommand::Telemetry {
@@ -867,6 +902,61 @@ fn sense(args: &SenseArgs) -> Result<()> {
     Ok(())
 }
 
+/// A comma-separated list of positive whole numbers (`flag` names it in the error).
+fn positive_list(list: &str, flag: &str) -> Result<Vec<usize>> {
+    list.split(',')
+        .map(|b| {
+            b.trim()
+                .parse::<usize>()
+                .ok()
+                .filter(|n| *n > 0)
+                .ok_or_else(|| {
+                    huauv::Error::State(format!("{flag}: `{b}` is not a positive whole number"))
+                })
+        })
+        .collect()
+}
+
+fn bench_vector(
+    scene: &str,
+    domain: &str,
+    envs: &str,
+    threads: usize,
+    seconds: f64,
+    seed: u64,
+) -> Result<()> {
+    let scene = Scene::load(scene)?;
+    let domain: Domain = domain.parse()?;
+    let envs = positive_list(envs, "--envs")?;
+    let rows = huauv::bench::bench_vector_env(
+        &scene,
+        domain,
+        &VehicleParams::builtin(),
+        &envs,
+        threads,
+        seconds,
+        seed,
+    )?;
+    println!(
+        "bench vector: scene {} | domain {domain} | uniform actions in [-1, 1]",
+        scene.name
+    );
+    println!(
+        "{:>6} {:>8} {:>14} {:>18}",
+        "envs", "threads", "env steps/s", "env steps/s/core"
+    );
+    for r in rows {
+        println!(
+            "{:>6} {:>8} {:>14.0} {:>18.0}",
+            r.envs,
+            r.threads_used(),
+            r.env_steps_per_s,
+            r.env_steps_per_s_per_core()
+        );
+    }
+    Ok(())
+}
+
 fn bench_sensors(scene: &str, backends: &str, batches: &str, seconds: f64) -> Result<()> {
     use huauv::sensors::bulk::BackendChoice;
     let scene = Scene::load(scene)?;
@@ -874,18 +964,7 @@ fn bench_sensors(scene: &str, backends: &str, batches: &str, seconds: f64) -> Re
         .split(',')
         .map(|b| b.parse())
         .collect::<Result<_>>()?;
-    let batches: Vec<usize> = batches
-        .split(',')
-        .map(|b| {
-            b.trim()
-                .parse::<usize>()
-                .ok()
-                .filter(|n| *n > 0)
-                .ok_or_else(|| {
-                    huauv::Error::State(format!("--batches: `{b}` is not a positive whole number"))
-                })
-        })
-        .collect::<Result<_>>()?;
+    let batches = positive_list(batches, "--batches")?;
     let rows = huauv::bench::bench_sensors(&scene, &backends, &batches, seconds)?;
     println!(
         "{:<44} {:<20} {:>6} {:>12} {:>14} {:>16}",

@@ -5,6 +5,8 @@
 //! gives each target a linear speed *along the curve*, so targets follow the path by arc length:
 //! a table of cumulative arc length over one period maps distance travelled to `theta`.
 
+use std::sync::OnceLock;
+
 use rand::RngExt;
 
 use crate::math::Vec2;
@@ -14,8 +16,17 @@ use crate::scene::TargetConfig;
 /// Samples of `theta` per period in the arc-length table.
 const ARC_TABLE_SAMPLES: usize = 4096;
 
+/// Table intervals added at a time as a target travels: about 3 % of a loop, so a short
+/// episode (a collision in early training) builds a few percent of the table, not all of it.
+const ARC_TABLE_CHUNK: usize = 128;
+
 /// A closed Lissajous curve with an arc-length parameterisation.
-#[derive(Clone, Debug, PartialEq)]
+///
+/// The table of cumulative arc length is built lazily, in the same order of operations as a
+/// whole one, so every lookup gives the same bits whatever has been built: a target's own
+/// motion extends it ([`LissajousPath::cover`]); a read-only query beyond it (the oracle's
+/// look-ahead) builds the whole table once, aside.
+#[derive(Clone, Debug)]
 pub struct LissajousPath {
     pub center_m: Vec2,
     /// (A, B) (m).
@@ -26,36 +37,99 @@ pub struct LissajousPath {
     pub phase_rad: Vec2,
     /// Parameter period: 2 pi / gcd(a, b).
     period: f64,
-    /// Cumulative arc length (m) at `theta_k = k * period / ARC_TABLE_SAMPLES`.
+    /// Cumulative arc length (m) at `theta_k = k * period / ARC_TABLE_SAMPLES`, for k up to
+    /// where the target has travelled (all `ARC_TABLE_SAMPLES + 1` entries once it has looped).
     arc_m: Vec<f64>,
+    /// The whole table, built on first need by a query beyond `arc_m`.
+    whole_arc_m: OnceLock<Vec<f64>>,
+}
+
+/// Two paths are equal when their curves are: the tables are a cache of the parameters.
+impl PartialEq for LissajousPath {
+    fn eq(&self, other: &Self) -> bool {
+        (
+            self.center_m,
+            self.amplitude_m,
+            self.frequency,
+            self.phase_rad,
+        ) == (
+            other.center_m,
+            other.amplitude_m,
+            other.frequency,
+            other.phase_rad,
+        )
+    }
 }
 
 impl LissajousPath {
     pub fn new(center_m: Vec2, amplitude_m: Vec2, frequency: Vec2, phase_rad: Vec2) -> Self {
         let gcd = gcd(frequency.x.round() as u64, frequency.y.round() as u64).max(1);
         let period = std::f64::consts::TAU / gcd as f64;
+        let mut arc_m = Vec::with_capacity(ARC_TABLE_CHUNK + 1);
+        arc_m.push(0.0);
         let mut path = LissajousPath {
             center_m,
             amplitude_m,
             frequency,
             phase_rad,
             period,
-            arc_m: Vec::with_capacity(ARC_TABLE_SAMPLES + 1),
+            arc_m,
+            whole_arc_m: OnceLock::new(),
         };
-        // Simpson's rule on each table interval: the speed |g'| is smooth, so this is exact
-        // to well below a micrometre per interval.
-        let h = period / ARC_TABLE_SAMPLES as f64;
-        let mut s = 0.0;
-        path.arc_m.push(0.0);
-        for k in 0..ARC_TABLE_SAMPLES {
+        let mut table = std::mem::take(&mut path.arc_m);
+        path.extend_table(&mut table, ARC_TABLE_CHUNK);
+        path.arc_m = table;
+        path
+    }
+
+    /// Appends table entries up to index `last` (at most `ARC_TABLE_SAMPLES`). Simpson's rule
+    /// on each table interval: the speed |g'| is smooth, so this is exact to well below a
+    /// micrometre per interval.
+    fn extend_table(&self, table: &mut Vec<f64>, last: usize) {
+        let h = self.period / ARC_TABLE_SAMPLES as f64;
+        let mut s = *table.last().expect("the table starts at 0");
+        for k in table.len() - 1..last.min(ARC_TABLE_SAMPLES) {
             let t0 = k as f64 * h;
             s += h / 6.0
-                * (path.param_speed(t0)
-                    + 4.0 * path.param_speed(t0 + 0.5 * h)
-                    + path.param_speed(t0 + h));
-            path.arc_m.push(s);
+                * (self.param_speed(t0)
+                    + 4.0 * self.param_speed(t0 + 0.5 * h)
+                    + self.param_speed(t0 + h));
+            table.push(s);
         }
-        path
+    }
+
+    fn table_is_whole(table: &[f64]) -> bool {
+        table.len() == ARC_TABLE_SAMPLES + 1
+    }
+
+    /// The whole table (built aside on first need when the motion has not built it yet).
+    fn whole_table(&self) -> &[f64] {
+        if Self::table_is_whole(&self.arc_m) {
+            return &self.arc_m;
+        }
+        self.whole_arc_m.get_or_init(|| {
+            let mut table = Vec::with_capacity(ARC_TABLE_SAMPLES + 1);
+            table.extend_from_slice(&self.arc_m);
+            self.extend_table(&mut table, ARC_TABLE_SAMPLES);
+            table
+        })
+    }
+
+    /// Extends the table far enough that a lookup at `arc_m` needs nothing more.
+    pub fn cover(&mut self, arc_m: f64) {
+        if self.covers(arc_m) {
+            return;
+        }
+        let mut table = std::mem::take(&mut self.arc_m);
+        while !Self::table_is_whole(&table) && !(arc_m < *table.last().unwrap_or(&0.0)) {
+            let last = table.len() - 1 + ARC_TABLE_CHUNK;
+            self.extend_table(&mut table, last);
+        }
+        self.arc_m = table;
+    }
+
+    fn covers(&self, arc_m: f64) -> bool {
+        Self::table_is_whole(&self.arc_m) || arc_m < *self.arc_m.last().unwrap_or(&0.0)
     }
 
     /// |dg/dtheta| (m/rad).
@@ -75,23 +149,37 @@ impl LissajousPath {
 
     /// Length of one loop (m).
     pub fn length_m(&self) -> f64 {
-        self.arc_m[ARC_TABLE_SAMPLES]
+        self.whole_table()[ARC_TABLE_SAMPLES]
     }
 
     /// The parameter reached after travelling `arc_m` metres from `theta = 0` (loops for ever).
     pub fn param_at_arc(&self, arc_m: f64) -> f64 {
-        let length = self.length_m();
-        if length <= 0.0 {
-            return 0.0;
-        }
-        let laps = (arc_m / length).floor();
-        let s = arc_m - laps * length;
+        self.param_at_arc_hinted(arc_m, &mut SearchHint::default())
+    }
+
+    /// [`LissajousPath::param_at_arc`], searching the table from where `hint` says the last
+    /// lookup ended: a target moves a fraction of a table interval per step, so this reads a
+    /// cache line or two instead of a binary search's dozen (which miss the cache once a
+    /// vector env holds more worlds than the cache does).
+    fn param_at_arc_hinted(&self, arc_m: f64, hint: &mut SearchHint) -> f64 {
+        // Within the built prefix of an unfinished table the target has not looped: the
+        // loop count is 0 and the offset the distance itself, as the whole table would give.
+        let (table, laps, s) = if self.covers(arc_m) && !Self::table_is_whole(&self.arc_m) {
+            (&self.arc_m[..], 0.0, arc_m)
+        } else {
+            let table = self.whole_table();
+            let length = table[ARC_TABLE_SAMPLES];
+            if length <= 0.0 {
+                return 0.0;
+            }
+            let laps = (arc_m / length).floor();
+            (table, laps, arc_m - laps * length)
+        };
         // First table entry at or beyond s.
-        let k = self
-            .arc_m
-            .partition_point(|&a| a < s)
+        let k = hint
+            .first_at_or_beyond(table, s)
             .clamp(1, ARC_TABLE_SAMPLES);
-        let (s0, s1) = (self.arc_m[k - 1], self.arc_m[k]);
+        let (s0, s1) = (table[k - 1], table[k]);
         let frac = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
         let h = self.period / ARC_TABLE_SAMPLES as f64;
         laps * self.period + (k as f64 - 1.0 + frac) * h
@@ -100,6 +188,42 @@ impl LissajousPath {
     /// The point reached after travelling `arc_m` metres from `theta = 0`.
     pub fn point_at_arc(&self, arc_m: f64) -> Vec2 {
         self.point_at_param(self.param_at_arc(arc_m))
+    }
+}
+
+/// Where the last table lookup ended; a cache, so two hints always compare equal.
+#[derive(Clone, Copy, Debug, Default)]
+struct SearchHint(usize);
+
+impl PartialEq for SearchHint {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl SearchHint {
+    /// The first index of the non-decreasing `table` whose entry is not below `s` (what
+    /// `partition_point(|a| a < s)` returns), found by walking on from the hint.
+    fn first_at_or_beyond(&mut self, table: &[f64], s: f64) -> usize {
+        let n = table.len();
+        let mut k = self.0.min(n);
+        if k > 0 && table[k - 1] >= s {
+            // Behind the hint (a new lap): search it all.
+            k = table.partition_point(|&a| a < s);
+        } else {
+            // Every entry before k is below s; walk a few, then search the rest.
+            let mut walked = 0;
+            while k < n && table[k] < s {
+                k += 1;
+                walked += 1;
+                if walked == 8 {
+                    k += table[k..].partition_point(|&a| a < s);
+                    break;
+                }
+            }
+        }
+        self.0 = k;
+        k
     }
 }
 
@@ -120,6 +244,7 @@ pub struct Target {
     pub arc_m: f64,
     /// True position (m).
     pub position_m: Vec2,
+    search_hint: SearchHint,
 }
 
 impl Target {
@@ -181,6 +306,7 @@ impl TargetSet {
                 speed_m_s: speed,
                 arc_m: 0.0,
                 position_m,
+                search_hint: SearchHint::default(),
             });
             sigma.push(uniform(rng, [0.0, initial_sigma_max]));
         }
@@ -191,7 +317,9 @@ impl TargetSet {
     pub fn advance(&mut self, dt_s: f32) {
         for t in &mut self.targets {
             t.arc_m += t.speed_m_s as f64 * dt_s as f64;
-            t.position_m = t.path.point_at_arc(t.arc_m);
+            t.path.cover(t.arc_m);
+            let theta = t.path.param_at_arc_hinted(t.arc_m, &mut t.search_hint);
+            t.position_m = t.path.point_at_param(theta);
         }
     }
 
@@ -230,5 +358,94 @@ impl TargetSet {
             }
         }
         best
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng;
+
+    /// The eager table and binary search the lazy path replaced, written out again.
+    fn eager_param_at_arc(path: &LissajousPath, arc_m: f64) -> f64 {
+        let h = path.period / ARC_TABLE_SAMPLES as f64;
+        let mut table = vec![0.0];
+        let mut s = 0.0;
+        for k in 0..ARC_TABLE_SAMPLES {
+            let t0 = k as f64 * h;
+            s += h / 6.0
+                * (path.param_speed(t0)
+                    + 4.0 * path.param_speed(t0 + 0.5 * h)
+                    + path.param_speed(t0 + h));
+            table.push(s);
+        }
+        let length = table[ARC_TABLE_SAMPLES];
+        let laps = (arc_m / length).floor();
+        let s = arc_m - laps * length;
+        let k = table
+            .partition_point(|&a| a < s)
+            .clamp(1, ARC_TABLE_SAMPLES);
+        let (s0, s1) = (table[k - 1], table[k]);
+        let frac = if s1 > s0 { (s - s0) / (s1 - s0) } else { 0.0 };
+        laps * path.period + (k as f64 - 1.0 + frac) * h
+    }
+
+    /// Lazy building and the hinted search change no bit of where a target is, along its own
+    /// motion over several loops, and for look-ahead queries before and after it moved.
+    #[test]
+    fn lazy_table_and_hinted_search_match_the_eager_table_bit_for_bit() {
+        let mut rng = rng::stream(11, "targets/lazy");
+        let config = TargetConfig::default();
+        for episode in 0..4 {
+            let mut set = TargetSet::sample(&config, 0.01, &mut rng);
+            let fresh = set.clone();
+            // Look-ahead queries on a fresh path (the whole table built aside).
+            for t in &fresh.targets {
+                for arc in [0.0, 0.37, 5.0, 61.0, 250.0] {
+                    assert_eq!(
+                        t.path.param_at_arc(arc).to_bits(),
+                        eager_param_at_arc(&t.path, arc).to_bits()
+                    );
+                }
+            }
+            let steps = if episode == 0 { 6000 } else { 300 };
+            for step in 0..steps {
+                set.advance(if step % 7 == 0 { 0.35 } else { 0.1 });
+                for t in &set.targets {
+                    let theta = eager_param_at_arc(&t.path, t.arc_m);
+                    assert_eq!(t.position_m, t.path.point_at_param(theta), "step {step}");
+                    if step % 97 == 0 {
+                        let ahead = t.arc_m + 40.0;
+                        assert_eq!(
+                            t.path.param_at_arc(ahead).to_bits(),
+                            eager_param_at_arc(&t.path, ahead).to_bits()
+                        );
+                    }
+                }
+            }
+            if episode > 0 {
+                // A short episode builds the table only a chunk past where its targets are.
+                for t in &set.targets {
+                    let built = &t.path.arc_m;
+                    assert!(built.len() < ARC_TABLE_SAMPLES + 1);
+                    assert!(
+                        built.len() <= ARC_TABLE_CHUNK + 1
+                            || built[built.len() - 1 - ARC_TABLE_CHUNK] <= t.arc_m
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_hint_finds_what_a_binary_search_finds() {
+        let table: Vec<f64> = (0..200).map(|i| (i / 3) as f64).collect();
+        let mut hint = SearchHint::default();
+        let mut rng = rng::stream(5, "targets/hint");
+        for _ in 0..5000 {
+            let s: f64 = rng.random_range(-1.0..70.0);
+            let expected = table.partition_point(|&a| a < s);
+            assert_eq!(hint.first_at_or_beyond(&table, s), expected, "s = {s}");
+        }
     }
 }

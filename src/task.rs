@@ -252,6 +252,7 @@ impl EpisodeStats {
 }
 
 /// The range sensor of a domain: LiDAR in air, sonar first returns under water.
+#[derive(Clone)]
 enum DomainSensor {
     Lidar(CpuLidar),
     Sonar(CpuSonar),
@@ -317,6 +318,23 @@ impl MonitoringEnv {
             sensor,
             sectors,
             ranges_m,
+            visits: Vec::new(),
+            episode: None,
+        }
+    }
+
+    /// Another env of the same scene, domain and vehicle, before its first reset, that shares
+    /// this one's read-only sensor tables: many envs stepped in turn (a vector env) then read
+    /// one copy of them, not one each, and fall out of the cache less.
+    pub fn fresh_twin(&self) -> MonitoringEnv {
+        MonitoringEnv {
+            scene: self.scene.clone(),
+            domain: self.domain,
+            vehicle: self.vehicle.clone(),
+            ray_scene: self.ray_scene.clone(),
+            sensor: self.sensor.clone(),
+            sectors: self.sectors.clone(),
+            ranges_m: vec![0.0; self.ranges_m.len()],
             visits: Vec::new(),
             episode: None,
         }

@@ -459,7 +459,7 @@ pub struct VectorEnv {
     slots: Vec<Slot>,
     autoreset: AutoReset,
     threads: usize,
-    /// Workers kept for the env's life (None for one thread).
+    /// `threads - 1` workers kept for the env's life (None for one thread).
     pool: Option<rayon::ThreadPool>,
     observation_len: usize,
     n_targets: usize,
@@ -480,9 +480,10 @@ impl VectorEnv {
                 "a vector environment needs at least one env (num_envs >= 1)".into(),
             ));
         }
+        let first = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let slots: Vec<Slot> = (0..n_envs)
             .map(|_| Slot {
-                env: SeededEnv::new(MonitoringEnv::new(scene.clone(), domain, vehicle.clone())),
+                env: SeededEnv::new(first.fresh_twin()),
                 needs_reset: false,
                 episode_return: 0.0,
                 episode_length: 0,
@@ -496,8 +497,9 @@ impl VectorEnv {
         };
         let pool = if threads > 1 {
             Some(
+                // The calling thread steps the first chunk itself (see `parallel`).
                 rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
+                    .num_threads(threads - 1)
                     .thread_name(|i| format!("huauv-vector-{i}"))
                     .build()
                     .map_err(|e| {
@@ -658,30 +660,56 @@ impl VectorEnv {
             let take = per_chunk.min(rest_slots.len());
             let (s, s_rest) = rest_slots.split_at_mut(take);
             let (r, r_rest) = rest_rows.split_at(take, o, t);
-            parts.push((s, r, first));
+            parts.push(std::sync::Mutex::new(Some((s, r, first))));
             rest_slots = s_rest;
             rest_rows = r_rest;
             first += take;
         }
         let run = &run;
         let Some(pool) = &self.pool else {
-            return parts
-                .into_iter()
-                .try_for_each(|(s, r, first)| run(s, r, first));
+            return parts.into_iter().try_for_each(|part| {
+                let (s, r, first) = part.into_inner().ok().flatten().expect("each part once");
+                run(s, r, first)
+            });
         };
-        let results: Vec<Result<()>> = pool.install(|| {
-            use rayon::prelude::*;
-            parts
-                .into_par_iter()
-                .map(|(s, r, first)| {
-                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
-                        .unwrap_or_else(|_| {
-                            Err(Error::State("a vector env worker thread panicked".into()))
-                        })
-                })
-                .collect()
+        // The caller steps chunk 0 while the workers step the others: one thread fewer to
+        // wake per call (a wake-up costs tens of microseconds on a VM) and the caller, already
+        // running, never idles. A worker keeps its chunk from call to call while the worker
+        // count matches the chunks (so an env's memory stays in one core's cache).
+        let mut parts = parts.into_iter();
+        let head = parts.next().and_then(|p| p.into_inner().ok().flatten());
+        let tail: Vec<_> = parts.collect();
+        let results: Vec<std::sync::Mutex<Option<Result<()>>>> = (0..tail.len())
+            .map(|_| std::sync::Mutex::new(None))
+            .collect();
+        let guarded = |s, r, first| {
+            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
+                .unwrap_or_else(|_| Err(Error::State("a vector env worker thread panicked".into())))
+        };
+        let guarded = &guarded;
+        let mut first_result = Ok(());
+        pool.in_place_scope(|scope| {
+            for (part, slot) in tail.iter().zip(&results) {
+                scope.spawn(move |_| {
+                    if let Some((s, r, first)) = part.lock().ok().and_then(|mut p| p.take()) {
+                        let result = guarded(s, r, first);
+                        if let Ok(mut slot) = slot.lock() {
+                            *slot = Some(result);
+                        }
+                    }
+                });
+            }
+            if let Some((s, r, first)) = head {
+                first_result = guarded(s, r, first);
+            }
         });
-        results.into_iter().collect()
+        std::iter::once(first_result)
+            .chain(results.into_iter().map(|m| {
+                m.into_inner().ok().flatten().unwrap_or_else(|| {
+                    Err(Error::State("a vector env worker thread stopped".into()))
+                })
+            }))
+            .collect()
     }
 }
 
@@ -697,7 +725,8 @@ mod tests {
 
     /// Steps `n` stand-alone envs with the same actions as the vector env and compares.
     fn compare(mode: AutoReset, threads: usize) {
-        let (n, steps) = (5, 130);
+        // 13 envs: three threads get three chunks (the caller steps one, two workers the rest).
+        let (n, steps) = (13, 130);
         let scene = scene();
         let vehicle = VehicleParams::builtin();
         let mut venv = VectorEnv::new(&scene, Domain::Air, &vehicle, n, mode, threads).unwrap();

@@ -336,3 +336,34 @@ fn a_policy_trained_through_the_guard_says_once_when_it_runs_without_it() {
     assert!(table.contains("DSAC+GUARD (Env1)"), "{table}");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+#[test]
+fn bench_vector_prints_a_row_per_size_and_refuses_a_bad_list() {
+    let out = huauv(&[
+        "bench",
+        "vector",
+        "--envs",
+        "1,5",
+        "--threads",
+        "2",
+        "--seconds",
+        "0.05",
+    ]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    let rows: Vec<Vec<&str>> = stdout
+        .lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|c| c.len() == 4 && c[0].parse::<usize>().is_ok())
+        .collect();
+    assert_eq!(rows.len(), 2, "{stdout}");
+    // One env runs on one thread; five split over two.
+    assert_eq!((rows[0][0], rows[0][1]), ("1", "1"));
+    assert_eq!((rows[1][0], rows[1][1]), ("5", "2"));
+    assert!(rows.iter().all(|r| r[2].parse::<f64>().unwrap() > 0.0));
+
+    let out = huauv(&["bench", "vector", "--envs", "4,0"]);
+    let (_, stderr) = text(&out);
+    assert!(!out.status.success());
+    assert!(stderr.contains("--envs: `0`"), "{stderr}");
+}

@@ -10,6 +10,12 @@ mod vector;
 
 use pyo3::prelude::*;
 
+/// As in the CLI: rapier allocates and frees small buffers every physics substep, and
+/// mimalloc serves them from thread-local pages (about 8 % more steps per second here). Only
+/// the extension's own Rust allocations use it; Python's and numpy's are untouched.
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 /// The embedded scenes' names.
 #[pyfunction]
 fn builtin_scenes() -> Vec<&'static str> {

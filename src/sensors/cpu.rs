@@ -10,6 +10,8 @@
 //! in the cone can point at (or that lies beyond every lane's current hit) is skipped for the
 //! whole chunk, so a 16 deg LiDAR chunk usually tests one riser or none.
 
+use std::sync::Arc;
+
 use rapier3d::glamx::{Mat3, Vec3};
 
 use super::ray::{Cone, LANES, Lanes, OriginClass, RayScene, cast_ray};
@@ -161,18 +163,19 @@ fn bounding_cone(dirs: &[Vec3]) -> Cone {
 #[derive(Clone, Debug, PartialEq)]
 pub struct CpuLidar {
     spec: LidarSpec,
-    angles_rad: Vec<f32>,
-    table: DirTable,
+    /// Shared by clones: the many envs of a vector env read one copy, which stays in cache.
+    angles_rad: Arc<[f32]>,
+    table: Arc<DirTable>,
 }
 
 impl CpuLidar {
     /// Precomputes the beams' directions in the sensor frame (in its xy plane).
     pub fn new(spec: LidarSpec) -> Self {
-        let angles_rad: Vec<f32> = (0..spec.beams).map(|i| spec.beam_angle_rad(i)).collect();
+        let angles_rad: Arc<[f32]> = (0..spec.beams).map(|i| spec.beam_angle_rad(i)).collect();
         CpuLidar {
             spec,
             angles_rad,
-            table: DirTable::new(&spec.beam_directions()),
+            table: Arc::new(DirTable::new(&spec.beam_directions())),
         }
     }
 
@@ -209,21 +212,22 @@ impl CpuLidar {
 #[derive(Clone, Debug, PartialEq)]
 pub struct CpuSonar {
     spec: SonarSpec,
-    angles_rad: Vec<f32>,
+    /// Shared by clones, as the LiDAR's.
+    angles_rad: Arc<[f32]>,
     /// Rays stored beam by beam, `spec.rays_per_beam()` each.
-    table: DirTable,
+    table: Arc<DirTable>,
 }
 
 impl CpuSonar {
     /// Precomputes every beam's rays in the sensor frame: for beam `j`, row `k` and column `m`,
     /// azimuth `beam_angle(j) + ray_azimuth_offset(m)` and elevation `ray_elevation(k)`.
     pub fn new(spec: SonarSpec) -> Self {
-        let angles_rad: Vec<f32> = (0..spec.beams).map(|j| spec.beam_angle_rad(j)).collect();
+        let angles_rad: Arc<[f32]> = (0..spec.beams).map(|j| spec.beam_angle_rad(j)).collect();
         let dirs = spec.ray_directions();
         CpuSonar {
             spec,
             angles_rad,
-            table: DirTable::new(&dirs),
+            table: Arc::new(DirTable::new(&dirs)),
         }
     }
 

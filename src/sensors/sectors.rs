@@ -16,7 +16,8 @@ const BOUNDARY_TOL_RAD: f64 = 1e-5;
 /// sector counter-clockwise of it, `[0, w)`; on the one straight behind, to sector 0.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct SectorMap {
-    sector_of_beam: Vec<u32>,
+    /// Shared by clones (one copy for all the envs of a vector env).
+    sector_of_beam: std::sync::Arc<[u32]>,
     n_sectors: usize,
 }
 

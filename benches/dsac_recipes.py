@@ -1,0 +1,188 @@
+"""Training recipes for DSAC compared under one protocol: each recipe trained from scratch with
+several seeds for the same minutes on one core, snapshots selected on validation seeds, the
+selected snapshot scored on test seeds never used for selection, against Bug2 on the same trials.
+
+    python benches/dsac_recipes.py --recipes fixed first-visit visit-continue --minutes 6 --seeds 0 1 2
+
+The recipes (`RECIPES` below) are `huauv train` flag sets; a guarded recipe is scored under the
+guard (`guarded:dsac:SNAPSHOT`) and bare, an unguarded one bare. Runs go side by side, one per
+core in `--cores`. Writes `curves.csv` (every snapshot's validation ratio), `selected.csv` (the
+test figures of each recipe and seed), `report.md` (median and range over seeds) and
+`curves.png` into `--out`, after every seed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import huauv
+from sb3_vs_dsac import mean_sigma, median_range, train_dsac, write_csv
+
+RECIPES: dict[str, tuple[str, ...]] = {
+    # Issue 16, point 2: when a training episode ends (the bare network).
+    "fixed": ("--unguarded", "--episode-end", "fixed"),
+    "first-visit": ("--unguarded", "--episode-end", "first-visit"),
+    "visit-continue": ("--unguarded", "--episode-end", "visit-continue"),
+    # Point 3: which command the buffer holds where the guard acts.
+    "guard-executed": ("--guarded", "--guard-action", "executed"),
+    "guard-proposed": ("--guarded", "--guard-action", "proposed"),
+    "guard-proposed-penalty": ("--guarded", "--guard-action", "proposed", "--guard-penalty", "-0.1"),
+}
+CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
+
+
+def guarded(recipe: str) -> bool:
+    return "--guarded" in RECIPES[recipe]
+
+
+def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float, core: int | None) -> None:
+    if core is not None:
+        os.sched_setaffinity(0, {core})
+    out.mkdir(parents=True, exist_ok=True)
+    snaps = train_dsac(out, minutes, seed, every_s, RECIPES[recipe], learner=recipe)
+    tmp = out / "snapshots.json.tmp"
+    tmp.write_text(json.dumps(snaps, indent=1))
+    tmp.replace(out / "snapshots.json")
+
+
+def train_all(args: argparse.Namespace, seed: int) -> list[dict]:
+    """Every recipe for one seed, as many at once as there are cores in `--cores`."""
+    jobs = list(args.recipes)
+    snaps: list[dict] = []
+    while jobs:
+        batch, jobs = jobs[: len(args.cores)], jobs[len(args.cores):]
+        procs = []
+        for recipe, core in zip(batch, args.cores):
+            folder = args.out / f"seed_{seed}" / recipe
+            cmd = [sys.executable, __file__, "--train-one", recipe, "--seed", str(seed), "--minutes",
+                   str(args.minutes), "--every-s", str(args.every_s), "--out", str(folder), "--core", str(core)]
+            procs.append((subprocess.Popen(cmd), folder))
+        for proc, folder in procs:
+            if proc.wait() != 0:
+                raise SystemExit(f"training into {folder} failed (exit {proc.returncode})")
+            snaps += json.loads((folder / "snapshots.json").read_text())
+    return snaps
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipes", nargs="+", choices=sorted(RECIPES), default=["fixed", "first-visit", "visit-continue"])
+    p.add_argument("--minutes", type=float, default=6.0, help="training wall-clock per recipe and seed, one core")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    p.add_argument("--every-s", type=float, default=75.0, help="seconds between snapshots")
+    p.add_argument("--cores", type=int, nargs="+", default=[0, 1], help="runs side by side, one per core")
+    p.add_argument("--val-seed", type=int, default=1_000_000, help="validation seeds: from this one up")
+    p.add_argument("--val-trials", type=int, default=20)
+    p.add_argument("--test-seed", type=int, default=0, help="test seeds (`huauv eval`'s default)")
+    p.add_argument("--test-trials", type=int, default=40)
+    p.add_argument("--out", type=Path, default=Path("runs/dsac_recipes"))
+    p.add_argument("--train-one", choices=sorted(RECIPES), help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, help=argparse.SUPPRESS)
+    p.add_argument("--core", type=int, help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.train_one:
+        train_one(args.train_one, args.out, args.minutes, args.seed, args.every_s, args.core)
+        return
+    if not set(args.cores) <= os.sched_getaffinity(0):
+        raise SystemExit(f"--cores {args.cores}: this process may run on cores {sorted(os.sched_getaffinity(0))}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    # Evaluation on the same cores as training, one thread per core given.
+    threads = len(args.cores)
+    val = dict(scenes=["env1"], domains=["air"], trials=args.val_trials, horizon=5000, seed=args.val_seed,
+               force=True, progress=False, threads=threads)
+    test = dict(scenes=["env1", "env2"], domains=["air", "water"], trials=args.test_trials, horizon=5000,
+                seed=args.test_seed, force=True, progress=False, threads=threads)
+    bug2_val = mean_sigma(huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_val", **val))
+    bug2 = huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_test", **test)
+    snaps, rows = [], []
+    for seed in args.seeds:
+        seed_snaps = train_all(args, seed)
+        for k, snap in enumerate(seed_snaps):
+            name = f"{'guarded:' if guarded(snap['learner']) else ''}dsac:{snap['path']}"
+            r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"val_{snap['learner']}_s{seed}_{k}", **val)
+            snap["val_ratio"] = round(mean_sigma(r) / bug2_val, 4)
+            snap["val_collisions"] = sum(t["collided"] for t in r["trials"])
+            print(f"{snap['learner']} seed {seed}, {snap['minutes']:.1f} min: {snap['val_ratio']:.3f} x Bug2 "
+                  f"(validation)", flush=True)
+        for recipe in args.recipes:
+            mine = [s for s in seed_snaps if s["learner"] == recipe]
+            if not mine:
+                print(f"{recipe} seed {seed}: no snapshot within {args.minutes:g} minutes", flush=True)
+                continue
+            best = min(mine, key=lambda s: s["val_ratio"])
+            modes = [("guarded", f"guarded:dsac:{best['path']}"), ("bare", f"dsac:{best['path']}")]
+            for mode, name in modes if guarded(recipe) else modes[1:]:
+                r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"test_{recipe}_{mode}_s{seed}", **test)
+                for c in r["cells"]:
+                    rows.append({"recipe": recipe, "evaluated": mode, "seed": seed, "minutes": round(best["minutes"], 1),
+                                 "env_steps": best["env_steps"], "updates": best["updates"], "scene": c["scene"],
+                                 "domain": c["domain"],
+                                 "ratio_to_bug2": round(c["mean_sigma"] / mean_sigma(bug2, c["scene"], c["domain"]), 3),
+                                 "collisions": c["collisions"], "trials": c["trials"]})
+        snaps += seed_snaps
+        write_csv(args.out / "curves.csv", snaps)
+        write_csv(args.out / "selected.csv", rows)
+        report(args, snaps, rows)
+    plot(args, snaps)
+
+
+def report(args: argparse.Namespace, snaps: list[dict], rows: list[dict]) -> None:
+    lines = [f"# DSAC recipes: {args.minutes:g} minutes each on one core, seeds {', '.join(map(str, args.seeds))}", "",
+             f"Env 1 air training, K = 5 workers. The best snapshot per recipe and seed on validation seeds "
+             f"{args.val_seed}+ ({args.val_trials} trials, Env 1 air), scored on test seeds {args.test_seed}+ "
+             f"({args.test_trials} trials per cell): mean sigma / Bug2's on the same trials, median [min, max] over "
+             "training seeds; collisions summed over seeds and cells.", "",
+             "| recipe | evaluated | seeds | env1 air | env1 water | env2 air | env2 water | collisions |",
+             "|---|---|---|---|---|---|---|---|"]
+    for recipe in args.recipes:
+        for mode in ("bare", "guarded"):
+            mine = [r for r in rows if r["recipe"] == recipe and r["evaluated"] == mode]
+            if not mine:
+                continue
+            ratios = [median_range([r["ratio_to_bug2"] for r in mine if (r["scene"], r["domain"]) == c], 2)
+                      for c in CELLS]
+            n_seeds = len({r["seed"] for r in mine})
+            collided, trials = sum(r["collisions"] for r in mine), sum(r["trials"] for r in mine)
+            lines.append(f"| {recipe} | {mode} | {n_seeds} | {' | '.join(ratios)} | {collided} / {trials} |")
+    lines += ["", "Validation curves: mean sigma / Bug2 of every snapshot.", "",
+              "| recipe | seed | minutes | env steps | updates | ratio to Bug2 | collisions |",
+              "|---|---|---|---|---|---|---|"]
+    lines += [f"| {s['learner']} | {s['seed']} | {s['minutes']:.1f} | {s['env_steps']} | {s['updates']} | "
+              f"{s['val_ratio']:.3f} | {s['val_collisions']} |" for s in snaps]
+    tmp = args.out / "report.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(args.out / "report.md")
+
+
+def plot(args: argparse.Namespace, snaps: list[dict]) -> None:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not installed: no curves.png")
+        return
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, recipe in enumerate(args.recipes):
+        colour = f"C{i}"
+        for k, seed in enumerate(sorted({s["seed"] for s in snaps if s["learner"] == recipe})):
+            ss = [s for s in snaps if s["learner"] == recipe and s["seed"] == seed]
+            ax.plot([s["minutes"] for s in ss], [s["val_ratio"] for s in ss], "o-", ms=3, color=colour, alpha=0.8,
+                    label=recipe if k == 0 else None)
+    ax.axhline(1.0, color="grey", lw=0.8)
+    ax.set_xlabel("training minutes (one core)")
+    ax.set_ylabel("mean sigma / Bug2 (validation, Env 1 air)")
+    ax.set_yscale("log")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(args.out / "curves.png", dpi=110)
+
+
+if __name__ == "__main__":
+    main()
