@@ -382,3 +382,68 @@ fn training_through_the_guard_refuses_a_tank_it_was_not_built_for() {
     train::run(&options, &mut Counts::default()).unwrap();
     std::fs::remove_dir_all(dir).ok();
 }
+
+#[test]
+fn clearance_shaping_is_saved_with_the_run_and_refused_on_resume() {
+    let dir = tmp_dir("clearance_spec");
+    let run = dir.join("run");
+    let options = TrainOptions {
+        clearance_reward: Some(-0.5),
+        clearance_margin: Some(0.8),
+        episodes: 2,
+        ..tiny_run(&run)
+    };
+    let outcome = train::run(&options, &mut Counts::default()).unwrap();
+    let config = &outcome.summary.config;
+    assert_eq!(config.clearance_reward_per_m, Some(-0.5));
+    assert_eq!(config.clearance_margin_m, Some(0.8));
+    let saved = huauv::agents::dsac::DsacConfig::from_file(&run.join("config.toml")).unwrap();
+    assert_eq!(saved.clearance_reward_per_m, Some(-0.5));
+    assert_eq!(saved.clearance_margin_m, Some(0.8));
+
+    // A resumed run keeps the shaping it trained with; changing it is refused by name.
+    for (flag, resumed) in [
+        (
+            "--clearance-reward",
+            TrainOptions {
+                resume: Some(run.clone()),
+                clearance_reward: Some(0.0),
+                ..TrainOptions::default()
+            },
+        ),
+        (
+            "--clearance-margin",
+            TrainOptions {
+                resume: Some(run.clone()),
+                clearance_margin: Some(2.0),
+                ..TrainOptions::default()
+            },
+        ),
+    ] {
+        let err = train::run(&resumed, &mut Counts::default())
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(flag), "{err}");
+    }
+    let resumed = TrainOptions {
+        resume: Some(run.clone()),
+        episodes: outcome.summary.progress.episodes + 1,
+        ..TrainOptions::default()
+    };
+    let mut counts = Counts {
+        episodes: outcome.summary.progress.episodes,
+        ..Counts::default()
+    };
+    let outcome = train::run(&resumed, &mut counts).unwrap();
+    assert_eq!(outcome.summary.config.clearance_reward_per_m, Some(-0.5));
+    // A bad value names the setting.
+    let bad = TrainOptions {
+        clearance_margin: Some(-1.0),
+        ..tiny_run(&dir.join("bad"))
+    };
+    let err = train::run(&bad, &mut Counts::default())
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("clearance_margin_m"), "{err}");
+    std::fs::remove_dir_all(dir).ok();
+}

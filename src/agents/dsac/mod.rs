@@ -106,6 +106,14 @@ pub struct DsacConfig {
     /// (the scene's when absent; only checkpoints from before this setting lack it). 2 by
     /// default: every run that beat Bug2 here trained with it.
     pub approach_reward_per_m: Option<f32>,
+    /// Reward shaping while training: this much reward per metre that the sensor's nearest
+    /// reading is inside `clearance_margin_m`, in place of the scene's
+    /// `task.clearance_reward_per_m` (the scene's when absent, as for every run before this
+    /// setting was saved; such a run's command line, in its notes, says if it changed it).
+    pub clearance_reward_per_m: Option<f32>,
+    /// The clearance (m) inside which `clearance_reward_per_m` applies, in place of the
+    /// scene's `task.clearance_margin_m` (the scene's when absent).
+    pub clearance_margin_m: Option<f32>,
     /// A checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
     pub seed: u64,
@@ -375,6 +383,8 @@ impl Default for DsacConfig {
             steps_per_sync: 50,
             episode_steps: Some(2000),
             approach_reward_per_m: Some(2.0),
+            clearance_reward_per_m: None,
+            clearance_margin_m: None,
             checkpoint_every: 5_000,
             seed: 0,
         }
@@ -430,6 +440,12 @@ impl DsacConfig {
         unit("updates_per_step", self.updates_per_step, 0.0, 1e3)?;
         if let Some(r) = self.approach_reward_per_m {
             unit("approach_reward_per_m", r, -1e6, 1e6)?;
+        }
+        if let Some(r) = self.clearance_reward_per_m {
+            unit("clearance_reward_per_m", r, -1e6, 1e6)?;
+        }
+        if let Some(m) = self.clearance_margin_m {
+            unit("clearance_margin_m", m, 0.0, 1e3)?;
         }
         unit("guard_penalty", self.guard_penalty, -1e6, 1e6)?;
         if !self.guarded

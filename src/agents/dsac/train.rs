@@ -400,6 +400,12 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         if let Some(reward) = config.approach_reward_per_m {
             scene.task.approach_reward_per_m = reward;
         }
+        if let Some(reward) = config.clearance_reward_per_m {
+            scene.task.clearance_reward_per_m = reward;
+        }
+        if let Some(margin) = config.clearance_margin_m {
+            scene.task.clearance_margin_m = margin;
+        }
         // The shaping is potential-based for this learner's discount only.
         scene.task.approach_discount = config.gamma;
         if config.guarded {
@@ -689,31 +695,11 @@ impl TrainOptions {
             self.check_resumable()?;
         }
         let config = self.config()?;
-        let mut scenes = self
+        let scenes = self
             .scene
             .split(',')
             .map(|name| Scene::load(name.trim()))
             .collect::<Result<Vec<Scene>>>()?;
-        if let Some(c) = self.clearance_reward {
-            if !c.is_finite() {
-                return Err(Error::State(format!(
-                    "--clearance-reward must be finite, got {c}"
-                )));
-            }
-            for scene in &mut scenes {
-                scene.task.clearance_reward_per_m = c;
-            }
-        }
-        if let Some(m) = self.clearance_margin {
-            if !(m.is_finite() && m >= 0.0) {
-                return Err(Error::State(format!(
-                    "--clearance-margin must be finite and >= 0, got {m}"
-                )));
-            }
-            for scene in &mut scenes {
-                scene.task.clearance_margin_m = m;
-            }
-        }
         Ok(TrainSpec {
             scenes,
             domain: self.domain.parse()?,
@@ -760,6 +746,9 @@ impl TrainOptions {
             ("--guard-action", self.guard_action.is_some()),
             ("--guard-penalty", self.guard_penalty.is_some()),
             ("--episode-end", self.episode_end.is_some()),
+            // Shaping the run has trained with: a change would alter its reward mid-run.
+            ("--clearance-reward", self.clearance_reward.is_some()),
+            ("--clearance-margin", self.clearance_margin.is_some()),
         ]
         .into_iter()
         .filter_map(|(flag, set)| set.then_some(flag))
@@ -822,6 +811,12 @@ impl TrainOptions {
         }
         if let Some(r) = self.approach_reward {
             config.approach_reward_per_m = Some(r);
+        }
+        if let Some(r) = self.clearance_reward {
+            config.clearance_reward_per_m = Some(r);
+        }
+        if let Some(m) = self.clearance_margin {
+            config.clearance_margin_m = Some(m);
         }
         config.validate("the command line")?;
         Ok(config)
