@@ -573,150 +573,82 @@ impl Learner {
         Tensor::from_data(TensorData::new(data.to_vec(), [rows, cols]), &device)
     }
 
-    /// One update on `batch`; `eps_next` and `eps_pi` (`[batch, action_dim]`, standard normal)
-    /// are the actor's noise for the target action and for the actor loss.
-    pub fn update(&mut self, batch: &Batch, eps_next: &[f32], eps_pi: &[f32]) -> UpdateStats {
-        flush_subnormals_to_zero();
-        let b = batch.len();
-        let cfg = &self.config;
-        let (gamma, kappa, tau_soft) = (cfg.gamma, cfg.kappa, cfg.soft_update);
-        let (lr_actor, lr_critic, lr_alpha) = (cfg.lr_actor, cfg.lr_critic, cfg.lr_alpha);
-        let alpha = self.alpha();
-        let mut clock = std::time::Instant::now();
-        let mut phase_ms = [0.0f32; 4];
-        let mut lap = |i: usize, clock: &mut std::time::Instant| {
-            let now = std::time::Instant::now();
-            phase_ms[i] = (now - *clock).as_secs_f32() * 1e3;
-            *clock = now;
-        };
-        let obs = self.tensor(&batch.obs, b);
-        let action = self.tensor(&batch.action, b);
-        let next_obs = self.plain(&batch.next_obs, b);
+    /// The fractions of this update for the target, the critics and the actor: fixed, or
+    /// drawn from a stream keyed by the update's number (so a resumed run draws the same ones).
+    fn update_fractions(&self, b: usize) -> [Fractions; 3] {
         let n = self.taus.len();
-        let plain_device = self.device.clone().without_autodiff();
-        // Fractions for the target, the critics and the actor: fixed, or drawn from a stream
-        // keyed by the update's number (so a resumed run draws the same ones).
-        let iqn = self.config.fractions == super::QuantileFractions::Iqn;
-        let (next_fr, fr, pi_fr) = if iqn {
+        if self.config.fractions == super::QuantileFractions::Iqn {
             let key = self.config.seed ^ crate::rng::mix64(self.updates);
             let mut rng = crate::rng::stream(key, "dsac/fractions");
-            (
-                Fractions::sampled(b, n, &mut rng),
-                Fractions::sampled(b, n, &mut rng),
-                Fractions::sampled(b, n, &mut rng),
-            )
+            [(); 3].map(|_| Fractions::sampled(b, n, &mut rng))
         } else {
             let f = Fractions::fixed(n);
-            (f.clone(), f.clone(), f)
-        };
+            [f.clone(), f.clone(), f]
+        }
+    }
+
+    /// One update on `batch`, the paper's steps in its order (see the module docs); `eps_next`
+    /// and `eps_pi` (`[batch, action_dim]`, standard normal) are the actor's noise for the
+    /// target action and for the actor loss. This driver only moves data between the steps,
+    /// runs the critics and the actor side by side, and times the phases.
+    pub fn update(&mut self, batch: &Batch, eps_next: &[f32], eps_pi: &[f32]) -> UpdateStats {
+        flush_subnormals_to_zero();
+        let mut phases = PhaseClock::start();
+        let (b, n) = (batch.len(), self.taus.len());
+        let cfg = self.config.clone();
+        let alpha = self.alpha();
+        let iqn = cfg.fractions == super::QuantileFractions::Iqn;
+        let [next_fr, fr, pi_fr] = self.update_fractions(b);
+        let plain_device = self.device.clone().without_autodiff();
         let cosines = |f: &Fractions, d: &Device| iqn.then(|| f.cosines(b, n, d));
 
-        // 1. The target quantiles, all on the plain device: no gradients, no graph.
+        // 1. The target quantiles y.
         let next_actor = match &self.target_actor {
             Some(target) => target.clone(),
             None => self.actor.valid(),
         };
-        let (next_action, next_log_prob) =
-            next_actor.sample(next_obs.clone(), self.plain(eps_next, b));
-        // The two target critics are independent: one thread each.
-        let (next_z1, next_z2) = {
-            let (t1, t2) = (&self.target1, &self.target2);
-            let (o1, a1) = (next_obs.clone(), next_action.clone());
-            let next_cos = cosines(&next_fr, &plain_device);
-            let next_cos1 = next_cos.clone();
-            std::thread::scope(|s| {
-                let h = s.spawn(move || {
-                    flush_subnormals_to_zero();
-                    to_vec(t1.forward_at(o1, a1, next_cos1))
-                });
-                let z2 = to_vec(t2.forward_at(next_obs, next_action, next_cos));
-                (h.join().expect("target critic thread"), z2)
-            })
-        };
-        let y = target_quantiles(
-            &batch.reward,
-            &batch.done,
-            &next_z1,
-            &next_z2,
-            &to_vec(next_log_prob),
+        let y = target_step(TargetInputs {
+            actor: &next_actor,
+            critics: [&self.target1, &self.target2],
+            next_obs: self.plain(&batch.next_obs, b),
+            eps: self.plain(eps_next, b),
+            cosines: cosines(&next_fr, &plain_device),
+            reward: &batch.reward,
+            done: &batch.done,
             alpha,
-            gamma,
-        );
-        lap(0, &mut clock);
+            gamma: cfg.gamma,
+        });
+        phases.lap(0);
 
-        // 2. The critics: quantile Huber loss, its gradient by hand, one Adam step each.
-        // 3. The actor, through the critics as they were before this update's critic step (the
-        // reference code's order): dQ/da by hand, then `alpha log pi - sum(a * dQ_min/da)`,
-        // whose gradient in the actor's weights is that of `alpha log pi - min_k Q_k`. The
-        // three steps are independent, so they run side by side.
-        let device = &self.device;
+        // 2. The critics and 3. the actor, side by side: the actor goes through the critics as
+        // they were before this update's critic step (the reference code's order).
         let target_weights = iqn.then(|| next_fr.target_weights(n));
-        let critic_cos = cosines(&fr, device);
-        let step_critic =
-            |critic: Critic, optim: &mut ModuleOptimizer| -> (Critic, f32, Vec<f32>) {
-                let z = critic.forward_at(obs.clone(), action.clone(), critic_cos.clone());
-                let z_values = to_vec(z.clone());
-                let (loss, grad) = quantile_huber_weighted(
-                    &z_values,
-                    &y,
-                    n,
-                    &fr.tau_hat,
-                    target_weights.as_deref(),
-                    kappa,
-                );
-                let grad = Tensor::from_data(TensorData::new(grad, [b, n]), device);
-                let grads = (z * grad).sum().backward();
-                let g = GradientsParams::from_grads(grads, &critic);
-                (optim.step(lr_critic, critic, g), loss, z_values)
-            };
-        let obs_plain = self.plain(&batch.obs, b);
-        let eps_pi = self.tensor(eps_pi, b);
+        let critic_inputs = CriticInputs {
+            obs: self.tensor(&batch.obs, b),
+            action: self.tensor(&batch.action, b),
+            cosines: cosines(&fr, &self.device),
+            y: &y,
+            quantiles: n,
+            tau_hat: &fr.tau_hat,
+            target_weights: target_weights.as_deref(),
+            kappa: cfg.kappa,
+            device: &self.device,
+        };
         let (critic1_plain, critic2_plain) = (self.critic1.valid(), self.critic2.valid());
-        let pi_cos = cosines(&pi_fr, &plain_device);
-        let step_actor = |actor: Actor, optim: &mut ModuleOptimizer| -> (Actor, f32, Vec<f32>) {
-            if iqn {
-                // IQN critics: Q_k = sum_j width_j Z_k(tau_hat_j), through burn's autodiff.
-                let (pi_action, log_prob) = actor.sample(obs_plain.clone(), eps_pi);
-                let width = Tensor::<2>::from_data(
+        let actor_inputs = ActorInputs {
+            obs: self.plain(&batch.obs, b),
+            eps: self.tensor(eps_pi, b),
+            critics: [&critic1_plain, &critic2_plain],
+            // IQN critics: Q_k = sum_j width_j Z_k(tau_hat_j), through burn's autodiff.
+            iqn: iqn.then(|| IqnActorInputs {
+                cosines: pi_fr.cosines(b, n, &plain_device),
+                width: Tensor::<2>::from_data(
                     TensorData::new(pi_fr.width.clone(), [b, n]),
                     &plain_device,
-                );
-                let q = |c: &Critic| {
-                    (c.forward_at(obs_plain.clone(), pi_action.clone(), pi_cos.clone())
-                        * width.clone())
-                    .sum_dim(1)
-                };
-                let q_min = q(&critic1_plain).min_pair(q(&critic2_plain));
-                let loss = (log_prob.clone().mul_scalar(alpha) - q_min).mean();
-                let actor_loss = loss.clone().into_scalar::<f32>();
-                let log_probs = to_vec(log_prob);
-                let g = GradientsParams::from_grads(loss.backward(), &actor);
-                return (optim.step(lr_actor, actor, g), actor_loss, log_probs);
-            }
-            let (pi_action, log_prob) = actor.sample(obs_plain.clone(), eps_pi);
-            let action_values = pi_action.clone().without_autodiff();
-            let (q1, g1) =
-                critic1_plain.q_and_action_gradient(obs_plain.clone(), action_values.clone());
-            let (q2, g2) = critic2_plain.q_and_action_gradient(obs_plain, action_values);
-            let (q1, q2, g1, g2) = (to_vec(q1), to_vec(q2), to_vec(g1), to_vec(g2));
-            let log_probs = to_vec(log_prob.clone());
-            let a_dim = g1.len() / b;
-            let mut dq_min = Vec::with_capacity(b * a_dim);
-            let mut actor_loss = 0.0f64;
-            for r in 0..b {
-                let (q, g) = if q1[r] <= q2[r] {
-                    (q1[r], &g1)
-                } else {
-                    (q2[r], &g2)
-                };
-                dq_min.extend_from_slice(&g[r * a_dim..(r + 1) * a_dim]);
-                actor_loss += (alpha * log_probs[r] - q) as f64;
-            }
-            let dq_min = Tensor::from_data(TensorData::new(dq_min, [b, a_dim]), device);
-            let surrogate = (log_prob.mul_scalar(alpha) - (pi_action * dq_min).sum_dim(1)).mean();
-            let g = GradientsParams::from_grads(surrogate.backward(), &actor);
-            let actor = optim.step(lr_actor, actor, g);
-            (actor, (actor_loss / b as f64) as f32, log_probs)
+                ),
+            }),
+            alpha,
+            device: &self.device,
         };
         let (c1, c2, actor) = (
             self.critic1.clone(),
@@ -728,17 +660,18 @@ impl Learner {
             &mut self.critic2_optim,
             &mut self.actor_optim,
         );
+        let (critic_in, actor_in) = (&critic_inputs, &actor_inputs);
         let ((c1, loss1, z1), (c2, loss2, _), (actor, actor_loss, log_probs)) =
             std::thread::scope(|s| {
                 let h1 = s.spawn(|| {
                     flush_subnormals_to_zero();
-                    step_critic(c1, o1)
+                    critic_step(c1, o1, cfg.lr_critic, critic_in)
                 });
                 let h2 = s.spawn(|| {
                     flush_subnormals_to_zero();
-                    step_critic(c2, o2)
+                    critic_step(c2, o2, cfg.lr_critic, critic_in)
                 });
-                let actor_step = step_actor(actor, oa);
+                let actor_step = actor_step(actor, oa, cfg.lr_actor, actor_in);
                 (
                     h1.join().expect("critic thread"),
                     h2.join().expect("critic thread"),
@@ -748,51 +681,245 @@ impl Learner {
         self.critic1 = c1;
         self.critic2 = c2;
         self.actor = actor;
-        let critic_loss = loss1 + loss2;
-        let (mut q_mean, mut quantile_spread) = (0.0f32, 0.0f32);
-        for (r, row) in z1.chunks(n).enumerate() {
-            let width = if fr.width.len() == n {
-                &fr.width[..]
-            } else {
-                &fr.width[r * n..(r + 1) * n]
-            };
-            q_mean += row.iter().zip(width).map(|(z, w)| z * w).sum::<f32>();
-            quantile_spread += row[n - 1] - row[0];
-        }
-        q_mean /= b as f32;
-        quantile_spread /= b as f32;
+        let (q_mean, quantile_spread) = quantile_summary(&z1, n, &fr.width);
+        phases.lap(1);
 
-        lap(1, &mut clock);
-
-        // 4. The temperature: d L_alpha / d log alpha = -mean(log pi + H_target).
+        // 4. The temperature.
         let mean_log_prob = log_probs.iter().map(|v| *v as f64).sum::<f64>() / b as f64;
-        let h_target = self.target_entropy() as f64;
-        let alpha_grad = -(mean_log_prob + h_target);
-        let alpha_loss = (-(self.log_alpha as f64) * (mean_log_prob + h_target)) as f32;
-        self.log_alpha -= self.alpha_optim.step(alpha_grad, lr_alpha) as f32;
-
-        lap(2, &mut clock);
+        let target_entropy = self.target_entropy() as f64;
+        let alpha_loss = temperature_step(
+            &mut self.log_alpha,
+            &mut self.alpha_optim,
+            cfg.lr_alpha,
+            mean_log_prob,
+            target_entropy,
+        );
+        phases.lap(2);
 
         // 5. The target networks.
-        self.target1 = soft_update(&self.critic1, self.target1.clone(), tau_soft);
-        self.target2 = soft_update(&self.critic2, self.target2.clone(), tau_soft);
+        self.target1 = soft_update(&self.critic1, self.target1.clone(), cfg.soft_update);
+        self.target2 = soft_update(&self.critic2, self.target2.clone(), cfg.soft_update);
         if let Some(target) = self.target_actor.take() {
-            self.target_actor = Some(soft_update(&self.actor, target, tau_soft));
+            self.target_actor = Some(soft_update(&self.actor, target, cfg.soft_update));
         }
         self.updates += 1;
-        lap(3, &mut clock);
+        phases.lap(3);
 
         UpdateStats {
-            critic_loss: 0.5 * critic_loss,
+            critic_loss: 0.5 * (loss1 + loss2),
             actor_loss,
             alpha: self.alpha(),
             alpha_loss,
             q_mean,
             quantile_spread,
             entropy: -mean_log_prob as f32,
-            phase_ms,
+            phase_ms: phases.ms,
         }
     }
+}
+
+/// Wall time of an update's phases.
+struct PhaseClock {
+    last: std::time::Instant,
+    ms: [f32; 4],
+}
+
+impl PhaseClock {
+    fn start() -> Self {
+        PhaseClock {
+            last: std::time::Instant::now(),
+            ms: [0.0; 4],
+        }
+    }
+    fn lap(&mut self, phase: usize) {
+        let now = std::time::Instant::now();
+        self.ms[phase] = (now - self.last).as_secs_f32() * 1e3;
+        self.last = now;
+    }
+}
+
+/// What step 1 reads (all on the plain device: no gradients, no graph).
+struct TargetInputs<'a> {
+    /// The actor that draws a' (the online actor, or the target actor).
+    actor: &'a Actor,
+    critics: [&'a Critic; 2],
+    next_obs: Tensor<2>,
+    eps: Tensor<2>,
+    cosines: Option<Tensor<2>>,
+    reward: &'a [f32],
+    done: &'a [f32],
+    alpha: f32,
+    gamma: f32,
+}
+
+/// Step 1: a' ~ pi(.|s'), the target critics' quantiles at (s', a') and
+/// [`target_quantiles`]; the two target critics run on one thread each.
+fn target_step(x: TargetInputs<'_>) -> Vec<f32> {
+    let (next_action, next_log_prob) = x.actor.sample(x.next_obs.clone(), x.eps);
+    let [t1, t2] = x.critics;
+    let (o1, a1, cos1) = (x.next_obs.clone(), next_action.clone(), x.cosines.clone());
+    let (next_z1, next_z2) = std::thread::scope(|s| {
+        let h = s.spawn(move || {
+            flush_subnormals_to_zero();
+            to_vec(t1.forward_at(o1, a1, cos1))
+        });
+        let z2 = to_vec(t2.forward_at(x.next_obs, next_action, x.cosines));
+        (h.join().expect("target critic thread"), z2)
+    });
+    target_quantiles(
+        x.reward,
+        x.done,
+        &next_z1,
+        &next_z2,
+        &to_vec(next_log_prob),
+        x.alpha,
+        x.gamma,
+    )
+}
+
+/// What step 2 reads, the same for both critics.
+struct CriticInputs<'a> {
+    obs: Tensor<2>,
+    action: Tensor<2>,
+    /// IQN critics: the cosine embeddings of the fractions.
+    cosines: Option<Tensor<2>>,
+    /// The target quantiles, `[batch, quantiles]`.
+    y: &'a [f32],
+    quantiles: usize,
+    tau_hat: &'a [f32],
+    /// IQN: each target quantile's weight.
+    target_weights: Option<&'a [f32]>,
+    kappa: f32,
+    device: &'a Device,
+}
+
+/// Step 2, one critic: the quantile Huber loss against y, its gradient in the critic's
+/// outputs by hand ([`quantile_huber_weighted`]) pushed through the network as
+/// `sum(z * dL/dz)`, one Adam step. Returns the critic, the loss and its quantiles.
+fn critic_step(
+    critic: Critic,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    x: &CriticInputs<'_>,
+) -> (Critic, f32, Vec<f32>) {
+    let z = critic.forward_at(x.obs.clone(), x.action.clone(), x.cosines.clone());
+    let z_values = to_vec(z.clone());
+    let (loss, grad) = quantile_huber_weighted(
+        &z_values,
+        x.y,
+        x.quantiles,
+        x.tau_hat,
+        x.target_weights,
+        x.kappa,
+    );
+    let rows = x.y.len() / x.quantiles.max(1);
+    let grad = Tensor::from_data(TensorData::new(grad, [rows, x.quantiles]), x.device);
+    let grads = (z * grad).sum().backward();
+    let g = GradientsParams::from_grads(grads, &critic);
+    (optim.step(lr, critic, g), loss, z_values)
+}
+
+/// IQN critics' fractions for the actor loss.
+struct IqnActorInputs {
+    cosines: Tensor<2>,
+    width: Tensor<2>,
+}
+
+/// What step 3 reads.
+struct ActorInputs<'a> {
+    /// The states, on the plain device.
+    obs: Tensor<2>,
+    eps: Tensor<2>,
+    /// The critics as they were before this update's critic step (plain device).
+    critics: [&'a Critic; 2],
+    iqn: Option<IqnActorInputs>,
+    alpha: f32,
+    device: &'a Device,
+}
+
+/// Step 3: `L_pi = mean(alpha log pi(a|s) - min_k Q_k(s, a))`, a ~ pi(.|s) reparameterised, one
+/// Adam step on the actor. With fixed fractions dQ/da comes by hand and the loss is the
+/// surrogate `alpha log pi - sum(a * dQ_min/da)`, whose gradient in the actor's weights is
+/// that of L_pi. Returns the actor, L_pi and the samples' log-probabilities.
+fn actor_step(
+    actor: Actor,
+    optim: &mut ModuleOptimizer,
+    lr: f64,
+    x: &ActorInputs<'_>,
+) -> (Actor, f32, Vec<f32>) {
+    let (pi_action, log_prob) = actor.sample(x.obs.clone(), x.eps.clone());
+    let [critic1, critic2] = x.critics;
+    if let Some(iqn) = &x.iqn {
+        let q = |c: &Critic| {
+            (c.forward_at(x.obs.clone(), pi_action.clone(), Some(iqn.cosines.clone()))
+                * iqn.width.clone())
+            .sum_dim(1)
+        };
+        let q_min = q(critic1).min_pair(q(critic2));
+        let loss = (log_prob.clone().mul_scalar(x.alpha) - q_min).mean();
+        let actor_loss = loss.clone().into_scalar::<f32>();
+        let log_probs = to_vec(log_prob);
+        let g = GradientsParams::from_grads(loss.backward(), &actor);
+        return (optim.step(lr, actor, g), actor_loss, log_probs);
+    }
+    let b = x.obs.dims()[0];
+    let action_values = pi_action.clone().without_autodiff();
+    let (q1, g1) = critic1.q_and_action_gradient(x.obs.clone(), action_values.clone());
+    let (q2, g2) = critic2.q_and_action_gradient(x.obs.clone(), action_values);
+    let (q1, q2, g1, g2) = (to_vec(q1), to_vec(q2), to_vec(g1), to_vec(g2));
+    let log_probs = to_vec(log_prob.clone());
+    let a_dim = g1.len() / b;
+    let mut dq_min = Vec::with_capacity(b * a_dim);
+    let mut actor_loss = 0.0f64;
+    for r in 0..b {
+        let (q, g) = if q1[r] <= q2[r] {
+            (q1[r], &g1)
+        } else {
+            (q2[r], &g2)
+        };
+        dq_min.extend_from_slice(&g[r * a_dim..(r + 1) * a_dim]);
+        actor_loss += (x.alpha * log_probs[r] - q) as f64;
+    }
+    let dq_min = Tensor::from_data(TensorData::new(dq_min, [b, a_dim]), x.device);
+    let surrogate = (log_prob.mul_scalar(x.alpha) - (pi_action * dq_min).sum_dim(1)).mean();
+    let g = GradientsParams::from_grads(surrogate.backward(), &actor);
+    (
+        optim.step(lr, actor, g),
+        (actor_loss / b as f64) as f32,
+        log_probs,
+    )
+}
+
+/// Step 4: `L_alpha = -log alpha (mean log pi + H_target)`, whose gradient in log alpha is
+/// `-(mean log pi + H_target)`; one Adam step on `log_alpha`. Returns L_alpha.
+fn temperature_step(
+    log_alpha: &mut f32,
+    optim: &mut ScalarAdam,
+    lr: f64,
+    mean_log_prob: f64,
+    target_entropy: f64,
+) -> f32 {
+    let grad = -(mean_log_prob + target_entropy);
+    let loss = (-(*log_alpha as f64) * (mean_log_prob + target_entropy)) as f32;
+    *log_alpha -= optim.step(grad, lr) as f32;
+    loss
+}
+
+/// The batch's mean Q (critic 1's quantiles weighted by their bins) and mean spread between
+/// its highest and lowest quantile.
+fn quantile_summary(z: &[f32], n: usize, width: &[f32]) -> (f32, f32) {
+    let rows = z.len() / n.max(1);
+    let (mut q_mean, mut spread) = (0.0f32, 0.0f32);
+    for (r, row) in z.chunks(n).enumerate() {
+        let width = if width.len() == n {
+            width
+        } else {
+            &width[r * n..(r + 1) * n]
+        };
+        q_mean += row.iter().zip(width).map(|(z, w)| z * w).sum::<f32>();
+        spread += row[n - 1] - row[0];
+    }
+    (q_mean / rows as f32, spread / rows as f32)
 }
 
 /// Sets this thread's SSE unit to flush subnormal floats to zero (FTZ and DAZ, as GPUs and
