@@ -32,39 +32,33 @@
 //! - **Safety layer**, over every mode: with anything seen or remembered within
 //!   [`MotionLimits::escape_distance_m`] the vehicle turns its stern to it and moves off; speed
 //!   is capped by the braking distance to the first obstacle in the corridor ahead, and below
-//!   [`Bug2Config::stop_distance_m`] the vehicle stops and turns away.
+//!   [`SafetyConfig::stop_distance_m`] the vehicle stops and turns away.
 //!
 //! # Obstacles from sectors
-//! A sector reading `d` says: nothing in that 15 deg wedge is closer than `d`. A direction is
-//! judged by the *free distance* of a corridor of half width footprint + margin along it. Each
-//! return is placed where it can be: on the wedge's edge shared with a neighbour that reads as
-//! close or closer (the surface runs on into it: a wall, a riser across the boundary), else
-//! anywhere in the wedge (taken at its point nearest the corridor). Conservative where it must
-//! be, and cheap: a handful of near returns times a few dozen directions.
-//!
-//! Returns within [`Bug2Config::memory_reach_m`] are also remembered in the world frame for
-//! [`Bug2Config::boundary_memory_s`] (at most 48 points): they judge the directions the sensor
-//! cannot see, and feed the escape reflex, which matters under water where a riser beside the
-//! vehicle is invisible and the current pushes a vehicle that turns on the spot.
+//! The sectors are read, and near returns remembered, by the safety layer that Bug2 shares with
+//! the guard ([`safety`](super::safety)), which also holds the escape reflex and the braking
+//! cap; Bug2's own part is the m-line, the modes and the boundary following.
 //!
 //! # Domains
 //! Sectors outside the sensor's field of view read 1.0, the same as "nothing in range", so the
 //! policy learns its field of view from the observation: the widest sector that has ever
 //! returned something this episode (the LiDAR's +-135 deg shows walls at once; the sonar never
 //! returns outside +-45 deg). Until it knows better it assumes the narrow one. With a narrow
-//! field of view it uses the slower [`Bug2Config::narrow_fov`] limits, which suit the water
-//! dynamics; with a wide one, [`Bug2Config::wide_fov`].
+//! field of view it uses the slower [`SafetyConfig::narrow_fov`] limits, which suit the water
+//! dynamics; with a wide one, [`SafetyConfig::wide_fov`].
 //!
 //! Cost: about a microsecond per step (no allocation after the first step).
 
-use std::f32::consts::{PI, TAU};
+use std::f32::consts::PI;
 
-use crate::error::{Error, Result};
+use crate::error::Result;
 use crate::math::Vec2;
 use crate::scene::{Scene, TaskConfig};
 use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
+use super::safety::{EscapeRule, SafetyLayer, Surroundings, View, wrap_angle_rad};
+pub use super::safety::{MotionLimits, SafetyConfig};
 
 /// Which side of the vehicle the obstacle is kept on while following its boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -85,56 +79,18 @@ impl FollowSide {
     }
 }
 
-/// Speed and turn limits for one kind of field of view (and so, one domain).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct MotionLimits {
-    /// Forward-speed set-point in motion to goal (m/s).
-    pub cruise_speed_m_s: f32,
-    /// Forward-speed set-point while following a boundary (m/s).
-    pub follow_speed_m_s: f32,
-    /// Largest yaw-rate set-point used (rad/s).
-    pub max_turn_rate_rad_s: f32,
-    /// Deceleration assumed for the braking-distance speed cap (m/s^2).
-    pub brake_decel_m_s2: f32,
-    /// Radius of the arc flown towards the follow side when the boundary is lost and no
-    /// boundary point is remembered (m).
-    pub lost_arc_radius_m: f32,
-    /// Escape: with any return (seen or remembered) nearer than this (m), the vehicle turns
-    /// its stern to it and moves off, before a turn on the spot could sweep a corner into it
-    /// or a current push it on.
-    pub escape_distance_m: f32,
-}
-
 /// Parameters of [`Bug2Policy`]. [`Bug2Config::for_task`] takes the bounds and scales from a
 /// scene's task; the other defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Bug2Config {
-    /// Half sizes of the tank (m), to turn the observation's normalised position into metres.
-    /// Default 5 x 5 m, the paper's 10 m x 10 m tank (the observation does not carry it).
-    pub tank_half_size_m: [f32; 2],
-    /// Range by which the observation normalises ranges (m); from the task (10 m).
-    pub common_max_range_m: f32,
-    /// Action bounds (m/s, rad/s); from the task.
-    pub v_max_m_s: f32,
-    pub w_max_rad_s: f32,
+    /// The safety layer's settings (shared with the guard): the tank, the vehicle's
+    /// footprint and clearances, what is remembered, the motion limits.
+    pub safety: SafetyConfig,
     /// Sense radius of the task (m): a goal this close needs no clear way to it.
     pub sense_radius_m: f32,
-    /// Control period (s); from the task (0.1 s).
-    pub control_dt_s: f32,
-    /// Radius of the vehicle's footprint (m). Default 0.36 m, the 0.5 x 0.5 m box's corner.
-    pub footprint_radius_m: f32,
-    /// Clearance kept beyond the footprint (m): a corridor is footprint + margin wide on each
-    /// side of a path. Default 0.2 m.
-    pub clearance_margin_m: f32,
     /// Motion to goal hits an obstacle when the free distance towards the goal is below this
     /// (m). Default 0.6 m.
     pub hit_distance_m: f32,
-    /// Boundary following takes the first direction whose corridor is free this far (m).
-    /// Default 0.7 m.
-    pub follow_clearance_m: f32,
-    /// Safety: below this free distance straight ahead (m) the vehicle stops and turns away.
-    /// Default 0.12 m (beyond the margin already in the corridor).
-    pub stop_distance_m: f32,
     /// Re-draw the m-line when the goal has moved this far from its end (m). Default 0.5 m
     /// (1 m gave a 5-25 % higher mean sigma over 40 seeds in every cell).
     pub reanchor_distance_m: f32,
@@ -156,57 +112,15 @@ pub struct Bug2Config {
     pub orbit_standoff_m: f32,
     /// Heading change per metre of orbit distance error (rad/m). Default 1.5 rad/m.
     pub orbit_gain_rad_per_m: f32,
-    /// Remembered returns (the last boundary point, and the recent returns used outside the
-    /// field of view) are trusted for this long after they were seen (s); after that a lost
-    /// boundary is searched for with an arc. Default 20 s.
-    pub boundary_memory_s: f32,
-    /// Returns nearer than this (m) are remembered, in the world frame, to judge directions the
-    /// sensor cannot see (the sonar's flanks). Default 1.5 m.
-    pub memory_reach_m: f32,
-    /// A remembered return stands for an obstacle this wide around it (m): it is a single
-    /// sector's closest point, and the obstacle extends beside it. Default 0.3 m.
-    pub memory_point_radius_m: f32,
-    /// An escape, once begun, goes on until the nearest return is this much further than the
-    /// escape distance (m). Default 0.15 m.
-    pub escape_hysteresis_m: f32,
-    /// Yaw-rate set-point per radian of heading error (1/s). Default 1.5 /s.
-    pub heading_gain_per_s: f32,
-    /// Angular step of the boundary-following scan (deg). Default 5 deg.
-    pub scan_step_deg: f32,
-    /// Free distances are not looked at beyond this (m); returns farther than this plus the
-    /// corridor's half width are ignored. Default 3 m.
-    pub lookahead_cap_m: f32,
-    /// Field of view assumed until a sector outside it returns (half angle, deg). Default 45.
-    pub assumed_fov_half_deg: f32,
-    /// A field of view up to this half angle (deg) counts as narrow (the sonar). Default 90.
-    pub narrow_fov_max_half_deg: f32,
-    /// Limits with a wide field of view (the LiDAR, in air). Defaults: cruise 0.5 m/s, follow
-    /// 0.3 m/s, turns up to 0.5 rad/s, 1 m/s^2 braking, 0.6 m lost arc, escape within 0.5 m.
-    pub wide_fov: MotionLimits,
-    /// Limits with a narrow field of view (the sonar, under water, where the vehicle tops out
-    /// near 0.27 m/s and turns and stops more slowly). Defaults: cruise 0.3 m/s, follow
-    /// 0.2 m/s, turns up to 0.4 rad/s, 0.3 m/s^2 braking, 0.4 m lost arc, escape within
-    /// 0.6 m (the sonar cannot see a riser beside the vehicle while the current pushes it:
-    /// 0.5 m let one of 50 Env 2 episodes drift into a riser; 0.6 m costs about 15 % in mean
-    /// sigma there, which is why air keeps 0.5 m).
-    pub narrow_fov: MotionLimits,
 }
 
 impl Bug2Config {
     /// The defaults, with the action bounds, sense radius, ranges and period of `task`.
     pub fn for_task(task: &TaskConfig) -> Self {
         Bug2Config {
-            tank_half_size_m: [5.0, 5.0],
-            common_max_range_m: task.common_max_range_m,
-            v_max_m_s: task.v_max_m_s,
-            w_max_rad_s: task.w_max_rad_s,
+            safety: SafetyConfig::for_task(task),
             sense_radius_m: task.sense_radius_m,
-            control_dt_s: task.control_dt_s(),
-            footprint_radius_m: 0.36,
-            clearance_margin_m: 0.2,
             hit_distance_m: 0.6,
-            follow_clearance_m: 0.7,
-            stop_distance_m: 0.12,
             reanchor_distance_m: 0.5,
             m_line_tolerance_m: 0.15,
             leave_progress_m: 0.25,
@@ -215,56 +129,13 @@ impl Bug2Config {
             follow_side: FollowSide::Right,
             orbit_standoff_m: 0.8,
             orbit_gain_rad_per_m: 1.5,
-            boundary_memory_s: 20.0,
-            memory_reach_m: 1.5,
-            memory_point_radius_m: 0.3,
-            escape_hysteresis_m: 0.15,
-            heading_gain_per_s: 1.5,
-            scan_step_deg: 5.0,
-            lookahead_cap_m: 3.0,
-            assumed_fov_half_deg: 45.0,
-            narrow_fov_max_half_deg: 90.0,
-            wide_fov: MotionLimits {
-                cruise_speed_m_s: 0.5,
-                follow_speed_m_s: 0.3,
-                max_turn_rate_rad_s: 0.5,
-                brake_decel_m_s2: 1.0,
-                lost_arc_radius_m: 0.6,
-                escape_distance_m: 0.5,
-            },
-            narrow_fov: MotionLimits {
-                cruise_speed_m_s: 0.3,
-                follow_speed_m_s: 0.2,
-                max_turn_rate_rad_s: 0.4,
-                brake_decel_m_s2: 0.3,
-                lost_arc_radius_m: 0.4,
-                escape_distance_m: 0.6,
-            },
         }
     }
 
-    /// Refuses a scene whose tank is not the size that positions are decoded for
-    /// ([`Bug2Config::tank_half_size_m`]): `what` would place itself and the walls wrongly.
+    /// Refuses a scene whose tank is not the one the safety layer decodes positions for
+    /// ([`SafetyConfig::check_tank`]).
     pub fn check_tank(&self, what: &str, scene: &Scene) -> Result<()> {
-        let tank = &scene.tank;
-        let [hx, hy] = self.tank_half_size_m;
-        if (tank.half_x_m() - hx).abs() > 1e-3 || (tank.half_y_m() - hy).abs() > 1e-3 {
-            return Err(Error::State(format!(
-                "{what} decodes positions for a {} m x {} m tank \
-                 (Bug2Config.tank_half_size_m), scene `{}` has a {} m x {} m one",
-                2.0 * hx,
-                2.0 * hy,
-                scene.name,
-                tank.size_x_m,
-                tank.size_y_m
-            )));
-        }
-        Ok(())
-    }
-
-    /// Half width of the corridor a path needs (m).
-    pub(super) fn corridor_half_width_m(&self) -> f32 {
-        self.footprint_radius_m + self.clearance_margin_m
+        self.safety.check_tank(what, scene)
     }
 }
 
@@ -351,31 +222,8 @@ pub enum Bug2Mode {
     },
 }
 
-/// A sector's return near enough to matter, with its wedge's edge points (vehicle frame, m).
-///
-/// Where a neighbouring sector reads as close or closer, the surface runs on into that
-/// neighbour, so this wedge's closest point lies on the shared edge (a wall, or a riser across
-/// the boundary): the return is placed there. Otherwise (the wedge holds the nearest point of
-/// a surface, or a small object) it may be anywhere in the wedge.
-#[derive(Clone, Copy, Debug)]
-struct NearReturn {
-    lo_rad: f32,
-    hi_rad: f32,
-    range_m: f32,
-    lo_point: Vec2,
-    hi_point: Vec2,
-    /// The closest point is on the low (high) edge; neither: anywhere in the wedge.
-    at_lo: bool,
-    at_hi: bool,
-}
-
 /// A bearing beyond this (rad, 150 deg) counts as behind (see `steer`).
 const BEHIND_RAD: f32 = 5.0 * PI / 6.0;
-
-/// Most returns remembered at once (the oldest goes first).
-const MEMORY_POINTS: usize = 48;
-/// Returns closer than this (m) to a remembered one refresh it instead of adding another.
-const MEMORY_SPACING_M: f32 = 0.15;
 
 /// Bug2 over the observation; see the module docs.
 #[derive(Clone, Debug)]
@@ -397,7 +245,7 @@ pub struct Bug2Policy {
 impl Bug2Policy {
     pub fn new(config: Bug2Config) -> Self {
         Bug2Policy {
-            surroundings: Surroundings::new(&config),
+            surroundings: Surroundings::new(&config.safety),
             config,
             mode: Bug2Mode::MotionToGoal,
             m_line: None,
@@ -439,13 +287,15 @@ impl Bug2Policy {
         let side = self.config.follow_side.sign();
         let edge = self.surroundings.fov_half_rad.min(0.5 * PI);
         let far = self.surroundings.fov_half_rad;
-        let step = self.config.scan_step_deg.to_radians().max(1e-3);
+        let step = self.config.safety.scan_step_deg.to_radians().max(1e-3);
         let steps = ((edge + far) / step).ceil() as usize;
         let mut seen_blocked = false;
         for i in 0..=steps {
             let bearing = side * (edge - (i as f32 * step).min(edge + far));
-            let clear = self.surroundings.free_distance_m(&self.config, bearing)
-                >= self.config.follow_clearance_m;
+            let clear = self
+                .surroundings
+                .free_distance_m(&self.config.safety, bearing)
+                >= self.config.safety.follow_clearance_m;
             if !clear {
                 seen_blocked = true;
             } else if seen_blocked {
@@ -461,7 +311,8 @@ impl Bug2Policy {
     /// the world frame, and ages the memory otherwise.
     fn remember_boundary(&mut self, view: &View) {
         let side = self.config.follow_side.sign();
-        let reach_m = self.config.corridor_half_width_m() + self.config.follow_clearance_m;
+        let reach_m =
+            self.config.safety.corridor_half_width_m() + self.config.safety.follow_clearance_m;
         let ahead_rad = 15f32.to_radians();
         let closest = self
             .surroundings
@@ -490,7 +341,7 @@ impl Bug2Policy {
     fn orbit_bearing_rad(&self, view: &View) -> Option<f32> {
         let cfg = &self.config;
         let (point, age) = self.boundary?;
-        if age as f32 * cfg.control_dt_s > cfg.boundary_memory_s {
+        if age as f32 * cfg.safety.control_dt_s > cfg.safety.boundary_memory_s {
             return None;
         }
         let to = point - view.position_m;
@@ -504,14 +355,17 @@ impl Bug2Policy {
 
     /// Whether the way along `bearing_rad` (relative) is blocked short of `needed_m`: by the
     /// sectors inside the field of view; outside it, by the remembered returns, each standing
-    /// for an obstacle [`Bug2Config::memory_point_radius_m`] wide (what was followed is still
+    /// for an obstacle [`SafetyConfig::memory_point_radius_m`] wide (what was followed is still
     /// there when it drops out of the sonar's view).
     fn way_blocked(&self, view: &View, bearing_rad: f32, needed_m: f32) -> bool {
         if bearing_rad.abs() <= self.surroundings.fov_half_rad {
-            return self.surroundings.free_distance_m(&self.config, bearing_rad) < needed_m;
+            return self
+                .surroundings
+                .free_distance_m(&self.config.safety, bearing_rad)
+                < needed_m;
         }
         self.surroundings
-            .remembered_free_distance_m(&self.config, view, bearing_rad)
+            .remembered_free_distance_m(&self.config.safety, view, bearing_rad)
             < needed_m
     }
 
@@ -525,323 +379,6 @@ impl Bug2Policy {
     }
 }
 
-/// What the range sectors say about the vehicle's surroundings, this step and remembered:
-/// the field of view learnt so far, the near returns, and recent returns in the world frame.
-/// Shared by Bug2 and the [`SafetyGuard`](super::guard::SafetyGuard).
-#[derive(Clone, Debug)]
-pub(super) struct Surroundings {
-    /// Half angle of the field of view learnt so far this episode (rad).
-    pub(super) fov_half_rad: f32,
-    /// Recent near returns in the world frame (m) and the control steps since each was seen,
-    /// at most [`MEMORY_POINTS`].
-    pub(super) memory: Vec<(Vec2, u32)>,
-    /// This step's near returns.
-    near: Vec<NearReturn>,
-}
-
-impl Surroundings {
-    pub(super) fn new(cfg: &Bug2Config) -> Self {
-        Surroundings {
-            fov_half_rad: cfg.assumed_fov_half_deg.to_radians(),
-            memory: Vec::with_capacity(MEMORY_POINTS),
-            near: Vec::with_capacity(32),
-        }
-    }
-
-    /// Forgets everything, for a new episode.
-    pub(super) fn reset(&mut self, cfg: &Bug2Config) {
-        self.memory.clear();
-        self.near.clear();
-        self.fov_half_rad = cfg.assumed_fov_half_deg.to_radians();
-    }
-
-    /// The motion limits for the field of view learnt so far.
-    pub(super) fn limits(&self, cfg: &Bug2Config) -> MotionLimits {
-        if self.fov_half_rad <= cfg.narrow_fov_max_half_deg.to_radians() + 1e-3 {
-            cfg.narrow_fov
-        } else {
-            cfg.wide_fov
-        }
-    }
-    /// Widens the learnt field of view to every sector that returns something, and collects
-    /// the returns near enough to matter.
-    pub(super) fn read_sectors(&mut self, cfg: &Bug2Config, sectors: &[f32]) {
-        let n = sectors.len();
-        let width = TAU / n as f32;
-        let max_m = cfg.common_max_range_m;
-        let near_m = cfg.lookahead_cap_m + cfg.corridor_half_width_m();
-        // 1.0 is "nothing in range" or "outside the field of view": no return.
-        let returns = |value: f32| value.is_finite() && value < 1.0 - 1e-6;
-        self.near.clear();
-        for (k, &value) in sectors.iter().enumerate() {
-            if !returns(value) {
-                continue;
-            }
-            let lo = -PI + k as f32 * width;
-            let hi = lo + width;
-            let outer = lo.abs().max(hi.abs());
-            if outer > self.fov_half_rad {
-                self.fov_half_rad = outer;
-            }
-            let range_m = value.max(0.0) * max_m;
-            if range_m < near_m {
-                let below = sectors[(k + n - 1) % n];
-                let above = sectors[(k + 1) % n];
-                self.near.push(NearReturn {
-                    lo_rad: lo,
-                    hi_rad: hi,
-                    range_m,
-                    lo_point: Vec2::new(lo.cos(), lo.sin()) * range_m,
-                    hi_point: Vec2::new(hi.cos(), hi.sin()) * range_m,
-                    at_lo: n > 2 && returns(below) && below <= value,
-                    at_hi: n > 2 && returns(above) && above <= value,
-                });
-            }
-        }
-    }
-    /// Free distance (m, at most the look-ahead cap) of the corridor along `bearing_rad`
-    /// (relative to the heading), against this step's near returns.
-    pub(super) fn free_distance_m(&self, cfg: &Bug2Config, bearing_rad: f32) -> f32 {
-        let half = cfg.corridor_half_width_m();
-        let dir = Vec2::new(bearing_rad.cos(), bearing_rad.sin());
-        // Where the corridor first comes within reach of a point (m), if it does.
-        let blocked_by = |point: Vec2| {
-            let along = point.dot(dir);
-            let lateral = point.perp_dot(dir).abs();
-            (along > 0.0 && lateral < half)
-                .then(|| along - (half * half - lateral * lateral).sqrt())
-        };
-        let mut free = cfg.lookahead_cap_m;
-        for r in &self.near {
-            let blocked_at = if r.at_lo || r.at_hi {
-                let lo = r.at_lo.then(|| blocked_by(r.lo_point)).flatten();
-                let hi = r.at_hi.then(|| blocked_by(r.hi_point)).flatten();
-                match (lo, hi) {
-                    (Some(a), Some(b)) => a.min(b),
-                    (Some(a), None) | (None, Some(a)) => a,
-                    (None, None) => continue,
-                }
-            } else if bearing_rad >= r.lo_rad && bearing_rad < r.hi_rad {
-                // The return may lie on the ray itself.
-                r.range_m - half
-            } else {
-                // Anywhere in the wedge: the edge nearer the ray is the worst place.
-                let nearer_lo = wrap_angle_rad(bearing_rad - r.lo_rad).abs()
-                    <= wrap_angle_rad(bearing_rad - r.hi_rad).abs();
-                match blocked_by(if nearer_lo { r.lo_point } else { r.hi_point }) {
-                    Some(a) => a,
-                    None => continue,
-                }
-            };
-            free = free.min(blocked_at.max(0.0));
-        }
-        free
-    }
-    /// Adds this step's near returns (at their wedge's middle) to the memory, ages the rest
-    /// and forgets what is too old.
-    pub(super) fn remember_returns(&mut self, cfg: &Bug2Config, view: &View) {
-        let max_age = (cfg.boundary_memory_s / cfg.control_dt_s.max(1e-3)) as u32;
-        for (_, age) in self.memory.iter_mut() {
-            *age = age.saturating_add(1);
-        }
-        self.memory.retain(|(_, age)| *age <= max_age);
-        for r in &self.near {
-            if r.range_m >= cfg.memory_reach_m {
-                continue;
-            }
-            let heading = view.yaw_rad + 0.5 * (r.lo_rad + r.hi_rad);
-            let point = view.position_m + Vec2::new(heading.cos(), heading.sin()) * r.range_m;
-            if let Some(slot) = self
-                .memory
-                .iter_mut()
-                .find(|(q, _)| q.distance_squared(point) < MEMORY_SPACING_M * MEMORY_SPACING_M)
-            {
-                *slot = (point, 0);
-            } else {
-                if self.memory.len() == MEMORY_POINTS
-                    && let Some(oldest) = (0..self.memory.len()).max_by_key(|&i| self.memory[i].1)
-                {
-                    self.memory.swap_remove(oldest);
-                }
-                self.memory.push((point, 0));
-            }
-        }
-    }
-    /// Free distance (m; infinite when nothing blocks it) of the corridor along `bearing_rad`
-    /// (relative to the heading) against the remembered returns, each standing for an
-    /// obstacle [`Bug2Config::memory_point_radius_m`] wide.
-    pub(super) fn remembered_free_distance_m(
-        &self,
-        cfg: &Bug2Config,
-        view: &View,
-        bearing_rad: f32,
-    ) -> f32 {
-        let half = cfg.corridor_half_width_m() + cfg.memory_point_radius_m;
-        let heading = view.yaw_rad + bearing_rad;
-        let dir = Vec2::new(heading.cos(), heading.sin());
-        self.memory
-            .iter()
-            .filter_map(|(point, _)| {
-                let to = *point - view.position_m;
-                let along = to.dot(dir);
-                let lateral = to.perp_dot(dir).abs();
-                (along > 0.0 && lateral < half)
-                    .then(|| along - (half * half - lateral * lateral).sqrt())
-            })
-            .fold(f32::INFINITY, f32::min)
-    }
-
-    /// The nearest remembered return (this step's included) as (bearing relative to the
-    /// heading (rad), distance (m)).
-    pub(super) fn nearest_return(&self, view: &View) -> Option<(f32, f32)> {
-        self.memory
-            .iter()
-            .map(|(q, _)| *q - view.position_m)
-            .min_by(|a, b| a.length_squared().total_cmp(&b.length_squared()))
-            .map(|to| (wrap_angle_rad(to.y.atan2(to.x) - view.yaw_rad), to.length()))
-    }
-}
-
-/// How the escape reflex of [`SafetyLayer::apply`] judges the nearest return.
-#[derive(Clone, Copy, Debug)]
-pub(super) struct EscapeRule {
-    pub(super) also_near: Option<(f32, f32)>,
-    pub(super) behind_rad: f32,
-}
-
-impl EscapeRule {
-    /// Bug2's: the sensed and remembered returns only; moves off once the return is abeam.
-    pub(super) const BUG2: EscapeRule = EscapeRule {
-        also_near: None,
-        behind_rad: 0.5 * PI,
-    };
-}
-
-/// The escape reflex and the braking cap, applied over any command: Bug2's own, and any
-/// policy's through the [`SafetyGuard`](super::guard::SafetyGuard).
-#[derive(Clone, Debug, Default)]
-pub(super) struct SafetyLayer {
-    /// While escaping, the sign of the turn chosen when the escape began.
-    escape_turn: Option<f32>,
-}
-
-impl SafetyLayer {
-    /// The command `(v, w)` made safe. `away_when_stopped` is the turn's sign when the way
-    /// ahead is blocked and the command turns too slowly; None: towards the freer side.
-    /// `escape.also_near` is a return known besides the sensed and remembered ones (bearing
-    /// relative to the heading (rad), distance (m)), and an escape turns on the spot until
-    /// the nearest return lies at least `escape.behind_rad` off the bow, then moves off.
-    pub(super) fn apply(
-        &mut self,
-        surroundings: &Surroundings,
-        cfg: &Bug2Config,
-        limits: &MotionLimits,
-        view: &View,
-        (mut v, mut w): (f32, f32),
-        away_when_stopped: Option<f32>,
-        escape: EscapeRule,
-    ) -> (f32, f32) {
-        // Escape: something (seen or remembered) too close: turn the stern to it, then move
-        // off. Turning on the spot is still safe this far out (the footprint's corners sweep
-        // a circle smaller than the escape distance).
-        // The turn's direction is kept until the escape is over, so that two close returns on
-        // either side cannot make it dither on the spot.
-        let escape_until_m = match self.escape_turn {
-            Some(_) => limits.escape_distance_m + cfg.escape_hysteresis_m,
-            None => limits.escape_distance_m,
-        };
-        let nearest = match (surroundings.nearest_return(view), escape.also_near) {
-            (Some(a), Some(b)) => Some(if b.1 < a.1 { b } else { a }),
-            (a, b) => a.or(b),
-        };
-        match nearest {
-            Some((bearing, distance_m)) if distance_m < escape_until_m => {
-                let turn = *self.escape_turn.get_or_insert(-bearing.signum());
-                if bearing.abs() >= escape.behind_rad {
-                    (v, w) = (limits.follow_speed_m_s, 0.0);
-                } else {
-                    (v, w) = (0.0, turn * limits.max_turn_rate_rad_s);
-                }
-            }
-            _ => self.escape_turn = None,
-        }
-
-        // Safety layer: brake for what is straight ahead; stop and turn away when close.
-        let ahead_m = surroundings.free_distance_m(cfg, 0.0) - cfg.stop_distance_m;
-        if ahead_m <= 0.0 {
-            v = 0.0;
-            if w.abs() < 0.5 * limits.max_turn_rate_rad_s {
-                let away = away_when_stopped.unwrap_or_else(|| {
-                    let left = surroundings.free_distance_m(cfg, 0.5);
-                    let right = surroundings.free_distance_m(cfg, -0.5);
-                    if left >= right { 1.0 } else { -1.0 }
-                });
-                w = away * limits.max_turn_rate_rad_s;
-            }
-        } else {
-            v = v.min((2.0 * limits.brake_decel_m_s2 * ahead_m).sqrt());
-        }
-        (v, w)
-    }
-}
-
-/// Wraps an angle (rad) to (-pi, pi]; shared with the oracle.
-pub(super) fn wrap_angle_rad(a: f32) -> f32 {
-    let mut a = a % TAU;
-    if a > PI {
-        a -= TAU;
-    } else if a <= -PI {
-        a += TAU;
-    }
-    a
-}
-
-/// The vehicle and goal as the observation shows them (metres, radians).
-pub(super) struct View {
-    pub(super) position_m: Vec2,
-    pub(super) yaw_rad: f32,
-    goal_index: usize,
-    goal_m: Vec2,
-}
-
-impl View {
-    /// None if the observation is too short for its layout (a broken caller).
-    pub(super) fn decode(observation: &Observation, config: &Bug2Config) -> Option<View> {
-        let n = observation.n_targets();
-        if n == 0 || observation.values.len() < Observation::len_for(n, 1) {
-            return None;
-        }
-        let v = observation.vehicle();
-        let position_m = Vec2::new(
-            v[0] * config.tank_half_size_m[0],
-            v[1] * config.tank_half_size_m[1],
-        );
-        let yaw_rad = v[3].atan2(v[2]);
-        // The flagged target; the highest sigma if none is flagged.
-        let targets = (0..n).map(|i| observation.target(i));
-        let goal_index = targets
-            .clone()
-            .position(|t| t.pursued)
-            .or_else(|| {
-                targets
-                    .enumerate()
-                    .max_by(|a, b| a.1.sigma.total_cmp(&b.1.sigma))
-                    .map(|(i, _)| i)
-            })
-            .unwrap_or(0);
-        let t = observation.target(goal_index);
-        let range_m = t.range_norm * config.common_max_range_m;
-        let heading = yaw_rad + t.bearing_rad;
-        let goal_m = position_m + Vec2::new(heading.cos(), heading.sin()) * range_m;
-        Some(View {
-            position_m,
-            yaw_rad,
-            goal_index,
-            goal_m,
-        })
-    }
-}
-
 impl Policy for Bug2Policy {
     fn name(&self) -> &str {
         "bug2"
@@ -850,30 +387,31 @@ impl Policy for Bug2Policy {
     /// Refuses a tank of another size than the configured one (see
     /// [`Bug2Config::check_tank`]).
     fn check(&self, env: &MonitoringEnv) -> Result<()> {
-        self.config.check_tank("policy bug2", env.scene())
+        self.config.safety.check_tank("policy bug2", env.scene())
     }
 
     fn reset(&mut self, _seed: u64) {
         self.mode = Bug2Mode::MotionToGoal;
         self.m_line = None;
         self.boundary = None;
-        self.surroundings.reset(&self.config);
+        self.surroundings.reset(&self.config.safety);
         self.safety = SafetyLayer::default();
         self.last_turn = 0.0;
     }
 
     /// Bug2's action; `Action::IDLE` for an observation too short for its layout.
     fn act(&mut self, observation: &Observation) -> Action {
-        let Some(view) = View::decode(observation, &self.config) else {
+        let Some(view) = View::decode(observation, &self.config.safety) else {
             return Action::IDLE;
         };
         self.surroundings
-            .read_sectors(&self.config, observation.sectors());
+            .read_sectors(&self.config.safety, observation.sectors());
         self.remember_boundary(&view);
-        self.surroundings.remember_returns(&self.config, &view);
+        self.surroundings
+            .remember_returns(&self.config.safety, &view);
         // A copy (plain numbers) so that the state can change below.
         let cfg = self.config;
-        let limits = self.surroundings.limits(&self.config);
+        let limits = self.surroundings.limits(&self.config.safety);
         let p = view.position_m;
         let goal_distance_m = p.distance(view.goal_m);
 
@@ -944,7 +482,7 @@ impl Policy for Bug2Policy {
                     cfg.leave_progress_m,
                 ) {
                     Bug2Mode::MotionToGoal
-                } else if (steps + 1) as f32 * cfg.control_dt_s > cfg.max_follow_s {
+                } else if (steps + 1) as f32 * cfg.safety.control_dt_s > cfg.max_follow_s {
                     // Given up: a fresh line from here; motion to goal hits again if need be.
                     self.anchor(p, view.goal_m, view.goal_index);
                     Bug2Mode::MotionToGoal
@@ -996,7 +534,7 @@ impl Policy for Bug2Policy {
         };
         (v, w) = self.safety.apply(
             &self.surroundings,
-            &cfg,
+            &cfg.safety,
             &limits,
             &view,
             (v, w),
@@ -1007,8 +545,8 @@ impl Policy for Bug2Policy {
             self.last_turn = w.signum();
         }
         Action {
-            v_m_s: v.clamp(0.0, cfg.v_max_m_s),
-            w_rad_s: w.clamp(-cfg.w_max_rad_s, cfg.w_max_rad_s),
+            v_m_s: v.clamp(0.0, cfg.safety.v_max_m_s),
+            w_rad_s: w.clamp(-cfg.safety.w_max_rad_s, cfg.safety.w_max_rad_s),
         }
     }
 }
@@ -1029,7 +567,7 @@ fn steer(
     let w = if bearing_rad.abs() > BEHIND_RAD && last_turn != 0.0 {
         last_turn.signum() * limits.max_turn_rate_rad_s
     } else {
-        (cfg.heading_gain_per_s * bearing_rad)
+        (cfg.safety.heading_gain_per_s * bearing_rad)
             .clamp(-limits.max_turn_rate_rad_s, limits.max_turn_rate_rad_s)
     };
     let c = bearing_rad.cos().max(0.0);

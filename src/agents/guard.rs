@@ -27,7 +27,7 @@
 //!   the corridor ahead; at the stop distance the vehicle stops and, unless the command
 //!   already turns briskly, turns towards the freer side.
 //!
-//! The settings are Bug2's ([`Bug2Config::for_task`]: footprint 0.36 m, margin 0.2 m, stop
+//! The settings are the safety layer's ([`SafetyConfig::for_task`], shared with Bug2: footprint 0.36 m, margin 0.2 m, stop
 //! 0.12 m, escape 0.5 m in air and 0.6 m under water), so a guarded policy and Bug2 share the
 //! same low-level safety and differ in what they decide to do. On the command line a guarded
 //! policy is `guarded:NAME`, e.g. `guarded:dsac` or `guarded:dsac:runs/NAME`.
@@ -40,8 +40,8 @@ use crate::scene::TaskConfig;
 use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
-use super::bug2::{
-    Bug2Config, EscapeRule, MotionLimits, SafetyLayer, Surroundings, View, wrap_angle_rad,
+use super::safety::{
+    EscapeRule, MotionLimits, SafetyConfig, SafetyLayer, Surroundings, View, wrap_angle_rad,
 };
 
 /// An escape turns on the spot until the nearest return is this far off the bow (rad,
@@ -65,7 +65,7 @@ const DEFLECT_SIDE_MEMORY_STEPS: u32 = 20;
 /// observation's position is normalised by the tank's half size, so the walls are where it
 /// reads +-1: known without sensing them, which matters under water, where the sonar never
 /// sees a wall the vehicle runs along.
-fn nearest_wall(cfg: &Bug2Config, view: &View) -> (f32, f32) {
+fn nearest_wall(cfg: &SafetyConfig, view: &View) -> (f32, f32) {
     let [hx, hy] = cfg.tank_half_size_m;
     let p = view.position_m;
     // (distance, world direction of the wall's foot point)
@@ -88,7 +88,7 @@ fn nearest_wall(cfg: &Bug2Config, view: &View) -> (f32, f32) {
 /// Free distance (m; infinite when it meets no wall) of the corridor along `bearing_rad`
 /// (relative to the heading) before its edge, footprint + margin to the side, reaches a
 /// tank wall.
-fn wall_free_distance_m(cfg: &Bug2Config, view: &View, bearing_rad: f32) -> f32 {
+fn wall_free_distance_m(cfg: &SafetyConfig, view: &View, bearing_rad: f32) -> f32 {
     let half = cfg.corridor_half_width_m();
     let heading = view.yaw_rad + bearing_rad;
     let dir = [heading.cos(), heading.sin()];
@@ -112,7 +112,7 @@ pub const GUARDED_PREFIX: &str = "guarded:";
 /// `guarded = true`.
 #[derive(Clone, Debug)]
 pub struct Guard {
-    config: Bug2Config,
+    config: SafetyConfig,
     surroundings: Surroundings,
     safety: SafetyLayer,
     /// Whether the deflection runs (see the module docs); off, only escape and brake.
@@ -126,10 +126,10 @@ pub struct Guard {
 impl Guard {
     /// With the safety settings of Bug2 for `task`.
     pub fn for_task(task: &TaskConfig) -> Self {
-        Guard::new(Bug2Config::for_task(task))
+        Guard::new(SafetyConfig::for_task(task))
     }
 
-    pub fn new(config: Bug2Config) -> Self {
+    pub fn new(config: SafetyConfig) -> Self {
         Guard {
             surroundings: Surroundings::new(&config),
             config,
@@ -292,10 +292,10 @@ pub struct SafetyGuard {
 impl SafetyGuard {
     /// Guards `inner` with the safety settings of Bug2 for `task`.
     pub fn new(inner: Box<dyn Policy>, task: &TaskConfig) -> Self {
-        SafetyGuard::with_config(inner, Bug2Config::for_task(task))
+        SafetyGuard::with_config(inner, SafetyConfig::for_task(task))
     }
 
-    pub fn with_config(inner: Box<dyn Policy>, config: Bug2Config) -> Self {
+    pub fn with_config(inner: Box<dyn Policy>, config: SafetyConfig) -> Self {
         SafetyGuard {
             name: format!("{GUARDED_PREFIX}{}", inner.name()),
             inner,

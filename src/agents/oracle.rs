@@ -44,7 +44,7 @@ use crate::targets::TargetSet;
 use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
-use super::bug2::wrap_angle_rad;
+use super::safety::wrap_angle_rad;
 
 /// What the vehicle reaches in one domain, and how the oracle drives there.
 #[derive(Clone, Copy, Debug, PartialEq)]

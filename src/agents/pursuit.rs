@@ -10,7 +10,7 @@ use crate::scene::TaskConfig;
 use crate::task::{Action, Observation};
 
 use super::Policy;
-use super::bug2::Bug2Config;
+use super::safety::SafetyConfig;
 
 /// See the module docs.
 #[derive(Clone, Debug)]
@@ -27,7 +27,7 @@ impl PursuitPolicy {
         PursuitPolicy {
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
-            heading_gain_per_s: Bug2Config::for_task(task).heading_gain_per_s,
+            heading_gain_per_s: SafetyConfig::for_task(task).heading_gain_per_s,
         }
     }
 }

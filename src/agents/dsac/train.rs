@@ -410,7 +410,7 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
         scene.task.approach_discount = config.gamma;
         if config.guarded {
             // As the guarded evaluation refuses it: the guard would place the walls wrongly.
-            crate::agents::bug2::Bug2Config::for_task(&scene.task)
+            crate::agents::safety::SafetyConfig::for_task(&scene.task)
                 .check_tank("training through the safety guard", scene)?;
         }
     }
