@@ -198,7 +198,7 @@ impl Critic {
 }
 
 /// One dense layer's parameters: `weight[i * d_out + o]` (burn's [d_in, d_out] layout).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DenseWeights {
     pub d_in: usize,
     pub d_out: usize,
@@ -248,7 +248,7 @@ impl DenseWeights {
 }
 
 /// The actor without burn: the same function, for acting in many threads at once.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct InferenceActor {
     pub layers: [DenseWeights; 3],
     pub action_dim: usize,

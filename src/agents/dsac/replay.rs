@@ -6,7 +6,7 @@ use super::algorithm::Batch;
 use crate::rng::SimRng;
 
 /// One transition (observation vectors are the environment's, 45 floats by default).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Transition {
     pub obs: Vec<f32>,
     pub action: [f32; 2],

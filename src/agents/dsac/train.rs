@@ -16,6 +16,7 @@ use std::io::Write as _;
 use std::path::{Path, PathBuf};
 
 use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
 
 use super::algorithm::{Learner, UpdateStats};
 use super::checkpoint::{self, Progress};
@@ -62,7 +63,7 @@ pub struct ResumeSchedule {
 }
 
 /// One finished training episode.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeRecord {
     pub episode: u64,
     pub worker: usize,
@@ -327,182 +328,303 @@ impl CsvLog {
     }
 }
 
-/// Trains (or resumes) a run; see the module docs.
-pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<TrainSummary> {
-    let out = &spec.out;
-    std::fs::create_dir_all(out).map_err(|source| Error::Io {
-        path: out.clone(),
-        action: "create folder",
-        source,
-    })?;
-    let ckpt_dir = out.join(checkpoint::CHECKPOINT_DIR);
-    let first = spec
-        .scenes
-        .first()
-        .ok_or_else(|| Error::State("train: no scene to train in".into()))?;
-    let observation_len =
-        MonitoringEnv::new(first.clone(), spec.domain, spec.vehicle.clone()).observation_len();
-    for scene in &spec.scenes[1..] {
-        let len =
-            MonitoringEnv::new(scene.clone(), spec.domain, spec.vehicle.clone()).observation_len();
-        if len != observation_len || scene.targets.count != first.targets.count {
-            return Err(Error::State(format!(
-                "train: scene {} gives {len} observations, scene {} gives {observation_len}: one policy \
-                 cannot train in both",
-                scene.name, first.name
-            )));
+/// What a training worker starts from, built by [`Trainer::open`]: everything a worker needs
+/// to act as it would in `huauv train`, so it may run on a thread here or in another process
+/// (a Ray actor) and give the same transitions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WorkerSpec {
+    pub id: usize,
+    /// The worker's scene, with the run's training horizon and shaping applied.
+    pub scene: Scene,
+    pub domain: Domain,
+    pub vehicle: VehicleParams,
+    pub config: DsacConfig,
+    /// The episode it starts with (a resumed worker starts its next one).
+    pub first_episode: u64,
+}
+
+/// What one worker did in one round: its transitions and finished episodes, in order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RoundOutput {
+    pub worker: usize,
+    pub transitions: Vec<Transition>,
+    pub finished: Vec<EpisodeRecord>,
+    /// The episode it is in after the round.
+    pub episode_index: u64,
+}
+
+/// One training worker: an environment, its exploration noise and its episode counter.
+pub struct TrainWorker {
+    worker: Worker,
+    steps_per_sync: usize,
+    seed: u64,
+}
+
+impl TrainWorker {
+    pub fn new(spec: &WorkerSpec) -> TrainWorker {
+        TrainWorker {
+            worker: Worker::new(
+                spec.id,
+                &spec.scene,
+                spec.domain,
+                &spec.vehicle,
+                spec.config.seed,
+                spec.first_episode,
+                &spec.config,
+            ),
+            steps_per_sync: spec.config.steps_per_sync,
+            seed: spec.config.seed,
         }
     }
 
-    let (mut learner, mut progress) = if spec.resume {
-        let (learner, progress, _) = checkpoint::load_on(&ckpt_dir, spec.device.burn_device()?)?;
-        let obs_dim =
-            NetworkInput::of(&learner.config).input_len(observation_len, first.targets.count);
-        if learner.obs_dim != obs_dim {
-            return Err(Error::Parse {
-                origin: ckpt_dir.join(checkpoint::STATE_FILE).display().to_string(),
-                message: format!(
-                    "mismatched checkpoint: its networks take {} observations, this scene gives {obs_dim}",
-                    learner.obs_dim
-                ),
-            });
-        }
-        (learner, progress)
-    } else {
-        if ckpt_dir.exists() {
-            return Err(Error::State(format!(
-                "{} already holds a run: continue it with --resume, or choose another --out",
-                out.display()
-            )));
-        }
-        spec.config.validate("the DSAC settings")?;
-        let obs_dim =
-            NetworkInput::of(&spec.config).input_len(observation_len, first.targets.count);
-        let learner = Learner::new_on(spec.config.clone(), obs_dim, 2, spec.device.burn_device()?);
-        (learner, Progress::default())
-    };
-    if spec.resume {
-        let r = &spec.resume_schedule;
-        let c = &mut learner.config;
-        c.episode_steps = r.episode_steps.or(c.episode_steps);
-        c.updates_per_step = r.updates_per_step.unwrap_or(c.updates_per_step);
-        c.checkpoint_every = r.checkpoint_every.unwrap_or(c.checkpoint_every);
-        c.approach_reward_per_m = r.approach_reward_per_m.or(c.approach_reward_per_m);
-        c.validate("the command line")?;
-    }
-    let config = learner.config.clone();
-    let seed = config.seed;
-    let mut scenes = spec.scenes.clone();
-    for scene in &mut scenes {
-        if let Some(steps) = config.episode_steps {
-            scene.task.horizon_steps = steps;
-        }
-        if let Some(reward) = config.approach_reward_per_m {
-            scene.task.approach_reward_per_m = reward;
-        }
-        if let Some(reward) = config.clearance_reward_per_m {
-            scene.task.clearance_reward_per_m = reward;
-        }
-        if let Some(margin) = config.clearance_margin_m {
-            scene.task.clearance_margin_m = margin;
-        }
-        // The shaping is potential-based for this learner's discount only.
-        scene.task.approach_discount = config.gamma;
-        if config.guarded {
-            // As the guarded evaluation refuses it: the guard would place the walls wrongly.
-            crate::agents::safety::SafetyConfig::for_task(&scene.task)
-                .check_tank("training through the safety guard", scene)?;
-        }
-    }
-
-    let k = config.workers;
-    progress.worker_episodes.resize(k, 0);
-    // A resumed worker starts its next episode (mid-episode states are not saved).
-    let mut workers: Vec<Worker> = (0..k)
-        .map(|i| {
-            let next = if spec.resume {
-                progress.worker_episodes[i] + 1
-            } else {
-                0
-            };
-            let scene = &scenes[i % scenes.len()];
-            Worker::new(i, scene, spec.domain, &spec.vehicle, seed, next, &config)
+    /// One round: `steps_per_sync` steps acting with `actor` (uniformly at random in the
+    /// warm-up, `random`).
+    pub fn round(&mut self, actor: &InferenceActor, random: bool) -> Result<RoundOutput> {
+        let mut transitions = Vec::with_capacity(self.steps_per_sync);
+        let mut finished = Vec::new();
+        self.worker.run(
+            self.steps_per_sync,
+            actor,
+            random,
+            self.seed,
+            &mut transitions,
+            &mut finished,
+        )?;
+        Ok(RoundOutput {
+            worker: self.worker.id,
+            transitions,
+            finished,
+            episode_index: self.worker.episode_index,
         })
-        .collect();
-    for w in &workers {
-        progress.worker_episodes[w.id] = w.episode_index;
     }
-    let mut replay = ReplayBuffer::new(config.replay_capacity, learner.obs_dim);
-    if spec.resume {
-        // The buffer the run had; a checkpoint from before buffers were saved starts empty
-        // (and then waits for the warm-up's worth of fresh transitions before learning).
-        if let Some(saved) = checkpoint::load_replay(&ckpt_dir)? {
-            replay = saved;
-        }
-        CsvLog::truncate_after_checkpoint(&out.join("episodes.csv"), progress.episodes)?;
-        CsvLog::truncate_after_checkpoint(&out.join("updates.csv"), progress.updates + 1)?;
-    }
-    let mut episodes_log = CsvLog::open(
-        out.join("episodes.csv"),
-        "episode,worker,seed,steps,return,mean_sigma,collided,env_steps,updates",
-    )?;
-    let mut updates_log = CsvLog::open(
-        out.join("updates.csv"),
-        "update,env_steps,critic_loss,actor_loss,alpha,alpha_loss,q_mean,quantile_spread,entropy",
-    )?;
-    std::fs::write(
-        out.join("config.toml"),
-        toml::to_string(&config).unwrap_or_default(),
-    )
-    .map_err(|source| Error::Io {
-        path: out.join("config.toml"),
-        action: "write file",
-        source,
-    })?;
+}
 
-    let fresh = !spec.resume;
-    // Updates wait for a buffer of `warmup_steps`; then run at `updates_per_step`.
-    let learn_from = config.warmup_steps.max(config.batch_size as u64) as usize;
-    let mut steps_learning = 0u64;
-    let updates_at_start = progress.updates;
-    let mut last_stats = UpdateStats::default();
-    let mut actor = InferenceActor::from_actor(&learner.actor);
-    let mut last_checkpoint = progress.updates;
-    while progress.episodes < spec.episodes {
-        let random = fresh && progress.env_steps < config.warmup_steps;
-        // 1. The workers, in parallel.
-        let results: Vec<Result<(Vec<Transition>, Vec<EpisodeRecord>)>> = std::thread::scope(|s| {
-            let handles: Vec<_> = workers
-                .iter_mut()
-                .map(|w| {
-                    let actor = &actor;
-                    s.spawn(move || {
-                        let mut t = Vec::with_capacity(config.steps_per_sync);
-                        let mut f = Vec::new();
-                        w.run(config.steps_per_sync, actor, random, seed, &mut t, &mut f)
-                            .map(|_| (t, f))
-                    })
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join()
-                        .unwrap_or_else(|_| Err(Error::State("a training worker panicked".into())))
-                })
-                .collect()
-        });
-        // 2. Into the shared buffer, in worker order.
-        for r in results {
-            let (transitions, finished) = r?;
-            for t in &transitions {
+/// The learner's side of a run: the networks, the shared buffer, progress, logs and
+/// checkpoints. [`train`] drives it with worker threads; a driver elsewhere (the Python
+/// package's Ray trainer) drives it with workers in other processes, round by round in the
+/// same order, and so writes the same run.
+pub struct Trainer {
+    out: PathBuf,
+    notes: String,
+    episodes: u64,
+    learner: Learner,
+    config: DsacConfig,
+    progress: Progress,
+    replay: ReplayBuffer,
+    episodes_log: CsvLog,
+    updates_log: CsvLog,
+    fresh: bool,
+    learn_from: usize,
+    steps_learning: u64,
+    updates_at_start: u64,
+    last_stats: UpdateStats,
+    actor: InferenceActor,
+    last_checkpoint: u64,
+}
+
+impl Trainer {
+    /// Opens a run (new, or resumed from its checkpoint) and says how to start its workers.
+    pub fn open(spec: &TrainSpec) -> Result<(Trainer, Vec<WorkerSpec>)> {
+        let out = &spec.out;
+        std::fs::create_dir_all(out).map_err(|source| Error::Io {
+            path: out.clone(),
+            action: "create folder",
+            source,
+        })?;
+        let ckpt_dir = out.join(checkpoint::CHECKPOINT_DIR);
+        let first = spec
+            .scenes
+            .first()
+            .ok_or_else(|| Error::State("train: no scene to train in".into()))?;
+        let observation_len =
+            MonitoringEnv::new(first.clone(), spec.domain, spec.vehicle.clone()).observation_len();
+        for scene in &spec.scenes[1..] {
+            let len = MonitoringEnv::new(scene.clone(), spec.domain, spec.vehicle.clone())
+                .observation_len();
+            if len != observation_len || scene.targets.count != first.targets.count {
+                return Err(Error::State(format!(
+                    "train: scene {} gives {len} observations, scene {} gives {observation_len}: one policy \
+                     cannot train in both",
+                    scene.name, first.name
+                )));
+            }
+        }
+
+        let (mut learner, mut progress) = if spec.resume {
+            let (learner, progress, _) =
+                checkpoint::load_on(&ckpt_dir, spec.device.burn_device()?)?;
+            let obs_dim =
+                NetworkInput::of(&learner.config).input_len(observation_len, first.targets.count);
+            if learner.obs_dim != obs_dim {
+                return Err(Error::Parse {
+                    origin: ckpt_dir.join(checkpoint::STATE_FILE).display().to_string(),
+                    message: format!(
+                        "mismatched checkpoint: its networks take {} observations, this scene gives {obs_dim}",
+                        learner.obs_dim
+                    ),
+                });
+            }
+            (learner, progress)
+        } else {
+            if ckpt_dir.exists() {
+                return Err(Error::State(format!(
+                    "{} already holds a run: continue it with --resume, or choose another --out",
+                    out.display()
+                )));
+            }
+            spec.config.validate("the DSAC settings")?;
+            let obs_dim =
+                NetworkInput::of(&spec.config).input_len(observation_len, first.targets.count);
+            let learner =
+                Learner::new_on(spec.config.clone(), obs_dim, 2, spec.device.burn_device()?);
+            (learner, Progress::default())
+        };
+        if spec.resume {
+            let r = &spec.resume_schedule;
+            let c = &mut learner.config;
+            c.episode_steps = r.episode_steps.or(c.episode_steps);
+            c.updates_per_step = r.updates_per_step.unwrap_or(c.updates_per_step);
+            c.checkpoint_every = r.checkpoint_every.unwrap_or(c.checkpoint_every);
+            c.approach_reward_per_m = r.approach_reward_per_m.or(c.approach_reward_per_m);
+            c.validate("the command line")?;
+        }
+        let config = learner.config.clone();
+        let mut scenes = spec.scenes.clone();
+        for scene in &mut scenes {
+            if let Some(steps) = config.episode_steps {
+                scene.task.horizon_steps = steps;
+            }
+            if let Some(reward) = config.approach_reward_per_m {
+                scene.task.approach_reward_per_m = reward;
+            }
+            if let Some(reward) = config.clearance_reward_per_m {
+                scene.task.clearance_reward_per_m = reward;
+            }
+            if let Some(margin) = config.clearance_margin_m {
+                scene.task.clearance_margin_m = margin;
+            }
+            // The shaping is potential-based for this learner's discount only.
+            scene.task.approach_discount = config.gamma;
+            if config.guarded {
+                // As the guarded evaluation refuses it: the guard would place the walls wrongly.
+                crate::agents::safety::SafetyConfig::for_task(&scene.task)
+                    .check_tank("training through the safety guard", scene)?;
+            }
+        }
+
+        let k = config.workers;
+        progress.worker_episodes.resize(k, 0);
+        // A resumed worker starts its next episode (mid-episode states are not saved).
+        let worker_specs: Vec<WorkerSpec> = (0..k)
+            .map(|i| WorkerSpec {
+                id: i,
+                scene: scenes[i % scenes.len()].clone(),
+                domain: spec.domain,
+                vehicle: spec.vehicle.clone(),
+                config: config.clone(),
+                first_episode: if spec.resume {
+                    progress.worker_episodes[i] + 1
+                } else {
+                    0
+                },
+            })
+            .collect();
+        for w in &worker_specs {
+            progress.worker_episodes[w.id] = w.first_episode;
+        }
+        let mut replay = ReplayBuffer::new(config.replay_capacity, learner.obs_dim);
+        if spec.resume {
+            // The buffer the run had; a checkpoint from before buffers were saved starts empty
+            // (and then waits for the warm-up's worth of fresh transitions before learning).
+            if let Some(saved) = checkpoint::load_replay(&ckpt_dir)? {
+                replay = saved;
+            }
+            CsvLog::truncate_after_checkpoint(&out.join("episodes.csv"), progress.episodes)?;
+            CsvLog::truncate_after_checkpoint(&out.join("updates.csv"), progress.updates + 1)?;
+        }
+        let episodes_log = CsvLog::open(
+            out.join("episodes.csv"),
+            "episode,worker,seed,steps,return,mean_sigma,collided,env_steps,updates",
+        )?;
+        let updates_log = CsvLog::open(
+            out.join("updates.csv"),
+            "update,env_steps,critic_loss,actor_loss,alpha,alpha_loss,q_mean,quantile_spread,entropy",
+        )?;
+        std::fs::write(
+            out.join("config.toml"),
+            toml::to_string(&config).unwrap_or_default(),
+        )
+        .map_err(|source| Error::Io {
+            path: out.join("config.toml"),
+            action: "write file",
+            source,
+        })?;
+        let learn_from = config.warmup_steps.max(config.batch_size as u64) as usize;
+        let actor = InferenceActor::from_actor(&learner.actor);
+        let trainer = Trainer {
+            out: out.clone(),
+            notes: spec.notes.clone(),
+            episodes: spec.episodes,
+            updates_at_start: progress.updates,
+            last_checkpoint: progress.updates,
+            learner,
+            config,
+            progress,
+            replay,
+            episodes_log,
+            updates_log,
+            fresh: !spec.resume,
+            learn_from,
+            steps_learning: 0,
+            last_stats: UpdateStats::default(),
+            actor,
+        };
+        Ok((trainer, worker_specs))
+    }
+
+    /// The run has its episodes.
+    pub fn done(&self) -> bool {
+        self.progress.episodes >= self.episodes
+    }
+
+    /// This round's workers act at random (the warm-up of a new run).
+    pub fn random_round(&self) -> bool {
+        self.fresh && self.progress.env_steps < self.config.warmup_steps
+    }
+
+    /// The actor the workers act with this round.
+    pub fn actor(&self) -> &InferenceActor {
+        &self.actor
+    }
+
+    pub fn progress(&self) -> &Progress {
+        &self.progress
+    }
+
+    pub fn config(&self) -> &DsacConfig {
+        &self.config
+    }
+
+    /// One round: the workers' outputs into the shared buffer in worker order, the updates
+    /// the update-to-data ratio allows, the new actor, and a checkpoint when one is due.
+    pub fn round(
+        &mut self,
+        outputs: Vec<RoundOutput>,
+        observer: &mut dyn TrainObserver,
+    ) -> Result<()> {
+        let mut outputs = outputs;
+        outputs.sort_by_key(|o| o.worker);
+        let progress = &mut self.progress;
+        let (replay, episodes_log) = (&mut self.replay, &mut self.episodes_log);
+        for o in outputs {
+            for t in &o.transitions {
                 replay.push(t);
             }
-            progress.env_steps += transitions.len() as u64;
-            if replay.len() >= learn_from {
-                steps_learning += transitions.len() as u64;
+            progress.env_steps += o.transitions.len() as u64;
+            if replay.len() >= self.learn_from {
+                self.steps_learning += o.transitions.len() as u64;
             }
-            for mut e in finished {
+            for mut e in o.finished {
                 e.episode = progress.episodes;
                 progress.episodes += 1;
                 episodes_log.line(format!(
@@ -517,65 +639,115 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
                     progress.env_steps,
                     progress.updates
                 ))?;
-                observer.on_episode(&e, &progress);
+                observer.on_episode(&e, progress);
+            }
+            if let Some(slot) = progress.worker_episodes.get_mut(o.worker) {
+                *slot = o.episode_index;
             }
         }
-        for w in &workers {
-            progress.worker_episodes[w.id] = w.episode_index;
+        self.learn(observer)?;
+        self.progress.rounds += 1;
+        observer.on_round(&self.actor, NetworkInput::of(&self.config), &self.progress);
+        if self.progress.updates >= self.last_checkpoint + self.config.checkpoint_every {
+            let dir = self.checkpoint()?;
+            self.last_checkpoint = self.progress.updates;
+            observer.on_checkpoint(&dir, &self.progress);
         }
-        // 3. The learner.
-        if replay.len() >= learn_from {
-            let due =
-                updates_at_start + (config.updates_per_step as f64 * steps_learning as f64) as u64;
-            while progress.updates < due {
-                let mut rng = update_stream(seed, progress.updates);
-                let batch = replay.sample(config.batch_size, &mut rng);
-                let eps_next = normals(&mut rng, config.batch_size * 2);
-                let eps_pi = normals(&mut rng, config.batch_size * 2);
-                last_stats = learner.update(&batch, &eps_next, &eps_pi);
-                progress.updates = learner.updates;
-                if progress.updates % 100 == 0 {
-                    let s = &last_stats;
-                    updates_log.line(format!(
-                        "{},{},{},{},{},{},{},{},{}",
-                        progress.updates,
-                        progress.env_steps,
-                        s.critic_loss,
-                        s.actor_loss,
-                        s.alpha,
-                        s.alpha_loss,
-                        s.q_mean,
-                        s.quantile_spread,
-                        s.entropy
-                    ))?;
-                }
-                observer.on_update(&last_stats, &progress);
-                if !last_stats.critic_loss.is_finite() || !last_stats.actor_loss.is_finite() {
-                    return Err(Error::State(format!(
-                        "training diverged at update {}: critic loss {}, actor loss {} (the last checkpoint is kept)",
-                        progress.updates, last_stats.critic_loss, last_stats.actor_loss
-                    )));
-                }
-            }
-            actor = InferenceActor::from_actor(&learner.actor);
-        }
-        progress.rounds += 1;
-        observer.on_round(&actor, NetworkInput::of(&config), &progress);
-        if progress.updates >= last_checkpoint + config.checkpoint_every {
-            let dir = checkpoint::save(out, &learner, &progress, &spec.notes, Some(&replay))?;
-            last_checkpoint = progress.updates;
-            observer.on_checkpoint(&dir, &progress);
-        }
+        Ok(())
     }
-    let dir = checkpoint::save(out, &learner, &progress, &spec.notes, Some(&replay))?;
-    observer.on_checkpoint(&dir, &progress);
-    Ok(TrainSummary {
-        progress,
-        checkpoint: dir,
-        last_stats,
-        actor,
-        config,
-    })
+
+    /// The updates due after this round's steps.
+    fn learn(&mut self, observer: &mut dyn TrainObserver) -> Result<()> {
+        let (config, seed) = (&self.config, self.config.seed);
+        if self.replay.len() < self.learn_from {
+            return Ok(());
+        }
+        let due = self.updates_at_start
+            + (config.updates_per_step as f64 * self.steps_learning as f64) as u64;
+        let progress = &mut self.progress;
+        while progress.updates < due {
+            let mut rng = update_stream(seed, progress.updates);
+            let batch = self.replay.sample(config.batch_size, &mut rng);
+            let eps_next = normals(&mut rng, config.batch_size * 2);
+            let eps_pi = normals(&mut rng, config.batch_size * 2);
+            self.last_stats = self.learner.update(&batch, &eps_next, &eps_pi);
+            progress.updates = self.learner.updates;
+            let s = &self.last_stats;
+            if progress.updates % 100 == 0 {
+                self.updates_log.line(format!(
+                    "{},{},{},{},{},{},{},{},{}",
+                    progress.updates,
+                    progress.env_steps,
+                    s.critic_loss,
+                    s.actor_loss,
+                    s.alpha,
+                    s.alpha_loss,
+                    s.q_mean,
+                    s.quantile_spread,
+                    s.entropy
+                ))?;
+            }
+            observer.on_update(s, progress);
+            if !s.critic_loss.is_finite() || !s.actor_loss.is_finite() {
+                return Err(Error::State(format!(
+                    "training diverged at update {}: critic loss {}, actor loss {} (the last checkpoint is kept)",
+                    progress.updates, s.critic_loss, s.actor_loss
+                )));
+            }
+        }
+        self.actor = InferenceActor::from_actor(&self.learner.actor);
+        Ok(())
+    }
+
+    /// Writes a checkpoint of the run as it stands (networks, optimisers, buffer, progress).
+    pub fn checkpoint(&self) -> Result<PathBuf> {
+        checkpoint::save(
+            &self.out,
+            &self.learner,
+            &self.progress,
+            &self.notes,
+            Some(&self.replay),
+        )
+    }
+
+    /// The final checkpoint and the run's summary.
+    pub fn finish(self, observer: &mut dyn TrainObserver) -> Result<TrainSummary> {
+        let dir = self.checkpoint()?;
+        observer.on_checkpoint(&dir, &self.progress);
+        Ok(TrainSummary {
+            progress: self.progress,
+            checkpoint: dir,
+            last_stats: self.last_stats,
+            actor: self.actor,
+            config: self.config,
+        })
+    }
+}
+
+/// Trains (or resumes) a run; see the module docs. Each round's workers run side by side on
+/// threads of their own.
+pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<TrainSummary> {
+    let (mut trainer, specs) = Trainer::open(spec)?;
+    let mut workers: Vec<TrainWorker> = specs.iter().map(TrainWorker::new).collect();
+    while !trainer.done() {
+        let (actor, random) = (trainer.actor(), trainer.random_round());
+        let outputs: Vec<Result<RoundOutput>> = std::thread::scope(|s| {
+            let handles: Vec<_> = workers
+                .iter_mut()
+                .map(|w| s.spawn(move || w.round(actor, random)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(Error::State("a training worker panicked".into())))
+                })
+                .collect()
+        });
+        let outputs = outputs.into_iter().collect::<Result<Vec<_>>>()?;
+        trainer.round(outputs, observer)?;
+    }
+    trainer.finish(observer)
 }
 
 /// Everything `huauv train` takes, as plain data: the command line and the Python package both
