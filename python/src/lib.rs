@@ -6,6 +6,7 @@ mod env;
 mod errors;
 mod eval;
 mod sense;
+mod train;
 mod vector;
 
 use pyo3::prelude::*;
@@ -63,6 +64,10 @@ fn _huauv(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<env::Env>()?;
     m.add_class::<vector::VectorEnv>()?;
     m.add_class::<eval::Policy>()?;
+    m.add_class::<train::Trainer>()?;
+    m.add_class::<train::TrainWorker>()?;
+    m.add_function(wrap_pyfunction!(train::train_run, m)?)?;
+    m.add_function(wrap_pyfunction!(train::check_train, m)?)?;
     m.add_function(wrap_pyfunction!(sense::sense, m)?)?;
     m.add_function(wrap_pyfunction!(sense::sonar_images, m)?)?;
     m.add_function(wrap_pyfunction!(eval::evaluate, m)?)?;
