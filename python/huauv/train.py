@@ -17,11 +17,14 @@ Settings are ``huauv train``'s flags with underscores (``episode_steps=2000``, `
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
 from . import _huauv
+from .errors import ArgumentError
 
 
 def _ray():
@@ -33,76 +36,255 @@ def _ray():
 
 
 def _actors(ray):
-    @ray.remote
+    # A dead worker is not restarted by Ray: the driver starts a new one from the learner's
+    # respawn spec, which knows where the lost worker's last delivered round ended.
+    @ray.remote(max_restarts=0)
     class WorkerActor:
         def __init__(self, spec_json: str):
             self.worker = _huauv.TrainWorker(spec_json)
 
-        def round(self, actor_json: str, random: bool) -> str:
-            return self.worker.round(actor_json, random)
+        def round(self, actor_json: str, random: bool, version: int) -> tuple[str, int]:
+            return self.worker.round(actor_json, random), version
 
-    @ray.remote
+        def pid(self) -> int:
+            return os.getpid()
+
+    @ray.remote(max_restarts=0)
     class LearnerActor:
         def __init__(self, settings: dict[str, Any]):
             self.trainer = _huauv.Trainer(**settings)
+            self.version = 0  # actors published so far
+            self.stale = 0
 
         def worker_specs(self) -> list[str]:
             return self.trainer.worker_specs()
 
-        def state(self) -> tuple[bool, bool, dict]:
-            return self.trainer.done(), self.trainer.random_round(), self.trainer.progress()
+        def respawn_spec(self, worker: int) -> str:
+            return self.trainer.respawn_spec(worker)
 
-        def actor_json(self) -> str:
-            return self.trainer.actor_json()
+        def state(self) -> dict[str, Any]:
+            return dict(self.trainer.progress(), done=self.trainer.done(), random=self.trainer.random_round(),
+                        version=self.version, stale_rounds=self.stale)
 
-        def round(self, *outputs: str) -> tuple[bool, bool, dict]:
-            self.trainer.round(list(outputs))
+        def actor_json(self) -> tuple[str, int]:
+            self.version += 1
+            return self.trainer.actor_json(), self.version
+
+        def round(self, *outputs: tuple[str, int]) -> dict[str, Any]:
+            self.stale += sum(1 for _, version in outputs if version != self.version)
+            self.trainer.round([o for o, _ in outputs])
             return self.state()
+
+        def checkpoint(self) -> str:
+            return self.trainer.checkpoint()
 
         def finish(self) -> str:
             return self.trainer.finish()
 
+        def pid(self) -> int:
+            return os.getpid()
+
     return WorkerActor, LearnerActor
+
+
+class RayTrainer:
+    """A run on Ray, step by step (``train`` runs it to the end): the learner actor, the
+    worker actors, and what the faults cost. Both modes, ``lockstep`` (``huauv train``'s rounds,
+    bit for bit) and ``async`` (see ``train``)."""
+
+    def __init__(self, settings: dict[str, Any], *, mode: str, worker_cpus: float, learner_cpus: float,
+                 max_learner_restarts: int = 3):
+        if mode not in ("lockstep", "async"):
+            raise ArgumentError(f"mode `{mode}`: lockstep or async")
+        self.ray = _ray()
+        self.mode, self.worker_cpus, self.learner_cpus = mode, worker_cpus, learner_cpus
+        self.settings = settings
+        self.WorkerActor, self.LearnerActor = _actors(self.ray)
+        self.lost_rounds = 0
+        self.lost_steps = 0
+        self.worker_restarts = 0
+        self.learner_restarts = 0
+        self.max_learner_restarts = max_learner_restarts
+        self._start_learner(settings)
+
+    def _start_learner(self, settings: dict[str, Any]) -> None:
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        ray = self.ray
+        # On the driver's node, so that the run folder is where the driver is.
+        here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
+        self.learner = self.LearnerActor.options(num_cpus=self.learner_cpus, scheduling_strategy=here).remote(settings)
+        specs = ray.get(self.learner.worker_specs.remote())
+        self.run_dir = Path(settings.get("out") or settings["resume"])
+        self.steps_per_round = json.loads(specs[0])["config"]["steps_per_sync"]
+        self.workers = [self.WorkerActor.options(num_cpus=self.worker_cpus).remote(spec) for spec in specs]
+        self.state = ray.get(self.learner.state.remote())
+
+    def _respawn_worker(self, i: int) -> None:
+        """Worker i died mid-round: its round is lost (counted), a new one starts after the
+        episode its last delivered round ended in."""
+        self.lost_rounds += 1
+        self.lost_steps += self.steps_per_round
+        self.worker_restarts += 1
+        spec = self.ray.get(self.learner.respawn_spec.remote(i))
+        self.workers[i] = self.WorkerActor.options(num_cpus=self.worker_cpus).remote(spec)
+
+    def _resume_learner(self) -> None:
+        """The learner died: a new one resumes the run from its last checkpoint, with new
+        workers (what it had learnt since that checkpoint is done again)."""
+        self.learner_restarts += 1
+        if self.learner_restarts > self.max_learner_restarts:
+            raise RuntimeError(f"the learner died {self.learner_restarts} times; the last checkpoint is kept")
+        for w in self.workers:
+            self.ray.kill(w)
+        resume = {k: v for k, v in self.settings.items() if k in RESUMABLE}
+        resume.update(resume=str(self.run_dir), command=self.settings.get("command", "huauv.train"))
+        self._start_learner(resume)
+
+    def run(self, on_round=None) -> Path:
+        """To the end of the run; returns the final checkpoint's folder. Ctrl-C writes a
+        checkpoint first, then raises KeyboardInterrupt."""
+        ray = self.ray
+        try:
+            while not self.state["done"]:
+                try:
+                    self._lockstep_round() if self.mode == "lockstep" else self._async_rounds()
+                except ray.exceptions.ActorDiedError as e:
+                    if not self._learner_alive():
+                        self._resume_learner()
+                    else:
+                        raise e
+                if on_round is not None:
+                    on_round(self)
+            return Path(ray.get(self.learner.finish.remote()))
+        except KeyboardInterrupt:
+            try:
+                print(f"interrupted: checkpoint written to {ray.get(self.learner.checkpoint.remote())}",
+                      file=sys.stderr)
+            finally:
+                raise
+        finally:
+            for handle in [*self.workers, self.learner]:
+                ray.kill(handle)
+
+    def _learner_alive(self) -> bool:
+        try:
+            self.ray.get(self.learner.pid.remote(), timeout=30)
+            return True
+        except (self.ray.exceptions.ActorDiedError, self.ray.exceptions.GetTimeoutError):
+            return False
+
+    def _round_outputs(self, actor, random: bool) -> list:
+        """Every worker's round with `actor`; a worker that dies is replaced and its round run
+        again by the new worker (the dead one's steps are lost, counted)."""
+        ray = self.ray
+        pending = {i: w.round.remote(actor, random, 0) for i, w in enumerate(self.workers)}
+        outputs = {}
+        while pending:
+            for i, ref in list(pending.items()):
+                try:
+                    outputs[i] = ray.get(ref)
+                    del pending[i]
+                except ray.exceptions.ActorDiedError:
+                    self._respawn_worker(i)
+                    pending[i] = self.workers[i].round.remote(actor, random, 0)
+        return [outputs[i] for i in range(len(self.workers))]
+
+    def _lockstep_round(self) -> None:
+        ray = self.ray
+        actor, version = ray.get(self.learner.actor_json.remote())
+        outputs = [(o, version) for o, _ in self._round_outputs(actor, self.state["random"])]
+        self.state = ray.get(self.learner.round.remote(*outputs))
+
+    def _async_rounds(self) -> None:
+        """Workers never wait for the learner: each starts its next round, with the newest
+        actor, as soon as its last one is in; the learner takes the rounds as they come, at
+        most `2 K` queued (a worker whose round would overflow the queue waits for it)."""
+        ray = self.ray
+        actor, version = ray.get(self.learner.actor_json.remote())
+        actor_updates = self.state["updates"]
+        random = self.state["random"]
+        inflight = {w.round.remote(actor, random, version): i for i, w in enumerate(self.workers)}
+        queue: list = []
+        limit = 2 * len(self.workers)
+        while not self.state["done"]:
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            ref = ready[0]
+            i = inflight.pop(ref)
+            try:
+                ray.get(ref)
+            except ray.exceptions.ActorDiedError:
+                self._respawn_worker(i)
+            else:
+                queue.append(self.learner.round.remote(ref))
+            while len(queue) > limit or (queue and ray.wait(queue, timeout=0)[0]):
+                self.state = ray.get(queue.pop(0))
+                if self.state["updates"] > actor_updates:
+                    # New weights: published once, through the object store.
+                    actor, version = ray.get(self.learner.actor_json.remote())
+                    actor_updates = self.state["updates"]
+                random = self.state["random"]
+            if not self.state["done"]:
+                inflight[self.workers[i].round.remote(actor, random, version)] = i
+        for ref in queue:
+            self.state = ray.get(ref)
+        for ref in inflight:
+            try:
+                ray.get(ref)
+            except ray.exceptions.ActorDiedError:
+                pass
+
+    def summary(self) -> dict[str, Any]:
+        return dict(self.state, lost_rounds=self.lost_rounds, lost_steps=self.lost_steps,
+                    worker_restarts=self.worker_restarts, learner_restarts=self.learner_restarts)
+
+
+#: Settings a resumed run may be given (the others are the run's own: see `huauv train --resume`).
+RESUMABLE = ("episodes", "episode_steps", "updates_per_step", "checkpoint_every", "approach_reward", "device")
 
 
 def train(
     *,
     ray_address: str | None = None,
+    mode: str = "lockstep",
     worker_cpus: float = 1.0,
     learner_cpus: float = 1.0,
     progress: bool = True,
     **settings: Any,
 ) -> Path:
-    """Trains (``out=``) or resumes (``resume=``) a run with Ray actors, in lock-step rounds;
-    returns the final checkpoint's folder. Connects to ``ray_address`` (``"auto"``: the running
-    cluster) unless Ray is already initialised in this process."""
+    """Trains (``out=``) or resumes (``resume=``) a run with Ray actors; returns the final
+    checkpoint's folder. Connects to ``ray_address`` (``"auto"``: the running cluster) unless
+    Ray is already initialised in this process.
+
+    ``mode="lockstep"`` follows ``huauv train``'s rounds, bit for bit. ``mode="async"`` is for
+    throughput: a worker starts its next round as soon as its last one is delivered, with the
+    newest actor it has, and the learner takes rounds as they come; the rounds that acted with
+    an actor older than the learner's newest are counted (``stale_rounds``). Not bit-reproducible
+    (the order of the rounds depends on timing).
+
+    Faults: a worker actor that dies is replaced, its round's steps lost (counted, never played
+    twice); a learner actor that dies is replaced by one resumed from the last checkpoint; Ctrl-C
+    writes a checkpoint and raises KeyboardInterrupt."""
     settings = {k: str(v) if isinstance(v, Path) else v for k, v in settings.items()}
     _huauv.check_train(**settings)
     ray = _ray()
     if not ray.is_initialized():
         ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
-    WorkerActor, LearnerActor = _actors(ray)
-    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+    trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus)
+    bar = _bar(progress, settings.get("episodes", 2500), trainer.state["episodes"])
 
-    here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
-    learner = LearnerActor.options(num_cpus=learner_cpus, scheduling_strategy=here).remote(settings)
-    specs = ray.get(learner.worker_specs.remote())
-    workers = [WorkerActor.options(num_cpus=worker_cpus).remote(spec) for spec in specs]
-    done, random, state = ray.get(learner.state.remote())
-    bar = _bar(progress, settings.get("episodes", 2500), state["episodes"])
-    while not done:
-        actor = learner.actor_json.remote()
-        outputs = [w.round.remote(actor, random) for w in workers]
-        done, random, state = ray.get(learner.round.remote(*outputs))
+    def show(t: RayTrainer) -> None:
         if bar is not None:
-            bar.n = state["episodes"]
-            bar.set_postfix(updates=state["updates"], env_steps=state["env_steps"], refresh=False)
+            bar.n = t.state["episodes"]
+            bar.set_postfix(updates=t.state["updates"], env_steps=t.state["env_steps"], refresh=False)
             bar.refresh()
-    checkpoint = Path(ray.get(learner.finish.remote()))
-    if bar is not None:
-        bar.close()
-    for actor_handle in [*workers, learner]:
-        ray.kill(actor_handle)
+
+    try:
+        checkpoint = trainer.run(on_round=show)
+    finally:
+        if bar is not None:
+            bar.close()
+    train.last_summary = trainer.summary()  # type: ignore[attr-defined]
     return checkpoint
 
 
@@ -125,6 +307,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--resume", type=Path)
     p.add_argument("--worker-cpus", type=float, default=1.0)
     p.add_argument("--learner-cpus", type=float, default=1.0)
+    p.add_argument("--mode", choices=["lockstep", "async"], default="lockstep")
     for flag, kind in [("scene", str), ("domain", str), ("episodes", int), ("workers", int), ("seed", int),
                        ("episode-steps", int), ("updates-per-step", float), ("warmup-steps", int),
                        ("batch-size", int), ("hidden", int), ("quantiles", int), ("checkpoint-every", int),
@@ -134,15 +317,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--unguarded", action="store_true")
     args = vars(p.parse_args(argv))
     ray_address = args.pop("ray_address")
-    worker_cpus, learner_cpus = args.pop("worker_cpus"), args.pop("learner_cpus")
+    worker_cpus, learner_cpus, mode = args.pop("worker_cpus"), args.pop("learner_cpus"), args.pop("mode")
     unguarded = args.pop("unguarded")
     settings = {k: v for k, v in args.items() if v is not None}
     if unguarded:
         settings["guarded"] = False
     settings["command"] = "python -m huauv.train " + " ".join(sys.argv[1:] if argv is None else argv)
-    checkpoint = train(ray_address=None if ray_address == "local" else ray_address, worker_cpus=worker_cpus,
-                       learner_cpus=learner_cpus, **settings)
+    try:
+        checkpoint = train(ray_address=None if ray_address == "local" else ray_address, mode=mode,
+                           worker_cpus=worker_cpus, learner_cpus=learner_cpus, **settings)
+    except KeyboardInterrupt:
+        sys.exit(130)
     print(f"checkpoint: {checkpoint}")
+    print("summary: " + json.dumps(train.last_summary))  # type: ignore[attr-defined]
 
 
 if __name__ == "__main__":

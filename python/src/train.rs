@@ -108,6 +108,15 @@ impl Trainer {
         self.worker_specs.clone()
     }
 
+    /// The JSON spec that restarts worker `id` after it was lost (see `huauv.train`).
+    fn respawn_spec(&self, id: usize) -> PyResult<String> {
+        let spec = self
+            .get()?
+            .respawn_spec(id)
+            .ok_or_else(|| bad_argument(format!("no worker {id} in this run")))?;
+        serde_json::to_string(&spec).map_err(|e| json_error("worker spec", e))
+    }
+
     fn done(&self) -> PyResult<bool> {
         Ok(self.get()?.done())
     }

@@ -105,3 +105,101 @@ def test_the_command_line_trains_on_a_running_cluster(cluster, tmp_path):
 def test_bad_settings_are_refused_by_name(cluster, tmp_path):
     with pytest.raises(huauv.errors.ArgumentError, match="unknown setting `batchsize`"):
         train(out=tmp_path / "x", batchsize=3, progress=False)
+
+
+def episode_keys(run: Path) -> list[tuple[str, str]]:
+    rows = [line.split(",") for line in (run / "episodes.csv").read_text().splitlines()[1:]]
+    return [(r[1], r[2]) for r in rows]  # (worker, episode seed)
+
+
+def test_async_mode_trains_and_counts_stale_rounds(cluster, tmp_path):
+    from huauv.train import RayTrainer
+
+    t = RayTrainer(dict(TINY, out=str(tmp_path / "async")), mode="async", worker_cpus=0.5, learner_cpus=0.5)
+    checkpoint = t.run()
+    s = t.summary()
+    assert checkpoint.is_dir() and s["episodes"] >= TINY["episodes"] and s["updates"] > 0
+    # Rounds are taken one at a time, and some acted with an older actor than the newest.
+    assert s["rounds"] >= s["env_steps"] // 50
+    assert 0 <= s["stale_rounds"] <= s["rounds"]
+    assert len(set(episode_keys(tmp_path / "async"))) == len(episode_keys(tmp_path / "async"))
+
+
+def test_a_killed_worker_is_replaced_and_its_lost_steps_counted_never_replayed(cluster, tmp_path):
+    import signal
+
+    from huauv.train import RayTrainer
+
+    run = tmp_path / "worker_killed"
+    t = RayTrainer(dict(TINY, out=str(run), episodes=8), mode="lockstep", worker_cpus=0.5, learner_cpus=0.5)
+    rounds = [0]
+
+    def kill_worker_0(trainer):
+        rounds[0] += 1
+        if rounds[0] == 3:  # mid-episode: 150 of the worker's 200 steps
+            os.kill(ray.get(trainer.workers[0].pid.remote()), signal.SIGKILL)
+
+    t.run(on_round=kill_worker_0)
+    s = t.summary()
+    assert (s["worker_restarts"], s["lost_rounds"], s["lost_steps"]) == (1, 1, 50)
+    keys = episode_keys(run)
+    assert len(set(keys)) == len(keys) >= 8, "no episode logged twice"
+    # The killed worker's episode in progress is gone; it went on with its next one.
+    reference = tmp_path / "undisturbed"
+    train(out=reference, worker_cpus=0.5, learner_cpus=0.5, progress=False, **dict(TINY, episodes=8))
+    first_seed_of_worker_0 = [seed for w, seed in episode_keys(reference) if w == "0"][0]
+    assert first_seed_of_worker_0 not in {seed for w, seed in keys if w == "0"}
+    # Each round still delivered both workers' 50 steps (the new worker ran the lost round
+    # afresh); the dead worker's steps are not among them.
+    assert s["env_steps"] == 2 * 50 * s["rounds"]
+
+
+def test_a_killed_learner_is_resumed_from_its_last_checkpoint(cluster, tmp_path):
+    import signal
+
+    from huauv.train import RayTrainer
+
+    run = tmp_path / "learner_killed"
+    t = RayTrainer(dict(TINY, out=str(run), episodes=8, checkpoint_every=50), mode="lockstep", worker_cpus=0.5,
+                   learner_cpus=0.5)
+    rounds = [0]
+
+    def kill_learner(trainer):
+        rounds[0] += 1
+        if rounds[0] == 12:  # after a checkpoint (every 50 updates)
+            os.kill(ray.get(trainer.learner.pid.remote()), signal.SIGKILL)
+
+    checkpoint = t.run(on_round=kill_learner)
+    s = t.summary()
+    assert s["learner_restarts"] == 1 and s["episodes"] >= 8
+    keys = episode_keys(run)
+    assert len(set(keys)) == len(keys), "the resumed run dropped the rows after its checkpoint"
+    # The run is whole: it evaluates and resumes.
+    assert (checkpoint / "state.json").is_file()
+    done = run_cli("train", "--resume", str(run), "--episodes", "9")
+    assert done.returncode == 0, done.stderr
+
+
+def test_ctrl_c_writes_a_checkpoint_and_exits_cleanly(cluster, tmp_path):
+    import signal
+    import time
+
+    out = tmp_path / "interrupted"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "huauv.train", "--ray", cluster.address, "--out", str(out), "--worker-cpus", "0.5",
+         "--learner-cpus", "0.5", *cli_flags(dict(TINY, episodes=100000, checkpoint_every=100000))],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env=dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"),
+    )
+    deadline = time.time() + 120
+    while time.time() < deadline and not (out / "updates.csv").exists():
+        time.sleep(0.5)
+    time.sleep(3)  # some rounds in
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 130, stderr[-3000:]
+    assert "interrupted: checkpoint written to" in stderr
+    state = (out / "checkpoint" / "state.json").read_text()
+    assert '"updates"' in state
+    done = run_cli("train", "--resume", str(out), "--episodes", "1")
+    assert done.returncode == 0, done.stderr

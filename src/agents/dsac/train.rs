@@ -420,6 +420,7 @@ pub struct Trainer {
     last_stats: UpdateStats,
     actor: InferenceActor,
     last_checkpoint: u64,
+    worker_specs: Vec<WorkerSpec>,
 }
 
 impl Trainer {
@@ -578,8 +579,18 @@ impl Trainer {
             steps_learning: 0,
             last_stats: UpdateStats::default(),
             actor,
+            worker_specs: worker_specs.clone(),
         };
         Ok((trainer, worker_specs))
+    }
+
+    /// How to start worker `id` again after it was lost mid-round: from the episode after the
+    /// one its last delivered round ended in, so that no episode is played twice (the lost
+    /// round's steps are simply missing from the buffer).
+    pub fn respawn_spec(&self, id: usize) -> Option<WorkerSpec> {
+        let mut spec = self.worker_specs.get(id)?.clone();
+        spec.first_episode = self.progress.worker_episodes.get(id).copied().unwrap_or(0) + 1;
+        Some(spec)
     }
 
     /// The run has its episodes.
