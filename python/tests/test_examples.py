@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 
@@ -12,6 +13,10 @@ from conftest import REPO
 RUNS = {
     "random_agent.py": ["--steps", "60"],
     "sb3_sac.py": ["--timesteps", "300", "--trials", "1", "--horizon", "40", "--episode-steps", "50"],
+    "rllib_ppo.py": [
+        "--iterations", "1", "--num-env-runners", "1", "--num-envs-per-env-runner", "4", "--episode-steps", "50",
+        "--train-batch-size", "200", "--trials", "1", "--horizon", "40",
+    ],
     "cleanrl_sac_continuous.py": [
         "--total-timesteps", "400", "--learning-starts", "200", "--batch-size", "32",
         "--eval-trials", "1", "--eval-horizon", "40", "--episode-steps", "50",
@@ -27,6 +32,8 @@ def test_every_example_is_covered():
 def test_example_runs(script, tmp_path):
     if script != "random_agent.py":
         pytest.importorskip("torch")
+    if script == "rllib_ppo.py" and os.environ.get("CI") != "true":
+        pytest.importorskip("ray.rllib")
     args = list(RUNS[script])
     if "--out" not in args and script != "random_agent.py":
         args += ["--out", str(tmp_path / "out")]

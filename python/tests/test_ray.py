@@ -203,3 +203,20 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_cleanly(cluster, tmp_path):
     assert '"updates"' in state
     done = run_cli("train", "--resume", str(out), "--episodes", "1")
     assert done.returncode == 0, done.stderr
+
+
+def test_one_rllib_iteration_on_the_cluster(cluster, tmp_path):
+    """examples/rllib_ppo.py on the two-node cluster: PPO's env runners build huauv's native
+    vector env through its vector_entry_point."""
+    from conftest import REPO
+
+    done = subprocess.run(
+        [sys.executable, str(REPO / "examples" / "rllib_ppo.py"), "--address", cluster.address, "--iterations", "1",
+         "--num-env-runners", "2", "--num-envs-per-env-runner", "4", "--episode-steps", "50",
+         "--train-batch-size", "200", "--trials", "1", "--horizon", "40", "--out", str(tmp_path / "rllib")],
+        capture_output=True, text=True, cwd=tmp_path, timeout=600,
+        env=dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"),
+    )
+    assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
+    assert "iteration 1/1" in done.stdout and "RLLIB-PPO" in done.stdout
+    assert (tmp_path / "rllib" / "eval" / "trials.csv").is_file()
