@@ -142,20 +142,24 @@ class RayTrainer:
         self._start_learner(resume)
 
     def run(self, on_round=None) -> Path:
-        """To the end of the run; returns the final checkpoint's folder. Ctrl-C writes a
-        checkpoint first, then raises KeyboardInterrupt."""
+        """To the end of the run; returns the final checkpoint's folder. `on_round(self)` is
+        called after each round the learner takes. Ctrl-C writes a checkpoint first, then
+        raises KeyboardInterrupt."""
         ray = self.ray
         try:
             while not self.state["done"]:
                 try:
-                    self._lockstep_round() if self.mode == "lockstep" else self._async_rounds()
+                    if self.mode == "lockstep":
+                        self._lockstep_round()
+                        if on_round is not None:
+                            on_round(self)
+                    else:
+                        self._async_rounds(on_round)
                 except ray.exceptions.ActorDiedError as e:
                     if not self._learner_alive():
                         self._resume_learner()
                     else:
                         raise e
-                if on_round is not None:
-                    on_round(self)
             return Path(ray.get(self.learner.finish.remote()))
         except KeyboardInterrupt:
             try:
@@ -196,7 +200,7 @@ class RayTrainer:
         outputs = [(o, version) for o, _ in self._round_outputs(actor, self.state["random"])]
         self.state = ray.get(self.learner.round.remote(*outputs))
 
-    def _async_rounds(self) -> None:
+    def _async_rounds(self, on_round=None) -> None:
         """Workers never wait for the learner: each starts its next round, with the newest
         actor, as soon as its last one is in; the learner takes the rounds as they come, at
         most `2 K` queued (a worker whose round would overflow the queue waits for it)."""
@@ -219,6 +223,8 @@ class RayTrainer:
                 queue.append(self.learner.round.remote(ref))
             while len(queue) > limit or (queue and ray.wait(queue, timeout=0)[0]):
                 self.state = ray.get(queue.pop(0))
+                if on_round is not None:
+                    on_round(self)
                 if self.state["updates"] > actor_updates:
                     # New weights: published once, through the object store.
                     actor, version = ray.get(self.learner.actor_json.remote())
