@@ -43,8 +43,8 @@ def _actors(ray):
         def __init__(self, spec_json: str):
             self.worker = _huauv.TrainWorker(spec_json)
 
-        def round(self, actor_json: str, random: bool, version: int) -> tuple[str, int]:
-            return self.worker.round(actor_json, random), version
+        def round(self, actor: bytes, random: bool, version: int) -> tuple[str, int]:
+            return self.worker.round(actor, random), version
 
         def pid(self) -> int:
             return os.getpid()
@@ -66,9 +66,9 @@ def _actors(ray):
             return dict(self.trainer.progress(), done=self.trainer.done(), random=self.trainer.random_round(),
                         version=self.version, stale_rounds=self.stale)
 
-        def actor_json(self) -> tuple[str, int]:
+        def actor_bytes(self) -> tuple[bytes, int]:
             self.version += 1
-            return self.trainer.actor_json(), self.version
+            return self.trainer.actor_bytes(), self.version
 
         def round(self, *outputs: tuple[str, int]) -> dict[str, Any]:
             self.stale += sum(1 for _, version in outputs if version != self.version)
@@ -196,7 +196,7 @@ class RayTrainer:
 
     def _lockstep_round(self) -> None:
         ray = self.ray
-        actor, version = ray.get(self.learner.actor_json.remote())
+        actor, version = ray.get(self.learner.actor_bytes.remote())
         outputs = [(o, version) for o, _ in self._round_outputs(actor, self.state["random"])]
         self.state = ray.get(self.learner.round.remote(*outputs))
 
@@ -205,7 +205,7 @@ class RayTrainer:
         actor, as soon as its last one is in; the learner takes the rounds as they come, at
         most `2 K` queued (a worker whose round would overflow the queue waits for it)."""
         ray = self.ray
-        actor, version = ray.get(self.learner.actor_json.remote())
+        actor, version = ray.get(self.learner.actor_bytes.remote())
         actor_updates = self.state["updates"]
         random = self.state["random"]
         inflight = {w.round.remote(actor, random, version): i for i, w in enumerate(self.workers)}
@@ -227,7 +227,7 @@ class RayTrainer:
                     on_round(self)
                 if self.state["updates"] > actor_updates:
                     # New weights: published once, through the object store.
-                    actor, version = ray.get(self.learner.actor_json.remote())
+                    actor, version = ray.get(self.learner.actor_bytes.remote())
                     actor_updates = self.state["updates"]
                 random = self.state["random"]
             if not self.state["done"]:

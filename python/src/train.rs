@@ -1,13 +1,13 @@
 //! DSAC training from Python, one round at a time: `_huauv.Trainer` is the learner's side of a
 //! run (networks, shared buffer, logs, checkpoints) and `_huauv.TrainWorker` one worker. The
 //! Python package's Ray trainer puts them in Ray actors; driven round by round in worker order
-//! they write the same run as `huauv train`, bit for bit. Rounds cross process boundaries as
+//! they write the same run as `huauv train`, bit for bit. The actor goes out as raw f32 bytes; rounds come back as
 //! JSON (floats written so that they read back to the same bits).
 
 use std::path::PathBuf;
 
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::types::{PyBytes, PyDict};
 
 use huauv::agents::dsac::nets::InferenceActor;
 use huauv::agents::dsac::train::{
@@ -126,9 +126,9 @@ impl Trainer {
         Ok(self.get()?.random_round())
     }
 
-    /// The actor the workers act with this round, as JSON.
-    fn actor_json(&self) -> PyResult<String> {
-        serde_json::to_string(self.get()?.actor()).map_err(|e| json_error("actor", e))
+    /// The actor the workers act with this round, as bytes (`InferenceActor::to_bytes`).
+    fn actor_bytes<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyBytes>> {
+        Ok(PyBytes::new(py, &self.get()?.actor().to_bytes()))
     }
 
     /// Progress so far: episodes, env_steps, updates, rounds.
@@ -202,11 +202,10 @@ impl TrainWorker {
         self.id
     }
 
-    /// One round acting with the JSON actor (`Trainer.actor_json`); returns the JSON
+    /// One round acting with the actor's bytes (`Trainer.actor_bytes`); returns the JSON
     /// `RoundOutput`. Releases the GIL.
-    fn round(&mut self, py: Python<'_>, actor_json: &str, random: bool) -> PyResult<String> {
-        let actor: InferenceActor =
-            serde_json::from_str(actor_json).map_err(|e| json_error("actor", e))?;
+    fn round(&mut self, py: Python<'_>, actor: &[u8], random: bool) -> PyResult<String> {
+        let actor = InferenceActor::from_bytes(actor).map_err(to_py)?;
         let worker = self
             .inner
             .get_mut()

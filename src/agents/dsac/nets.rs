@@ -270,6 +270,73 @@ impl InferenceActor {
         self.layers[0].d_in
     }
 
+    /// The actor as bytes, for sending it to workers in other processes every round (JSON
+    /// would cost several ms per copy): little-endian u32 `action_dim`, then per layer u32
+    /// `d_in`, u32 `d_out`, the weights and the biases as f32.
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let floats: usize = self
+            .layers
+            .iter()
+            .map(|l| l.weight.len() + l.bias.len())
+            .sum();
+        let mut out = Vec::with_capacity(4 * (1 + 2 * self.layers.len() + floats));
+        out.extend_from_slice(&(self.action_dim as u32).to_le_bytes());
+        for l in &self.layers {
+            out.extend_from_slice(&(l.d_in as u32).to_le_bytes());
+            out.extend_from_slice(&(l.d_out as u32).to_le_bytes());
+            for v in l.weight.iter().chain(&l.bias) {
+                out.extend_from_slice(&v.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    /// The inverse of [`Self::to_bytes`]; a short, long or inconsistent buffer is an error.
+    pub fn from_bytes(bytes: &[u8]) -> crate::error::Result<InferenceActor> {
+        let bad = |what: String| crate::error::Error::Parse {
+            origin: "actor bytes".into(),
+            message: what,
+        };
+        let mut at = 0usize;
+        let word = |at: &mut usize| -> crate::error::Result<[u8; 4]> {
+            let w = bytes
+                .get(*at..*at + 4)
+                .ok_or_else(|| bad(format!("ends at byte {} of {}", *at, bytes.len())))?;
+            *at += 4;
+            Ok([w[0], w[1], w[2], w[3]])
+        };
+        let action_dim = u32::from_le_bytes(word(&mut at)?) as usize;
+        let layer = |at: &mut usize| -> crate::error::Result<DenseWeights> {
+            let d_in = u32::from_le_bytes(word(at)?) as usize;
+            let d_out = u32::from_le_bytes(word(at)?) as usize;
+            if d_in.saturating_mul(d_out) > 1 << 28 {
+                return Err(bad(format!("a {d_in} x {d_out} layer is too large")));
+            }
+            let take = |n: usize, at: &mut usize| -> crate::error::Result<Vec<f32>> {
+                (0..n).map(|_| word(at).map(f32::from_le_bytes)).collect()
+            };
+            let weight = take(d_in * d_out, at)?;
+            let bias = take(d_out, at)?;
+            Ok(DenseWeights {
+                d_in,
+                d_out,
+                weight,
+                bias,
+            })
+        };
+        let layers = [layer(&mut at)?, layer(&mut at)?, layer(&mut at)?];
+        if at != bytes.len() {
+            return Err(bad(format!("{} bytes left over", bytes.len() - at)));
+        }
+        if layers[0].d_out != layers[1].d_in
+            || layers[1].d_out != layers[2].d_in
+            || layers[2].d_out != 2 * action_dim
+        {
+            return Err(bad("the layers' sizes do not chain".into()));
+        }
+        Ok(InferenceActor { layers, action_dim })
+    }
+
     /// (mean, log std) for one observation of [`Self::obs_dim`] values.
     ///
     /// # Panics
@@ -306,5 +373,48 @@ impl InferenceActor {
             .zip(eps)
             .map(|((m, s), e)| (m + s.exp() * e).tanh())
             .collect()
+    }
+}
+
+#[cfg(test)]
+mod bytes_tests {
+    use super::*;
+
+    fn actor() -> InferenceActor {
+        let layer = |d_in: usize, d_out: usize, k: f32| DenseWeights {
+            d_in,
+            d_out,
+            weight: (0..d_in * d_out).map(|i| k * i as f32 - 0.3).collect(),
+            bias: (0..d_out).map(|i| -k * i as f32).collect(),
+        };
+        InferenceActor {
+            layers: [layer(5, 4, 0.1), layer(4, 3, 1e-7), layer(3, 4, 3.5)],
+            action_dim: 2,
+        }
+    }
+
+    #[test]
+    fn actor_bytes_round_trip_bit_for_bit_and_refuse_bad_buffers() {
+        let a = actor();
+        let bytes = a.to_bytes();
+        assert_eq!(InferenceActor::from_bytes(&bytes).unwrap(), a);
+        let short = InferenceActor::from_bytes(&bytes[..bytes.len() - 1]).unwrap_err();
+        assert!(short.to_string().contains("actor bytes"), "{short}");
+        let mut long = bytes.clone();
+        long.extend_from_slice(&[0; 4]);
+        assert!(
+            InferenceActor::from_bytes(&long)
+                .unwrap_err()
+                .to_string()
+                .contains("left over")
+        );
+        let mut unchained = bytes;
+        unchained[0] = 3; // action_dim 3: the output layer's 4 values do not match
+        assert!(
+            InferenceActor::from_bytes(&unchained)
+                .unwrap_err()
+                .to_string()
+                .contains("chain")
+        );
     }
 }
