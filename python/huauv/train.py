@@ -329,6 +329,9 @@ def main(argv: list[str] | None = None) -> None:
     if unguarded:
         settings["guarded"] = False
     settings["command"] = "python -m huauv.train " + " ".join(sys.argv[1:] if argv is None else argv)
+    if ray_address == "local":
+        # A cluster of this machine only: on loopback (read when Ray is imported).
+        os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         checkpoint = train(ray_address=None if ray_address == "local" else ray_address, mode=mode,
                            worker_cpus=worker_cpus, learner_cpus=learner_cpus, **settings)
