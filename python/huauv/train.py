@@ -2,8 +2,8 @@
 
     python -m huauv.train --ray auto --out runs/NAME --workers 8 --episodes 2500
 
-Each worker is a Ray actor holding a Rust training worker (its environment and the round's copy
-of the actor); the learner is a Ray actor holding the Rust learner, the shared replay buffer, the
+Each worker actor holds ``envs_per_actor`` of the run's Rust training workers (a vector of
+environments in one process, stepped with the round's copy of the actor); the learner is a Ray actor holding the Rust learner, the shared replay buffer, the
 logs and the checkpoints, placed on the driver's node so that the run folder is where the
 driver is. Every round the learner's actor goes out through Ray's object store once, each worker
 takes its steps with it, and the learner takes the rounds' transitions in worker order and makes
@@ -40,11 +40,13 @@ def _actors(ray):
     # respawn spec, which knows where the lost worker's last delivered round ended.
     @ray.remote(max_restarts=0)
     class WorkerActor:
-        def __init__(self, spec_json: str):
-            self.worker = _huauv.TrainWorker(spec_json)
+        """Several of the run's workers (a vector of environments) in one process."""
 
-        def round(self, actor: bytes, random: bool, version: int) -> tuple[str, int]:
-            return self.worker.round(actor, random), version
+        def __init__(self, spec_jsons: list[str]):
+            self.workers = [_huauv.TrainWorker(spec) for spec in spec_jsons]
+
+        def round(self, actor: bytes, random: bool, version: int) -> list[tuple[str, int]]:
+            return [(w.round(actor, random), version) for w in self.workers]
 
         def pid(self) -> int:
             return os.getpid()
@@ -70,7 +72,7 @@ def _actors(ray):
             self.version += 1
             return self.trainer.actor_bytes(), self.version
 
-        def round(self, *outputs: tuple[str, int]) -> dict[str, Any]:
+        def round(self, outputs: list[tuple[str, int]]) -> dict[str, Any]:
             self.stale += sum(1 for _, version in outputs if version != self.version)
             self.trainer.round([o for o, _ in outputs])
             return self.state()
@@ -93,11 +95,14 @@ class RayTrainer:
     bit for bit) and ``async`` (see ``train``)."""
 
     def __init__(self, settings: dict[str, Any], *, mode: str, worker_cpus: float, learner_cpus: float,
-                 max_learner_restarts: int = 3):
+                 envs_per_actor: int = 1, max_learner_restarts: int = 3):
         if mode not in ("lockstep", "async"):
             raise ArgumentError(f"mode `{mode}`: lockstep or async")
         self.ray = _ray()
+        if envs_per_actor < 1:
+            raise ArgumentError(f"envs_per_actor {envs_per_actor}: at least 1")
         self.mode, self.worker_cpus, self.learner_cpus = mode, worker_cpus, learner_cpus
+        self.envs_per_actor = envs_per_actor
         self.settings = settings
         self.WorkerActor, self.LearnerActor = _actors(self.ray)
         self.lost_rounds = 0
@@ -117,17 +122,22 @@ class RayTrainer:
         specs = ray.get(self.learner.worker_specs.remote())
         self.run_dir = Path(settings.get("out") or settings["resume"])
         self.steps_per_round = json.loads(specs[0])["config"]["steps_per_sync"]
-        self.workers = [self.WorkerActor.options(num_cpus=self.worker_cpus).remote(spec) for spec in specs]
+        # Worker actor g holds the run's workers groups[g] (envs_per_actor of them).
+        m = self.envs_per_actor
+        self.groups = [list(range(i, min(i + m, len(specs)))) for i in range(0, len(specs), m)]
+        self.workers = [self.WorkerActor.options(num_cpus=self.worker_cpus).remote([specs[i] for i in g])
+                        for g in self.groups]
         self.state = ray.get(self.learner.state.remote())
 
-    def _respawn_worker(self, i: int) -> None:
-        """Worker i died mid-round: its round is lost (counted), a new one starts after the
-        episode its last delivered round ended in."""
-        self.lost_rounds += 1
-        self.lost_steps += self.steps_per_round
+    def _respawn_worker(self, g: int) -> None:
+        """Worker actor g died mid-round: its workers' rounds are lost (counted), and a new
+        actor starts each of them after the episode its last delivered round ended in."""
+        group = self.groups[g]
+        self.lost_rounds += len(group)
+        self.lost_steps += len(group) * self.steps_per_round
         self.worker_restarts += 1
-        spec = self.ray.get(self.learner.respawn_spec.remote(i))
-        self.workers[i] = self.WorkerActor.options(num_cpus=self.worker_cpus).remote(spec)
+        specs = self.ray.get([self.learner.respawn_spec.remote(i) for i in group])
+        self.workers[g] = self.WorkerActor.options(num_cpus=self.worker_cpus).remote(specs)
 
     def _resume_learner(self) -> None:
         """The learner died: a new one resumes the run from its last checkpoint, with new
@@ -192,13 +202,13 @@ class RayTrainer:
                 except ray.exceptions.ActorDiedError:
                     self._respawn_worker(i)
                     pending[i] = self.workers[i].round.remote(actor, random, 0)
-        return [outputs[i] for i in range(len(self.workers))]
+        return [o for g in range(len(self.workers)) for o in outputs[g]]
 
     def _lockstep_round(self) -> None:
         ray = self.ray
         actor, version = ray.get(self.learner.actor_bytes.remote())
         outputs = [(o, version) for o, _ in self._round_outputs(actor, self.state["random"])]
-        self.state = ray.get(self.learner.round.remote(*outputs))
+        self.state = ray.get(self.learner.round.remote(outputs))
 
     def _async_rounds(self, on_round=None) -> None:
         """Workers never wait for the learner: each starts its next round, with the newest
@@ -254,6 +264,7 @@ def train(
     ray_address: str | None = None,
     mode: str = "lockstep",
     worker_cpus: float = 1.0,
+    envs_per_actor: int = 1,
     learner_cpus: float = 1.0,
     progress: bool = True,
     **settings: Any,
@@ -276,7 +287,8 @@ def train(
     ray = _ray()
     if not ray.is_initialized():
         ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
-    trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus)
+    trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
+                         envs_per_actor=envs_per_actor)
     bar = _bar(progress, settings.get("episodes", 2500), trainer.state["episodes"])
 
     def show(t: RayTrainer) -> None:
@@ -314,6 +326,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--worker-cpus", type=float, default=1.0)
     p.add_argument("--learner-cpus", type=float, default=1.0)
     p.add_argument("--mode", choices=["lockstep", "async"], default="lockstep")
+    p.add_argument("--envs-per-actor", type=int, default=1,
+                   help="the run's workers per worker actor (a vector of environments in one process)")
     for flag, kind in [("scene", str), ("domain", str), ("episodes", int), ("workers", int), ("seed", int),
                        ("episode-steps", int), ("updates-per-step", float), ("warmup-steps", int),
                        ("batch-size", int), ("hidden", int), ("quantiles", int), ("checkpoint-every", int),
@@ -324,6 +338,7 @@ def main(argv: list[str] | None = None) -> None:
     args = vars(p.parse_args(argv))
     ray_address = args.pop("ray_address")
     worker_cpus, learner_cpus, mode = args.pop("worker_cpus"), args.pop("learner_cpus"), args.pop("mode")
+    envs_per_actor = args.pop("envs_per_actor")
     unguarded = args.pop("unguarded")
     settings = {k: v for k, v in args.items() if v is not None}
     if unguarded:
@@ -334,7 +349,8 @@ def main(argv: list[str] | None = None) -> None:
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         checkpoint = train(ray_address=None if ray_address == "local" else ray_address, mode=mode,
-                           worker_cpus=worker_cpus, learner_cpus=learner_cpus, **settings)
+                           worker_cpus=worker_cpus, learner_cpus=learner_cpus, envs_per_actor=envs_per_actor,
+                           **settings)
     except KeyboardInterrupt:
         sys.exit(130)
     print(f"checkpoint: {checkpoint}")

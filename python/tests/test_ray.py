@@ -68,6 +68,11 @@ def test_lockstep_on_ray_writes_the_same_run_as_huauv_train(cluster, tmp_path):
     assert same_actions(reference, on_ray)
     # Workers ran on both nodes' CPUs: the learner and two workers at half a CPU each.
     assert ray.cluster_resources()["CPU"] == 2.0
+    # Both workers in one actor (a vector of two environments): the same run again.
+    grouped = tmp_path / "grouped"
+    train(out=grouped, envs_per_actor=2, worker_cpus=0.5, learner_cpus=0.5, progress=False, **TINY)
+    for name in ["episodes.csv", "updates.csv", "checkpoint/replay.bin"]:
+        assert (reference / name).read_bytes() == (grouped / name).read_bytes(), name
 
 
 def test_a_run_trained_on_ray_resumes_on_ray_and_with_huauv_train(cluster, tmp_path):
