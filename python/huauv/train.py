@@ -19,7 +19,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -151,6 +153,12 @@ class RayTrainer:
         resume.update(resume=str(self.run_dir), command=self.settings.get("command", "huauv.train"))
         self._start_learner(resume)
 
+    def _check_interrupt(self) -> None:
+        """After a round: on Ctrl-C (flagged by the handler `train` installs), a checkpoint
+        first, then KeyboardInterrupt."""
+        if _INTERRUPTED.is_set():
+            raise KeyboardInterrupt
+
     def run(self, on_round=None) -> Path:
         """To the end of the run; returns the final checkpoint's folder. `on_round(self)` is
         called after each round the learner takes. Ctrl-C writes a checkpoint first, then
@@ -163,6 +171,7 @@ class RayTrainer:
                         self._lockstep_round()
                         if on_round is not None:
                             on_round(self)
+                        self._check_interrupt()
                     else:
                         self._async_rounds(on_round)
                 except ray.exceptions.ActorDiedError as e:
@@ -235,6 +244,7 @@ class RayTrainer:
                 self.state = ray.get(queue.pop(0))
                 if on_round is not None:
                     on_round(self)
+                self._check_interrupt()
                 if self.state["updates"] > actor_updates:
                     # New weights: published once, through the object store.
                     actor, version = ray.get(self.learner.actor_bytes.remote())
@@ -253,6 +263,11 @@ class RayTrainer:
     def summary(self) -> dict[str, Any]:
         return dict(self.state, lost_rounds=self.lost_rounds, lost_steps=self.lost_steps,
                     worker_restarts=self.worker_restarts, learner_restarts=self.learner_restarts)
+
+
+#: Set by the SIGINT handler that `train` installs: a Ctrl-C is acted on between rounds, where a
+#: checkpoint can be written, not wherever Ray's own code happens to be.
+_INTERRUPTED = threading.Event()
 
 
 #: Settings a resumed run may be given (the others are the run's own: see `huauv train --resume`).
@@ -284,9 +299,23 @@ def train(
     writes a checkpoint and raises KeyboardInterrupt."""
     settings = {k: str(v) if isinstance(v, Path) else v for k, v in settings.items()}
     _huauv.check_train(**settings)
+    _INTERRUPTED.clear()
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGINT, lambda *_: _INTERRUPTED.set())
+    try:
+        return _train(ray_address, mode, worker_cpus, learner_cpus, envs_per_actor, progress, settings)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
+
+
+def _train(ray_address, mode, worker_cpus, learner_cpus, envs_per_actor, progress, settings) -> Path:
     ray = _ray()
     if not ray.is_initialized():
         ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
+    if _INTERRUPTED.is_set():
+        raise KeyboardInterrupt
     trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
                          envs_per_actor=envs_per_actor)
     bar = _bar(progress, settings.get("episodes", 2500), trainer.state["episodes"])

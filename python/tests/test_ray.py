@@ -196,12 +196,17 @@ def test_ctrl_c_writes_a_checkpoint_and_exits_cleanly(cluster, tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env=dict(os.environ, RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER="0"),
     )
-    deadline = time.time() + 120
-    while time.time() < deadline and not (out / "updates.csv").exists():
+    # Some updates in (updates.csv gets a row every 100), so the driver is in its rounds.
+    deadline = time.time() + 180
+    log = out / "updates.csv"
+    while time.time() < deadline and not (log.exists() and len(log.read_text().splitlines()) > 1):
         time.sleep(0.5)
-    time.sleep(3)  # some rounds in
     proc.send_signal(signal.SIGINT)
-    stdout, stderr = proc.communicate(timeout=120)
+    try:
+        stdout, stderr = proc.communicate(timeout=180)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        raise
     assert proc.returncode == 130, stderr[-3000:]
     assert "interrupted: checkpoint written to" in stderr
     state = (out / "checkpoint" / "state.json").read_text()
