@@ -29,13 +29,14 @@ from huauv import _huauv
 from huauv.train import RayTrainer
 
 
-def timed_run(trainer: RayTrainer, seconds: float) -> tuple[float, float]:
-    """Env steps/s and updates/s of `trainer` over `seconds`, after its warm-up."""
+def timed_run(trainer: RayTrainer, seconds: float, learning: bool = True) -> tuple[float, float]:
+    """Env steps/s and updates/s of `trainer` over `seconds`, from the end of its warm-up (and,
+    when `learning`, its first updates)."""
     marks: dict = {}
 
     def on_round(t: RayTrainer) -> None:
         s = t.state
-        if "t0" not in marks and not s["random"] and s["updates"] > 0:
+        if "t0" not in marks and not s["random"] and (s["updates"] > 0 or not learning):
             marks.update(t0=time.perf_counter(), steps0=s["env_steps"], updates0=s["updates"])
         if "t0" in marks and time.perf_counter() - marks["t0"] >= seconds:
             marks.update(t1=time.perf_counter(), steps1=s["env_steps"], updates1=s["updates"])
@@ -96,10 +97,7 @@ def main() -> None:
                                     updates_per_step=float(upd))
                     _huauv.check_train(**settings)
                     t = RayTrainer(settings, mode=mode, worker_cpus=min(1.0, 1.0 / k), learner_cpus=0.5)
-                    if upd == "0":
-                        sps, ups = timed_run_no_updates(t, args.seconds)
-                    else:
-                        sps, ups = timed_run(t, args.seconds)
+                    sps, ups = timed_run(t, args.seconds, learning=upd != "0")
                     rows.append((f"ray {mode}", k, upd, sps, ups))
                     print(rows[-1], flush=True)
     finally:
@@ -114,25 +112,6 @@ def main() -> None:
             w = csv.writer(f)
             w.writerow(["trainer", "workers", "updates_per_step", "env_steps_per_s", "updates_per_s"])
             w.writerows([(n, k, u, f"{s:.1f}", f"{x:.1f}") for n, k, u, s, x in rows])
-
-
-def timed_run_no_updates(trainer: RayTrainer, seconds: float) -> tuple[float, float]:
-    """As `timed_run`, for a run that makes no updates (its warm-up ends at its step count)."""
-    marks: dict = {}
-
-    def on_round(t: RayTrainer) -> None:
-        s = t.state
-        if "t0" not in marks and not s["random"]:
-            marks.update(t0=time.perf_counter(), steps0=s["env_steps"])
-        if "t0" in marks and time.perf_counter() - marks["t0"] >= seconds:
-            marks.update(t1=time.perf_counter(), steps1=s["env_steps"])
-            raise StopIteration
-
-    try:
-        trainer.run(on_round=on_round)
-    except StopIteration:
-        pass
-    return (marks["steps1"] - marks["steps0"]) / (marks["t1"] - marks["t0"]), 0.0
 
 
 if __name__ == "__main__":

@@ -471,21 +471,18 @@ pub fn bench_dsac(
 }
 
 /// One row of `huauv bench vector`: a [`VectorEnv`](crate::vector::VectorEnv) of `envs`
-/// envs on `threads` threads, stepped with pre-drawn uniform actions in [-1, 1]^2.
+/// envs stepped on `threads` threads, with pre-drawn uniform actions in [-1, 1]^2.
 #[derive(Clone, Debug)]
 pub struct VectorBenchRow {
     pub envs: usize,
+    /// The threads that stepped envs ([`VectorEnv::active_threads`](crate::vector::VectorEnv::active_threads)).
     pub threads: usize,
     pub env_steps_per_s: f64,
 }
 
 impl VectorBenchRow {
-    /// Threads that actually step envs (the vector env gives each thread a few envs at least).
-    pub fn threads_used(&self) -> usize {
-        self.threads.min(self.envs.div_ceil(4)).max(1)
-    }
     pub fn env_steps_per_s_per_core(&self) -> f64 {
-        self.env_steps_per_s / self.threads_used() as f64
+        self.env_steps_per_s / self.threads as f64
     }
 }
 
@@ -527,7 +524,7 @@ pub fn bench_vector_env(
         }
         rows.push(VectorBenchRow {
             envs: n,
-            threads: venv.threads(),
+            threads: venv.active_threads(),
             env_steps_per_s: steps as f64 / t0.elapsed().as_secs_f64(),
         });
     }

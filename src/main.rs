@@ -949,7 +949,7 @@ fn bench_vector(
         println!(
             "{:>6} {:>8} {:>14.0} {:>18.0}",
             r.envs,
-            r.threads_used(),
+            r.threads,
             r.env_steps_per_s,
             r.env_steps_per_s_per_core()
         );

@@ -120,6 +120,11 @@ impl LissajousPath {
         if self.covers(arc_m) {
             return;
         }
+        // A look-ahead already built the whole table aside (the same bits): lookups beyond
+        // the prefix read it, so there is nothing to build twice.
+        if self.whole_arc_m.get().is_some() {
+            return;
+        }
         let mut table = std::mem::take(&mut self.arc_m);
         while !Self::table_is_whole(&table) && !(arc_m < *table.last().unwrap_or(&0.0)) {
             let last = table.len() - 1 + ARC_TABLE_CHUNK;

@@ -638,11 +638,9 @@ impl VectorEnv {
     where
         F: Fn(&mut Slot, usize, &mut StepRows<'_>, usize) -> Result<()> + Sync,
     {
-        let n = self.slots.len();
         let (o, t) = (self.observation_len, self.n_targets);
-        // A few envs per thread at least: below that a thread costs more than it saves.
-        let chunks = self.threads.clamp(1, n.div_ceil(4).max(1));
-        let per_chunk = n.div_ceil(chunks);
+        let chunks = self.active_threads();
+        let per_chunk = self.slots.len().div_ceil(chunks);
         let run = |slots: &mut [Slot], mut rows: StepRows<'_>, first: usize| -> Result<()> {
             for (i, slot) in slots.iter_mut().enumerate() {
                 f(slot, i, &mut rows, first + i)?;
@@ -660,56 +658,41 @@ impl VectorEnv {
             let take = per_chunk.min(rest_slots.len());
             let (s, s_rest) = rest_slots.split_at_mut(take);
             let (r, r_rest) = rest_rows.split_at(take, o, t);
-            parts.push(std::sync::Mutex::new(Some((s, r, first))));
+            parts.push((s, r, first));
             rest_slots = s_rest;
             rest_rows = r_rest;
             first += take;
         }
-        let run = &run;
-        let Some(pool) = &self.pool else {
-            return parts.into_iter().try_for_each(|part| {
-                let (s, r, first) = part.into_inner().ok().flatten().expect("each part once");
-                run(s, r, first)
-            });
-        };
-        // The caller steps chunk 0 while the workers step the others: one thread fewer to
-        // wake per call (a wake-up costs tens of microseconds on a VM) and the caller, already
-        // running, never idles. A worker keeps its chunk from call to call while the worker
-        // count matches the chunks (so an env's memory stays in one core's cache).
-        let mut parts = parts.into_iter();
-        let head = parts.next().and_then(|p| p.into_inner().ok().flatten());
-        let tail: Vec<_> = parts.collect();
-        let results: Vec<std::sync::Mutex<Option<Result<()>>>> = (0..tail.len())
-            .map(|_| std::sync::Mutex::new(None))
-            .collect();
-        let guarded = |s, r, first| {
+        let guarded = |(s, r, first)| {
             std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
                 .unwrap_or_else(|_| Err(Error::State("a vector env worker thread panicked".into())))
         };
-        let guarded = &guarded;
+        let Some(pool) = &self.pool else {
+            return parts.into_iter().try_for_each(guarded);
+        };
+        // The caller steps chunk 0 while the workers step the others: one thread fewer to
+        // wake per call (a wake-up costs tens of microseconds on a VM), and the caller, already
+        // running, never idles.
+        let mut parts = parts.into_iter();
+        let head = parts.next();
+        let mut results: Vec<Result<()>> = (0..parts.len()).map(|_| Ok(())).collect();
         let mut first_result = Ok(());
+        let guarded = &guarded;
         pool.in_place_scope(|scope| {
-            for (part, slot) in tail.iter().zip(&results) {
-                scope.spawn(move |_| {
-                    if let Some((s, r, first)) = part.lock().ok().and_then(|mut p| p.take()) {
-                        let result = guarded(s, r, first);
-                        if let Ok(mut slot) = slot.lock() {
-                            *slot = Some(result);
-                        }
-                    }
-                });
+            for (part, slot) in parts.zip(results.iter_mut()) {
+                scope.spawn(move |_| *slot = guarded(part));
             }
-            if let Some((s, r, first)) = head {
-                first_result = guarded(s, r, first);
+            if let Some(part) = head {
+                first_result = guarded(part);
             }
         });
-        std::iter::once(first_result)
-            .chain(results.into_iter().map(|m| {
-                m.into_inner().ok().flatten().unwrap_or_else(|| {
-                    Err(Error::State("a vector env worker thread stopped".into()))
-                })
-            }))
-            .collect()
+        std::iter::once(first_result).chain(results).collect()
+    }
+
+    /// The threads a step uses: `threads`, but a few envs per thread at least (below that a
+    /// thread costs more than it saves).
+    pub fn active_threads(&self) -> usize {
+        self.threads.clamp(1, self.slots.len().div_ceil(4).max(1))
     }
 }
 

@@ -70,7 +70,10 @@ def _actors(ray):
             return dict(self.trainer.progress(), done=self.trainer.done(), random=self.trainer.random_round(),
                         version=self.version, stale_rounds=self.stale)
 
+        @ray.method(num_returns=2)
         def actor_bytes(self) -> tuple[bytes, int]:
+            """The round's actor and its version, as two objects: the driver passes the
+            actor's reference on to the workers and reads only the version."""
             self.version += 1
             return self.trainer.actor_bytes(), self.version
 
@@ -197,11 +200,17 @@ class RayTrainer:
         except (self.ray.exceptions.ActorDiedError, self.ray.exceptions.GetTimeoutError):
             return False
 
-    def _round_outputs(self, actor, random: bool) -> list:
+    def _publish_actor(self):
+        """The learner's actor, in the object store once (a reference, for the workers to
+        read), and its version."""
+        actor_ref, version_ref = self.learner.actor_bytes.remote()
+        return actor_ref, self.ray.get(version_ref)
+
+    def _round_outputs(self, actor, random: bool, version: int) -> list:
         """Every worker's round with `actor`; a worker that dies is replaced and its round run
         again by the new worker (the dead one's steps are lost, counted)."""
         ray = self.ray
-        pending = {i: w.round.remote(actor, random, 0) for i, w in enumerate(self.workers)}
+        pending = {i: w.round.remote(actor, random, version) for i, w in enumerate(self.workers)}
         outputs = {}
         while pending:
             for i, ref in list(pending.items()):
@@ -210,21 +219,20 @@ class RayTrainer:
                     del pending[i]
                 except ray.exceptions.ActorDiedError:
                     self._respawn_worker(i)
-                    pending[i] = self.workers[i].round.remote(actor, random, 0)
+                    pending[i] = self.workers[i].round.remote(actor, random, version)
         return [o for g in range(len(self.workers)) for o in outputs[g]]
 
     def _lockstep_round(self) -> None:
-        ray = self.ray
-        actor, version = ray.get(self.learner.actor_bytes.remote())
-        outputs = [(o, version) for o, _ in self._round_outputs(actor, self.state["random"])]
-        self.state = ray.get(self.learner.round.remote(outputs))
+        actor, version = self._publish_actor()
+        outputs = self._round_outputs(actor, self.state["random"], version)
+        self.state = self.ray.get(self.learner.round.remote(outputs))
 
     def _async_rounds(self, on_round=None) -> None:
         """Workers never wait for the learner: each starts its next round, with the newest
         actor, as soon as its last one is in; the learner takes the rounds as they come, at
         most `2 K` queued (a worker whose round would overflow the queue waits for it)."""
         ray = self.ray
-        actor, version = ray.get(self.learner.actor_bytes.remote())
+        actor, version = self._publish_actor()
         actor_updates = self.state["updates"]
         random = self.state["random"]
         inflight = {w.round.remote(actor, random, version): i for i, w in enumerate(self.workers)}
@@ -246,8 +254,7 @@ class RayTrainer:
                     on_round(self)
                 self._check_interrupt()
                 if self.state["updates"] > actor_updates:
-                    # New weights: published once, through the object store.
-                    actor, version = ray.get(self.learner.actor_bytes.remote())
+                    actor, version = self._publish_actor()
                     actor_updates = self.state["updates"]
                 random = self.state["random"]
             if not self.state["done"]:

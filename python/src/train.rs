@@ -71,7 +71,6 @@ fn options(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<TrainOptions> {
 #[pyclass(module = "huauv._huauv")]
 pub struct Trainer {
     inner: Option<RustTrainer>,
-    worker_specs: Vec<String>,
 }
 
 impl Trainer {
@@ -91,21 +90,19 @@ impl Trainer {
         let options = options(kwargs)?;
         guarded(|| {
             let spec = options.spec()?;
-            let (trainer, specs) = RustTrainer::open(&spec)?;
-            let worker_specs = specs
-                .iter()
-                .map(|s| serde_json::to_string(s).unwrap_or_default())
-                .collect();
             Ok(Trainer {
-                inner: Some(trainer),
-                worker_specs,
+                inner: Some(RustTrainer::open(&spec)?),
             })
         })
     }
 
     /// One JSON `WorkerSpec` per worker, in worker order: what `TrainWorker` is built from.
-    fn worker_specs(&self) -> Vec<String> {
-        self.worker_specs.clone()
+    fn worker_specs(&self) -> PyResult<Vec<String>> {
+        self.get()?
+            .worker_specs()
+            .iter()
+            .map(|s| serde_json::to_string(s).map_err(|e| json_error("worker spec", e)))
+            .collect()
     }
 
     /// The JSON spec that restarts worker `id` after it was lost (see `huauv.train`).

@@ -53,7 +53,7 @@ use std::f32::consts::PI;
 
 use crate::error::Result;
 use crate::math::Vec2;
-use crate::scene::{Scene, TaskConfig};
+use crate::scene::TaskConfig;
 use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
@@ -130,12 +130,6 @@ impl Bug2Config {
             orbit_standoff_m: 0.8,
             orbit_gain_rad_per_m: 1.5,
         }
-    }
-
-    /// Refuses a scene whose tank is not the one the safety layer decodes positions for
-    /// ([`SafetyConfig::check_tank`]).
-    pub fn check_tank(&self, what: &str, scene: &Scene) -> Result<()> {
-        self.safety.check_tank(what, scene)
     }
 }
 
@@ -385,7 +379,7 @@ impl Policy for Bug2Policy {
     }
 
     /// Refuses a tank of another size than the configured one (see
-    /// [`Bug2Config::check_tank`]).
+    /// [`SafetyConfig::check_tank`]).
     fn check(&self, env: &MonitoringEnv) -> Result<()> {
         self.config.safety.check_tank("policy bug2", env.scene())
     }

@@ -27,9 +27,9 @@
 //!   the corridor ahead; at the stop distance the vehicle stops and, unless the command
 //!   already turns briskly, turns towards the freer side.
 //!
-//! The settings are the safety layer's ([`SafetyConfig::for_task`], shared with Bug2: footprint 0.36 m, margin 0.2 m, stop
-//! 0.12 m, escape 0.5 m in air and 0.6 m under water), so a guarded policy and Bug2 share the
-//! same low-level safety and differ in what they decide to do. On the command line a guarded
+//! The settings are the safety layer's, shared with Bug2 ([`SafetyConfig::for_task`]:
+//! footprint 0.36 m, margin 0.2 m, stop 0.12 m, escape 0.5 m in air and 0.6 m under water), so
+//! a guarded policy and Bug2 share the same low-level safety and differ in what they decide to do. On the command line a guarded
 //! policy is `guarded:NAME`, e.g. `guarded:dsac` or `guarded:dsac:runs/NAME`.
 //!
 //! A non-finite command is passed on untouched, so that the environment refuses it with its

@@ -424,8 +424,9 @@ pub struct Trainer {
 }
 
 impl Trainer {
-    /// Opens a run (new, or resumed from its checkpoint) and says how to start its workers.
-    pub fn open(spec: &TrainSpec) -> Result<(Trainer, Vec<WorkerSpec>)> {
+    /// Opens a run, new or resumed from its checkpoint ([`Trainer::worker_specs`] says how to
+    /// start its workers).
+    pub fn open(spec: &TrainSpec) -> Result<Trainer> {
         let out = &spec.out;
         std::fs::create_dir_all(out).map_err(|source| Error::Io {
             path: out.clone(),
@@ -579,9 +580,14 @@ impl Trainer {
             steps_learning: 0,
             last_stats: UpdateStats::default(),
             actor,
-            worker_specs: worker_specs.clone(),
+            worker_specs,
         };
-        Ok((trainer, worker_specs))
+        Ok(trainer)
+    }
+
+    /// How to start the run's workers, in worker order.
+    pub fn worker_specs(&self) -> &[WorkerSpec] {
+        &self.worker_specs
     }
 
     /// How to start worker `id` again after it was lost mid-round: from the episode after the
@@ -738,8 +744,12 @@ impl Trainer {
 /// Trains (or resumes) a run; see the module docs. Each round's workers run side by side on
 /// threads of their own.
 pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<TrainSummary> {
-    let (mut trainer, specs) = Trainer::open(spec)?;
-    let mut workers: Vec<TrainWorker> = specs.iter().map(TrainWorker::new).collect();
+    let mut trainer = Trainer::open(spec)?;
+    let mut workers: Vec<TrainWorker> = trainer
+        .worker_specs()
+        .iter()
+        .map(TrainWorker::new)
+        .collect();
     while !trainer.done() {
         let (actor, random) = (trainer.actor(), trainer.random_round());
         let outputs: Vec<Result<RoundOutput>> = std::thread::scope(|s| {
