@@ -673,23 +673,54 @@ fn the_shipped_dsac_policy_was_trained_through_the_guard_and_runs_under_it() {
 }
 
 #[test]
-fn the_guard_and_bug2_refuse_a_tank_of_another_size_by_name() {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/env1.toml"))
-        .expect("env1.toml")
-        .replace("size_x_m = 10.0", "size_x_m = 12.0");
-    let scene = Scene::from_toml_str(&text, "wide.toml").expect("a 12 m x 10 m tank");
-    let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
-    for name in ["guarded:pursuit", "bug2"] {
-        let mut policy = policy_by_name(name, &env.scene().task.clone()).expect(name);
-        let err = run_episode(&mut env, policy.as_mut(), 0, Some(10)).expect_err("refused");
-        let message = err.to_string();
-        assert!(
-            message.contains("12 m x 10 m")
-                && message.contains("10 m x 10 m")
-                && message.contains("env1")
-                && message.contains(name.trim_start_matches("guarded:")),
-            "{name}: {message}"
-        );
+fn the_safety_layer_takes_the_tank_from_the_scene_and_the_footprint_from_the_vehicle() {
+    use huauv::agents::safety::SafetyConfig;
+    let mut scene = Scene::builtin("env2").expect("env2");
+    scene.tank.size_x_m = 12.0;
+    let shipped = VehicleParams::builtin();
+    let config = SafetyConfig::for_scene(&scene, &shipped);
+    assert_eq!(config.tank_half_size_m, [6.0, 5.0]);
+    // The shipped box's 0.354 m corner stays at the rounded-up default; a wider box widens it.
+    assert_eq!(config.footprint_radius_m, 0.36);
+    let mut wide = shipped.clone();
+    wide.body.half_extents_m = [0.4, 0.3, 0.1];
+    let config = SafetyConfig::for_scene(&scene, &wide);
+    assert!((config.footprint_radius_m - 0.5).abs() < 1e-6);
+    assert_eq!(config.v_max_m_s, scene.task.v_max_m_s);
+}
+
+#[test]
+fn the_guard_and_bug2_drive_a_tank_of_another_size() {
+    // An 8 m x 8 m tank with the risers (the targets' paths shrunk to fit) and a 12 m x 10 m
+    // one: the safety layer decodes positions and places the walls with the scene's tank (it
+    // once refused any tank but the paper's 10 m x 10 m).
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/env2.toml"))
+        .expect("env2.toml");
+    let small = text
+        .replace("size_x_m = 10.0", "size_x_m = 8.0")
+        .replace("size_y_m = 10.0", "size_y_m = 8.0")
+        .replace("amplitude_m = [2.0, 5.0]", "amplitude_m = [1.5, 3.5]");
+    let wide = text.replace("size_x_m = 10.0", "size_x_m = 12.0");
+    for (text, origin) in [(small, "small.toml"), (wide, "wide.toml")] {
+        let scene = Scene::from_toml_str(&text, origin).expect(origin);
+        for domain in [Domain::Air, Domain::Water] {
+            let mut env = MonitoringEnv::new(scene.clone(), domain, VehicleParams::builtin());
+            for name in ["guarded:pursuit", "bug2"] {
+                for seed in 0..3 {
+                    let mut policy = policy_by_name(name, &scene.task).expect(name);
+                    let summary = run_episode(&mut env, policy.as_mut(), seed, Some(2000))
+                        .expect("the tank is driven");
+                    assert_eq!(
+                        summary.collisions, 0,
+                        "{origin} {name} {domain} seed {seed}: {summary:?}"
+                    );
+                    assert!(
+                        summary.visits.iter().sum::<u32>() > 0,
+                        "{origin} {name} {domain} seed {seed} reaches a target: {summary:?}"
+                    );
+                }
+            }
+        }
     }
 }
 

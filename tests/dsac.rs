@@ -923,9 +923,9 @@ fn without_target_velocity_the_input_is_the_positions_only_layout() {
     }
     // By default the networks see the paper's positions-only input, as the shipped policy does.
     assert!(!DsacConfig::default().target_velocity);
-    let shipped = huauv::agents::dsac::DsacPolicy::shipped(&env.scene().task).unwrap();
+    let mut shipped = huauv::agents::dsac::DsacPolicy::shipped(&env.scene().task).unwrap();
     use huauv::agents::Policy;
-    shipped.check(&env).unwrap();
+    shipped.prepare(env.scene(), env.vehicle()).unwrap();
     assert_eq!(
         shipped.actor().obs_dim(),
         env.observation_len() - 2 * n,

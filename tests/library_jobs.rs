@@ -352,7 +352,7 @@ fn run_with_an_unreachable_viewer_says_so_and_succeeds() {
 }
 
 #[test]
-fn training_through_the_guard_refuses_a_tank_it_was_not_built_for() {
+fn training_through_the_guard_fits_the_guard_to_a_tank_of_another_size() {
     let dir = tmp_dir("guard_tank");
     let scene = dir.join("wide.toml");
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/scenes/env1.toml"))
@@ -364,22 +364,12 @@ fn training_through_the_guard_refuses_a_tank_it_was_not_built_for() {
         scene: scene.display().to_string(),
         ..tiny_run(&dir.join("run"))
     };
-    let err = train::run(&options, &mut Counts::default())
-        .unwrap_err()
-        .to_string();
+    let outcome = train::run(&options, &mut Counts::default()).unwrap();
     assert!(
-        err.contains("training through the safety guard") && err.contains("14 m x 10 m"),
-        "{err}"
+        outcome.summary.config.guarded,
+        "the default trains through the guard"
     );
-    assert!(!dir.join("run/checkpoint").exists(), "nothing trained");
-    // Unguarded, the same tank trains.
-    let options = TrainOptions {
-        scene: scene.display().to_string(),
-        guarded: Some(false),
-        episodes: 1,
-        ..tiny_run(&dir.join("run_bare"))
-    };
-    train::run(&options, &mut Counts::default()).unwrap();
+    assert!(dir.join("run/checkpoint").exists());
     std::fs::remove_dir_all(dir).ok();
 }
 

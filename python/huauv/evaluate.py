@@ -23,8 +23,8 @@ class Policy:
     :func:`evaluate`.
     """
 
-    def __init__(self, name: str, scene: str = "env1") -> None:
-        self._policy = _huauv.Policy(str(name), str(scene))
+    def __init__(self, name: str, scene: str = "env1", vehicle: str | os.PathLike[str] | None = None) -> None:
+        self._policy = _huauv.Policy(str(name), str(scene), None if vehicle is None else str(vehicle))
         self.name = self._policy.name
 
     def reset(self, seed: int = 0) -> None:
@@ -44,9 +44,10 @@ class Policy:
         return f"huauv.Policy({self.name!r})"
 
 
-def policy(name: str, scene: str = "env1") -> Policy:
-    """The project's policy ``name`` (see :class:`Policy`)."""
-    return Policy(name, scene)
+def policy(name: str, scene: str = "env1", vehicle: str | os.PathLike[str] | None = None) -> Policy:
+    """The project's policy ``name`` for ``scene`` (its task and tank) and ``vehicle`` (a vehicle
+    .toml, default the shipped one; the safety layer takes its footprint), see :class:`Policy`."""
+    return Policy(name, scene, vehicle)
 
 
 def evaluate(

@@ -18,12 +18,24 @@ use huauv::{Domain, Observation, Scene};
 
 use crate::errors::{bad_argument, guarded, guarded_py};
 
+/// `name` by [`policy_by_name`], readied for `scene` and `vehicle`.
+fn prepared_policy(
+    name: &str,
+    scene: &Scene,
+    vehicle: &VehicleParams,
+) -> huauv::Result<Box<dyn huauv::agents::Policy>> {
+    let mut policy = policy_by_name(name, &scene.task)?;
+    policy.prepare(scene, vehicle)?;
+    Ok(policy)
+}
+
 /// A policy of the project (bug2, oracle, pursuit, dsac, guarded:NAME, dsac:PATH, ...), one
 /// instance per row of the batches it is given.
 #[pyclass(module = "huauv._huauv")]
 pub struct Policy {
     name: String,
-    task: TaskConfig,
+    scene: Scene,
+    vehicle: VehicleParams,
     n_targets: usize,
     observation_len: usize,
     rows: Mutex<Vec<Box<dyn huauv::agents::Policy>>>,
@@ -32,20 +44,23 @@ pub struct Policy {
 
 #[pymethods]
 impl Policy {
-    /// `name` as on the command line; `scene` gives the task (action bounds, observation).
+    /// `name` as on the command line; `scene` gives the task (action bounds, observation) and
+    /// the tank, `vehicle` (a .toml, default the shipped one) the footprint.
     #[new]
-    #[pyo3(signature = (name, scene = "env1"))]
-    fn new(name: &str, scene: &str) -> PyResult<Self> {
+    #[pyo3(signature = (name, scene = "env1", vehicle = None))]
+    fn new(name: &str, scene: &str, vehicle: Option<&str>) -> PyResult<Self> {
         guarded(|| {
             let scene = Scene::load(scene)?;
-            let first = policy_by_name(name, &scene.task)?;
+            let vehicle = crate::env::load_vehicle(vehicle)?;
+            let first = prepared_policy(name, &scene, &vehicle)?;
             let observation_len =
                 Observation::len_for(scene.targets.count, scene.task.range_sectors);
             Ok(Policy {
                 name: name.to_string(),
                 n_targets: scene.targets.count,
                 observation_len,
-                task: scene.task.clone(),
+                scene,
+                vehicle,
                 rows: Mutex::new(vec![first]),
                 seed: Mutex::new(None),
             })
@@ -89,7 +104,7 @@ impl Policy {
                 let mut rows = self.rows.lock().unwrap_or_else(|p| p.into_inner());
                 let seed = *self.seed.lock().unwrap_or_else(|p| p.into_inner());
                 while rows.len() < shape[0] {
-                    let mut p = policy_by_name(&self.name, &self.task)?;
+                    let mut p = prepared_policy(&self.name, &self.scene, &self.vehicle)?;
                     if let Some(s) = seed {
                         p.reset(s.wrapping_add(rows.len() as u64));
                     }
@@ -99,7 +114,8 @@ impl Policy {
                 for (row, p) in values.chunks(self.observation_len).zip(rows.iter_mut()) {
                     let obs = Observation::from_values(row.to_vec(), self.n_targets)?;
                     let a = p.act(&obs);
-                    out.extend_from_slice(&a.to_unit(self.task.v_max_m_s, self.task.w_max_rad_s));
+                    let task = &self.scene.task;
+                    out.extend_from_slice(&a.to_unit(task.v_max_m_s, task.w_max_rad_s));
                 }
                 Ok(out)
             })

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import signal
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,3 +119,32 @@ def test_results_are_refused_over_existing_ones_unless_forced(tmp_path):
     with pytest.raises(huauv.errors.StateError, match="already holds results"):
         huauv.evaluate(steer, out=tmp_path / "r", **{**SMALL, "trials": 1})
     huauv.evaluate(steer, out=tmp_path / "r", force=True, **{**SMALL, "trials": 1})
+
+
+def test_a_policy_is_fitted_to_its_scene_as_the_runner_fits_it(tmp_path):
+    # A 12 m x 10 m tank: Bug2 decodes positions with it, in `evaluate` and acting on a
+    # Gymnasium env's observations alike (its safety layer once assumed the paper's 10 m tank).
+    text = (Path(__file__).resolve().parents[2] / "scenes" / "env2.toml").read_text()
+    wide = tmp_path / "wide.toml"
+    wide.write_text(text.replace("size_x_m = 10.0", "size_x_m = 12.0").replace('name = "env2"', 'name = "wide"'))
+    result = huauv.evaluate(huauv.policy("bug2"), out=tmp_path / "eval", scenes=[str(wide)], domains=["air"],
+                            trials=1, horizon=600, seed=2, progress=False)
+    trial = result["trials"][0]
+    env = huauv.MonitoringEnv(scene=str(wide), domain="air", horizon_steps=600)
+    fitted, unfitted = huauv.policy("bug2", scene=str(wide)), huauv.policy("bug2")
+    obs, _ = env.reset(seed=int(trial["seed"]))
+    fitted.reset(int(trial["seed"]))
+    unfitted.reset(int(trial["seed"]))
+    steps, differ = 0, 0
+    done = False
+    while not done:
+        action = fitted(obs)
+        differ += int(not np.array_equal(action, unfitted(obs)))
+        obs, _, terminated, truncated, info = env.step(action)
+        steps += 1
+        done = terminated or truncated
+    stats = env.episode_stats()
+    assert steps == trial["steps"] == 600
+    assert list(stats["visits"]) == list(trial["visits"]), (stats, trial)
+    assert differ > 0, "a 10 m safety layer would act otherwise in this tank"
+    env.close()

@@ -53,8 +53,9 @@ use std::f32::consts::PI;
 
 use crate::error::Result;
 use crate::math::Vec2;
-use crate::scene::TaskConfig;
-use crate::task::{Action, MonitoringEnv, Observation};
+use crate::physics::vehicle::VehicleParams;
+use crate::scene::{Scene, TaskConfig};
+use crate::task::{Action, Observation};
 
 use super::Policy;
 use super::safety::{EscapeRule, SafetyLayer, Surroundings, View, wrap_angle_rad};
@@ -378,10 +379,10 @@ impl Policy for Bug2Policy {
         "bug2"
     }
 
-    /// Refuses a tank of another size than the configured one (see
-    /// [`SafetyConfig::check_tank`]).
-    fn check(&self, env: &MonitoringEnv) -> Result<()> {
-        self.config.safety.check_tank("policy bug2", env.scene())
+    /// Fits the safety layer to the tank and the vehicle ([`SafetyConfig::fit`]).
+    fn prepare(&mut self, scene: &Scene, vehicle: &VehicleParams) -> Result<()> {
+        self.config.safety.fit(scene, vehicle);
+        Ok(())
     }
 
     fn reset(&mut self, _seed: u64) {

@@ -36,7 +36,8 @@
 //! usual error instead of the guard hiding it.
 
 use crate::error::Result;
-use crate::scene::TaskConfig;
+use crate::physics::vehicle::VehicleParams;
+use crate::scene::{Scene, TaskConfig};
 use crate::task::{Action, MonitoringEnv, Observation};
 
 use super::Policy;
@@ -124,11 +125,6 @@ pub struct Guard {
 }
 
 impl Guard {
-    /// With the safety settings of Bug2 for `task`.
-    pub fn for_task(task: &TaskConfig) -> Self {
-        Guard::new(SafetyConfig::for_task(task))
-    }
-
     pub fn new(config: SafetyConfig) -> Self {
         Guard {
             surroundings: Surroundings::new(&config),
@@ -325,14 +321,11 @@ impl Policy for SafetyGuard {
         self.guard.reset();
     }
 
-    /// Also refuses a scene whose tank is not the size the guard places the walls for: it
-    /// would stop at walls that are not there, or miss those that are.
-    fn check(&self, env: &MonitoringEnv) -> Result<()> {
-        self.guard.config.check_tank(
-            &format!("policy {} (its safety guard)", self.name),
-            env.scene(),
-        )?;
-        self.inner.check(env)
+    /// Fits the guard to the tank (where it places the walls) and the vehicle, then readies
+    /// the inner policy.
+    fn prepare(&mut self, scene: &Scene, vehicle: &VehicleParams) -> Result<()> {
+        self.guard.config.fit(scene, vehicle);
+        self.inner.prepare(scene, vehicle)
     }
 
     fn act(&mut self, observation: &Observation) -> Action {

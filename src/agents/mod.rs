@@ -11,8 +11,9 @@ pub mod safety;
 use rand::RngExt;
 
 use crate::error::{Error, Result};
+use crate::physics::vehicle::VehicleParams;
 use crate::rng::{self, SimRng};
-use crate::scene::TaskConfig;
+use crate::scene::{Scene, TaskConfig};
 use crate::task::{Action, MonitoringEnv, Observation};
 
 /// A controller for the monitoring task.
@@ -21,9 +22,12 @@ pub trait Policy: Send {
     fn name(&self) -> &str;
     /// Called at the start of each episode with the episode's seed.
     fn reset(&mut self, _seed: u64) {}
-    /// Whether this policy can drive `env` (a learned policy checks its input size); the
-    /// runners call it before the first step.
-    fn check(&self, _env: &MonitoringEnv) -> Result<()> {
+    /// Readies the policy for episodes in `scene` with `vehicle`, or refuses a scene it cannot
+    /// drive (a learned policy checks its input size). The safety layer of Bug2 and the guard
+    /// takes the tank's size and the vehicle's footprint from here. The runners call it before
+    /// an episode's first step; a policy built by name and never prepared assumes the paper's
+    /// 10 m x 10 m tank and the shipped vehicle.
+    fn prepare(&mut self, _scene: &Scene, _vehicle: &VehicleParams) -> Result<()> {
         Ok(())
     }
     /// The action for this observation.

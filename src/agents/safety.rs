@@ -18,8 +18,8 @@
 
 use std::f32::consts::{PI, TAU};
 
-use crate::error::{Error, Result};
 use crate::math::Vec2;
+use crate::physics::vehicle::VehicleParams;
 use crate::scene::{Scene, TaskConfig};
 use crate::task::Observation;
 
@@ -43,12 +43,14 @@ pub struct MotionLimits {
     pub escape_distance_m: f32,
 }
 
-/// Settings of the safety layer. [`SafetyConfig::for_task`] takes the bounds and scales from
-/// a scene's task; the other defaults are documented per field.
+/// Settings of the safety layer. [`SafetyConfig::for_scene`] takes the bounds and scales from
+/// a scene's task, the tank's size from the scene and the footprint from the vehicle; the other
+/// defaults are documented per field.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SafetyConfig {
-    /// Half sizes of the tank (m), to turn the observation's normalised position into metres.
-    /// Default 5 x 5 m, the paper's 10 m x 10 m tank (the observation does not carry it).
+    /// Half sizes of the tank (m), to turn the observation's normalised position into metres
+    /// (the observation does not carry them). From the scene ([`SafetyConfig::fit`]); 5 x 5 m,
+    /// the paper's 10 m x 10 m tank, until then.
     pub tank_half_size_m: [f32; 2],
     /// Range by which the observation normalises ranges (m); from the task (10 m).
     pub common_max_range_m: f32,
@@ -57,7 +59,9 @@ pub struct SafetyConfig {
     pub w_max_rad_s: f32,
     /// Control period (s); from the task (0.1 s).
     pub control_dt_s: f32,
-    /// Radius of the vehicle's footprint (m). Default 0.36 m, the 0.5 x 0.5 m box's corner.
+    /// Radius of the vehicle's footprint (m): at least the vehicle's own ([`SafetyConfig::fit`]
+    /// raises it to that). Default 0.36 m, the shipped 0.5 x 0.5 m box's corner (0.354 m)
+    /// rounded up.
     pub footprint_radius_m: f32,
     /// Clearance kept beyond the footprint (m): a corridor is footprint + margin wide on each
     /// side of a path. Default 0.2 m.
@@ -145,23 +149,19 @@ impl SafetyConfig {
         }
     }
 
-    /// Refuses a scene whose tank is not the size that positions are decoded for
-    /// ([`SafetyConfig::tank_half_size_m`]): `what` would place itself and the walls wrongly.
-    pub fn check_tank(&self, what: &str, scene: &Scene) -> Result<()> {
-        let tank = &scene.tank;
-        let [hx, hy] = self.tank_half_size_m;
-        if (tank.half_x_m() - hx).abs() > 1e-3 || (tank.half_y_m() - hy).abs() > 1e-3 {
-            return Err(Error::State(format!(
-                "{what} decodes positions for a {} m x {} m tank \
-                 (SafetyConfig.tank_half_size_m), scene `{}` has a {} m x {} m one",
-                2.0 * hx,
-                2.0 * hy,
-                scene.name,
-                tank.size_x_m,
-                tank.size_y_m
-            )));
-        }
-        Ok(())
+    /// The defaults for `scene`'s task and tank and `vehicle`'s footprint.
+    pub fn for_scene(scene: &Scene, vehicle: &VehicleParams) -> Self {
+        let mut config = SafetyConfig::for_task(&scene.task);
+        config.fit(scene, vehicle);
+        config
+    }
+
+    /// Takes the tank's half sizes from `scene` (positions are decoded with them) and widens
+    /// the footprint to `vehicle`'s where that is larger (corridors must fit the vehicle);
+    /// keeps every other setting.
+    pub fn fit(&mut self, scene: &Scene, vehicle: &VehicleParams) {
+        self.tank_half_size_m = [scene.tank.half_x_m(), scene.tank.half_y_m()];
+        self.footprint_radius_m = self.footprint_radius_m.max(vehicle.footprint_radius_m());
     }
 
     /// Half width of the corridor a path needs (m).

@@ -134,7 +134,7 @@ pub fn run_episode_observed(
     observer: &mut dyn EpisodeObserver,
 ) -> Result<EpisodeSummary> {
     let mut observation = env.reset(seed);
-    policy.check(env)?;
+    policy.prepare(env.scene(), env.vehicle())?;
     policy.reset(seed);
     observer.on_reset(env);
     let limit = max_steps.unwrap_or(u32::MAX);

@@ -595,9 +595,14 @@ impl Policy for DsacPolicy {
             *rng = crate::rng::stream(seed, "dsac/action-noise");
         }
     }
-    fn check(&self, env: &crate::task::MonitoringEnv) -> Result<()> {
-        let n_targets = env.scene().targets.count;
-        let input_len = self.input.input_len(env.observation_len(), n_targets);
+    fn prepare(
+        &mut self,
+        scene: &crate::scene::Scene,
+        _vehicle: &crate::physics::vehicle::VehicleParams,
+    ) -> Result<()> {
+        let n_targets = scene.targets.count;
+        let observation_len = Observation::len_for(n_targets, scene.task.range_sectors);
+        let input_len = self.input.input_len(observation_len, n_targets);
         if input_len != self.actor.obs_dim() {
             return Err(Error::State(format!(
                 "policy {}: its actor takes {} inputs, scene `{}` gives {input_len} (a different \
@@ -605,7 +610,7 @@ impl Policy for DsacPolicy {
                  in the observation)",
                 self.name,
                 self.actor.obs_dim(),
-                env.scene().name,
+                scene.name,
             )));
         }
         Ok(())
@@ -613,7 +618,7 @@ impl Policy for DsacPolicy {
     fn act(&mut self, observation: &Observation) -> Action {
         let input = self.input.input(observation);
         if input.len() != self.actor.obs_dim() {
-            // `check` refuses such a scene before any step; never index out of bounds.
+            // `prepare` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;
         }
         let a = match self.sampled.as_mut() {

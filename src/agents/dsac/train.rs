@@ -24,6 +24,7 @@ use super::nets::InferenceActor;
 use super::replay::{ReplayBuffer, Transition};
 use super::{DsacConfig, EpisodeEnd, GuardAction, NetworkInput};
 use crate::agents::guard::Guard;
+use crate::agents::safety::SafetyConfig;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::rng::{self, SimRng, mix64};
@@ -139,9 +140,12 @@ impl Worker {
         let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let episode_seed = episode_seed(seed, id, episode_index);
         let mut observation = env.reset(episode_seed);
-        let guard = config
-            .guarded
-            .then(|| (Guard::for_task(&scene.task), observation.clone()));
+        let guard = config.guarded.then(|| {
+            (
+                Guard::new(SafetyConfig::for_scene(scene, vehicle)),
+                observation.clone(),
+            )
+        });
         let n = observation.n_targets();
         input.apply(&mut observation.values, n);
         Worker {
@@ -507,11 +511,6 @@ impl Trainer {
             }
             // The shaping is potential-based for this learner's discount only.
             scene.task.approach_discount = config.gamma;
-            if config.guarded {
-                // As the guarded evaluation refuses it: the guard would place the walls wrongly.
-                crate::agents::safety::SafetyConfig::for_task(&scene.task)
-                    .check_tank("training through the safety guard", scene)?;
-            }
         }
 
         let k = config.workers;
