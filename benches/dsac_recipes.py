@@ -28,6 +28,9 @@ RECIPES: dict[str, tuple[str, ...]] = {
     "fixed": ("--unguarded", "--episode-end", "fixed"),
     "first-visit": ("--unguarded", "--episode-end", "first-visit"),
     "visit-continue": ("--unguarded", "--episode-end", "visit-continue"),
+    # Point 4: more updates per minute from a smaller network (a 128-wide update costs about a
+    # third of a 256-wide one on one core: `huauv bench dsac --hidden 128`).
+    "fixed-h128": ("--unguarded", "--episode-end", "fixed", "--hidden", "128"),
     # Point 3: which command the buffer holds where the guard acts.
     "guard-executed": ("--guarded", "--guard-action", "executed"),
     "guard-proposed": ("--guarded", "--guard-action", "proposed"),
@@ -52,8 +55,15 @@ def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float,
 
 def train_all(args: argparse.Namespace, seed: int) -> list[dict]:
     """Every recipe for one seed, as many at once as there are cores in `--cores`."""
-    jobs = list(args.recipes)
     snaps: list[dict] = []
+    jobs = []
+    for recipe in args.recipes:
+        done = args.out / f"seed_{seed}" / recipe / "snapshots.json"
+        if done.exists():
+            # A run finished before an interruption is kept (delete its folder to retrain it).
+            snaps += json.loads(done.read_text())
+        else:
+            jobs.append(recipe)
     while jobs:
         batch, jobs = jobs[: len(args.cores)], jobs[len(args.cores):]
         procs = []

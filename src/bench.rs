@@ -440,6 +440,8 @@ pub fn bench_dsac(
         reward: normal(b),
         next_obs: normal(b * obs_dim),
         done: vec![0.0; b],
+        guard_acted: Vec::new(),
+        guard_command: Vec::new(),
     };
     let eps: Vec<f32> = normal(b * 2);
     let mut learner = Learner::new_on(config.clone(), obs_dim, 2, device.burn_device()?);

@@ -266,6 +266,11 @@ struct TrainArgs {
     /// a penalty, so the network learns to need it less; 0 by default).
     #[arg(long, allow_hyphen_values = true)]
     guard_penalty: Option<f32>,
+    /// Through the guard: weight of an imitation term in the actor's loss that pulls the
+    /// network's action towards the guard's command where the guard overrode it (so that it
+    /// needs the guard less; 0 by default).
+    #[arg(long)]
+    guard_imitation: Option<f32>,
     /// When a training episode ends: fixed (after --episode-steps or a collision; the
     /// default), first-visit (at the first uncertainty reset or a collision: the paper's
     /// goal-reaching episodes) or visit-continue (each reset is terminal for the learner, but
@@ -327,6 +332,7 @@ impl TrainArgs {
             },
             guard_action: self.guard_action.clone(),
             guard_penalty: self.guard_penalty,
+            guard_imitation: self.guard_imitation,
             episode_end: self.episode_end.clone(),
             checkpoint_every: self.checkpoint_every,
             approach_reward: self.approach_reward,

@@ -258,6 +258,44 @@ fn the_critics_action_gradient_matches_autodiff() {
 }
 
 #[test]
+fn the_guard_imitation_term_pulls_the_actor_to_the_guards_commands_where_it_acted() {
+    // Every row of the batch is one where the guard overrode the network with (-1, 0.6); with
+    // the term on, the actor's mean action moves to it, faster than the critics alone move it.
+    let mut rng = ChaCha8Rng::seed_from_u64(21);
+    let mut batch = random_batch(&mut rng, 32, 6);
+    batch.guard_acted = vec![1.0; 32];
+    batch.guard_command = [-1.0f32, 0.6].repeat(32);
+    let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let distance = |beta: f32, acted: bool| {
+        let config = DsacConfig {
+            guard_imitation: beta,
+            ..tiny_config()
+        };
+        let mut learner = Learner::new(config, 6, 2);
+        let mut batch = batch.clone();
+        if !acted {
+            batch.guard_acted = vec![0.0; 32];
+        }
+        for _ in 0..60 {
+            learner.update(&batch, &eps, &eps);
+        }
+        let actor = InferenceActor::from_actor(&learner.actor);
+        let mut sum = 0.0f32;
+        for row in batch.obs.chunks(6) {
+            let a = actor.act_mean(row);
+            sum += (a[0] + 1.0).powi(2) + (a[1] - 0.6).powi(2);
+        }
+        (sum / 32.0, flat_parameters(&learner.actor))
+    };
+    let (off, off_weights) = distance(0.0, true);
+    let (on, _) = distance(5.0, true);
+    assert!(on < 0.25 * off && on < 0.1, "imitation on {on}, off {off}");
+    // Rows where the guard did not act teach nothing: the same update as with the term off.
+    let (_, unacted_weights) = distance(5.0, false);
+    assert_eq!(unacted_weights, off_weights);
+}
+
+#[test]
 fn seeded_learners_are_identical_and_targets_start_as_copies() {
     let a = Learner::new(tiny_config(), 6, 2);
     let b = Learner::new(tiny_config(), 6, 2);
@@ -357,6 +395,7 @@ fn the_replay_buffer_is_saved_with_the_checkpoint_and_read_back_exactly() {
             action: [i as f32 * 0.1, -0.2],
             reward: i as f32,
             done: i % 3 == 0,
+            guard_command: (i % 2 == 0).then_some([-1.0, i as f32 * 0.05]),
         });
     }
     let learner = Learner::new(tiny_config(), 3, 2);
@@ -390,6 +429,22 @@ fn the_replay_buffer_is_saved_with_the_checkpoint_and_read_back_exactly() {
     let mut forged = bytes.clone();
     forged[8 + 16..8 + 24].copy_from_slice(&9u64.to_le_bytes()); // len > capacity
     assert!(ReplayBuffer::from_bytes(&forged).is_err());
+    // A buffer saved before the guard's commands were kept reads with none.
+    let mut unguarded = ReplayBuffer::new(4, 3);
+    for i in 0..3 {
+        unguarded.push(&Transition {
+            obs: vec![i as f32; 3],
+            action: [0.1, 0.2],
+            reward: 1.0,
+            next_obs: vec![0.5; 3],
+            done: false,
+            guard_command: None,
+        });
+    }
+    let mut v1 = unguarded.to_bytes();
+    v1.truncate(v1.len() - 4 * 3 * 3);
+    v1[..8].copy_from_slice(b"HUAUVRB1");
+    assert_eq!(ReplayBuffer::from_bytes(&v1).unwrap(), unguarded);
     // A checkpoint saved without a buffer (an older run) has none.
     let ckpt = checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
     assert!(checkpoint::load_replay(&ckpt).unwrap().is_none());
@@ -522,6 +577,7 @@ fn learns_a_tiny_reaching_task(fractions: QuantileFractions, target_actor: bool)
                     reward: r,
                     next_obs: vec![nx, 1.0],
                     done: false,
+                    guard_command: None,
                 });
             }
             x = nx;
@@ -1036,6 +1092,23 @@ fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guard
     let batch = replay.sample(replay.len().min(4000), &mut rng);
     let stops = batch.action.chunks(2).filter(|a| a[0] == -1.0).count();
     assert!(stops > 0, "some stored commands are the guard's stops");
+    // Where the guard acted, the buffer flags it and keeps its command (here also the action:
+    // the default stores what was executed).
+    let acted: Vec<usize> = (0..batch.len())
+        .filter(|&r| batch.guard_acted[r] == 1.0)
+        .collect();
+    assert!(
+        !acted.is_empty() && acted.len() < batch.len(),
+        "{} of {}",
+        acted.len(),
+        batch.len()
+    );
+    for r in acted {
+        assert_eq!(
+            batch.guard_command[2 * r..2 * r + 2],
+            batch.action[2 * r..2 * r + 2]
+        );
+    }
     // And it is a setting of the run, not of its schedule: refused on resume.
     let g = guarded_dir.to_str().unwrap();
     let out = huauv(&["train", "--resume", g, "--episodes", "5", "--guarded"]);
@@ -1239,13 +1312,19 @@ fn episode_end_and_guard_settings_parse_and_bad_combinations_are_refused() {
         (c.guard_action, c.guard_penalty),
         (GuardAction::Proposed, -0.5)
     );
-    let err = DsacConfig::from_toml_str("guarded = false\nguard_penalty = -1.0\n", "run.toml")
+    for bad in ["guard_penalty = -1.0", "guard_imitation = 1.0"] {
+        let err = DsacConfig::from_toml_str(&format!("guarded = false\n{bad}\n"), "run.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("run.toml") && err.contains("guarded training only"),
+            "{bad}: {err}"
+        );
+    }
+    let err = DsacConfig::from_toml_str("guard_imitation = -1.0\n", "run.toml")
         .unwrap_err()
         .to_string();
-    assert!(
-        err.contains("run.toml") && err.contains("guarded training only"),
-        "{err}"
-    );
+    assert!(err.contains("guard_imitation"), "{err}");
     let err = DsacConfig::from_toml_str("episode_end = \"sometimes\"\n", "run.toml")
         .unwrap_err()
         .to_string();

@@ -100,13 +100,15 @@ class RayTrainer:
     bit for bit) and ``async`` (see ``train``)."""
 
     def __init__(self, settings: dict[str, Any], *, mode: str, worker_cpus: float, learner_cpus: float,
-                 envs_per_actor: int = 1, max_learner_restarts: int = 3):
+                 envs_per_actor: int = 1, learner_gpus: float = 0.0, max_learner_restarts: int = 3):
         if mode not in ("lockstep", "async"):
             raise ArgumentError(f"mode `{mode}`: lockstep or async")
         self.ray = _ray()
         if envs_per_actor < 1:
             raise ArgumentError(f"envs_per_actor {envs_per_actor}: at least 1")
         self.mode, self.worker_cpus, self.learner_cpus = mode, worker_cpus, learner_cpus
+        self.learner_gpus = learner_gpus
+        self._check_learner_gpus()
         self.envs_per_actor = envs_per_actor
         self.settings = settings
         self.WorkerActor, self.LearnerActor = _actors(self.ray)
@@ -117,13 +119,28 @@ class RayTrainer:
         self.max_learner_restarts = max_learner_restarts
         self._start_learner(settings)
 
+    def _check_learner_gpus(self) -> None:
+        """A learner asking for GPUs its node does not have would wait for them forever."""
+        if self.learner_gpus < 0:
+            raise ArgumentError(f"learner_gpus {self.learner_gpus}: not negative")
+        if self.learner_gpus == 0:
+            return
+        here = self.ray.get_runtime_context().get_node_id()
+        node = next((n for n in self.ray.nodes() if n.get("NodeID") == here), {})
+        has = node.get("Resources", {}).get("GPU", 0.0)
+        if has < self.learner_gpus:
+            raise ArgumentError(
+                f"learner_gpus {self.learner_gpus}: the driver's node, where the learner runs, has {has:g} GPU(s) "
+                "in Ray (start it with `ray start --num-gpus N`, or leave learner_gpus at 0)")
+
     def _start_learner(self, settings: dict[str, Any]) -> None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
 
         ray = self.ray
         # On the driver's node, so that the run folder is where the driver is.
         here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
-        self.learner = self.LearnerActor.options(num_cpus=self.learner_cpus, scheduling_strategy=here).remote(settings)
+        self.learner = self.LearnerActor.options(num_cpus=self.learner_cpus, num_gpus=self.learner_gpus,
+                                                 scheduling_strategy=here).remote(settings)
         specs = ray.get(self.learner.worker_specs.remote())
         self.run_dir = Path(settings.get("out") or settings["resume"])
         self.steps_per_round = json.loads(specs[0])["config"]["steps_per_sync"]
@@ -288,6 +305,7 @@ def train(
     worker_cpus: float = 1.0,
     envs_per_actor: int = 1,
     learner_cpus: float = 1.0,
+    learner_gpus: float = 0.0,
     progress: bool = True,
     **settings: Any,
 ) -> Path:
@@ -301,6 +319,10 @@ def train(
     an actor older than the learner's newest are counted (``stale_rounds``). Not bit-reproducible
     (the order of the rounds depends on timing).
 
+    The learner runs on the driver's node, with ``learner_cpus`` and ``learner_gpus`` reserved
+    for it; it computes on a GPU with ``device="wgpu"`` (the package built with the ``gpu``
+    feature), the workers on CPUs either way.
+
     Faults: a worker actor that dies is replaced, its round's steps lost (counted, never played
     twice); a learner actor that dies is replaced by one resumed from the last checkpoint; Ctrl-C
     writes a checkpoint and raises KeyboardInterrupt."""
@@ -311,20 +333,21 @@ def train(
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGINT, lambda *_: _INTERRUPTED.set())
     try:
-        return _train(ray_address, mode, worker_cpus, learner_cpus, envs_per_actor, progress, settings)
+        return _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, progress,
+                      settings)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
 
 
-def _train(ray_address, mode, worker_cpus, learner_cpus, envs_per_actor, progress, settings) -> Path:
+def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, progress, settings) -> Path:
     ray = _ray()
     if not ray.is_initialized():
         ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
     if _INTERRUPTED.is_set():
         raise KeyboardInterrupt
     trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
-                         envs_per_actor=envs_per_actor)
+                         learner_gpus=learner_gpus, envs_per_actor=envs_per_actor)
     bar = _bar(progress, settings.get("episodes", 2500), trainer.state["episodes"])
 
     def show(t: RayTrainer) -> None:
@@ -361,6 +384,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--resume", type=Path)
     p.add_argument("--worker-cpus", type=float, default=1.0)
     p.add_argument("--learner-cpus", type=float, default=1.0)
+    p.add_argument("--learner-gpus", type=float, default=0.0,
+                   help="GPUs reserved for the learner on the driver's node (with --device wgpu)")
     p.add_argument("--mode", choices=["lockstep", "async"], default="lockstep")
     p.add_argument("--envs-per-actor", type=int, default=1,
                    help="the run's workers per worker actor (a vector of environments in one process)")
@@ -368,12 +393,14 @@ def main(argv: list[str] | None = None) -> None:
                        ("episode-steps", int), ("updates-per-step", float), ("warmup-steps", int),
                        ("batch-size", int), ("hidden", int), ("quantiles", int), ("checkpoint-every", int),
                        ("episode-end", str), ("guard-action", str), ("guard-penalty", float),
+                       ("guard-imitation", float),
                        ("approach-reward", float), ("config", Path), ("device", str)]:
         p.add_argument(f"--{flag}", type=kind)
     p.add_argument("--unguarded", action="store_true")
     args = vars(p.parse_args(argv))
     ray_address = args.pop("ray_address")
     worker_cpus, learner_cpus, mode = args.pop("worker_cpus"), args.pop("learner_cpus"), args.pop("mode")
+    learner_gpus = args.pop("learner_gpus")
     envs_per_actor = args.pop("envs_per_actor")
     unguarded = args.pop("unguarded")
     settings = {k: v for k, v in args.items() if v is not None}
@@ -385,7 +412,8 @@ def main(argv: list[str] | None = None) -> None:
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         checkpoint = train(ray_address=None if ray_address == "local" else ray_address, mode=mode,
-                           worker_cpus=worker_cpus, learner_cpus=learner_cpus, envs_per_actor=envs_per_actor,
+                           worker_cpus=worker_cpus, learner_cpus=learner_cpus, learner_gpus=learner_gpus,
+                           envs_per_actor=envs_per_actor,
                            **settings)
     except KeyboardInterrupt:
         sys.exit(130)

@@ -52,6 +52,7 @@ fn options(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<TrainOptions> {
             "guarded" => o.guarded = Some(value.extract().map_err(bad)?),
             "guard_action" => o.guard_action = Some(value.extract().map_err(bad)?),
             "guard_penalty" => o.guard_penalty = Some(value.extract().map_err(bad)?),
+            "guard_imitation" => o.guard_imitation = Some(value.extract().map_err(bad)?),
             "episode_end" => o.episode_end = Some(value.extract().map_err(bad)?),
             "checkpoint_every" => o.checkpoint_every = Some(value.extract().map_err(bad)?),
             "approach_reward" => o.approach_reward = Some(value.extract().map_err(bad)?),

@@ -112,6 +112,12 @@ def test_bad_settings_are_refused_by_name(cluster, tmp_path):
         train(out=tmp_path / "x", batchsize=3, progress=False)
 
 
+def test_a_learner_asking_for_gpus_its_node_lacks_is_refused_not_left_waiting(cluster, tmp_path):
+    with pytest.raises(huauv.errors.ArgumentError, match="learner_gpus 1: the driver's node.*has 0 GPU"):
+        train(out=tmp_path / "x", learner_gpus=1, progress=False, **TINY)
+    assert not (tmp_path / "x" / "checkpoint").exists()
+
+
 def episode_keys(run: Path) -> list[tuple[str, str]]:
     rows = [line.split(",") for line in (run / "episodes.csv").read_text().splitlines()[1:]]
     return [(r[1], r[2]) for r in rows]  # (worker, episode seed)

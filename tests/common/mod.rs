@@ -49,5 +49,7 @@ pub fn random_batch(
         reward: n(b),
         next_obs: n(b * obs),
         done: vec![0.0; b],
+        guard_acted: Vec::new(),
+        guard_command: Vec::new(),
     }
 }

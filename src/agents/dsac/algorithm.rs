@@ -259,6 +259,11 @@ pub struct Batch {
     /// 1 where the episode terminated (a collision), 0 otherwise; a truncation is not a
     /// termination, so its next state is still bootstrapped.
     pub done: Vec<f32>,
+    /// 1 where the guard overrode the network's command, 0 elsewhere; empty for none (see
+    /// [`DsacConfig::guard_imitation`]).
+    pub guard_acted: Vec<f32>,
+    /// Two per row: the guard's command where it acted, 0 elsewhere; empty for none.
+    pub guard_command: Vec<f32>,
 }
 
 impl Batch {
@@ -648,6 +653,11 @@ impl Learner {
                 ),
             }),
             alpha,
+            imitation: (cfg.guard_imitation > 0.0 && batch.guard_acted.contains(&1.0)).then_some((
+                cfg.guard_imitation,
+                batch.guard_acted.as_slice(),
+                batch.guard_command.as_slice(),
+            )),
             device: &self.device,
         };
         let (c1, c2, actor) = (
@@ -834,6 +844,8 @@ struct ActorInputs<'a> {
     critics: [&'a Critic; 2],
     iqn: Option<IqnActorInputs>,
     alpha: f32,
+    /// The imitation term's weight, the guard's flags and its commands ([`imitation_loss`]).
+    imitation: Option<(f32, &'a [f32], &'a [f32])>,
     device: &'a Device,
 }
 
@@ -859,6 +871,10 @@ fn actor_step(
         let loss = (log_prob.clone().mul_scalar(x.alpha) - q_min).mean();
         let actor_loss = loss.clone().into_scalar::<f32>();
         let log_probs = to_vec(log_prob);
+        let loss = match imitation_loss(&pi_action, x) {
+            Some(imitation) => loss + imitation,
+            None => loss,
+        };
         let g = GradientsParams::from_grads(loss.backward(), &actor);
         return (optim.step(lr, actor, g), actor_loss, log_probs);
     }
@@ -881,12 +897,34 @@ fn actor_step(
         actor_loss += (x.alpha * log_probs[r] - q) as f64;
     }
     let dq_min = Tensor::from_data(TensorData::new(dq_min, [b, a_dim]), x.device);
+    let imitation = imitation_loss(&pi_action, x);
     let surrogate = (log_prob.mul_scalar(x.alpha) - (pi_action * dq_min).sum_dim(1)).mean();
+    let surrogate = match imitation {
+        Some(imitation) => surrogate + imitation,
+        None => surrogate,
+    };
     let g = GradientsParams::from_grads(surrogate.backward(), &actor);
     (
         optim.step(lr, actor, g),
         (actor_loss / b as f64) as f32,
         log_probs,
+    )
+}
+
+/// Training through the guard, step 3's extra term: `beta * mean_rows(m * |a - a_guard|^2)`,
+/// with a ~ pi(.|s) and m = 1 on the rows where the guard overrode the network's command (a_guard
+/// its command), 0 elsewhere, so that the network learns to do near obstacles what the guard
+/// did and needs it less. None with no weight or no such row in the batch.
+fn imitation_loss(pi_action: &Tensor<2>, x: &ActorInputs<'_>) -> Option<Tensor<1>> {
+    let (beta, acted, commands) = x.imitation?;
+    let [b, a_dim] = pi_action.dims();
+    let target = Tensor::from_data(TensorData::new(commands.to_vec(), [b, a_dim]), x.device);
+    let mask = Tensor::from_data(TensorData::new(acted.to_vec(), [b, 1]), x.device);
+    let diff = pi_action.clone() - target;
+    Some(
+        ((diff.clone() * diff).sum_dim(1) * mask)
+            .mean()
+            .mul_scalar(beta),
     )
 }
 

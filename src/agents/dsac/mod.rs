@@ -71,6 +71,11 @@ pub struct DsacConfig {
     /// With `guarded`: reward added on every step on which the guard changes the command
     /// (negative: a penalty, so that the network learns to need it less); 0 by default.
     pub guard_penalty: f32,
+    /// With `guarded`: weight beta of an imitation term in the actor's loss, `beta *
+    /// mean(m |a - a_guard|^2)` over the batch, m = 1 on the transitions where the guard overrode
+    /// the network (a_guard its command): the network learns to do what the guard did where it
+    /// acted, so that it needs the guard less, and bare collides less. 0 by default (off).
+    pub guard_imitation: f32,
     /// When a training episode ends (see [`EpisodeEnd`]); `fixed` by default.
     pub episode_end: EpisodeEnd,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
@@ -365,6 +370,7 @@ impl Default for DsacConfig {
             guarded: true,
             guard_action: GuardAction::Executed,
             guard_penalty: 0.0,
+            guard_imitation: 0.0,
             episode_end: EpisodeEnd::Fixed,
             gamma: 0.99,
             soft_update: 0.005,
@@ -448,13 +454,17 @@ impl DsacConfig {
             unit("clearance_margin_m", m, 0.0, 1e3)?;
         }
         unit("guard_penalty", self.guard_penalty, -1e6, 1e6)?;
+        unit("guard_imitation", self.guard_imitation, 0.0, 1e6)?;
         if !self.guarded
-            && (self.guard_penalty != 0.0 || self.guard_action != GuardAction::Executed)
+            && (self.guard_penalty != 0.0
+                || self.guard_imitation != 0.0
+                || self.guard_action != GuardAction::Executed)
         {
             return Err(Error::invalid(
                 origin,
                 "guard_action",
-                "guard_action and guard_penalty apply to guarded training only (guarded = true)",
+                "guard_action, guard_penalty and guard_imitation apply to guarded training only \
+                 (guarded = true)",
             ));
         }
         for (field, lr) in [

@@ -14,6 +14,11 @@ pub struct Transition {
     pub next_obs: Vec<f32>,
     /// The episode terminated (a collision); a truncation is not a termination.
     pub done: bool,
+    /// Training through the guard: the guard's command (normalised) where it overrode the
+    /// network's, None where it let the command through (the target of
+    /// [`DsacConfig::guard_imitation`](super::DsacConfig::guard_imitation)).
+    #[serde(default)]
+    pub guard_command: Option<[f32; 2]>,
 }
 
 /// A ring buffer of transitions, stored flat.
@@ -26,6 +31,10 @@ pub struct ReplayBuffer {
     action: Vec<f32>,
     reward: Vec<f32>,
     done: Vec<f32>,
+    /// 1 where the guard overrode the network's command, 0 elsewhere.
+    guard_acted: Vec<f32>,
+    /// Two per transition: the guard's command where it acted, 0 elsewhere.
+    guard_command: Vec<f32>,
     len: usize,
     /// Where the next transition goes.
     head: usize,
@@ -44,6 +53,8 @@ impl ReplayBuffer {
             action: Vec::new(),
             reward: Vec::new(),
             done: Vec::new(),
+            guard_acted: Vec::new(),
+            guard_command: Vec::new(),
             len: 0,
             head: 0,
             pushed: 0,
@@ -72,6 +83,10 @@ impl ReplayBuffer {
             self.action.extend_from_slice(&t.action);
             self.reward.push(t.reward);
             self.done.push(t.done as u8 as f32);
+            self.guard_acted
+                .push(t.guard_command.is_some() as u8 as f32);
+            self.guard_command
+                .extend_from_slice(&t.guard_command.unwrap_or_default());
             self.len += 1;
         } else {
             let i = self.head;
@@ -80,6 +95,9 @@ impl ReplayBuffer {
             self.action[i * 2..(i + 1) * 2].copy_from_slice(&t.action);
             self.reward[i] = t.reward;
             self.done[i] = t.done as u8 as f32;
+            self.guard_acted[i] = t.guard_command.is_some() as u8 as f32;
+            self.guard_command[i * 2..(i + 1) * 2]
+                .copy_from_slice(&t.guard_command.unwrap_or_default());
         }
         self.head = (self.head + 1) % self.capacity;
         self.pushed += 1;
@@ -94,6 +112,8 @@ impl ReplayBuffer {
             reward: Vec::with_capacity(size),
             next_obs: Vec::with_capacity(size * d),
             done: Vec::with_capacity(size),
+            guard_acted: Vec::with_capacity(size),
+            guard_command: Vec::with_capacity(size * 2),
         };
         if self.len == 0 {
             return b;
@@ -106,20 +126,30 @@ impl ReplayBuffer {
             b.action.extend_from_slice(&self.action[i * 2..(i + 1) * 2]);
             b.reward.push(self.reward[i]);
             b.done.push(self.done[i]);
+            b.guard_acted.push(self.guard_acted[i]);
+            b.guard_command
+                .extend_from_slice(&self.guard_command[i * 2..(i + 1) * 2]);
         }
         b
     }
 }
 
 /// The first bytes of a saved buffer (`replay.bin` in a checkpoint).
-const REPLAY_MAGIC: &[u8; 8] = b"HUAUVRB1";
+const REPLAY_MAGIC: &[u8; 8] = b"HUAUVRB2";
+/// A buffer saved before the guard's commands were kept (read with none).
+const REPLAY_MAGIC_V1: &[u8; 8] = b"HUAUVRB1";
 
 impl ReplayBuffer {
     /// The buffer as bytes: a header (magic, capacity, obs_dim, len, head, pushed as u64 LE),
-    /// then the stored observations, next observations, actions, rewards and done flags as f32
-    /// LE. A run resumed from it samples the same transitions it would have sampled.
+    /// then the stored observations, next observations, actions, rewards, done flags, the
+    /// guard's flags and its commands as f32 LE. A run resumed from it samples the same transitions it would
+    /// have sampled.
     pub fn to_bytes(&self) -> Vec<u8> {
-        let floats = self.obs.len() + self.next_obs.len() + self.action.len() + 2 * self.len;
+        let floats = self.obs.len()
+            + self.next_obs.len()
+            + self.action.len()
+            + 3 * self.len
+            + self.guard_command.len();
         let mut out = Vec::with_capacity(8 + 5 * 8 + 4 * floats);
         out.extend_from_slice(REPLAY_MAGIC);
         for v in [
@@ -137,6 +167,8 @@ impl ReplayBuffer {
             &self.action,
             &self.reward,
             &self.done,
+            &self.guard_acted,
+            &self.guard_command,
         ] {
             for x in part.iter() {
                 out.extend_from_slice(&x.to_le_bytes());
@@ -148,9 +180,10 @@ impl ReplayBuffer {
     /// Reads [`ReplayBuffer::to_bytes`]; the error says what does not fit.
     pub fn from_bytes(bytes: &[u8]) -> std::result::Result<ReplayBuffer, String> {
         let header = 8 + 5 * 8;
-        if bytes.len() < header || &bytes[..8] != REPLAY_MAGIC {
+        if bytes.len() < header || (&bytes[..8] != REPLAY_MAGIC && &bytes[..8] != REPLAY_MAGIC_V1) {
             return Err("not a replay buffer (bad magic or too short)".into());
         }
+        let with_guard = &bytes[..8] == REPLAY_MAGIC;
         let word = |i: usize| {
             let at = 8 + 8 * i;
             u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"))
@@ -162,8 +195,9 @@ impl ReplayBuffer {
             ));
         }
         let (len_u, d) = (len as usize, obs_dim as usize);
+        let per_transition = 2 * d + 4 + if with_guard { 3 } else { 0 };
         let floats = len_u
-            .checked_mul(2 * d + 4)
+            .checked_mul(per_transition)
             .ok_or("the header's sizes overflow")?;
         if bytes.len() != header + 4 * floats {
             return Err(format!(
@@ -189,6 +223,16 @@ impl ReplayBuffer {
             action: read(len_u * 2),
             reward: read(len_u),
             done: read(len_u),
+            guard_acted: if with_guard {
+                read(len_u)
+            } else {
+                vec![0.0; len_u]
+            },
+            guard_command: if with_guard {
+                read(len_u * 2)
+            } else {
+                vec![0.0; len_u * 2]
+            },
             len: len_u,
             head: head as usize,
             pushed,

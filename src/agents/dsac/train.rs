@@ -202,19 +202,21 @@ impl Worker {
             };
             let mut unit = unit;
             let mut action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
-            let mut intervened = false;
+            let mut guard_command = None;
             if let Some((guard, raw)) = self.guard.as_mut() {
                 let safe = guard.filter(raw, action);
                 if safe != action {
-                    intervened = true;
+                    let safe_unit = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                    guard_command = Some(safe_unit);
                     action = safe;
                     if self.guard_action == GuardAction::Executed {
                         // The buffer holds what was done: the critics learn the value of the
                         // guard's command, not of the one it overrode.
-                        unit = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                        unit = safe_unit;
                     }
                 }
             }
+            let intervened = guard_command.is_some();
             let mut result = self.env.step(action)?;
             if intervened {
                 result.reward += self.guard_penalty;
@@ -236,6 +238,7 @@ impl Worker {
                 reward: result.reward,
                 next_obs: result.observation.values.clone(),
                 done,
+                guard_command,
             });
             self.observation = result.observation;
             let carry_on = reached
@@ -813,6 +816,8 @@ pub struct TrainOptions {
     pub guard_action: Option<String>,
     /// [`DsacConfig::guard_penalty`].
     pub guard_penalty: Option<f32>,
+    /// [`DsacConfig::guard_imitation`].
+    pub guard_imitation: Option<f32>,
     /// `fixed`, `first-visit` or `visit-continue` ([`DsacConfig::episode_end`]).
     pub episode_end: Option<String>,
     pub checkpoint_every: Option<u64>,
@@ -857,6 +862,7 @@ impl Default for TrainOptions {
             guarded: None,
             guard_action: None,
             guard_penalty: None,
+            guard_imitation: None,
             episode_end: None,
             checkpoint_every: None,
             approach_reward: None,
@@ -937,6 +943,7 @@ impl TrainOptions {
             ("--unguarded", self.guarded == Some(false)),
             ("--guard-action", self.guard_action.is_some()),
             ("--guard-penalty", self.guard_penalty.is_some()),
+            ("--guard-imitation", self.guard_imitation.is_some()),
             ("--episode-end", self.episode_end.is_some()),
             // Shaping the run has trained with: a change would alter its reward mid-run.
             ("--clearance-reward", self.clearance_reward.is_some()),
@@ -997,6 +1004,9 @@ impl TrainOptions {
         }
         if let Some(p) = self.guard_penalty {
             config.guard_penalty = p;
+        }
+        if let Some(beta) = self.guard_imitation {
+            config.guard_imitation = beta;
         }
         if let Some(end) = &self.episode_end {
             config.episode_end = end.parse()?;
