@@ -18,6 +18,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import huauv
@@ -31,10 +32,13 @@ RECIPES: dict[str, tuple[str, ...]] = {
     # Point 4: more updates per minute from a smaller network (a 128-wide update costs about a
     # third of a 256-wide one on one core: `huauv bench dsac --hidden 128`).
     "fixed-h128": ("--unguarded", "--episode-end", "fixed", "--hidden", "128"),
+    "guard-executed-h128": ("--guarded", "--guard-action", "executed", "--hidden", "128"),
     # Point 3: which command the buffer holds where the guard acts.
     "guard-executed": ("--guarded", "--guard-action", "executed"),
     "guard-proposed": ("--guarded", "--guard-action", "proposed"),
     "guard-proposed-penalty": ("--guarded", "--guard-action", "proposed", "--guard-penalty", "-0.1"),
+    # Point 4: the network learns to do what the guard did where it acted (scored bare too).
+    "guard-imitation": ("--guarded", "--guard-action", "executed", "--guard-imitation", "1.0"),
 }
 CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
 
@@ -53,29 +57,37 @@ def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float,
     tmp.replace(out / "snapshots.json")
 
 
-def train_all(args: argparse.Namespace, seed: int) -> list[dict]:
-    """Every recipe for one seed, as many at once as there are cores in `--cores`."""
-    snaps: list[dict] = []
+def train_all(args: argparse.Namespace) -> dict[int, list[dict]]:
+    """Every recipe and seed, as many at once as there are cores in `--cores` (a core takes the
+    next run when its last one ends); returns the snapshots by seed."""
+    snaps: dict[int, list[dict]] = {seed: [] for seed in args.seeds}
     jobs = []
-    for recipe in args.recipes:
-        done = args.out / f"seed_{seed}" / recipe / "snapshots.json"
-        if done.exists():
-            # A run finished before an interruption is kept (delete its folder to retrain it).
-            snaps += json.loads(done.read_text())
-        else:
-            jobs.append(recipe)
-    while jobs:
-        batch, jobs = jobs[: len(args.cores)], jobs[len(args.cores):]
-        procs = []
-        for recipe, core in zip(batch, args.cores):
+    for seed in args.seeds:
+        for recipe in args.recipes:
             folder = args.out / f"seed_{seed}" / recipe
+            if (folder / "snapshots.json").exists():
+                # A run finished before an interruption is kept (delete its folder to retrain it).
+                snaps[seed] += json.loads((folder / "snapshots.json").read_text())
+            else:
+                jobs.append((seed, recipe, folder))
+    free, running = list(args.cores), []
+    while jobs or running:
+        while jobs and free:
+            (seed, recipe, folder), core = jobs.pop(0), free.pop(0)
             cmd = [sys.executable, __file__, "--train-one", recipe, "--seed", str(seed), "--minutes",
                    str(args.minutes), "--every-s", str(args.every_s), "--out", str(folder), "--core", str(core)]
-            procs.append((subprocess.Popen(cmd), folder))
-        for proc, folder in procs:
-            if proc.wait() != 0:
+            running.append((subprocess.Popen(cmd), seed, folder, core))
+        time.sleep(1.0)
+        for job in [j for j in running if j[0].poll() is not None]:
+            proc, seed, folder, core = job
+            running.remove(job)
+            free.append(core)
+            if proc.returncode != 0:
                 raise SystemExit(f"training into {folder} failed (exit {proc.returncode})")
-            snaps += json.loads((folder / "snapshots.json").read_text())
+            snaps[seed] += json.loads((folder / "snapshots.json").read_text())
+    for seed in snaps:
+        # In recipe order, whichever run ended first.
+        snaps[seed].sort(key=lambda s: (args.recipes.index(s["learner"]), s["minutes"]))
     return snaps
 
 
@@ -110,8 +122,9 @@ def main() -> None:
     bug2_val = mean_sigma(huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_val", **val))
     bug2 = huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_test", **test)
     snaps, rows = [], []
+    trained = train_all(args)
     for seed in args.seeds:
-        seed_snaps = train_all(args, seed)
+        seed_snaps = trained[seed]
         for k, snap in enumerate(seed_snaps):
             name = f"{'guarded:' if guarded(snap['learner']) else ''}dsac:{snap['path']}"
             r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"val_{snap['learner']}_s{seed}_{k}", **val)

@@ -241,6 +241,12 @@ pub fn compare_results(a: &Path, b: &Path) -> Result<String> {
     crate::eval::compare::compare_dirs(a, b, dt_s)
 }
 
+/// `huauv report BASELINE FOLDER...` (see [`crate::eval::compare::report_dirs`]).
+pub fn report_results(baseline: &Path, folders: &[&Path]) -> Result<String> {
+    let dt_s = Scene::builtin("env1")?.task.control_dt_s() as f64;
+    crate::eval::compare::report_dirs(baseline, folders, dt_s)
+}
+
 /// What the demo does; the defaults are `huauv` with no command.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DemoOptions {

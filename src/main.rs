@@ -58,6 +58,15 @@ enum Command {
         /// The second results folder (B).
         b: PathBuf,
     },
+    /// Table I over evaluation folders, and each folder's paired ratio to a baseline per cell
+    /// (from their trials.csv: committed results regenerate the README's tables).
+    Report {
+        /// The baseline's results folder (Bug2's, say).
+        baseline: PathBuf,
+        /// The other results folders.
+        #[arg(required = true)]
+        folders: Vec<PathBuf>,
+    },
     /// Bulk sensing: LiDAR scans or sonar frames for many poses at once.
     Sense(SenseArgs),
     /// Benchmarks (figures go in the README; tests never time anything).
@@ -508,6 +517,7 @@ fn main() -> ExitCode {
             huauv::demo::run_eval(&args.options(), &Terminal::default()).map(|_| ())
         }
         Some(Command::Compare { a, b }) => compare(&a, &b),
+        Some(Command::Report { baseline, folders }) => report(&baseline, &folders),
         Some(Command::Train(args)) => train(&args),
         Some(Command::ExportPolicy { run, out }) => (|| {
             let dir = huauv::agents::dsac::policy_dir(&run);
@@ -1054,6 +1064,12 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
 
 fn compare(a: &std::path::Path, b: &std::path::Path) -> Result<()> {
     print!("{}", huauv::demo::compare_results(a, b)?);
+    Ok(())
+}
+
+fn report(baseline: &std::path::Path, folders: &[PathBuf]) -> Result<()> {
+    let folders: Vec<&std::path::Path> = folders.iter().map(PathBuf::as_path).collect();
+    print!("{}", huauv::demo::report_results(baseline, &folders)?);
     Ok(())
 }
 

@@ -523,3 +523,55 @@ fn a_batched_policy_that_returns_nan_is_refused_by_name() {
     .unwrap_err();
     assert!(err.to_string().contains("non-finite action"), "{err}");
 }
+
+#[test]
+fn report_gives_table_i_and_each_folders_paired_ratio_to_the_baseline() {
+    let dir = std::env::temp_dir().join(format!("huauv-report-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let write = |name: &str, policy: &str| {
+        let folder = dir.join(name);
+        std::fs::create_dir_all(&folder).unwrap();
+        std::fs::write(folder.join("trials.csv"), trials_csv(&run(policy, 3, 0))).unwrap();
+        folder
+    };
+    let (idle, random) = (write("idle", "idle"), write("random", "random"));
+    let again = write("idle_again", "idle");
+    let text = huauv::demo::report_results(&idle, &[random.as_path(), again.as_path()]).unwrap();
+    // Table I: per scene, the folders in order and the baseline last; a second folder of one
+    // policy is told apart by its name.
+    let models: Vec<&str> = text
+        .lines()
+        .filter(|l| l.starts_with("| RANDOM") || l.starts_with("| IDLE"))
+        .map(|l| l.split(" |").next().unwrap())
+        .collect();
+    assert_eq!(
+        models,
+        [
+            "| RANDOM (Env1)",
+            "| IDLE [idle_again] (Env1)",
+            "| IDLE (Env1)",
+            "| RANDOM (Env2)",
+            "| IDLE [idle_again] (Env2)",
+            "| IDLE (Env2)"
+        ],
+        "{text}"
+    );
+    // Ratios: a folder against the same runs is exactly 1 in every cell.
+    let rows: Vec<&str> = text.lines().filter(|l| l.starts_with("| env")).collect();
+    assert_eq!(rows.len(), 4, "{text}");
+    for row in rows {
+        let cols: Vec<&str> = row.split(" | ").collect();
+        assert!(cols[6].starts_with("1.000 [1.000, 1.000]"), "{row}");
+        assert!(cols[3].ends_with(" / 3"), "collided, of 3 trials: {row}");
+    }
+    assert!(text.contains("RANDOM / IDLE [95 % CI]"), "{text}");
+    // A folder without results is named.
+    let err = huauv::demo::report_results(&idle, &[dir.join("missing").as_path()])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("missing") && err.contains("trials.csv"),
+        "{err}"
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -4,7 +4,10 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use super::harness::{Cell, TrialRecord};
-use super::report::{read_trials_csv, trial_first_visit_s, trial_sigma};
+use super::report::{
+    CellSummary, model_label, read_trials_csv, summarise, table_i_md_with, trial_first_visit_s,
+    trial_sigma,
+};
 use super::stats::{Summary, paired_ratio_ci95};
 use crate::error::{Error, Result};
 
@@ -115,6 +118,107 @@ pub fn compare_dirs(a: &Path, b: &Path, dt_s: f64) -> Result<String> {
             r.first_visit_ratio_ci95.0,
             r.first_visit_ratio_ci95.1
         );
+    }
+    Ok(out)
+}
+
+/// `huauv report BASELINE FOLDER...`: the paper's Table I over every folder (rows by scene, the
+/// folders in the order given and the baseline last), then per cell the baseline's mean sigma
+/// and each folder's paired ratio to it (95 % bootstrap interval) and its collisions. Made
+/// from the folders' `trials.csv` alone, so committed result files regenerate it.
+pub fn report_dirs(baseline: &Path, folders: &[&Path], dt_s: f64) -> Result<String> {
+    let read = |dir: &Path| read_trials_csv(&dir.join("trials.csv"));
+    let base = read(baseline)?;
+    let others: Vec<Vec<TrialRecord>> = folders.iter().map(|d| read(d)).collect::<Result<_>>()?;
+    // Each folder's label is its policy's; a label already taken (two runs of one policy) gets
+    // the folder's name, so no two folders share a row.
+    let mut labels: Vec<String> = Vec::new();
+    for (dir, records) in std::iter::once(&baseline)
+        .chain(folders)
+        .zip(std::iter::once(&base).chain(&others))
+    {
+        let mut label = model_label(&records.first().map_or(String::new(), |r| r.policy.clone()));
+        if labels.contains(&label) {
+            let name = dir.file_name().map_or(dir.display().to_string(), |n| {
+                n.to_string_lossy().into_owned()
+            });
+            label = format!("{label} [{name}]");
+        }
+        labels.push(label);
+    }
+    let labelled = |records: &[TrialRecord], label: &str| {
+        let mut cells = summarise(records, dt_s);
+        for c in &mut cells {
+            c.policy = label.to_string();
+        }
+        cells
+    };
+    let base_label = &labels[0];
+    let base_cells = labelled(&base, base_label);
+    let other_cells: Vec<Vec<CellSummary>> = others
+        .iter()
+        .zip(&labels[1..])
+        .map(|(r, l)| labelled(r, l))
+        .collect();
+    let mut scenes: Vec<&str> = Vec::new();
+    for c in &base_cells {
+        if !scenes.contains(&c.cell.scene.as_str()) {
+            scenes.push(&c.cell.scene);
+        }
+    }
+    let mut table_cells = Vec::new();
+    for scene in &scenes {
+        for cells in other_cells.iter().chain(std::iter::once(&base_cells)) {
+            table_cells.extend(cells.iter().filter(|c| c.cell.scene == *scene).cloned());
+        }
+    }
+    let mut out = table_i_md_with(&table_cells, str::to_string);
+
+    let _ = write!(
+        out,
+        "\n| scene | domain | {base_label} mean sigma | {base_label} collided |"
+    );
+    for label in &labels[1..] {
+        let _ = write!(
+            out,
+            " {label} / {base_label} [95 % CI] | {label} collided |"
+        );
+    }
+    out.push_str("\n|---|---|---|---|");
+    for _ in &labels[1..] {
+        out.push_str("---|---|");
+    }
+    out.push('\n');
+    let comparisons: Vec<Vec<CellComparison>> = others
+        .iter()
+        .map(|r| compare_records(r, &base, dt_s))
+        .collect();
+    for b in &base_cells {
+        let _ = write!(
+            out,
+            "| {} | {} | {:.3} | {} / {} |",
+            b.cell.scene, b.cell.domain, b.sigma_all.mean, b.collisions, b.trials
+        );
+        for (cells, rows) in other_cells.iter().zip(&comparisons) {
+            match (
+                rows.iter().find(|r| r.cell == b.cell),
+                cells.iter().find(|c| c.cell == b.cell),
+            ) {
+                (Some(r), Some(c)) => {
+                    let _ = write!(
+                        out,
+                        " {:.3} [{:.3}, {:.3}] | {} / {} |",
+                        r.sigma_ratio,
+                        r.sigma_ratio_ci95.0,
+                        r.sigma_ratio_ci95.1,
+                        c.collisions,
+                        c.trials
+                    );
+                }
+                _ => out.push_str(" - | - |"),
+            }
+        }
+        out.push('\n');
     }
     Ok(out)
 }

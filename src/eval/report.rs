@@ -318,9 +318,22 @@ fn env_label(scene: &str) -> String {
 /// `table.md`: the paper's Table I layout (one row per policy and scene, air and water side by
 /// side), then the details the paper leaves out.
 pub fn table_md(cells: &[CellSummary], title: &str) -> String {
-    let n = cells.first().map_or(0, |c| c.sigma.len());
     let mut out = format!("# {title}\n\n");
     out.push_str("Time to first visit: mean +- std over trials and targets (s). Mean uncertainty per target over the horizon T (after a collision, the targets' uncertainty grows unchecked until T).\n\n");
+    out.push_str(&table_i_md(cells));
+    out.push_str(&details_md(cells));
+    out
+}
+
+/// The paper's Table I: one row per (policy, scene), in the order the cells come.
+pub fn table_i_md(cells: &[CellSummary]) -> String {
+    table_i_md_with(cells, model_label)
+}
+
+/// [`table_i_md`] with each row named by `label(policy)`.
+pub fn table_i_md_with(cells: &[CellSummary], label: impl Fn(&str) -> String) -> String {
+    let n = cells.first().map_or(0, |c| c.sigma.len());
+    let mut out = String::new();
     out.push_str("| Model | t_air (s) | t_water (s) |");
     for d in ["air", "water"] {
         for i in 1..=n {
@@ -345,7 +358,7 @@ pub fn table_md(cells: &[CellSummary], title: &str) -> String {
             .find(|c| c.policy == p && c.cell.scene == s && c.cell.domain == d)
     };
     for (policy, scene) in &rows {
-        let _ = write!(out, "| {} ({}) |", model_label(policy), env_label(scene));
+        let _ = write!(out, "| {} ({}) |", label(policy), env_label(scene));
         for d in Domain::ALL {
             match find(policy, scene, d) {
                 Some(c) => {
@@ -370,6 +383,12 @@ pub fn table_md(cells: &[CellSummary], title: &str) -> String {
         }
         out.push('\n');
     }
+    out
+}
+
+/// Per cell: mean sigma, longest revisit gap and collision rate with their intervals.
+fn details_md(cells: &[CellSummary]) -> String {
+    let mut out = String::new();
     out.push_str("\n## Details per cell\n\n");
     out.push_str("| Model | scene | domain | trials | mean sigma [95 % CI] | max revisit (s) [95 % CI] | collision rate [95 % CI] | targets never visited |\n");
     out.push_str("|---|---|---|---|---|---|---|---|\n");
