@@ -1126,9 +1126,10 @@ fn the_defaults_are_the_papers_hyper_parameters_with_the_recipe_that_beat_bug2()
             d.lr_critic,
             d.batch_size,
             d.quantiles,
-            d.workers
+            d.workers,
+            d.hidden
         ),
-        (1e-3, 1e-3, 256, 64, 5)
+        (1e-3, 1e-3, 256, 64, 5, 128)
     );
     assert!(d.guarded);
     assert_eq!(d.updates_per_step, 0.5);
