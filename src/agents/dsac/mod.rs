@@ -27,7 +27,7 @@ use nets::InferenceActor;
 /// Every setting of a DSAC run (`huauv train --config FILE`, or flags). Defaults are the
 /// paper's where it gives them (N = 64, Adam, lr 1e-3, batch 256) and the reference code's
 /// otherwise (gamma 0.99, soft update 5e-3, buffer 1e6), but for the hidden width: 128, not
-/// the reference code's 256, for about 2.7x the updates per minute on a CPU core, which beat
+/// the reference code's 256, for about twice the updates per minute on a CPU core, which beat
 /// Bug2 sooner (docs/experiments.md, "A smaller network"). The training recipe around them is
 /// the one that beat Bug2 here: through the safety guard, half an update per environment
 /// step, 2000-step episodes, and a shaping reward of 2 per metre of progress towards the
