@@ -29,8 +29,8 @@ RECIPES: dict[str, tuple[str, ...]] = {
     "fixed": ("--unguarded", "--episode-end", "fixed"),
     "first-visit": ("--unguarded", "--episode-end", "first-visit"),
     "visit-continue": ("--unguarded", "--episode-end", "visit-continue"),
-    # Point 4: more updates per minute from a smaller network (a 128-wide update costs about a
-    # third of a 256-wide one on one core: `huauv bench dsac --hidden 128`).
+    # Point 4: more updates per minute from a smaller network (a 128-wide update costs about
+    # half a 256-wide one on one core: `huauv bench dsac --hidden 128`; 128 is now the default).
     "fixed-h128": ("--unguarded", "--episode-end", "fixed", "--hidden", "128"),
     "guard-executed-h128": ("--guarded", "--guard-action", "executed", "--hidden", "128"),
     # Point 3: which command the buffer holds where the guard acts.

@@ -242,7 +242,7 @@ pub fn compare_results(a: &Path, b: &Path) -> Result<String> {
 }
 
 /// `huauv report BASELINE FOLDER...` (see [`crate::eval::compare::report_dirs`]).
-pub fn report_results(baseline: &Path, folders: &[&Path]) -> Result<String> {
+pub fn report_results<P: AsRef<Path>>(baseline: &Path, folders: &[P]) -> Result<String> {
     let dt_s = Scene::builtin("env1")?.task.control_dt_s() as f64;
     crate::eval::compare::report_dirs(baseline, folders, dt_s)
 }

@@ -1068,8 +1068,7 @@ fn compare(a: &std::path::Path, b: &std::path::Path) -> Result<()> {
 }
 
 fn report(baseline: &std::path::Path, folders: &[PathBuf]) -> Result<()> {
-    let folders: Vec<&std::path::Path> = folders.iter().map(PathBuf::as_path).collect();
-    print!("{}", huauv::demo::report_results(baseline, &folders)?);
+    print!("{}", huauv::demo::report_results(baseline, folders)?);
     Ok(())
 }
 

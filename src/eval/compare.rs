@@ -126,7 +126,8 @@ pub fn compare_dirs(a: &Path, b: &Path, dt_s: f64) -> Result<String> {
 /// folders in the order given and the baseline last), then per cell the baseline's mean sigma
 /// and each folder's paired ratio to it (95 % bootstrap interval) and its collisions. Made
 /// from the folders' `trials.csv` alone, so committed result files regenerate it.
-pub fn report_dirs(baseline: &Path, folders: &[&Path], dt_s: f64) -> Result<String> {
+pub fn report_dirs<P: AsRef<Path>>(baseline: &Path, folders: &[P], dt_s: f64) -> Result<String> {
+    let folders: Vec<&Path> = folders.iter().map(AsRef::as_ref).collect();
     let read = |dir: &Path| read_trials_csv(&dir.join("trials.csv"));
     let base = read(baseline)?;
     let others: Vec<Vec<TrialRecord>> = folders.iter().map(|d| read(d)).collect::<Result<_>>()?;
@@ -134,7 +135,7 @@ pub fn report_dirs(baseline: &Path, folders: &[&Path], dt_s: f64) -> Result<Stri
     // the folder's name, so no two folders share a row.
     let mut labels: Vec<String> = Vec::new();
     for (dir, records) in std::iter::once(&baseline)
-        .chain(folders)
+        .chain(&folders)
         .zip(std::iter::once(&base).chain(&others))
     {
         let mut label = model_label(&records.first().map_or(String::new(), |r| r.policy.clone()));
