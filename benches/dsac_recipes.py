@@ -39,12 +39,28 @@ RECIPES: dict[str, tuple[str, ...]] = {
     "guard-proposed-penalty": ("--guarded", "--guard-action", "proposed", "--guard-penalty", "-0.1"),
     # Point 4: the network learns to do what the guard did where it acted (scored bare too).
     "guard-imitation": ("--guarded", "--guard-action", "executed", "--guard-imitation", "1.0"),
+    # The same at 128 wide with a weight that lets the guard's command win where it acted (at
+    # beta 1 the pull on a row is about as large as dQ/da there).
+    "guard-imitation-h128": ("--guarded", "--guard-action", "executed", "--guard-imitation", "10", "--hidden", "128"),
+    # Training among the risers too (worker i in scene i mod 2: three of five in Env 1).
+    "guard-executed-h128-both": ("--guarded", "--guard-action", "executed", "--hidden", "128", "--scene", "env1,env2"),
+    "fixed-h128-both": ("--unguarded", "--episode-end", "fixed", "--hidden", "128", "--scene", "env1,env2"),
 }
 CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
 
 
 def guarded(recipe: str) -> bool:
     return "--guarded" in RECIPES[recipe]
+
+
+def training_scenes(recipe: str) -> str:
+    flags = RECIPES[recipe]
+    return flags[flags.index("--scene") + 1] if "--scene" in flags else "env1"
+
+
+def validation_ratio(result: dict, bug2_val: dict[str, float]) -> float:
+    """The mean over the validation scenes (in air) of mean sigma / Bug2's on the same trials."""
+    return sum(mean_sigma(result, scene) / b for scene, b in bug2_val.items()) / len(bug2_val)
 
 
 def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float, core: int | None) -> None:
@@ -68,7 +84,7 @@ def train_all(args: argparse.Namespace) -> dict[int, list[dict]]:
             if (folder / "snapshots.json").exists():
                 # A run finished before an interruption is kept (delete its folder to retrain it).
                 snaps[seed] += json.loads((folder / "snapshots.json").read_text())
-            else:
+            elif not args.evaluate_only:
                 jobs.append((seed, recipe, folder))
     free, running = list(args.cores), []
     while jobs or running:
@@ -100,9 +116,15 @@ def main() -> None:
     p.add_argument("--cores", type=int, nargs="+", default=[0, 1], help="runs side by side, one per core")
     p.add_argument("--val-seed", type=int, default=1_000_000, help="validation seeds: from this one up")
     p.add_argument("--val-trials", type=int, default=20)
+    p.add_argument("--val-scenes", nargs="+", default=["env1"], choices=["env1", "env2"],
+                   help="validation scenes (in air); a snapshot's score is the mean of its ratios to Bug2")
     p.add_argument("--test-seed", type=int, default=0, help="test seeds (`huauv eval`'s default)")
     p.add_argument("--test-trials", type=int, default=40)
     p.add_argument("--out", type=Path, default=Path("runs/dsac_recipes"))
+    p.add_argument("--train-only", action="store_true",
+                   help="train the runs not yet trained and stop (a later call evaluates them all)")
+    p.add_argument("--evaluate-only", action="store_true",
+                   help="evaluate the runs already trained, and train none (a recipe may then have fewer seeds)")
     p.add_argument("--train-one", choices=sorted(RECIPES), help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, help=argparse.SUPPRESS)
     p.add_argument("--core", type=int, help=argparse.SUPPRESS)
@@ -113,23 +135,31 @@ def main() -> None:
     if not set(args.cores) <= os.sched_getaffinity(0):
         raise SystemExit(f"--cores {args.cores}: this process may run on cores {sorted(os.sched_getaffinity(0))}")
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.train_only:
+        train_all(args)
+        return
     # Evaluation on the same cores as training, one thread per core given.
     threads = len(args.cores)
-    val = dict(scenes=["env1"], domains=["air"], trials=args.val_trials, horizon=5000, seed=args.val_seed,
+    val = dict(scenes=args.val_scenes, domains=["air"], trials=args.val_trials, horizon=5000, seed=args.val_seed,
                force=True, progress=False, threads=threads)
     test = dict(scenes=["env1", "env2"], domains=["air", "water"], trials=args.test_trials, horizon=5000,
                 seed=args.test_seed, force=True, progress=False, threads=threads)
-    bug2_val = mean_sigma(huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_val", **val))
+    bug2_result = huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_val", **val)
+    bug2_val = {scene: mean_sigma(bug2_result, scene) for scene in args.val_scenes}
     bug2 = huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_test", **test)
     snaps, rows = [], []
     trained = train_all(args)
     for seed in args.seeds:
         seed_snaps = trained[seed]
         for k, snap in enumerate(seed_snaps):
-            name = f"{'guarded:' if guarded(snap['learner']) else ''}dsac:{snap['path']}"
-            r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"val_{snap['learner']}_s{seed}_{k}", **val)
-            snap["val_ratio"] = round(mean_sigma(r) / bug2_val, 4)
-            snap["val_collisions"] = sum(t["collided"] for t in r["trials"])
+            # A guarded recipe is validated both ways, so that its bare figures come from the
+            # snapshot that is best bare, not from the one that is best under the guard.
+            ways = [("", "guarded:"), ("_bare", "")] if guarded(snap["learner"]) else [("", "")]
+            for suffix, prefix in ways:
+                r = huauv.evaluate(huauv.policy(f"{prefix}dsac:{snap['path']}"),
+                                   out=args.out / "eval" / f"val{suffix}_{snap['learner']}_s{seed}_{k}", **val)
+                snap[f"val_ratio{suffix}"] = round(validation_ratio(r, bug2_val), 4)
+                snap[f"val_collisions{suffix}"] = sum(t["collided"] for t in r["trials"])
             print(f"{snap['learner']} seed {seed}, {snap['minutes']:.1f} min: {snap['val_ratio']:.3f} x Bug2 "
                   f"(validation)", flush=True)
         for recipe in args.recipes:
@@ -137,10 +167,13 @@ def main() -> None:
             if not mine:
                 print(f"{recipe} seed {seed}: no snapshot within {args.minutes:g} minutes", flush=True)
                 continue
-            best = min(mine, key=lambda s: s["val_ratio"])
-            modes = [("guarded", f"guarded:dsac:{best['path']}"), ("bare", f"dsac:{best['path']}")]
-            for mode, name in modes if guarded(recipe) else modes[1:]:
-                r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"test_{recipe}_{mode}_s{seed}", **test)
+            modes = [("bare", "dsac:", "val_ratio_bare" if guarded(recipe) else "val_ratio")]
+            if guarded(recipe):
+                modes.insert(0, ("guarded", "guarded:dsac:", "val_ratio"))
+            for mode, prefix, key in modes:
+                best = min(mine, key=lambda s: s[key])
+                r = huauv.evaluate(huauv.policy(prefix + best["path"]),
+                                   out=args.out / "eval" / f"test_{recipe}_{mode}_s{seed}", **test)
                 for c in r["cells"]:
                     rows.append({"recipe": recipe, "evaluated": mode, "seed": seed, "minutes": round(best["minutes"], 1),
                                  "env_steps": best["env_steps"], "updates": best["updates"], "scene": c["scene"],
@@ -156,8 +189,9 @@ def main() -> None:
 
 def report(args: argparse.Namespace, snaps: list[dict], rows: list[dict]) -> None:
     lines = [f"# DSAC recipes: {args.minutes:g} minutes each on one core, seeds {', '.join(map(str, args.seeds))}", "",
-             f"Env 1 air training, K = 5 workers. The best snapshot per recipe and seed on validation seeds "
-             f"{args.val_seed}+ ({args.val_trials} trials, Env 1 air), scored on test seeds {args.test_seed}+ "
+             f"Training in air, K = 5 workers, in the scenes the recipe names (Env 1 unless it says `both`). "
+             f"The best snapshot per recipe, seed and way of evaluating (bare or under the guard) on validation "
+             f"seeds {args.val_seed}+ ({args.val_trials} trials in air in {val_cells(args)}), scored on test seeds {args.test_seed}+ "
              f"({args.test_trials} trials per cell): mean sigma / Bug2's on the same trials, median [min, max] over "
              "training seeds; collisions summed over seeds and cells.", "",
              "| recipe | evaluated | seeds | env1 air | env1 water | env2 air | env2 water | collisions |",
@@ -172,14 +206,20 @@ def report(args: argparse.Namespace, snaps: list[dict], rows: list[dict]) -> Non
             n_seeds = len({r["seed"] for r in mine})
             collided, trials = sum(r["collisions"] for r in mine), sum(r["trials"] for r in mine)
             lines.append(f"| {recipe} | {mode} | {n_seeds} | {' | '.join(ratios)} | {collided} / {trials} |")
-    lines += ["", "Validation curves: mean sigma / Bug2 of every snapshot.", "",
-              "| recipe | seed | minutes | env steps | updates | ratio to Bug2 | collisions |",
-              "|---|---|---|---|---|---|---|"]
+    lines += ["", f"Validation curves: mean sigma / Bug2 of every snapshot ({val_cells(args)}, mean of the ratios); "
+              "a guarded recipe's snapshots under the guard, then bare.", "",
+              "| recipe | seed | minutes | env steps | updates | ratio to Bug2 | collisions | bare | bare collisions |",
+              "|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {s['learner']} | {s['seed']} | {s['minutes']:.1f} | {s['env_steps']} | {s['updates']} | "
-              f"{s['val_ratio']:.3f} | {s['val_collisions']} |" for s in snaps]
+              f"{s['val_ratio']:.3f} | {s['val_collisions']} | {s.get('val_ratio_bare', '')} | "
+              f"{s.get('val_collisions_bare', '')} |" for s in snaps]
     tmp = args.out / "report.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")
     tmp.replace(args.out / "report.md")
+
+
+def val_cells(args: argparse.Namespace) -> str:
+    return " and ".join(scene.replace("env", "Env ") for scene in args.val_scenes)
 
 
 def plot(args: argparse.Namespace, snaps: list[dict]) -> None:
@@ -200,7 +240,7 @@ def plot(args: argparse.Namespace, snaps: list[dict]) -> None:
                     label=recipe if k == 0 else None)
     ax.axhline(1.0, color="grey", lw=0.8)
     ax.set_xlabel("training minutes (one core)")
-    ax.set_ylabel("mean sigma / Bug2 (validation, Env 1 air)")
+    ax.set_ylabel(f"mean sigma / Bug2 (validation, {val_cells(args)} air)")
     ax.set_yscale("log")
     ax.legend()
     fig.tight_layout()

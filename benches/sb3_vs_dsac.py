@@ -164,7 +164,8 @@ def median_range(values: list[float], digits: int = 3) -> str:
 def write_csv(path: Path, rows: list[dict]) -> None:
     tmp = path.with_suffix(".csv.tmp")
     with open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        # The union of the rows' keys in first-seen order (a guarded recipe's rows have more).
+        w = csv.DictWriter(f, fieldnames=list(dict.fromkeys(k for row in rows for k in row)))
         w.writeheader()
         w.writerows(rows)
     tmp.replace(path)

@@ -19,6 +19,8 @@
 //! final observation and info go to the `final_*` buffers).
 
 use std::str::FromStr;
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use crate::error::{Error, Result};
@@ -375,6 +377,12 @@ impl<'a> StepRows<'a> {
     }
 }
 
+/// Blocks per thread in a parallel step: enough that a thread that falls behind hands work to
+/// the others, few enough that taking a block costs nothing next to stepping its envs.
+const BLOCKS_PER_THREAD: usize = 8;
+/// Envs per block at least (an env step costs about 35 us).
+const MIN_ENVS_PER_BLOCK: usize = 2;
+
 /// One env of a vector env and its running episode.
 struct Slot {
     env: SeededEnv,
@@ -632,61 +640,75 @@ impl VectorEnv {
         }
     }
 
-    /// Runs `f(slot, row_in_chunk, rows_of_chunk, env_index)` for every env, the envs split
-    /// into contiguous chunks over the threads. The first error (by env index) wins.
+    /// Runs `f(slot, row_in_block, rows_of_block, env_index)` for every env. The envs are cut
+    /// into blocks of a few, which the calling thread and the workers take in turn, each the
+    /// next one not yet taken: a thread that wakes late or is descheduled for a while (a VM's
+    /// vCPU often is) leaves its blocks to the others instead of holding up the whole call.
+    /// Each env writes only its own rows, so which thread steps it changes nothing in the
+    /// results. The first error (by env index) wins.
     fn parallel<F>(&mut self, rows: StepRows<'_>, f: F) -> Result<()>
     where
         F: Fn(&mut Slot, usize, &mut StepRows<'_>, usize) -> Result<()> + Sync,
     {
         let (o, t) = (self.observation_len, self.n_targets);
-        let chunks = self.active_threads();
-        let per_chunk = self.slots.len().div_ceil(chunks);
+        let threads = self.active_threads();
         let run = |slots: &mut [Slot], mut rows: StepRows<'_>, first: usize| -> Result<()> {
             for (i, slot) in slots.iter_mut().enumerate() {
                 f(slot, i, &mut rows, first + i)?;
             }
             Ok(())
         };
-        if chunks == 1 {
+        let Some(pool) = self.pool.as_ref().filter(|_| threads > 1) else {
             return run(&mut self.slots, rows, 0);
-        }
-        let mut parts = Vec::with_capacity(chunks);
+        };
+        let block = self
+            .slots
+            .len()
+            .div_ceil(threads * BLOCKS_PER_THREAD)
+            .max(MIN_ENVS_PER_BLOCK);
+        let mut blocks = Vec::with_capacity(self.slots.len().div_ceil(block));
         let mut rest_slots: &mut [Slot] = &mut self.slots;
         let mut rest_rows = rows;
         let mut first = 0;
         while !rest_slots.is_empty() {
-            let take = per_chunk.min(rest_slots.len());
+            let take = block.min(rest_slots.len());
             let (s, s_rest) = rest_slots.split_at_mut(take);
             let (r, r_rest) = rest_rows.split_at(take, o, t);
-            parts.push((s, r, first));
+            blocks.push(Mutex::new(Some((s, r, first))));
             rest_slots = s_rest;
             rest_rows = r_rest;
             first += take;
         }
-        let guarded = |(s, r, first)| {
-            std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
-                .unwrap_or_else(|_| Err(Error::State("a vector env worker thread panicked".into())))
+        let results: Vec<Mutex<Result<()>>> =
+            (0..blocks.len()).map(|_| Mutex::new(Ok(()))).collect();
+        let next = AtomicUsize::new(0);
+        let take_blocks = || loop {
+            let k = next.fetch_add(1, Ordering::Relaxed);
+            let Some(cell) = blocks.get(k) else { break };
+            // Each index is handed out once, so the block is there and its lock free.
+            let Some((s, r, first)) = cell.lock().unwrap_or_else(|e| e.into_inner()).take() else {
+                continue;
+            };
+            let result =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
+                    .unwrap_or_else(|_| {
+                        Err(Error::State("a vector env worker thread panicked".into()))
+                    });
+            *results[k].lock().unwrap_or_else(|e| e.into_inner()) = result;
         };
-        let Some(pool) = &self.pool else {
-            return parts.into_iter().try_for_each(guarded);
-        };
-        // The caller steps chunk 0 while the workers step the others: one thread fewer to
-        // wake per call (a wake-up costs tens of microseconds on a VM), and the caller, already
-        // running, never idles.
-        let mut parts = parts.into_iter();
-        let head = parts.next();
-        let mut results: Vec<Result<()>> = (0..parts.len()).map(|_| Ok(())).collect();
-        let mut first_result = Ok(());
-        let guarded = &guarded;
+        let take_blocks = &take_blocks;
         pool.in_place_scope(|scope| {
-            for (part, slot) in parts.zip(results.iter_mut()) {
-                scope.spawn(move |_| *slot = guarded(part));
+            for _ in 1..threads {
+                scope.spawn(move |_| take_blocks());
             }
-            if let Some(part) = head {
-                first_result = guarded(part);
-            }
+            // The caller takes blocks too, from the first: it is already running, and a worker
+            // that wakes late finds less left to do.
+            take_blocks();
         });
-        std::iter::once(first_result).chain(results).collect()
+        results
+            .into_iter()
+            .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
+            .collect()
     }
 
     /// The threads a step uses: `threads`, but a few envs per thread at least (below that a
@@ -708,7 +730,7 @@ mod tests {
 
     /// Steps `n` stand-alone envs with the same actions as the vector env and compares.
     fn compare(mode: AutoReset, threads: usize) {
-        // 13 envs: three threads get three chunks (the caller steps one, two workers the rest).
+        // 13 envs: three threads share seven blocks of two, the last one short.
         let (n, steps) = (13, 130);
         let scene = scene();
         let vehicle = VehicleParams::builtin();

@@ -15,7 +15,7 @@ numpy arrays, the project's policies, and the paper's Table I evaluation.
 from __future__ import annotations
 
 from . import errors
-from ._huauv import __version__, builtin_scenes, policy_names
+from ._huauv import __version__, builtin_scenes, learner_devices, policy_names
 from .env import MonitoringEnv
 from .errors import Error
 from .evaluate import Policy, evaluate, policy
@@ -24,6 +24,9 @@ from .vector import VectorMonitoringEnv
 
 #: The embedded scenes (a path to a scene .toml file works wherever a name does).
 SCENES: tuple[str, ...] = tuple(builtin_scenes())
+#: Where this build's DSAC learner can compute: "cpu", and "wgpu" (a GPU, or any wgpu adapter)
+#: where the package was built with the ``gpu`` feature.
+LEARNER_DEVICES: tuple[str, ...] = tuple(learner_devices())
 #: The media: air (LiDAR, wind) and water (sonar, current).
 DOMAINS: tuple[str, ...] = ("air", "water")
 #: The registered Gymnasium ids, one per (scene, domain) cell of the paper's Table I.

@@ -53,6 +53,9 @@ def _actors(ray):
         def pid(self) -> int:
             return os.getpid()
 
+        def placement(self) -> dict[str, Any]:
+            return dict(node=ray.get_runtime_context().get_node_id(), gpu_ids=ray.get_gpu_ids())
+
     @ray.remote(max_restarts=0)
     class LearnerActor:
         def __init__(self, settings: dict[str, Any]):
@@ -90,6 +93,11 @@ def _actors(ray):
 
         def pid(self) -> int:
             return os.getpid()
+
+        def placement(self) -> dict[str, Any]:
+            """Where the learner is: its node, the GPUs Ray gave it, the device it computes on."""
+            return dict(node=ray.get_runtime_context().get_node_id(), gpu_ids=ray.get_gpu_ids(),
+                        device=self.trainer.device())
 
     return WorkerActor, LearnerActor
 
@@ -150,6 +158,8 @@ class RayTrainer:
         self.workers = [self.WorkerActor.options(num_cpus=self.worker_cpus).remote([specs[i] for i in g])
                         for g in self.groups]
         self.state = ray.get(self.learner.state.remote())
+        self.learner_placement = ray.get(self.learner.placement.remote())
+        self.worker_placements = ray.get([w.placement.remote() for w in self.workers])
 
     def _respawn_worker(self, g: int) -> None:
         """Worker actor g died mid-round: its workers' rounds are lost (counted), and a new
@@ -286,7 +296,8 @@ class RayTrainer:
 
     def summary(self) -> dict[str, Any]:
         return dict(self.state, lost_rounds=self.lost_rounds, lost_steps=self.lost_steps,
-                    worker_restarts=self.worker_restarts, learner_restarts=self.learner_restarts)
+                    worker_restarts=self.worker_restarts, learner_restarts=self.learner_restarts,
+                    learner=self.learner_placement, workers=self.worker_placements)
 
 
 #: Set by the SIGINT handler that `train` installs: a Ctrl-C is acted on between rounds, where a

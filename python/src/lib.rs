@@ -51,6 +51,17 @@ fn contact_names(obstacles: usize) -> Vec<String> {
     names
 }
 
+/// The devices the DSAC learner can use in this build: "cpu", and "wgpu" where the package
+/// was built with the `gpu` feature.
+#[pyfunction]
+fn learner_devices() -> Vec<&'static str> {
+    let mut devices = vec!["cpu"];
+    if cfg!(feature = "gpu") {
+        devices.push("wgpu");
+    }
+    devices
+}
+
 /// Panics inside the extension on purpose, so the tests can check that a Rust panic reaches
 /// Python as `huauv.errors.InternalError` (an `Exception`) rather than aborting.
 #[pyfunction]
@@ -74,6 +85,7 @@ fn _huauv(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(builtin_scenes, m)?)?;
     m.add_function(wrap_pyfunction!(policy_names, m)?)?;
     m.add_function(wrap_pyfunction!(contact_names, m)?)?;
+    m.add_function(wrap_pyfunction!(learner_devices, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_tests, m)?)?;
     Ok(())
 }

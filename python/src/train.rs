@@ -129,6 +129,11 @@ impl Trainer {
         Ok(PyBytes::new(py, &self.get()?.actor().to_bytes()))
     }
 
+    /// Where the learner computes: "cpu (burn flex)" or "wgpu (burn cubecl-wgpu)".
+    fn device(&self) -> PyResult<&'static str> {
+        Ok(self.get()?.device().name())
+    }
+
     /// Progress so far: episodes, env_steps, updates, rounds.
     fn progress<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let p = self.get()?.progress();

@@ -35,10 +35,11 @@ def cli_flags(settings: dict) -> list[str]:
 
 @pytest.fixture(scope="module")
 def cluster():
-    """Two nodes of one CPU each, as `ray start --head` and a second `ray start --address`."""
+    """Two nodes of one CPU each, as `ray start --head` and a second `ray start --address`; the
+    head, the driver's node, also declares one GPU (`ray start --num-gpus 1`), for the learner."""
     from ray.cluster_utils import Cluster
 
-    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1})
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "num_gpus": 1})
     c.add_node(num_cpus=1)
     ray.init(address=c.address, include_dashboard=False, log_to_driver=False)
     assert c.address.startswith("127.0.0.1:"), c.address
@@ -113,9 +114,41 @@ def test_bad_settings_are_refused_by_name(cluster, tmp_path):
 
 
 def test_a_learner_asking_for_gpus_its_node_lacks_is_refused_not_left_waiting(cluster, tmp_path):
-    with pytest.raises(huauv.errors.ArgumentError, match="learner_gpus 1: the driver's node.*has 0 GPU"):
-        train(out=tmp_path / "x", learner_gpus=1, progress=False, **TINY)
+    with pytest.raises(huauv.errors.ArgumentError, match="learner_gpus 2: the driver's node.*has 1 GPU"):
+        train(out=tmp_path / "x", learner_gpus=2, progress=False, **TINY)
     assert not (tmp_path / "x" / "checkpoint").exists()
+
+
+@pytest.mark.skipif("wgpu" not in huauv.LEARNER_DEVICES,
+                    reason="the package was built without the gpu feature "
+                           "(pip install ./python --config-settings=build-args='--features gpu')")
+def test_the_learner_computes_on_its_nodes_gpu_while_the_workers_stay_on_cpus(cluster, tmp_path):
+    """Any wgpu adapter serves (lavapipe, a software Vulkan, where the machine has no GPU)."""
+    on_gpu, on_cpu = tmp_path / "gpu", tmp_path / "cpu"
+    train(out=on_gpu, device="wgpu", learner_gpus=1, worker_cpus=0.5, learner_cpus=0.5, progress=False, **TINY)
+    summary = train.last_summary
+    assert summary["learner"]["device"].startswith("wgpu"), summary["learner"]
+    assert len(summary["learner"]["gpu_ids"]) == 1, "Ray lent the learner the head's GPU"
+    assert summary["workers"] and all(w["gpu_ids"] == [] for w in summary["workers"])
+    # The same schedule of updates as on the CPU, with finite losses (the networks differ by
+    # float rounding: a GPU sums in another order; tests/dsac_gpu.rs bounds that difference).
+    train(out=on_cpu, worker_cpus=0.5, learner_cpus=0.5, progress=False, **TINY)
+    gpu_updates = (on_gpu / "updates.csv").read_text().splitlines()
+    cpu_updates = (on_cpu / "updates.csv").read_text().splitlines()
+    assert len(gpu_updates) == len(cpu_updates) > 2
+    header = gpu_updates[0].split(",")
+    for row_gpu, row_cpu in zip(gpu_updates[1:], cpu_updates[1:]):
+        g, c = dict(zip(header, row_gpu.split(","))), dict(zip(header, row_cpu.split(",")))
+        assert g["update"] == c["update"]
+        for key in ("critic_loss", "actor_loss"):
+            if key in g:
+                assert np.isfinite(float(g[key])), (key, g)
+    assert episode_keys(on_gpu) == episode_keys(on_cpu)
+    # The checkpoint a GPU learner wrote acts on the CPU like any other.
+    env = huauv.MonitoringEnv("env1", "air")
+    obs, _ = env.reset(seed=0)
+    action = huauv.policy(f"dsac:{on_gpu}").act(obs[None, :])
+    assert action.shape == (1, 2) and np.all(np.isfinite(action))
 
 
 def episode_keys(run: Path) -> list[tuple[str, str]]:

@@ -428,6 +428,7 @@ pub struct Trainer {
     actor: InferenceActor,
     last_checkpoint: u64,
     worker_specs: Vec<WorkerSpec>,
+    device: super::algorithm::LearnerDevice,
 }
 
 impl Trainer {
@@ -583,6 +584,7 @@ impl Trainer {
             last_stats: UpdateStats::default(),
             actor,
             worker_specs,
+            device: spec.device,
         };
         Ok(trainer)
     }
@@ -622,6 +624,11 @@ impl Trainer {
 
     pub fn config(&self) -> &DsacConfig {
         &self.config
+    }
+
+    /// Where the learner computes (it answered a probe when the run was opened).
+    pub fn device(&self) -> super::algorithm::LearnerDevice {
+        self.device
     }
 
     /// One round: the workers' outputs into the shared buffer in worker order, the updates
