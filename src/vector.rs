@@ -505,7 +505,7 @@ impl VectorEnv {
         };
         let pool = if threads > 1 {
             Some(
-                // The calling thread steps the first chunk itself (see `parallel`).
+                // The calling thread takes blocks too (see `parallel`).
                 rayon::ThreadPoolBuilder::new()
                     .num_threads(threads - 1)
                     .thread_name(|i| format!("huauv-vector-{i}"))
