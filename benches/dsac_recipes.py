@@ -53,11 +53,6 @@ def guarded(recipe: str) -> bool:
     return "--guarded" in RECIPES[recipe]
 
 
-def training_scenes(recipe: str) -> str:
-    flags = RECIPES[recipe]
-    return flags[flags.index("--scene") + 1] if "--scene" in flags else "env1"
-
-
 def validation_ratio(result: dict, bug2_val: dict[str, float]) -> float:
     """The mean over the validation scenes (in air) of mean sigma / Bug2's on the same trials."""
     return sum(mean_sigma(result, scene) / b for scene, b in bug2_val.items()) / len(bug2_val)

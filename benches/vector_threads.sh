@@ -14,8 +14,8 @@ for r in $(seq 1 ${ROUNDS:-5}); do
   for n in 64 256; do
     a=$(rate "$OLD" bench vector --envs $n --threads 2 --seconds $S)
     b=$(rate "$NEW" bench vector --envs $n --threads 2 --seconds $S)
-    taskset -c 0 "$NEW" bench vector --envs $n --threads 1 --seconds $S | tail -1 | awk '{print $3}' > $TMP/p0 &
-    taskset -c 1 "$NEW" bench vector --envs $n --threads 1 --seconds $S | tail -1 | awk '{print $3}' > $TMP/p1
+    rate taskset -c 0 "$NEW" bench vector --envs $n --threads 1 --seconds $S > $TMP/p0 &
+    rate taskset -c 1 "$NEW" bench vector --envs $n --threads 1 --seconds $S > $TMP/p1
     wait
     echo "$r,$n,$a,$b,$(( $(cat $TMP/p0) + $(cat $TMP/p1) ))"
   done

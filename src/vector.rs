@@ -674,27 +674,25 @@ impl VectorEnv {
             let take = block.min(rest_slots.len());
             let (s, s_rest) = rest_slots.split_at_mut(take);
             let (r, r_rest) = rest_rows.split_at(take, o, t);
-            blocks.push(Mutex::new(Some((s, r, first))));
+            // The block's work until a thread takes it, then its result.
+            blocks.push(Mutex::new((Some((s, r, first)), Ok(()))));
             rest_slots = s_rest;
             rest_rows = r_rest;
             first += take;
         }
-        let results: Vec<Mutex<Result<()>>> =
-            (0..blocks.len()).map(|_| Mutex::new(Ok(()))).collect();
         let next = AtomicUsize::new(0);
-        let take_blocks = || loop {
-            let k = next.fetch_add(1, Ordering::Relaxed);
-            let Some(cell) = blocks.get(k) else { break };
-            // Each index is handed out once, so the block is there and its lock free.
-            let Some((s, r, first)) = cell.lock().unwrap_or_else(|e| e.into_inner()).take() else {
-                continue;
-            };
-            let result =
-                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
-                    .unwrap_or_else(|_| {
-                        Err(Error::State("a vector env worker thread panicked".into()))
-                    });
-            *results[k].lock().unwrap_or_else(|e| e.into_inner()) = result;
+        let take_blocks = || {
+            // Each index is handed out once, so a block's lock is never contended.
+            while let Some(cell) = blocks.get(next.fetch_add(1, Ordering::Relaxed)) {
+                let mut cell = cell.lock().unwrap_or_else(|e| e.into_inner());
+                if let Some((s, r, first)) = cell.0.take() {
+                    cell.1 =
+                        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
+                            .unwrap_or_else(|_| {
+                                Err(Error::State("a vector env worker thread panicked".into()))
+                            });
+                }
+            }
         };
         let take_blocks = &take_blocks;
         pool.in_place_scope(|scope| {
@@ -705,9 +703,9 @@ impl VectorEnv {
             // that wakes late finds less left to do.
             take_blocks();
         });
-        results
+        blocks
             .into_iter()
-            .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()))
+            .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
             .collect()
     }
 

@@ -37,6 +37,11 @@ def _ray():
     return ray
 
 
+def _placement(ray) -> dict[str, Any]:
+    """The node an actor runs on and the GPUs Ray lent it."""
+    return dict(node=ray.get_runtime_context().get_node_id(), gpu_ids=ray.get_gpu_ids())
+
+
 def _actors(ray):
     # A dead worker is not restarted by Ray: the driver starts a new one from the learner's
     # respawn spec, which knows where the lost worker's last delivered round ended.
@@ -54,7 +59,7 @@ def _actors(ray):
             return os.getpid()
 
         def placement(self) -> dict[str, Any]:
-            return dict(node=ray.get_runtime_context().get_node_id(), gpu_ids=ray.get_gpu_ids())
+            return _placement(ray)
 
     @ray.remote(max_restarts=0)
     class LearnerActor:
@@ -96,8 +101,7 @@ def _actors(ray):
 
         def placement(self) -> dict[str, Any]:
             """Where the learner is: its node, the GPUs Ray gave it, the device it computes on."""
-            return dict(node=ray.get_runtime_context().get_node_id(), gpu_ids=ray.get_gpu_ids(),
-                        device=self.trainer.device())
+            return dict(_placement(ray), device=self.trainer.device())
 
     return WorkerActor, LearnerActor
 
