@@ -45,6 +45,11 @@ RECIPES: dict[str, tuple[str, ...]] = {
     # Training among the risers too (worker i in scene i mod 2: three of five in Env 1).
     "guard-executed-h128-both": ("--guarded", "--guard-action", "executed", "--hidden", "128", "--scene", "env1,env2"),
     "fixed-h128-both": ("--unguarded", "--episode-end", "fixed", "--hidden", "128", "--scene", "env1,env2"),
+    # Point 4: a residual policy, the actor correcting pure pursuit, among the risers.
+    "guard-residual-h128-both": ("--guarded", "--guard-action", "executed", "--hidden", "128", "--scene", "env1,env2",
+                                 "--residual", "pursuit"),
+    "residual-h128-both": ("--unguarded", "--episode-end", "fixed", "--hidden", "128", "--scene", "env1,env2",
+                           "--residual", "pursuit"),
 }
 CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
 
@@ -53,9 +58,9 @@ def guarded(recipe: str) -> bool:
     return "--guarded" in RECIPES[recipe]
 
 
-def validation_ratio(result: dict, bug2_val: dict[str, float]) -> float:
-    """The mean over the validation scenes (in air) of mean sigma / Bug2's on the same trials."""
-    return sum(mean_sigma(result, scene) / b for scene, b in bug2_val.items()) / len(bug2_val)
+def validation_ratio(result: dict, bug2_val: dict[tuple[str, str], float]) -> float:
+    """The mean over the validation cells of mean sigma / Bug2's on the same trials."""
+    return sum(mean_sigma(result, *cell) / b for cell, b in bug2_val.items()) / len(bug2_val)
 
 
 def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float, core: int | None) -> None:
@@ -112,7 +117,14 @@ def main() -> None:
     p.add_argument("--val-seed", type=int, default=1_000_000, help="validation seeds: from this one up")
     p.add_argument("--val-trials", type=int, default=20)
     p.add_argument("--val-scenes", nargs="+", default=["env1"], choices=["env1", "env2"],
-                   help="validation scenes (in air); a snapshot's score is the mean of its ratios to Bug2")
+                   help="validation scenes; a snapshot's score is the mean of its ratios to Bug2 over the cells")
+    p.add_argument("--val-domains", nargs="+", default=["air"], choices=["air", "water"],
+                   help="validation domains (water: zero-shot on sonar, as the test cells)")
+    p.add_argument("--modes", nargs="+", default=["guarded", "bare"], choices=["guarded", "bare"],
+                   help="how a guarded recipe is validated and tested: under the guard, bare, or both")
+    p.add_argument("--references", nargs="*", default=[], metavar="POLICY",
+                   help="policies scored beside the recipes on the same validation and test trials "
+                        "(for example guarded:dsac, the shipped policy, and guarded:pursuit)")
     p.add_argument("--test-seed", type=int, default=0, help="test seeds (`huauv eval`'s default)")
     p.add_argument("--test-trials", type=int, default=40)
     p.add_argument("--out", type=Path, default=Path("runs/dsac_recipes"))
@@ -135,14 +147,29 @@ def main() -> None:
         return
     # Evaluation on the same cores as training, one thread per core given.
     threads = len(args.cores)
-    val = dict(scenes=args.val_scenes, domains=["air"], trials=args.val_trials, horizon=5000, seed=args.val_seed,
+    val = dict(scenes=args.val_scenes, domains=args.val_domains, trials=args.val_trials, horizon=5000, seed=args.val_seed,
                force=True, progress=False, threads=threads)
     test = dict(scenes=["env1", "env2"], domains=["air", "water"], trials=args.test_trials, horizon=5000,
                 seed=args.test_seed, force=True, progress=False, threads=threads)
     bug2_result = huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_val", **val)
-    bug2_val = {scene: mean_sigma(bug2_result, scene) for scene in args.val_scenes}
+    bug2_val = {(scene, domain): mean_sigma(bug2_result, scene, domain)
+                for scene in args.val_scenes for domain in args.val_domains}
     bug2 = huauv.evaluate(huauv.policy("bug2"), out=args.out / "eval" / "bug2_test", **test)
     snaps, rows = [], []
+    refs = []
+    for name in args.references:
+        folder = name.replace(":", "_").replace("/", "_")
+        r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"val_ref_{folder}", **val)
+        refs.append({"policy": name, "val_ratio": round(validation_ratio(r, bug2_val), 4),
+                     "val_collisions": sum(t["collided"] for t in r["trials"])})
+        r = huauv.evaluate(huauv.policy(name), out=args.out / "eval" / f"test_ref_{folder}", **test)
+        for c in r["cells"]:
+            rows.append({"recipe": name, "evaluated": "reference", "seed": "", "minutes": "", "env_steps": "",
+                         "updates": "", "scene": c["scene"], "domain": c["domain"],
+                         "ratio_to_bug2": round(c["mean_sigma"] / mean_sigma(bug2, c["scene"], c["domain"]), 3),
+                         "collisions": c["collisions"], "trials": c["trials"]})
+        print(f"{name}: {refs[-1]['val_ratio']:.3f} x Bug2 (validation)", flush=True)
+    args.reference_scores = refs
     trained = train_all(args)
     for seed in args.seeds:
         seed_snaps = trained[seed]
@@ -150,12 +177,17 @@ def main() -> None:
             # A guarded recipe is validated both ways, so that its bare figures come from the
             # snapshot that is best bare, not from the one that is best under the guard.
             ways = [("", "guarded:"), ("_bare", "")] if guarded(snap["learner"]) else [("", "")]
+            if guarded(snap["learner"]) and "guarded" not in args.modes:
+                ways = [("_bare", "")]
+            if guarded(snap["learner"]) and "bare" not in args.modes:
+                ways = [("", "guarded:")]
             for suffix, prefix in ways:
                 r = huauv.evaluate(huauv.policy(f"{prefix}dsac:{snap['path']}"),
                                    out=args.out / "eval" / f"val{suffix}_{snap['learner']}_s{seed}_{k}", **val)
                 snap[f"val_ratio{suffix}"] = round(validation_ratio(r, bug2_val), 4)
                 snap[f"val_collisions{suffix}"] = sum(t["collided"] for t in r["trials"])
-            print(f"{snap['learner']} seed {seed}, {snap['minutes']:.1f} min: {snap['val_ratio']:.3f} x Bug2 "
+            score = snap.get("val_ratio", snap.get("val_ratio_bare"))
+            print(f"{snap['learner']} seed {seed}, {snap['minutes']:.1f} min: {score:.3f} x Bug2 "
                   f"(validation)", flush=True)
         for recipe in args.recipes:
             mine = [s for s in seed_snaps if s["learner"] == recipe]
@@ -164,7 +196,7 @@ def main() -> None:
                 continue
             modes = [("bare", "dsac:", "val_ratio_bare" if guarded(recipe) else "val_ratio")]
             if guarded(recipe):
-                modes.insert(0, ("guarded", "guarded:dsac:", "val_ratio"))
+                modes = [m for m in [("guarded", "guarded:dsac:", "val_ratio"), *modes] if m[0] in args.modes]
             for mode, prefix, key in modes:
                 best = min(mine, key=lambda s: s[key])
                 r = huauv.evaluate(huauv.policy(prefix + best["path"]),
@@ -183,30 +215,36 @@ def main() -> None:
 
 
 def report(args: argparse.Namespace, snaps: list[dict], rows: list[dict]) -> None:
-    lines = [f"# DSAC recipes: {args.minutes:g} minutes each on one core, seeds {', '.join(map(str, args.seeds))}", "",
+    # With --evaluate-only, the minutes are the runs' own, not the flag's.
+    minutes = max((s["minutes"] for s in snaps), default=0.0) if args.evaluate_only else args.minutes
+    lines = [f"# DSAC recipes: {minutes:.0f} minutes each on one core, seeds {', '.join(map(str, args.seeds))}", "",
              f"Training in air, K = 5 workers, in the scenes the recipe names (Env 1 unless it says `both`). "
              f"The best snapshot per recipe, seed and way of evaluating (bare or under the guard) on validation "
-             f"seeds {args.val_seed}+ ({args.val_trials} trials in air in {val_cells(args)}), scored on test seeds {args.test_seed}+ "
+             f"seeds {args.val_seed}+ ({args.val_trials} trials per cell in {val_cells(args)}), scored on test seeds {args.test_seed}+ "
              f"({args.test_trials} trials per cell): mean sigma / Bug2's on the same trials, median [min, max] over "
              "training seeds; collisions summed over seeds and cells.", "",
              "| recipe | evaluated | seeds | env1 air | env1 water | env2 air | env2 water | collisions |",
              "|---|---|---|---|---|---|---|---|"]
-    for recipe in args.recipes:
-        for mode in ("bare", "guarded"):
+    for recipe in [*args.recipes, *args.references]:
+        for mode in ("bare", "guarded", "reference"):
             mine = [r for r in rows if r["recipe"] == recipe and r["evaluated"] == mode]
             if not mine:
                 continue
             ratios = [median_range([r["ratio_to_bug2"] for r in mine if (r["scene"], r["domain"]) == c], 2)
                       for c in CELLS]
-            n_seeds = len({r["seed"] for r in mine})
+            n_seeds = len({r["seed"] for r in mine}) if mode != "reference" else ""
             collided, trials = sum(r["collisions"] for r in mine), sum(r["trials"] for r in mine)
             lines.append(f"| {recipe} | {mode} | {n_seeds} | {' | '.join(ratios)} | {collided} / {trials} |")
+    if getattr(args, "reference_scores", None):
+        lines += ["", "References on the same validation trials: "
+                  + "; ".join(f"`{r['policy']}` {r['val_ratio']:.3f} ({r['val_collisions']} collisions)"
+                              for r in args.reference_scores) + "."]
     lines += ["", f"Validation curves: mean sigma / Bug2 of every snapshot ({val_cells(args)}, mean of the ratios); "
               "a guarded recipe's snapshots under the guard, then bare.", "",
               "| recipe | seed | minutes | env steps | updates | ratio to Bug2 | collisions | bare | bare collisions |",
               "|---|---|---|---|---|---|---|---|---|"]
     lines += [f"| {s['learner']} | {s['seed']} | {s['minutes']:.1f} | {s['env_steps']} | {s['updates']} | "
-              f"{s['val_ratio']:.3f} | {s['val_collisions']} | {s.get('val_ratio_bare', '')} | "
+              f"{s.get('val_ratio', '')} | {s.get('val_collisions', '')} | {s.get('val_ratio_bare', '')} | "
               f"{s.get('val_collisions_bare', '')} |" for s in snaps]
     tmp = args.out / "report.md.tmp"
     tmp.write_text("\n".join(lines) + "\n")
@@ -214,7 +252,8 @@ def report(args: argparse.Namespace, snaps: list[dict], rows: list[dict]) -> Non
 
 
 def val_cells(args: argparse.Namespace) -> str:
-    return " and ".join(scene.replace("env", "Env ") for scene in args.val_scenes)
+    scenes = " and ".join(scene.replace("env", "Env ") for scene in args.val_scenes)
+    return f"{scenes}, {' and '.join(args.val_domains)}"
 
 
 def plot(args: argparse.Namespace, snaps: list[dict]) -> None:
@@ -231,11 +270,11 @@ def plot(args: argparse.Namespace, snaps: list[dict]) -> None:
         colour = f"C{i}"
         for k, seed in enumerate(sorted({s["seed"] for s in snaps if s["learner"] == recipe})):
             ss = [s for s in snaps if s["learner"] == recipe and s["seed"] == seed]
-            ax.plot([s["minutes"] for s in ss], [s["val_ratio"] for s in ss], "o-", ms=3, color=colour, alpha=0.8,
+            ax.plot([s["minutes"] for s in ss], [s.get("val_ratio", s.get("val_ratio_bare")) for s in ss], "o-", ms=3, color=colour, alpha=0.8,
                     label=recipe if k == 0 else None)
     ax.axhline(1.0, color="grey", lw=0.8)
     ax.set_xlabel("training minutes (one core)")
-    ax.set_ylabel(f"mean sigma / Bug2 (validation, {val_cells(args)} air)")
+    ax.set_ylabel(f"mean sigma / Bug2 (validation, {val_cells(args)})")
     ax.set_yscale("log")
     ax.legend()
     fig.tight_layout()

@@ -10,7 +10,10 @@ Actions are drawn beforehand (uniform in [-1, 1]), so the figures are the enviro
 thread, the fair comparison with the single-threaded Rust figure). The machine's speed drifts
 (a shared VM here, by up to a third within a minute), so the figures come in rounds: each round
 runs `huauv bench env` and then every configuration, each ratio is taken within its round, and
-the table gives the median over rounds and the ratio's range."""
+the table gives the median over rounds and the ratio's range. The all-core configurations are
+also set against the Rust figure per core with every core busy (one `huauv bench env` per
+core, side by side, measured just before them): on a small VM one process alone runs faster
+than each of several, so that is the ceiling of any all-core configuration."""
 
 from __future__ import annotations
 
@@ -61,6 +64,25 @@ def rust_steps_per_s(scene: str, domain: str, steps: int) -> float:
     if not m:
         raise RuntimeError(f"could not read steps/s from:\n{out}")
     return float(m.group(1).replace(",", "").replace("_", ""))
+
+
+def rust_steps_per_s_every_core(scene: str, domain: str, steps: int, cores: int) -> float:
+    """The Rust figure per core with every core busy: one `huauv bench env` per core, pinned and
+    side by side, their rates averaged. On a small VM one process alone runs faster than each
+    of several (shared caches, the host's scheduling), so this, not the lone figure, is what a
+    configuration on all cores can reach."""
+    cmd = [str(huauv_exe()), "bench", "env", "--scene", scene, "--domain", domain, "--policy", "random",
+           "--steps", str(steps)]
+    procs = [subprocess.Popen(["taskset", "-c", str(c), *cmd], stdout=subprocess.PIPE, text=True)
+             for c in sorted(os.sched_getaffinity(0))[:cores]]
+    rates = []
+    for proc in procs:
+        out = proc.communicate()[0]
+        m = re.search(r"env steps/s\s+([\d,._]+)", out)
+        if proc.returncode != 0 or not m:
+            raise RuntimeError(f"could not read steps/s from:\n{out}")
+        rates.append(float(m.group(1).replace(",", "").replace("_", "")))
+    return sum(rates) / len(rates)
 
 
 def timed(step, seconds: float) -> float:
@@ -137,38 +159,58 @@ def main() -> None:
     shape = [(1, 1)] + [(n, 1) for n in vector_sizes] + [(c[1], c[2]) for c in configs]
     # The machine's speed drifts between seconds: every round measures every configuration
     # and the Rust reference, and each ratio is taken within its round.
-    per_round = []
+    per_round, busy_round = [], []
+    steps = max(5000, int(25000 * args.seconds))
     for r in range(args.rounds):
-        reference = rust_steps_per_s(args.scene, args.domain, max(5000, int(25000 * args.seconds)))
+        reference = rust_steps_per_s(args.scene, args.domain, steps)
         row = [reference]
         row += list(rust_vector_steps_per_s(args.scene, args.domain, vector_sizes, args.seconds).values())
-        row += [timed(c[3], args.seconds) for c in configs]
+        row += [timed(c[3], args.seconds) for c in configs if c[2] == 1]
+        # The all-core configurations last, right after their own reference, as the drift
+        # between seconds is large here.
+        busy = rust_steps_per_s_every_core(args.scene, args.domain, steps, max(c[2] for c in configs))
+        row += [timed(c[3], args.seconds) for c in configs if c[2] > 1]
         per_round.append(row)
-        print(f"round {r + 1}/{args.rounds}: huauv bench env {reference:,.0f} steps/s", file=sys.stderr)
+        busy_round.append(busy)
+        print(f"round {r + 1}/{args.rounds}: huauv bench env {reference:,.0f} steps/s alone, "
+              f"{busy:,.0f} per core with every core busy", file=sys.stderr)
     sync.close()
+    # Columns in the order measured: the single-thread configurations, then the all-core ones.
+    order = [0] + list(range(1, 1 + len(vector_sizes)))
+    order += [1 + len(vector_sizes) + i for i, c in enumerate(configs) if c[2] == 1]
+    order += [1 + len(vector_sizes) + i for i, c in enumerate(configs) if c[2] > 1]
+    names = [names[i] for i in order]
+    shape = [shape[i] for i in order]
     sps = np.array(per_round)  # rounds x configurations
     median = np.median(sps, axis=0)
     per_core = sps / np.array([t for _, t in shape])
     ratio = per_core / sps[:, :1]
     ratio_median = np.median(ratio, axis=0)
     ratio_lo, ratio_hi = ratio.min(axis=0), ratio.max(axis=0)
+    busy = np.array(busy_round)[:, None]
+    ratio_busy = per_core / busy
+    busy_median, busy_lo, busy_hi = np.median(ratio_busy, axis=0), ratio_busy.min(axis=0), ratio_busy.max(axis=0)
 
     print(f"{args.scene} {args.domain}, {cores} cores ({sys.platform}), huauv {huauv.__version__}, "
           f"{args.rounds} rounds of {args.seconds} s per configuration; medians, and the ratio's range over rounds\n")
-    print("| configuration | envs | threads | steps/s | steps/s per core | vs Rust per core | range |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"Rust per core with every core busy ({cores} `huauv bench env` side by side): "
+          f"{np.median(busy):,.0f} steps/s, {np.median(busy[:, 0] / sps[:, 0]):.0%} of one alone (median)\n")
+    print("| configuration | envs | threads | steps/s | steps/s per core | vs Rust per core | range "
+          "| vs Rust per core, every core busy | range |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for i, (name, (n, threads)) in enumerate(zip(names, shape)):
+        busy_cols = f"{busy_median[i]:.0%} | {busy_lo[i]:.0%}-{busy_hi[i]:.0%}" if threads > 1 else " | "
         print(f"| {name} | {n} | {threads} | {median[i]:,.0f} | {median[i] / threads:,.0f} | "
-              f"{ratio_median[i]:.0%} | {ratio_lo[i]:.0%}-{ratio_hi[i]:.0%} |")
+              f"{ratio_median[i]:.0%} | {ratio_lo[i]:.0%}-{ratio_hi[i]:.0%} | {busy_cols} |")
     if args.csv:
         with open(args.csv, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["configuration", "envs", "threads", "round", "steps_per_s", "steps_per_s_per_core",
-                        "ratio_to_rust_per_core"])
+                        "ratio_to_rust_per_core", "rust_per_core_every_core_busy", "ratio_to_rust_every_core_busy"])
             for r in range(args.rounds):
                 for i, (name, (n, threads)) in enumerate(zip(names, shape)):
                     w.writerow([name, n, threads, r, f"{sps[r, i]:.1f}", f"{per_core[r, i]:.1f}",
-                                f"{ratio[r, i]:.4f}"])
+                                f"{ratio[r, i]:.4f}", f"{busy[r, 0]:.1f}", f"{ratio_busy[r, i]:.4f}"])
 
 
 if __name__ == "__main__":

@@ -286,6 +286,11 @@ struct TrainArgs {
     /// the vehicle carries on).
     #[arg(long)]
     episode_end: Option<String>,
+    /// A residual actor: none (the default: the actor's action is the command) or pursuit (the
+    /// command is pure pursuit's plus the actor's correction, so learning starts from the
+    /// heuristic; the policy acts so wherever it is loaded).
+    #[arg(long)]
+    residual: Option<String>,
     /// A checkpoint every this many updates.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -343,6 +348,7 @@ impl TrainArgs {
             guard_penalty: self.guard_penalty,
             guard_imitation: self.guard_imitation,
             episode_end: self.episode_end.clone(),
+            residual: self.residual.clone(),
             checkpoint_every: self.checkpoint_every,
             approach_reward: self.approach_reward,
             clearance_reward: self.clearance_reward,

@@ -742,6 +742,21 @@ fn train_resume_and_evaluate_from_the_command_line() {
         !out.status.success() && stderr.contains("--batch-size"),
         "{stderr}"
     );
+    // So is the controller a residual actor corrects: the actor's meaning would change.
+    let out = huauv(&[
+        "train",
+        "--episodes",
+        "9",
+        "--resume",
+        r,
+        "--residual",
+        "pursuit",
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        !out.status.success() && stderr.contains("--residual"),
+        "{stderr}"
+    );
     // Evaluate the run's actor through the harness.
     let policy = format!("dsac:{r}");
     let results = dir.join("results");

@@ -54,6 +54,7 @@ fn options(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<TrainOptions> {
             "guard_penalty" => o.guard_penalty = Some(value.extract().map_err(bad)?),
             "guard_imitation" => o.guard_imitation = Some(value.extract().map_err(bad)?),
             "episode_end" => o.episode_end = Some(value.extract().map_err(bad)?),
+            "residual" => o.residual = Some(value.extract().map_err(bad)?),
             "checkpoint_every" => o.checkpoint_every = Some(value.extract().map_err(bad)?),
             "approach_reward" => o.approach_reward = Some(value.extract().map_err(bad)?),
             "device" => o.device = value.extract().map_err(bad)?,

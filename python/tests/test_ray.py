@@ -111,6 +111,9 @@ def test_the_command_line_trains_on_a_running_cluster(cluster, tmp_path):
 def test_bad_settings_are_refused_by_name(cluster, tmp_path):
     with pytest.raises(huauv.errors.ArgumentError, match="unknown setting `batchsize`"):
         train(out=tmp_path / "x", batchsize=3, progress=False)
+    with pytest.raises(huauv.errors.Error, match='unknown residual base "chase": expected none or pursuit'):
+        train(out=tmp_path / "y", residual="chase", progress=False, **TINY)
+    assert not (tmp_path / "y" / "checkpoint").exists()
 
 
 def test_a_learner_asking_for_gpus_its_node_lacks_is_refused_not_left_waiting(cluster, tmp_path):

@@ -5,7 +5,7 @@ use crate::agents::dsac::algorithm::UpdateStats;
 use crate::agents::dsac::checkpoint::Progress;
 use crate::agents::dsac::nets::InferenceActor;
 use crate::agents::dsac::train::{EpisodeRecord, TrainObserver};
-use crate::agents::dsac::{DsacPolicy, NetworkInput};
+use crate::agents::dsac::{DsacConfig, DsacPolicy};
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
 use crate::task::MonitoringEnv;
@@ -67,16 +67,16 @@ impl TrainObserver for TrainingTelemetry<'_> {
         t.scalar("train/entropy", stats.entropy as f64);
     }
 
-    fn on_round(&mut self, actor: &InferenceActor, input: NetworkInput, progress: &Progress) {
+    fn on_round(&mut self, actor: &InferenceActor, config: &DsacConfig, progress: &Progress) {
         let due = progress.episodes / self.record_every;
         if due == self.last_recorded || progress.updates == 0 {
             return;
         }
         self.last_recorded = due;
         // The current actor, deterministic, on a fixed seed: comparable across the run.
-        let mut policy = DsacPolicy::new(
+        let mut policy = DsacPolicy::trained(
             actor.clone(),
-            input,
+            config,
             &self.scene.task,
             "dsac (training)".into(),
         );

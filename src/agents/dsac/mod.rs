@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::Policy;
+use super::pursuit::PursuitPolicy;
 use crate::error::{Error, Result};
 use crate::scene::TaskConfig;
 use crate::task::{Action, Observation};
@@ -80,6 +81,11 @@ pub struct DsacConfig {
     pub guard_imitation: f32,
     /// When a training episode ends (see [`EpisodeEnd`]); `fixed` by default.
     pub episode_end: EpisodeEnd,
+    /// The controller the actor corrects (see [`Residual`]): `none` by default (the actor's
+    /// action is the command); `pursuit`: the command is pursuit's plus the actor's
+    /// correction, so learning starts from the heuristic. Saved with the actor: a policy
+    /// trained so acts so.
+    pub residual: Residual,
     /// Also keep a soft-updated target actor and draw the target's next action a' from it (the
     /// reference code does); off: a' comes from the online actor, as in SAC.
     pub target_actor: bool,
@@ -148,6 +154,76 @@ impl std::str::FromStr for GuardAction {
                 "unknown guard action {other:?}: expected executed or proposed"
             ))),
         }
+    }
+}
+
+/// The controller a residual actor corrects ([`DsacConfig::residual`]). With a base, the
+/// command in unit action space is `clamp(base + RESIDUAL_SCALE * a, -1, 1)`, `a` the actor's
+/// action: at `a = 0` the vehicle does what the base does, and the scale of 2 lets the actor
+/// reach every command from any base (so a guard's command maps back to an action exactly).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Residual {
+    /// No base: the actor's action is the command.
+    #[default]
+    None,
+    /// Pure pursuit of the flagged target ([`PursuitPolicy`]), full speed on its bearing.
+    Pursuit,
+}
+
+/// How far the actor's action moves a residual command from its base (unit action space).
+pub const RESIDUAL_SCALE: f32 = 2.0;
+
+impl std::str::FromStr for Residual {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "none" => Ok(Residual::None),
+            "pursuit" => Ok(Residual::Pursuit),
+            other => Err(Error::State(format!(
+                "unknown residual base {other:?}: expected none or pursuit"
+            ))),
+        }
+    }
+}
+
+/// The base controller of a residual actor, ready to act: maps the actor's action to the
+/// command and back, from the environment's own (unmapped) observation.
+#[derive(Clone, Debug)]
+pub struct ResidualBase {
+    pursuit: PursuitPolicy,
+    v_max_m_s: f32,
+    w_max_rad_s: f32,
+}
+
+impl ResidualBase {
+    /// The base of `residual` for a task's action bounds; `None` without one.
+    pub fn new(residual: Residual, task: &TaskConfig) -> Option<ResidualBase> {
+        match residual {
+            Residual::None => None,
+            Residual::Pursuit => Some(ResidualBase {
+                pursuit: PursuitPolicy::for_task(task),
+                v_max_m_s: task.v_max_m_s,
+                w_max_rad_s: task.w_max_rad_s,
+            }),
+        }
+    }
+
+    /// The base's command for `raw` in unit action space.
+    pub fn base_unit(&mut self, raw: &Observation) -> [f32; 2] {
+        self.pursuit
+            .act(raw)
+            .to_unit(self.v_max_m_s, self.w_max_rad_s)
+    }
+
+    /// The command (unit action space) of actor action `a` on top of `base`.
+    pub fn compose(base: [f32; 2], a: [f32; 2]) -> [f32; 2] {
+        std::array::from_fn(|i| (base[i] + RESIDUAL_SCALE * a[i]).clamp(-1.0, 1.0))
+    }
+
+    /// The actor action that [`ResidualBase::compose`] maps to `command` on top of `base`.
+    pub fn decompose(base: [f32; 2], command: [f32; 2]) -> [f32; 2] {
+        std::array::from_fn(|i| ((command[i] - base[i]) / RESIDUAL_SCALE).clamp(-1.0, 1.0))
     }
 }
 
@@ -374,6 +450,7 @@ impl Default for DsacConfig {
             guard_penalty: 0.0,
             guard_imitation: 0.0,
             episode_end: EpisodeEnd::Fixed,
+            residual: Residual::None,
             gamma: 0.99,
             soft_update: 0.005,
             target_actor: false,
@@ -508,6 +585,8 @@ pub struct DsacPolicy {
     /// Whether the actor was trained through the safety guard (`guarded` in its config): it
     /// learned to lean on it, so it belongs under `guarded:`.
     trained_guarded: bool,
+    /// The controller the actor corrects, if it was trained as a residual ([`Residual`]).
+    base: Option<ResidualBase>,
 }
 
 impl DsacPolicy {
@@ -522,6 +601,7 @@ impl DsacPolicy {
             input,
             sampled: None,
             trained_guarded: false,
+            base: None,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
             name,
@@ -550,9 +630,9 @@ impl DsacPolicy {
         Ok(DsacPolicy::trained(actor, &config, task, "dsac".into()))
     }
 
-    /// An actor with the run's settings that decide how it acts: its input mapping, and
-    /// whether it was trained through the guard.
-    fn trained(
+    /// An actor with the run's settings that decide how it acts: its input mapping, whether
+    /// it was trained through the guard, and the controller it corrects.
+    pub fn trained(
         actor: InferenceActor,
         config: &DsacConfig,
         task: &TaskConfig,
@@ -560,6 +640,7 @@ impl DsacPolicy {
     ) -> DsacPolicy {
         DsacPolicy {
             trained_guarded: config.guarded,
+            base: ResidualBase::new(config.residual, task),
             ..DsacPolicy::new(actor, NetworkInput::of(config), task, name)
         }
     }
@@ -643,6 +724,89 @@ impl Policy for DsacPolicy {
             }
             None => self.actor.act_mean(&input),
         };
-        Action::from_unit([a[0], a[1]], self.v_max_m_s, self.w_max_rad_s)
+        let mut unit = [a[0], a[1]];
+        if let Some(base) = self.base.as_mut() {
+            unit = ResidualBase::compose(base.base_unit(observation), unit);
+        }
+        Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::agents::dsac::nets::{Actor, LOG_STD_MIN};
+    use crate::physics::VehicleParams;
+    use crate::scene::{Domain, Scene};
+    use crate::task::MonitoringEnv;
+
+    /// An actor whose mean action is 0 everywhere and whose noise is e^-20 (nothing).
+    fn still_actor(obs_dim: usize) -> InferenceActor {
+        let device = burn::prelude::Device::flex();
+        let mut actor = InferenceActor::from_actor(&Actor::new(obs_dim, 8, 2, &device));
+        let out = &mut actor.layers[2];
+        out.weight.fill(0.0);
+        out.bias.fill(0.0);
+        out.bias[2..].fill(LOG_STD_MIN);
+        actor
+    }
+
+    #[test]
+    fn a_residual_command_maps_back_to_the_action_that_gives_it() {
+        let grid = [-1.0f32, -0.7, -0.1, 0.0, 0.3, 0.9, 1.0];
+        for &b0 in &grid {
+            for &b1 in &grid {
+                for &c0 in &grid {
+                    for &c1 in &grid {
+                        let (base, command) = ([b0, b1], [c0, c1]);
+                        let a = ResidualBase::decompose(base, command);
+                        assert!(a.iter().all(|v| (-1.0..=1.0).contains(v)));
+                        let back = ResidualBase::compose(base, a);
+                        for i in 0..2 {
+                            assert!((back[i] - command[i]).abs() < 1e-6, "{base:?} {command:?}");
+                        }
+                    }
+                }
+            }
+        }
+        assert_eq!(ResidualBase::compose([0.5, -0.5], [0.0, 0.0]), [0.5, -0.5]);
+        assert_eq!(ResidualBase::compose([0.5, -0.5], [1.0, -1.0]), [1.0, -1.0]);
+    }
+
+    #[test]
+    fn a_residual_actor_at_rest_drives_as_pursuit_and_the_setting_is_read_from_its_config() {
+        let scene = Scene::builtin("env2").unwrap();
+        let config = DsacConfig::from_toml_str("residual = \"pursuit\"", "test").unwrap();
+        assert_eq!(config.residual, Residual::Pursuit);
+        let input = NetworkInput::of(&config);
+        let n = scene.targets.count;
+        let obs_dim = input.input_len(Observation::len_for(n, scene.task.range_sectors), n);
+        let mut residual =
+            DsacPolicy::trained(still_actor(obs_dim), &config, &scene.task, "r".into());
+        let mut plain = DsacPolicy::trained(
+            still_actor(obs_dim),
+            &DsacConfig::default(),
+            &scene.task,
+            "p".into(),
+        );
+        let mut pursuit = PursuitPolicy::for_task(&scene.task);
+        let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, VehicleParams::builtin());
+        let mut obs = env.reset(3);
+        let mut turned = 0;
+        for step in 0..300 {
+            let (want, got) = (pursuit.act(&obs), residual.act(&obs));
+            assert!((want.v_m_s - got.v_m_s).abs() < 1e-6, "step {step}");
+            assert!((want.w_rad_s - got.w_rad_s).abs() < 1e-6, "step {step}");
+            turned += usize::from(want.w_rad_s.abs() > 1e-3);
+            // Without the base, the same actor asks for half speed straight ahead.
+            let bare = plain.act(&obs);
+            assert!(bare.w_rad_s.abs() < 1e-6 && (bare.v_m_s - 0.5 * want.v_m_s).abs() < 1e-6);
+            let result = env.step(want).unwrap();
+            if result.terminated || result.truncated {
+                break;
+            }
+            obs = result.observation;
+        }
+        assert!(turned > 10, "pursuit turned on only {turned} steps");
     }
 }

@@ -22,7 +22,7 @@ use super::algorithm::{Learner, UpdateStats};
 use super::checkpoint::{self, Progress};
 use super::nets::InferenceActor;
 use super::replay::{ReplayBuffer, Transition};
-use super::{DsacConfig, EpisodeEnd, GuardAction, NetworkInput};
+use super::{DsacConfig, EpisodeEnd, GuardAction, NetworkInput, ResidualBase};
 use crate::agents::guard::Guard;
 use crate::agents::safety::SafetyConfig;
 use crate::error::{Error, Result};
@@ -81,8 +81,9 @@ pub trait TrainObserver {
     fn on_update(&mut self, _stats: &UpdateStats, _progress: &Progress) {}
     /// After each checkpoint is written.
     fn on_checkpoint(&mut self, _dir: &Path, _progress: &Progress) {}
-    /// Once per round, with the actor the workers act with and how it orders the targets.
-    fn on_round(&mut self, _actor: &InferenceActor, _input: NetworkInput, _progress: &Progress) {}
+    /// Once per round, with the actor the workers act with and the run's settings (which say
+    /// how it sees observations and what it corrects).
+    fn on_round(&mut self, _actor: &InferenceActor, _config: &DsacConfig, _progress: &Progress) {}
 }
 
 pub struct NoTrainObserver;
@@ -112,9 +113,13 @@ struct Worker {
     w_max_rad_s: f32,
     /// What the networks see: every observation is mapped as it arrives.
     input: NetworkInput,
-    /// With `guarded`: the safety guard, and the environment's own (unmapped) observation,
-    /// which is what the guard reads.
-    guard: Option<(Guard, Observation)>,
+    /// With `guarded`: the safety guard.
+    guard: Option<Guard>,
+    /// With a residual actor: the controller it corrects.
+    base: Option<ResidualBase>,
+    /// The environment's own (unmapped) observation, which the guard and the base read (with
+    /// neither, not kept).
+    raw: Option<Observation>,
     /// What the buffer holds where the guard acts, and what that costs.
     guard_action: GuardAction,
     guard_penalty: f32,
@@ -140,12 +145,11 @@ impl Worker {
         let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
         let episode_seed = episode_seed(seed, id, episode_index);
         let mut observation = env.reset(episode_seed);
-        let guard = config.guarded.then(|| {
-            (
-                Guard::new(SafetyConfig::for_scene(scene, vehicle)),
-                observation.clone(),
-            )
-        });
+        let guard = config
+            .guarded
+            .then(|| Guard::new(SafetyConfig::for_scene(scene, vehicle)));
+        let base = ResidualBase::new(config.residual, &scene.task);
+        let raw = (guard.is_some() || base.is_some()).then(|| observation.clone());
         let n = observation.n_targets();
         input.apply(&mut observation.values, n);
         Worker {
@@ -161,6 +165,8 @@ impl Worker {
             v_max_m_s: scene.task.v_max_m_s,
             w_max_rad_s: scene.task.w_max_rad_s,
             guard,
+            base,
+            raw,
             guard_action: config.guard_action,
             guard_penalty: config.guard_penalty,
             episode_end: config.episode_end,
@@ -171,8 +177,10 @@ impl Worker {
         self.episode_index += 1;
         self.episode_seed = episode_seed(seed, self.id, self.episode_index);
         self.observation = self.env.reset(self.episode_seed);
-        if let Some((guard, raw)) = self.guard.as_mut() {
+        if let Some(guard) = self.guard.as_mut() {
             guard.reset();
+        }
+        if let Some(raw) = self.raw.as_mut() {
             raw.clone_from(&self.observation);
         }
         let n = self.observation.n_targets();
@@ -201,12 +209,22 @@ impl Worker {
                 [a[0], a[1]]
             };
             let mut unit = unit;
-            let mut action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
+            // A residual actor's action corrects its base's command; the buffer holds the
+            // action, as for any actor (the base is part of the environment).
+            let base = match (self.base.as_mut(), self.raw.as_ref()) {
+                (Some(base), Some(raw)) => Some(base.base_unit(raw)),
+                _ => None,
+            };
+            let command = base.map_or(unit, |b| ResidualBase::compose(b, unit));
+            let mut action = Action::from_unit(command, self.v_max_m_s, self.w_max_rad_s);
             let mut guard_command = None;
-            if let Some((guard, raw)) = self.guard.as_mut() {
+            if let (Some(guard), Some(raw)) = (self.guard.as_mut(), self.raw.as_ref()) {
                 let safe = guard.filter(raw, action);
                 if safe != action {
-                    let safe_unit = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                    let safe_command = Action::to_unit(safe, self.v_max_m_s, self.w_max_rad_s);
+                    // In the actor's own terms: the action that gives the guard's command.
+                    let safe_unit =
+                        base.map_or(safe_command, |b| ResidualBase::decompose(b, safe_command));
                     guard_command = Some(safe_unit);
                     action = safe;
                     if self.guard_action == GuardAction::Executed {
@@ -221,7 +239,7 @@ impl Worker {
             if intervened {
                 result.reward += self.guard_penalty;
             }
-            if let Some((_, raw)) = self.guard.as_mut() {
+            if let Some(raw) = self.raw.as_mut() {
                 raw.clone_from(&result.observation);
             }
             let n = result.observation.n_targets();
@@ -673,7 +691,7 @@ impl Trainer {
         }
         self.learn(observer)?;
         self.progress.rounds += 1;
-        observer.on_round(&self.actor, NetworkInput::of(&self.config), &self.progress);
+        observer.on_round(&self.actor, &self.config, &self.progress);
         if self.progress.updates >= self.last_checkpoint + self.config.checkpoint_every {
             let dir = self.checkpoint()?;
             self.last_checkpoint = self.progress.updates;
@@ -827,6 +845,8 @@ pub struct TrainOptions {
     pub guard_imitation: Option<f32>,
     /// `fixed`, `first-visit` or `visit-continue` ([`DsacConfig::episode_end`]).
     pub episode_end: Option<String>,
+    /// `none` or `pursuit` ([`DsacConfig::residual`]).
+    pub residual: Option<String>,
     pub checkpoint_every: Option<u64>,
     /// Training-only shaping: reward per metre of progress towards the pursued target.
     pub approach_reward: Option<f32>,
@@ -871,6 +891,7 @@ impl Default for TrainOptions {
             guard_penalty: None,
             guard_imitation: None,
             episode_end: None,
+            residual: None,
             checkpoint_every: None,
             approach_reward: None,
             clearance_reward: None,
@@ -952,6 +973,7 @@ impl TrainOptions {
             ("--guard-penalty", self.guard_penalty.is_some()),
             ("--guard-imitation", self.guard_imitation.is_some()),
             ("--episode-end", self.episode_end.is_some()),
+            ("--residual", self.residual.is_some()),
             // Shaping the run has trained with: a change would alter its reward mid-run.
             ("--clearance-reward", self.clearance_reward.is_some()),
             ("--clearance-margin", self.clearance_margin.is_some()),
@@ -1017,6 +1039,9 @@ impl TrainOptions {
         }
         if let Some(end) = &self.episode_end {
             config.episode_end = end.parse()?;
+        }
+        if let Some(base) = &self.residual {
+            config.residual = base.parse()?;
         }
         if let Some(r) = self.approach_reward {
             config.approach_reward_per_m = Some(r);
@@ -1100,10 +1125,10 @@ impl TrainObserver for Both<'_> {
             o.on_checkpoint(dir, progress);
         }
     }
-    fn on_round(&mut self, actor: &InferenceActor, input: NetworkInput, progress: &Progress) {
-        self.0.on_round(actor, input, progress);
+    fn on_round(&mut self, actor: &InferenceActor, config: &DsacConfig, progress: &Progress) {
+        self.0.on_round(actor, config, progress);
         if let Some(o) = self.1.as_deref_mut() {
-            o.on_round(actor, input, progress);
+            o.on_round(actor, config, progress);
         }
     }
 }
@@ -1271,6 +1296,72 @@ mod tests {
             } else {
                 assert_eq!(x.reward, y.reward, "step {k}");
             }
+        }
+        assert!(interventions >= 5, "only {interventions} interventions");
+    }
+
+    #[test]
+    fn a_residual_worker_at_rest_drives_as_guarded_pursuit_and_stores_the_actors_action() {
+        use crate::agents::Policy;
+        use crate::agents::dsac::nets::LOG_STD_MIN;
+        use crate::agents::pursuit::PursuitPolicy;
+        let scene = Scene::builtin("env2").unwrap();
+        let vehicle = VehicleParams::builtin();
+        let config = DsacConfig {
+            residual: super::super::Residual::Pursuit,
+            ..DsacConfig::default()
+        };
+        let mut w = Worker::new(0, &scene, Domain::Air, &vehicle, 7, 0, &config);
+        let device = burn::prelude::Device::flex();
+        let mut actor =
+            InferenceActor::from_actor(&Actor::new(w.observation.values.len(), 8, 2, &device));
+        // Mean 0 and noise e^-20: the actor asks for no correction.
+        actor.layers[2].weight.fill(0.0);
+        actor.layers[2].bias.fill(0.0);
+        actor.layers[2].bias[2..].fill(LOG_STD_MIN);
+        let (mut transitions, mut finished) = (Vec::new(), Vec::new());
+        w.run(600, &actor, false, 7, &mut transitions, &mut finished)
+            .unwrap();
+
+        let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, vehicle.clone());
+        let mut obs = env.reset(episode_seed(7, 0, 0));
+        let mut guard = Guard::new(SafetyConfig::for_scene(&scene, &vehicle));
+        let mut pursuit = PursuitPolicy::for_task(&scene.task);
+        let mut interventions = 0;
+        for (k, t) in transitions.iter().enumerate() {
+            let wanted = pursuit.act(&obs);
+            let safe = guard.filter(&obs, wanted);
+            let result = env.step(safe).unwrap();
+            let (theirs, ours) = (
+                &t.next_obs[..Observation::VEHICLE_LEN],
+                &result.observation.values[..Observation::VEHICLE_LEN],
+            );
+            for (a, b) in theirs.iter().zip(ours) {
+                assert!(
+                    (a - b).abs() < 1e-4,
+                    "step {k}: {theirs:?} against {ours:?}"
+                );
+            }
+            match t.guard_command {
+                // Where the guard acted, the buffer holds the action giving its command.
+                Some(g) => {
+                    interventions += 1;
+                    assert_eq!(t.action, g, "step {k}");
+                    let base =
+                        Action::to_unit(wanted, scene.task.v_max_m_s, scene.task.w_max_rad_s);
+                    let command = super::super::ResidualBase::compose(base, g);
+                    let executed =
+                        Action::to_unit(safe, scene.task.v_max_m_s, scene.task.w_max_rad_s);
+                    for i in 0..2 {
+                        assert!((command[i] - executed[i]).abs() < 1e-4, "step {k}");
+                    }
+                }
+                None => assert!(t.action.iter().all(|a| a.abs() < 1e-6), "step {k}"),
+            }
+            if t.done || result.truncated {
+                break;
+            }
+            obs = result.observation;
         }
         assert!(interventions >= 5, "only {interventions} interventions");
     }
