@@ -741,7 +741,7 @@ mod tests {
     use crate::task::MonitoringEnv;
 
     /// An actor whose mean action is 0 everywhere and whose noise is e^-20 (nothing).
-    fn still_actor(obs_dim: usize) -> InferenceActor {
+    pub(super) fn still_actor(obs_dim: usize) -> InferenceActor {
         let device = burn::prelude::Device::flex();
         let mut actor = InferenceActor::from_actor(&Actor::new(obs_dim, 8, 2, &device));
         let out = &mut actor.layers[2];

@@ -1303,7 +1303,6 @@ mod tests {
     #[test]
     fn a_residual_worker_at_rest_drives_as_guarded_pursuit_and_stores_the_actors_action() {
         use crate::agents::Policy;
-        use crate::agents::dsac::nets::LOG_STD_MIN;
         use crate::agents::pursuit::PursuitPolicy;
         let scene = Scene::builtin("env2").unwrap();
         let vehicle = VehicleParams::builtin();
@@ -1312,13 +1311,8 @@ mod tests {
             ..DsacConfig::default()
         };
         let mut w = Worker::new(0, &scene, Domain::Air, &vehicle, 7, 0, &config);
-        let device = burn::prelude::Device::flex();
-        let mut actor =
-            InferenceActor::from_actor(&Actor::new(w.observation.values.len(), 8, 2, &device));
-        // Mean 0 and noise e^-20: the actor asks for no correction.
-        actor.layers[2].weight.fill(0.0);
-        actor.layers[2].bias.fill(0.0);
-        actor.layers[2].bias[2..].fill(LOG_STD_MIN);
+        // The actor asks for no correction.
+        let actor = super::super::tests::still_actor(w.observation.values.len());
         let (mut transitions, mut finished) = (Vec::new(), Vec::new());
         w.run(600, &actor, false, 7, &mut transitions, &mut finished)
             .unwrap();
