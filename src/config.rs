@@ -22,6 +22,15 @@ pub(crate) fn parse_toml<T: DeserializeOwned>(text: &str, origin: &str, needs: &
     })
 }
 
+/// Parses a file of settings in which every key is optional (an empty file keeps the
+/// defaults); `origin` names the source.
+pub(crate) fn parse_settings<T: DeserializeOwned>(text: &str, origin: &str) -> Result<T> {
+    toml::from_str(text).map_err(|e| Error::Parse {
+        origin: origin.into(),
+        message: e.to_string().trim_end().replace('\n', " | "),
+    })
+}
+
 /// Reads a whole text file, naming it in the error.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
     std::fs::read_to_string(path).map_err(|source| Error::Io {

@@ -43,6 +43,9 @@ enum Command {
     /// Train DSAC (in air, on LiDAR, by default) with parallel workers; checkpoints and metrics
     /// go into the run folder.
     Train(TrainArgs),
+    /// Distil a teacher policy (by default the shipped one under its guard) into a bare actor
+    /// by DAgger: the actor learns the teacher's commands on the states its own driving reaches.
+    Distill(DistillArgs),
     /// Copy the actor of a training run's latest checkpoint into a policy folder (what
     /// `--policy dsac:FOLDER` loads; assets/policies/ holds the shipped one).
     ExportPolicy {
@@ -197,6 +200,101 @@ impl EvalArgs {
             rerun_image_every: self.rerun.rerun_image_every,
         }
     }
+}
+
+#[derive(clap::Args)]
+struct DistillArgs {
+    /// The policy to imitate: any policy name (guarded:dsac, guarded:pursuit, oracle, ...).
+    #[arg(long, default_value = "guarded:dsac")]
+    teacher: String,
+    /// Where the student starts: dsac (the shipped actor), dsac:PATH, or new (fresh weights).
+    #[arg(long, default_value = "dsac")]
+    student: String,
+    /// With --student new: a TOML file of DSAC settings (as `train --config`) whose network
+    /// settings the new student takes (hidden, sector_scale, target_order, target_velocity).
+    #[arg(long)]
+    student_config: Option<PathBuf>,
+    /// Built-in scenes or scene files, comma-separated (environment i in the (i mod n)-th).
+    #[arg(long, default_value = "env1,env2")]
+    scene: String,
+    /// The domain the student learns in (the paper trains in air only).
+    #[arg(long, default_value = "air")]
+    domain: String,
+    /// The run folder (new); the last round's policy is written in it (`dsac:FOLDER`), each
+    /// round's in FOLDER/rounds/NN.
+    #[arg(long)]
+    out: PathBuf,
+    /// A TOML file of distillation settings (any subset; see `DistillConfig`). Flags below
+    /// override it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long)]
+    rounds: Option<usize>,
+    /// Environment steps gathered per round, over all environments.
+    #[arg(long)]
+    steps_per_round: Option<u64>,
+    /// Adam steps on the dataset after each round's collection.
+    #[arg(long)]
+    updates_per_round: Option<usize>,
+    /// beta: the teacher drives a step of round r with probability beta^r.
+    #[arg(long)]
+    teacher_share: Option<f32>,
+    /// The weight of a step on which the teacher's guard changed its policy's command.
+    #[arg(long)]
+    guard_weight: Option<f32>,
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+impl DistillArgs {
+    fn options(&self) -> Result<huauv::agents::dsac::distill::DistillOptions> {
+        use huauv::agents::dsac::distill::{DistillConfig, DistillOptions};
+        let mut config = match &self.config {
+            Some(path) => DistillConfig::from_file(path)?,
+            None => DistillConfig::default(),
+        };
+        config.rounds = self.rounds.unwrap_or(config.rounds);
+        config.steps_per_round = self.steps_per_round.unwrap_or(config.steps_per_round);
+        config.updates_per_round = self.updates_per_round.unwrap_or(config.updates_per_round);
+        config.teacher_share = self.teacher_share.unwrap_or(config.teacher_share);
+        config.guard_weight = self.guard_weight.unwrap_or(config.guard_weight);
+        config.seed = self.seed.unwrap_or(config.seed);
+        config.validate("distill")?;
+        Ok(DistillOptions {
+            teacher: self.teacher.clone(),
+            student: self.student.clone(),
+            new_student: match &self.student_config {
+                Some(path) => huauv::agents::dsac::DsacConfig::from_file(path)?,
+                None => huauv::agents::dsac::DsacConfig::default(),
+            },
+            scene: self.scene.clone(),
+            domain: self.domain.clone(),
+            out: self.out.clone(),
+            config,
+            command: std::env::args().collect::<Vec<_>>().join(" "),
+        })
+    }
+}
+
+fn distill(args: &DistillArgs) -> Result<()> {
+    let options = args.options()?;
+    let bar = indicatif::ProgressBar::new(options.config.rounds as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "distill {bar:30} {pos}/{len} rounds, {elapsed} elapsed, eta {eta} | {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let outcome = huauv::agents::dsac::distill::run(&options, &mut |record| {
+        bar.set_position(record.round as u64 + 1);
+        bar.set_message(format!(
+            "fresh error {:.4}, collisions {}/{}",
+            record.fresh_error, record.collisions, record.episodes
+        ));
+    });
+    bar.finish_and_clear();
+    print!("{}", outcome?);
+    Ok(())
 }
 
 #[derive(clap::Args)]
@@ -525,6 +623,7 @@ fn main() -> ExitCode {
         Some(Command::Compare { a, b }) => compare(&a, &b),
         Some(Command::Report { baseline, folders }) => report(&baseline, &folders),
         Some(Command::Train(args)) => train(&args),
+        Some(Command::Distill(args)) => distill(&args),
         Some(Command::ExportPolicy { run, out }) => (|| {
             let dir = huauv::agents::dsac::policy_dir(&run);
             let state = dir.join(huauv::agents::dsac::checkpoint::STATE_FILE);

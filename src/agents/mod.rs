@@ -173,20 +173,28 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
         "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
         "pursuit" => Ok(Box::new(pursuit::PursuitPolicy::for_task(task))),
         // Any of these under Bug2's safety layer (see `guard`).
-        _ if name.starts_with(guard::GUARDED_PREFIX) => {
-            let inner_name = &name[guard::GUARDED_PREFIX.len()..];
-            let inner: Box<dyn Policy> = match dsac_by_name(inner_name, task)? {
-                Some(policy) => Box::new(policy),
-                None => policy_by_name(inner_name, task)?,
-            };
-            Ok(Box::new(guard::SafetyGuard::new(inner, task)))
-        }
+        _ if name.starts_with(guard::GUARDED_PREFIX) => Ok(Box::new(
+            guarded_by_name(name, task)?.expect("a guarded name"),
+        )),
         _ => Err(Error::Unknown {
             kind: "policy",
             name: name.into(),
             expected: POLICY_NAMES.join(", "),
         }),
     }
+}
+
+/// `guarded:NAME` as the guard it is (so that a caller can count its interventions); None for
+/// a name without the prefix.
+pub fn guarded_by_name(name: &str, task: &TaskConfig) -> Result<Option<guard::SafetyGuard>> {
+    let Some(inner_name) = name.strip_prefix(guard::GUARDED_PREFIX) else {
+        return Ok(None);
+    };
+    let inner: Box<dyn Policy> = match dsac_by_name(inner_name, task)? {
+        Some(policy) => Box::new(policy),
+        None => policy_by_name(inner_name, task)?,
+    };
+    Ok(Some(guard::SafetyGuard::new(inner, task)))
 }
 
 /// Says once per process and name that a policy trained through the guard runs without it

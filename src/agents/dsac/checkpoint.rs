@@ -435,3 +435,38 @@ pub fn export_policy(checkpoint_dir: &Path, out_dir: &Path, notes: &str) -> Resu
         .map_err(|e| Error::State(format!("cannot encode the policy state: {e}")))?;
     crate::config::write_atomically(&out_dir.join(STATE_FILE), |tmp| std::fs::write(tmp, json))
 }
+
+/// Writes `actor` as a policy folder (`actor.bpk` and `state.json`, what `dsac:FOLDER` loads),
+/// acting with `config`'s input mapping; for actors trained outside `huauv train` (distillation).
+pub fn save_policy(
+    out_dir: &Path,
+    actor: &Actor,
+    config: &DsacConfig,
+    obs_dim: usize,
+    progress: &Progress,
+    notes: &str,
+) -> Result<()> {
+    std::fs::create_dir_all(out_dir).map_err(io(out_dir, "create folder"))?;
+    let bytes = network_bytes(actor, "the actor")?;
+    let state = State {
+        format_version: FORMAT_VERSION,
+        config: config.clone(),
+        obs_dim,
+        action_dim: actor.action_dim,
+        log_alpha: config.initial_alpha.ln(),
+        alpha_optim: ScalarAdam::default(),
+        progress: progress.clone(),
+        files: vec![FileDigest {
+            name: "actor.bpk".into(),
+            bytes: bytes.len() as u64,
+            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
+        }],
+        notes: notes.to_string(),
+        replay: None,
+    };
+    let actor_path = out_dir.join("actor.bpk");
+    crate::config::write_atomically(&actor_path, |tmp| std::fs::write(tmp, &bytes))?;
+    let json = serde_json::to_string_pretty(&state)
+        .map_err(|e| Error::State(format!("cannot encode the policy state: {e}")))?;
+    crate::config::write_atomically(&out_dir.join(STATE_FILE), |tmp| std::fs::write(tmp, json))
+}

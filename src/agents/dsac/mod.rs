@@ -10,6 +10,7 @@
 
 pub mod algorithm;
 pub mod checkpoint;
+pub mod distill;
 pub mod nets;
 pub mod replay;
 pub mod train;
@@ -485,10 +486,7 @@ impl DsacConfig {
 
     /// [`DsacConfig::from_file`] on text; `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<DsacConfig> {
-        let config: DsacConfig = toml::from_str(text).map_err(|e| Error::Parse {
-            origin: origin.to_string(),
-            message: e.to_string().trim_end().replace('\n', " | "),
-        })?;
+        let config: DsacConfig = crate::config::parse_settings(text, origin)?;
         config.validate(origin)?;
         Ok(config)
     }
@@ -661,6 +659,11 @@ impl DsacPolicy {
         self.sampled = Some(crate::rng::stream(0, "dsac/action-noise"));
         self
     }
+}
+
+/// The shipped policy's actor and the settings it was trained with.
+pub fn shipped_actor() -> Result<(InferenceActor, DsacConfig)> {
+    checkpoint::load_policy_from_bytes(SHIPPED_STATE, SHIPPED_ACTOR, Path::new(SHIPPED_DIR))
 }
 
 /// The shipped policy: trained by `huauv train` in air, in Env 1 and Env 2 side by side (see its

@@ -1,7 +1,7 @@
 //! The networks: a tanh-squashed Gaussian actor and a quantile critic (burn modules), and a
 //! plain-Rust copy of the actor for acting (workers and evaluation: no tensors, no locks).
 
-use burn::module::Module;
+use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, softplus};
@@ -27,6 +27,30 @@ impl Actor {
             l2: LinearConfig::new(hidden, hidden).init(device),
             out: LinearConfig::new(hidden, 2 * action_dim).init(device),
             action_dim,
+        }
+    }
+
+    /// The burn actor with `weights`' parameters on `device` (to go on training an actor
+    /// loaded for acting, as distillation does).
+    pub fn from_inference(weights: &InferenceActor, device: &Device) -> Self {
+        let linear = |w: &DenseWeights| {
+            let mut layer = LinearConfig::new(w.d_in, w.d_out).init(device);
+            layer.weight = Param::from_tensor(Tensor::from_data(
+                TensorData::new(w.weight.clone(), [w.d_in, w.d_out]),
+                device,
+            ));
+            layer.bias = Some(Param::from_tensor(Tensor::from_data(
+                TensorData::new(w.bias.clone(), [w.d_out]),
+                device,
+            )));
+            layer
+        };
+        let [l1, l2, out] = &weights.layers;
+        Actor {
+            l1: linear(l1),
+            l2: linear(l2),
+            out: linear(out),
+            action_dim: weights.action_dim,
         }
     }
 
@@ -391,6 +415,16 @@ mod bytes_tests {
             layers: [layer(5, 4, 0.1), layer(4, 3, 1e-7), layer(3, 4, 3.5)],
             action_dim: 2,
         }
+    }
+
+    #[test]
+    fn a_burn_actor_built_from_inference_weights_has_exactly_those_weights() {
+        let a = actor();
+        let device = Device::flex();
+        assert_eq!(
+            InferenceActor::from_actor(&Actor::from_inference(&a, &device)),
+            a
+        );
     }
 
     #[test]

@@ -1,0 +1,576 @@
+//! Distillation by DAgger (Ross, Gordon and Bagnell 2011): a bare actor learns to drive as a
+//! teacher does (by default the shipped policy under its safety guard) on the states its own
+//! driving reaches, so that it keeps off the walls and risers with no guard between it and the
+//! vehicle.
+//!
+//! Round r drives every environment, step by step, with the teacher's command with probability
+//! `teacher_share^r` and the student's otherwise (round 0 is the teacher alone). Each visited
+//! observation is labelled with the teacher's command for it (the teacher sees every
+//! observation in order, so its guard's memory follows the trajectory actually driven), and
+//! joins one growing dataset. The student then takes Adam steps on the weighted mean squared
+//! error between its mean action `tanh(mu)` and the labels; the steps where the teacher's guard
+//! changed its policy's command, the few that keep the vehicle off an obstacle, weigh
+//! `guard_weight`. Training on the student's own states is what plain imitation lacks: a
+//! student that drifts towards a riser is shown what to do from there.
+//!
+//! The student is saved as a policy folder after every round (`OUT/rounds/NN/`, for selection
+//! on validation seeds) and the last round's in `OUT` itself, so `dsac:OUT` acts as it.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+use rand::RngExt;
+use serde::{Deserialize, Serialize};
+
+use super::algorithm::adam;
+use super::checkpoint::{self, Progress};
+use super::nets::{Actor, InferenceActor};
+use super::{DsacConfig, DsacPolicy, NetworkInput, Residual};
+use crate::agents::guard::SafetyGuard;
+use crate::agents::{Policy, guarded_by_name, policy_by_name};
+use crate::error::{Error, Result};
+use crate::physics::vehicle::VehicleParams;
+use crate::rng::{self, SimRng, mix64};
+use crate::scene::{Domain, Scene};
+use crate::task::{Action, MonitoringEnv, Observation};
+
+/// The distillation's settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DistillConfig {
+    /// DAgger rounds (collect, then fit).
+    pub rounds: usize,
+    /// Environment steps gathered per round, over all environments.
+    pub steps_per_round: u64,
+    /// Environments driven side by side (environment i in the (i mod n)-th scene).
+    pub envs: usize,
+    /// Control steps per episode (shorter than the evaluation's 5000, for more starts).
+    pub episode_steps: u32,
+    /// Adam steps on the dataset after each round's collection.
+    pub updates_per_round: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    /// beta: the teacher drives a step of round r with probability beta^r.
+    pub teacher_share: f32,
+    /// The weight of a step on which the teacher's guard changed its policy's command (1:
+    /// every step alike).
+    pub guard_weight: f32,
+    pub seed: u64,
+}
+
+impl Default for DistillConfig {
+    fn default() -> Self {
+        DistillConfig {
+            rounds: 12,
+            steps_per_round: 40_000,
+            envs: 8,
+            episode_steps: 2000,
+            updates_per_round: 2000,
+            batch_size: 256,
+            lr: 3e-4,
+            teacher_share: 0.5,
+            guard_weight: 4.0,
+            seed: 0,
+        }
+    }
+}
+
+impl DistillConfig {
+    /// Reads a TOML file of settings (any subset; the rest keep their defaults).
+    pub fn from_file(path: &Path) -> Result<DistillConfig> {
+        let text = crate::config::read_text(path)?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    /// [`DistillConfig::from_file`] on text; `origin` names the source in errors.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<DistillConfig> {
+        let config: DistillConfig = crate::config::parse_settings(text, origin)?;
+        config.validate(origin)?;
+        Ok(config)
+    }
+
+    pub fn validate(&self, origin: &str) -> Result<()> {
+        let bad = |field: &str, message: String| {
+            Err(Error::Invalid {
+                origin: origin.into(),
+                field: field.into(),
+                message,
+            })
+        };
+        let positive = [
+            ("rounds", self.rounds as u64),
+            ("steps_per_round", self.steps_per_round),
+            ("envs", self.envs as u64),
+            ("episode_steps", self.episode_steps as u64),
+            ("batch_size", self.batch_size as u64),
+        ];
+        for (field, value) in positive {
+            if value == 0 {
+                return bad(field, "must be at least 1".into());
+            }
+        }
+        if self.steps_per_round < self.envs as u64 {
+            return bad(
+                "steps_per_round",
+                format!(
+                    "{} is fewer than one per environment ({})",
+                    self.steps_per_round, self.envs
+                ),
+            );
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", format!("{} is not a positive number", self.lr));
+        }
+        if !(0.0..=1.0).contains(&self.teacher_share) {
+            return bad(
+                "teacher_share",
+                format!("{} is outside [0, 1]", self.teacher_share),
+            );
+        }
+        if !(self.guard_weight.is_finite() && self.guard_weight >= 0.0) {
+            return bad(
+                "guard_weight",
+                format!("{} is not a number >= 0", self.guard_weight),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// What to distil, from what, where: everything `huauv distill` is given.
+#[derive(Clone, Debug)]
+pub struct DistillOptions {
+    /// The policy imitated, by its command-line name (`guarded:dsac`, `guarded:pursuit`,
+    /// `oracle`, ...).
+    pub teacher: String,
+    /// Where the student starts: `dsac` (the shipped actor), `dsac:PATH` (a trained one, whose
+    /// input mapping it keeps), or `new` (fresh weights, with `new_student`'s width and input
+    /// mapping).
+    pub student: String,
+    /// The settings of a `new` student that decide its network: `hidden`, `sector_scale`,
+    /// `target_order`, `target_velocity`, and the seed of its initial weights.
+    pub new_student: DsacConfig,
+    /// Built-in scenes or scene files, comma-separated.
+    pub scene: String,
+    pub domain: String,
+    /// The run folder (new).
+    pub out: PathBuf,
+    pub config: DistillConfig,
+    /// The command line, for the policy's notes.
+    pub command: String,
+}
+
+/// One round's figures (a row of `rounds.csv`).
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RoundRecord {
+    pub round: usize,
+    /// The probability that the teacher drove a step.
+    pub teacher_share: f32,
+    /// Labelled steps in the dataset after this round.
+    pub samples: u64,
+    /// Of them, steps on which the teacher's guard changed its policy's command.
+    pub guard_samples: u64,
+    /// Steps of this round that the student drove.
+    pub student_steps: u64,
+    /// Episodes that ended this round, and those that ended in a collision.
+    pub episodes: u64,
+    pub collisions: u64,
+    /// The student's weighted squared error against the teacher on this round's new states,
+    /// before it trained on them: its error where it drives, on data it has not seen.
+    pub fresh_error: f64,
+    /// The same error, unweighted, on the new steps where the teacher's guard acted and on
+    /// the others.
+    pub fresh_error_guard: f64,
+    pub fresh_error_free: f64,
+    /// The training loss, mean over the round's last tenth of updates.
+    pub loss: f64,
+    pub seconds: f64,
+}
+
+/// What a distillation did.
+#[derive(Clone, Debug)]
+pub struct DistillOutcome {
+    pub out: PathBuf,
+    pub rounds: Vec<RoundRecord>,
+}
+
+impl std::fmt::Display for DistillOutcome {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        writeln!(
+            f,
+            "round  teacher share  samples  guard samples  collisions/episodes  fresh error  loss"
+        )?;
+        for r in &self.rounds {
+            writeln!(
+                f,
+                "{:>5}  {:>13.3}  {:>7}  {:>13}  {:>10}/{:<8}  {:>11.4}  {:.4}",
+                r.round,
+                r.teacher_share,
+                r.samples,
+                r.guard_samples,
+                r.collisions,
+                r.episodes,
+                r.fresh_error,
+                r.loss
+            )?;
+        }
+        writeln!(
+            f,
+            "policy: {} (each round's in rounds/)",
+            self.out.display()
+        )
+    }
+}
+
+/// The teacher of one environment: a guarded policy (whose interventions are counted) or any
+/// other.
+enum Teacher {
+    Guarded(SafetyGuard),
+    Plain(Box<dyn Policy>),
+}
+
+impl Teacher {
+    fn by_name(name: &str, scene: &Scene) -> Result<Teacher> {
+        Ok(match guarded_by_name(name, &scene.task)? {
+            Some(guard) => Teacher::Guarded(guard),
+            None => Teacher::Plain(policy_by_name(name, &scene.task)?),
+        })
+    }
+
+    fn policy(&mut self) -> &mut dyn Policy {
+        match self {
+            Teacher::Guarded(g) => g,
+            Teacher::Plain(p) => p.as_mut(),
+        }
+    }
+
+    /// The teacher's command and whether its guard changed its policy's.
+    fn act(&mut self, observation: &Observation, env: &MonitoringEnv) -> (Action, bool) {
+        match self {
+            Teacher::Guarded(g) => {
+                let before = g.interventions();
+                let action = g.act_privileged(observation, env);
+                (action, g.interventions() > before)
+            }
+            Teacher::Plain(p) => (p.act_privileged(observation, env), false),
+        }
+    }
+}
+
+/// One environment with its teacher and the student's copy.
+struct Lane {
+    id: usize,
+    env: MonitoringEnv,
+    observation: Observation,
+    teacher: Teacher,
+    student: DsacPolicy,
+    episode: u64,
+    mix: SimRng,
+}
+
+impl Lane {
+    /// Starts the lane's next episode (the first at construction).
+    fn start_episode(&mut self, seed: u64) {
+        let episode_seed = lane_seed(seed, self.id, self.episode);
+        self.episode += 1;
+        self.observation = self.env.reset(episode_seed);
+        self.teacher.policy().reset(episode_seed);
+        self.student.reset(episode_seed);
+    }
+}
+
+/// The seed of lane `lane`'s `episode`-th episode.
+fn lane_seed(seed: u64, lane: usize, episode: u64) -> u64 {
+    mix64(seed ^ mix64(((lane as u64) << 40) ^ episode ^ 0xD157))
+}
+
+/// The labelled steps: network inputs, the teacher's commands in unit action space, weights.
+#[derive(Default)]
+struct Dataset {
+    inputs: Vec<f32>,
+    labels: Vec<f32>,
+    weights: Vec<f32>,
+    guard_samples: u64,
+}
+
+impl Dataset {
+    fn len(&self) -> usize {
+        self.weights.len()
+    }
+}
+
+/// The student's starting actor and its settings (bare, whatever the source's).
+fn student_start(
+    options: &DistillOptions,
+    obs_len: usize,
+    n_targets: usize,
+) -> Result<(InferenceActor, DsacConfig)> {
+    let name = options.student.as_str();
+    let (actor, mut config) = match name {
+        "dsac" => super::shipped_actor()?,
+        "new" => {
+            let config = options.new_student.clone();
+            config.validate("distill: new_student")?;
+            let input_len = NetworkInput::of(&config).input_len(obs_len, n_targets);
+            let actor = super::algorithm::seeded_parameters(
+                Actor::new(input_len, config.hidden, 2, &Device::flex()),
+                config.seed,
+                "distill/init actor",
+            );
+            (InferenceActor::from_actor(&actor), config)
+        }
+        _ if name.starts_with("dsac:") => {
+            checkpoint::load_policy(&super::policy_dir(Path::new(&name["dsac:".len()..])))?
+        }
+        _ => {
+            return Err(Error::Unknown {
+                kind: "student",
+                name: name.into(),
+                expected: "dsac, dsac:PATH, new".into(),
+            });
+        }
+    };
+    if config.residual != Residual::None {
+        return Err(Error::State(format!(
+            "distill: student {name} is a residual actor; distillation fits the command itself, \
+             so start from a plain actor"
+        )));
+    }
+    // The student acts alone: it is not meant for the guard, and no guard setting applies.
+    config.guarded = false;
+    config.guard_penalty = 0.0;
+    config.guard_imitation = 0.0;
+    config.guard_action = Default::default();
+    Ok((actor, config))
+}
+
+/// Runs the distillation; `on_round` sees every round's figures as it ends.
+pub fn run(
+    options: &DistillOptions,
+    on_round: &mut dyn FnMut(&RoundRecord),
+) -> Result<DistillOutcome> {
+    let cfg = &options.config;
+    cfg.validate("distill")?;
+    let domain: Domain = options.domain.parse()?;
+    let mut scenes = options
+        .scene
+        .split(',')
+        .map(|name| Scene::load(name.trim()))
+        .collect::<Result<Vec<Scene>>>()?;
+    for scene in &mut scenes {
+        scene.task.horizon_steps = cfg.episode_steps;
+    }
+    let out = &options.out;
+    if out.join("rounds.csv").exists() {
+        return Err(Error::State(format!(
+            "distill: {} already holds a distillation (rounds.csv); give a new folder",
+            out.display()
+        )));
+    }
+    let vehicle = VehicleParams::builtin();
+    let obs_len = MonitoringEnv::new(scenes[0].clone(), domain, vehicle.clone()).observation_len();
+    let (start, student_config) = student_start(options, obs_len, scenes[0].targets.count)?;
+    let input = NetworkInput::of(&student_config);
+    let input_len = start.obs_dim();
+
+    let mut lanes = Vec::with_capacity(cfg.envs);
+    for id in 0..cfg.envs {
+        let scene = &scenes[id % scenes.len()];
+        let mut teacher = Teacher::by_name(&options.teacher, scene)?;
+        teacher.policy().prepare(scene, &vehicle)?;
+        let mut student = DsacPolicy::trained(
+            start.clone(),
+            &student_config,
+            &scene.task,
+            "student".into(),
+        );
+        student.prepare(scene, &vehicle)?;
+        let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+        let observation = env.reset(lane_seed(cfg.seed, id, 0));
+        let mut lane = Lane {
+            id,
+            observation,
+            env,
+            teacher,
+            student,
+            episode: 0,
+            mix: rng::stream(mix64(cfg.seed ^ id as u64), "distill/mix"),
+        };
+        lane.start_episode(cfg.seed);
+        lanes.push(lane);
+    }
+    std::fs::create_dir_all(out.join("rounds")).map_err(|source| Error::Io {
+        path: out.join("rounds"),
+        action: "create folder",
+        source,
+    })?;
+
+    let device = Device::flex().autodiff();
+    let mut actor = Actor::from_inference(&start, &device);
+    let mut optim = adam();
+    let mut batches = rng::stream(cfg.seed, "distill/batches");
+    let mut data = Dataset::default();
+    let mut records = Vec::new();
+    let mut progress = Progress::default();
+    let steps_per_lane = cfg.steps_per_round.div_ceil(cfg.envs as u64);
+    let (v_max, w_max) = (scenes[0].task.v_max_m_s, scenes[0].task.w_max_rad_s);
+    for round in 0..cfg.rounds {
+        let clock = Instant::now();
+        let share = cfg.teacher_share.powi(round as i32);
+        let (mut student_steps, mut episodes, mut collisions) = (0u64, 0u64, 0u64);
+        let (mut fresh_error, mut fresh_weight) = (0.0f64, 0.0f64);
+        // (sum, count) of the unweighted error where the guard acted, and elsewhere.
+        let mut split = [(0.0f64, 0u64); 2];
+        for lane in &mut lanes {
+            for _ in 0..steps_per_lane {
+                let (label, guard_acted) = lane.teacher.act(&lane.observation, &lane.env);
+                let own = lane.student.act(&lane.observation);
+                let label_unit = label.to_unit(v_max, w_max);
+                let own_unit = own.to_unit(v_max, w_max);
+                let weight = if guard_acted { cfg.guard_weight } else { 1.0 };
+                let error: f32 = (0..2).map(|k| (own_unit[k] - label_unit[k]).powi(2)).sum();
+                fresh_error += (weight * error) as f64;
+                fresh_weight += weight as f64;
+                let part = &mut split[guard_acted as usize];
+                part.0 += error as f64;
+                part.1 += 1;
+                data.inputs.extend(input.input(&lane.observation));
+                data.labels.extend(label_unit);
+                data.weights.push(weight);
+                data.guard_samples += guard_acted as u64;
+                let teacher_drives = share >= 1.0 || lane.mix.random::<f32>() < share;
+                student_steps += !teacher_drives as u64;
+                let result = lane.env.step(if teacher_drives { label } else { own })?;
+                progress.env_steps += 1;
+                if result.terminated || result.truncated || result.info.error.is_some() {
+                    episodes += 1;
+                    collisions += result.info.collided as u64;
+                    lane.start_episode(cfg.seed);
+                } else {
+                    lane.observation = result.observation;
+                }
+            }
+        }
+        let mut last_losses = Vec::new();
+        for update in 0..cfg.updates_per_round {
+            let b = cfg.batch_size;
+            let (mut obs, mut y, mut w) = (
+                Vec::with_capacity(b * input_len),
+                Vec::with_capacity(b * 2),
+                Vec::with_capacity(b),
+            );
+            for _ in 0..b {
+                let i = batches.random_range(0..data.len());
+                obs.extend_from_slice(&data.inputs[i * input_len..(i + 1) * input_len]);
+                y.extend_from_slice(&data.labels[i * 2..i * 2 + 2]);
+                w.push(data.weights[i]);
+            }
+            let weight_sum: f32 = w.iter().sum::<f32>().max(f32::MIN_POSITIVE);
+            let obs = Tensor::<2>::from_data(TensorData::new(obs, [b, input_len]), &device);
+            let y = Tensor::<2>::from_data(TensorData::new(y, [b, 2]), &device);
+            let w = Tensor::<2>::from_data(TensorData::new(w, [b, 1]), &device);
+            let loss = imitation_loss(&actor, obs, y, w, weight_sum);
+            if update * 10 >= cfg.updates_per_round * 9 {
+                last_losses.push(loss.clone().into_scalar::<f32>() as f64);
+            }
+            let grads = GradientsParams::from_grads(loss.backward(), &actor);
+            actor = optim.step(cfg.lr, actor, grads);
+            progress.updates += 1;
+        }
+        let trained = InferenceActor::from_actor(&actor);
+        for lane in &mut lanes {
+            let task = &lane.env.scene().task;
+            let mut student =
+                DsacPolicy::trained(trained.clone(), &student_config, task, "student".into());
+            student.prepare(lane.env.scene(), &vehicle)?;
+            lane.student = student;
+        }
+        progress.episodes += episodes;
+        progress.rounds += 1;
+        let record = RoundRecord {
+            round,
+            teacher_share: share,
+            samples: data.len() as u64,
+            guard_samples: data.guard_samples,
+            student_steps,
+            episodes,
+            collisions,
+            fresh_error: fresh_error / fresh_weight.max(f64::MIN_POSITIVE),
+            fresh_error_guard: split[1].0 / split[1].1.max(1) as f64,
+            fresh_error_free: split[0].0 / split[0].1.max(1) as f64,
+            loss: last_losses.iter().sum::<f64>() / last_losses.len().max(1) as f64,
+            seconds: clock.elapsed().as_secs_f64(),
+        };
+        let notes = format!(
+            "huauv {} ({}); distilled from {} (student started from {}), round {} of {}; \
+             command: {}",
+            env!("CARGO_PKG_VERSION"),
+            option_env!("HUAUV_GIT_REVISION").unwrap_or("revision not recorded"),
+            options.teacher,
+            options.student,
+            round + 1,
+            cfg.rounds,
+            options.command
+        );
+        let plain = actor.valid();
+        checkpoint::save_policy(
+            &out.join("rounds").join(format!("{round:02}")),
+            &plain,
+            &student_config,
+            input_len,
+            &progress,
+            &notes,
+        )?;
+        checkpoint::save_policy(out, &plain, &student_config, input_len, &progress, &notes)?;
+        records.push(record);
+        write_rounds_csv(&out.join("rounds.csv"), &records)?;
+        on_round(records.last().expect("just pushed"));
+    }
+    Ok(DistillOutcome {
+        out: out.clone(),
+        rounds: records,
+    })
+}
+
+/// `sum_b w_b |tanh(mu(s_b)) - a*_b|^2 / sum_b w_b`: the student's mean action against the
+/// teacher's command a*.
+fn imitation_loss(
+    actor: &Actor,
+    obs: Tensor<2>,
+    labels: Tensor<2>,
+    weights: Tensor<2>,
+    weight_sum: f32,
+) -> Tensor<1> {
+    let (mean, _log_std) = actor.forward(obs);
+    let diff = mean.tanh() - labels;
+    ((diff.clone() * diff).sum_dim(1) * weights)
+        .sum()
+        .div_scalar(weight_sum)
+}
+
+fn write_rounds_csv(path: &Path, records: &[RoundRecord]) -> Result<()> {
+    let mut text = String::from(
+        "round,teacher_share,samples,guard_samples,student_steps,episodes,collisions,fresh_error,fresh_error_guard,fresh_error_free,loss,seconds\n",
+    );
+    for r in records {
+        text.push_str(&format!(
+            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.2}\n",
+            r.round,
+            r.teacher_share,
+            r.samples,
+            r.guard_samples,
+            r.student_steps,
+            r.episodes,
+            r.collisions,
+            r.fresh_error,
+            r.fresh_error_guard,
+            r.fresh_error_free,
+            r.loss,
+            r.seconds
+        ));
+    }
+    crate::config::write_atomically(path, |tmp| std::fs::write(tmp, text))
+}

@@ -1,0 +1,182 @@
+//! Distillation (DAgger): a fresh student learns its teacher's commands, the policy it writes
+//! loads and acts as the trained student, a run repeats bit for bit, a guarded teacher's
+//! interventions are counted, and bad settings are refused with the field named.
+
+use std::path::Path;
+
+use huauv::agents::Policy;
+use huauv::agents::dsac::distill::{self, DistillConfig, DistillOptions};
+use huauv::agents::dsac::{DsacConfig, DsacPolicy};
+use huauv::scene::Scene;
+use huauv::task::MonitoringEnv;
+
+/// A fresh scratch folder for one test.
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("huauv-distill-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn options(out: &Path, teacher: &str, scene: &str, config: DistillConfig) -> DistillOptions {
+    DistillOptions {
+        teacher: teacher.into(),
+        student: "new".into(),
+        new_student: DsacConfig {
+            hidden: 32,
+            seed: 3,
+            ..DsacConfig::default()
+        },
+        scene: scene.into(),
+        domain: "air".into(),
+        out: out.to_path_buf(),
+        config,
+        command: "test".into(),
+    }
+}
+
+fn small() -> DistillConfig {
+    DistillConfig {
+        rounds: 3,
+        steps_per_round: 3000,
+        envs: 2,
+        episode_steps: 1500,
+        updates_per_round: 400,
+        batch_size: 64,
+        lr: 1e-3,
+        seed: 11,
+        ..DistillConfig::default()
+    }
+}
+
+#[test]
+fn a_fresh_student_learns_its_teachers_commands_and_its_policy_folder_acts_as_it() {
+    let dir = scratch("learns");
+    let out = dir.join("d");
+    let outcome = distill::run(&options(&out, "pursuit", "env1", small()), &mut |_| {}).unwrap();
+    let rounds = &outcome.rounds;
+    assert_eq!(rounds.len(), 3);
+    // Round r's error is measured on states the student of round r-1 has not trained on.
+    let (first, last) = (rounds[0].fresh_error, rounds[2].fresh_error);
+    assert!(
+        last < 0.3 * first,
+        "the student's error on new states fell from {first} to only {last}"
+    );
+    assert_eq!(
+        rounds[0].student_steps, 0,
+        "the teacher alone drives round 0"
+    );
+    assert!(rounds[2].student_steps > 0);
+    assert_eq!(rounds[2].samples, 9000);
+    for r in 0..3 {
+        assert!(
+            out.join("rounds")
+                .join(format!("{r:02}"))
+                .join("actor.bpk")
+                .is_file()
+        );
+    }
+    let csv = std::fs::read_to_string(out.join("rounds.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 4, "{csv}");
+
+    // `dsac:OUT` is the last round's student; it drives as pursuit does, closely.
+    let scene = Scene::builtin("env1").unwrap();
+    let mut student = DsacPolicy::load(&out, &scene.task).unwrap();
+    let mut last_round = DsacPolicy::load(&out.join("rounds").join("02"), &scene.task).unwrap();
+    assert_eq!(student.actor(), last_round.actor());
+    let mut teacher = huauv::agents::policy_by_name("pursuit", &scene.task).unwrap();
+    let mut env = MonitoringEnv::new(
+        scene.clone(),
+        "air".parse().unwrap(),
+        huauv::physics::vehicle::VehicleParams::builtin(),
+    );
+    let mut obs = env.reset(424_242);
+    let (mut error, steps) = (0.0f32, 300);
+    for _ in 0..steps {
+        let a = student.act(&obs);
+        assert_eq!(a, last_round.act(&obs));
+        let t = teacher
+            .act(&obs)
+            .to_unit(scene.task.v_max_m_s, scene.task.w_max_rad_s);
+        let s = a.to_unit(scene.task.v_max_m_s, scene.task.w_max_rad_s);
+        error += (s[0] - t[0]).powi(2) + (s[1] - t[1]).powi(2);
+        obs = env.step(a).unwrap().observation;
+    }
+    assert!(
+        error / (steps as f32) < 0.1,
+        "mean squared error {}",
+        error / steps as f32
+    );
+
+    // A folder that holds a distillation is not written over.
+    let again = distill::run(&options(&out, "pursuit", "env1", small()), &mut |_| {}).unwrap_err();
+    assert!(again.to_string().contains("rounds.csv"), "{again}");
+}
+
+#[test]
+fn a_distillation_repeats_bit_for_bit_and_counts_a_guarded_teachers_interventions() {
+    let dir = scratch("repeat");
+    let config = DistillConfig {
+        rounds: 2,
+        steps_per_round: 2000,
+        updates_per_round: 50,
+        ..small()
+    };
+    let run = |name: &str| {
+        let out = dir.join(name);
+        let outcome = distill::run(
+            &options(&out, "guarded:pursuit", "env2", config.clone()),
+            &mut |_| {},
+        )
+        .unwrap();
+        // The weights (the burnpack file also holds per-process parameter ids).
+        let actor = huauv::agents::dsac::checkpoint::load_actor(&out).unwrap();
+        (outcome, actor)
+    };
+    let (a, actor_a) = run("a");
+    let (b, actor_b) = run("b");
+    assert!(actor_a == actor_b, "the two runs' actors differ");
+    let strip = |o: &distill::DistillOutcome| {
+        o.rounds
+            .iter()
+            .map(|r| {
+                (
+                    r.samples,
+                    r.guard_samples,
+                    r.collisions,
+                    r.fresh_error.to_bits(),
+                )
+            })
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(strip(&a), strip(&b));
+    // Among the risers the guard turns pursuit aside now and then, never always.
+    let guard = a.rounds[1].guard_samples;
+    assert!(guard > 0 && guard < a.rounds[1].samples, "{guard}");
+}
+
+#[test]
+fn bad_distillation_settings_are_refused_with_the_field_named() {
+    let dir = scratch("refused");
+    let out = dir.join("d");
+    let refused = |config: DistillConfig, teacher: &str, student: &str| {
+        let mut o = options(&out, teacher, "env1", config);
+        o.student = student.into();
+        distill::run(&o, &mut |_| {}).unwrap_err().to_string()
+    };
+    let share = DistillConfig {
+        teacher_share: 1.5,
+        ..small()
+    };
+    assert!(refused(share, "pursuit", "new").contains("teacher_share"));
+    let none = DistillConfig {
+        rounds: 0,
+        ..small()
+    };
+    assert!(refused(none, "pursuit", "new").contains("rounds"));
+    assert!(refused(small(), "pursuit", "nobody").contains("student"));
+    assert!(refused(small(), "no-such-policy", "new").contains("no-such-policy"));
+    let toml = DistillConfig::from_toml_str("rounds = 2\nbeta = 1\n", "d.toml").unwrap_err();
+    assert!(toml.to_string().contains("d.toml"), "{toml}");
+    assert!(!out.join("rounds.csv").exists());
+}
