@@ -242,6 +242,10 @@ struct DistillArgs {
     /// The weight of a step on which the teacher's guard changed its policy's command.
     #[arg(long)]
     guard_weight: Option<f32>,
+    /// The share of episodes in which the student sees only the sonar's sectors (the teacher
+    /// sees them all).
+    #[arg(long)]
+    narrow_view_share: Option<f32>,
     #[arg(long)]
     seed: Option<u64>,
 }
@@ -258,6 +262,7 @@ impl DistillArgs {
         config.updates_per_round = self.updates_per_round.unwrap_or(config.updates_per_round);
         config.teacher_share = self.teacher_share.unwrap_or(config.teacher_share);
         config.guard_weight = self.guard_weight.unwrap_or(config.guard_weight);
+        config.narrow_view_share = self.narrow_view_share.unwrap_or(config.narrow_view_share);
         config.seed = self.seed.unwrap_or(config.seed);
         config.validate("distill")?;
         Ok(DistillOptions {

@@ -58,6 +58,11 @@ pub struct DistillConfig {
     /// The weight of a step on which the teacher's guard changed its policy's command (1:
     /// every step alike).
     pub guard_weight: f32,
+    /// The share of episodes in which the student sees only the range sectors the water
+    /// domain's sensor (the forward-looking sonar) covers, the others reading 1.0 as they do
+    /// under water, while the teacher still sees them all: so that a student taught in air
+    /// also learns to act on the sonar's narrow view. 0 by default.
+    pub narrow_view_share: f32,
     pub seed: u64,
 }
 
@@ -73,6 +78,7 @@ impl Default for DistillConfig {
             lr: 3e-4,
             teacher_share: 0.5,
             guard_weight: 4.0,
+            narrow_view_share: 0.0,
             seed: 0,
         }
     }
@@ -130,6 +136,12 @@ impl DistillConfig {
                 format!("{} is outside [0, 1]", self.teacher_share),
             );
         }
+        if !(0.0..=1.0).contains(&self.narrow_view_share) {
+            return bad(
+                "narrow_view_share",
+                format!("{} is outside [0, 1]", self.narrow_view_share),
+            );
+        }
         if !(self.guard_weight.is_finite() && self.guard_weight >= 0.0) {
             return bad(
                 "guard_weight",
@@ -151,7 +163,7 @@ pub struct DistillOptions {
     /// mapping).
     pub student: String,
     /// The settings of a `new` student that decide its network: `hidden`, `sector_scale`,
-    /// `target_order`, `target_velocity`, and the seed of its initial weights.
+    /// `target_order`, `target_velocity` (its first weights come from `config.seed`).
     pub new_student: DsacConfig,
     /// Built-in scenes or scene files, comma-separated.
     pub scene: String,
@@ -269,6 +281,9 @@ struct Lane {
     student: DsacPolicy,
     episode: u64,
     mix: SimRng,
+    /// Whether the student sees only the sonar's sectors this episode.
+    narrow: bool,
+    narrow_view_share: f32,
 }
 
 impl Lane {
@@ -279,7 +294,34 @@ impl Lane {
         self.observation = self.env.reset(episode_seed);
         self.teacher.policy().reset(episode_seed);
         self.student.reset(episode_seed);
+        self.narrow =
+            self.narrow_view_share > 0.0 && self.mix.random::<f32>() < self.narrow_view_share;
     }
+}
+
+/// `observation` with the range sectors the sonar does not fill reading 1.0, as under water.
+pub fn narrow_view(observation: &Observation, sonar_sectors: &[bool]) -> Observation {
+    let mut view = observation.clone();
+    let start = view.values.len() - sonar_sectors.len();
+    for (v, &seen) in view.values[start..].iter_mut().zip(sonar_sectors) {
+        if !seen {
+            *v = 1.0;
+        }
+    }
+    view
+}
+
+/// Which range sectors the water domain's sensor fills in `scene` (the others read 1.0 under
+/// water).
+pub fn sonar_sectors(scene: &Scene, vehicle: &VehicleParams) -> Vec<bool> {
+    let env = MonitoringEnv::new(scene.clone(), Domain::Water, vehicle.clone());
+    let n = scene.task.range_sectors;
+    let map = crate::sensors::SectorMap::new(env.beam_angles_rad(), n);
+    let mut seen = vec![false; n];
+    for beam in 0..map.n_beams() {
+        seen[map.sector_of_beam(beam)] = true;
+    }
+    seen
 }
 
 /// The seed of lane `lane`'s `episode`-th episode.
@@ -312,7 +354,11 @@ fn student_start(
     let (actor, mut config) = match name {
         "dsac" => super::shipped_actor()?,
         "new" => {
-            let config = options.new_student.clone();
+            // Its first weights come from the distillation's seed, like everything else.
+            let config = DsacConfig {
+                seed: options.config.seed,
+                ..options.new_student.clone()
+            };
             config.validate("distill: new_student")?;
             let input_len = NetworkInput::of(&config).input_len(obs_len, n_targets);
             let actor = super::algorithm::seeded_parameters(
@@ -398,6 +444,8 @@ pub fn run(
             student,
             episode: 0,
             mix: rng::stream(mix64(cfg.seed ^ id as u64), "distill/mix"),
+            narrow: false,
+            narrow_view_share: cfg.narrow_view_share,
         };
         lane.start_episode(cfg.seed);
         lanes.push(lane);
@@ -416,6 +464,7 @@ pub fn run(
     let mut records = Vec::new();
     let mut progress = Progress::default();
     let steps_per_lane = cfg.steps_per_round.div_ceil(cfg.envs as u64);
+    let sonar = sonar_sectors(&scenes[0], &vehicle);
     let (v_max, w_max) = (scenes[0].task.v_max_m_s, scenes[0].task.w_max_rad_s);
     for round in 0..cfg.rounds {
         let clock = Instant::now();
@@ -427,7 +476,10 @@ pub fn run(
         for lane in &mut lanes {
             for _ in 0..steps_per_lane {
                 let (label, guard_acted) = lane.teacher.act(&lane.observation, &lane.env);
-                let own = lane.student.act(&lane.observation);
+                let narrowed = lane.narrow.then(|| narrow_view(&lane.observation, &sonar));
+                let view = narrowed.as_ref().unwrap_or(&lane.observation);
+                let own = lane.student.act(view);
+                let student_input = input.input(view);
                 let label_unit = label.to_unit(v_max, w_max);
                 let own_unit = own.to_unit(v_max, w_max);
                 let weight = if guard_acted { cfg.guard_weight } else { 1.0 };
@@ -437,7 +489,7 @@ pub fn run(
                 let part = &mut split[guard_acted as usize];
                 part.0 += error as f64;
                 part.1 += 1;
-                data.inputs.extend(input.input(&lane.observation));
+                data.inputs.extend(student_input);
                 data.labels.extend(label_unit);
                 data.weights.push(weight);
                 data.guard_samples += guard_acted as u64;
@@ -573,4 +625,33 @@ fn write_rounds_csv(path: &Path, records: &[RoundRecord]) -> Result<()> {
         ));
     }
     crate::config::write_atomically(path, |tmp| std::fs::write(tmp, text))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_narrow_view_keeps_just_the_sectors_the_sonar_fills_as_under_water() {
+        let scene = Scene::builtin("env2").unwrap();
+        let vehicle = VehicleParams::builtin();
+        let sonar = sonar_sectors(&scene, &vehicle);
+        let n = scene.task.range_sectors;
+        // Sector k spans [-180 + 15 k, -165 + 15 k) deg: the sonar looks ahead, not behind.
+        assert!(sonar[n / 2] && sonar[n / 2 - 1], "{sonar:?}");
+        assert!(!sonar[0] && !sonar[n - 1], "{sonar:?}");
+        let mut air = MonitoringEnv::new(scene.clone(), Domain::Air, vehicle.clone());
+        let mut water = MonitoringEnv::new(scene, Domain::Water, vehicle);
+        let (a, w) = (air.reset(7), water.reset(7));
+        let narrowed = narrow_view(&a, &sonar);
+        for (k, &seen) in sonar.iter().enumerate() {
+            if seen {
+                assert_eq!(narrowed.sectors()[k], a.sectors()[k]);
+            } else {
+                assert_eq!(narrowed.sectors()[k], 1.0);
+                assert_eq!(w.sectors()[k], 1.0, "under water sector {k} reads 1.0 too");
+            }
+        }
+        assert_eq!(narrowed.values[..27], a.values[..27]);
+    }
 }
