@@ -239,6 +239,10 @@ struct DistillArgs {
     /// beta: the teacher drives a step of round r with probability beta^r.
     #[arg(long)]
     teacher_share: Option<f32>,
+    /// The number of the first round (to go on from an earlier distillation's student, with
+    /// `--student dsac:RUN/rounds/NN`, where it ended).
+    #[arg(long)]
+    first_round: Option<usize>,
     /// The weight of a step on which the teacher's guard changed its policy's command.
     #[arg(long)]
     guard_weight: Option<f32>,
@@ -261,6 +265,7 @@ impl DistillArgs {
         config.steps_per_round = self.steps_per_round.unwrap_or(config.steps_per_round);
         config.updates_per_round = self.updates_per_round.unwrap_or(config.updates_per_round);
         config.teacher_share = self.teacher_share.unwrap_or(config.teacher_share);
+        config.first_round = self.first_round.unwrap_or(config.first_round);
         config.guard_weight = self.guard_weight.unwrap_or(config.guard_weight);
         config.narrow_view_share = self.narrow_view_share.unwrap_or(config.narrow_view_share);
         config.seed = self.seed.unwrap_or(config.seed);

@@ -180,3 +180,42 @@ fn bad_distillation_settings_are_refused_with_the_field_named() {
     assert!(toml.to_string().contains("d.toml"), "{toml}");
     assert!(!out.join("rounds.csv").exists());
 }
+
+#[test]
+fn a_distillation_that_goes_on_from_an_earlier_student_numbers_its_rounds_on() {
+    let dir = scratch("first-round");
+    let first = dir.join("first");
+    let config = DistillConfig {
+        rounds: 1,
+        steps_per_round: 600,
+        updates_per_round: 5,
+        ..small()
+    };
+    distill::run(
+        &options(&first, "pursuit", "env1", config.clone()),
+        &mut |_| {},
+    )
+    .unwrap();
+    let mut on = options(
+        &dir.join("on"),
+        "pursuit",
+        "env1",
+        DistillConfig {
+            first_round: 3,
+            ..config
+        },
+    );
+    on.student = format!("dsac:{}", first.join("rounds").join("00").display());
+    let outcome = distill::run(&on, &mut |_| {}).unwrap();
+    let record = &outcome.rounds[0];
+    assert_eq!(record.round, 3);
+    assert_eq!(record.teacher_share, 0.125, "beta^3 of the teacher's steps");
+    assert!(record.student_steps > 0);
+    assert!(
+        dir.join("on")
+            .join("rounds")
+            .join("03")
+            .join("actor.bpk")
+            .is_file()
+    );
+}

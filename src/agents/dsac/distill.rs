@@ -55,6 +55,9 @@ pub struct DistillConfig {
     pub lr: f64,
     /// beta: the teacher drives a step of round r with probability beta^r.
     pub teacher_share: f32,
+    /// The number of the first round (0; a distillation that goes on from an earlier one's
+    /// student starts where it ended, so that the teacher's share goes on falling).
+    pub first_round: usize,
     /// The weight of a step on which the teacher's guard changed its policy's command (1:
     /// every step alike).
     pub guard_weight: f32,
@@ -77,6 +80,7 @@ impl Default for DistillConfig {
             batch_size: 256,
             lr: 3e-4,
             teacher_share: 0.5,
+            first_round: 0,
             guard_weight: 4.0,
             narrow_view_share: 0.0,
             seed: 0,
@@ -466,7 +470,7 @@ pub fn run(
     let steps_per_lane = cfg.steps_per_round.div_ceil(cfg.envs as u64);
     let sonar = sonar_sectors(&scenes[0], &vehicle);
     let (v_max, w_max) = (scenes[0].task.v_max_m_s, scenes[0].task.w_max_rad_s);
-    for round in 0..cfg.rounds {
+    for round in cfg.first_round..cfg.first_round + cfg.rounds {
         let clock = Instant::now();
         let share = cfg.teacher_share.powi(round as i32);
         let (mut student_steps, mut episodes, mut collisions) = (0u64, 0u64, 0u64);
@@ -564,7 +568,7 @@ pub fn run(
             options.teacher,
             options.student,
             round + 1,
-            cfg.rounds,
+            cfg.first_round + cfg.rounds,
             options.command
         );
         let plain = actor.valid();
