@@ -228,6 +228,7 @@ struct DistillArgs {
     /// override it.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// DAgger rounds (collect, then fit).
     #[arg(long)]
     rounds: Option<usize>,
     /// Environment steps gathered per round, over all environments.
@@ -250,6 +251,8 @@ struct DistillArgs {
     /// sees them all).
     #[arg(long)]
     narrow_view_share: Option<f32>,
+    /// Seeds the episodes, the mixing of teacher and student, the minibatches and a new
+    /// student's first weights.
     #[arg(long)]
     seed: Option<u64>,
 }

@@ -367,3 +367,66 @@ fn bench_vector_prints_a_row_per_size_and_refuses_a_bad_list() {
     assert!(!out.status.success());
     assert!(stderr.contains("--envs: `0`"), "{stderr}");
 }
+
+#[test]
+fn distill_writes_each_rounds_student_and_refuses_a_bad_setting_by_name() {
+    let dir = std::env::temp_dir().join(format!("huauv-cli-distill-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out_dir = dir.join("run");
+    let out_arg = out_dir.to_string_lossy().into_owned();
+    let ok = huauv(&[
+        "distill",
+        "--teacher",
+        "guarded:pursuit",
+        "--student",
+        "new",
+        "--scene",
+        "env2",
+        "--rounds",
+        "2",
+        "--steps-per-round",
+        "400",
+        "--updates-per-round",
+        "3",
+        "--narrow-view-share",
+        "0.5",
+        "--out",
+        &out_arg,
+    ]);
+    let (stdout, stderr) = text(&ok);
+    assert!(ok.status.success(), "{stderr}");
+    assert!(stdout.contains("fresh error"), "{stdout}");
+    for round in ["00", "01"] {
+        assert!(
+            out_dir
+                .join("rounds")
+                .join(round)
+                .join("state.json")
+                .is_file()
+        );
+    }
+    // The last round's student acts as `dsac:FOLDER`.
+    let run = huauv(&[
+        "run",
+        "--scene",
+        "env1",
+        "--domain",
+        "air",
+        "--policy",
+        &format!("dsac:{out_arg}"),
+        "--steps",
+        "50",
+    ]);
+    assert!(run.status.success(), "{}", text(&run).1);
+    let bad = huauv(&[
+        "distill",
+        "--teacher-share",
+        "2",
+        "--out",
+        &dir.join("bad").to_string_lossy(),
+    ]);
+    let (_, stderr) = text(&bad);
+    assert!(!bad.status.success());
+    assert!(stderr.contains("teacher_share"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
