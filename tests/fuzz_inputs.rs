@@ -54,7 +54,10 @@ fn scene_and_vehicle_and_config_parsers_never_panic() {
         let _ = huauv::physics::VehicleParams::from_toml_str(&text, &path.display().to_string());
     }
     let distill = texts("distill_config");
-    assert!(!distill.is_empty(), "the seed corpus holds the shipped DAgger settings");
+    assert!(
+        !distill.is_empty(),
+        "the seed corpus holds the shipped DAgger settings"
+    );
     for (path, text) in distill {
         let origin = path.display().to_string();
         let _ = huauv::agents::dsac::distill::DistillConfig::from_toml_str(&text, &origin);
