@@ -276,13 +276,13 @@ impl Teacher {
     }
 }
 
-/// One environment with its teacher and the student's copy.
+/// One environment with its teacher.
 struct Lane {
     id: usize,
     env: MonitoringEnv,
     observation: Observation,
     teacher: Teacher,
-    student: DsacPolicy,
+    /// Episodes started.
     episode: u64,
     mix: SimRng,
     /// Whether the student sees only the sonar's sectors this episode.
@@ -291,13 +291,34 @@ struct Lane {
 }
 
 impl Lane {
-    /// Starts the lane's next episode (the first at construction).
+    /// Lane `id` in its first episode.
+    fn new(id: usize, mut env: MonitoringEnv, teacher: Teacher, cfg: &DistillConfig) -> Lane {
+        let episode_seed = lane_seed(cfg.seed, id, 0);
+        let mut lane = Lane {
+            id,
+            observation: env.reset(episode_seed),
+            env,
+            teacher,
+            episode: 1,
+            mix: rng::stream(mix64(cfg.seed ^ id as u64), "distill/mix"),
+            narrow: false,
+            narrow_view_share: cfg.narrow_view_share,
+        };
+        lane.begin_episode(episode_seed);
+        lane
+    }
+
+    /// Starts the lane's next episode.
     fn start_episode(&mut self, seed: u64) {
         let episode_seed = lane_seed(seed, self.id, self.episode);
         self.episode += 1;
         self.observation = self.env.reset(episode_seed);
+        self.begin_episode(episode_seed);
+    }
+
+    /// Readies the teacher and draws the student's view for the episode just reset.
+    fn begin_episode(&mut self, episode_seed: u64) {
         self.teacher.policy().reset(episode_seed);
-        self.student.reset(episode_seed);
         self.narrow =
             self.narrow_view_share > 0.0 && self.mix.random::<f32>() < self.narrow_view_share;
     }
@@ -425,35 +446,27 @@ pub fn run(
     let (start, student_config) = student_start(options, obs_len, scenes[0].targets.count)?;
     let input = NetworkInput::of(&student_config);
     let input_len = start.obs_dim();
-
+    // The student acts through its actor directly (it is not a residual and acts on its mean),
+    // so each step maps the observation once, for acting and for the dataset alike.
+    // Its input must fit every scene (the check `dsac:PATH` gets everywhere).
+    let mut fit = DsacPolicy::trained(
+        start.clone(),
+        &student_config,
+        &scenes[0].task,
+        options.student.clone(),
+    );
+    for scene in &scenes {
+        fit.prepare(scene, &vehicle)?;
+    }
     let mut lanes = Vec::with_capacity(cfg.envs);
     for id in 0..cfg.envs {
         let scene = &scenes[id % scenes.len()];
         let mut teacher = Teacher::by_name(&options.teacher, scene)?;
         teacher.policy().prepare(scene, &vehicle)?;
-        let mut student = DsacPolicy::trained(
-            start.clone(),
-            &student_config,
-            &scene.task,
-            "student".into(),
-        );
-        student.prepare(scene, &vehicle)?;
-        let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
-        let observation = env.reset(lane_seed(cfg.seed, id, 0));
-        let mut lane = Lane {
-            id,
-            observation,
-            env,
-            teacher,
-            student,
-            episode: 0,
-            mix: rng::stream(mix64(cfg.seed ^ id as u64), "distill/mix"),
-            narrow: false,
-            narrow_view_share: cfg.narrow_view_share,
-        };
-        lane.start_episode(cfg.seed);
-        lanes.push(lane);
+        let env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+        lanes.push(Lane::new(id, env, teacher, cfg));
     }
+    let mut student = start.clone();
     std::fs::create_dir_all(out.join("rounds")).map_err(|source| Error::Io {
         path: out.join("rounds"),
         action: "create folder",
@@ -482,8 +495,10 @@ pub fn run(
                 let (label, guard_acted) = lane.teacher.act(&lane.observation, &lane.env);
                 let narrowed = lane.narrow.then(|| narrow_view(&lane.observation, &sonar));
                 let view = narrowed.as_ref().unwrap_or(&lane.observation);
-                let own = lane.student.act(view);
                 let student_input = input.input(view);
+                let a = student.act_mean(&student_input);
+                let task = &lane.env.scene().task;
+                let own = Action::from_unit([a[0], a[1]], task.v_max_m_s, task.w_max_rad_s);
                 let label_unit = label.to_unit(v_max, w_max);
                 let own_unit = own.to_unit(v_max, w_max);
                 let weight = if guard_acted { cfg.guard_weight } else { 1.0 };
@@ -536,14 +551,7 @@ pub fn run(
             actor = optim.step(cfg.lr, actor, grads);
             progress.updates += 1;
         }
-        let trained = InferenceActor::from_actor(&actor);
-        for lane in &mut lanes {
-            let task = &lane.env.scene().task;
-            let mut student =
-                DsacPolicy::trained(trained.clone(), &student_config, task, "student".into());
-            student.prepare(lane.env.scene(), &vehicle)?;
-            lane.student = student;
-        }
+        student = InferenceActor::from_actor(&actor);
         progress.episodes += episodes;
         progress.rounds += 1;
         let record = RoundRecord {
