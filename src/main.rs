@@ -391,6 +391,15 @@ struct TrainArgs {
     /// needs the guard less; 0 by default).
     #[arg(long)]
     guard_imitation: Option<f32>,
+    /// Remember range returns for this long (s; 0, the default: not at all): the networks'
+    /// sectors also read the returns seen in the last S seconds, placed in the world frame
+    /// from the observation's own pose, so that a riser the sonar has passed is not forgotten
+    /// (`range_memory_s`; the policy acts so wherever it is loaded).
+    #[arg(long)]
+    range_memory: Option<f32>,
+    /// With --range-memory: returns nearer than this are remembered (m; 5 by default).
+    #[arg(long)]
+    range_memory_reach: Option<f32>,
     /// When a training episode ends: fixed (after --episode-steps or a collision; the
     /// default), first-visit (at the first uncertainty reset or a collision: the paper's
     /// goal-reaching episodes) or visit-continue (each reset is terminal for the learner, but
@@ -458,6 +467,8 @@ impl TrainArgs {
             guard_action: self.guard_action.clone(),
             guard_penalty: self.guard_penalty,
             guard_imitation: self.guard_imitation,
+            range_memory: self.range_memory,
+            range_memory_reach: self.range_memory_reach,
             episode_end: self.episode_end.clone(),
             residual: self.residual.clone(),
             checkpoint_every: self.checkpoint_every,

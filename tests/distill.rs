@@ -124,11 +124,17 @@ fn a_distillation_repeats_bit_for_bit_and_counts_a_guarded_teachers_intervention
     };
     let run = |name: &str| {
         let out = dir.join(name);
-        let outcome = distill::run(
-            &options(&out, "guarded:pursuit", "env2", config.clone()),
-            &mut |_| {},
-        )
-        .unwrap();
+        // A student with a memory of returns, on the narrow view half the time: its memory
+        // is per environment and per episode, and repeats too.
+        let mut options = options(&out, "guarded:pursuit", "env2", config.clone());
+        options.new_student.range_memory_s = 20.0;
+        options.config.narrow_view_share = 0.5;
+        let outcome = distill::run(&options, &mut |_| {}).unwrap();
+        let (_, saved) = huauv::agents::dsac::checkpoint::load_policy(&out).unwrap();
+        assert_eq!(
+            saved.range_memory_s, 20.0,
+            "the student's memory is saved with it"
+        );
         // The weights (the burnpack file also holds per-process parameter ids).
         let actor = huauv::agents::dsac::checkpoint::load_actor(&out).unwrap();
         (outcome, actor)

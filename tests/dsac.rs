@@ -1046,6 +1046,190 @@ fn a_loaded_policy_acts_on_the_input_its_networks_were_trained_on() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// `huauv train` arguments for a tiny run in Env 2 that acts at random throughout (its
+/// warm-up is longer than the run), into `out`.
+fn random_actions_in_env2<'a>(
+    out: &'a str,
+    episodes: &'a str,
+    episode_steps: &'a str,
+    seed: &'a str,
+) -> Vec<&'a str> {
+    vec![
+        "train",
+        "--scene",
+        "env2",
+        "--episodes",
+        episodes,
+        "--out",
+        out,
+        "--episode-steps",
+        episode_steps,
+        "--warmup-steps",
+        "100000",
+        "--workers",
+        "2",
+        "--hidden",
+        "16",
+        "--quantiles",
+        "4",
+        "--batch-size",
+        "16",
+        "--seed",
+        seed,
+    ]
+}
+
+#[test]
+fn a_policy_with_a_range_memory_acts_on_the_returns_it_remembers_and_forgets_them_each_episode() {
+    use huauv::agents::Policy;
+    use huauv::agents::pursuit::PursuitPolicy;
+    use huauv::agents::range_memory::RangeMemory;
+    use huauv::scene::{Domain, Scene};
+    use huauv::task::{Action, MonitoringEnv};
+    let dir = std::env::temp_dir().join(format!("huauv-memory-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let scene = Scene::builtin("env2").unwrap();
+    let vehicle = huauv::physics::VehicleParams::builtin();
+    let mut env = MonitoringEnv::new(scene.clone(), Domain::Water, vehicle.clone());
+    let config = DsacConfig {
+        range_memory_s: 20.0,
+        ..tiny_config()
+    };
+    let input = NetworkInput::of(&config);
+    let learner = Learner::new(config.clone(), input.input_len(env.observation_len(), 3), 2);
+    checkpoint::save(&dir, &learner, &Progress::default(), "", None).unwrap();
+    let mut policy = huauv::agents::dsac::DsacPolicy::load(&dir, &scene.task).unwrap();
+    policy.prepare(&scene, &vehicle).unwrap();
+    let actor = InferenceActor::from_actor(&learner.actor);
+    // What the policy must do: the actor on the sectors filled from a memory of this episode.
+    let expected = |memory: &mut RangeMemory, observation: &huauv::task::Observation| {
+        let mut values = observation.values.clone();
+        memory.fill(&mut values, observation.n_targets());
+        input.apply(&mut values, observation.n_targets());
+        let unit = actor.act_mean(&values);
+        Action::from_unit(
+            [unit[0], unit[1]],
+            scene.task.v_max_m_s,
+            scene.task.w_max_rad_s,
+        )
+    };
+    let same = |a: Action, b: Action| {
+        a.v_m_s.to_bits() == b.v_m_s.to_bits() && a.w_rad_s.to_bits() == b.w_rad_s.to_bits()
+    };
+    let mut memory = RangeMemory::new(20.0, 5.0, &scene);
+    let mut pursuit = PursuitPolicy::for_task(&scene.task);
+    let mut observation = env.reset(4);
+    policy.reset(4);
+    let mut remembered = 0;
+    for step in 0..800 {
+        let want = expected(&mut memory, &observation);
+        assert!(same(policy.act(&observation), want), "step {step}");
+        let unit = actor.act_mean(&input.input(&observation));
+        let forgetful = Action::from_unit(
+            [unit[0], unit[1]],
+            scene.task.v_max_m_s,
+            scene.task.w_max_rad_s,
+        );
+        remembered += usize::from(!same(forgetful, want));
+        let result = env.step(pursuit.act(&observation)).unwrap();
+        if result.terminated || result.truncated || result.info.error.is_some() {
+            break;
+        }
+        observation = result.observation;
+    }
+    assert!(
+        remembered > 10,
+        "the memory changed the action on {remembered} steps"
+    );
+    // A new episode starts from an empty memory.
+    let observation = env.reset(5);
+    policy.reset(5);
+    let mut fresh = RangeMemory::new(20.0, 5.0, &scene);
+    assert!(same(
+        policy.act(&observation),
+        expected(&mut fresh, &observation)
+    ));
+    // The setting is refused where it makes no sense, naming the field.
+    for bad in ["range_memory_s = -1.0", "range_memory_reach_m = 0.0"] {
+        let err = DsacConfig::from_toml_str(bad, "run.toml")
+            .unwrap_err()
+            .to_string();
+        let field = bad.split(' ').next().unwrap();
+        assert!(
+            err.contains("run.toml") && err.contains(field),
+            "{bad}: {err}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn training_with_a_range_memory_stores_what_the_sonar_no_longer_sees() {
+    let dir = std::env::temp_dir().join(format!("huauv-memory-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let run = |name: &str, memory: Option<&str>| {
+        let out_dir = dir.join(name);
+        let o = out_dir.to_str().unwrap().to_string();
+        let mut args = random_actions_in_env2(&o, "2", "600", "3");
+        args.extend(["--domain", "water"]);
+        if let Some(s) = memory {
+            args.extend(["--range-memory", s]);
+        }
+        let out = huauv(&args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let ckpt = out_dir.join("checkpoint");
+        let (learner, _, _) = checkpoint::load(&ckpt).unwrap();
+        let replay = checkpoint::load_replay(&ckpt).unwrap().expect("buffer");
+        let mut rng = huauv::rng::stream(1, "test");
+        let batch = replay.sample(replay.len().min(2000), &mut rng);
+        let width = batch.obs.len() / batch.len();
+        // Under water the sonar fills the sectors 45 deg either side of the bow (9 to 14 of
+        // 24, the last values of each row); any other sector below 1.0 is remembered.
+        let remembered = batch
+            .obs
+            .chunks(width)
+            .filter(|row| {
+                let sectors = &row[width - 24..];
+                (0..24).any(|k| !(9..15).contains(&k) && sectors[k] < 1.0)
+            })
+            .count();
+        (learner.config, remembered, out_dir)
+    };
+    let (config, remembered, _) = run("none", None);
+    assert_eq!(config.range_memory_s, 0.0);
+    assert_eq!(
+        remembered, 0,
+        "without a memory only the sonar's sectors return"
+    );
+    let (config, remembered, with_memory) = run("memory", Some("20"));
+    assert_eq!(
+        config.range_memory_s, 20.0,
+        "the setting is kept with the run"
+    );
+    assert!(
+        remembered > 0,
+        "the workers fill the sectors the sonar cannot see"
+    );
+    // It is what the networks learn on: refused on resume.
+    let m = with_memory.to_str().unwrap();
+    let out = huauv(&[
+        "train",
+        "--resume",
+        m,
+        "--episodes",
+        "3",
+        "--range-memory",
+        "5",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--range-memory"));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 #[test]
 fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guards_commands() {
     let dir = std::env::temp_dir().join(format!("huauv-guarded-{}", std::process::id()));
@@ -1055,29 +1239,7 @@ fn guarded_training_keeps_random_exploration_off_the_risers_and_stores_the_guard
     let run = |name: &str, guarded: bool| {
         let out_dir = dir.join(name);
         let o = out_dir.to_str().unwrap().to_string();
-        let mut args = vec![
-            "train",
-            "--scene",
-            "env2",
-            "--episodes",
-            "4",
-            "--out",
-            &o,
-            "--episode-steps",
-            "1500",
-            "--warmup-steps",
-            "100000",
-            "--workers",
-            "2",
-            "--hidden",
-            "16",
-            "--quantiles",
-            "4",
-            "--batch-size",
-            "16",
-            "--seed",
-            "5",
-        ];
+        let mut args = random_actions_in_env2(&o, "4", "1500", "5");
         args.push(if guarded { "--guarded" } else { "--unguarded" });
         let out = huauv(&args);
         assert!(

@@ -6,6 +6,7 @@ pub mod dsac;
 pub mod guard;
 pub mod oracle;
 pub mod pursuit;
+pub mod range_memory;
 pub mod safety;
 
 use rand::RngExt;

@@ -30,6 +30,7 @@ use super::checkpoint::{self, Progress};
 use super::nets::{Actor, InferenceActor};
 use super::{DsacConfig, DsacPolicy, NetworkInput, Residual};
 use crate::agents::guard::SafetyGuard;
+use crate::agents::range_memory::RangeMemory;
 use crate::agents::{Policy, guarded_by_name, policy_by_name};
 use crate::error::{Error, Result};
 use crate::physics::vehicle::VehicleParams;
@@ -288,13 +289,26 @@ struct Lane {
     /// Whether the student sees only the sonar's sectors this episode.
     narrow: bool,
     narrow_view_share: f32,
+    /// The student's memory of range returns, if it has one (`range_memory_s`).
+    memory: Option<RangeMemory>,
 }
 
 impl Lane {
     /// Lane `id` in its first episode.
-    fn new(id: usize, mut env: MonitoringEnv, teacher: Teacher, cfg: &DistillConfig) -> Lane {
+    fn new(
+        id: usize,
+        mut env: MonitoringEnv,
+        teacher: Teacher,
+        cfg: &DistillConfig,
+        student: &DsacConfig,
+    ) -> Lane {
         let episode_seed = lane_seed(cfg.seed, id, 0);
+        let mut memory = student.range_memory(&env.scene().task);
+        if let Some(memory) = memory.as_mut() {
+            memory.fit(env.scene());
+        }
         let mut lane = Lane {
+            memory,
             id,
             observation: env.reset(episode_seed),
             env,
@@ -319,6 +333,9 @@ impl Lane {
     /// Readies the teacher and draws the student's view for the episode just reset.
     fn begin_episode(&mut self, episode_seed: u64) {
         self.teacher.policy().reset(episode_seed);
+        if let Some(memory) = self.memory.as_mut() {
+            memory.reset();
+        }
         self.narrow =
             self.narrow_view_share > 0.0 && self.mix.random::<f32>() < self.narrow_view_share;
     }
@@ -464,7 +481,7 @@ pub fn run(
         let mut teacher = Teacher::by_name(&options.teacher, scene)?;
         teacher.policy().prepare(scene, &vehicle)?;
         let env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
-        lanes.push(Lane::new(id, env, teacher, cfg));
+        lanes.push(Lane::new(id, env, teacher, cfg, &student_config));
     }
     let mut student = start.clone();
     std::fs::create_dir_all(out.join("rounds")).map_err(|source| Error::Io {
@@ -495,7 +512,12 @@ pub fn run(
                 let (label, guard_acted) = lane.teacher.act(&lane.observation, &lane.env);
                 let narrowed = lane.narrow.then(|| narrow_view(&lane.observation, &sonar));
                 let view = narrowed.as_ref().unwrap_or(&lane.observation);
-                let student_input = input.input(view);
+                let mut student_input = view.values.clone();
+                let n_targets = view.n_targets();
+                if let Some(memory) = lane.memory.as_mut() {
+                    memory.fill(&mut student_input, n_targets);
+                }
+                input.apply(&mut student_input, n_targets);
                 let a = student.act_mean(&student_input);
                 let task = &lane.env.scene().task;
                 let own = Action::from_unit([a[0], a[1]], task.v_max_m_s, task.w_max_rad_s);

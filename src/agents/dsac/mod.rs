@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Policy;
 use super::pursuit::PursuitPolicy;
+use super::range_memory::RangeMemory;
 use crate::error::{Error, Result};
 use crate::scene::TaskConfig;
 use crate::task::{Action, Observation};
@@ -60,6 +61,16 @@ pub struct DsacConfig {
     /// Whether the networks see the targets' velocities. Off by default: the paper's input
     /// has positions only, and the runs here that used them did no better (README).
     pub target_velocity: bool,
+    /// How long the networks remember range returns (s; 0, the default: not at all). On,
+    /// every return nearer than `range_memory_reach_m` is remembered in the world frame and the
+    /// sectors read the nearer of what they see and what is remembered in their wedge
+    /// ([`RangeMemory`](crate::agents::range_memory::RangeMemory)): under water the sonar sees
+    /// ahead only, and a riser just passed is otherwise forgotten. Saved with the actor: a
+    /// policy trained so acts so.
+    pub range_memory_s: f32,
+    /// With `range_memory_s`: returns nearer than this are remembered (m); 5 by default (a
+    /// wall met at a slant is first seen at the sonar's edge, 3-5 m off).
+    pub range_memory_reach_m: f32,
     /// Train through the safety guard (`agents::guard`, Bug2's safety layer): the workers'
     /// commands pass the guard before the environment, and the buffer holds the commands it
     /// let through. A policy trained so is meant to act as `guarded:dsac:PATH`. On by default
@@ -445,6 +456,8 @@ impl Default for DsacConfig {
             fractions: QuantileFractions::Fixed,
             target_order: TargetOrder::PursuedFirst,
             sector_scale: SectorScale::Linear,
+            range_memory_s: 0.0,
+            range_memory_reach_m: 5.0,
             target_velocity: false,
             guarded: true,
             guard_action: GuardAction::Executed,
@@ -478,6 +491,12 @@ impl Default for DsacConfig {
 }
 
 impl DsacConfig {
+    /// The networks' memory of range returns for `task`, when `range_memory_s` turns it on.
+    pub fn range_memory(&self, task: &TaskConfig) -> Option<RangeMemory> {
+        (self.range_memory_s > 0.0)
+            .then(|| RangeMemory::for_task(self.range_memory_s, self.range_memory_reach_m, task))
+    }
+
     /// Reads a TOML file of settings (any subset; the rest keep their defaults).
     pub fn from_file(path: &Path) -> Result<DsacConfig> {
         let text = crate::config::read_text(path)?;
@@ -530,6 +549,8 @@ impl DsacConfig {
         if let Some(m) = self.clearance_margin_m {
             unit("clearance_margin_m", m, 0.0, 1e3)?;
         }
+        unit("range_memory_s", self.range_memory_s, 0.0, 1e4)?;
+        unit("range_memory_reach_m", self.range_memory_reach_m, 1e-3, 1e3)?;
         unit("guard_penalty", self.guard_penalty, -1e6, 1e6)?;
         unit("guard_imitation", self.guard_imitation, 0.0, 1e6)?;
         if !self.guarded
@@ -585,6 +606,8 @@ pub struct DsacPolicy {
     trained_guarded: bool,
     /// The controller the actor corrects, if it was trained as a residual ([`Residual`]).
     base: Option<ResidualBase>,
+    /// The returns the actor remembers, if it was trained with `range_memory_s`.
+    memory: Option<RangeMemory>,
 }
 
 impl DsacPolicy {
@@ -600,6 +623,7 @@ impl DsacPolicy {
             sampled: None,
             trained_guarded: false,
             base: None,
+            memory: None,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
             name,
@@ -639,6 +663,7 @@ impl DsacPolicy {
         DsacPolicy {
             trained_guarded: config.guarded,
             base: ResidualBase::new(config.residual, task),
+            memory: config.range_memory(task),
             ..DsacPolicy::new(actor, NetworkInput::of(config), task, name)
         }
     }
@@ -690,12 +715,18 @@ impl Policy for DsacPolicy {
         if let Some(rng) = self.sampled.as_mut() {
             *rng = crate::rng::stream(seed, "dsac/action-noise");
         }
+        if let Some(memory) = self.memory.as_mut() {
+            memory.reset();
+        }
     }
     fn prepare(
         &mut self,
         scene: &crate::scene::Scene,
         _vehicle: &crate::physics::vehicle::VehicleParams,
     ) -> Result<()> {
+        if let Some(memory) = self.memory.as_mut() {
+            memory.fit(scene);
+        }
         let n_targets = scene.targets.count;
         let observation_len = Observation::len_for(n_targets, scene.task.range_sectors);
         let input_len = self.input.input_len(observation_len, n_targets);
@@ -712,7 +743,11 @@ impl Policy for DsacPolicy {
         Ok(())
     }
     fn act(&mut self, observation: &Observation) -> Action {
-        let input = self.input.input(observation);
+        let mut input = observation.values.clone();
+        if let Some(memory) = self.memory.as_mut() {
+            memory.fill(&mut input, observation.n_targets());
+        }
+        self.input.apply(&mut input, observation.n_targets());
         if input.len() != self.actor.obs_dim() {
             // `prepare` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;

@@ -24,6 +24,7 @@ use super::nets::InferenceActor;
 use super::replay::{ReplayBuffer, Transition};
 use super::{DsacConfig, EpisodeEnd, GuardAction, NetworkInput, ResidualBase};
 use crate::agents::guard::Guard;
+use crate::agents::range_memory::RangeMemory;
 use crate::agents::safety::SafetyConfig;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
@@ -113,6 +114,9 @@ struct Worker {
     w_max_rad_s: f32,
     /// What the networks see: every observation is mapped as it arrives.
     input: NetworkInput,
+    /// With `range_memory_s`: the returns remembered this episode, filled into the sectors
+    /// before the mapping.
+    memory: Option<RangeMemory>,
     /// With `guarded`: the safety guard.
     guard: Option<Guard>,
     /// With a residual actor: the controller it corrects.
@@ -151,9 +155,15 @@ impl Worker {
         let base = ResidualBase::new(config.residual, &scene.task);
         let raw = (guard.is_some() || base.is_some()).then(|| observation.clone());
         let n = observation.n_targets();
+        let mut memory = config.range_memory(&scene.task);
+        if let Some(memory) = memory.as_mut() {
+            memory.fit(scene);
+            memory.fill(&mut observation.values, n);
+        }
         input.apply(&mut observation.values, n);
         Worker {
             input,
+            memory,
             id,
             env,
             observation,
@@ -184,6 +194,10 @@ impl Worker {
             raw.clone_from(&self.observation);
         }
         let n = self.observation.n_targets();
+        if let Some(memory) = self.memory.as_mut() {
+            memory.reset();
+            memory.fill(&mut self.observation.values, n);
+        }
         self.input.apply(&mut self.observation.values, n);
         self.noise = rng::stream(self.episode_seed, "dsac/explore");
         self.steps = 0;
@@ -243,6 +257,9 @@ impl Worker {
                 raw.clone_from(&result.observation);
             }
             let n = result.observation.n_targets();
+            if let Some(memory) = self.memory.as_mut() {
+                memory.fill(&mut result.observation.values, n);
+            }
             self.input.apply(&mut result.observation.values, n);
             self.steps += 1;
             self.episode_return += result.reward as f64;
@@ -843,6 +860,10 @@ pub struct TrainOptions {
     pub guard_penalty: Option<f32>,
     /// [`DsacConfig::guard_imitation`].
     pub guard_imitation: Option<f32>,
+    /// [`DsacConfig::range_memory_s`] (s; 0: off).
+    pub range_memory: Option<f32>,
+    /// [`DsacConfig::range_memory_reach_m`] (m).
+    pub range_memory_reach: Option<f32>,
     /// `fixed`, `first-visit` or `visit-continue` ([`DsacConfig::episode_end`]).
     pub episode_end: Option<String>,
     /// `none` or `pursuit` ([`DsacConfig::residual`]).
@@ -890,6 +911,8 @@ impl Default for TrainOptions {
             guard_action: None,
             guard_penalty: None,
             guard_imitation: None,
+            range_memory: None,
+            range_memory_reach: None,
             episode_end: None,
             residual: None,
             checkpoint_every: None,
@@ -972,6 +995,8 @@ impl TrainOptions {
             ("--guard-action", self.guard_action.is_some()),
             ("--guard-penalty", self.guard_penalty.is_some()),
             ("--guard-imitation", self.guard_imitation.is_some()),
+            ("--range-memory", self.range_memory.is_some()),
+            ("--range-memory-reach", self.range_memory_reach.is_some()),
             ("--episode-end", self.episode_end.is_some()),
             ("--residual", self.residual.is_some()),
             // Shaping the run has trained with: a change would alter its reward mid-run.
@@ -1036,6 +1061,12 @@ impl TrainOptions {
         }
         if let Some(beta) = self.guard_imitation {
             config.guard_imitation = beta;
+        }
+        if let Some(s) = self.range_memory {
+            config.range_memory_s = s;
+        }
+        if let Some(m) = self.range_memory_reach {
+            config.range_memory_reach_m = m;
         }
         if let Some(end) = &self.episode_end {
             config.episode_end = end.parse()?;
