@@ -68,7 +68,10 @@ def main() -> None:
     p.add_argument("--val-trials", type=int, default=20)
     p.add_argument("--test-seed", type=int, default=0)
     p.add_argument("--test-trials", type=int, default=100)
-    p.add_argument("--references", nargs="*", default=["guarded:dsac", "guarded:pursuit", "dsac"], metavar="POLICY")
+    p.add_argument("--references", nargs="*", default=["guarded:dsac", "guarded:pursuit", "dsac"], metavar="POLICY",
+                   help="policies scored beside the students on the same trials (none: `--references` alone)")
+    p.add_argument("--from-round", type=int, default=0,
+                   help="validate only the rounds from this one on (the best were rounds 12-14 of 15 in every run so far)")
     p.add_argument("--out", type=Path, default=Path("runs/distill"))
     p.add_argument("--distil-only", action="store_true", help="distil the seeds not yet distilled and stop")
     args, extra = p.parse_known_args()
@@ -102,7 +105,7 @@ def main() -> None:
         print(curves[-1], flush=True)
         test_row(name, "", "", name, f"test_ref_{name.replace(':', '_')}")
     for seed in args.seeds:
-        rounds = sorted((args.out / f"seed_{seed}" / "rounds").iterdir())
+        rounds = [f for f in sorted((args.out / f"seed_{seed}" / "rounds").iterdir()) if int(f.name) >= args.from_round]
         mine = []
         for folder in rounds:
             r = huauv.evaluate(huauv.policy(f"dsac:{folder}"), out=ev / f"val_s{seed}_{folder.name}", **val)

@@ -251,6 +251,10 @@ struct DistillArgs {
     /// sees them all).
     #[arg(long)]
     narrow_view_share: Option<f32>,
+    /// In those episodes the teacher sees the narrow view too, and so drives (and its guard
+    /// acts) as it would under water.
+    #[arg(long)]
+    narrow_view_teacher: bool,
     /// Seeds the episodes, the mixing of teacher and student, the minibatches and a new
     /// student's first weights.
     #[arg(long)]
@@ -271,6 +275,7 @@ impl DistillArgs {
         config.first_round = self.first_round.unwrap_or(config.first_round);
         config.guard_weight = self.guard_weight.unwrap_or(config.guard_weight);
         config.narrow_view_share = self.narrow_view_share.unwrap_or(config.narrow_view_share);
+        config.narrow_view_teacher |= self.narrow_view_teacher;
         config.seed = self.seed.unwrap_or(config.seed);
         config.validate("distill")?;
         Ok(DistillOptions {

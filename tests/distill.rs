@@ -162,6 +162,35 @@ fn a_distillation_repeats_bit_for_bit_and_counts_a_guarded_teachers_intervention
 }
 
 #[test]
+fn a_teacher_given_the_narrow_view_drives_as_under_water() {
+    // Round 0 is the teacher alone. On the sonar's view its guard keeps the narrow field of
+    // view's limits (0.3 m/s^2 of braking, not 1.0), so it caps pursuit's full-speed commands
+    // more often than on the whole view (27 % of the steps against 20 % here).
+    let dir = scratch("narrow-teacher");
+    let config = DistillConfig {
+        rounds: 1,
+        steps_per_round: 4000,
+        updates_per_round: 5,
+        narrow_view_share: 1.0,
+        ..small()
+    };
+    let guard_share = |name: &str, narrow_view_teacher: bool| {
+        let config = DistillConfig {
+            narrow_view_teacher,
+            ..config.clone()
+        };
+        let o = options(&dir.join(name), "guarded:pursuit", "env2", config);
+        let r = distill::run(&o, &mut |_| {}).unwrap().rounds[0].clone();
+        r.guard_samples as f64 / r.samples as f64
+    };
+    let (whole, narrow) = (guard_share("whole", false), guard_share("narrow", true));
+    assert!(
+        narrow > 1.15 * whole,
+        "the guard acted on {narrow} of the steps with the narrow view, {whole} with the whole"
+    );
+}
+
+#[test]
 fn bad_distillation_settings_are_refused_with_the_field_named() {
     let dir = scratch("refused");
     let out = dir.join("d");
@@ -180,6 +209,11 @@ fn bad_distillation_settings_are_refused_with_the_field_named() {
         ..small()
     };
     assert!(refused(none, "pursuit", "new").contains("rounds"));
+    let teacher_only = DistillConfig {
+        narrow_view_teacher: true,
+        ..small()
+    };
+    assert!(refused(teacher_only, "pursuit", "new").contains("narrow_view_teacher"));
     assert!(refused(small(), "pursuit", "nobody").contains("student"));
     assert!(refused(small(), "no-such-policy", "new").contains("no-such-policy"));
     let toml = DistillConfig::from_toml_str("rounds = 2\nbeta = 1\n", "d.toml").unwrap_err();

@@ -67,6 +67,12 @@ pub struct DistillConfig {
     /// under water, while the teacher still sees them all: so that a student taught in air
     /// also learns to act on the sonar's narrow view. 0 by default.
     pub narrow_view_share: f32,
+    /// In those episodes, the teacher sees the narrow view too: its guard then learns the
+    /// sonar's field of view and acts as it does under water (its slower narrow-view limits,
+    /// its memory of returns the view has passed), and its policy drives on what the sonar
+    /// would show, so the student is taught the teacher's under-water way of driving, still
+    /// in air. Off by default (the teacher sees everything).
+    pub narrow_view_teacher: bool,
     pub seed: u64,
 }
 
@@ -84,6 +90,7 @@ impl Default for DistillConfig {
             first_round: 0,
             guard_weight: 4.0,
             narrow_view_share: 0.0,
+            narrow_view_teacher: false,
             seed: 0,
         }
     }
@@ -145,6 +152,12 @@ impl DistillConfig {
             return bad(
                 "narrow_view_share",
                 format!("{} is outside [0, 1]", self.narrow_view_share),
+            );
+        }
+        if self.narrow_view_teacher && self.narrow_view_share == 0.0 {
+            return bad(
+                "narrow_view_teacher",
+                "applies to the narrow-view episodes only: give narrow_view_share > 0".into(),
             );
         }
         if !(self.guard_weight.is_finite() && self.guard_weight >= 0.0) {
@@ -509,9 +522,14 @@ pub fn run(
         let mut split = [(0.0f64, 0u64); 2];
         for lane in &mut lanes {
             for _ in 0..steps_per_lane {
-                let (label, guard_acted) = lane.teacher.act(&lane.observation, &lane.env);
                 let narrowed = lane.narrow.then(|| narrow_view(&lane.observation, &sonar));
                 let view = narrowed.as_ref().unwrap_or(&lane.observation);
+                let teacher_view = if cfg.narrow_view_teacher {
+                    view
+                } else {
+                    &lane.observation
+                };
+                let (label, guard_acted) = lane.teacher.act(teacher_view, &lane.env);
                 let mut student_input = view.values.clone();
                 let n_targets = view.n_targets();
                 if let Some(memory) = lane.memory.as_mut() {
