@@ -405,6 +405,10 @@ struct TrainArgs {
     /// With --range-memory: returns nearer than this are remembered (m; 5 by default).
     #[arg(long)]
     range_memory_reach: Option<f32>,
+    /// With --range-memory: which sectors read the memory: nearer (every sector, the nearer of
+    /// what it sees and what is remembered; the default) or blind (only those that see nothing).
+    #[arg(long)]
+    range_memory_fill: Option<String>,
     /// When a training episode ends: fixed (after --episode-steps or a collision; the
     /// default), first-visit (at the first uncertainty reset or a collision: the paper's
     /// goal-reaching episodes) or visit-continue (each reset is terminal for the learner, but
@@ -474,6 +478,7 @@ impl TrainArgs {
             guard_imitation: self.guard_imitation,
             range_memory: self.range_memory,
             range_memory_reach: self.range_memory_reach,
+            range_memory_fill: self.range_memory_fill.clone(),
             episode_end: self.episode_end.clone(),
             residual: self.residual.clone(),
             checkpoint_every: self.checkpoint_every,

@@ -1149,8 +1149,17 @@ fn a_policy_with_a_range_memory_acts_on_the_returns_it_remembers_and_forgets_the
         policy.act(&observation),
         expected(&mut fresh, &observation)
     ));
-    // The setting is refused where it makes no sense, naming the field.
-    for bad in ["range_memory_s = -1.0", "range_memory_reach_m = 0.0"] {
+    // The settings parse, and are refused where they make no sense, naming the field.
+    let blind = DsacConfig::from_toml_str("range_memory_fill = \"blind\"", "run.toml").unwrap();
+    assert_eq!(
+        blind.range_memory_fill,
+        huauv::agents::range_memory::RangeMemoryFill::Blind
+    );
+    for bad in [
+        "range_memory_s = -1.0",
+        "range_memory_reach_m = 0.0",
+        "range_memory_fill = \"always\"",
+    ] {
         let err = DsacConfig::from_toml_str(bad, "run.toml")
             .unwrap_err()
             .to_string();

@@ -409,7 +409,7 @@ def main(argv: list[str] | None = None) -> None:
                        ("batch-size", int), ("hidden", int), ("quantiles", int), ("checkpoint-every", int),
                        ("episode-end", str), ("guard-action", str), ("guard-penalty", float),
                        ("guard-imitation", float), ("residual", str), ("range-memory", float),
-                       ("range-memory-reach", float),
+                       ("range-memory-reach", float), ("range-memory-fill", str),
                        ("approach-reward", float), ("config", Path), ("device", str)]:
         p.add_argument(f"--{flag}", type=kind)
     p.add_argument("--unguarded", action="store_true")

@@ -55,6 +55,7 @@ fn options(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<TrainOptions> {
             "guard_imitation" => o.guard_imitation = Some(value.extract().map_err(bad)?),
             "range_memory" => o.range_memory = Some(value.extract().map_err(bad)?),
             "range_memory_reach" => o.range_memory_reach = Some(value.extract().map_err(bad)?),
+            "range_memory_fill" => o.range_memory_fill = Some(value.extract().map_err(bad)?),
             "episode_end" => o.episode_end = Some(value.extract().map_err(bad)?),
             "residual" => o.residual = Some(value.extract().map_err(bad)?),
             "checkpoint_every" => o.checkpoint_every = Some(value.extract().map_err(bad)?),

@@ -12,6 +12,8 @@
 
 use std::f32::consts::{PI, TAU};
 
+use serde::{Deserialize, Serialize};
+
 use crate::math::Vec2;
 use crate::scene::{Scene, TaskConfig};
 use crate::task::Observation;
@@ -28,6 +30,9 @@ pub struct RangeMemory {
     pub lifetime_s: f32,
     /// Returns nearer than this (m) are remembered.
     pub reach_m: f32,
+    /// Which sectors read the memory: all of them (the nearer of what they see and what is
+    /// remembered) or only those that return nothing now.
+    pub fill: RangeMemoryFill,
     /// Half sizes of the tank (m), to decode the observation's normalised position.
     tank_half_size_m: [f32; 2],
     /// The range by which the observation normalises ranges (m).
@@ -36,6 +41,37 @@ pub struct RangeMemory {
     lifetime_steps: u32,
     /// Remembered returns (world frame, m) and the control steps since each was seen.
     points: Vec<(Vec2, u32)>,
+    /// Per sector, whether it returned something this step (with [`RangeMemoryFill::Blind`]).
+    returned: Vec<bool>,
+}
+
+/// Which sectors a [`RangeMemory`] fills.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RangeMemoryFill {
+    /// Every sector reads the nearer of what it sees and the nearest remembered return in its
+    /// wedge.
+    #[default]
+    Nearer,
+    /// Only the sectors that return nothing now (outside the sensor's view, or nothing in
+    /// range) read the remembered returns; what the sensor sees is taken as it is. In air,
+    /// where the LiDAR sees all round, the input is then the observation's own.
+    Blind,
+}
+
+impl std::str::FromStr for RangeMemoryFill {
+    type Err = crate::error::Error;
+    fn from_str(s: &str) -> crate::error::Result<Self> {
+        match s {
+            "nearer" => Ok(RangeMemoryFill::Nearer),
+            "blind" => Ok(RangeMemoryFill::Blind),
+            _ => Err(crate::error::Error::Unknown {
+                kind: "range memory fill",
+                name: s.into(),
+                expected: "nearer, blind".into(),
+            }),
+        }
+    }
 }
 
 impl RangeMemory {
@@ -53,10 +89,12 @@ impl RangeMemory {
         RangeMemory {
             lifetime_s,
             reach_m,
+            fill: RangeMemoryFill::Nearer,
             tank_half_size_m: [5.0, 5.0],
             common_max_range_m: task.common_max_range_m,
             lifetime_steps: (lifetime_s / dt_s).round() as u32,
             points: Vec::with_capacity(CAPACITY),
+            returned: Vec::new(),
         }
     }
 
@@ -66,8 +104,15 @@ impl RangeMemory {
         let tank_half_size_m = [scene.tank.half_x_m(), scene.tank.half_y_m()];
         *self = RangeMemory {
             tank_half_size_m,
+            fill: self.fill,
             ..RangeMemory::for_task(self.lifetime_s, self.reach_m, &scene.task)
         };
+    }
+
+    /// This memory filling `fill`'s sectors.
+    pub fn filling(mut self, fill: RangeMemoryFill) -> RangeMemory {
+        self.fill = fill;
+        self
     }
 
     /// Forgets everything, for a new episode.
@@ -110,10 +155,13 @@ impl RangeMemory {
         }
         let lifetime = self.lifetime_steps;
         self.points.retain(|(_, age)| *age <= lifetime);
+        self.returned.clear();
         for (k, &value) in sectors.iter().enumerate() {
             let range_m = value * max_m;
             // 1.0 is "nothing in range" or "outside the field of view": no return.
-            if !(value.is_finite() && value < 1.0 - 1e-6 && range_m < self.reach_m) {
+            let returned = value.is_finite() && value < 1.0 - 1e-6;
+            self.returned.push(returned);
+            if !(returned && range_m < self.reach_m) {
                 continue;
             }
             let heading = yaw_rad - PI + (k as f32 + 0.5) * width_rad;
@@ -125,6 +173,9 @@ impl RangeMemory {
             let to = *point - position_m;
             let bearing = (to.y.atan2(to.x) - yaw_rad + PI).rem_euclid(TAU);
             let k = ((bearing / width_rad) as usize).min(n - 1);
+            if self.fill == RangeMemoryFill::Blind && self.returned[k] {
+                continue;
+            }
             sectors[k] = sectors[k].min(to.length() / max_m);
         }
     }
@@ -185,6 +236,21 @@ mod tests {
             .filter(|&k| k != right && turned[start + k] < 1.0)
             .count();
         assert_eq!(others, 0, "only the sector holding the return changes");
+        // Filling blind sectors only, a sector that sees something keeps its own reading,
+        // and one that sees nothing reads the memory.
+        let mut blind = RangeMemory::new(20.0, 2.0, &scene).filling(RangeMemoryFill::Blind);
+        blind.fill(&mut values.clone(), n_targets);
+        let mut sees = blank_turned.clone();
+        sees[start + right] = 0.5;
+        blind.fill(&mut sees, n_targets);
+        assert_eq!(
+            sees[start + right],
+            0.5,
+            "a seeing sector is taken as it is"
+        );
+        let mut sees_nothing = blank_turned.clone();
+        blind.fill(&mut sees_nothing, n_targets);
+        assert!((sees_nothing[start + right] * scene.task.common_max_range_m - 1.0).abs() < 1e-4);
         // Returns beyond the reach are not kept, and the memory forgets after its lifetime.
         let mut far = values.clone();
         far[start + ahead] = 3.0 / scene.task.common_max_range_m;

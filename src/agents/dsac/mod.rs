@@ -21,7 +21,7 @@ use serde::{Deserialize, Serialize};
 
 use super::Policy;
 use super::pursuit::PursuitPolicy;
-use super::range_memory::RangeMemory;
+use super::range_memory::{RangeMemory, RangeMemoryFill};
 use crate::error::{Error, Result};
 use crate::scene::TaskConfig;
 use crate::task::{Action, Observation};
@@ -68,6 +68,11 @@ pub struct DsacConfig {
     /// ahead only, and a riser just passed is otherwise forgotten. Saved with the actor: a
     /// policy trained so acts so.
     pub range_memory_s: f32,
+    /// With `range_memory_s`: which sectors read the memory: `nearer` (the default: every
+    /// sector reads the nearer of what it sees and what is remembered) or `blind` (only those
+    /// that return nothing now; in air, with the LiDAR all round, the input is then the
+    /// observation's own).
+    pub range_memory_fill: RangeMemoryFill,
     /// With `range_memory_s`: returns nearer than this are remembered (m); 5 by default (a
     /// wall met at a slant is first seen at the sonar's edge, 3-5 m off).
     pub range_memory_reach_m: f32,
@@ -458,6 +463,7 @@ impl Default for DsacConfig {
             sector_scale: SectorScale::Linear,
             range_memory_s: 0.0,
             range_memory_reach_m: 5.0,
+            range_memory_fill: RangeMemoryFill::Nearer,
             target_velocity: false,
             guarded: true,
             guard_action: GuardAction::Executed,
@@ -493,8 +499,10 @@ impl Default for DsacConfig {
 impl DsacConfig {
     /// The networks' memory of range returns for `task`, when `range_memory_s` turns it on.
     pub fn range_memory(&self, task: &TaskConfig) -> Option<RangeMemory> {
-        (self.range_memory_s > 0.0)
-            .then(|| RangeMemory::for_task(self.range_memory_s, self.range_memory_reach_m, task))
+        (self.range_memory_s > 0.0).then(|| {
+            RangeMemory::for_task(self.range_memory_s, self.range_memory_reach_m, task)
+                .filling(self.range_memory_fill)
+        })
     }
 
     /// Reads a TOML file of settings (any subset; the rest keep their defaults).

@@ -864,6 +864,8 @@ pub struct TrainOptions {
     pub range_memory: Option<f32>,
     /// [`DsacConfig::range_memory_reach_m`] (m).
     pub range_memory_reach: Option<f32>,
+    /// `nearer` or `blind` ([`DsacConfig::range_memory_fill`]).
+    pub range_memory_fill: Option<String>,
     /// `fixed`, `first-visit` or `visit-continue` ([`DsacConfig::episode_end`]).
     pub episode_end: Option<String>,
     /// `none` or `pursuit` ([`DsacConfig::residual`]).
@@ -913,6 +915,7 @@ impl Default for TrainOptions {
             guard_imitation: None,
             range_memory: None,
             range_memory_reach: None,
+            range_memory_fill: None,
             episode_end: None,
             residual: None,
             checkpoint_every: None,
@@ -997,6 +1000,7 @@ impl TrainOptions {
             ("--guard-imitation", self.guard_imitation.is_some()),
             ("--range-memory", self.range_memory.is_some()),
             ("--range-memory-reach", self.range_memory_reach.is_some()),
+            ("--range-memory-fill", self.range_memory_fill.is_some()),
             ("--episode-end", self.episode_end.is_some()),
             ("--residual", self.residual.is_some()),
             // Shaping the run has trained with: a change would alter its reward mid-run.
@@ -1067,6 +1071,9 @@ impl TrainOptions {
         }
         if let Some(m) = self.range_memory_reach {
             config.range_memory_reach_m = m;
+        }
+        if let Some(fill) = &self.range_memory_fill {
+            config.range_memory_fill = fill.parse()?;
         }
         if let Some(end) = &self.episode_end {
             config.episode_end = end.parse()?;
