@@ -316,12 +316,8 @@ impl Lane {
         student: &DsacConfig,
     ) -> Lane {
         let episode_seed = lane_seed(cfg.seed, id, 0);
-        let mut memory = student.range_memory(&env.scene().task);
-        if let Some(memory) = memory.as_mut() {
-            memory.fit(env.scene());
-        }
         let mut lane = Lane {
-            memory,
+            memory: student.range_memory_in(env.scene()),
             id,
             observation: env.reset(episode_seed),
             env,
@@ -532,10 +528,7 @@ pub fn run(
                 let (label, guard_acted) = lane.teacher.act(teacher_view, &lane.env);
                 let mut student_input = view.values.clone();
                 let n_targets = view.n_targets();
-                if let Some(memory) = lane.memory.as_mut() {
-                    memory.fill(&mut student_input, n_targets);
-                }
-                input.apply(&mut student_input, n_targets);
+                input.apply_remembering(lane.memory.as_mut(), &mut student_input, n_targets);
                 let a = student.act_mean(&student_input);
                 let task = &lane.env.scene().task;
                 let own = Action::from_unit([a[0], a[1]], task.v_max_m_s, task.w_max_rad_s);

@@ -358,6 +358,20 @@ impl NetworkInput {
         values
     }
 
+    /// [`NetworkInput::apply`] after filling the sectors from `memory`, if the networks have
+    /// one (the order every caller must keep: the memory reads the observation's own sectors).
+    pub fn apply_remembering(
+        self,
+        memory: Option<&mut RangeMemory>,
+        values: &mut Vec<f32>,
+        n_targets: usize,
+    ) {
+        if let Some(memory) = memory {
+            memory.fill(values, n_targets);
+        }
+        self.apply(values, n_targets);
+    }
+
     /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets (no
     /// allocation: dropping the velocities shifts the values down and truncates).
     pub fn apply(self, values: &mut Vec<f32>, n_targets: usize) {
@@ -503,6 +517,13 @@ impl DsacConfig {
             RangeMemory::for_task(self.range_memory_s, self.range_memory_reach_m, task)
                 .filling(self.range_memory_fill)
         })
+    }
+
+    /// [`DsacConfig::range_memory`] fitted to `scene`'s tank.
+    pub fn range_memory_in(&self, scene: &crate::scene::Scene) -> Option<RangeMemory> {
+        let mut memory = self.range_memory(&scene.task)?;
+        memory.fit(scene);
+        Some(memory)
     }
 
     /// Reads a TOML file of settings (any subset; the rest keep their defaults).
@@ -752,10 +773,8 @@ impl Policy for DsacPolicy {
     }
     fn act(&mut self, observation: &Observation) -> Action {
         let mut input = observation.values.clone();
-        if let Some(memory) = self.memory.as_mut() {
-            memory.fill(&mut input, observation.n_targets());
-        }
-        self.input.apply(&mut input, observation.n_targets());
+        self.input
+            .apply_remembering(self.memory.as_mut(), &mut input, observation.n_targets());
         if input.len() != self.actor.obs_dim() {
             // `prepare` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;

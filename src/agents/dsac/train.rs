@@ -155,12 +155,8 @@ impl Worker {
         let base = ResidualBase::new(config.residual, &scene.task);
         let raw = (guard.is_some() || base.is_some()).then(|| observation.clone());
         let n = observation.n_targets();
-        let mut memory = config.range_memory(&scene.task);
-        if let Some(memory) = memory.as_mut() {
-            memory.fit(scene);
-            memory.fill(&mut observation.values, n);
-        }
-        input.apply(&mut observation.values, n);
+        let mut memory = config.range_memory_in(scene);
+        input.apply_remembering(memory.as_mut(), &mut observation.values, n);
         Worker {
             input,
             memory,
@@ -196,9 +192,9 @@ impl Worker {
         let n = self.observation.n_targets();
         if let Some(memory) = self.memory.as_mut() {
             memory.reset();
-            memory.fill(&mut self.observation.values, n);
         }
-        self.input.apply(&mut self.observation.values, n);
+        self.input
+            .apply_remembering(self.memory.as_mut(), &mut self.observation.values, n);
         self.noise = rng::stream(self.episode_seed, "dsac/explore");
         self.steps = 0;
         self.episode_return = 0.0;
@@ -257,10 +253,8 @@ impl Worker {
                 raw.clone_from(&result.observation);
             }
             let n = result.observation.n_targets();
-            if let Some(memory) = self.memory.as_mut() {
-                memory.fill(&mut result.observation.values, n);
-            }
-            self.input.apply(&mut result.observation.values, n);
+            self.input
+                .apply_remembering(self.memory.as_mut(), &mut result.observation.values, n);
             self.steps += 1;
             self.episode_return += result.reward as f64;
             let failed = result.info.error.is_some();
