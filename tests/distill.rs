@@ -49,6 +49,43 @@ fn small() -> DistillConfig {
     }
 }
 
+/// The mean squared difference (unit action space) between `student`'s commands and pure
+/// pursuit's over `steps` steps that `student` drives in air (a new episode after one ends);
+/// `each` sees every observation and the student's command for it.
+fn error_to_pursuit(
+    student: &mut dyn Policy,
+    scene: &Scene,
+    seed: u64,
+    steps: usize,
+    each: &mut dyn FnMut(&huauv::task::Observation, huauv::task::Action),
+) -> f32 {
+    let task = &scene.task;
+    let mut pursuit = huauv::agents::policy_by_name("pursuit", task).unwrap();
+    let mut env = MonitoringEnv::new(
+        scene.clone(),
+        "air".parse().unwrap(),
+        huauv::physics::vehicle::VehicleParams::builtin(),
+    );
+    let mut obs = env.reset(seed);
+    let mut sum = 0.0f32;
+    for _ in 0..steps {
+        let action = student.act(&obs);
+        each(&obs, action);
+        let (s, t) = (
+            action.to_unit(task.v_max_m_s, task.w_max_rad_s),
+            pursuit.act(&obs).to_unit(task.v_max_m_s, task.w_max_rad_s),
+        );
+        sum += (s[0] - t[0]).powi(2) + (s[1] - t[1]).powi(2);
+        let result = env.step(action).unwrap();
+        obs = if result.terminated || result.truncated {
+            env.reset(seed + 1)
+        } else {
+            result.observation
+        };
+    }
+    sum / steps as f32
+}
+
 #[test]
 fn a_fresh_student_learns_its_teachers_commands_and_its_policy_folder_acts_as_it() {
     let dir = scratch("learns");
@@ -84,29 +121,10 @@ fn a_fresh_student_learns_its_teachers_commands_and_its_policy_folder_acts_as_it
     let mut student = DsacPolicy::load(&out, &scene.task).unwrap();
     let mut last_round = DsacPolicy::load(&out.join("rounds").join("02"), &scene.task).unwrap();
     assert_eq!(student.actor(), last_round.actor());
-    let mut teacher = huauv::agents::policy_by_name("pursuit", &scene.task).unwrap();
-    let mut env = MonitoringEnv::new(
-        scene.clone(),
-        "air".parse().unwrap(),
-        huauv::physics::vehicle::VehicleParams::builtin(),
-    );
-    let mut obs = env.reset(424_242);
-    let (mut error, steps) = (0.0f32, 300);
-    for _ in 0..steps {
-        let a = student.act(&obs);
-        assert_eq!(a, last_round.act(&obs));
-        let t = teacher
-            .act(&obs)
-            .to_unit(scene.task.v_max_m_s, scene.task.w_max_rad_s);
-        let s = a.to_unit(scene.task.v_max_m_s, scene.task.w_max_rad_s);
-        error += (s[0] - t[0]).powi(2) + (s[1] - t[1]).powi(2);
-        obs = env.step(a).unwrap().observation;
-    }
-    assert!(
-        error / (steps as f32) < 0.1,
-        "mean squared error {}",
-        error / steps as f32
-    );
+    let error = error_to_pursuit(&mut student, &scene, 424_242, 300, &mut |obs, a| {
+        assert_eq!(a, last_round.act(obs))
+    });
+    assert!(error < 0.1, "mean squared error {error}");
 
     // A folder that holds a distillation is not written over.
     let again = distill::run(&options(&out, "pursuit", "env1", small()), &mut |_| {}).unwrap_err();
@@ -187,6 +205,52 @@ fn a_teacher_given_the_narrow_view_drives_as_under_water() {
     assert!(
         narrow > 1.15 * whole,
         "the guard acted on {narrow} of the steps with the narrow view, {whole} with the whole"
+    );
+}
+
+#[test]
+fn a_residual_student_learns_the_correction_to_its_base_and_acts_through_it() {
+    // Taught by pursuit itself, a residual student on top of pursuit has only to learn a
+    // correction of zero: with the small budget that leaves a plain student well off its
+    // teacher, the residual one drives as pursuit almost exactly (labelled with the command
+    // instead of the correction, its commands would be pursuit's plus twice pursuit's).
+    let dir = scratch("residual");
+    let config = DistillConfig {
+        rounds: 2,
+        steps_per_round: 2000,
+        updates_per_round: 150,
+        ..small()
+    };
+    let run = |name: &str, residual: &str| {
+        let out = dir.join(name);
+        let mut o = options(&out, "pursuit", "env1", config.clone());
+        o.new_student.residual = residual.parse().unwrap();
+        let outcome = distill::run(&o, &mut |_| {}).unwrap();
+        (out, outcome.rounds[1].fresh_error)
+    };
+    let (plain_out, plain) = run("plain", "none");
+    let (residual_out, residual) = run("residual", "pursuit");
+    assert!(
+        residual < 0.02 && residual < 0.2 * plain,
+        "fresh error: residual {residual}, plain {plain}"
+    );
+    let (_, saved) = huauv::agents::dsac::checkpoint::load_policy(&residual_out).unwrap();
+    assert_eq!(
+        saved.residual,
+        huauv::agents::dsac::Residual::Pursuit,
+        "saved with its base"
+    );
+    // Its policy folder acts through the base: as pursuit, where the plain one does not.
+    let scene = Scene::builtin("env1").unwrap();
+    let task = &scene.task;
+    let error = |out: &Path| {
+        let mut student = DsacPolicy::load(out, task).unwrap();
+        error_to_pursuit(&mut student, &scene, 5150, 200, &mut |_, _| {})
+    };
+    let (residual_drive, plain_drive) = (error(&residual_out), error(&plain_out));
+    assert!(
+        residual_drive < 0.02 && residual_drive < plain_drive,
+        "driving: residual {residual_drive}, plain {plain_drive}"
     );
 }
 

@@ -11,7 +11,9 @@
 //! error between its mean action `tanh(mu)` and the labels; the steps where the teacher's guard
 //! changed its policy's command, the few that keep the vehicle off an obstacle, weigh
 //! `guard_weight`. Training on the student's own states is what plain imitation lacks: a
-//! student that drifts towards a riser is shown what to do from there.
+//! student that drifts towards a riser is shown what to do from there. A residual student
+//! (`residual = "pursuit"` in its settings) is labelled with the correction to its base's
+//! command that gives the teacher's, so it starts from the base and learns only what differs.
 //!
 //! The student is saved as a policy folder after every round (`OUT/rounds/NN/`, for selection
 //! on validation seeds) and the last round's in `OUT` itself, so `dsac:OUT` acts as it.
@@ -28,7 +30,7 @@ use serde::{Deserialize, Serialize};
 use super::algorithm::adam;
 use super::checkpoint::{self, Progress};
 use super::nets::{Actor, InferenceActor};
-use super::{DsacConfig, DsacPolicy, NetworkInput, Residual};
+use super::{DsacConfig, DsacPolicy, NetworkInput, ResidualBase};
 use crate::agents::guard::SafetyGuard;
 use crate::agents::range_memory::RangeMemory;
 use crate::agents::{Policy, guarded_by_name, policy_by_name};
@@ -181,7 +183,8 @@ pub struct DistillOptions {
     /// mapping).
     pub student: String,
     /// The settings of a `new` student that decide its network: `hidden`, `sector_scale`,
-    /// `target_order`, `target_velocity` (its first weights come from `config.seed`).
+    /// `target_order`, `target_velocity`, `range_memory_*`, `residual` (its first weights come
+    /// from `config.seed`).
     pub new_student: DsacConfig,
     /// Built-in scenes or scene files, comma-separated.
     pub scene: String,
@@ -304,6 +307,8 @@ struct Lane {
     narrow_view_share: f32,
     /// The student's memory of range returns, if it has one (`range_memory_s`).
     memory: Option<RangeMemory>,
+    /// The controller a residual student corrects (`residual`), acting on the student's view.
+    base: Option<ResidualBase>,
 }
 
 impl Lane {
@@ -318,6 +323,7 @@ impl Lane {
         let episode_seed = lane_seed(cfg.seed, id, 0);
         let mut lane = Lane {
             memory: student.range_memory_in(env.scene()),
+            base: ResidualBase::new(student.residual, &env.scene().task),
             id,
             observation: env.reset(episode_seed),
             env,
@@ -430,12 +436,6 @@ fn student_start(
             });
         }
     };
-    if config.residual != Residual::None {
-        return Err(Error::State(format!(
-            "distill: student {name} is a residual actor; distillation fits the command itself, \
-             so start from a plain actor"
-        )));
-    }
     // The student acts alone: it is not meant for the guard, and no guard setting applies.
     config.guarded = false;
     config.guard_penalty = 0.0;
@@ -472,8 +472,8 @@ pub fn run(
     let (start, student_config) = student_start(options, obs_len, scenes[0].targets.count)?;
     let input = NetworkInput::of(&student_config);
     let input_len = start.obs_dim();
-    // The student acts through its actor directly (it is not a residual and acts on its mean),
-    // so each step maps the observation once, for acting and for the dataset alike.
+    // The student acts on its mean action (a residual one through its lane's base), so each
+    // step maps the observation once, for acting and for the dataset alike.
     // Its input must fit every scene (the check `dsac:PATH` gets everywhere).
     let mut fit = DsacPolicy::trained(
         start.clone(),
@@ -530,8 +530,16 @@ pub fn run(
                 let n_targets = view.n_targets();
                 input.apply_remembering(lane.memory.as_mut(), &mut student_input, n_targets);
                 let a = student.act_mean(&student_input);
+                // A residual student's action corrects its base's command, so its label is
+                // the correction that gives the teacher's command (exact: the scale covers
+                // every command from any base).
+                let base = lane.base.as_mut().map(|b| b.base_unit(view));
+                let command = match base {
+                    Some(base) => ResidualBase::compose(base, [a[0], a[1]]),
+                    None => [a[0], a[1]],
+                };
                 let task = &lane.env.scene().task;
-                let own = Action::from_unit([a[0], a[1]], task.v_max_m_s, task.w_max_rad_s);
+                let own = Action::from_unit(command, task.v_max_m_s, task.w_max_rad_s);
                 let label_unit = label.to_unit(v_max, w_max);
                 let own_unit = own.to_unit(v_max, w_max);
                 let weight = if guard_acted { cfg.guard_weight } else { 1.0 };
@@ -542,7 +550,10 @@ pub fn run(
                 part.0 += error as f64;
                 part.1 += 1;
                 data.inputs.extend(student_input);
-                data.labels.extend(label_unit);
+                data.labels.extend(match base {
+                    Some(base) => ResidualBase::decompose(base, label_unit),
+                    None => label_unit,
+                });
                 data.weights.push(weight);
                 data.guard_samples += guard_acted as u64;
                 let teacher_drives = share >= 1.0 || lane.mix.random::<f32>() < share;
