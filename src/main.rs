@@ -211,7 +211,8 @@ struct DistillArgs {
     #[arg(long, default_value = "dsac")]
     student: String,
     /// With --student new: a TOML file of DSAC settings (as `train --config`) whose network
-    /// settings the new student takes (hidden, sector_scale, target_order, target_velocity).
+    /// settings the new student takes (hidden, sector_scale, target_order, target_velocity,
+    /// range_memory_*, residual).
     #[arg(long)]
     student_config: Option<PathBuf>,
     /// Built-in scenes or scene files, comma-separated (environment i in the (i mod n)-th).
