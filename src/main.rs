@@ -87,7 +87,7 @@ struct RunArgs {
     /// air or water: sets the medium, its disturbance and its sensor.
     #[arg(long, default_value = "water")]
     domain: String,
-    /// Policy: idle, random, bug2, oracle, pursuit, dsac (the shipped one), dsac:PATH (a run or
+    /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, dsac (the shipped one), dsac:PATH (a run or
     /// policy folder), dsac-sampled[:PATH], or guarded:NAME (any of these under the safety
     /// guard).
     #[arg(long, default_value = "random")]
@@ -146,7 +146,7 @@ impl RerunArgs {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// Policy: idle, random, bug2, oracle, pursuit, dsac (the shipped one), dsac:PATH (a run or
+    /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, dsac (the shipped one), dsac:PATH (a run or
     /// policy folder), dsac-sampled[:PATH], or guarded:NAME (any of these under the safety
     /// guard).
     #[arg(long, default_value = "bug2")]

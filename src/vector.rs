@@ -377,11 +377,10 @@ impl<'a> StepRows<'a> {
     }
 }
 
-/// Blocks per thread in a parallel step: enough that a thread that falls behind hands work to
-/// the others, few enough that taking a block costs nothing next to stepping its envs.
-const BLOCKS_PER_THREAD: usize = 8;
-/// Envs per block at least (an env step costs about 35 us).
-const MIN_ENVS_PER_BLOCK: usize = 2;
+/// Envs per block in a parallel step. The threads end a call at most one block apart (the
+/// last to finish holds the others at the barrier for the rest of its block), so blocks are
+/// small: two envs, some 70 us of work, against well under a microsecond to take one.
+const ENVS_PER_BLOCK: usize = 2;
 
 /// One env of a vector env and its running episode.
 struct Slot {
@@ -661,11 +660,7 @@ impl VectorEnv {
         let Some(pool) = self.pool.as_ref().filter(|_| threads > 1) else {
             return run(&mut self.slots, rows, 0);
         };
-        let block = self
-            .slots
-            .len()
-            .div_ceil(threads * BLOCKS_PER_THREAD)
-            .max(MIN_ENVS_PER_BLOCK);
+        let block = ENVS_PER_BLOCK;
         let mut blocks = Vec::with_capacity(self.slots.len().div_ceil(block));
         let mut rest_slots: &mut [Slot] = &mut self.slots;
         let mut rest_rows = rows;

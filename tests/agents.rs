@@ -101,7 +101,7 @@ fn assert_full_episodes_without_collision(policy: &'static str, scene: &'static 
 #[test]
 fn bug2_and_oracle_are_known_policies() {
     let task = Scene::builtin("env1").expect("env1").task;
-    for name in ["bug2", "oracle"] {
+    for name in ["bug2", "oracle", "oracle-pursued"] {
         assert!(
             POLICY_NAMES.contains(&name),
             "{name} missing from POLICY_NAMES"
@@ -190,6 +190,37 @@ fn oracle_beats_bug2_on_paired_seeds_in_air() {
             oracle.len()
         );
     }
+}
+
+/// `oracle-pursued` goes for the target the task flags (highest sigma) at every step, where
+/// the oracle's own choice of order often picks another.
+#[test]
+fn oracle_pursued_goes_for_the_flagged_target_where_the_oracle_picks_its_own() {
+    use huauv::agents::oracle::OracleConfig;
+    let mut env = env("env1", Domain::Air);
+    let task = env.scene().task.clone();
+    let mut own = OraclePolicy::for_task(&task);
+    let mut flagged = OraclePolicy::new(OracleConfig {
+        follow_pursued: true,
+        ..OracleConfig::for_task(&task)
+    });
+    let (mut steps, mut own_elsewhere) = (0, 0);
+    let mut observation = env.reset(8);
+    for _ in 0..1500 {
+        let pursued = env.targets().expect("targets").pursued();
+        let action = flagged.act_privileged(&observation, &env);
+        own.act_privileged(&observation, &env);
+        assert_eq!(flagged.goal_target(), Some(pursued), "step {steps}");
+        own_elsewhere += (own.goal_target() != Some(pursued)) as u32;
+        steps += 1;
+        let result = env.step(action).expect("step");
+        assert!(!result.info.collided, "collided at step {steps}");
+        observation = result.observation;
+    }
+    assert!(
+        own_elsewhere > 50,
+        "the oracle went for another target than the flagged one on only {own_elsewhere} of {steps} steps"
+    );
 }
 
 #[test]

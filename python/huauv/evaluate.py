@@ -12,7 +12,7 @@ from .errors import ArgumentError
 
 
 class Policy:
-    """A policy of the project: ``bug2``, ``oracle``, ``pursuit``, ``idle``, ``random``, ``dsac``
+    """A policy of the project: ``bug2``, ``oracle``, ``oracle-pursued``, ``pursuit``, ``idle``, ``random``, ``dsac``
     (the shipped network), ``dsac:PATH`` (a trained run or exported policy folder), and any of
     them as ``guarded:NAME`` (under the safety guard).
 

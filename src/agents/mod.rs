@@ -151,6 +151,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "random",
     "bug2",
     "oracle",
+    "oracle-pursued",
     "pursuit",
     "dsac",
     "dsac:PATH",
@@ -172,6 +173,11 @@ pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> 
         "random" => Ok(Box::new(RandomPolicy::new(task))),
         "bug2" => Ok(Box::new(bug2::Bug2Policy::for_task(task))),
         "oracle" => Ok(Box::new(oracle::OraclePolicy::for_task(task))),
+        // The oracle's interception and routing, on the target pursuit would pick.
+        "oracle-pursued" => Ok(Box::new(oracle::OraclePolicy::new(oracle::OracleConfig {
+            follow_pursued: true,
+            ..oracle::OracleConfig::for_task(task)
+        }))),
         "pursuit" => Ok(Box::new(pursuit::PursuitPolicy::for_task(task))),
         // Any of these under Bug2's safety layer (see `guard`).
         _ if name.starts_with(guard::GUARDED_PREFIX) => Ok(Box::new(

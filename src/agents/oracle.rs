@@ -95,6 +95,10 @@ pub struct OracleConfig {
     /// Under water, where the vehicle tops out near 0.28 m/s. Defaults: 0.25 m/s effective,
     /// 0.4 rad/s, cruise 0.5 m/s (the controller saturates), 0.5 m look-ahead, 0.5 m/s^2.
     pub water: DomainTuning,
+    /// Skip the choice of order: always go for the target the task flags as pursued (the one
+    /// of highest sigma, as pursuit does), intercepted and routed as the oracle does. What the
+    /// oracle adds to pursuit apart from the order of visits (`oracle-pursued`). Default off.
+    pub follow_pursued: bool,
 }
 
 impl OracleConfig {
@@ -125,6 +129,7 @@ impl OracleConfig {
                 lookahead_m: 0.5,
                 brake_decel_m_s2: 0.5,
             },
+            follow_pursued: false,
         }
     }
 
@@ -459,6 +464,11 @@ pub struct OraclePolicy {
 }
 
 impl OraclePolicy {
+    /// The target it is going for now (after its last `act_privileged`), if any.
+    pub fn goal_target(&self) -> Option<usize> {
+        self.goal.map(|(i, _)| i)
+    }
+
     pub fn new(config: OracleConfig) -> Self {
         OraclePolicy {
             config,
@@ -570,6 +580,20 @@ impl OraclePolicy {
             return None;
         }
         let tuning = self.config.tuning(env.domain());
+        if self.config.follow_pursued {
+            let pursued = targets.pursued();
+            let here = Leg {
+                at_s: 0.0,
+                target_m: p_m,
+                vehicle_m: p_m,
+                heading_rad: yaw_rad,
+            };
+            // Out of reach within the search's horizon: head for where it is now.
+            let goal_m = self
+                .intercept(targets, pursued, &here, reach_m, tuning)
+                .map_or(targets.targets[pursued].position_m, |leg| leg.target_m);
+            return Some((pursued, goal_m));
+        }
         let growth = env.scene().task.sigma_growth_per_s;
         // Orders of up to three targets (two beyond six targets), depth first; an order that
         // cannot be extended (a target out of reach) is a plan as it stands.
@@ -688,7 +712,11 @@ impl OraclePolicy {
 
 impl Policy for OraclePolicy {
     fn name(&self) -> &str {
-        "oracle"
+        if self.config.follow_pursued {
+            "oracle-pursued"
+        } else {
+            "oracle"
+        }
     }
 
     fn reset(&mut self, _seed: u64) {
@@ -728,8 +756,15 @@ impl Policy for OraclePolicy {
             .goal
             .zip(env.targets())
             .is_some_and(|((i, _), t)| t.sigma.get(i).is_some_and(|s| *s == 0.0));
+        // Following the flag, replan at once when the flag moves to another target.
+        let flag_moved = self.config.follow_pursued
+            && self
+                .goal
+                .zip(env.targets())
+                .is_some_and(|((i, _), t)| t.pursued() != i);
         if self.goal.is_none()
             || visited
+            || flag_moved
             || self.steps_since_plan >= self.config.replan_period_steps
         {
             self.replan(env, p_m, yaw_rad);
