@@ -256,6 +256,10 @@ struct DistillArgs {
     /// acts) as it would under water.
     #[arg(long)]
     narrow_view_teacher: bool,
+    /// The share of episodes in which the student drives through a safety guard of its own,
+    /// as when it is evaluated guarded (the teacher labels the states it reaches so).
+    #[arg(long)]
+    student_guard_share: Option<f32>,
     /// Seeds the episodes, the mixing of teacher and student, the minibatches and a new
     /// student's first weights.
     #[arg(long)]
@@ -277,6 +281,9 @@ impl DistillArgs {
         config.guard_weight = self.guard_weight.unwrap_or(config.guard_weight);
         config.narrow_view_share = self.narrow_view_share.unwrap_or(config.narrow_view_share);
         config.narrow_view_teacher |= self.narrow_view_teacher;
+        config.student_guard_share = self
+            .student_guard_share
+            .unwrap_or(config.student_guard_share);
         config.seed = self.seed.unwrap_or(config.seed);
         config.validate("distill")?;
         Ok(DistillOptions {

@@ -255,6 +255,39 @@ fn a_residual_student_learns_the_correction_to_its_base_and_acts_through_it() {
 }
 
 #[test]
+fn a_student_driving_through_its_own_guard_collides_less_and_learns_on_those_states() {
+    // A student given almost no training drives into the risers; through its own guard (in
+    // every episode here) it does so far less, and the steps it drives still join the data.
+    let dir = scratch("student-guard");
+    let config = DistillConfig {
+        rounds: 2,
+        steps_per_round: 6000,
+        updates_per_round: 3,
+        teacher_share: 0.0,
+        ..small()
+    };
+    let run = |name: &str, share: f32| {
+        let config = DistillConfig {
+            student_guard_share: share,
+            ..config.clone()
+        };
+        let o = options(&dir.join(name), "guarded:pursuit", "env2", config);
+        let r = distill::run(&o, &mut |_| {}).unwrap().rounds[1].clone();
+        assert_eq!(
+            r.student_steps, 6000,
+            "the student drives every step of round 1"
+        );
+        assert_eq!(r.samples, 12000);
+        r.collisions
+    };
+    let (bare, guarded) = (run("bare", 0.0), run("guarded", 1.0));
+    assert!(
+        bare >= 2 && guarded * 2 < bare,
+        "collisions in round 1: {bare} bare, {guarded} through the student's guard"
+    );
+}
+
+#[test]
 fn bad_distillation_settings_are_refused_with_the_field_named() {
     let dir = scratch("refused");
     let out = dir.join("d");
@@ -278,6 +311,11 @@ fn bad_distillation_settings_are_refused_with_the_field_named() {
         ..small()
     };
     assert!(refused(teacher_only, "pursuit", "new").contains("narrow_view_teacher"));
+    let guard_share = DistillConfig {
+        student_guard_share: -0.1,
+        ..small()
+    };
+    assert!(refused(guard_share, "pursuit", "new").contains("student_guard_share"));
     assert!(refused(small(), "pursuit", "nobody").contains("student"));
     assert!(refused(small(), "no-such-policy", "new").contains("no-such-policy"));
     let toml = DistillConfig::from_toml_str("rounds = 2\nbeta = 1\n", "d.toml").unwrap_err();

@@ -31,8 +31,9 @@ use super::algorithm::adam;
 use super::checkpoint::{self, Progress};
 use super::nets::{Actor, InferenceActor};
 use super::{DsacConfig, DsacPolicy, NetworkInput, ResidualBase};
-use crate::agents::guard::SafetyGuard;
+use crate::agents::guard::{Guard, SafetyGuard};
 use crate::agents::range_memory::RangeMemory;
+use crate::agents::safety::SafetyConfig;
 use crate::agents::{Policy, guarded_by_name, policy_by_name};
 use crate::error::{Error, Result};
 use crate::physics::vehicle::VehicleParams;
@@ -75,6 +76,11 @@ pub struct DistillConfig {
     /// would show, so the student is taught the teacher's under-water way of driving, still
     /// in air. Off by default (the teacher sees everything).
     pub narrow_view_teacher: bool,
+    /// The share of episodes in which the student's own commands, on the steps it drives, go
+    /// through a safety guard of its own (on the student's view), as they do when it is
+    /// evaluated as `guarded:dsac:PATH`: so that the dataset also holds the states a guarded
+    /// student reaches, labelled by the teacher. 0 by default (the student drives bare).
+    pub student_guard_share: f32,
     pub seed: u64,
 }
 
@@ -93,6 +99,7 @@ impl Default for DistillConfig {
             guard_weight: 4.0,
             narrow_view_share: 0.0,
             narrow_view_teacher: false,
+            student_guard_share: 0.0,
             seed: 0,
         }
     }
@@ -148,6 +155,12 @@ impl DistillConfig {
             return bad(
                 "teacher_share",
                 format!("{} is outside [0, 1]", self.teacher_share),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.student_guard_share) {
+            return bad(
+                "student_guard_share",
+                format!("{} is outside [0, 1]", self.student_guard_share),
             );
         }
         if !(0.0..=1.0).contains(&self.narrow_view_share) {
@@ -309,6 +322,10 @@ struct Lane {
     memory: Option<RangeMemory>,
     /// The controller a residual student corrects (`residual`), acting on the student's view.
     base: Option<ResidualBase>,
+    /// The student's own guard, and whether it drives through it this episode.
+    student_guard: Guard,
+    guarded: bool,
+    student_guard_share: f32,
 }
 
 impl Lane {
@@ -324,6 +341,9 @@ impl Lane {
         let mut lane = Lane {
             memory: student.range_memory_in(env.scene()),
             base: ResidualBase::new(student.residual, &env.scene().task),
+            student_guard: Guard::new(SafetyConfig::for_scene(env.scene(), env.vehicle())),
+            guarded: false,
+            student_guard_share: cfg.student_guard_share,
             id,
             observation: env.reset(episode_seed),
             env,
@@ -353,6 +373,10 @@ impl Lane {
         }
         self.narrow =
             self.narrow_view_share > 0.0 && self.mix.random::<f32>() < self.narrow_view_share;
+        // Drawn only when asked for, so that runs without it keep their random stream.
+        self.guarded =
+            self.student_guard_share > 0.0 && self.mix.random::<f32>() < self.student_guard_share;
+        self.student_guard.reset();
     }
 }
 
@@ -540,6 +564,13 @@ pub fn run(
                 };
                 let task = &lane.env.scene().task;
                 let own = Action::from_unit(command, task.v_max_m_s, task.w_max_rad_s);
+                // In a guarded episode the guard sees every step in order (its memory of
+                // returns follows the trajectory), and changes only what the student drives.
+                let own_driven = if lane.guarded {
+                    lane.student_guard.filter(view, own)
+                } else {
+                    own
+                };
                 let label_unit = label.to_unit(v_max, w_max);
                 let own_unit = own.to_unit(v_max, w_max);
                 let weight = if guard_acted { cfg.guard_weight } else { 1.0 };
@@ -558,7 +589,9 @@ pub fn run(
                 data.guard_samples += guard_acted as u64;
                 let teacher_drives = share >= 1.0 || lane.mix.random::<f32>() < share;
                 student_steps += !teacher_drives as u64;
-                let result = lane.env.step(if teacher_drives { label } else { own })?;
+                let result = lane
+                    .env
+                    .step(if teacher_drives { label } else { own_driven })?;
                 progress.env_steps += 1;
                 if result.terminated || result.truncated || result.info.error.is_some() {
                     episodes += 1;
