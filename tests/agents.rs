@@ -670,12 +670,14 @@ fn guarded_policies_that_crash_bare_do_not_collide() {
 }
 
 #[test]
-fn the_shipped_dsac_policy_was_trained_through_the_guard_and_runs_under_it() {
+fn the_shipped_dsac_policy_runs_under_the_guard_through_env2() {
+    // A student distilled from the guarded oracle-pursued (assets/policies/dsac_air/README.md):
+    // trained by imitation, not through the guard, and best under it.
     let task = Scene::builtin("env2").expect("env2").task;
     let shipped = huauv::agents::dsac::DsacPolicy::shipped(&task).expect("shipped policy");
     assert!(
-        shipped.trained_guarded(),
-        "its state.json says guarded = true"
+        !shipped.trained_guarded(),
+        "its state.json says guarded = false"
     );
     let mut guarded = policy_by_name("guarded:dsac", &task).expect("guarded:dsac");
     assert_eq!(guarded.name(), "guarded:dsac");

@@ -316,7 +316,21 @@ fn a_policy_trained_through_the_guard_says_once_when_it_runs_without_it() {
             out_dir.to_str().unwrap(),
         ])
     };
-    let bare = eval("dsac", "bare");
+    // A policy folder whose settings say it was trained through the guard: the shipped
+    // actor with `guarded = true` in its state.json (the check reads the settings only).
+    let trained_guarded = dir.join("trained_guarded");
+    std::fs::create_dir_all(&trained_guarded).unwrap();
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/policies/dsac_air");
+    std::fs::copy(shipped.join("actor.bpk"), trained_guarded.join("actor.bpk")).unwrap();
+    let state = std::fs::read_to_string(shipped.join("state.json")).unwrap();
+    assert!(state.contains("\"guarded\": false"), "{state}");
+    std::fs::write(
+        trained_guarded.join("state.json"),
+        state.replace("\"guarded\": false", "\"guarded\": true"),
+    )
+    .unwrap();
+    let name = format!("dsac:{}", trained_guarded.display());
+    let bare = eval(&name, "bare");
     let (_, stderr) = text(&bare);
     assert!(bare.status.success(), "{stderr}");
     assert_eq!(
@@ -324,8 +338,8 @@ fn a_policy_trained_through_the_guard_says_once_when_it_runs_without_it() {
         1,
         "{stderr}"
     );
-    assert!(stderr.contains("`guarded:dsac`"), "{stderr}");
-    let guarded = eval("guarded:dsac", "guarded");
+    assert!(stderr.contains(&format!("`guarded:{name}`")), "{stderr}");
+    let guarded = eval(&format!("guarded:{name}"), "guarded");
     let (_, stderr) = text(&guarded);
     assert!(guarded.status.success(), "{stderr}");
     assert!(

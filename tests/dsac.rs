@@ -815,9 +815,9 @@ fn a_policy_for_another_observation_size_is_refused_with_a_clear_error() {
         .err()
         .expect("refused")
         .to_string();
-    // Four targets of positions-only blocks: 6 + 4 x 5 + 24 = 50 inputs, not the 45 it takes.
+    // Four targets with their velocities: 6 + 4 x 7 + 24 = 58 inputs, not the 51 it takes.
     assert!(
-        e.contains("takes 45 inputs") && e.contains("gives 50"),
+        e.contains("takes 51 inputs") && e.contains("gives 58"),
         "{e}"
     );
 }
@@ -992,15 +992,16 @@ fn without_target_velocity_the_input_is_the_positions_only_layout() {
             assert_eq!(short, expected, "{order:?} {sector_scale:?}");
         }
     }
-    // By default the networks see the paper's positions-only input, as the shipped policy does.
+    // By default the networks see the paper's positions-only input; the shipped policy, a
+    // distilled student, sees the targets' velocities too.
     assert!(!DsacConfig::default().target_velocity);
     let mut shipped = huauv::agents::dsac::DsacPolicy::shipped(&env.scene().task).unwrap();
     use huauv::agents::Policy;
     shipped.prepare(env.scene(), env.vehicle()).unwrap();
     assert_eq!(
         shipped.actor().obs_dim(),
-        env.observation_len() - 2 * n,
-        "the shipped actor takes the positions-only input"
+        env.observation_len(),
+        "the shipped actor takes the whole observation"
     );
 }
 
@@ -1326,19 +1327,25 @@ fn the_defaults_are_the_papers_hyper_parameters_with_the_recipe_that_beat_bug2()
 #[test]
 fn the_shipped_recipe_file_gives_the_shipped_policys_settings() {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let mut recipe =
-        DsacConfig::from_file(&root.join("assets/train/shipped.toml")).expect("the recipe reads");
+    let recipe =
+        DsacConfig::from_file(&root.join("assets/distill/shipped.toml")).expect("the recipe reads");
     let policy = root.join("assets/policies/dsac_air");
     let (_, shipped) = checkpoint::load_policy(&policy).expect("the shipped policy loads");
     let state = read_json(&policy.join("state.json"));
     let notes = state["notes"].as_str().unwrap();
-    // Its checkpoint is older than the approach setting: it shaped through the scene, with
-    // the flag its command line records.
-    assert_eq!(shipped.approach_reward_per_m, None);
-    assert!(notes.contains("--approach-reward 2 "), "{notes}");
-    assert_eq!(recipe.approach_reward_per_m, Some(2.0));
-    recipe.approach_reward_per_m = None;
+    for flag in [
+        "--teacher guarded:oracle-pursued",
+        "--student-guard-share 0.5",
+        "--narrow-view-share 0.5",
+        "--seed 1",
+    ] {
+        assert!(notes.contains(flag), "{flag} missing from {notes}");
+    }
     assert_eq!(recipe, shipped);
+    // The policy shipped before it keeps its recipe.
+    let previous = DsacConfig::from_file(&root.join("assets/train/previous_dsac_air.toml"))
+        .expect("the previous recipe reads");
+    assert_eq!((previous.seed, previous.hidden), (3, 256));
 }
 
 #[test]
