@@ -1,6 +1,7 @@
 """Environment steps per second per core: Rust (`huauv bench env`, and `huauv bench vector`, the
-engine under the native vector env), the single Gymnasium env from Python, Gymnasium's
-SyncVectorEnv over it, and the native vector env at 1, 16, 64 and 256 envs.
+engine under the native vector env, on one thread and on every core), the single Gymnasium env
+from Python, Gymnasium's SyncVectorEnv over it, and the native vector env at 1, 16, 64 and 256
+envs.
 
     pip install ./python && cargo build --release
     python benches/python_env.py [--scene env2 --domain air --rounds 5 --seconds 0.8 --csv results.csv]
@@ -39,9 +40,10 @@ def huauv_exe() -> Path:
     return target / "release" / "huauv"
 
 
-def rust_vector_steps_per_s(scene: str, domain: str, envs: list[int], seconds: float) -> dict[int, float]:
+def rust_vector_steps_per_s(scene: str, domain: str, envs: list[int], seconds: float,
+                            threads: int = 1) -> dict[int, float]:
     out = subprocess.run(
-        [str(huauv_exe()), "bench", "vector", "--scene", scene, "--domain", domain, "--threads", "1",
+        [str(huauv_exe()), "bench", "vector", "--scene", scene, "--domain", domain, "--threads", str(threads),
          "--envs", ",".join(map(str, envs)), "--seconds", str(seconds)],
         capture_output=True, text=True, check=True,
     ).stdout
@@ -154,6 +156,7 @@ def main() -> None:
             configs.append(vector_config(n, threads))
 
     vector_sizes = [1, 16, 64, 256]
+    all_core_sizes = [16, 64, 256]
     names = ["rust: huauv bench env"] + [f"rust: huauv bench vector x {n}" for n in vector_sizes]
     names += [c[0] + (" (all cores)" if c[2] > 1 else "") for c in configs]
     shape = [(1, 1)] + [(n, 1) for n in vector_sizes] + [(c[1], c[2]) for c in configs]
@@ -170,6 +173,9 @@ def main() -> None:
         # between seconds is large here.
         busy = rust_steps_per_s_every_core(args.scene, args.domain, steps, max(c[2] for c in configs))
         row += [timed(c[3], args.seconds) for c in configs if c[2] > 1]
+        # The engine under the native vector env on every core, from Rust: what the threads
+        # cost without Python.
+        row += list(rust_vector_steps_per_s(args.scene, args.domain, all_core_sizes, args.seconds, cores).values())
         per_round.append(row)
         busy_round.append(busy)
         print(f"round {r + 1}/{args.rounds}: huauv bench env {reference:,.0f} steps/s alone, "
@@ -179,8 +185,8 @@ def main() -> None:
     order = [0] + list(range(1, 1 + len(vector_sizes)))
     order += [1 + len(vector_sizes) + i for i, c in enumerate(configs) if c[2] == 1]
     order += [1 + len(vector_sizes) + i for i, c in enumerate(configs) if c[2] > 1]
-    names = [names[i] for i in order]
-    shape = [shape[i] for i in order]
+    names = [names[i] for i in order] + [f"rust: huauv bench vector x {n} (all cores)" for n in all_core_sizes]
+    shape = [shape[i] for i in order] + [(n, cores) for n in all_core_sizes]
     sps = np.array(per_round)  # rounds x configurations
     median = np.median(sps, axis=0)
     per_core = sps / np.array([t for _, t in shape])

@@ -260,6 +260,11 @@ struct DistillArgs {
     /// as when it is evaluated guarded (the teacher labels the states it reaches so).
     #[arg(long)]
     student_guard_share: Option<f32>,
+    /// Where the student's own guard (run on every step) changes the student's command, the
+    /// label is that guarded command instead of the teacher's: the student learns to correct
+    /// its own intent, as its guard would.
+    #[arg(long)]
+    own_guard_labels: bool,
     /// Seeds the episodes, the mixing of teacher and student, the minibatches and a new
     /// student's first weights.
     #[arg(long)]
@@ -284,6 +289,7 @@ impl DistillArgs {
         config.student_guard_share = self
             .student_guard_share
             .unwrap_or(config.student_guard_share);
+        config.own_guard_labels |= self.own_guard_labels;
         config.seed = self.seed.unwrap_or(config.seed);
         config.validate("distill")?;
         Ok(DistillOptions {

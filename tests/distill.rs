@@ -35,6 +35,28 @@ fn options(out: &Path, teacher: &str, scene: &str, config: DistillConfig) -> Dis
     }
 }
 
+/// The rounds of a distillation in Env 2 in `dir/name`.
+fn rounds_in(
+    dir: &Path,
+    name: &str,
+    teacher: &str,
+    config: DistillConfig,
+) -> Vec<distill::RoundRecord> {
+    let o = options(&dir.join(name), teacher, "env2", config);
+    distill::run(&o, &mut |_| {}).unwrap().rounds
+}
+
+/// Two rounds of 6000 steps, the student driving every step of the second, barely trained.
+fn student_driving() -> DistillConfig {
+    DistillConfig {
+        rounds: 2,
+        steps_per_round: 6000,
+        updates_per_round: 3,
+        teacher_share: 0.0,
+        ..small()
+    }
+}
+
 fn small() -> DistillConfig {
     DistillConfig {
         rounds: 3,
@@ -197,8 +219,7 @@ fn a_teacher_given_the_narrow_view_drives_as_under_water() {
             narrow_view_teacher,
             ..config.clone()
         };
-        let o = options(&dir.join(name), "guarded:pursuit", "env2", config);
-        let r = distill::run(&o, &mut |_| {}).unwrap().rounds[0].clone();
+        let r = rounds_in(&dir, name, "guarded:pursuit", config)[0].clone();
         r.guard_samples as f64 / r.samples as f64
     };
     let (whole, narrow) = (guard_share("whole", false), guard_share("narrow", true));
@@ -259,20 +280,12 @@ fn a_student_driving_through_its_own_guard_collides_less_and_learns_on_those_sta
     // A student given almost no training drives into the risers; through its own guard (in
     // every episode here) it does so far less, and the steps it drives still join the data.
     let dir = scratch("student-guard");
-    let config = DistillConfig {
-        rounds: 2,
-        steps_per_round: 6000,
-        updates_per_round: 3,
-        teacher_share: 0.0,
-        ..small()
-    };
     let run = |name: &str, share: f32| {
         let config = DistillConfig {
             student_guard_share: share,
-            ..config.clone()
+            ..student_driving()
         };
-        let o = options(&dir.join(name), "guarded:pursuit", "env2", config);
-        let r = distill::run(&o, &mut |_| {}).unwrap().rounds[1].clone();
+        let r = rounds_in(&dir, name, "guarded:pursuit", config)[1].clone();
         assert_eq!(
             r.student_steps, 6000,
             "the student drives every step of round 1"
@@ -285,6 +298,35 @@ fn a_student_driving_through_its_own_guard_collides_less_and_learns_on_those_sta
         bare >= 2 && guarded * 2 < bare,
         "collisions in round 1: {bare} bare, {guarded} through the student's guard"
     );
+}
+
+#[test]
+fn with_own_guard_labels_the_students_guard_corrects_its_own_commands_into_the_labels() {
+    // The teacher (plain pursuit) has no guard, so every guard-made label is the student's own
+    // guard correcting the student's command: exactly the steps it drove whose command that
+    // guard changed, although it drives bare (the guard runs in the shadow).
+    let dir = scratch("own-guard-labels");
+    let plain = rounds_in(&dir, "plain", "pursuit", student_driving());
+    let own_labels = DistillConfig {
+        own_guard_labels: true,
+        ..student_driving()
+    };
+    let own = rounds_in(&dir, "own", "pursuit", own_labels);
+    assert_eq!(
+        plain[1].guard_samples, 0,
+        "no guard labels without the option"
+    );
+    assert_eq!(plain[1].own_guard_steps, 0, "nor a guard running");
+    // Round 0: the teacher drives, and the guard corrects the student's unused commands.
+    assert_eq!(own[0].student_steps, 0);
+    assert!(own[0].guard_samples > 0, "{:?}", own[0]);
+    let round1 = own[1].guard_samples - own[0].guard_samples;
+    assert!(round1 > 0, "{:?}", own[1]);
+    assert_eq!(round1, own[1].own_guard_steps, "{:?}", own[1]);
+    // Bare, the student drove the same steps as without the option (labels differ, not
+    // driving): the same collisions in round 0, where the teacher drives.
+    assert_eq!(own[0].collisions, plain[0].collisions);
+    assert!(own[1].fresh_error_guard > 0.0);
 }
 
 #[test]

@@ -10,7 +10,9 @@
 //! joins one growing dataset. The student then takes Adam steps on the weighted mean squared
 //! error between its mean action `tanh(mu)` and the labels; the steps where the teacher's guard
 //! changed its policy's command, the few that keep the vehicle off an obstacle, weigh
-//! `guard_weight`. Training on the student's own states is what plain imitation lacks: a
+//! `guard_weight` (with `own_guard_labels`, the steps where the student's own guard changes the
+//! student's command are labelled with that guarded command instead, weighted so too).
+//! Training on the student's own states is what plain imitation lacks: a
 //! student that drifts towards a riser is shown what to do from there. A residual student
 //! (`residual = "pursuit"` in its settings) is labelled with the correction to its base's
 //! command that gives the teacher's, so it starts from the base and learns only what differs.
@@ -81,6 +83,14 @@ pub struct DistillConfig {
     /// evaluated as `guarded:dsac:PATH`: so that the dataset also holds the states a guarded
     /// student reaches, labelled by the teacher. 0 by default (the student drives bare).
     pub student_guard_share: f32,
+    /// The student's own guard (on the student's view) runs on every step, driving only in
+    /// the `student_guard_share` episodes; where it changes the student's command, that step's
+    /// label is the guarded command instead of the teacher's, weighted `guard_weight`. The
+    /// teacher's guard corrects the teacher's intent, which the student cannot see (the
+    /// oracle knows the targets' paths): near a riser the two disagree on the way round, and
+    /// the student learns an average that drives on. Its own guard corrects its own intent,
+    /// a label it can fit, so that bare it drives as it does guarded. Off by default.
+    pub own_guard_labels: bool,
     pub seed: u64,
 }
 
@@ -100,6 +110,7 @@ impl Default for DistillConfig {
             narrow_view_share: 0.0,
             narrow_view_teacher: false,
             student_guard_share: 0.0,
+            own_guard_labels: false,
             seed: 0,
         }
     }
@@ -217,10 +228,14 @@ pub struct RoundRecord {
     pub teacher_share: f32,
     /// Labelled steps in the dataset after this round.
     pub samples: u64,
-    /// Of them, steps on which the teacher's guard changed its policy's command.
+    /// Of them, steps labelled by a guard's correction: the teacher's guard changing its
+    /// policy's command or, with `own_guard_labels`, the student's changing the student's.
     pub guard_samples: u64,
     /// Steps of this round that the student drove.
     pub student_steps: u64,
+    /// Of them, steps whose command the student's own guard changed (or would have, in an
+    /// episode it drives bare), where that guard runs: a bare student's brushes with danger.
+    pub own_guard_steps: u64,
     /// Episodes that ended this round, and those that ended in a collision.
     pub episodes: u64,
     pub collisions: u64,
@@ -537,6 +552,7 @@ pub fn run(
         let clock = Instant::now();
         let share = cfg.teacher_share.powi(round as i32);
         let (mut student_steps, mut episodes, mut collisions) = (0u64, 0u64, 0u64);
+        let mut own_guard_steps = 0u64;
         let (mut fresh_error, mut fresh_weight) = (0.0f64, 0.0f64);
         // (sum, count) of the unweighted error where the guard acted, and elsewhere.
         let mut split = [(0.0f64, 0u64); 2];
@@ -549,7 +565,8 @@ pub fn run(
                 } else {
                     &lane.observation
                 };
-                let (label, guard_acted) = lane.teacher.act(teacher_view, &lane.env);
+                let (teacher_command, teacher_guard_acted) =
+                    lane.teacher.act(teacher_view, &lane.env);
                 let mut student_input = view.values.clone();
                 let n_targets = view.n_targets();
                 input.apply_remembering(lane.memory.as_mut(), &mut student_input, n_targets);
@@ -564,12 +581,21 @@ pub fn run(
                 };
                 let task = &lane.env.scene().task;
                 let own = Action::from_unit(command, task.v_max_m_s, task.w_max_rad_s);
-                // In a guarded episode the guard sees every step in order (its memory of
-                // returns follows the trajectory), and changes only what the student drives.
-                let own_driven = if lane.guarded {
+                // Where its guard runs, it sees every step in order (its memory of returns
+                // follows the trajectory), and changes only what the student drives.
+                let guard_runs = lane.guarded || cfg.own_guard_labels;
+                let before = lane.student_guard.interventions();
+                let own_safe = if guard_runs {
                     lane.student_guard.filter(view, own)
                 } else {
                     own
+                };
+                let own_guard_acted = lane.student_guard.interventions() > before;
+                let own_driven = if lane.guarded { own_safe } else { own };
+                let (label, guard_acted) = if cfg.own_guard_labels && own_guard_acted {
+                    (own_safe, true)
+                } else {
+                    (teacher_command, teacher_guard_acted)
                 };
                 let label_unit = label.to_unit(v_max, w_max);
                 let own_unit = own.to_unit(v_max, w_max);
@@ -589,9 +615,12 @@ pub fn run(
                 data.guard_samples += guard_acted as u64;
                 let teacher_drives = share >= 1.0 || lane.mix.random::<f32>() < share;
                 student_steps += !teacher_drives as u64;
-                let result = lane
-                    .env
-                    .step(if teacher_drives { label } else { own_driven })?;
+                own_guard_steps += (!teacher_drives && own_guard_acted) as u64;
+                let result = lane.env.step(if teacher_drives {
+                    teacher_command
+                } else {
+                    own_driven
+                })?;
                 progress.env_steps += 1;
                 if result.terminated || result.truncated || result.info.error.is_some() {
                     episodes += 1;
@@ -637,6 +666,7 @@ pub fn run(
             samples: data.len() as u64,
             guard_samples: data.guard_samples,
             student_steps,
+            own_guard_steps,
             episodes,
             collisions,
             fresh_error: fresh_error / fresh_weight.max(f64::MIN_POSITIVE),
@@ -694,16 +724,17 @@ fn imitation_loss(
 
 fn write_rounds_csv(path: &Path, records: &[RoundRecord]) -> Result<()> {
     let mut text = String::from(
-        "round,teacher_share,samples,guard_samples,student_steps,episodes,collisions,fresh_error,fresh_error_guard,fresh_error_free,loss,seconds\n",
+        "round,teacher_share,samples,guard_samples,student_steps,own_guard_steps,episodes,collisions,fresh_error,fresh_error_guard,fresh_error_free,loss,seconds\n",
     );
     for r in records {
         text.push_str(&format!(
-            "{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.2}\n",
+            "{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.2}\n",
             r.round,
             r.teacher_share,
             r.samples,
             r.guard_samples,
             r.student_steps,
+            r.own_guard_steps,
             r.episodes,
             r.collisions,
             r.fresh_error,
