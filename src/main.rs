@@ -265,6 +265,9 @@ struct DistillArgs {
     /// its own intent, as its guard would.
     #[arg(long)]
     own_guard_labels: bool,
+    /// Clearance (m) the student's own guard keeps beyond the usual margin.
+    #[arg(long)]
+    own_guard_margin: Option<f32>,
     /// Seeds the episodes, the mixing of teacher and student, the minibatches and a new
     /// student's first weights.
     #[arg(long)]
@@ -290,6 +293,7 @@ impl DistillArgs {
             .student_guard_share
             .unwrap_or(config.student_guard_share);
         config.own_guard_labels |= self.own_guard_labels;
+        config.own_guard_margin_m = self.own_guard_margin.unwrap_or(config.own_guard_margin_m);
         config.seed = self.seed.unwrap_or(config.seed);
         config.validate("distill")?;
         Ok(DistillOptions {

@@ -311,7 +311,7 @@ fn with_own_guard_labels_the_students_guard_corrects_its_own_commands_into_the_l
         own_guard_labels: true,
         ..student_driving()
     };
-    let own = rounds_in(&dir, "own", "pursuit", own_labels);
+    let own = rounds_in(&dir, "own", "pursuit", own_labels.clone());
     assert_eq!(
         plain[1].guard_samples, 0,
         "no guard labels without the option"
@@ -327,6 +327,19 @@ fn with_own_guard_labels_the_students_guard_corrects_its_own_commands_into_the_l
     // driving): the same collisions in round 0, where the teacher drives.
     assert_eq!(own[0].collisions, plain[0].collisions);
     assert!(own[1].fresh_error_guard > 0.0);
+    // A wider berth: the guard corrects more of the same commands in round 0 (the teacher
+    // drives, so the states are the same).
+    let wide = DistillConfig {
+        own_guard_margin_m: 0.3,
+        ..own_labels
+    };
+    let wide = rounds_in(&dir, "wide", "pursuit", wide);
+    assert!(
+        wide[0].guard_samples > own[0].guard_samples,
+        "{} against {}",
+        wide[0].guard_samples,
+        own[0].guard_samples
+    );
 }
 
 #[test]
@@ -358,6 +371,11 @@ fn bad_distillation_settings_are_refused_with_the_field_named() {
         ..small()
     };
     assert!(refused(guard_share, "pursuit", "new").contains("student_guard_share"));
+    let margin = DistillConfig {
+        own_guard_margin_m: f32::NAN,
+        ..small()
+    };
+    assert!(refused(margin, "pursuit", "new").contains("own_guard_margin_m"));
     assert!(refused(small(), "pursuit", "nobody").contains("student"));
     assert!(refused(small(), "no-such-policy", "new").contains("no-such-policy"));
     let toml = DistillConfig::from_toml_str("rounds = 2\nbeta = 1\n", "d.toml").unwrap_err();

@@ -91,6 +91,11 @@ pub struct DistillConfig {
     /// the student learns an average that drives on. Its own guard corrects its own intent,
     /// a label it can fit, so that bare it drives as it does guarded. Off by default.
     pub own_guard_labels: bool,
+    /// Clearance (m) that the student's own guard keeps beyond the usual margin (the safety
+    /// layer's 0.2 m on each side of a path): with `own_guard_labels`, labels that give the
+    /// risers a wider berth than the guard needs, so that a student that fits them only
+    /// roughly still keeps clear. 0 by default.
+    pub own_guard_margin_m: f32,
     pub seed: u64,
 }
 
@@ -111,6 +116,7 @@ impl Default for DistillConfig {
             narrow_view_teacher: false,
             student_guard_share: 0.0,
             own_guard_labels: false,
+            own_guard_margin_m: 0.0,
             seed: 0,
         }
     }
@@ -184,6 +190,13 @@ impl DistillConfig {
             return bad(
                 "narrow_view_teacher",
                 "applies to the narrow-view episodes only: give narrow_view_share > 0".into(),
+            );
+        }
+        if !(self.own_guard_margin_m.is_finite() && (0.0..=1.0).contains(&self.own_guard_margin_m))
+        {
+            return bad(
+                "own_guard_margin_m",
+                format!("{} is not a distance in [0, 1] m", self.own_guard_margin_m),
             );
         }
         if !(self.guard_weight.is_finite() && self.guard_weight >= 0.0) {
@@ -353,10 +366,14 @@ impl Lane {
         student: &DsacConfig,
     ) -> Lane {
         let episode_seed = lane_seed(cfg.seed, id, 0);
+        let safety = SafetyConfig::for_scene(env.scene(), env.vehicle());
         let mut lane = Lane {
             memory: student.range_memory_in(env.scene()),
             base: ResidualBase::new(student.residual, &env.scene().task),
-            student_guard: Guard::new(SafetyConfig::for_scene(env.scene(), env.vehicle())),
+            student_guard: Guard::new(SafetyConfig {
+                clearance_margin_m: safety.clearance_margin_m + cfg.own_guard_margin_m,
+                ..safety
+            }),
             guarded: false,
             student_guard_share: cfg.student_guard_share,
             id,
