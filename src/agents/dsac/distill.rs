@@ -192,8 +192,7 @@ impl DistillConfig {
                 "applies to the narrow-view episodes only: give narrow_view_share > 0".into(),
             );
         }
-        if !(self.own_guard_margin_m.is_finite() && (0.0..=1.0).contains(&self.own_guard_margin_m))
-        {
+        if !(0.0..=1.0).contains(&self.own_guard_margin_m) {
             return bad(
                 "own_guard_margin_m",
                 format!("{} is not a distance in [0, 1] m", self.own_guard_margin_m),
