@@ -96,7 +96,37 @@ pub struct DistillConfig {
     /// risers a wider berth than the guard needs, so that a student that fits them only
     /// roughly still keeps clear. 0 by default.
     pub own_guard_margin_m: f32,
+    /// How the student's mean command is scored against its label: `squared` (the mean of
+    /// the labels seen in a state is what fits best) or `absolute` (their median: where one
+    /// state is labelled now "stop and turn" and now "drive on", the majority wins instead of
+    /// a half-speed average that neither label asked for). `squared` by default.
+    pub imitation_loss: ImitationLoss,
     pub seed: u64,
+}
+
+/// The imitation loss of [`DistillConfig::imitation_loss`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ImitationLoss {
+    /// `sum_b w_b |tanh(mu(s_b)) - a*_b|^2 / sum_b w_b`.
+    #[default]
+    Squared,
+    /// `sum_b w_b |tanh(mu(s_b)) - a*_b|_1 / sum_b w_b`.
+    Absolute,
+}
+
+impl std::str::FromStr for ImitationLoss {
+    type Err = String;
+
+    fn from_str(text: &str) -> std::result::Result<Self, String> {
+        match text {
+            "squared" => Ok(ImitationLoss::Squared),
+            "absolute" => Ok(ImitationLoss::Absolute),
+            other => Err(format!(
+                "`{other}` is not an imitation loss: squared or absolute"
+            )),
+        }
+    }
 }
 
 impl Default for DistillConfig {
@@ -117,6 +147,7 @@ impl Default for DistillConfig {
             student_guard_share: 0.0,
             own_guard_labels: false,
             own_guard_margin_m: 0.0,
+            imitation_loss: ImitationLoss::Squared,
             seed: 0,
         }
     }
@@ -665,7 +696,7 @@ pub fn run(
             let obs = Tensor::<2>::from_data(TensorData::new(obs, [b, input_len]), &device);
             let y = Tensor::<2>::from_data(TensorData::new(y, [b, 2]), &device);
             let w = Tensor::<2>::from_data(TensorData::new(w, [b, 1]), &device);
-            let loss = imitation_loss(&actor, obs, y, w, weight_sum);
+            let loss = imitation_loss(cfg.imitation_loss, &actor, obs, y, w, weight_sum);
             if update * 10 >= cfg.updates_per_round * 9 {
                 last_losses.push(loss.clone().into_scalar::<f32>() as f64);
             }
@@ -722,9 +753,10 @@ pub fn run(
     })
 }
 
-/// `sum_b w_b |tanh(mu(s_b)) - a*_b|^2 / sum_b w_b`: the student's mean action against the
-/// teacher's command a*.
+/// The student's mean action `tanh(mu(s))` against the labels a*, per
+/// [`ImitationLoss`], weighted by `w` and divided by the weights' sum.
 fn imitation_loss(
+    kind: ImitationLoss,
     actor: &Actor,
     obs: Tensor<2>,
     labels: Tensor<2>,
@@ -733,9 +765,11 @@ fn imitation_loss(
 ) -> Tensor<1> {
     let (mean, _log_std) = actor.forward(obs);
     let diff = mean.tanh() - labels;
-    ((diff.clone() * diff).sum_dim(1) * weights)
-        .sum()
-        .div_scalar(weight_sum)
+    let per_row = match kind {
+        ImitationLoss::Squared => (diff.clone() * diff).sum_dim(1),
+        ImitationLoss::Absolute => diff.abs().sum_dim(1),
+    };
+    (per_row * weights).sum().div_scalar(weight_sum)
 }
 
 fn write_rounds_csv(path: &Path, records: &[RoundRecord]) -> Result<()> {
@@ -766,6 +800,49 @@ fn write_rounds_csv(path: &Path, records: &[RoundRecord]) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One input, labelled (0.8, 0) three times in four and (-0.8, 0) once: the squared loss
+    /// fits the labels' mean (0.4), the absolute loss their median (0.8).
+    #[test]
+    fn the_absolute_loss_fits_the_labels_median_and_the_squared_their_mean() {
+        let fit = |kind: ImitationLoss| {
+            let start = crate::agents::dsac::algorithm::seeded_parameters(
+                Actor::new(3, 16, 2, &Device::flex()),
+                5,
+                "test/absolute loss",
+            );
+            let device = Device::flex().autodiff();
+            let mut actor = Actor::from_inference(&InferenceActor::from_actor(&start), &device);
+            let mut optim = adam();
+            let obs = Tensor::<2>::from_data(TensorData::new(vec![0.5f32; 12], [4, 3]), &device);
+            let labels = vec![0.8f32, 0.0, 0.8, 0.0, 0.8, 0.0, -0.8, 0.0];
+            for _ in 0..1500 {
+                let y = Tensor::<2>::from_data(TensorData::new(labels.clone(), [4, 2]), &device);
+                let w = Tensor::<2>::from_data(TensorData::new(vec![1.0f32; 4], [4, 1]), &device);
+                let loss = imitation_loss(kind, &actor, obs.clone(), y, w, 4.0);
+                let grads = GradientsParams::from_grads(loss.backward(), &actor);
+                actor = optim.step(1e-2, actor, grads);
+            }
+            let (mean, _) = actor.forward(obs.clone());
+            mean.tanh().into_data().to_vec::<f32>().unwrap()[0]
+        };
+        let squared = fit(ImitationLoss::Squared);
+        let absolute = fit(ImitationLoss::Absolute);
+        assert!(
+            (squared - 0.4).abs() < 0.03,
+            "squared loss fits {squared}, not the mean 0.4"
+        );
+        assert!(
+            (absolute - 0.8).abs() < 0.03,
+            "absolute loss fits {absolute}, not the median 0.8"
+        );
+        assert_eq!(
+            "absolute".parse::<ImitationLoss>(),
+            Ok(ImitationLoss::Absolute)
+        );
+        let refused = DistillConfig::from_toml_str("imitation_loss = \"huber\"\n", "d.toml");
+        assert!(refused.unwrap_err().to_string().contains("d.toml"));
+    }
 
     #[test]
     fn the_narrow_view_keeps_just_the_sectors_the_sonar_fills_as_under_water() {
