@@ -19,6 +19,8 @@ import numpy as np
 
 import huauv
 
+# The observation's layout (`Observation::LAYOUT` in src/task.rs): the vehicle's block, each
+# target's block (range, cos and sin of the bearing, sigma, pursued, velocity), then the sectors.
 VEHICLE_LEN, TARGET_LEN, TARGETS = 6, 7, 3
 SECTORS_FROM = VEHICLE_LEN + TARGET_LEN * TARGETS
 

@@ -816,10 +816,10 @@ mod tests {
             let mut optim = adam();
             let obs = Tensor::<2>::from_data(TensorData::new(vec![0.5f32; 12], [4, 3]), &device);
             let labels = vec![0.8f32, 0.0, 0.8, 0.0, 0.8, 0.0, -0.8, 0.0];
+            let y = Tensor::<2>::from_data(TensorData::new(labels, [4, 2]), &device);
+            let w = Tensor::<2>::from_data(TensorData::new(vec![1.0f32; 4], [4, 1]), &device);
             for _ in 0..1500 {
-                let y = Tensor::<2>::from_data(TensorData::new(labels.clone(), [4, 2]), &device);
-                let w = Tensor::<2>::from_data(TensorData::new(vec![1.0f32; 4], [4, 1]), &device);
-                let loss = imitation_loss(kind, &actor, obs.clone(), y, w, 4.0);
+                let loss = imitation_loss(kind, &actor, obs.clone(), y.clone(), w.clone(), 4.0);
                 let grads = GradientsParams::from_grads(loss.backward(), &actor);
                 actor = optim.step(1e-2, actor, grads);
             }
