@@ -14,6 +14,7 @@ test figures of each recipe and seed), `report.md` (median and range over seeds)
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -50,8 +51,23 @@ RECIPES: dict[str, tuple[str, ...]] = {
                                  "--residual", "pursuit"),
     "residual-h128-both": ("--unguarded", "--episode-end", "fixed", "--hidden", "128", "--scene", "env1,env2",
                            "--residual", "pursuit"),
+    # Issue 16: DSAC going on from a distilled student (`--init-from` names the distillation, a
+    # benches/distill.py folder; each seed starts from that seed's student at its selected round).
+    "finetune": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
+                 "--init-actor", "{init}", "--init-log-std", "-3", "--behaviour-imitation", "5"),
+    "finetune-free": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
+                      "--init-actor", "{init}", "--init-log-std", "-3"),
 }
 CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
+
+
+def initial_actor(distillation: Path, seed: int) -> str:
+    """The student of `seed` at the round benches/distill.py selected for it bare (on validation)."""
+    with open(distillation / "selected.csv", newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r["policy"] == "distilled, bare" and int(r["seed"]) == seed]
+    if not rows:
+        raise SystemExit(f"{distillation}/selected.csv names no bare student of seed {seed}")
+    return str(distillation / f"seed_{seed}" / "rounds" / f"{int(rows[0]['round']):02d}")
 
 
 def guarded(recipe: str) -> bool:
@@ -63,11 +79,17 @@ def validation_ratio(result: dict, bug2_val: dict[tuple[str, str], float]) -> fl
     return sum(mean_sigma(result, *cell) / b for cell, b in bug2_val.items()) / len(bug2_val)
 
 
-def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float, core: int | None) -> None:
+def train_one(recipe: str, out: Path, minutes: float, seed: int, every_s: float, core: int | None,
+              init_from: Path | None = None) -> None:
     if core is not None:
         os.sched_setaffinity(0, {core})
     out.mkdir(parents=True, exist_ok=True)
-    snaps = train_dsac(out, minutes, seed, every_s, RECIPES[recipe], learner=recipe)
+    flags = RECIPES[recipe]
+    if "{init}" in flags:
+        if init_from is None:
+            raise SystemExit(f"recipe {recipe} starts from a distilled student: give --init-from DISTILLATION")
+        flags = tuple(initial_actor(init_from, seed) if f == "{init}" else f for f in flags)
+    snaps = train_dsac(out, minutes, seed, every_s, flags, learner=recipe)
     tmp = out / "snapshots.json.tmp"
     tmp.write_text(json.dumps(snaps, indent=1))
     tmp.replace(out / "snapshots.json")
@@ -92,6 +114,8 @@ def train_all(args: argparse.Namespace) -> dict[int, list[dict]]:
             (seed, recipe, folder), core = jobs.pop(0), free.pop(0)
             cmd = [sys.executable, __file__, "--train-one", recipe, "--seed", str(seed), "--minutes",
                    str(args.minutes), "--every-s", str(args.every_s), "--out", str(folder), "--core", str(core)]
+            if args.init_from is not None:
+                cmd += ["--init-from", str(args.init_from)]
             running.append((subprocess.Popen(cmd), seed, folder, core))
         time.sleep(1.0)
         for job in [j for j in running if j[0].poll() is not None]:
@@ -132,12 +156,14 @@ def main() -> None:
                    help="train the runs not yet trained and stop (a later call evaluates them all)")
     p.add_argument("--evaluate-only", action="store_true",
                    help="evaluate the runs already trained, and train none (a recipe may then have fewer seeds)")
+    p.add_argument("--init-from", type=Path,
+                   help="a benches/distill.py folder: the `finetune` recipes start each seed from its selected student")
     p.add_argument("--train-one", choices=sorted(RECIPES), help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, help=argparse.SUPPRESS)
     p.add_argument("--core", type=int, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.train_one:
-        train_one(args.train_one, args.out, args.minutes, args.seed, args.every_s, args.core)
+        train_one(args.train_one, args.out, args.minutes, args.seed, args.every_s, args.core, args.init_from)
         return
     if not set(args.cores) <= os.sched_getaffinity(0):
         raise SystemExit(f"--cores {args.cores}: this process may run on cores {sorted(os.sched_getaffinity(0))}")

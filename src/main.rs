@@ -467,6 +467,23 @@ struct TrainArgs {
     /// workers act on the CPU either way.
     #[arg(long, default_value = "cpu")]
     device: String,
+    /// Start the actor from this policy folder (a distilled student, or a run) instead of fresh
+    /// weights, taking its network settings; it acts from the first step (no random warm-up
+    /// unless --warmup-steps asks for one).
+    #[arg(long, value_name = "POLICY_DIR")]
+    init_actor: Option<PathBuf>,
+    /// With --init-actor: the log standard deviation its actor starts with in every state (a
+    /// distilled actor was taught only its means).
+    #[arg(long, allow_hyphen_values = true)]
+    init_log_std: Option<f32>,
+    /// The first N updates train the critics only, holding the actor and the temperature (so
+    /// that an --init-actor's first steps follow a critic that knows it).
+    #[arg(long)]
+    actor_frozen_updates: Option<u64>,
+    /// Weight of a pull of the actor towards the actions its buffer holds (TD3+BC's term), so
+    /// that an --init-actor is left only as far as the critic's evidence pulls. 0: off.
+    #[arg(long)]
+    behaviour_imitation: Option<f32>,
 }
 
 impl TrainArgs {
@@ -512,6 +529,10 @@ impl TrainArgs {
             sinks: self.sinks.clone(),
             device: self.device.clone(),
             command: std::env::args().collect::<Vec<_>>().join(" "),
+            init_actor: self.init_actor.clone(),
+            init_log_std: self.init_log_std,
+            actor_frozen_updates: self.actor_frozen_updates,
+            behaviour_imitation: self.behaviour_imitation,
         }
     }
 }

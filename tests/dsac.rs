@@ -276,16 +276,8 @@ fn the_guard_imitation_term_pulls_the_actor_to_the_guards_commands_where_it_acte
         if !acted {
             batch.guard_acted = vec![0.0; 32];
         }
-        for _ in 0..60 {
-            learner.update(&batch, &eps, &eps);
-        }
-        let actor = InferenceActor::from_actor(&learner.actor);
-        let mut sum = 0.0f32;
-        for row in batch.obs.chunks(6) {
-            let a = actor.act_mean(row);
-            sum += (a[0] + 1.0).powi(2) + (a[1] - 0.6).powi(2);
-        }
-        (sum / 32.0, flat_parameters(&learner.actor))
+        let d = distance_after_updates(&mut learner, &batch, &eps, [-1.0, 0.6]);
+        (d, flat_parameters(&learner.actor))
     };
     let (off, off_weights) = distance(0.0, true);
     let (on, _) = distance(5.0, true);
@@ -293,6 +285,23 @@ fn the_guard_imitation_term_pulls_the_actor_to_the_guards_commands_where_it_acte
     // Rows where the guard did not act teach nothing: the same update as with the term off.
     let (_, unacted_weights) = distance(5.0, false);
     assert_eq!(unacted_weights, off_weights);
+}
+
+/// The mean squared distance of the actor's mean action from `to` over the batch's states,
+/// after 60 updates on the batch.
+fn distance_after_updates(learner: &mut Learner, batch: &Batch, eps: &[f32], to: [f32; 2]) -> f32 {
+    for _ in 0..60 {
+        learner.update(batch, eps, eps);
+    }
+    let actor = InferenceActor::from_actor(&learner.actor);
+    let rows = batch.obs.chunks(learner.obs_dim);
+    let n = rows.len() as f32;
+    rows.map(|row| {
+        let a = actor.act_mean(row);
+        (a[0] - to[0]).powi(2) + (a[1] - to[1]).powi(2)
+    })
+    .sum::<f32>()
+        / n
 }
 
 #[test]
@@ -1528,4 +1537,71 @@ fn episode_end_and_guard_settings_parse_and_bad_combinations_are_refused() {
     );
     assert!("first-visit".parse::<EpisodeEnd>().is_ok());
     assert!("sometimes".parse::<EpisodeEnd>().is_err());
+}
+
+#[test]
+fn an_actor_held_for_its_first_updates_keeps_its_weights_and_temperature_while_the_critics_learn() {
+    let mut rng = ChaCha8Rng::seed_from_u64(33);
+    let batch = random_batch(&mut rng, 32, 6);
+    let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let config = DsacConfig {
+        actor_frozen_updates: 3,
+        ..tiny_config()
+    };
+    let mut learner = Learner::new(config, 6, 2);
+    let (actor0, alpha0) = (flat_parameters(&learner.actor), learner.alpha());
+    let critic0 = flat_parameters(&learner.critic1);
+    for _ in 0..3 {
+        let stats = learner.update(&batch, &eps, &eps);
+        assert!(
+            stats.entropy.is_finite() && stats.actor_loss.is_finite(),
+            "{stats:?}"
+        );
+    }
+    assert_eq!(flat_parameters(&learner.actor), actor0);
+    assert_eq!(learner.alpha(), alpha0);
+    assert_ne!(flat_parameters(&learner.critic1), critic0);
+    // The fourth update moves them.
+    learner.update(&batch, &eps, &eps);
+    assert_ne!(flat_parameters(&learner.actor), actor0);
+    assert_ne!(learner.alpha(), alpha0);
+}
+
+#[test]
+fn an_actors_spread_can_be_set_without_touching_its_means() {
+    let learner = Learner::new(tiny_config(), 6, 2);
+    let actor = InferenceActor::from_actor(&learner.actor);
+    let spread = actor.clone().with_log_std(-3.0);
+    let mut rng = ChaCha8Rng::seed_from_u64(34);
+    for _ in 0..20 {
+        let obs: Vec<f32> = (0..6).map(|_| rng.random_range(-2.0..2.0)).collect();
+        let (before, log_std_before) = actor.forward(&obs);
+        let (after, log_std) = spread.forward(&obs);
+        assert_eq!(before[..2], after[..2]);
+        assert_eq!(log_std, vec![-3.0, -3.0]);
+        assert_ne!(log_std_before, log_std);
+    }
+}
+
+#[test]
+fn the_behaviour_term_pulls_the_actor_to_the_buffers_actions() {
+    // Every row of the batch holds the action (0.7, -0.4); with the term on, the actor's mean
+    // action moves to it, where the critics alone do not take it.
+    let mut rng = ChaCha8Rng::seed_from_u64(35);
+    let mut batch = random_batch(&mut rng, 32, 6);
+    batch.action = [0.7f32, -0.4].repeat(32);
+    let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let distance = |lambda: f32| {
+        let config = DsacConfig {
+            behaviour_imitation: lambda,
+            ..tiny_config()
+        };
+        let mut learner = Learner::new(config, 6, 2);
+        distance_after_updates(&mut learner, &batch, &eps, [0.7, -0.4])
+    };
+    let (off, on) = (distance(0.0), distance(5.0));
+    assert!(
+        on < 0.25 * off && on < 0.1,
+        "behaviour term on {on}, off {off}"
+    );
 }

@@ -437,3 +437,78 @@ fn clearance_shaping_is_saved_with_the_run_and_refused_on_resume() {
     assert!(err.contains("clearance_margin_m"), "{err}");
     std::fs::remove_dir_all(dir).ok();
 }
+
+#[test]
+fn a_run_started_from_a_policy_acts_with_its_actor_and_takes_its_network_settings() {
+    let dir = tmp_dir("init_actor");
+    let first = dir.join("first");
+    train::run(&tiny_run(&first), &mut Counts::default()).unwrap();
+    let (taught, _) =
+        huauv::agents::dsac::checkpoint::load_policy(&first.join("checkpoint")).unwrap();
+
+    // Held for its whole run, the second run's actor is the first's with the spread asked for;
+    // it takes the first's 16-wide network although the defaults are wider, and acts with it
+    // from its first step (no random warm-up).
+    let second = dir.join("second");
+    let options = TrainOptions {
+        init_actor: Some(first.clone()),
+        init_log_std: Some(-3.0),
+        actor_frozen_updates: Some(1_000_000),
+        hidden: None,
+        warmup_steps: None,
+        episodes: 2,
+        ..tiny_run(&second)
+    };
+    let outcome = train::run(&options, &mut Counts::default()).unwrap();
+    let config = &outcome.summary.config;
+    assert_eq!((config.hidden, config.warmup_steps), (16, 0));
+    assert!(outcome.summary.progress.updates > 0);
+    let (started, _) =
+        huauv::agents::dsac::checkpoint::load_policy(&second.join("checkpoint")).unwrap();
+    let scene = Scene::load("env1").unwrap();
+    let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+    let obs = env.reset(3);
+    let input = huauv::agents::dsac::NetworkInput::of(config).input(&obs);
+    let (mean_taught, _) = taught.forward(&input);
+    let (mean_started, log_std) = started.forward(&input);
+    assert_eq!(mean_taught, mean_started);
+    assert_eq!(log_std, vec![-3.0, -3.0]);
+
+    // Network flags beside it, a folder that holds no policy, and a resumed run are refused
+    // by name.
+    let err = train::run(
+        &TrainOptions {
+            init_actor: Some(first.clone()),
+            hidden: Some(32),
+            ..tiny_run(&dir.join("wide"))
+        },
+        &mut Counts::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("--hidden") && err.contains("first"), "{err}");
+    let missing = dir.join("nothing");
+    let err = train::run(
+        &TrainOptions {
+            init_actor: Some(missing.clone()),
+            hidden: None,
+            ..tiny_run(&dir.join("none"))
+        },
+        &mut Counts::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("nothing"), "{err}");
+    let err = train::run(
+        &TrainOptions {
+            resume: Some(second.clone()),
+            init_actor: Some(first.clone()),
+            ..TrainOptions::default()
+        },
+        &mut Counts::default(),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(err.contains("--init-actor"), "{err}");
+    std::fs::remove_dir_all(dir).ok();
+}

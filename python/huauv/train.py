@@ -408,7 +408,8 @@ def main(argv: list[str] | None = None) -> None:
                        ("episode-steps", int), ("updates-per-step", float), ("warmup-steps", int),
                        ("batch-size", int), ("hidden", int), ("quantiles", int), ("checkpoint-every", int),
                        ("episode-end", str), ("guard-action", str), ("guard-penalty", float),
-                       ("guard-imitation", float), ("residual", str), ("range-memory", float),
+                       ("guard-imitation", float), ("behaviour-imitation", float), ("init-actor", Path),
+                       ("init-log-std", float), ("actor-frozen-updates", int), ("residual", str), ("range-memory", float),
                        ("range-memory-reach", float), ("range-memory-fill", str),
                        ("approach-reward", float), ("config", Path), ("device", str)]:
         p.add_argument(f"--{flag}", type=kind)

@@ -60,6 +60,10 @@ fn options(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<TrainOptions> {
             "residual" => o.residual = Some(value.extract().map_err(bad)?),
             "checkpoint_every" => o.checkpoint_every = Some(value.extract().map_err(bad)?),
             "approach_reward" => o.approach_reward = Some(value.extract().map_err(bad)?),
+            "behaviour_imitation" => o.behaviour_imitation = Some(value.extract().map_err(bad)?),
+            "init_actor" => o.init_actor = Some(value.extract::<PathBuf>().map_err(bad)?),
+            "init_log_std" => o.init_log_std = Some(value.extract().map_err(bad)?),
+            "actor_frozen_updates" => o.actor_frozen_updates = Some(value.extract().map_err(bad)?),
             "device" => o.device = value.extract().map_err(bad)?,
             "command" => o.command = value.extract().map_err(bad)?,
             _ => {

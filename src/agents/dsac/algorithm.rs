@@ -27,7 +27,7 @@ use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
 use super::DsacConfig;
-use super::nets::{Actor, Critic};
+use super::nets::{Actor, Critic, InferenceActor};
 
 /// The fixed quantile fractions tau_i = (i + 0.5) / N.
 pub fn quantile_fractions(n: usize) -> Vec<f32> {
@@ -560,6 +560,31 @@ impl Learner {
         self.log_alpha.exp()
     }
 
+    /// Starts the actor (and the target actor, if any) from `weights`, which must take this
+    /// learner's input; the critics keep their fresh weights.
+    pub fn start_actor_from(&mut self, weights: &InferenceActor) -> Result<(), String> {
+        if weights.obs_dim() != self.obs_dim || weights.action_dim != self.action_dim {
+            return Err(format!(
+                "its actor takes {} inputs and gives {} actions, this run's takes {} and gives {}",
+                weights.obs_dim(),
+                weights.action_dim,
+                self.obs_dim,
+                self.action_dim
+            ));
+        }
+        if weights.layers[1].d_out != self.config.hidden {
+            return Err(format!(
+                "its actor is {} wide, this run's networks {}",
+                weights.layers[1].d_out, self.config.hidden
+            ));
+        }
+        self.actor = Actor::from_inference(weights, &self.device);
+        if self.target_actor.is_some() {
+            self.target_actor = Some(self.actor.valid());
+        }
+        Ok(())
+    }
+
     pub fn target_entropy(&self) -> f32 {
         self.config
             .target_entropy
@@ -658,6 +683,8 @@ impl Learner {
                 batch.guard_acted.as_slice(),
                 batch.guard_command.as_slice(),
             )),
+            behaviour: (cfg.behaviour_imitation > 0.0)
+                .then_some((cfg.behaviour_imitation, batch.action.as_slice())),
             device: &self.device,
         };
         let (c1, c2, actor) = (
@@ -671,6 +698,8 @@ impl Learner {
             &mut self.actor_optim,
         );
         let (critic_in, actor_in) = (&critic_inputs, &actor_inputs);
+        // While the actor is held (`actor_frozen_updates`), only the critics learn.
+        let actor_learns = self.updates >= cfg.actor_frozen_updates;
         let ((c1, loss1, z1), (c2, loss2, _), (actor, actor_loss, log_probs)) =
             std::thread::scope(|s| {
                 let h1 = s.spawn(|| {
@@ -681,7 +710,11 @@ impl Learner {
                     flush_subnormals_to_zero();
                     critic_step(c2, o2, cfg.lr_critic, critic_in)
                 });
-                let actor_step = actor_step(actor, oa, cfg.lr_actor, actor_in);
+                let actor_step = if actor_learns {
+                    actor_step(actor, oa, cfg.lr_actor, actor_in)
+                } else {
+                    held_actor(actor, actor_in)
+                };
                 (
                     h1.join().expect("critic thread"),
                     h2.join().expect("critic thread"),
@@ -697,13 +730,17 @@ impl Learner {
         // 4. The temperature.
         let mean_log_prob = log_probs.iter().map(|v| *v as f64).sum::<f64>() / b as f64;
         let target_entropy = self.target_entropy() as f64;
-        let alpha_loss = temperature_step(
-            &mut self.log_alpha,
-            &mut self.alpha_optim,
-            cfg.lr_alpha,
-            mean_log_prob,
-            target_entropy,
-        );
+        let alpha_loss = if !actor_learns {
+            0.0
+        } else {
+            temperature_step(
+                &mut self.log_alpha,
+                &mut self.alpha_optim,
+                cfg.lr_alpha,
+                mean_log_prob,
+                target_entropy,
+            )
+        };
         phases.lap(2);
 
         // 5. The target networks.
@@ -846,7 +883,28 @@ struct ActorInputs<'a> {
     alpha: f32,
     /// The imitation term's weight, the guard's flags and its commands ([`imitation_loss`]).
     imitation: Option<(f32, &'a [f32], &'a [f32])>,
+    /// The behaviour term's weight and the batch's stored actions ([`imitation_loss`]).
+    behaviour: Option<(f32, &'a [f32])>,
     device: &'a Device,
+}
+
+/// Step 3 while the actor is held: no step, only the samples' log-probabilities (for the
+/// entropy figure) and L_pi as it stands.
+fn held_actor(actor: Actor, x: &ActorInputs<'_>) -> (Actor, f32, Vec<f32>) {
+    let plain = actor.valid();
+    let (pi_action, log_prob) = plain.sample(x.obs.clone(), x.eps.clone().without_autodiff());
+    let [critic1, critic2] = x.critics;
+    let q = |c: &Critic| match &x.iqn {
+        Some(iqn) => (c.forward_at(x.obs.clone(), pi_action.clone(), Some(iqn.cosines.clone()))
+            * iqn.width.clone())
+        .sum_dim(1),
+        None => c.forward(x.obs.clone(), pi_action.clone()).mean_dim(1),
+    };
+    let q_min = q(critic1).min_pair(q(critic2));
+    let actor_loss = (log_prob.clone().mul_scalar(x.alpha) - q_min)
+        .mean()
+        .into_scalar::<f32>();
+    (actor, actor_loss, to_vec(log_prob))
 }
 
 /// Step 3: `L_pi = mean(alpha log pi(a|s) - min_k Q_k(s, a))`, a ~ pi(.|s) reparameterised, one
@@ -911,21 +969,32 @@ fn actor_step(
     )
 }
 
-/// Training through the guard, step 3's extra term: `beta * mean_rows(m * |a - a_guard|^2)`,
-/// with a ~ pi(.|s) and m = 1 on the rows where the guard overrode the network's command (a_guard
-/// its command), 0 elsewhere, so that the network learns to do near obstacles what the guard
-/// did and needs it less. None with no weight or no such row in the batch.
+/// Step 3's extra terms, with a ~ pi(.|s); None when neither is on.
+/// - Training through the guard: `beta * mean_rows(m * |a - a_guard|^2)`, m = 1 on the rows
+///   where the guard overrode the network's command (a_guard its command), 0 elsewhere, so
+///   that the network learns to do near obstacles what the guard did and needs it less (none
+///   with no such row in the batch).
+/// - `behaviour_imitation`: `lambda * mean_rows(|a - a_buffer|^2)`, the pull towards the
+///   actions the buffer holds (TD3+BC's, Fujimoto and Gu 2021), so that a run started from a
+///   taught actor moves from it only as far as its critic's evidence pulls.
 fn imitation_loss(pi_action: &Tensor<2>, x: &ActorInputs<'_>) -> Option<Tensor<1>> {
-    let (beta, acted, commands) = x.imitation?;
     let [b, a_dim] = pi_action.dims();
-    let target = Tensor::from_data(TensorData::new(commands.to_vec(), [b, a_dim]), x.device);
-    let mask = Tensor::from_data(TensorData::new(acted.to_vec(), [b, 1]), x.device);
-    let diff = pi_action.clone() - target;
-    Some(
-        ((diff.clone() * diff).sum_dim(1) * mask)
-            .mean()
-            .mul_scalar(beta),
-    )
+    let squared_distance = |commands: &[f32]| {
+        let target = Tensor::from_data(TensorData::new(commands.to_vec(), [b, a_dim]), x.device);
+        let diff = pi_action.clone() - target;
+        (diff.clone() * diff).sum_dim(1)
+    };
+    let guard = x.imitation.map(|(beta, acted, commands)| {
+        let mask = Tensor::from_data(TensorData::new(acted.to_vec(), [b, 1]), x.device);
+        (squared_distance(commands) * mask).mean().mul_scalar(beta)
+    });
+    let behaviour = x
+        .behaviour
+        .map(|(lambda, actions)| squared_distance(actions).mean().mul_scalar(lambda));
+    match (guard, behaviour) {
+        (Some(g), Some(h)) => Some(g + h),
+        (g, h) => g.or(h),
+    }
 }
 
 /// Step 4: `L_alpha = -log alpha (mean log pi + H_target)`, whose gradient in log alpha is

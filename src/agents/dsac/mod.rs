@@ -96,6 +96,11 @@ pub struct DsacConfig {
     /// the network (a_guard its command): the network learns to do what the guard did where it
     /// acted, so that it needs the guard less, and bare collides less. 0 by default (off).
     pub guard_imitation: f32,
+    /// Weight lambda of a behaviour term in the actor's loss, `lambda * mean(|a - a_buffer|^2)`
+    /// over the batch (TD3+BC's): the actor is pulled towards the actions the buffer holds, so
+    /// that a run started from a taught actor (`--init-actor`) leaves it only as far as its
+    /// critic's evidence pulls. 0 by default (off).
+    pub behaviour_imitation: f32,
     /// When a training episode ends (see [`EpisodeEnd`]); `fixed` by default.
     pub episode_end: EpisodeEnd,
     /// The controller the actor corrects (see [`Residual`]): `none` by default (the actor's
@@ -119,6 +124,11 @@ pub struct DsacConfig {
     pub replay_capacity: usize,
     /// Environment steps with uniform random actions before learning starts.
     pub warmup_steps: u64,
+    /// The first this many updates train the critics only, the actor and the temperature
+    /// held: a run that starts from a given actor (`huauv train --init-actor`) first learns
+    /// that actor's values, so that its first actor steps follow a critic of that actor and
+    /// not random weights. 0 by default.
+    pub actor_frozen_updates: u64,
     /// Updates per environment step after the warm-up (the update-to-data ratio). 0.5 by
     /// default: the five workers then gather twice the data per update, which beat Bug2 sooner
     /// in wall-clock time than 1.
@@ -483,6 +493,7 @@ impl Default for DsacConfig {
             guard_action: GuardAction::Executed,
             guard_penalty: 0.0,
             guard_imitation: 0.0,
+            behaviour_imitation: 0.0,
             episode_end: EpisodeEnd::Fixed,
             residual: Residual::None,
             gamma: 0.99,
@@ -497,6 +508,7 @@ impl Default for DsacConfig {
             target_entropy: None,
             replay_capacity: 1_000_000,
             warmup_steps: 5_000,
+            actor_frozen_updates: 0,
             updates_per_step: 0.5,
             workers: 5,
             steps_per_sync: 50,
@@ -582,6 +594,7 @@ impl DsacConfig {
         unit("range_memory_reach_m", self.range_memory_reach_m, 1e-3, 1e3)?;
         unit("guard_penalty", self.guard_penalty, -1e6, 1e6)?;
         unit("guard_imitation", self.guard_imitation, 0.0, 1e6)?;
+        unit("behaviour_imitation", self.behaviour_imitation, 0.0, 1e6)?;
         if !self.guarded
             && (self.guard_penalty != 0.0
                 || self.guard_imitation != 0.0

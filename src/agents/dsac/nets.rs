@@ -279,6 +279,20 @@ pub struct InferenceActor {
 }
 
 impl InferenceActor {
+    /// This actor with every state's log standard deviation set to `log_std`: the weights
+    /// into the log-std outputs zeroed, their biases `log_std`. A distilled actor was taught
+    /// its means only, so its spread is whatever its first weights gave; a run that goes on
+    /// from it (`huauv train --init-actor`) explores from this spread instead.
+    pub fn with_log_std(mut self, log_std: f32) -> InferenceActor {
+        let a = self.action_dim;
+        let out = &mut self.layers[2];
+        for row in out.weight.chunks_mut(out.d_out) {
+            row[a..2 * a].fill(0.0);
+        }
+        out.bias[a..2 * a].fill(log_std.clamp(LOG_STD_MIN, LOG_STD_MAX));
+        self
+    }
+
     pub fn from_actor(actor: &Actor) -> InferenceActor {
         InferenceActor {
             layers: [

@@ -53,6 +53,9 @@ pub struct TrainSpec {
     /// With `resume`: schedule settings that may change from the run's own (the networks and
     /// the seed may not).
     pub resume_schedule: ResumeSchedule,
+    /// A new run's actor starts from this one (a distilled or earlier policy, loaded from the
+    /// folder named) instead of fresh weights.
+    pub init_actor: Option<(PathBuf, InferenceActor)>,
 }
 
 /// What a resumed run may change: how it goes on, not what it learns with.
@@ -514,8 +517,17 @@ impl Trainer {
             spec.config.validate("the DSAC settings")?;
             let obs_dim =
                 NetworkInput::of(&spec.config).input_len(observation_len, first.targets.count);
-            let learner =
+            let mut learner =
                 Learner::new_on(spec.config.clone(), obs_dim, 2, spec.device.burn_device()?);
+            if let Some((path, weights)) = &spec.init_actor {
+                learner
+                    .start_actor_from(weights)
+                    .map_err(|message| Error::Invalid {
+                        origin: "train --init-actor".into(),
+                        field: path.display().to_string(),
+                        message,
+                    })?;
+            }
             (learner, Progress::default())
         };
         if spec.resume {
@@ -854,6 +866,8 @@ pub struct TrainOptions {
     pub guard_penalty: Option<f32>,
     /// [`DsacConfig::guard_imitation`].
     pub guard_imitation: Option<f32>,
+    /// [`DsacConfig::behaviour_imitation`].
+    pub behaviour_imitation: Option<f32>,
     /// [`DsacConfig::range_memory_s`] (s; 0: off).
     pub range_memory: Option<f32>,
     /// [`DsacConfig::range_memory_reach_m`] (m).
@@ -878,6 +892,14 @@ pub struct TrainOptions {
     pub device: String,
     /// How the run was started (a command line), recorded in the checkpoint's notes.
     pub command: String,
+    /// A policy folder (`dsac:PATH`'s PATH: a distilled student, a run's checkpoint) whose
+    /// actor a new run starts from; the run takes its network settings.
+    pub init_actor: Option<PathBuf>,
+    /// With `init_actor`: the log standard deviation its actor starts with in every state
+    /// ([`InferenceActor::with_log_std`]); absent, the actor's own.
+    pub init_log_std: Option<f32>,
+    /// [`DsacConfig::actor_frozen_updates`].
+    pub actor_frozen_updates: Option<u64>,
 }
 
 impl Default for TrainOptions {
@@ -907,6 +929,7 @@ impl Default for TrainOptions {
             guard_action: None,
             guard_penalty: None,
             guard_imitation: None,
+            behaviour_imitation: None,
             range_memory: None,
             range_memory_reach: None,
             range_memory_fill: None,
@@ -920,6 +943,9 @@ impl Default for TrainOptions {
             sinks: Vec::new(),
             device: "cpu".into(),
             command: String::new(),
+            init_actor: None,
+            init_log_std: None,
+            actor_frozen_updates: None,
         }
     }
 }
@@ -940,7 +966,27 @@ impl TrainOptions {
         if resume {
             self.check_resumable()?;
         }
-        let config = self.config()?;
+        let mut config = self.config()?;
+        let init_actor = match &self.init_actor {
+            Some(path) => {
+                // It acts with that actor from its first step: a random warm-up would fill the
+                // buffer with what the actor never does.
+                if self.warmup_steps.is_none() {
+                    config.warmup_steps = 0;
+                }
+                Some((path.clone(), self.initial_actor(path, &mut config)?))
+            }
+            None => {
+                if self.init_log_std.is_some() {
+                    return Err(Error::State(
+                        "train: --init-log-std sets the spread of --init-actor's actor: give \
+                         --init-actor too"
+                            .into(),
+                    ));
+                }
+                None
+            }
+        };
         let scenes = self
             .scene
             .split(',')
@@ -967,6 +1013,60 @@ impl TrainOptions {
                 checkpoint_every: self.checkpoint_every,
                 approach_reward_per_m: self.approach_reward,
             },
+            init_actor,
+        })
+    }
+
+    /// The flags that shape the actor's network (its width and its input), and whether each
+    /// was given.
+    fn network_flags(&self) -> [(&'static str, bool); 8] {
+        [
+            ("--hidden", self.hidden.is_some()),
+            ("--target-order", self.target_order.is_some()),
+            ("--sector-scale", self.sector_scale.is_some()),
+            ("--target-velocity", self.target_velocity),
+            ("--range-memory", self.range_memory.is_some()),
+            ("--range-memory-reach", self.range_memory_reach.is_some()),
+            ("--range-memory-fill", self.range_memory_fill.is_some()),
+            ("--residual", self.residual.is_some()),
+        ]
+    }
+
+    /// The actor of the policy folder `path` for a new run to start from, with the spread
+    /// `init_log_std` asks for; `config` takes its network settings (those flags are refused
+    /// beside it: the actor's weights fix them).
+    fn initial_actor(&self, path: &Path, config: &mut DsacConfig) -> Result<InferenceActor> {
+        let given: Vec<&str> = self
+            .network_flags()
+            .into_iter()
+            .filter_map(|(flag, set)| set.then_some(flag))
+            .collect();
+        if !given.is_empty() {
+            return Err(Error::State(format!(
+                "train --init-actor takes the network settings of {}; {} cannot change them",
+                path.display(),
+                given.join(", ")
+            )));
+        }
+        let (actor, own) = checkpoint::load_policy(&super::policy_dir(path))?;
+        config.hidden = own.hidden;
+        config.target_order = own.target_order;
+        config.sector_scale = own.sector_scale;
+        config.target_velocity = own.target_velocity;
+        config.range_memory_s = own.range_memory_s;
+        config.range_memory_reach_m = own.range_memory_reach_m;
+        config.range_memory_fill = own.range_memory_fill;
+        config.residual = own.residual;
+        Ok(match self.init_log_std {
+            Some(log_std) if !log_std.is_finite() => {
+                return Err(Error::Invalid {
+                    origin: "the command line".into(),
+                    field: "--init-log-std".into(),
+                    message: format!("{log_std} is not a number"),
+                });
+            }
+            Some(log_std) => actor.with_log_std(log_std),
+            None => actor,
         })
     }
 
@@ -979,29 +1079,29 @@ impl TrainOptions {
             ("--workers", self.workers.is_some()),
             ("--seed", self.seed.is_some()),
             ("--warmup-steps", self.warmup_steps.is_some()),
+            ("--init-actor", self.init_actor.is_some()),
+            ("--init-log-std", self.init_log_std.is_some()),
+            (
+                "--actor-frozen-updates",
+                self.actor_frozen_updates.is_some(),
+            ),
             ("--batch-size", self.batch_size.is_some()),
-            ("--hidden", self.hidden.is_some()),
             ("--quantiles", self.quantiles.is_some()),
             ("--fractions", self.fractions.is_some()),
             ("--target-actor", self.target_actor),
-            ("--target-order", self.target_order.is_some()),
-            ("--sector-scale", self.sector_scale.is_some()),
-            ("--target-velocity", self.target_velocity),
             ("--guarded", self.guarded == Some(true)),
             ("--unguarded", self.guarded == Some(false)),
             ("--guard-action", self.guard_action.is_some()),
             ("--guard-penalty", self.guard_penalty.is_some()),
             ("--guard-imitation", self.guard_imitation.is_some()),
-            ("--range-memory", self.range_memory.is_some()),
-            ("--range-memory-reach", self.range_memory_reach.is_some()),
-            ("--range-memory-fill", self.range_memory_fill.is_some()),
+            ("--behaviour-imitation", self.behaviour_imitation.is_some()),
             ("--episode-end", self.episode_end.is_some()),
-            ("--residual", self.residual.is_some()),
             // Shaping the run has trained with: a change would alter its reward mid-run.
             ("--clearance-reward", self.clearance_reward.is_some()),
             ("--clearance-margin", self.clearance_margin.is_some()),
         ]
         .into_iter()
+        .chain(self.network_flags())
         .filter_map(|(flag, set)| set.then_some(flag))
         .collect();
         if given.is_empty() {
@@ -1029,6 +1129,7 @@ impl TrainOptions {
             seed,
             updates_per_step,
             warmup_steps,
+            actor_frozen_updates,
             batch_size,
             hidden,
             quantiles,
@@ -1059,6 +1160,9 @@ impl TrainOptions {
         }
         if let Some(beta) = self.guard_imitation {
             config.guard_imitation = beta;
+        }
+        if let Some(lambda) = self.behaviour_imitation {
+            config.behaviour_imitation = lambda;
         }
         if let Some(s) = self.range_memory {
             config.range_memory_s = s;
