@@ -55,6 +55,10 @@ RECIPES: dict[str, tuple[str, ...]] = {
     # benches/distill.py folder; each seed starts from that seed's student at its selected round).
     "finetune": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
                  "--init-actor", "{init}", "--init-log-std", "-3", "--behaviour-imitation", "5"),
+    # `finetune` is about TD3+BC's own weighting (lambda = mean |Q| / 2.5, with Q about 10 here);
+    # this pulls ten times harder.
+    "finetune-bc50": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
+                      "--init-actor", "{init}", "--init-log-std", "-3", "--behaviour-imitation", "50"),
     "finetune-free": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
                       "--init-actor", "{init}", "--init-log-std", "-3"),
 }
