@@ -25,6 +25,10 @@ from pathlib import Path
 import huauv
 from sb3_vs_dsac import mean_sigma, median_range, train_dsac, write_csv
 
+# Going on from a distilled student: `--init-from` names the distillation (a benches/distill.py
+# folder), and each seed starts from that seed's student at its selected round.
+FINETUNE = ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
+            "--init-actor", "{init}", "--init-log-std", "-3")
 RECIPES: dict[str, tuple[str, ...]] = {
     # Issue 16, point 2: when a training episode ends (the bare network).
     "fixed": ("--unguarded", "--episode-end", "fixed"),
@@ -51,16 +55,11 @@ RECIPES: dict[str, tuple[str, ...]] = {
                                  "--residual", "pursuit"),
     "residual-h128-both": ("--unguarded", "--episode-end", "fixed", "--hidden", "128", "--scene", "env1,env2",
                            "--residual", "pursuit"),
-    # Issue 16: DSAC going on from a distilled student (`--init-from` names the distillation, a
-    # benches/distill.py folder; each seed starts from that seed's student at its selected round).
-    "finetune": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
-                 "--init-actor", "{init}", "--init-log-std", "-3", "--behaviour-imitation", "5"),
-    # `finetune` is about TD3+BC's own weighting (lambda = mean |Q| / 2.5, with Q about 10 here);
-    # this pulls ten times harder.
-    "finetune-bc50": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
-                      "--init-actor", "{init}", "--init-log-std", "-3", "--behaviour-imitation", "50"),
-    "finetune-free": ("--unguarded", "--scene", "env1,env2", "--config", "assets/train/finetune.toml",
-                      "--init-actor", "{init}", "--init-log-std", "-3"),
+    # Issue 16: DSAC going on from a distilled student (see FINETUNE), at about TD3+BC's own
+    # weighting of the pull towards the buffer's actions (lambda = mean |Q| / 2.5, Q about 10
+    # here), and ten times harder.
+    "finetune": (*FINETUNE, "--behaviour-imitation", "5"),
+    "finetune-bc50": (*FINETUNE, "--behaviour-imitation", "50"),
 }
 CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
 

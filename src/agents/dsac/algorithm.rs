@@ -872,6 +872,13 @@ struct IqnActorInputs {
     width: Tensor<2>,
 }
 
+impl IqnActorInputs {
+    /// `Q(s, a) = sum_j width_j Z(s, a; tau_hat_j)` of an IQN critic [B, 1].
+    fn q(&self, critic: &Critic, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
+        (critic.forward_at(obs, action, Some(self.cosines.clone())) * self.width.clone()).sum_dim(1)
+    }
+}
+
 /// What step 3 reads.
 struct ActorInputs<'a> {
     /// The states, on the plain device.
@@ -895,9 +902,7 @@ fn held_actor(actor: Actor, x: &ActorInputs<'_>) -> (Actor, f32, Vec<f32>) {
     let (pi_action, log_prob) = plain.sample(x.obs.clone(), x.eps.clone().without_autodiff());
     let [critic1, critic2] = x.critics;
     let q = |c: &Critic| match &x.iqn {
-        Some(iqn) => (c.forward_at(x.obs.clone(), pi_action.clone(), Some(iqn.cosines.clone()))
-            * iqn.width.clone())
-        .sum_dim(1),
+        Some(iqn) => iqn.q(c, x.obs.clone(), pi_action.clone()),
         None => c.forward(x.obs.clone(), pi_action.clone()).mean_dim(1),
     };
     let q_min = q(critic1).min_pair(q(critic2));
@@ -920,11 +925,7 @@ fn actor_step(
     let (pi_action, log_prob) = actor.sample(x.obs.clone(), x.eps.clone());
     let [critic1, critic2] = x.critics;
     if let Some(iqn) = &x.iqn {
-        let q = |c: &Critic| {
-            (c.forward_at(x.obs.clone(), pi_action.clone(), Some(iqn.cosines.clone()))
-                * iqn.width.clone())
-            .sum_dim(1)
-        };
+        let q = |c: &Critic| iqn.q(c, x.obs.clone(), pi_action.clone());
         let q_min = q(critic1).min_pair(q(critic2));
         let loss = (log_prob.clone().mul_scalar(x.alpha) - q_min).mean();
         let actor_loss = loss.clone().into_scalar::<f32>();
