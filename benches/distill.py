@@ -1,8 +1,9 @@
 """Distils a teacher into bare actors with `huauv distill` (DAgger), several seeds, and scores them
 under this project's protocol (python benches/distill.py --seeds 0 1 2 --out runs/distill):
 
-- every round's student, bare, on the four-cell validation (seeds 1,000,000+, 20 trials per
-  cell, the score the mean of the four ratios to Bug2 on the same trials);
+- every round's student, bare (or under the guard, `--select guarded`), on the four-cell
+  validation (seeds 1,000,000+, 20 trials per cell, the score the mean of the four ratios to
+  Bug2 on the same trials);
 - the best round of each seed on the test seeds (0+, `--test-trials` per cell, never used for
   selection), bare and under the guard, beside the references (`--references`) on the same
   trials.
@@ -10,11 +11,18 @@ under this project's protocol (python benches/distill.py --seeds 0 1 2 --out run
 Writes curves.csv (every round), selected.csv (the test rows), report.md and curves.png in
 --out. Runs go side by side, one per core (`--cores`); the distillation flags after `--` go to
 every run (for example `-- --rounds 15 --steps-per-round 50000`).
+
+With `--reuse`, an evaluation whose folder already holds its result (result.json, written
+atomically after each evaluation) is read back instead of run again: so the seeds already
+distilled can be scored on one core while the last one still distils on the other
+(`--seeds 2 --distil-only --cores 0` beside `--seeds 0 1 --cores 1 --reuse`), and a final run over
+all seeds with `--reuse` scores only what is new.
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import json
 import os
 import statistics
 import subprocess
@@ -54,6 +62,19 @@ def distil_all(args: argparse.Namespace, extra: list[str]) -> None:
         free.append(core)
 
 
+def evaluate(policy: str, folder: Path, reuse: bool, **settings) -> dict:
+    """`huauv.evaluate` into `folder`, or its saved result there with `reuse`."""
+    saved = folder / "result.json"
+    if reuse and saved.exists():
+        return json.loads(saved.read_text())
+    result = huauv.evaluate(huauv.policy(policy), out=folder, **settings)
+    kept = {k: result[k] for k in ("cells", "trials")}
+    partial = saved.with_suffix(".json.partial")
+    partial.write_text(json.dumps(kept))
+    os.replace(partial, saved)
+    return kept
+
+
 def ratios(result: dict, bug2: dict) -> list[float]:
     return [mean_sigma(result, *c) / mean_sigma(bug2, *c) for c in CELLS]
 
@@ -73,6 +94,9 @@ def main() -> None:
     p.add_argument("--from-round", type=int, default=0,
                    help="validate only the rounds from this one on (the best were rounds 12-14 of 15 in every run so far)")
     p.add_argument("--out", type=Path, default=Path("runs/distill"))
+    p.add_argument("--select", choices=["bare", "guarded"], default="bare",
+                   help="score the rounds on validation bare (dsac:ROUND) or under the guard (guarded:dsac:ROUND)")
+    p.add_argument("--reuse", action="store_true", help="read back evaluations already saved in --out/eval")
     p.add_argument("--distil-only", action="store_true", help="distil the seeds not yet distilled and stop")
     args, extra = p.parse_known_args()
     extra = [a for a in extra if a != "--"]
@@ -85,12 +109,12 @@ def main() -> None:
                seed=args.val_seed, force=True, progress=False, threads=threads)
     test = dict(val, trials=args.test_trials, seed=args.test_seed)
     ev = args.out / "eval"
-    bug2_val = huauv.evaluate(huauv.policy("bug2"), out=ev / "bug2_val", **val)
-    bug2_test = huauv.evaluate(huauv.policy("bug2"), out=ev / "bug2_test", **test)
+    bug2_val = evaluate("bug2", ev / "bug2_val", args.reuse, **val)
+    bug2_test = evaluate("bug2", ev / "bug2_test", args.reuse, **test)
     curves, rows = [], []
 
     def test_row(label: str, seed, round_, policy: str, folder: str) -> None:
-        r = huauv.evaluate(huauv.policy(policy), out=ev / folder, **test)
+        r = evaluate(policy, ev / folder, args.reuse, **test)
         rr = ratios(r, bug2_test)
         rows.append(dict(policy=label, seed=seed, round=round_, env1_air=round(rr[0], 3), env1_water=round(rr[1], 3),
                          env2_air=round(rr[2], 3), env2_water=round(rr[3], 3),
@@ -99,7 +123,7 @@ def main() -> None:
         print(rows[-1], flush=True)
 
     for name in args.references:
-        r = huauv.evaluate(huauv.policy(name), out=ev / f"val_ref_{name.replace(':', '_')}", **val)
+        r = evaluate(name, ev / f"val_ref_{name.replace(':', '_')}", args.reuse, **val)
         curves.append(dict(policy=name, seed="", round="", val_ratio=round(statistics.fmean(ratios(r, bug2_val)), 4),
                            val_collisions=sum(t["collided"] for t in r["trials"])))
         print(curves[-1], flush=True)
@@ -108,8 +132,10 @@ def main() -> None:
         rounds = [f for f in sorted((args.out / f"seed_{seed}" / "rounds").iterdir()) if int(f.name) >= args.from_round]
         mine = []
         for folder in rounds:
-            r = huauv.evaluate(huauv.policy(f"dsac:{folder}"), out=ev / f"val_s{seed}_{folder.name}", **val)
-            mine.append(dict(policy="distilled", seed=seed, round=int(folder.name),
+            guard = "guarded:" if args.select == "guarded" else ""
+            val_folder = ev / f"val_{'guarded_' if guard else ''}s{seed}_{folder.name}"
+            r = evaluate(f"{guard}dsac:{folder}", val_folder, args.reuse, **val)
+            mine.append(dict(policy=f"distilled, {args.select}", seed=seed, round=int(folder.name),
                              val_ratio=round(statistics.fmean(ratios(r, bug2_val)), 4),
                              val_collisions=sum(t["collided"] for t in r["trials"]), path=str(folder)))
             print(mine[-1], flush=True)

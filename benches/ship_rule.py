@@ -36,19 +36,30 @@ def scores(bug2: dict, policy: dict, index: dict) -> float:
     return float(np.mean([policy[c][index[c]].mean() / bug2[c][index[c]].mean() for c in bug2]))
 
 
-def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+def paired_arguments(doc: str, reference: str, policies: str) -> argparse.Namespace:
+    """The command line of a paired comparison: Bug2's trials, the reference's, the policies'."""
+    p = argparse.ArgumentParser(description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("bug2", type=Path)
-    p.add_argument("shipped", type=Path)
-    p.add_argument("candidates", type=Path, nargs="+")
+    p.add_argument(reference, type=Path)
+    p.add_argument(policies, type=Path, nargs="+")
     p.add_argument("--resamples", type=int, default=2000)
     p.add_argument("--seed", type=int, default=0)
-    args = p.parse_args()
+    return p.parse_args()
+
+
+def paired_sigmas(folder: Path, bug2: dict, bug2_folder: Path) -> dict[tuple[str, str], np.ndarray]:
+    """`trial_sigmas` of a policy that ran the same cells and trials as Bug2 (or an exit)."""
+    mine = trial_sigmas(folder)
+    if set(mine) != set(bug2) or any(len(mine[c]) != len(bug2[c]) for c in bug2):
+        raise SystemExit(f"{folder}: not the same cells and trials as {bug2_folder}")
+    return mine
+
+
+def main() -> None:
+    args = paired_arguments(__doc__, "shipped", "candidates")
     bug2, shipped = trial_sigmas(args.bug2), trial_sigmas(args.shipped)
     for candidate in args.candidates:
-        mine = trial_sigmas(candidate)
-        if set(mine) != set(bug2) or any(len(mine[c]) != len(bug2[c]) for c in bug2):
-            raise SystemExit(f"{candidate}: not the same cells and trials as {args.bug2}")
+        mine = paired_sigmas(candidate, bug2, args.bug2)
         rng = np.random.default_rng(args.seed)
         whole = {c: np.arange(len(bug2[c])) for c in bug2}
         diffs = []

@@ -1344,8 +1344,9 @@ fn the_shipped_recipe_file_gives_the_shipped_policys_settings() {
     let notes = state["notes"].as_str().unwrap();
     for flag in [
         "--teacher guarded:oracle-pursued",
-        "--student-guard-share 0.5",
+        "--student-guard-share 1.0",
         "--narrow-view-share 0.5",
+        "--imitation-loss absolute",
         "--seed 1",
     ] {
         assert!(notes.contains(flag), "{flag} missing from {notes}");

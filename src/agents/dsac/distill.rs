@@ -824,7 +824,7 @@ mod tests {
                 actor = optim.step(1e-2, actor, grads);
             }
             let (mean, _) = actor.forward(obs.clone());
-            mean.tanh().into_data().to_vec::<f32>().unwrap()[0]
+            mean.tanh().into_data().try_to_vec::<f32>().unwrap()[0]
         };
         let squared = fit(ImitationLoss::Squared);
         let absolute = fit(ImitationLoss::Absolute);
