@@ -169,9 +169,14 @@ def report(args: argparse.Namespace, curves: list[dict], rows: list[dict]) -> No
 
 
 def plot(args: argparse.Namespace, curves: list[dict]) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        print("matplotlib not installed: no curves.png")
+        return
     fig, ax = plt.subplots(figsize=(6, 3.5))
     for seed in args.seeds:
         mine = [c for c in curves if c["seed"] == seed]
