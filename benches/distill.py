@@ -128,12 +128,13 @@ def main() -> None:
                            val_collisions=sum(t["collided"] for t in r["trials"])))
         print(curves[-1], flush=True)
         test_row(name, "", "", name, f"test_ref_{name.replace(':', '_')}")
+    # The rounds are scored as they will be used: `dsac:ROUND`, or `guarded:dsac:ROUND`.
+    guard, guard_folder = ("guarded:", "guarded_") if args.select == "guarded" else ("", "")
     for seed in args.seeds:
         rounds = [f for f in sorted((args.out / f"seed_{seed}" / "rounds").iterdir()) if int(f.name) >= args.from_round]
         mine = []
         for folder in rounds:
-            guard = "guarded:" if args.select == "guarded" else ""
-            val_folder = ev / f"val_{'guarded_' if guard else ''}s{seed}_{folder.name}"
+            val_folder = ev / f"val_{guard_folder}s{seed}_{folder.name}"
             r = evaluate(f"{guard}dsac:{folder}", val_folder, args.reuse, **val)
             mine.append(dict(policy=f"distilled, {args.select}", seed=seed, round=int(folder.name),
                              val_ratio=round(statistics.fmean(ratios(r, bug2_val)), 4),
