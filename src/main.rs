@@ -268,6 +268,10 @@ struct DistillArgs {
     /// Clearance (m) the student's own guard keeps beyond the usual margin.
     #[arg(long)]
     own_guard_margin: Option<f32>,
+    /// In the narrow-view episodes, the clearance (m) the student's own guard keeps beyond the
+    /// usual margin, in place of --own-guard-margin.
+    #[arg(long)]
+    own_guard_margin_narrow: Option<f32>,
     /// How the student's command is scored against its label: squared (the labels' mean fits
     /// best) or absolute (their median: the majority wins where labels disagree).
     #[arg(long)]
@@ -298,6 +302,9 @@ impl DistillArgs {
             .unwrap_or(config.student_guard_share);
         config.own_guard_labels |= self.own_guard_labels;
         config.own_guard_margin_m = self.own_guard_margin.unwrap_or(config.own_guard_margin_m);
+        config.own_guard_margin_narrow_m = self
+            .own_guard_margin_narrow
+            .or(config.own_guard_margin_narrow_m);
         config.imitation_loss = self.imitation_loss.unwrap_or(config.imitation_loss);
         config.seed = self.seed.unwrap_or(config.seed);
         config.validate("distill")?;

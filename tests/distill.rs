@@ -343,6 +343,30 @@ fn with_own_guard_labels_the_students_guard_corrects_its_own_commands_into_the_l
 }
 
 #[test]
+fn the_narrow_view_margin_applies_in_the_narrow_view_episodes_only() {
+    // Every episode narrow, round 0 only (the teacher drives, so the states are the same
+    // whatever the margins): the own guard corrects exactly as many commands with the narrow
+    // margin set to M as with M everywhere, and ignores the full-view margin.
+    let dir = scratch("narrow-margin");
+    let narrow = |name: &str, margin_m: f32, narrow_m: Option<f32>| {
+        let config = DistillConfig {
+            rounds: 1,
+            own_guard_labels: true,
+            narrow_view_share: 1.0,
+            own_guard_margin_m: margin_m,
+            own_guard_margin_narrow_m: narrow_m,
+            ..student_driving()
+        };
+        rounds_in(&dir, name, "pursuit", config)[0].guard_samples
+    };
+    let wide_everywhere = narrow("wide", 0.3, None);
+    let usual_everywhere = narrow("usual", 0.0, None);
+    assert!(wide_everywhere > usual_everywhere);
+    assert_eq!(narrow("wide-narrow", 0.0, Some(0.3)), wide_everywhere);
+    assert_eq!(narrow("usual-narrow", 0.3, Some(0.0)), usual_everywhere);
+}
+
+#[test]
 fn bad_distillation_settings_are_refused_with_the_field_named() {
     let dir = scratch("refused");
     let out = dir.join("d");
@@ -376,6 +400,11 @@ fn bad_distillation_settings_are_refused_with_the_field_named() {
         ..small()
     };
     assert!(refused(margin, "pursuit", "new").contains("own_guard_margin_m"));
+    let narrow_margin = DistillConfig {
+        own_guard_margin_narrow_m: Some(0.2),
+        ..small()
+    };
+    assert!(refused(narrow_margin, "pursuit", "new").contains("own_guard_margin_narrow_m"));
     assert!(refused(small(), "pursuit", "nobody").contains("student"));
     assert!(refused(small(), "no-such-policy", "new").contains("no-such-policy"));
     let toml = DistillConfig::from_toml_str("rounds = 2\nbeta = 1\n", "d.toml").unwrap_err();

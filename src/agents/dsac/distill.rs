@@ -96,6 +96,13 @@ pub struct DistillConfig {
     /// risers a wider berth than the guard needs, so that a student that fits them only
     /// roughly still keeps clear. 0 by default.
     pub own_guard_margin_m: f32,
+    /// In the narrow-view episodes (`narrow_view_share`), the clearance (m) the student's own
+    /// guard keeps beyond the usual margin in place of `own_guard_margin_m`: under water the
+    /// current carries a vehicle that stands beside a riser into it, where in air nothing
+    /// does, so the berth that keeps a roughly fitted student clear there is wider than the
+    /// one that lets it drive briskly round the risers in air. Unset, `own_guard_margin_m`
+    /// in every episode.
+    pub own_guard_margin_narrow_m: Option<f32>,
     /// How the student's mean command is scored against its label: `squared` (the mean of
     /// the labels seen in a state is what fits best) or `absolute` (their median: where one
     /// state is labelled now "stop and turn" and now "drive on", the majority wins instead of
@@ -147,6 +154,7 @@ impl Default for DistillConfig {
             student_guard_share: 0.0,
             own_guard_labels: false,
             own_guard_margin_m: 0.0,
+            own_guard_margin_narrow_m: None,
             imitation_loss: ImitationLoss::Squared,
             seed: 0,
         }
@@ -228,6 +236,20 @@ impl DistillConfig {
                 "own_guard_margin_m",
                 format!("{} is not a distance in [0, 1] m", self.own_guard_margin_m),
             );
+        }
+        if let Some(margin) = self.own_guard_margin_narrow_m {
+            if !(0.0..=1.0).contains(&margin) {
+                return bad(
+                    "own_guard_margin_narrow_m",
+                    format!("{margin} is not a distance in [0, 1] m"),
+                );
+            }
+            if self.narrow_view_share == 0.0 {
+                return bad(
+                    "own_guard_margin_narrow_m",
+                    "applies to the narrow-view episodes only: give narrow_view_share > 0".into(),
+                );
+            }
         }
         if !(self.guard_weight.is_finite() && self.guard_weight >= 0.0) {
             return bad(
@@ -382,6 +404,8 @@ struct Lane {
     base: Option<ResidualBase>,
     /// The student's own guard, and whether it drives through it this episode.
     student_guard: Guard,
+    /// Its settings in full-view and in narrow-view episodes (their margins may differ).
+    student_guard_configs: [SafetyConfig; 2],
     guarded: bool,
     student_guard_share: f32,
 }
@@ -397,13 +421,22 @@ impl Lane {
     ) -> Lane {
         let episode_seed = lane_seed(cfg.seed, id, 0);
         let safety = SafetyConfig::for_scene(env.scene(), env.vehicle());
+        let with_margin = |extra_m: f32| SafetyConfig {
+            clearance_margin_m: safety.clearance_margin_m + extra_m,
+            ..safety
+        };
+        let student_guard_configs = [
+            with_margin(cfg.own_guard_margin_m),
+            with_margin(
+                cfg.own_guard_margin_narrow_m
+                    .unwrap_or(cfg.own_guard_margin_m),
+            ),
+        ];
         let mut lane = Lane {
             memory: student.range_memory_in(env.scene()),
             base: ResidualBase::new(student.residual, &env.scene().task),
-            student_guard: Guard::new(SafetyConfig {
-                clearance_margin_m: safety.clearance_margin_m + cfg.own_guard_margin_m,
-                ..safety
-            }),
+            student_guard: Guard::new(student_guard_configs[0]),
+            student_guard_configs,
             guarded: false,
             student_guard_share: cfg.student_guard_share,
             id,
@@ -438,7 +471,8 @@ impl Lane {
         // Drawn only when asked for, so that runs without it keep their random stream.
         self.guarded =
             self.student_guard_share > 0.0 && self.mix.random::<f32>() < self.student_guard_share;
-        self.student_guard.reset();
+        // A fresh guard is a reset one, with this episode's view's margin.
+        self.student_guard = Guard::new(self.student_guard_configs[self.narrow as usize]);
     }
 }
 
