@@ -706,6 +706,38 @@ fn the_shipped_dsac_policy_runs_under_the_guard_through_env2() {
 }
 
 #[test]
+fn the_shipped_bare_policy_keeps_off_the_risers_without_the_guard() {
+    // `dsac-bare` (assets/policies/dsac_bare/README.md) is meant to act bare: through env2, in
+    // both domains, its episodes run to the step limit, where the guarded policy's actor run
+    // bare (`dsac`) hits a riser in some of the same episodes.
+    let task = Scene::builtin("env2").expect("env2").task;
+    let mut bare = policy_by_name("dsac-bare", &task).expect("dsac-bare");
+    assert_eq!(bare.name(), "dsac-bare");
+    let mut guarded_actor = policy_by_name("dsac", &task).expect("dsac");
+    let mut guarded_actor_collided = 0;
+    for domain in Domain::ALL {
+        let mut env = env("env2", domain);
+        for seed in 0..4u64 {
+            let e = run_episode(&mut env, bare.as_mut(), seed, Some(2000)).expect("runs");
+            assert_eq!(
+                e.ending,
+                Ending::StepLimit,
+                "dsac-bare in env2 {domain}, seed {seed}: {:?} after {} steps",
+                e.ending,
+                e.steps
+            );
+            assert!(sigma(&e) < 0.5, "it monitors: {}", sigma(&e));
+            let e = run_episode(&mut env, guarded_actor.as_mut(), seed, Some(2000)).expect("runs");
+            guarded_actor_collided += (e.ending != Ending::StepLimit) as u32;
+        }
+    }
+    assert!(
+        guarded_actor_collided > 0,
+        "the seeds should tell the two policies apart"
+    );
+}
+
+#[test]
 fn the_safety_layer_takes_the_tank_from_the_scene_and_the_footprint_from_the_vehicle() {
     use huauv::agents::safety::SafetyConfig;
     let mut scene = Scene::builtin("env2").expect("env2");

@@ -154,6 +154,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "oracle-pursued",
     "pursuit",
     "dsac",
+    "dsac-bare",
     "dsac:PATH",
     "dsac-sampled",
     "dsac-sampled:PATH",
@@ -221,13 +222,15 @@ fn note_unguarded(name: &str) {
 }
 
 /// The DSAC forms of [`policy_by_name`]; None for any other name. `dsac`: the shipped policy
-/// (embedded); `dsac:PATH`: a trained actor, from a run folder (its latest checkpoint) or a
+/// (embedded; best under the guard, as `guarded:dsac`); `dsac-bare`: the shipped bare policy
+/// (embedded; best without the guard); `dsac:PATH`: a trained actor, from a run folder (its latest checkpoint) or a
 /// policy folder; `dsac-sampled[:PATH]`: the same actors acting as trained, with sampled
 /// actions (seeded per episode).
 fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy>> {
     use std::path::Path;
     Ok(Some(match name {
         "dsac" => dsac::DsacPolicy::shipped(task)?,
+        "dsac-bare" => dsac::DsacPolicy::shipped_bare(task)?,
         "dsac-sampled" => dsac::DsacPolicy::shipped(task)?.into_sampled(),
         _ if name.starts_with("dsac:") => {
             dsac::DsacPolicy::load(Path::new(&name["dsac:".len()..]), task)?

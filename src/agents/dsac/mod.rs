@@ -684,14 +684,23 @@ impl DsacPolicy {
         ))
     }
 
-    /// The policy shipped in `assets/policies/dsac_air/` (embedded in the binary).
+    /// The policy shipped in `assets/policies/dsac_air/` (embedded in the binary), meant to
+    /// act under the guard (`guarded:dsac`).
     pub fn shipped(task: &TaskConfig) -> Result<DsacPolicy> {
-        let (actor, config) = checkpoint::load_policy_from_bytes(
-            SHIPPED_STATE,
-            SHIPPED_ACTOR,
-            Path::new(SHIPPED_DIR),
-        )?;
+        let (actor, config) = SHIPPED.load()?;
         Ok(DsacPolicy::trained(actor, &config, task, "dsac".into()))
+    }
+
+    /// The bare policy shipped in `assets/policies/dsac_bare/` (embedded in the binary),
+    /// meant to act without the guard (`dsac-bare`).
+    pub fn shipped_bare(task: &TaskConfig) -> Result<DsacPolicy> {
+        let (actor, config) = SHIPPED_BARE.load()?;
+        Ok(DsacPolicy::trained(
+            actor,
+            &config,
+            task,
+            "dsac-bare".into(),
+        ))
     }
 
     /// An actor with the run's settings that decide how it acts: its input mapping, whether
@@ -730,14 +739,36 @@ impl DsacPolicy {
 
 /// The shipped policy's actor and the settings it was trained with.
 pub fn shipped_actor() -> Result<(InferenceActor, DsacConfig)> {
-    checkpoint::load_policy_from_bytes(SHIPPED_STATE, SHIPPED_ACTOR, Path::new(SHIPPED_DIR))
+    SHIPPED.load()
 }
 
-/// The shipped policy: trained by `huauv train` in air, in Env 1 and Env 2 side by side (see its
-/// README and `state.json` notes).
-const SHIPPED_DIR: &str = "assets/policies/dsac_air";
-const SHIPPED_STATE: &str = include_str!("../../../assets/policies/dsac_air/state.json");
-const SHIPPED_ACTOR: &[u8] = include_bytes!("../../../assets/policies/dsac_air/actor.bpk");
+/// A policy folder embedded in the binary (its `state.json` and `actor.bpk`).
+struct EmbeddedPolicy {
+    dir: &'static str,
+    state: &'static str,
+    actor: &'static [u8],
+}
+
+impl EmbeddedPolicy {
+    fn load(&self) -> Result<(InferenceActor, DsacConfig)> {
+        checkpoint::load_policy_from_bytes(self.state, self.actor, Path::new(self.dir))
+    }
+}
+
+/// The shipped policy (`dsac`): distilled in air, best under the guard (see its README).
+const SHIPPED: EmbeddedPolicy = EmbeddedPolicy {
+    dir: "assets/policies/dsac_air",
+    state: include_str!("../../../assets/policies/dsac_air/state.json"),
+    actor: include_bytes!("../../../assets/policies/dsac_air/actor.bpk"),
+};
+
+/// The shipped bare policy (`dsac-bare`): distilled in air from `guarded:dsac`, best without
+/// the guard (see its README).
+const SHIPPED_BARE: EmbeddedPolicy = EmbeddedPolicy {
+    dir: "assets/policies/dsac_bare",
+    state: include_str!("../../../assets/policies/dsac_bare/state.json"),
+    actor: include_bytes!("../../../assets/policies/dsac_bare/actor.bpk"),
+};
 
 /// Where the actor of `path` is: a run's `checkpoint/` folder, or `path` itself.
 pub fn policy_dir(path: &Path) -> PathBuf {
