@@ -31,6 +31,7 @@ RESULTS_POLICIES = {
     "dsac_guarded": "guarded:dsac",
     "pursuit_guarded": "guarded:pursuit",
     "dsac_bare": "dsac",
+    "dsac_bare_policy": "dsac-bare",
     "oracle": "oracle",
 }
 
