@@ -13,7 +13,8 @@ from .errors import ArgumentError
 
 class Policy:
     """A policy of the project: ``bug2``, ``oracle``, ``oracle-pursued``, ``pursuit``, ``idle``, ``random``, ``dsac``
-    (the shipped network), ``dsac:PATH`` (a trained run or exported policy folder), and any of
+    (the shipped network, meant to act under the guard), ``dsac-bare`` (the shipped network meant
+    to act without it), ``dsac:PATH`` (a trained run or exported policy folder), and any of
     them as ``guarded:NAME`` (under the safety guard).
 
     ``policy(obs)`` maps observations ``(n, obs_len)`` (or one ``(obs_len,)``) to normalised
