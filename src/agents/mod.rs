@@ -223,9 +223,9 @@ fn note_unguarded(name: &str) {
 
 /// The DSAC forms of [`policy_by_name`]; None for any other name. `dsac`: the shipped policy
 /// (embedded; best under the guard, as `guarded:dsac`); `dsac-bare`: the shipped bare policy
-/// (embedded; best without the guard); `dsac:PATH`: a trained actor, from a run folder (its latest checkpoint) or a
-/// policy folder; `dsac-sampled[:PATH]`: the same actors acting as trained, with sampled
-/// actions (seeded per episode).
+/// (embedded; best without the guard); `dsac:PATH`: a trained actor, from a run folder (its
+/// latest checkpoint) or a policy folder; `dsac-sampled[:PATH]`: the same actors acting as
+/// trained, with sampled actions (seeded per episode).
 fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy>> {
     use std::path::Path;
     Ok(Some(match name {
