@@ -21,6 +21,7 @@ pub mod render;
 pub mod rng;
 pub mod scene;
 pub mod sensors;
+mod step_pool;
 pub mod targets;
 pub mod task;
 pub mod telemetry;

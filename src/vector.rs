@@ -27,6 +27,7 @@ use crate::error::{Error, Result};
 use crate::physics::{Contact, VehicleParams};
 use crate::rng;
 use crate::scene::{Domain, Scene};
+use crate::step_pool::StepPool;
 use crate::task::{Action, MonitoringEnv, Observation, StepResult};
 
 /// When a vector env resets an env whose episode ended (Gymnasium's `AutoresetMode`).
@@ -467,7 +468,7 @@ pub struct VectorEnv {
     autoreset: AutoReset,
     threads: usize,
     /// `threads - 1` workers kept for the env's life (None for one thread).
-    pool: Option<rayon::ThreadPool>,
+    pool: Option<StepPool>,
     observation_len: usize,
     n_targets: usize,
 }
@@ -505,13 +506,9 @@ impl VectorEnv {
         let pool = if threads > 1 {
             Some(
                 // The calling thread takes blocks too (see `parallel`).
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads - 1)
-                    .thread_name(|i| format!("huauv-vector-{i}"))
-                    .build()
-                    .map_err(|e| {
-                        Error::State(format!("cannot start {threads} worker threads: {e}"))
-                    })?,
+                StepPool::new(threads - 1, "huauv-vector").map_err(|e| {
+                    Error::State(format!("cannot start {threads} worker threads: {e}"))
+                })?,
             )
         } else {
             None
@@ -689,15 +686,9 @@ impl VectorEnv {
                 }
             }
         };
-        let take_blocks = &take_blocks;
-        pool.in_place_scope(|scope| {
-            for _ in 1..threads {
-                scope.spawn(move |_| take_blocks());
-            }
-            // The caller takes blocks too, from the first: it is already running, and a worker
-            // that wakes late finds less left to do.
-            take_blocks();
-        });
+        // The caller takes blocks too, from the first: it is already running, and a worker
+        // that wakes late finds less left to do (or nothing, and is not waited for).
+        pool.run(&take_blocks);
         blocks
             .into_iter()
             .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
