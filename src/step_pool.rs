@@ -35,7 +35,7 @@ const JOINED: usize = 2;
 
 /// The job of the current call, with its lifetime erased: valid while the call is open or a
 /// worker that joined it has not left (see [`StepPool::run`]).
-type JobPtr = *const (dyn Fn() + Sync + 'static);
+type JobPtr = *const (dyn Fn(usize) + Sync + 'static);
 
 struct Shared {
     /// Bumped at each call (and at shutdown): what idle workers watch.
@@ -80,21 +80,27 @@ impl StepPool {
             let shared = shared.clone();
             let handle = std::thread::Builder::new()
                 .name(format!("{name}-{i}"))
-                .spawn(move || worker(&shared))?;
+                .spawn(move || worker(&shared, i + 1))?;
             pool.workers.push(handle);
         }
         Ok(pool)
     }
 
-    /// Runs `job` on the calling thread and on every worker that wakes in time, and returns
-    /// when the calling thread's run has returned and every worker that joined has left. `job`
-    /// must not panic (catch inside it): a panic on a worker is caught and dropped.
-    pub fn run(&self, job: &(dyn Fn() + Sync)) {
+    /// The calling thread and the workers: `job`'s argument is below this.
+    pub fn participants(&self) -> usize {
+        self.workers.len() + 1
+    }
+
+    /// Runs `job(0)` on the calling thread and `job(i + 1)` on every worker i that wakes in
+    /// time, and returns when the calling thread's run has returned and every worker that
+    /// joined has left. `job` must not panic (catch inside it): a panic on a worker is caught
+    /// and dropped.
+    pub fn run(&self, job: &(dyn Fn(usize) + Sync)) {
         let s = &*self.shared;
         debug_assert_eq!(s.state.load(Ordering::Acquire), 0);
         // SAFETY: the erased lifetime is not outlived: `Close` below closes the call and waits
         // for every worker that joined before `run` returns, even while unwinding.
-        let ptr: JobPtr = unsafe { std::mem::transmute::<&(dyn Fn() + Sync), JobPtr>(job) };
+        let ptr: JobPtr = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), JobPtr>(job) };
         // SAFETY: state is 0, so no worker reads `job` now.
         unsafe { *s.job.get() = Some(ptr) };
         s.state.store(OPEN, Ordering::Release);
@@ -104,7 +110,7 @@ impl StepPool {
             s.wake.notify_all();
         }
         let close = Close(s);
-        job();
+        job(0);
         drop(close);
     }
 }
@@ -148,8 +154,9 @@ impl Drop for StepPool {
     }
 }
 
-fn worker(s: &Shared) {
-    let mut seen = s.calls.load(Ordering::SeqCst);
+fn worker(s: &Shared, participant: usize) {
+    // Not the count when this thread starts: a call or the shutdown may already have come.
+    let mut seen = 0;
     loop {
         seen = wait_for_call(s, seen);
         if s.shutdown.load(Ordering::SeqCst) {
@@ -169,7 +176,7 @@ fn worker(s: &Shared) {
                     // until this worker leaves.
                     if let Some(job) = unsafe { *s.job.get() } {
                         let _ = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe {
-                            (*job)()
+                            (*job)(participant)
                         }));
                     }
                     s.state.fetch_sub(JOINED, Ordering::Release);
@@ -200,7 +207,7 @@ fn wait_for_call(s: &Shared, seen: u64) -> u64 {
     s.sleepers.fetch_add(1, Ordering::SeqCst);
     loop {
         let now = s.calls.load(Ordering::SeqCst);
-        if now != seen {
+        if now != seen || s.shutdown.load(Ordering::SeqCst) {
             s.sleepers.fetch_sub(1, Ordering::SeqCst);
             return now;
         }
@@ -213,20 +220,37 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_pool_dropped_at_once_stops_its_workers() {
+        // The workers may not have started when the pool is dropped.
+        for workers in [1, 2, 5] {
+            for _ in 0..200 {
+                drop(StepPool::new(workers, "test").unwrap());
+            }
+        }
+    }
+
+    #[test]
     fn every_block_is_taken_once_whoever_joins() {
         for workers in [0, 1, 3] {
+            let joins: Vec<AtomicUsize> = (0..=workers).map(|_| AtomicUsize::new(0)).collect();
             let pool = StepPool::new(workers, "test").unwrap();
             for call in 0..2000usize {
                 let blocks = 1 + call % 17;
                 let done: Vec<AtomicUsize> = (0..blocks).map(|_| AtomicUsize::new(0)).collect();
                 let next = AtomicUsize::new(0);
-                let job = || {
+                let job = |participant: usize| {
+                    joins[participant].fetch_add(1, Ordering::Relaxed);
                     while let Some(d) = done.get(next.fetch_add(1, Ordering::Relaxed)) {
                         d.fetch_add(1, Ordering::Relaxed);
                     }
                 };
                 pool.run(&job);
                 assert!(done.iter().all(|d| d.load(Ordering::Relaxed) == 1));
+                assert_eq!(
+                    joins[0].load(Ordering::Relaxed),
+                    call + 1,
+                    "the caller runs each job"
+                );
                 if call % 500 == 0 {
                     // Let the workers fall asleep, so the next call wakes them.
                     std::thread::sleep(SPIN_BEFORE_SLEEP * 3);

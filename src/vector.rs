@@ -20,7 +20,7 @@
 
 use std::str::FromStr;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use crate::error::{Error, Result};
@@ -383,6 +383,45 @@ impl<'a> StepRows<'a> {
 /// small: two envs, some 70 us of work, against well under a microsecond to take one.
 const ENVS_PER_BLOCK: usize = 2;
 
+/// The blocks `[front, back)` of one participant not yet taken, packed in one word so that
+/// its owner (from the front) and the others (from the back) never take the same block. On a
+/// cache line of its own.
+#[repr(align(128))]
+struct BlockRun(AtomicU64);
+
+impl BlockRun {
+    fn new(front: usize, back: usize) -> BlockRun {
+        BlockRun(AtomicU64::new(((front as u64) << 32) | back as u64))
+    }
+    fn take_front(&self) -> Option<usize> {
+        self.take(true)
+    }
+    fn take_back(&self) -> Option<usize> {
+        self.take(false)
+    }
+    fn take(&self, front_end: bool) -> Option<usize> {
+        let mut word = self.0.load(Ordering::Relaxed);
+        loop {
+            let (front, back) = (word >> 32, word & u32::MAX as u64);
+            if front >= back {
+                return None;
+            }
+            let (next, taken) = if front_end {
+                (((front + 1) << 32) | back, front)
+            } else {
+                ((front << 32) | (back - 1), back - 1)
+            };
+            match self
+                .0
+                .compare_exchange_weak(word, next, Ordering::Relaxed, Ordering::Relaxed)
+            {
+                Ok(_) => return Some(taken as usize),
+                Err(now) => word = now,
+            }
+        }
+    }
+}
+
 /// One env of a vector env and its running episode.
 struct Slot {
     env: SeededEnv,
@@ -637,11 +676,12 @@ impl VectorEnv {
     }
 
     /// Runs `f(slot, row_in_block, rows_of_block, env_index)` for every env. The envs are cut
-    /// into blocks of a few, which the calling thread and the workers take in turn, each the
-    /// next one not yet taken: a thread that wakes late or is descheduled for a while (a VM's
-    /// vCPU often is) leaves its blocks to the others instead of holding up the whole call.
-    /// Each env writes only its own rows, so which thread steps it changes nothing in the
-    /// results. The first error (by env index) wins.
+    /// into blocks of a few; each thread (the caller and the workers) owns a contiguous run of
+    /// them and, when done with it, takes what is left of the others' from their back ends: a
+    /// thread that wakes late or is descheduled for a while (a VM's vCPU often is) leaves its
+    /// blocks to the others instead of holding up the whole call. Each env writes only its own
+    /// rows, so which thread steps it changes nothing in the results. The first error (by env
+    /// index) wins.
     fn parallel<F>(&mut self, rows: StepRows<'_>, f: F) -> Result<()>
     where
         F: Fn(&mut Slot, usize, &mut StepRows<'_>, usize) -> Result<()> + Sync,
@@ -672,22 +712,43 @@ impl VectorEnv {
             rest_rows = r_rest;
             first += take;
         }
-        let next = AtomicUsize::new(0);
-        let take_blocks = || {
-            // Each index is handed out once, so a block's lock is never contended.
-            while let Some(cell) = blocks.get(next.fetch_add(1, Ordering::Relaxed)) {
-                let mut cell = cell.lock().unwrap_or_else(|e| e.into_inner());
-                if let Some((s, r, first)) = cell.0.take() {
-                    cell.1 =
-                        std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
-                            .unwrap_or_else(|_| {
-                                Err(Error::State("a vector env worker thread panicked".into()))
-                            });
+        // Each participant (the caller first) owns a contiguous run of blocks and takes them
+        // from its front; one whose run is done takes from the back of another's. So each
+        // thread writes its own stretch of the output rows (two threads writing rows side by
+        // side would fight over the cache lines that hold both), and where the runs meet, as
+        // a late or descheduled worker leaves its run to the others, the blocks are still
+        // small.
+        let participants = pool.participants();
+        let runs: Vec<BlockRun> = (0..participants)
+            .map(|p| {
+                BlockRun::new(
+                    p * blocks.len() / participants,
+                    (p + 1) * blocks.len() / participants,
+                )
+            })
+            .collect();
+        let run_block = |k: usize| {
+            let mut cell = blocks[k].lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((s, r, first)) = cell.0.take() {
+                cell.1 =
+                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
+                        .unwrap_or_else(|_| {
+                            Err(Error::State("a vector env worker thread panicked".into()))
+                        });
+            }
+        };
+        let take_blocks = |participant: usize| {
+            let own = &runs[participant % participants];
+            while let Some(k) = own.take_front() {
+                run_block(k);
+            }
+            for other in 1..participants {
+                let theirs = &runs[(participant + other) % participants];
+                while let Some(k) = theirs.take_back() {
+                    run_block(k);
                 }
             }
         };
-        // The caller takes blocks too, from the first: it is already running, and a worker
-        // that wakes late finds less left to do (or nothing, and is not waited for).
         pool.run(&take_blocks);
         blocks
             .into_iter()
