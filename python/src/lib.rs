@@ -62,6 +62,74 @@ fn learner_devices() -> Vec<&'static str> {
     devices
 }
 
+/// The scene, domain and the embedded vehicle of the two benchmarks below.
+fn bench_inputs(
+    scene: &str,
+    domain: &str,
+) -> huauv::Result<(
+    huauv::scene::Scene,
+    huauv::scene::Domain,
+    huauv::physics::VehicleParams,
+)> {
+    Ok((
+        env::load_scene(scene, &[])?,
+        domain.parse()?,
+        env::load_vehicle(None)?,
+    ))
+}
+
+/// `huauv bench env`'s figure (env steps/s of one env, one thread, `policy`), measured in this
+/// process with the GIL released: benchmarks set the Python envs against it round by round
+/// without a process start between them.
+#[pyfunction]
+#[pyo3(signature = (scene, domain, steps, policy = "random", seed = 0))]
+fn bench_env(
+    py: Python<'_>,
+    scene: &str,
+    domain: &str,
+    steps: u64,
+    policy: &str,
+    seed: u64,
+) -> PyResult<f64> {
+    py.detach(|| {
+        errors::guarded(|| {
+            let (scene, domain, vehicle) = bench_inputs(scene, domain)?;
+            let report = huauv::bench::bench_env(&scene, domain, &vehicle, policy, steps, seed)?;
+            Ok(report.env_steps_per_s)
+        })
+    })
+}
+
+/// `huauv bench vector`'s figure (env steps/s of the vector env under the native Python one,
+/// stepped from Rust with uniform actions), measured in this process with the GIL released.
+#[pyfunction]
+#[pyo3(signature = (scene, domain, envs, threads, seconds, seed = 0))]
+fn bench_vector(
+    py: Python<'_>,
+    scene: &str,
+    domain: &str,
+    envs: usize,
+    threads: usize,
+    seconds: f64,
+    seed: u64,
+) -> PyResult<f64> {
+    py.detach(|| {
+        errors::guarded(|| {
+            let (scene, domain, vehicle) = bench_inputs(scene, domain)?;
+            let rows = huauv::bench::bench_vector_env(
+                &scene,
+                domain,
+                &vehicle,
+                &[envs],
+                threads,
+                seconds,
+                seed,
+            )?;
+            Ok(rows[0].env_steps_per_s)
+        })
+    })
+}
+
 /// Panics inside the extension on purpose, so the tests can check that a Rust panic reaches
 /// Python as `huauv.errors.InternalError` (an `Exception`) rather than aborting.
 #[pyfunction]
@@ -86,6 +154,8 @@ fn _huauv(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(policy_names, m)?)?;
     m.add_function(wrap_pyfunction!(contact_names, m)?)?;
     m.add_function(wrap_pyfunction!(learner_devices, m)?)?;
+    m.add_function(wrap_pyfunction!(bench_env, m)?)?;
+    m.add_function(wrap_pyfunction!(bench_vector, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_tests, m)?)?;
     Ok(())
 }

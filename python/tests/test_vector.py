@@ -166,3 +166,15 @@ def test_step_releases_the_gil():
         for a, b in calls
     )
     assert inside > 0, "no Python ran during 20 native steps"
+
+
+def test_the_rust_benchmarks_run_in_process_and_name_a_bad_scene():
+    """`benches/python_env.py` sets the Python envs against these (the CLI's own functions)."""
+    from huauv import _huauv
+
+    assert _huauv.bench_env("env2", "air", 300) > 0
+    assert _huauv.bench_vector("env2", "air", 4, 2, 0.01) > 0
+    with pytest.raises(huauv.Error, match="no-such-scene"):
+        _huauv.bench_env("no-such-scene", "air", 10)
+    with pytest.raises(huauv.Error, match="policy"):
+        _huauv.bench_env("env2", "air", 10, policy="no-such-policy")
