@@ -267,7 +267,8 @@ impl World {
     }
 }
 
-/// Floor, four walls and the obstacles, as fixed colliders, each with what it is.
+/// Floor, four walls and the obstacles, as standalone colliders (on no rigid body), each with
+/// what it is.
 fn add_static_colliders(
     rapier: &mut PhysicsWorld,
     scene: &Scene,
@@ -278,24 +279,41 @@ fn add_static_colliders(
         scene.tank.half_y_m(),
         scene.tank.height_m,
     );
-    let fixed = |x: f32, y: f32, z: f32| RigidBodyBuilder::fixed().translation(Vec3::new(x, y, z));
+    // Standalone colliders, on no body: rapier's body sets and solver buffers then hold the
+    // vehicle alone, which a vector env's many worlds feel in the caches.
+    let at = |c: ColliderBuilder, x: f32, y: f32, z: f32| c.translation(Vec3::new(x, y, z));
     let mut named = Vec::with_capacity(5 + scene.obstacles.len());
-    let (_, floor) = rapier.insert(
-        fixed(0.0, 0.0, -0.5 * t),
-        ColliderBuilder::cuboid(hx + t, hy + t, 0.5 * t),
+    let floor = rapier.insert_collider(
+        at(
+            ColliderBuilder::cuboid(hx + t, hy + t, 0.5 * t),
+            0.0,
+            0.0,
+            -0.5 * t,
+        ),
+        None,
     );
     named.push((floor, Contact::Floor));
     for (sx, contact) in [(-1.0, Contact::WallXMinus), (1.0, Contact::WallXPlus)] {
-        let (_, wall) = rapier.insert(
-            fixed(sx * (hx + 0.5 * t), 0.0, 0.5 * h),
-            ColliderBuilder::cuboid(0.5 * t, hy + t, 0.5 * h),
+        let wall = rapier.insert_collider(
+            at(
+                ColliderBuilder::cuboid(0.5 * t, hy + t, 0.5 * h),
+                sx * (hx + 0.5 * t),
+                0.0,
+                0.5 * h,
+            ),
+            None,
         );
         named.push((wall, contact));
     }
     for (sy, contact) in [(-1.0, Contact::WallYMinus), (1.0, Contact::WallYPlus)] {
-        let (_, wall) = rapier.insert(
-            fixed(0.0, sy * (hy + 0.5 * t), 0.5 * h),
-            ColliderBuilder::cuboid(hx + t, 0.5 * t, 0.5 * h),
+        let wall = rapier.insert_collider(
+            at(
+                ColliderBuilder::cuboid(hx + t, 0.5 * t, 0.5 * h),
+                0.0,
+                sy * (hy + 0.5 * t),
+                0.5 * h,
+            ),
+            None,
         );
         named.push((wall, contact));
     }
@@ -305,12 +323,14 @@ fn add_static_colliders(
         match o {
             Obstacle::Cylinder { radius_m, .. } => {
                 // parry's cylinders stand along Y: turn them upright.
-                let rb = fixed(c[0], c[1], half_h).rotation(Vec3::new(
-                    std::f32::consts::FRAC_PI_2,
-                    0.0,
-                    0.0,
-                ));
-                let (_, c) = rapier.insert(rb, ColliderBuilder::cylinder(half_h, *radius_m));
+                let collider = at(
+                    ColliderBuilder::cylinder(half_h, *radius_m),
+                    c[0],
+                    c[1],
+                    half_h,
+                )
+                .rotation(Vec3::new(std::f32::consts::FRAC_PI_2, 0.0, 0.0));
+                let c = rapier.insert_collider(collider, None);
                 named.push((c, Contact::Obstacle(i)));
             }
             Obstacle::Box {
@@ -318,11 +338,14 @@ fn add_static_colliders(
                 yaw_rad,
                 ..
             } => {
-                let rb = fixed(c[0], c[1], half_h).rotation(Vec3::new(0.0, 0.0, *yaw_rad));
-                let (_, c) = rapier.insert(
-                    rb,
+                let collider = at(
                     ColliderBuilder::cuboid(half_extents_m[0], half_extents_m[1], half_h),
-                );
+                    c[0],
+                    c[1],
+                    half_h,
+                )
+                .rotation(Vec3::new(0.0, 0.0, *yaw_rad));
+                let c = rapier.insert_collider(collider, None);
                 named.push((c, Contact::Obstacle(i)));
             }
         }
