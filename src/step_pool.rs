@@ -94,10 +94,9 @@ impl StepPool {
     /// Runs `job(0)` on the calling thread and `job(i + 1)` on every worker i that wakes in
     /// time, and returns when the calling thread's run has returned and every worker that
     /// joined has left. `job` must not panic (catch inside it): a panic on a worker is caught
-    /// and dropped.
-    pub fn run(&self, job: &(dyn Fn(usize) + Sync)) {
+    /// and dropped. `&mut self`: one call at a time, so the call state is the one call's.
+    pub fn run(&mut self, job: &(dyn Fn(usize) + Sync)) {
         let s = &*self.shared;
-        debug_assert_eq!(s.state.load(Ordering::Acquire), 0);
         // SAFETY: the erased lifetime is not outlived: `Close` below closes the call and waits
         // for every worker that joined before `run` returns, even while unwinding.
         let ptr: JobPtr = unsafe { std::mem::transmute::<&(dyn Fn(usize) + Sync), JobPtr>(job) };
@@ -233,7 +232,7 @@ mod tests {
     fn every_block_is_taken_once_whoever_joins() {
         for workers in [0, 1, 3] {
             let joins: Vec<AtomicUsize> = (0..=workers).map(|_| AtomicUsize::new(0)).collect();
-            let pool = StepPool::new(workers, "test").unwrap();
+            let mut pool = StepPool::new(workers, "test").unwrap();
             for call in 0..2000usize {
                 let blocks = 1 + call % 17;
                 let done: Vec<AtomicUsize> = (0..blocks).map(|_| AtomicUsize::new(0)).collect();

@@ -694,7 +694,7 @@ impl VectorEnv {
             }
             Ok(())
         };
-        let Some(pool) = self.pool.as_ref().filter(|_| threads > 1) else {
+        let Some(pool) = self.pool.as_mut().filter(|_| threads > 1) else {
             return run(&mut self.slots, rows, 0);
         };
         let block = ENVS_PER_BLOCK;
