@@ -75,38 +75,7 @@ pub fn bench_env(
     seed: u64,
 ) -> Result<EnvBenchReport> {
     let mut env = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
-    let mut policy: Box<dyn Policy> = policy_by_name(policy_name, &scene.task)?;
-
-    // Warm up caches and the branch predictor.
-    let mut obs = env.reset(seed);
-    for _ in 0..200 {
-        let action = policy.act_privileged(&obs, &env);
-        let r = env.step(action)?;
-        obs = if r.terminated || r.truncated {
-            env.reset(seed)
-        } else {
-            r.observation
-        };
-    }
-
-    let mut episodes = 1u64;
-    let mut episode_seed = seed;
-    obs = env.reset(episode_seed);
-    policy.reset(episode_seed);
-    let t0 = Instant::now();
-    for _ in 0..steps {
-        let action = policy.act_privileged(&obs, &env);
-        let r = env.step(action)?;
-        obs = if r.terminated || r.truncated {
-            episodes += 1;
-            episode_seed += 1;
-            policy.reset(episode_seed);
-            env.reset(episode_seed)
-        } else {
-            r.observation
-        };
-    }
-    let env_steps_per_s = steps as f64 / t0.elapsed().as_secs_f64();
+    let (env_steps_per_s, episodes) = time_env_steps(&mut env, scene, policy_name, steps, seed)?;
 
     // Physics alone, hovering in free flight with a gentle turn.
     let task = &scene.task;
@@ -158,6 +127,49 @@ pub fn bench_env(
         physics_substeps: task.physics_substeps,
         control_hz: task.control_hz,
     })
+}
+
+/// Warms `env` up, then times `steps` steps with `policy_name`: env steps/s and the episodes
+/// played. `huauv bench env`'s headline figure, without its physics-alone and sensor-alone
+/// parts, for benchmarks that take it often as a reference.
+pub fn time_env_steps(
+    env: &mut MonitoringEnv,
+    scene: &Scene,
+    policy_name: &str,
+    steps: u64,
+    seed: u64,
+) -> Result<(f64, u64)> {
+    let mut policy: Box<dyn Policy> = policy_by_name(policy_name, &scene.task)?;
+    // Warm up caches and the branch predictor.
+    let mut obs = env.reset(seed);
+    for _ in 0..200 {
+        let action = policy.act_privileged(&obs, env);
+        let r = env.step(action)?;
+        obs = if r.terminated || r.truncated {
+            env.reset(seed)
+        } else {
+            r.observation
+        };
+    }
+
+    let mut episodes = 1u64;
+    let mut episode_seed = seed;
+    obs = env.reset(episode_seed);
+    policy.reset(episode_seed);
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        let action = policy.act_privileged(&obs, env);
+        let r = env.step(action)?;
+        obs = if r.terminated || r.truncated {
+            episodes += 1;
+            episode_seed += 1;
+            policy.reset(episode_seed);
+            env.reset(episode_seed)
+        } else {
+            r.observation
+        };
+    }
+    Ok((steps as f64 / t0.elapsed().as_secs_f64(), episodes))
 }
 
 /// One row of `huauv bench sensors`.

@@ -1,6 +1,6 @@
 //! Worker threads for one synchronous batched step: the caller hands every worker the same job
-//! (take blocks from a shared queue until none is left), works on it itself, and returns once
-//! the job is done, with no wake-up of its own on the way out.
+//! (take blocks of work until none is left), works on it itself, and returns once the job is
+//! done, with no wake-up of its own on the way out.
 //!
 //! Why not rayon's scope (which this replaced): at the end of a scope the calling thread, not
 //! being one of the pool's, sleeps on a condition variable until the last block is done, and on

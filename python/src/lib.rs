@@ -78,8 +78,8 @@ fn bench_inputs(
     ))
 }
 
-/// `huauv bench env`'s figure (env steps/s of one env, one thread, `policy`), measured in this
-/// process with the GIL released: benchmarks set the Python envs against it round by round
+/// `huauv bench env`'s figure (env steps/s of one env, one thread, `policy`; the physics-alone
+/// and sensor-alone parts skipped), measured in this process with the GIL released: benchmarks set the Python envs against it round by round
 /// without a process start between them.
 #[pyfunction]
 #[pyo3(signature = (scene, domain, steps, policy = "random", seed = 0))]
@@ -94,8 +94,8 @@ fn bench_env(
     py.detach(|| {
         errors::guarded(|| {
             let (scene, domain, vehicle) = bench_inputs(scene, domain)?;
-            let report = huauv::bench::bench_env(&scene, domain, &vehicle, policy, steps, seed)?;
-            Ok(report.env_steps_per_s)
+            let mut env = huauv::task::MonitoringEnv::new(scene.clone(), domain, vehicle);
+            Ok(huauv::bench::time_env_steps(&mut env, &scene, policy, steps, seed)?.0)
         })
     })
 }
