@@ -17,6 +17,7 @@ pub mod demo;
 pub mod error;
 pub mod eval;
 pub mod physics;
+mod prefetch;
 pub mod render;
 pub mod rng;
 pub mod scene;

@@ -318,6 +318,19 @@ impl TargetSet {
         TargetSet { targets, sigma }
     }
 
+    /// Prefetches what [`TargetSet::advance`] reads next (see [`crate::prefetch`]).
+    pub fn prefetch(&self) {
+        crate::prefetch::prefetch(self.targets.as_slice());
+        crate::prefetch::prefetch(self.sigma.as_slice());
+        // The arc-length entries around the search hint (the table the motion builds, which
+        // the lookups use until the target loops).
+        for t in &self.targets {
+            let table = &t.path.arc_m;
+            let k = t.search_hint.0.min(table.len());
+            crate::prefetch::prefetch(&table[k.saturating_sub(1)..(k + 2).min(table.len())]);
+        }
+    }
+
     /// Moves every target `dt_s` along its path.
     pub fn advance(&mut self, dt_s: f32) {
         for t in &mut self.targets {

@@ -343,6 +343,24 @@ impl MonitoringEnv {
     pub fn scene(&self) -> &Scene {
         &self.scene
     }
+
+    /// Prefetches the state its next step reads (see [`crate::prefetch`]).
+    pub fn prefetch(&self) {
+        crate::prefetch::prefetch(self);
+        if let Some(e) = &self.episode {
+            e.world.prefetch();
+            e.targets.prefetch();
+            crate::prefetch::prefetch(e.last_observation.values.as_slice());
+            let s = &e.stats;
+            crate::prefetch::prefetch(s.sigma_sum.as_slice());
+            crate::prefetch::prefetch(s.first_visit_s.as_slice());
+            crate::prefetch::prefetch(s.visits.as_slice());
+            crate::prefetch::prefetch(s.max_revisit_s.as_slice());
+            crate::prefetch::prefetch(s.last_reset_s.as_slice());
+        }
+        crate::prefetch::prefetch(self.ranges_m.as_slice());
+    }
+
     pub fn domain(&self) -> Domain {
         self.domain
     }

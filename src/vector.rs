@@ -383,6 +383,10 @@ impl<'a> StepRows<'a> {
 /// small: two envs, some 70 us of work, against well under a microsecond to take one.
 const ENVS_PER_BLOCK: usize = 2;
 
+/// How many envs ahead a thread prefetches the state of (see [`crate::prefetch`]): two, so
+/// that it arrives while the env in between steps (some 25 us each).
+const PREFETCH_AHEAD: usize = 2;
+
 /// The blocks `[front, back)` of one participant not yet taken, packed in one word so that
 /// its owner (from the front) and the others (from the back) never take the same block. On a
 /// cache line of its own.
@@ -688,14 +692,23 @@ impl VectorEnv {
     {
         let (o, t) = (self.observation_len, self.n_targets);
         let threads = self.active_threads();
-        let run = |slots: &mut [Slot], mut rows: StepRows<'_>, first: usize| -> Result<()> {
-            for (i, slot) in slots.iter_mut().enumerate() {
-                f(slot, i, &mut rows, first + i)?;
+        // `after(j)` prefetches the j-th env past the end of `slots` (the next block's).
+        let run = |slots: &mut [Slot],
+                   mut rows: StepRows<'_>,
+                   first: usize,
+                   after: &dyn Fn(usize)|
+         -> Result<()> {
+            for i in 0..slots.len() {
+                match slots.get(i + PREFETCH_AHEAD) {
+                    Some(ahead) => ahead.env.env().prefetch(),
+                    None => after(i + PREFETCH_AHEAD - slots.len()),
+                }
+                f(&mut slots[i], i, &mut rows, first + i)?;
             }
             Ok(())
         };
         let Some(pool) = self.pool.as_mut().filter(|_| threads > 1) else {
-            return run(&mut self.slots, rows, 0);
+            return run(&mut self.slots, rows, 0, &|_| {});
         };
         let block = ENVS_PER_BLOCK;
         let mut blocks = Vec::with_capacity(self.slots.len().div_ceil(block));
@@ -728,13 +741,26 @@ impl VectorEnv {
             })
             .collect();
         let run_block = |k: usize| {
+            // The next block is most often this thread's next; one that another thread holds
+            // is left alone.
+            let after = |j: usize| {
+                if let Some(Ok(next)) = blocks.get(k + 1).map(|m| m.try_lock())
+                    && let Some((slots, _, _)) = &next.0
+                    && let Some(ahead) = slots.get(j)
+                {
+                    ahead.env.env().prefetch();
+                }
+            };
             let mut cell = blocks[k].lock().unwrap_or_else(|e| e.into_inner());
             if let Some((s, r, first)) = cell.0.take() {
-                cell.1 =
-                    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| run(s, r, first)))
-                        .unwrap_or_else(|_| {
-                            Err(Error::State("a vector env worker thread panicked".into()))
-                        });
+                drop(cell);
+                let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    run(s, r, first, &after)
+                }))
+                .unwrap_or_else(|_| {
+                    Err(Error::State("a vector env worker thread panicked".into()))
+                });
+                blocks[k].lock().unwrap_or_else(|e| e.into_inner()).1 = result;
             }
         };
         let take_blocks = |participant: usize| {

@@ -239,6 +239,18 @@ impl World {
         rb.add_torque(torque, true);
     }
 
+    /// Prefetches the state a step reads first (the vehicle's body and collider).
+    pub fn prefetch(&self) {
+        crate::prefetch::prefetch(self);
+        crate::prefetch::prefetch(self.fluid.as_ref());
+        if let Some(rb) = self.rapier.bodies.get(self.vehicle) {
+            crate::prefetch::prefetch(rb);
+        }
+        if let Some(co) = self.rapier.colliders.get(self.vehicle_collider) {
+            crate::prefetch::prefetch(co);
+        }
+    }
+
     /// Whether the vehicle touches any static collider (walls, floor, obstacles).
     pub fn touching(&self) -> bool {
         self.contact().is_some()
