@@ -800,23 +800,17 @@ mod tests {
     }
 
     /// Steps `n` stand-alone envs with the same actions as the vector env and compares.
-    fn compare(mode: AutoReset, threads: usize) {
+    fn compare(mode: AutoReset, threads: usize, domain: Domain) {
         // 13 envs: three threads share seven blocks of two, the last one short.
         let (n, steps) = (13, 130);
         let scene = scene();
         let vehicle = VehicleParams::builtin();
-        let mut venv = VectorEnv::new(&scene, Domain::Air, &vehicle, n, mode, threads).unwrap();
+        let mut venv = VectorEnv::new(&scene, domain, &vehicle, n, mode, threads).unwrap();
         let mut buf = StepBuffers::for_env(&venv);
         let seeds: Vec<Option<u64>> = (0..n as u64).map(|i| Some(100 + i)).collect();
         venv.reset(&seeds, buf.rows()).unwrap();
         let mut singles: Vec<SeededEnv> = (0..n)
-            .map(|_| {
-                SeededEnv::new(MonitoringEnv::new(
-                    scene.clone(),
-                    Domain::Air,
-                    vehicle.clone(),
-                ))
-            })
+            .map(|_| SeededEnv::new(MonitoringEnv::new(scene.clone(), domain, vehicle.clone())))
             .collect();
         let o = venv.observation_len();
         let mut pending_reset = vec![false; n];
@@ -870,10 +864,12 @@ mod tests {
     }
 
     #[test]
-    fn vector_env_equals_single_envs_in_both_modes_and_any_thread_count() {
-        for mode in [AutoReset::NextStep, AutoReset::SameStep] {
-            for threads in [1, 2, 3] {
-                compare(mode, threads);
+    fn vector_env_equals_single_envs_in_both_modes_both_domains_and_any_thread_count() {
+        for domain in [Domain::Air, Domain::Water] {
+            for mode in [AutoReset::NextStep, AutoReset::SameStep] {
+                for threads in [1, 2, 3] {
+                    compare(mode, threads, domain);
+                }
             }
         }
     }
