@@ -49,7 +49,7 @@ use rand_distr::{Distribution, Normal};
 
 use crate::error::{Error, Result};
 use crate::math::{EulerRot, Vec2};
-use crate::physics::{SetPoint, StartPose, VehicleParams, World};
+use crate::physics::{SetPoint, SharedTank, StartPose, StepReport, VehicleParams, World};
 use crate::rng::{self, SimRng};
 use crate::scene::{Domain, Scene};
 use crate::sensors::bulk::{BackendChoice, BulkSensors, SensorConfig};
@@ -303,6 +303,8 @@ pub struct MonitoringEnv {
     ranges_m: Vec<f32>,
     visits: Vec<Visit>,
     episode: Option<Episode>,
+    /// Where each episode's vehicle goes: a tank of its own (None), or this shared one.
+    tank: Option<SharedTank>,
 }
 
 impl MonitoringEnv {
@@ -320,6 +322,7 @@ impl MonitoringEnv {
             ranges_m,
             visits: Vec::new(),
             episode: None,
+            tank: None,
         }
     }
 
@@ -337,6 +340,16 @@ impl MonitoringEnv {
             ranges_m: vec![0.0; self.ranges_m.len()],
             visits: Vec::new(),
             episode: None,
+            tank: None,
+        }
+    }
+
+    /// A [`MonitoringEnv::fresh_twin`] whose vehicles live in `tank` (of the same scene), with
+    /// other envs' vehicles: stepped together by a vector env.
+    pub(crate) fn fresh_twin_in(&self, tank: SharedTank) -> MonitoringEnv {
+        MonitoringEnv {
+            tank: Some(tank),
+            ..self.fresh_twin()
         }
     }
 
@@ -443,14 +456,26 @@ impl MonitoringEnv {
         let targets =
             TargetSet::sample(&self.scene.targets, task.initial_sigma_max, &mut target_rng);
         let start = self.sample_start(&mut rng::stream(seed, "start"));
-        let world = World::new(
-            &self.scene,
-            self.domain,
-            &self.vehicle,
-            start,
-            task.physics_dt_s(),
-            rng::stream(seed, "flow"),
-        );
+        // The last episode's vehicle leaves a shared tank before the next one comes in.
+        self.episode = None;
+        let world = match &self.tank {
+            None => World::new(
+                &self.scene,
+                self.domain,
+                &self.vehicle,
+                start,
+                task.physics_dt_s(),
+                rng::stream(seed, "flow"),
+            ),
+            Some(tank) => World::new_in(
+                tank,
+                &self.scene,
+                self.domain,
+                &self.vehicle,
+                start,
+                rng::stream(seed, "flow"),
+            ),
+        };
         let n = targets.targets.len();
         let mut episode = Episode {
             world,
@@ -533,6 +558,19 @@ impl MonitoringEnv {
     ///
     /// [`step`]: MonitoringEnv::step
     pub fn advance(&mut self, action: Action) -> Result<PendingStep> {
+        let (set_point, action_clamped) = self.begin_advance(action)?;
+        let substeps = self.scene.task.physics_substeps;
+        let report = self
+            .world_mut()
+            .expect("begin_advance checked the episode")
+            .step(&set_point, substeps);
+        Ok(self.finish_advance(report, action_clamped))
+    }
+
+    /// The action checked and turned into the controller's set-point (and whether it was
+    /// clamped): what precedes the physics of a step. A vector env steps the physics of many
+    /// envs together ([`World::step_together`]), then calls [`MonitoringEnv::finish_advance`].
+    pub(crate) fn begin_advance(&mut self, action: Action) -> Result<(SetPoint, bool)> {
         if !action.v_m_s.is_finite() || !action.w_rad_s.is_finite() {
             return Err(Error::Action(format!(
                 "non-finite action (v = {} m/s, w = {} rad/s) refused; nothing was simulated",
@@ -552,13 +590,41 @@ impl MonitoringEnv {
         let v = action.v_m_s.clamp(0.0, task.v_max_m_s);
         let w = action.w_rad_s.clamp(-task.w_max_rad_s, task.w_max_rad_s);
         let action_clamped = v != action.v_m_s || w != action.w_rad_s;
-
         let set_point = SetPoint {
             v_m_s: v,
             w_rad_s: w,
             hold_z_m,
         };
-        let report = episode.world.step(&set_point, task.physics_substeps);
+        Ok((set_point, action_clamped))
+    }
+
+    /// The rest of a step after its physics: [`MonitoringEnv::finish_advance`], the domain's
+    /// sensor, [`MonitoringEnv::complete`] (what [`MonitoringEnv::step`] does after
+    /// [`World::step`]).
+    pub(crate) fn finish_step(&mut self, report: StepReport, action_clamped: bool) -> StepResult {
+        let pending = self.finish_advance(report, action_clamped);
+        if pending.needs_observation {
+            self.sense();
+        }
+        self.complete(pending)
+    }
+
+    /// The world of the running episode.
+    pub(crate) fn world_mut(&mut self) -> Option<&mut World> {
+        self.episode.as_mut().map(|e| &mut e.world)
+    }
+
+    /// What follows the physics of a step: targets, uncertainty, reward and statistics.
+    pub(crate) fn finish_advance(
+        &mut self,
+        report: StepReport,
+        action_clamped: bool,
+    ) -> PendingStep {
+        let task = &self.scene.task;
+        let episode = self
+            .episode
+            .as_mut()
+            .expect("finish_advance follows begin_advance");
         let dt = task.control_dt_s();
         episode.targets.advance(dt);
 
@@ -623,7 +689,7 @@ impl MonitoringEnv {
         }
         let (step, time_s) = (stats.steps, stats.time_s);
         episode.done = terminated || truncated;
-        Ok(PendingStep {
+        PendingStep {
             reward,
             terminated,
             truncated,
@@ -638,7 +704,7 @@ impl MonitoringEnv {
                 pursued: episode.targets.pursued(),
                 action_clamped,
             },
-        })
+        }
     }
 
     /// Where the domain's sensor is now (None before the first reset).

@@ -24,7 +24,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use crate::error::{Error, Result};
-use crate::physics::{Contact, VehicleParams};
+use crate::physics::{Contact, SharedTank, Tank, VehicleParams, World};
 use crate::rng;
 use crate::scene::{Domain, Scene};
 use crate::step_pool::StepPool;
@@ -127,9 +127,13 @@ impl SeededEnv {
 
     /// One step with a normalised action in [-1, 1]^2 (see [`Action::from_unit`]).
     pub fn step_unit(&mut self, action: [f32; 2]) -> Result<StepResult> {
-        let task = &self.env.scene().task;
-        let action = Action::from_unit(action, task.v_max_m_s, task.w_max_rad_s);
+        let action = self.action_from_unit(action);
         self.env.step(action)
+    }
+
+    fn action_from_unit(&self, action: [f32; 2]) -> Action {
+        let task = &self.env.scene().task;
+        Action::from_unit(action, task.v_max_m_s, task.w_max_rad_s)
     }
 }
 
@@ -378,10 +382,29 @@ impl<'a> StepRows<'a> {
     }
 }
 
-/// Envs per block in a parallel step. The threads end a call at most one block apart (the
-/// last to finish holds the others at the barrier for the rest of its block), so blocks are
-/// small: two envs, some 70 us of work, against well under a microsecond to take one.
-const ENVS_PER_BLOCK: usize = 2;
+/// The most envs whose vehicles share one rapier tank. One rapier step's fixed cost is most of
+/// a lone vehicle's substep, and a tank of 16 to 64 vehicles steps each for about a quarter of
+/// it; beyond a few dozen the gain flattens while the tank's state outgrows the caches.
+const MAX_GROUP: usize = 32;
+
+/// The threads a step of `n_envs` uses: `threads`, but a few envs per thread at least (below
+/// that a thread costs more than it saves).
+fn active_threads(threads: usize, n_envs: usize) -> usize {
+    threads.clamp(1, n_envs.div_ceil(4).max(1))
+}
+
+/// Envs per group (one tank, one block of work): on one thread as many as [`MAX_GROUP`]; on
+/// several, at least two blocks per thread, so that a thread that falls behind leaves work to
+/// the others (the threads end a call at most one block apart).
+fn group_size(n_envs: usize, threads: usize) -> usize {
+    let per_thread = n_envs.div_ceil(threads);
+    let size = if threads == 1 {
+        per_thread
+    } else {
+        per_thread.div_ceil(2)
+    };
+    size.clamp(1, MAX_GROUP)
+}
 
 /// How many envs ahead a thread prefetches the state of (see [`crate::prefetch`]): two, so
 /// that it arrives while the env in between steps (some 25 us each).
@@ -458,20 +481,17 @@ impl Slot {
         Ok(())
     }
 
-    fn step_into(
+    /// Writes a step's result to row `i`, and ends the episode (resetting under SAME_STEP)
+    /// if the step did.
+    fn record(
         &mut self,
-        action: [f32; 2],
+        result: StepResult,
         mode: AutoReset,
         i: usize,
         rows: &mut StepRows<'_>,
         o: usize,
         t: usize,
     ) -> Result<()> {
-        rows.episode_done[i] = false;
-        if self.needs_reset {
-            return self.reset_into(None, i, rows, o, t);
-        }
-        let result = self.env.step_unit(action)?;
         rows.observations[i * o..(i + 1) * o].copy_from_slice(&result.observation.values);
         rows.rewards[i] = result.reward;
         rows.terminated[i] = result.terminated;
@@ -505,9 +525,69 @@ impl Slot {
     }
 }
 
+/// One step of a group of envs whose vehicles share `tank`: each env's action becomes its
+/// set-point, one [`World::step_together`] moves all their vehicles, then each env finishes
+/// its step (targets, reward, sensor, observation) and writes its row; an env whose episode
+/// ended (under NEXT_STEP) resets instead. The results are those of [`SeededEnv::step_unit`]
+/// on each env alone, bit for bit.
+#[allow(clippy::too_many_arguments)]
+fn step_group(
+    slots: &mut [Slot],
+    actions_unit: &[f32],
+    tank: &SharedTank,
+    mode: AutoReset,
+    rows: &mut StepRows<'_>,
+    o: usize,
+    t: usize,
+) -> Result<()> {
+    let mut begun = Vec::with_capacity(slots.len());
+    for (i, slot) in slots.iter_mut().enumerate() {
+        rows.episode_done[i] = false;
+        if slot.needs_reset {
+            slot.reset_into(None, i, rows, o, t)?;
+            begun.push(None);
+        } else {
+            let action = slot
+                .env
+                .action_from_unit([actions_unit[2 * i], actions_unit[2 * i + 1]]);
+            begun.push(Some(slot.env.env.begin_advance(action)?));
+        }
+    }
+    let substeps = match slots.first() {
+        Some(slot) => slot.env.env().scene().task.physics_substeps,
+        None => return Ok(()),
+    };
+    let mut worlds: Vec<_> = slots
+        .iter_mut()
+        .zip(&begun)
+        .filter_map(|(slot, b)| {
+            let (set_point, _) = (*b)?;
+            Some((slot.env.env.world_mut()?, set_point))
+        })
+        .collect();
+    let mut reports = World::step_together(tank, &mut worlds, substeps)?.into_iter();
+    drop(worlds);
+    for i in 0..slots.len() {
+        if let Some(ahead) = slots.get(i + PREFETCH_AHEAD) {
+            ahead.env.env().prefetch();
+        }
+        let Some((_, action_clamped)) = begun[i] else {
+            continue;
+        };
+        let report = reports.next().expect("one report per world stepped");
+        let result = slots[i].env.env.finish_step(report, action_clamped);
+        slots[i].record(result, mode, i, rows, o, t)?;
+    }
+    Ok(())
+}
+
 /// `n` envs of one scene and domain, stepped together (see the module docs).
 pub struct VectorEnv {
     slots: Vec<Slot>,
+    /// Envs `g * group_size ..` have their vehicles in `tanks[g]`; a group is one block of
+    /// work, stepped by one thread.
+    tanks: Vec<SharedTank>,
+    group_size: usize,
     autoreset: AutoReset,
     threads: usize,
     /// `threads - 1` workers kept for the env's life (None for one thread).
@@ -531,21 +611,26 @@ impl VectorEnv {
                 "a vector environment needs at least one env (num_envs >= 1)".into(),
             ));
         }
+        let threads = if threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            threads
+        };
+        let group_size = group_size(n_envs, active_threads(threads, n_envs));
         let first = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+        let dt_s = scene.task.physics_dt_s();
+        let tanks: Vec<SharedTank> = (0..n_envs.div_ceil(group_size))
+            .map(|_| Tank::shared(scene, dt_s))
+            .collect();
         let slots: Vec<Slot> = (0..n_envs)
-            .map(|_| Slot {
-                env: SeededEnv::new(first.fresh_twin()),
+            .map(|i| Slot {
+                env: SeededEnv::new(first.fresh_twin_in(tanks[i / group_size].clone())),
                 needs_reset: false,
                 episode_return: 0.0,
                 episode_length: 0,
                 episode_start: Instant::now(),
             })
             .collect();
-        let threads = if threads == 0 {
-            std::thread::available_parallelism().map_or(1, |n| n.get())
-        } else {
-            threads
-        };
         let pool = if threads > 1 {
             Some(
                 // The calling thread takes blocks too (see `parallel`).
@@ -560,6 +645,8 @@ impl VectorEnv {
             observation_len: slots[0].env.env().observation_len(),
             n_targets: scene.targets.count,
             slots,
+            tanks,
+            group_size,
             autoreset,
             threads,
             pool,
@@ -601,9 +688,12 @@ impl VectorEnv {
             )));
         }
         let (o, t) = (self.observation_len, self.n_targets);
-        self.parallel(rows, |slot, i, rows, global| {
-            rows.episode_done[i] = false;
-            slot.reset_into(seeds[global], i, rows, o, t)
+        self.parallel(rows, |slots, rows, first, _| {
+            for (i, slot) in slots.iter_mut().enumerate() {
+                rows.episode_done[i] = false;
+                slot.reset_into(seeds[first + i], i, rows, o, t)?;
+            }
+            Ok(())
         })
     }
 
@@ -633,9 +723,9 @@ impl VectorEnv {
             )));
         }
         let (o, t, mode) = (self.observation_len, self.n_targets, self.autoreset);
-        self.parallel(rows, |slot, i, rows, global| {
-            let a = [actions_unit[2 * global], actions_unit[2 * global + 1]];
-            slot.step_into(a, mode, i, rows, o, t)
+        self.parallel(rows, |slots, rows, first, tank| {
+            let actions = &actions_unit[2 * first..2 * (first + slots.len())];
+            step_group(slots, actions, tank, mode, rows, o, t)
         })
     }
 
@@ -679,44 +769,26 @@ impl VectorEnv {
         }
     }
 
-    /// Runs `f(slot, row_in_block, rows_of_block, env_index)` for every env. The envs are cut
-    /// into blocks of a few; each thread (the caller and the workers) owns a contiguous run of
-    /// them and, when done with it, takes what is left of the others' from their back ends: a
-    /// thread that wakes late or is descheduled for a while (a VM's vCPU often is) leaves its
-    /// blocks to the others instead of holding up the whole call. Each env writes only its own
-    /// rows, so which thread steps it changes nothing in the results. The first error (by env
-    /// index) wins.
+    /// Runs `f(slots, rows_of_block, first_env_index, tank)` for every group of envs (one
+    /// block of work each, the envs whose vehicles share `tank`). Each thread (the caller and
+    /// the workers) owns a contiguous run of blocks and, when done with it, takes what is left
+    /// of the others' from their back ends: a thread that wakes late or is descheduled for a
+    /// while (a VM's vCPU often is) leaves its blocks to the others instead of holding up the
+    /// whole call. Each env writes only its own rows, so which thread steps it changes nothing
+    /// in the results. The first error (by env index) wins.
     fn parallel<F>(&mut self, rows: StepRows<'_>, f: F) -> Result<()>
     where
-        F: Fn(&mut Slot, usize, &mut StepRows<'_>, usize) -> Result<()> + Sync,
+        F: Fn(&mut [Slot], &mut StepRows<'_>, usize, &SharedTank) -> Result<()> + Sync,
     {
         let (o, t) = (self.observation_len, self.n_targets);
         let threads = self.active_threads();
-        // `after(j)` prefetches the j-th env past the end of `slots` (the next block's).
-        let run = |slots: &mut [Slot],
-                   mut rows: StepRows<'_>,
-                   first: usize,
-                   after: &dyn Fn(usize)|
-         -> Result<()> {
-            for i in 0..slots.len() {
-                match slots.get(i + PREFETCH_AHEAD) {
-                    Some(ahead) => ahead.env.env().prefetch(),
-                    None => after(i + PREFETCH_AHEAD - slots.len()),
-                }
-                f(&mut slots[i], i, &mut rows, first + i)?;
-            }
-            Ok(())
-        };
-        let Some(pool) = self.pool.as_mut().filter(|_| threads > 1) else {
-            return run(&mut self.slots, rows, 0, &|_| {});
-        };
-        let block = ENVS_PER_BLOCK;
-        let mut blocks = Vec::with_capacity(self.slots.len().div_ceil(block));
+        let group = self.group_size;
+        let mut blocks = Vec::with_capacity(self.tanks.len());
         let mut rest_slots: &mut [Slot] = &mut self.slots;
         let mut rest_rows = rows;
         let mut first = 0;
         while !rest_slots.is_empty() {
-            let take = block.min(rest_slots.len());
+            let take = group.min(rest_slots.len());
             let (s, s_rest) = rest_slots.split_at_mut(take);
             let (r, r_rest) = rest_rows.split_at(take, o, t);
             // The block's work until a thread takes it, then its result.
@@ -725,6 +797,25 @@ impl VectorEnv {
             rest_rows = r_rest;
             first += take;
         }
+        let tanks = &self.tanks;
+        let run_block = |k: usize| {
+            let mut cell = blocks[k].lock().unwrap_or_else(|e| e.into_inner());
+            if let Some((s, mut r, first)) = cell.0.take() {
+                cell.1 = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    f(s, &mut r, first, &tanks[k])
+                }))
+                .unwrap_or_else(|_| {
+                    Err(Error::State("a vector env worker thread panicked".into()))
+                });
+            }
+        };
+        let Some(pool) = self.pool.as_mut().filter(|_| threads > 1) else {
+            (0..blocks.len()).for_each(run_block);
+            return blocks
+                .into_iter()
+                .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
+                .collect();
+        };
         // Each participant (the caller first) owns a contiguous run of blocks and takes them
         // from its front; one whose run is done takes from the back of another's. So each
         // thread writes its own stretch of the output rows (two threads writing rows side by
@@ -740,29 +831,6 @@ impl VectorEnv {
                 )
             })
             .collect();
-        let run_block = |k: usize| {
-            // The next block is most often this thread's next; one that another thread holds
-            // is left alone.
-            let after = |j: usize| {
-                if let Some(Ok(next)) = blocks.get(k + 1).map(|m| m.try_lock())
-                    && let Some((slots, _, _)) = &next.0
-                    && let Some(ahead) = slots.get(j)
-                {
-                    ahead.env.env().prefetch();
-                }
-            };
-            let mut cell = blocks[k].lock().unwrap_or_else(|e| e.into_inner());
-            if let Some((s, r, first)) = cell.0.take() {
-                drop(cell);
-                let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    run(s, r, first, &after)
-                }))
-                .unwrap_or_else(|_| {
-                    Err(Error::State("a vector env worker thread panicked".into()))
-                });
-                blocks[k].lock().unwrap_or_else(|e| e.into_inner()).1 = result;
-            }
-        };
         let take_blocks = |participant: usize| {
             let own = &runs[participant % participants];
             while let Some(k) = own.take_front() {
@@ -785,7 +853,7 @@ impl VectorEnv {
     /// The threads a step uses: `threads`, but a few envs per thread at least (below that a
     /// thread costs more than it saves).
     pub fn active_threads(&self) -> usize {
-        self.threads.clamp(1, self.slots.len().div_ceil(4).max(1))
+        active_threads(self.threads, self.slots.len())
     }
 }
 
@@ -800,23 +868,19 @@ mod tests {
     }
 
     /// Steps `n` stand-alone envs with the same actions as the vector env and compares.
-    fn compare(mode: AutoReset, threads: usize) {
-        // 13 envs: three threads share seven blocks of two, the last one short.
+    fn compare(mode: AutoReset, threads: usize, domain: Domain) {
+        // 13 envs: one group of 13 on one thread, groups of 4 (the last one short) on two,
+        // of 3 on three.
         let (n, steps) = (13, 130);
+        eprintln!("compare {mode:?} {threads} {domain:?}");
         let scene = scene();
         let vehicle = VehicleParams::builtin();
-        let mut venv = VectorEnv::new(&scene, Domain::Air, &vehicle, n, mode, threads).unwrap();
+        let mut venv = VectorEnv::new(&scene, domain, &vehicle, n, mode, threads).unwrap();
         let mut buf = StepBuffers::for_env(&venv);
         let seeds: Vec<Option<u64>> = (0..n as u64).map(|i| Some(100 + i)).collect();
         venv.reset(&seeds, buf.rows()).unwrap();
         let mut singles: Vec<SeededEnv> = (0..n)
-            .map(|_| {
-                SeededEnv::new(MonitoringEnv::new(
-                    scene.clone(),
-                    Domain::Air,
-                    vehicle.clone(),
-                ))
-            })
+            .map(|_| SeededEnv::new(MonitoringEnv::new(scene.clone(), domain, vehicle.clone())))
             .collect();
         let o = venv.observation_len();
         let mut pending_reset = vec![false; n];
@@ -824,10 +888,17 @@ mod tests {
             let obs = s.reset(Some(100 + i as u64)).unwrap();
             assert_eq!(obs.values, buf.observations[i * o..(i + 1) * o]);
         }
-        let mut ends = 0;
+        let (mut ends, mut collisions) = (0, 0);
         for k in 0..steps {
+            // Mostly full ahead, so that vehicles reach the walls and obstacles.
             let actions: Vec<f32> = (0..2 * n)
-                .map(|j| ((k * 7 + j * 13) % 17) as f32 / 8.0 - 1.0)
+                .map(|j| {
+                    if j % 2 == 0 && (k + j) % 5 != 0 {
+                        1.0
+                    } else {
+                        ((k * 7 + j * 13) % 17) as f32 / 8.0 - 1.0
+                    }
+                })
                 .collect();
             venv.step(&actions, buf.rows()).unwrap();
             for (i, s) in singles.iter_mut().enumerate() {
@@ -841,6 +912,7 @@ mod tests {
                 }
                 let r = s.step_unit([actions[2 * i], actions[2 * i + 1]]).unwrap();
                 assert_eq!(r.reward, buf.rewards[i], "env {i} step {k}");
+                collisions += r.info.collided as usize;
                 assert_eq!(r.terminated, buf.terminated[i]);
                 assert_eq!(r.truncated, buf.truncated[i]);
                 if r.terminated || r.truncated {
@@ -862,18 +934,41 @@ mod tests {
                     }
                 } else {
                     assert!(!buf.episode_done[i]);
+                    if r.observation.values != row {
+                        let d: Vec<_> = r
+                            .observation
+                            .values
+                            .iter()
+                            .zip(row)
+                            .enumerate()
+                            .filter(|(_, (a, b))| a != b)
+                            .map(|(j, (a, b))| (j, *a, *b))
+                            .collect();
+                        eprintln!(
+                            "DIFF env {i} step {k}: {} of {}: {:?}",
+                            d.len(),
+                            row.len(),
+                            &d[..d.len().min(8)]
+                        );
+                    }
                     assert_eq!(r.observation.values, row, "env {i} step {k}");
                 }
             }
         }
         assert!(ends >= n * 2, "every env ended several episodes ({ends})");
+        assert!(
+            collisions >= n,
+            "vehicles hit walls and obstacles ({collisions})"
+        );
     }
 
     #[test]
-    fn vector_env_equals_single_envs_in_both_modes_and_any_thread_count() {
-        for mode in [AutoReset::NextStep, AutoReset::SameStep] {
-            for threads in [1, 2, 3] {
-                compare(mode, threads);
+    fn vector_env_equals_single_envs_in_both_modes_both_domains_and_any_thread_count() {
+        for domain in [Domain::Air, Domain::Water] {
+            for mode in [AutoReset::NextStep, AutoReset::SameStep] {
+                for threads in [1, 2, 3] {
+                    compare(mode, threads, domain);
+                }
             }
         }
     }

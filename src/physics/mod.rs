@@ -15,9 +15,11 @@ pub mod controller;
 pub mod fluid;
 pub mod vehicle;
 
+use std::sync::{Arc, Mutex, MutexGuard};
+
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, MassProperties, PhysicsWorld, RigidBodyBuilder,
-    RigidBodyHandle,
+    ColliderBuilder, ColliderHandle, Group, InteractionGroups, InteractionTestMode, MassProperties,
+    PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
 };
 
 use crate::math::{Quat, Vec3};
@@ -84,13 +86,68 @@ pub struct StepReport {
     pub substeps: u32,
 }
 
-/// The rapier3d world of one scene in one domain.
-pub struct World {
+/// The rapier3d world of one scene: the tank's floor, walls and obstacles, and the vehicles in
+/// it. A [`World`] usually has a tank of its own; the envs of a vector env share one per group
+/// ([`SharedTank`]), their vehicles kept apart by collision groups, so one rapier step (and its
+/// fixed cost, most of a lone vehicle's) moves them all. Nothing couples the vehicles, and each
+/// one's motion is the same bit for bit as alone in a tank (tested in `vector`).
+pub struct Tank {
     rapier: PhysicsWorld,
+    /// The tank's and obstacles' colliders, for naming what a vehicle touched.
+    static_colliders: Vec<(ColliderHandle, Contact)>,
+}
+
+/// A tank that several worlds' vehicles live in; one thread at a time steps it (the lock is
+/// never contended: a vector env's group is one unit of work).
+pub type SharedTank = Arc<Mutex<Tank>>;
+
+/// Vehicles touch the tank's colliders and never each other.
+const VEHICLE_GROUPS: InteractionGroups =
+    InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And);
+const STATIC_GROUPS: InteractionGroups =
+    InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
+
+impl Tank {
+    pub fn new(scene: &Scene, substep_dt_s: f32) -> Tank {
+        let mut rapier = PhysicsWorld::new();
+        rapier.gravity = Vec3::ZERO; // the fluid model applies weight itself (see step 4 above)
+        rapier.integration_parameters.dt = substep_dt_s;
+        // Contacts only ever end an episode, so one solver iteration is enough.
+        rapier.integration_parameters.num_solver_iterations = 1;
+        let static_colliders = add_static_colliders(&mut rapier, scene);
+        Tank {
+            rapier,
+            static_colliders,
+        }
+    }
+
+    pub fn shared(scene: &Scene, substep_dt_s: f32) -> SharedTank {
+        Arc::new(Mutex::new(Tank::new(scene, substep_dt_s)))
+    }
+
+    /// The vehicles in the tank.
+    pub fn vehicles(&self) -> usize {
+        self.rapier.bodies.len()
+    }
+}
+
+/// A world's tank: its own, or a share of one.
+enum TankRef {
+    Own(Box<Tank>),
+    Shared(SharedTank),
+}
+
+/// One vehicle in a rapier tank, in one domain: the vehicle's body and collider, the medium's
+/// forces on it, its low-level controller.
+pub struct World {
+    tank: TankRef,
+    v: Vehicle,
+}
+
+/// A world's vehicle and what drives it (the tank apart, so that both can be borrowed).
+struct Vehicle {
     vehicle: RigidBodyHandle,
     vehicle_collider: ColliderHandle,
-    /// The tank's and obstacles' colliders, for naming what the vehicle touched.
-    static_colliders: Vec<(ColliderHandle, Contact)>,
     fluid: Box<dyn FluidModel>,
     controller: LowLevelController,
     /// Per body axis, the share of an applied force (torque) that accelerates the rigid body.
@@ -100,8 +157,14 @@ pub struct World {
     substeps_taken: u64,
 }
 
+fn lock(tank: &SharedTank) -> MutexGuard<'_, Tank> {
+    // A panic while the tank was locked leaves it as rapier left it; the env that panicked
+    // reports the panic, and the others' state in the tank is whole.
+    tank.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 impl World {
-    /// Builds the world; `flow_rng` drives the wind or current.
+    /// Builds the world in a tank of its own; `flow_rng` drives the wind or current.
     pub fn new(
         scene: &Scene,
         domain: Domain,
@@ -110,74 +173,107 @@ impl World {
         substep_dt_s: f32,
         flow_rng: SimRng,
     ) -> World {
-        let mut rapier = PhysicsWorld::new();
-        rapier.gravity = Vec3::ZERO; // the fluid model applies weight itself (see step 4 above)
-        rapier.integration_parameters.dt = substep_dt_s;
-        // Contacts only ever end an episode, so one solver iteration is enough.
-        rapier.integration_parameters.num_solver_iterations = 1;
-        let static_colliders = add_static_colliders(&mut rapier, scene);
+        let mut tank = Box::new(Tank::new(scene, substep_dt_s));
+        let (vehicle_handle, vehicle_collider) = insert_vehicle(&mut tank, vehicle, start);
+        World::with_vehicle(
+            TankRef::Own(tank),
+            (vehicle_handle, vehicle_collider),
+            scene,
+            domain,
+            vehicle,
+            substep_dt_s,
+            flow_rng,
+        )
+    }
 
+    /// Builds the world with its vehicle in a shared tank (of the same scene); the vehicle
+    /// leaves the tank when the world is dropped.
+    pub fn new_in(
+        tank: &SharedTank,
+        scene: &Scene,
+        domain: Domain,
+        vehicle: &VehicleParams,
+        start: StartPose,
+        flow_rng: SimRng,
+    ) -> World {
+        let (handles, substep_dt_s) = {
+            let mut t = lock(tank);
+            let dt = t.rapier.integration_parameters.dt;
+            (insert_vehicle(&mut t, vehicle, start), dt)
+        };
+        World::with_vehicle(
+            TankRef::Shared(tank.clone()),
+            handles,
+            scene,
+            domain,
+            vehicle,
+            substep_dt_s,
+            flow_rng,
+        )
+    }
+
+    fn with_vehicle(
+        tank: TankRef,
+        (vehicle_handle, vehicle_collider): (RigidBodyHandle, ColliderHandle),
+        scene: &Scene,
+        domain: Domain,
+        vehicle: &VehicleParams,
+        substep_dt_s: f32,
+        flow_rng: SimRng,
+    ) -> World {
         let body = &vehicle.body;
-        let rb = RigidBodyBuilder::dynamic()
-            .translation(Vec3::new(start.x_m, start.y_m, start.z_m))
-            .rotation(Vec3::new(0.0, 0.0, start.yaw_rad))
-            .gravity_scale(0.0)
-            .can_sleep(false)
-            .additional_mass_properties(MassProperties::new(
-                Vec3::ZERO,
-                body.mass_kg,
-                Vec3::from(body.inertia_kg_m2),
-            ));
-        let [hx, hy, hz] = body.half_extents_m;
-        let (vehicle_handle, vehicle_collider) =
-            rapier.insert(rb, ColliderBuilder::cuboid(hx, hy, hz).density(0.0));
-
         let fluid = fluid_model(domain, scene, vehicle, flow_rng);
         let (added_mass, added_inertia) = fluid.added_mass();
         let mass = Vec3::splat(body.mass_kg);
         let inertia = Vec3::from(body.inertia_kg_m2);
         let controller = LowLevelController::new(vehicle, domain, fluid.hover_force_n());
         World {
-            rapier,
-            vehicle: vehicle_handle,
-            vehicle_collider,
-            static_colliders,
-            fluid,
-            controller,
-            force_scale: mass / (mass + added_mass),
-            torque_scale: inertia / (inertia + added_inertia),
-            substep_dt_s,
-            substeps_taken: 0,
+            tank,
+            v: Vehicle {
+                vehicle: vehicle_handle,
+                vehicle_collider,
+                fluid,
+                controller,
+                force_scale: mass / (mass + added_mass),
+                torque_scale: inertia / (inertia + added_inertia),
+                substep_dt_s,
+                substeps_taken: 0,
+            },
+        }
+    }
+
+    /// Whether this world's vehicle is in `tank`.
+    pub fn is_in(&self, tank: &SharedTank) -> bool {
+        matches!(&self.tank, TankRef::Shared(t) if Arc::ptr_eq(t, tank))
+    }
+
+    fn read_tank<R>(&self, f: impl FnOnce(&Tank) -> R) -> R {
+        match &self.tank {
+            TankRef::Own(t) => f(t),
+            TankRef::Shared(t) => f(&lock(t)),
         }
     }
 
     pub fn domain(&self) -> Domain {
-        self.fluid.domain()
+        self.v.fluid.domain()
     }
 
     pub fn fluid(&self) -> &dyn FluidModel {
-        self.fluid.as_ref()
+        self.v.fluid.as_ref()
     }
 
     /// Simulated time since the start (s).
     pub fn time_s(&self) -> f64 {
-        self.substeps_taken as f64 * self.substep_dt_s as f64
+        self.v.substeps_taken as f64 * self.v.substep_dt_s as f64
     }
 
     pub fn substep_dt_s(&self) -> f32 {
-        self.substep_dt_s
+        self.v.substep_dt_s
     }
 
     pub fn body_state(&self) -> BodyState {
-        let rb = &self.rapier.bodies[self.vehicle];
-        BodyState {
-            position: rb.translation(),
-            rotation: *rb.rotation(),
-            linvel_m_s: rb.linvel(),
-            angvel_rad_s: rb.angvel(),
-        }
+        self.read_tank(|t| self.v.body_state_in(t))
     }
-
     /// Closed loop: `substeps` physics substeps tracking `set_point`.
     pub fn step(&mut self, set_point: &SetPoint, substeps: u32) -> StepReport {
         self.run(substeps, |controller, body, dt| {
@@ -196,58 +292,83 @@ impl World {
         substeps: u32,
         mut actuator: impl FnMut(&mut LowLevelController, &BodyState, f32) -> Wrench,
     ) -> StepReport {
+        let World { tank, v } = self;
+        let mut guard;
+        let tank: &mut Tank = match tank {
+            TankRef::Own(t) => t,
+            TankRef::Shared(t) => {
+                guard = lock(t);
+                &mut guard
+            }
+        };
         let mut report = StepReport::default();
         for _ in 0..substeps {
-            let dt = self.substep_dt_s;
-            self.fluid.advance(dt);
-            let body = self.body_state();
-            let total = actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body);
-            if !(total.force_n.is_finite() && total.torque_n_m.is_finite()) {
-                report.non_finite = true;
-                report.non_finite_cause = "the actuator and fluid forces became non-finite";
+            if !v.before_substep(tank, &mut actuator, &mut report) {
                 break;
             }
-            self.apply(&body.rotation, total);
-            self.rapier.step();
-            self.substeps_taken += 1;
-            report.substeps += 1;
-            // rapier quarantines (freezes) a body whose state goes non-finite: surface it.
-            if !self.body_state().is_finite()
-                || self.rapier.quarantine().bodies().contains(&self.vehicle)
-            {
-                report.non_finite = true;
-                report.non_finite_cause = "the vehicle's state became non-finite in the solver";
-                break;
-            }
-            if let Some(contact) = self.contact() {
-                report.collided = true;
-                report.contact = Some(contact);
+            tank.rapier.step();
+            if !v.after_substep(tank, &mut report) {
                 break;
             }
         }
         report
     }
 
-    fn apply(&mut self, rotation: &Quat, total: Wrench) {
-        let inv = rotation.inverse();
-        let force = *rotation * ((inv * total.force_n) * self.force_scale);
-        let torque = *rotation * ((inv * total.torque_n_m) * self.torque_scale);
-        let rb = &mut self.rapier.bodies[self.vehicle];
-        rb.reset_forces(true);
-        rb.reset_torques(true);
-        rb.add_force(force, true);
-        rb.add_torque(torque, true);
+    /// Closed loop for many worlds in one shared tank: each world's `substeps` substeps
+    /// tracking its set-point, all moved by one rapier step per substep. The same reports, and
+    /// the same motion bit for bit, as [`World::step`] on each; a vehicle whose substeps end
+    /// early (a contact, a blow-up) is disabled in the tank for the rest of the call, where
+    /// alone it would simply not be stepped (its episode is over).
+    pub fn step_together(
+        tank: &SharedTank,
+        worlds: &mut [(&mut World, SetPoint)],
+        substeps: u32,
+    ) -> crate::error::Result<Vec<StepReport>> {
+        if let Some(i) = worlds.iter().position(|(w, _)| !w.is_in(tank)) {
+            return Err(crate::error::Error::State(format!(
+                "step_together: world {i} is not in the tank stepped"
+            )));
+        }
+        let mut t = lock(tank);
+        let tank: &mut Tank = &mut t;
+        let mut reports = vec![StepReport::default(); worlds.len()];
+        let mut active: Vec<bool> = vec![true; worlds.len()];
+        for _ in 0..substeps {
+            for (k, (world, set_point)) in worlds.iter_mut().enumerate() {
+                if active[k] {
+                    let mut actuator =
+                        |c: &mut LowLevelController, b: &BodyState, dt| c.command(set_point, b, dt);
+                    if !world.v.before_substep(tank, &mut actuator, &mut reports[k]) {
+                        active[k] = false;
+                        world.v.disable_in(tank);
+                    }
+                }
+            }
+            if !active.iter().any(|a| *a) {
+                break;
+            }
+            tank.rapier.step();
+            for (k, (world, _)) in worlds.iter_mut().enumerate() {
+                if active[k] && !world.v.after_substep(tank, &mut reports[k]) {
+                    active[k] = false;
+                    world.v.disable_in(tank);
+                }
+            }
+        }
+        Ok(reports)
     }
 
-    /// Prefetches the state a step reads first (the vehicle's body and collider).
+    /// Prefetches the state a step reads first (the world itself and its fluid model).
     pub fn prefetch(&self) {
         crate::prefetch::prefetch(self);
-        crate::prefetch::prefetch(self.fluid.as_ref());
-        if let Some(rb) = self.rapier.bodies.get(self.vehicle) {
-            crate::prefetch::prefetch(rb);
-        }
-        if let Some(co) = self.rapier.colliders.get(self.vehicle_collider) {
-            crate::prefetch::prefetch(co);
+        crate::prefetch::prefetch(self.v.fluid.as_ref());
+        if let TankRef::Own(t) = &self.tank {
+            if let Some(rb) = t.rapier.bodies.get(self.v.vehicle) {
+                crate::prefetch::prefetch(rb);
+            }
+            if let Some(co) = t.rapier.colliders.get(self.v.vehicle_collider) {
+                crate::prefetch::prefetch(co);
+            }
         }
     }
 
@@ -258,7 +379,83 @@ impl World {
 
     /// The static collider (wall, floor, obstacle) the vehicle touches, if any.
     pub fn contact(&self) -> Option<Contact> {
-        self.rapier
+        self.read_tank(|t| self.v.contact_in(t))
+    }
+}
+
+impl Vehicle {
+    fn body_state_in(&self, tank: &Tank) -> BodyState {
+        let rb = &tank.rapier.bodies[self.vehicle];
+        BodyState {
+            position: rb.translation(),
+            rotation: *rb.rotation(),
+            linvel_m_s: rb.linvel(),
+            angvel_rad_s: rb.angvel(),
+        }
+    }
+
+    /// Takes the vehicle out of the simulation (its pose stays as it is).
+    fn disable_in(&self, tank: &mut Tank) {
+        if let Some(rb) = tank.rapier.bodies.get_mut(self.vehicle) {
+            rb.set_enabled(false);
+        }
+    }
+
+    /// A substep's first half: the medium, the actuators, the forces on the body. False (and
+    /// the report says why) when the forces are not finite: the substep is not taken.
+    fn before_substep(
+        &mut self,
+        tank: &mut Tank,
+        actuator: &mut impl FnMut(&mut LowLevelController, &BodyState, f32) -> Wrench,
+        report: &mut StepReport,
+    ) -> bool {
+        let dt = self.substep_dt_s;
+        self.fluid.advance(dt);
+        let body = self.body_state_in(tank);
+        let total = actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body);
+        if !(total.force_n.is_finite() && total.torque_n_m.is_finite()) {
+            report.non_finite = true;
+            report.non_finite_cause = "the actuator and fluid forces became non-finite";
+            return false;
+        }
+        self.apply(tank, &body.rotation, total);
+        true
+    }
+
+    /// A substep's second half, after the rapier step: false (and the report says why) when
+    /// the vehicle blew up or touched something.
+    fn after_substep(&mut self, tank: &Tank, report: &mut StepReport) -> bool {
+        self.substeps_taken += 1;
+        report.substeps += 1;
+        // rapier quarantines (freezes) a body whose state goes non-finite: surface it.
+        if !self.body_state_in(tank).is_finite()
+            || tank.rapier.quarantine().bodies().contains(&self.vehicle)
+        {
+            report.non_finite = true;
+            report.non_finite_cause = "the vehicle's state became non-finite in the solver";
+            return false;
+        }
+        if let Some(contact) = self.contact_in(tank) {
+            report.collided = true;
+            report.contact = Some(contact);
+            return false;
+        }
+        true
+    }
+
+    fn apply(&self, tank: &mut Tank, rotation: &Quat, total: Wrench) {
+        let inv = rotation.inverse();
+        let force = *rotation * ((inv * total.force_n) * self.force_scale);
+        let torque = *rotation * ((inv * total.torque_n_m) * self.torque_scale);
+        let rb = &mut tank.rapier.bodies[self.vehicle];
+        rb.reset_forces(true);
+        rb.reset_torques(true);
+        rb.add_force(force, true);
+        rb.add_torque(torque, true);
+    }
+
+    fn contact_in(&self, tank: &Tank) -> Option<Contact> {
+        tank.rapier
             .narrow_phase
             .contact_pairs_with(self.vehicle_collider)
             .find(|pair| {
@@ -271,12 +468,57 @@ impl World {
                 } else {
                     pair.collider1
                 };
-                self.static_colliders
+                tank.static_colliders
                     .iter()
                     .find(|(h, _)| *h == other)
                     .map_or(Contact::Floor, |(_, c)| *c)
             })
     }
+}
+
+impl Drop for World {
+    /// A vehicle in a shared tank leaves it with its world.
+    fn drop(&mut self) {
+        if let TankRef::Shared(tank) = &self.tank {
+            let mut t = lock(tank);
+            let w = &mut t.rapier;
+            w.bodies.remove(
+                self.v.vehicle,
+                &mut w.islands,
+                &mut w.colliders,
+                &mut w.impulse_joints,
+                &mut w.multibody_joints,
+                &mut w.soft_bodies,
+                true,
+            );
+        }
+    }
+}
+
+/// The vehicle's rigid body and collider, level at `start`, at rest.
+fn insert_vehicle(
+    tank: &mut Tank,
+    vehicle: &VehicleParams,
+    start: StartPose,
+) -> (RigidBodyHandle, ColliderHandle) {
+    let body = &vehicle.body;
+    let rb = RigidBodyBuilder::dynamic()
+        .translation(Vec3::new(start.x_m, start.y_m, start.z_m))
+        .rotation(Vec3::new(0.0, 0.0, start.yaw_rad))
+        .gravity_scale(0.0)
+        .can_sleep(false)
+        .additional_mass_properties(MassProperties::new(
+            Vec3::ZERO,
+            body.mass_kg,
+            Vec3::from(body.inertia_kg_m2),
+        ));
+    let [hx, hy, hz] = body.half_extents_m;
+    tank.rapier.insert(
+        rb,
+        ColliderBuilder::cuboid(hx, hy, hz)
+            .density(0.0)
+            .collision_groups(VEHICLE_GROUPS),
+    )
 }
 
 /// Floor, four walls and the obstacles, as standalone colliders (on no rigid body), each with
@@ -293,7 +535,10 @@ fn add_static_colliders(
     );
     // Standalone colliders, on no body: rapier's body sets and solver buffers then hold the
     // vehicle alone, which a vector env's many worlds feel in the caches.
-    let at = |c: ColliderBuilder, x: f32, y: f32, z: f32| c.translation(Vec3::new(x, y, z));
+    let at = |c: ColliderBuilder, x: f32, y: f32, z: f32| {
+        c.translation(Vec3::new(x, y, z))
+            .collision_groups(STATIC_GROUPS)
+    };
     let mut named = Vec::with_capacity(5 + scene.obstacles.len());
     let floor = rapier.insert_collider(
         at(
