@@ -18,8 +18,8 @@ pub mod vehicle;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use rapier3d::prelude::{
-    ColliderBuilder, ColliderHandle, Group, InteractionGroups, InteractionTestMode, MassProperties,
-    PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
+    Collider, ColliderBuilder, ColliderHandle, Group, InteractionGroups, InteractionTestMode,
+    MassProperties, PhysicsWorld, RigidBody, RigidBodyBuilder, RigidBodyHandle,
 };
 
 use crate::math::{Quat, Vec3};
@@ -155,6 +155,12 @@ struct Vehicle {
     torque_scale: Vec3,
     substep_dt_s: f32,
     substeps_taken: u64,
+    /// Set when the vehicle has left a shared tank before its world ended (its substeps
+    /// stopped early, in [`World::step_together`]): its last state and contact.
+    left: Option<(BodyState, Option<Contact>)>,
+    /// The body and collider of a vehicle of a shared tank that has not moved yet (see
+    /// [`World::new_in`]).
+    waiting: Option<Box<(RigidBody, Collider)>>,
 }
 
 fn lock(tank: &SharedTank) -> MutexGuard<'_, Tank> {
@@ -196,20 +202,21 @@ impl World {
         start: StartPose,
         flow_rng: SimRng,
     ) -> World {
-        let (handles, substep_dt_s) = {
-            let mut t = lock(tank);
-            let dt = t.rapier.integration_parameters.dt;
-            (insert_vehicle(&mut t, vehicle, start), dt)
-        };
-        World::with_vehicle(
+        let substep_dt_s = lock(tank).rapier.integration_parameters.dt;
+        let mut world = World::with_vehicle(
             TankRef::Shared(tank.clone()),
-            handles,
+            (RigidBodyHandle::invalid(), ColliderHandle::invalid()),
             scene,
             domain,
             vehicle,
             substep_dt_s,
             flow_rng,
-        )
+        );
+        // The vehicle enters the tank at its first step: a body that sat in the tank while the
+        // others moved would not be the one a fresh world steps (rapier's steps leave their
+        // mark on a body at rest, down to the last bit).
+        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start)));
+        world
     }
 
     fn with_vehicle(
@@ -238,6 +245,8 @@ impl World {
                 torque_scale: inertia / (inertia + added_inertia),
                 substep_dt_s,
                 substeps_taken: 0,
+                left: None,
+                waiting: None,
             },
         }
     }
@@ -272,7 +281,13 @@ impl World {
     }
 
     pub fn body_state(&self) -> BodyState {
-        self.read_tank(|t| self.v.body_state_in(t))
+        if let Some(waiting) = &self.v.waiting {
+            return body_state_of(&waiting.0);
+        }
+        match &self.v.left {
+            Some((state, _)) => *state,
+            None => self.read_tank(|t| self.v.body_state_in(t)),
+        }
     }
     /// Closed loop: `substeps` physics substeps tracking `set_point`.
     pub fn step(&mut self, set_point: &SetPoint, substeps: u32) -> StepReport {
@@ -293,6 +308,10 @@ impl World {
         mut actuator: impl FnMut(&mut LowLevelController, &BodyState, f32) -> Wrench,
     ) -> StepReport {
         let World { tank, v } = self;
+        if v.left.is_some() {
+            // Out of its tank: its episode is over, nothing moves it any more.
+            return StepReport::default();
+        }
         let mut guard;
         let tank: &mut Tank = match tank {
             TankRef::Own(t) => t,
@@ -301,6 +320,7 @@ impl World {
                 &mut guard
             }
         };
+        v.enter(tank);
         let mut report = StepReport::default();
         for _ in 0..substeps {
             if !v.before_substep(tank, &mut actuator, &mut report) {
@@ -317,8 +337,8 @@ impl World {
     /// Closed loop for many worlds in one shared tank: each world's `substeps` substeps
     /// tracking its set-point, all moved by one rapier step per substep. The same reports, and
     /// the same motion bit for bit, as [`World::step`] on each; a vehicle whose substeps end
-    /// early (a contact, a blow-up) is disabled in the tank for the rest of the call, where
-    /// alone it would simply not be stepped (its episode is over).
+    /// early (a contact, a blow-up) leaves the tank there, keeping its last state, where alone
+    /// it would simply not be stepped again (its episode is over).
     pub fn step_together(
         tank: &SharedTank,
         worlds: &mut [(&mut World, SetPoint)],
@@ -331,6 +351,9 @@ impl World {
         }
         let mut t = lock(tank);
         let tank: &mut Tank = &mut t;
+        for (world, _) in worlds.iter_mut() {
+            world.v.enter(tank);
+        }
         let mut reports = vec![StepReport::default(); worlds.len()];
         let mut active: Vec<bool> = vec![true; worlds.len()];
         for _ in 0..substeps {
@@ -340,7 +363,7 @@ impl World {
                         |c: &mut LowLevelController, b: &BodyState, dt| c.command(set_point, b, dt);
                     if !world.v.before_substep(tank, &mut actuator, &mut reports[k]) {
                         active[k] = false;
-                        world.v.disable_in(tank);
+                        world.v.leave(tank, None);
                     }
                 }
             }
@@ -351,7 +374,7 @@ impl World {
             for (k, (world, _)) in worlds.iter_mut().enumerate() {
                 if active[k] && !world.v.after_substep(tank, &mut reports[k]) {
                     active[k] = false;
-                    world.v.disable_in(tank);
+                    world.v.leave(tank, reports[k].contact);
                 }
             }
         }
@@ -379,26 +402,35 @@ impl World {
 
     /// The static collider (wall, floor, obstacle) the vehicle touches, if any.
     pub fn contact(&self) -> Option<Contact> {
-        self.read_tank(|t| self.v.contact_in(t))
+        if self.v.waiting.is_some() {
+            return None;
+        }
+        match &self.v.left {
+            Some((_, contact)) => *contact,
+            None => self.read_tank(|t| self.v.contact_in(t)),
+        }
     }
 }
 
 impl Vehicle {
     fn body_state_in(&self, tank: &Tank) -> BodyState {
-        let rb = &tank.rapier.bodies[self.vehicle];
-        BodyState {
-            position: rb.translation(),
-            rotation: *rb.rotation(),
-            linvel_m_s: rb.linvel(),
-            angvel_rad_s: rb.angvel(),
+        body_state_of(&tank.rapier.bodies[self.vehicle])
+    }
+
+    /// A waiting vehicle enters the tank.
+    fn enter(&mut self, tank: &mut Tank) {
+        if let Some(waiting) = self.waiting.take() {
+            let (rb, co) = *waiting;
+            (self.vehicle, self.vehicle_collider) = tank.rapier.insert(rb, co);
         }
     }
 
-    /// Takes the vehicle out of the simulation (its pose stays as it is).
-    fn disable_in(&self, tank: &mut Tank) {
-        if let Some(rb) = tank.rapier.bodies.get_mut(self.vehicle) {
-            rb.set_enabled(false);
-        }
+    /// Takes the vehicle out of the tank, keeping its last state and contact: the others in
+    /// the tank step on as if it had never been there (a disabled body would change the
+    /// tank's active set, and with it the solver's order of the others' contacts).
+    fn leave(&mut self, tank: &mut Tank, contact: Option<Contact>) {
+        self.left = Some((self.body_state_in(tank), contact));
+        remove_vehicle(tank, self.vehicle);
     }
 
     /// A substep's first half: the medium, the actuators, the forces on the body. False (and
@@ -476,23 +508,35 @@ impl Vehicle {
     }
 }
 
+fn body_state_of(rb: &RigidBody) -> BodyState {
+    BodyState {
+        position: rb.translation(),
+        rotation: *rb.rotation(),
+        linvel_m_s: rb.linvel(),
+        angvel_rad_s: rb.angvel(),
+    }
+}
+
 impl Drop for World {
     /// A vehicle in a shared tank leaves it with its world.
     fn drop(&mut self) {
-        if let TankRef::Shared(tank) = &self.tank {
-            let mut t = lock(tank);
-            let w = &mut t.rapier;
-            w.bodies.remove(
-                self.v.vehicle,
-                &mut w.islands,
-                &mut w.colliders,
-                &mut w.impulse_joints,
-                &mut w.multibody_joints,
-                &mut w.soft_bodies,
-                true,
-            );
+        if let (TankRef::Shared(tank), None, None) = (&self.tank, &self.v.left, &self.v.waiting) {
+            remove_vehicle(&mut lock(tank), self.v.vehicle);
         }
     }
+}
+
+fn remove_vehicle(tank: &mut Tank, vehicle: RigidBodyHandle) {
+    let w = &mut tank.rapier;
+    w.bodies.remove(
+        vehicle,
+        &mut w.islands,
+        &mut w.colliders,
+        &mut w.impulse_joints,
+        &mut w.multibody_joints,
+        &mut w.soft_bodies,
+        true,
+    );
 }
 
 /// The vehicle's rigid body and collider, level at `start`, at rest.
@@ -501,6 +545,12 @@ fn insert_vehicle(
     vehicle: &VehicleParams,
     start: StartPose,
 ) -> (RigidBodyHandle, ColliderHandle) {
+    let (rb, co) = build_vehicle(vehicle, start);
+    tank.rapier.insert(rb, co)
+}
+
+/// The vehicle's rigid body and collider, level at `start`, at rest, not yet in a tank.
+fn build_vehicle(vehicle: &VehicleParams, start: StartPose) -> (RigidBody, Collider) {
     let body = &vehicle.body;
     let rb = RigidBodyBuilder::dynamic()
         .translation(Vec3::new(start.x_m, start.y_m, start.z_m))
@@ -513,12 +563,10 @@ fn insert_vehicle(
             Vec3::from(body.inertia_kg_m2),
         ));
     let [hx, hy, hz] = body.half_extents_m;
-    tank.rapier.insert(
-        rb,
-        ColliderBuilder::cuboid(hx, hy, hz)
-            .density(0.0)
-            .collision_groups(VEHICLE_GROUPS),
-    )
+    let co = ColliderBuilder::cuboid(hx, hy, hz)
+        .density(0.0)
+        .collision_groups(VEHICLE_GROUPS);
+    (rb.build(), co.build())
 }
 
 /// Floor, four walls and the obstacles, as standalone colliders (on no rigid body), each with
