@@ -12,6 +12,14 @@
 //! holds them. A non-finite action anywhere in the batch refuses the whole step, before any
 //! env moves.
 //!
+//! The envs are cut into groups of up to 32 (two or more per thread), and the vehicles of a
+//! group live in one rapier tank ([`SharedTank`]), kept apart by collision groups: one rapier
+//! step per substep moves them all ([`World::step_together`]), where each alone would pay the
+//! step's fixed cost (the solver's set-up, most of a lone vehicle's substep) for itself. A
+//! vehicle enters its tank at its episode's first step and leaves when the episode ends, so
+//! each one's motion is the one a tank of its own gives, bit for bit (tested below against
+//! stand-alone envs, with collisions and resets, in both domains and both autoreset modes).
+//!
 //! Autoreset follows Gymnasium's two modes ([`AutoReset`]): `NextStep` (an env whose episode
 //! ended is reset by the next call, which ignores its action and returns its first
 //! observation with reward 0) and `SameStep` (it is reset in the call where its episode ends:

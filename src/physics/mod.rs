@@ -10,6 +10,9 @@
 //!    diagonal added-mass matrix (its Coriolis terms are neglected, as is usual at these speeds);
 //! 5. `reset_forces`/`reset_torques`, `add_force`/`add_torque`, and one rapier step;
 //! 6. contacts between the vehicle and any static collider are checked.
+//!
+//! A [`World`] is one vehicle in a [`Tank`]: its own, or one it shares with other worlds'
+//! vehicles (a vector env's group), which [`World::step_together`] steps all at once.
 
 pub mod controller;
 pub mod fluid;
