@@ -12,7 +12,7 @@
 //! holds them. A non-finite action anywhere in the batch refuses the whole step, before any
 //! env moves.
 //!
-//! The envs are cut into groups of up to 32 (two or more per thread), and the vehicles of a
+//! The envs are cut into groups of up to 32 (a thread's share of them), and the vehicles of a
 //! group live in one rapier tank ([`SharedTank`]), kept apart by collision groups: one rapier
 //! step per substep moves them all ([`World::step_together`]), where each alone would pay the
 //! step's fixed cost (the solver's set-up, most of a lone vehicle's substep) for itself. A
@@ -401,17 +401,13 @@ fn active_threads(threads: usize, n_envs: usize) -> usize {
     threads.clamp(1, n_envs.div_ceil(4).max(1))
 }
 
-/// Envs per group (one tank, one block of work): on one thread as many as [`MAX_GROUP`]; on
-/// several, at least two blocks per thread, so that a thread that falls behind leaves work to
-/// the others (the threads end a call at most one block apart).
+/// Envs per group (one tank, one block of work): each thread's share, up to [`MAX_GROUP`]. A
+/// thread that falls behind then leaves a whole block to the others (a share of 32 envs, about
+/// 0.4 ms of work, at most), which costs less than the smaller tanks that finer blocks would
+/// need: against half-shares, 1.21x the steps/s at 16 envs on two threads and 1.04x at 64
+/// (medians of 10 interleaved rounds, better in 9 of each).
 fn group_size(n_envs: usize, threads: usize) -> usize {
-    let per_thread = n_envs.div_ceil(threads);
-    let size = if threads == 1 {
-        per_thread
-    } else {
-        per_thread.div_ceil(2)
-    };
-    size.clamp(1, MAX_GROUP)
+    n_envs.div_ceil(threads).clamp(1, MAX_GROUP)
 }
 
 /// How many envs ahead a thread prefetches the state of (see [`crate::prefetch`]): two, so
@@ -877,8 +873,8 @@ mod tests {
 
     /// Steps `n` stand-alone envs with the same actions as the vector env and compares.
     fn compare(mode: AutoReset, threads: usize, domain: Domain) {
-        // 13 envs: one group of 13 on one thread, groups of 4 (the last one short) on two,
-        // of 3 on three.
+        // 13 envs: one group of 13 on one thread, groups of 7 and 6 on two, of 5, 5 and 3 on
+        // three.
         let (n, steps) = (13, 300);
         // Long enough episodes for the vehicles to reach the walls and obstacles.
         let mut scene = scene();
