@@ -131,11 +131,6 @@ impl Tank {
     pub fn shared(scene: &Scene, substep_dt_s: f32) -> SharedTank {
         Arc::new(Mutex::new(Tank::new(scene, substep_dt_s)))
     }
-
-    /// The vehicles in the tank.
-    pub fn vehicles(&self) -> usize {
-        self.rapier.bodies.len()
-    }
 }
 
 /// A world's tank: its own, or a share of one.
@@ -187,10 +182,11 @@ impl World {
         flow_rng: SimRng,
     ) -> World {
         let mut tank = Box::new(Tank::new(scene, substep_dt_s));
-        let (vehicle_handle, vehicle_collider) = insert_vehicle(&mut tank, vehicle, start);
+        let (rb, co) = build_vehicle(vehicle, start);
+        let handles = tank.rapier.insert(rb, co);
         World::with_vehicle(
             TankRef::Own(tank),
-            (vehicle_handle, vehicle_collider),
+            handles,
             scene,
             domain,
             vehicle,
@@ -296,6 +292,7 @@ impl World {
             None => self.read_tank(|t| self.v.body_state_in(t)),
         }
     }
+
     /// Closed loop: `substeps` physics substeps tracking `set_point`.
     pub fn step(&mut self, set_point: &SetPoint, substeps: u32) -> StepReport {
         self.run(substeps, |controller, body, dt| {
@@ -544,16 +541,6 @@ fn remove_vehicle(tank: &mut Tank, vehicle: RigidBodyHandle) {
         &mut w.soft_bodies,
         true,
     );
-}
-
-/// The vehicle's rigid body and collider, level at `start`, at rest.
-fn insert_vehicle(
-    tank: &mut Tank,
-    vehicle: &VehicleParams,
-    start: StartPose,
-) -> (RigidBodyHandle, ColliderHandle) {
-    let (rb, co) = build_vehicle(vehicle, start);
-    tank.rapier.insert(rb, co)
 }
 
 /// The vehicle's rigid body and collider, level at `start`, at rest, not yet in a tank.
