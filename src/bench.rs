@@ -437,9 +437,9 @@ pub fn bench_dsac(
     config: &crate::agents::dsac::DsacConfig,
     obs_dim: usize,
     updates: usize,
-    device: crate::agents::dsac::algorithm::LearnerDevice,
+    device: crate::learn::dsac::algorithm::LearnerDevice,
 ) -> crate::error::Result<DsacBenchReport> {
-    use crate::agents::dsac::algorithm::{Batch, Learner};
+    use crate::learn::dsac::algorithm::{Batch, Learner};
     use rand_distr::{Distribution, StandardNormal};
 
     let b = config.batch_size;

@@ -16,6 +16,7 @@ mod config;
 pub mod demo;
 pub mod error;
 pub mod eval;
+pub mod learn;
 pub mod physics;
 mod prefetch;
 pub mod render;

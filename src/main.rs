@@ -6,7 +6,7 @@ use std::sync::Mutex;
 
 use clap::{Parser, Subcommand};
 
-use huauv::agents::dsac::train::TrainOptions;
+use huauv::learn::dsac::train::TrainOptions;
 use huauv::agents::policy_by_name;
 use huauv::bench::bench_env;
 use huauv::demo::{EvalOptions, JobObserver};
@@ -205,86 +205,86 @@ impl EvalArgs {
 #[derive(clap::Args)]
 struct DistillArgs {
     /// The policy to imitate: any policy name (guarded:dsac, guarded:pursuit, oracle, ...).
-    #[arg(long, default_value = "guarded:dsac")]
+    #[arg(help_heading = "Run", long, default_value = "guarded:dsac")]
     teacher: String,
     /// Where the student starts: dsac (the shipped actor), dsac:PATH, or new (fresh weights).
-    #[arg(long, default_value = "dsac")]
+    #[arg(help_heading = "Run", long, default_value = "dsac")]
     student: String,
     /// With --student new: a TOML file of DSAC settings (as `train --config`) whose network
     /// settings the new student takes (hidden, sector_scale, target_order, target_velocity,
     /// range_memory_*, residual).
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     student_config: Option<PathBuf>,
     /// Built-in scenes or scene files, comma-separated (environment i in the (i mod n)-th).
-    #[arg(long, default_value = "env1,env2")]
+    #[arg(help_heading = "Run", long, default_value = "env1,env2")]
     scene: String,
     /// The domain the student learns in (the paper trains in air only).
-    #[arg(long, default_value = "air")]
+    #[arg(help_heading = "Run", long, default_value = "air")]
     domain: String,
     /// The run folder (new); the last round's policy is written in it (`dsac:FOLDER`), each
     /// round's in FOLDER/rounds/NN.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     out: PathBuf,
     /// A TOML file of distillation settings (any subset; see `DistillConfig`). Flags below
     /// override it.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     config: Option<PathBuf>,
     /// DAgger rounds (collect, then fit).
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     rounds: Option<usize>,
     /// Environment steps gathered per round, over all environments.
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     steps_per_round: Option<u64>,
     /// Adam steps on the dataset after each round's collection.
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     updates_per_round: Option<usize>,
     /// beta: the teacher drives a step of round r with probability beta^r.
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     teacher_share: Option<f32>,
     /// The number of the first round (to go on from an earlier distillation's student, with
     /// `--student dsac:RUN/rounds/NN`, where it ended).
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     first_round: Option<usize>,
     /// The weight of a step on which the teacher's guard changed its policy's command.
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     guard_weight: Option<f32>,
     /// The share of episodes in which the student sees only the sonar's sectors (the teacher
     /// sees them all).
-    #[arg(long)]
+    #[arg(help_heading = "Imitation", hide_short_help = true, long)]
     narrow_view_share: Option<f32>,
     /// In those episodes the teacher sees the narrow view too, and so drives (and its guard
     /// acts) as it would under water.
-    #[arg(long)]
+    #[arg(help_heading = "Imitation", hide_short_help = true, long)]
     narrow_view_teacher: bool,
     /// The share of episodes in which the student drives through a safety guard of its own,
     /// as when it is evaluated guarded (the teacher labels the states it reaches so).
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     student_guard_share: Option<f32>,
     /// Where the student's own guard (run on every step) changes the student's command, the
     /// label is that guarded command instead of the teacher's: the student learns to correct
     /// its own intent, as its guard would.
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     own_guard_labels: bool,
     /// Clearance (m) the student's own guard keeps beyond the usual margin.
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     own_guard_margin: Option<f32>,
     /// In the narrow-view episodes, the clearance (m) the student's own guard keeps beyond the
     /// usual margin, in place of --own-guard-margin.
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     own_guard_margin_narrow: Option<f32>,
     /// How the student's command is scored against its label: squared (the labels' mean fits
     /// best) or absolute (their median: the majority wins where labels disagree).
-    #[arg(long)]
-    imitation_loss: Option<huauv::agents::dsac::distill::ImitationLoss>,
+    #[arg(help_heading = "Imitation", hide_short_help = true, long)]
+    imitation_loss: Option<huauv::learn::distill::ImitationLoss>,
     /// Seeds the episodes, the mixing of teacher and student, the minibatches and a new
     /// student's first weights.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     seed: Option<u64>,
 }
 
 impl DistillArgs {
-    fn options(&self) -> Result<huauv::agents::dsac::distill::DistillOptions> {
-        use huauv::agents::dsac::distill::{DistillConfig, DistillOptions};
+    fn options(&self) -> Result<huauv::learn::distill::DistillOptions> {
+        use huauv::learn::distill::{DistillConfig, DistillOptions};
         let mut config = match &self.config {
             Some(path) => DistillConfig::from_file(path)?,
             None => DistillConfig::default(),
@@ -333,7 +333,7 @@ fn distill(args: &DistillArgs) -> Result<()> {
         )
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
-    let outcome = huauv::agents::dsac::distill::run(&options, &mut |record| {
+    let outcome = huauv::learn::distill::run(&options, &mut |record| {
         bar.set_position(record.round as u64 + 1);
         bar.set_message(format!(
             "fresh error {:.4}, collisions {}/{}",
@@ -349,147 +349,147 @@ fn distill(args: &DistillArgs) -> Result<()> {
 struct TrainArgs {
     /// A built-in scene (env1, env2) or a path to a scene .toml file; a comma-separated list
     /// trains in several at once (worker i in the (i mod n)-th).
-    #[arg(long, default_value = "env1")]
+    #[arg(help_heading = "Run", long, default_value = "env1")]
     scene: String,
     /// The training domain (the paper trains in air only).
-    #[arg(long, default_value = "air")]
+    #[arg(help_heading = "Run", long, default_value = "air")]
     domain: String,
     /// Stop when this many episodes have finished (all workers together; a resumed run counts
     /// the episodes it already has).
-    #[arg(long, default_value_t = 2500)]
+    #[arg(help_heading = "Run", long, default_value_t = 2500)]
     episodes: u64,
     /// The run folder (new); or give --resume instead.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     out: Option<PathBuf>,
     /// Continue the run in this folder from its checkpoint.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     resume: Option<PathBuf>,
     /// A TOML file of DSAC settings (any subset; see `DsacConfig`). Flags below override it.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     config: Option<PathBuf>,
     /// Parallel workers K.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     workers: Option<usize>,
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     seed: Option<u64>,
     /// Control steps per training episode (default: the scene's horizon).
-    #[arg(long)]
+    #[arg(help_heading = "Episode", hide_short_help = true, long)]
     episode_steps: Option<u32>,
     /// Updates per environment step (the update-to-data ratio).
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     updates_per_step: Option<f32>,
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     warmup_steps: Option<u64>,
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     batch_size: Option<usize>,
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     hidden: Option<usize>,
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     quantiles: Option<usize>,
     /// Quantile fractions: fixed (midpoints; the default) or iqn (sampled per row).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     fractions: Option<String>,
     /// Keep a soft-updated target actor for the target's next action.
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     target_actor: bool,
     /// How the networks see the targets: pursued-first (the default: the pursued target's
     /// values first, the others by falling sigma) or given (the environment's order).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     target_order: Option<String>,
     /// How the range sectors enter the networks: linear (as observed; the default) or sqrt
     /// (more resolution near obstacles).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     sector_scale: Option<String>,
     /// Give the networks the targets' velocities too (by default they see the paper's
     /// positions-only input).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     target_velocity: bool,
     /// Train through the safety guard (Bug2's escape reflex, braking cap and deflection) that
     /// the policy will act under (`--policy guarded:dsac:RUN`). The default; the flag is kept
     /// so that older command lines still run.
-    #[arg(long, conflicts_with = "unguarded")]
+    #[arg(help_heading = "Guard", hide_short_help = true, long, conflicts_with = "unguarded")]
     guarded: bool,
     /// Train the bare network, without the safety guard (`guarded = false`).
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     unguarded: bool,
     /// Through the guard: which command the buffer holds where the guard overrides the
     /// network: executed (the guard's; the default) or proposed (the network's own, the guard
     /// being part of the environment).
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     guard_action: Option<String>,
     /// Through the guard: reward added on each step the guard changes the command (negative:
     /// a penalty, so the network learns to need it less; 0 by default).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long, allow_hyphen_values = true)]
     guard_penalty: Option<f32>,
     /// Through the guard: weight of an imitation term in the actor's loss that pulls the
     /// network's action towards the guard's command where the guard overrode it (so that it
     /// needs the guard less; 0 by default).
-    #[arg(long)]
+    #[arg(help_heading = "Guard", hide_short_help = true, long)]
     guard_imitation: Option<f32>,
     /// Remember range returns for this long (s; 0, the default: not at all): the networks'
     /// sectors also read the returns seen in the last S seconds, placed in the world frame
     /// from the observation's own pose, so that a riser the sonar has passed is not forgotten
     /// (`range_memory_s`; the policy acts so wherever it is loaded).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     range_memory: Option<f32>,
     /// With --range-memory: returns nearer than this are remembered (m; 5 by default).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     range_memory_reach: Option<f32>,
     /// With --range-memory: which sectors read the memory: nearer (every sector, the nearer of
     /// what it sees and what is remembered; the default) or blind (only those that see nothing).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     range_memory_fill: Option<String>,
     /// When a training episode ends: fixed (after --episode-steps or a collision; the
     /// default), first-visit (at the first uncertainty reset or a collision: the paper's
     /// goal-reaching episodes) or visit-continue (each reset is terminal for the learner, but
     /// the vehicle carries on).
-    #[arg(long)]
+    #[arg(help_heading = "Episode", hide_short_help = true, long)]
     episode_end: Option<String>,
     /// A residual actor: none (the default: the actor's action is the command) or pursuit (the
     /// command is pure pursuit's plus the actor's correction, so learning starts from the
     /// heuristic; the policy acts so wherever it is loaded).
-    #[arg(long)]
+    #[arg(help_heading = "Network", hide_short_help = true, long)]
     residual: Option<String>,
     /// A checkpoint every this many updates.
-    #[arg(long)]
+    #[arg(help_heading = "Run", long)]
     checkpoint_every: Option<u64>,
     /// Reward shaping for training only: this much reward per metre of progress towards the
     /// pursued target (`approach_reward_per_m`, 2 by default; evaluation never shapes).
-    #[arg(long)]
+    #[arg(help_heading = "Episode", hide_short_help = true, long)]
     approach_reward: Option<f32>,
     /// Reward shaping for training only: this much reward per metre that the sensor's nearest
     /// reading is inside --clearance-margin (negative: a penalty; `task.clearance_reward_per_m`).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(help_heading = "Episode", hide_short_help = true, long, allow_hyphen_values = true)]
     clearance_reward: Option<f32>,
     /// The clearance (m) inside which --clearance-reward applies.
-    #[arg(long)]
+    #[arg(help_heading = "Episode", hide_short_help = true, long)]
     clearance_margin: Option<f32>,
     /// With --rerun: record a deterministic episode of the current actor every N episodes.
-    #[arg(long, default_value_t = 100)]
+    #[arg(help_heading = "Telemetry", hide_short_help = true, long, default_value_t = 100)]
     record_every: u64,
     /// save:PATH.rrd or connect:HOST:PORT (repeatable): training metrics and recorded episodes.
-    #[arg(long = "rerun", value_name = "SINK")]
+    #[arg(help_heading = "Telemetry", hide_short_help = true, long = "rerun", value_name = "SINK")]
     sinks: Vec<String>,
     /// Where the learner runs: cpu (burn flex) or wgpu (needs the `gpu` cargo feature). The
     /// workers act on the CPU either way.
-    #[arg(long, default_value = "cpu")]
+    #[arg(help_heading = "Run", long, default_value = "cpu")]
     device: String,
     /// Start the actor from this policy folder (a distilled student, or a run) instead of fresh
     /// weights, taking its network settings; it acts from the first step (no random warm-up
     /// unless --warmup-steps asks for one).
-    #[arg(long, value_name = "POLICY_DIR")]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long, value_name = "POLICY_DIR")]
     init_actor: Option<PathBuf>,
     /// With --init-actor: the log standard deviation its actor starts with in every state (a
     /// distilled actor was taught only its means).
-    #[arg(long, allow_hyphen_values = true)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long, allow_hyphen_values = true)]
     init_log_std: Option<f32>,
     /// The first N updates train the critics only, holding the actor and the temperature (so
     /// that an --init-actor's first steps follow a critic that knows it).
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     actor_frozen_updates: Option<u64>,
     /// Weight of a pull of the actor towards the actions its buffer holds (TD3+BC's term), so
     /// that an --init-actor is left only as far as the critic's evidence pulls. 0: off.
-    #[arg(long)]
+    #[arg(help_heading = "Schedule", hide_short_help = true, long)]
     behaviour_imitation: Option<f32>,
 }
 
@@ -711,9 +711,9 @@ fn main() -> ExitCode {
         Some(Command::Distill(args)) => distill(&args),
         Some(Command::ExportPolicy { run, out }) => (|| {
             let dir = huauv::agents::dsac::policy_dir(&run);
-            let state = dir.join(huauv::agents::dsac::checkpoint::STATE_FILE);
+            let state = dir.join(huauv::learn::dsac::checkpoint::STATE_FILE);
             let notes = format!("exported from {} by huauv export-policy", run.display());
-            huauv::agents::dsac::checkpoint::export_policy(&dir, &out, &notes)?;
+            huauv::learn::dsac::checkpoint::export_policy(&dir, &out, &notes)?;
             println!("wrote {} (from {})", out.display(), state.display());
             Ok(())
         })(),
@@ -793,7 +793,7 @@ fn main() -> ExitCode {
                 fractions: fractions.parse()?,
                 ..Default::default()
             };
-            let device: huauv::agents::dsac::algorithm::LearnerDevice = device.parse()?;
+            let device: huauv::learn::dsac::algorithm::LearnerDevice = device.parse()?;
             print!(
                 "{}",
                 huauv::bench::bench_dsac(&config, 45, updates, device)?
@@ -1203,7 +1203,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         last_return: f64::NAN,
         last_sigma: f64::NAN,
     };
-    let outcome = huauv::agents::dsac::train::run(&args.options(), &mut observer);
+    let outcome = huauv::learn::dsac::train::run(&args.options(), &mut observer);
     bar.finish_and_clear();
     let outcome = outcome?;
     print!("{outcome}");
@@ -1220,11 +1220,11 @@ struct TrainProgress<'a> {
     last_sigma: f64,
 }
 
-impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
+impl huauv::learn::dsac::train::TrainObserver for TrainProgress<'_> {
     fn on_episode(
         &mut self,
-        record: &huauv::agents::dsac::train::EpisodeRecord,
-        progress: &huauv::agents::dsac::checkpoint::Progress,
+        record: &huauv::learn::dsac::train::EpisodeRecord,
+        progress: &huauv::learn::dsac::checkpoint::Progress,
     ) {
         self.bar.set_position(progress.episodes);
         self.last_return = record.episode_return;
@@ -1233,8 +1233,8 @@ impl huauv::agents::dsac::train::TrainObserver for TrainProgress<'_> {
 
     fn on_update(
         &mut self,
-        stats: &huauv::agents::dsac::algorithm::UpdateStats,
-        progress: &huauv::agents::dsac::checkpoint::Progress,
+        stats: &huauv::learn::dsac::algorithm::UpdateStats,
+        progress: &huauv::learn::dsac::checkpoint::Progress,
     ) {
         if progress.updates % 10 != 0 {
             return;

@@ -5,7 +5,7 @@
 use std::path::Path;
 
 use huauv::agents::Policy;
-use huauv::agents::dsac::distill::{self, DistillConfig, DistillOptions};
+use huauv::learn::distill::{self, DistillConfig, DistillOptions};
 use huauv::agents::dsac::{DsacConfig, DsacPolicy};
 use huauv::scene::Scene;
 use huauv::task::MonitoringEnv;
@@ -170,13 +170,13 @@ fn a_distillation_repeats_bit_for_bit_and_counts_a_guarded_teachers_intervention
         options.new_student.range_memory_s = 20.0;
         options.config.narrow_view_share = 0.5;
         let outcome = distill::run(&options, &mut |_| {}).unwrap();
-        let (_, saved) = huauv::agents::dsac::checkpoint::load_policy(&out).unwrap();
+        let (_, saved) = huauv::agents::dsac::policy_file::load_policy(&out).unwrap();
         assert_eq!(
             saved.range_memory_s, 20.0,
             "the student's memory is saved with it"
         );
         // The weights (the burnpack file also holds per-process parameter ids).
-        let actor = huauv::agents::dsac::checkpoint::load_actor(&out).unwrap();
+        let actor = huauv::agents::dsac::policy_file::load_actor(&out).unwrap();
         (outcome, actor)
     };
     let (a, actor_a) = run("a");
@@ -255,7 +255,7 @@ fn a_residual_student_learns_the_correction_to_its_base_and_acts_through_it() {
         residual < 0.02 && residual < 0.2 * plain,
         "fresh error: residual {residual}, plain {plain}"
     );
-    let (_, saved) = huauv::agents::dsac::checkpoint::load_policy(&residual_out).unwrap();
+    let (_, saved) = huauv::agents::dsac::policy_file::load_policy(&residual_out).unwrap();
     assert_eq!(
         saved.residual,
         huauv::agents::dsac::Residual::Pursuit,

@@ -4,14 +4,16 @@
 mod common;
 
 use common::random_batch;
-use huauv::agents::dsac::algorithm::{
-    Batch, Fractions, Learner, ScalarAdam, flat_parameters, quantile_fractions, quantile_huber,
-    quantile_huber_weighted, soft_update, target_quantiles,
-};
-use huauv::agents::dsac::checkpoint::{self, Progress};
 use huauv::agents::dsac::nets::InferenceActor;
-use huauv::agents::dsac::replay::{ReplayBuffer, Transition};
+use huauv::agents::dsac::policy_file::{self, fnv1a64};
 use huauv::agents::dsac::{DsacConfig, NetworkInput, QuantileFractions, SectorScale, TargetOrder};
+use huauv::learn::dsac::algorithm::{Batch, Learner};
+use huauv::learn::dsac::checkpoint::{self, Progress};
+use huauv::learn::dsac::params::{ScalarAdam, flat_parameters, soft_update};
+use huauv::learn::dsac::quantile::{
+    Fractions, quantile_fractions, quantile_huber, quantile_huber_weighted, target_quantiles,
+};
+use huauv::learn::dsac::replay::{ReplayBuffer, Transition};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -383,7 +385,7 @@ fn round_trip(target_actor: bool, fractions: QuantileFractions) {
     }
     assert_eq!(flat_parameters(&a.actor), flat_parameters(&b.actor));
     // The actor alone, for acting, matches the burn actor.
-    let actor = checkpoint::load_actor(&ckpt).unwrap();
+    let actor = policy_file::load_actor(&ckpt).unwrap();
     let direct = InferenceActor::from_actor(&b.actor);
     assert_eq!(actor.layers[0].weight.len(), direct.layers[0].weight.len());
     std::fs::remove_dir_all(&dir).ok();
@@ -420,7 +422,7 @@ fn the_replay_buffer_is_saved_with_the_checkpoint_and_read_back_exactly() {
     assert_eq!(back.sample(4, &mut r1).obs, buffer.sample(4, &mut r2).obs);
     // Loading the actor does not need the buffer.
     std::fs::remove_file(ckpt.join(checkpoint::REPLAY_FILE)).unwrap();
-    assert!(checkpoint::load_actor(&ckpt).is_ok());
+    assert!(policy_file::load_actor(&ckpt).is_ok());
     let err = checkpoint::load_replay(&ckpt).unwrap_err().to_string();
     assert!(err.contains("replay.bin"), "{err}");
     // A truncated buffer is named.
@@ -479,7 +481,7 @@ fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
     let mid = abytes.len() / 2;
     abytes[mid] ^= 0x55;
     std::fs::write(&actor, &abytes).unwrap();
-    let e = checkpoint::load_actor(&ckpt).err().unwrap().to_string();
+    let e = policy_file::load_actor(&ckpt).err().unwrap().to_string();
     assert!(e.contains("actor.bpk") && e.contains("altered"), "{e}");
     abytes[mid] ^= 0x55;
     std::fs::write(&actor, &abytes).unwrap();
@@ -513,7 +515,7 @@ fn corrupt_truncated_or_mismatched_checkpoints_are_named_errors() {
     for f in st["files"].as_array_mut().unwrap() {
         if f["name"] == "actor.bpk" {
             f["bytes"] = bytes.len().into();
-            f["fnv1a64"] = format!("{:016x}", checkpoint::fnv1a64(&bytes)).into();
+            f["fnv1a64"] = format!("{:016x}", fnv1a64(&bytes)).into();
         }
     }
     std::fs::write(&state, serde_json::to_string(&st).unwrap()).unwrap();
@@ -553,11 +555,11 @@ fn learns_a_tiny_reaching_task(fractions: QuantileFractions, target_actor: bool)
     let obs_dim = 2; // x, and a constant 1
     let mut learner = Learner::new(config.clone(), obs_dim, 2);
     let mut rng = ChaCha8Rng::seed_from_u64(2);
-    let mut replay = huauv::agents::dsac::replay::ReplayBuffer::new(100_000, obs_dim);
+    let mut replay = huauv::learn::dsac::replay::ReplayBuffer::new(100_000, obs_dim);
     let goal = 0.5f32;
     let episode = |actor: Option<&InferenceActor>,
                    rng: &mut ChaCha8Rng,
-                   replay: Option<&mut huauv::agents::dsac::replay::ReplayBuffer>|
+                   replay: Option<&mut huauv::learn::dsac::replay::ReplayBuffer>|
      -> f32 {
         let mut x: f32 = rng.random_range(-1.0..=1.0);
         let mut ret = 0.0;
@@ -580,7 +582,7 @@ fn learns_a_tiny_reaching_task(fractions: QuantileFractions, target_actor: bool)
             let r = -(nx - goal).abs();
             ret += r;
             if let Some(rb) = replay.as_deref_mut() {
-                rb.push(&huauv::agents::dsac::replay::Transition {
+                rb.push(&huauv::learn::dsac::replay::Transition {
                     obs,
                     action: a,
                     reward: r,
@@ -1339,7 +1341,7 @@ fn the_shipped_recipe_file_gives_the_shipped_policys_settings() {
     let recipe =
         DsacConfig::from_file(&root.join("assets/distill/shipped.toml")).expect("the recipe reads");
     let policy = root.join("assets/policies/dsac_air");
-    let (_, shipped) = checkpoint::load_policy(&policy).expect("the shipped policy loads");
+    let (_, shipped) = policy_file::load_policy(&policy).expect("the shipped policy loads");
     let state = read_json(&policy.join("state.json"));
     let notes = state["notes"].as_str().unwrap();
     for flag in [
@@ -1415,7 +1417,7 @@ fn the_squashed_log_probability_stays_exact_where_tanh_saturates() {
     // saturation of f32 tanh; the log-probability must still be the exact Gaussian one minus
     // the exact log-Jacobian (the old `log(1 - tanh^2 + 1e-6)` floored it at log(1e-6)).
     let actor =
-        huauv::agents::dsac::algorithm::seeded_parameters(Actor::new(6, 16, 2, &device), 3, "t");
+        huauv::learn::dsac::params::seeded_parameters(Actor::new(6, 16, 2, &device), 3, "t");
     let obs: Vec<f32> = (0..4 * 6)
         .map(|i| ((i * 7 % 11) as f32 - 5.0) * 40.0)
         .collect();

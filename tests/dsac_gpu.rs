@@ -18,8 +18,9 @@ mod common;
 use common::random_batch;
 
 use huauv::agents::dsac::DsacConfig;
-use huauv::agents::dsac::algorithm::{Learner, LearnerDevice, flat_parameters};
-use huauv::agents::dsac::checkpoint::{self, Progress};
+use huauv::learn::dsac::algorithm::{Learner, LearnerDevice};
+use huauv::learn::dsac::params::flat_parameters;
+use huauv::learn::dsac::checkpoint::{self, Progress};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use huauv::agents::dsac::checkpoint::{fnv1a64, load_policy_from_bytes};
+use huauv::agents::dsac::policy_file::{fnv1a64, load_policy_from_bytes};
 
 fn inputs(target: &str) -> Vec<(PathBuf, Vec<u8>)> {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz");
@@ -60,7 +60,7 @@ fn scene_and_vehicle_and_config_parsers_never_panic() {
     );
     for (path, text) in distill {
         let origin = path.display().to_string();
-        let _ = huauv::agents::dsac::distill::DistillConfig::from_toml_str(&text, &origin);
+        let _ = huauv::learn::distill::DistillConfig::from_toml_str(&text, &origin);
     }
     for (path, text) in texts("train_config") {
         let _ = huauv::agents::dsac::DsacConfig::from_toml_str(&text, &path.display().to_string());

@@ -5,9 +5,9 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use huauv::agents::dsac::algorithm::UpdateStats;
-use huauv::agents::dsac::checkpoint::Progress;
-use huauv::agents::dsac::train::{self, EpisodeRecord, TrainObserver, TrainOptions};
+use huauv::learn::dsac::algorithm::UpdateStats;
+use huauv::learn::dsac::checkpoint::Progress;
+use huauv::learn::dsac::train::{self, EpisodeRecord, TrainObserver, TrainOptions};
 use huauv::agents::policy_by_name;
 use huauv::demo::{CollectedOutput, DemoOptions, EvalOptions, JobObserver, run_demo, run_eval};
 use huauv::physics::VehicleParams;
@@ -444,7 +444,7 @@ fn a_run_started_from_a_policy_acts_with_its_actor_and_takes_its_network_setting
     let first = dir.join("first");
     train::run(&tiny_run(&first), &mut Counts::default()).unwrap();
     let (taught, _) =
-        huauv::agents::dsac::checkpoint::load_policy(&first.join("checkpoint")).unwrap();
+        huauv::agents::dsac::policy_file::load_policy(&first.join("checkpoint")).unwrap();
 
     // Held for its whole run, the second run's actor is the first's with the spread asked for;
     // it takes the first's 16-wide network although the defaults are wider, and acts with it
@@ -464,7 +464,7 @@ fn a_run_started_from_a_policy_acts_with_its_actor_and_takes_its_network_setting
     assert_eq!((config.hidden, config.warmup_steps), (16, 0));
     assert!(outcome.summary.progress.updates > 0);
     let (started, _) =
-        huauv::agents::dsac::checkpoint::load_policy(&second.join("checkpoint")).unwrap();
+        huauv::agents::dsac::policy_file::load_policy(&second.join("checkpoint")).unwrap();
     let scene = Scene::load("env1").unwrap();
     let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
     let obs = env.reset(3);

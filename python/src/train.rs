@@ -10,7 +10,7 @@ use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
 use huauv::agents::dsac::nets::InferenceActor;
-use huauv::agents::dsac::train::{
+use huauv::learn::dsac::train::{
     NoTrainObserver, RoundOutput, TrainOptions, TrainWorker as RustTrainWorker,
     Trainer as RustTrainer, WorkerSpec,
 };
@@ -233,7 +233,7 @@ impl TrainWorker {
 pub fn train_run(py: Python<'_>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<String> {
     let options = options(kwargs)?;
     let outcome =
-        py.detach(|| guarded(|| huauv::agents::dsac::train::run(&options, &mut NoTrainObserver)))?;
+        py.detach(|| guarded(|| huauv::learn::dsac::train::run(&options, &mut NoTrainObserver)))?;
     Ok(outcome.summary.checkpoint.display().to_string())
 }
 

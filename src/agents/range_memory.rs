@@ -202,7 +202,7 @@ impl RangeMemory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agents::dsac::distill::{narrow_view, sonar_sectors};
+    use crate::learn::distill::{narrow_view, sonar_sectors};
     use crate::physics::VehicleParams;
     use crate::scene::Domain;
     use crate::task::{Action, MonitoringEnv};

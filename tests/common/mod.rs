@@ -40,10 +40,10 @@ pub fn random_batch(
     rng: &mut rand_chacha::ChaCha8Rng,
     b: usize,
     obs: usize,
-) -> huauv::agents::dsac::algorithm::Batch {
+) -> huauv::learn::dsac::algorithm::Batch {
     use rand_distr::{Distribution, StandardNormal};
     let mut n = |k: usize| -> Vec<f32> { (0..k).map(|_| StandardNormal.sample(rng)).collect() };
-    huauv::agents::dsac::algorithm::Batch {
+    huauv::learn::dsac::algorithm::Batch {
         obs: n(b * obs),
         action: n(b * 2).iter().map(|v| v.tanh()).collect(),
         reward: n(b),

@@ -16,7 +16,7 @@ pub struct Transition {
     pub done: bool,
     /// Training through the guard: the guard's command (normalised) where it overrode the
     /// network's, None where it let the command through (the target of
-    /// [`DsacConfig::guard_imitation`](super::DsacConfig::guard_imitation)).
+    /// [`DsacConfig::guard_imitation`](crate::agents::dsac::DsacConfig::guard_imitation)).
     #[serde(default)]
     pub guard_command: Option<[f32; 2]>,
 }

@@ -16,6 +16,11 @@
 //! under the real name. The random streams are derived from the seed and the counters, so the
 //! counters are the RNG state.
 
+//!
+//! Acting reads only `state.json`'s header and `actor.bpk`
+//! ([`crate::agents::dsac::policy_file`], which also checks the digests); this module holds the
+//! whole state, the writers, and the learner's and buffer's readers.
+
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
@@ -23,15 +28,17 @@ use burn::prelude::*;
 use burn::store::{BurnpackStore, ModuleSnapshot};
 use serde::{Deserialize, Serialize};
 
-use super::DsacConfig;
-use super::algorithm::{Learner, ScalarAdam, adam};
-use super::nets::{Actor, InferenceActor};
+use super::algorithm::{Learner, adam};
+use super::params::ScalarAdam;
 use super::replay::ReplayBuffer;
+use crate::agents::dsac::DsacConfig;
+use crate::agents::dsac::nets::Actor;
+pub use crate::agents::dsac::policy_file::{CHECKPOINT_DIR, FORMAT_VERSION, STATE_FILE};
+use crate::agents::dsac::policy_file::{
+    FileDigest, StateHeader, corrupt, io, load_network, parse_state, read_checked, read_state,
+    take,
+};
 use crate::error::{Error, Result};
-
-pub const CHECKPOINT_DIR: &str = "checkpoint";
-pub const STATE_FILE: &str = "state.json";
-pub const FORMAT_VERSION: u32 = 1;
 
 const NETWORKS: [&str; 5] = ["actor", "critic1", "critic2", "target1", "target2"];
 const OPTIMISERS: [&str; 3] = ["actor_optim", "critic1_optim", "critic2_optim"];
@@ -45,13 +52,6 @@ pub struct Progress {
     pub rounds: u64,
     /// Episodes started by each worker (their seeds follow from it).
     pub worker_episodes: Vec<u64>,
-}
-
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-struct FileDigest {
-    name: String,
-    bytes: u64,
-    fnv1a64: String,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -75,25 +75,12 @@ struct State {
 
 pub const REPLAY_FILE: &str = "replay.bin";
 
-/// FNV-1a, 64 bits: enough to notice a truncated or altered file.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
-        (h ^ *b as u64).wrapping_mul(0x0100_0000_01B3)
-    })
-}
-
-fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> Error + 'a {
-    move |source| Error::Io {
-        path: path.to_path_buf(),
-        action,
-        source,
+impl StateHeader for State {
+    fn format_version(&self) -> u32 {
+        self.format_version
     }
-}
-
-fn corrupt(path: &Path, why: impl std::fmt::Display) -> Error {
-    Error::Parse {
-        origin: path.display().to_string(),
-        message: format!("corrupt or mismatched checkpoint: {why}"),
+    fn files(&self) -> &[FileDigest] {
+        &self.files
     }
 }
 
@@ -105,21 +92,6 @@ fn network_bytes<M: Module>(m: &M, what: &str) -> Result<Vec<u8>> {
         .get_bytes()
         .map_err(|e| Error::State(format!("cannot encode {what}: {e}")))?;
     Ok(bytes.to_vec())
-}
-
-fn load_network<M: Module>(m: &mut M, bytes: Vec<u8>, path: &Path) -> Result<()> {
-    let mut store = BurnpackStore::from_bytes(Some(burn::tensor::Bytes::from_bytes_vec(bytes)));
-    let applied = m.load_from(&mut store).map_err(|e| corrupt(path, e))?;
-    if !applied.errors.is_empty() || !applied.missing.is_empty() {
-        return Err(corrupt(
-            path,
-            format!(
-                "tensors missing or of the wrong shape: {:?} {:?}",
-                applied.missing, applied.errors
-            ),
-        ));
-    }
-    Ok(())
 }
 
 /// Writes `learner`, `progress` and (when given) the replay buffer as the checkpoint of
@@ -143,11 +115,7 @@ pub fn save(
     let mut write = |name: String, bytes: Vec<u8>| -> Result<()> {
         let path = partial.join(&name);
         std::fs::write(&path, &bytes).map_err(io(&path, "write file"))?;
-        files.push(FileDigest {
-            name,
-            bytes: bytes.len() as u64,
-            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
-        });
+        files.push(FileDigest::of(name, &bytes));
         Ok(())
     };
     let nets: [(&str, Vec<u8>); 5] = [
@@ -219,75 +187,6 @@ pub fn save(
     Ok(final_dir)
 }
 
-/// The file `digest` names in `dir`, if its size and hash are what `state.json` recorded.
-fn read_checked(dir: &Path, digest: &FileDigest) -> Result<Vec<u8>> {
-    let path = dir.join(&digest.name);
-    let bytes = std::fs::read(&path).map_err(io(&path, "read file"))?;
-    let hash = format!("{:016x}", fnv1a64(&bytes));
-    if bytes.len() as u64 != digest.bytes || hash != digest.fnv1a64 {
-        return Err(corrupt(
-            &path,
-            format!(
-                "{} bytes with hash {hash}, state.json expects {} bytes with hash {} (truncated or altered)",
-                bytes.len(),
-                digest.bytes,
-                digest.fnv1a64
-            ),
-        ));
-    }
-    Ok(bytes)
-}
-
-/// Settings whose default changed after checkpoints without them were written, with the value
-/// such a checkpoint was trained with: every run before `guarded` existed was unguarded, and
-/// every run before `approach_reward_per_m` existed took its shaping from the scene.
-const LEGACY_SETTINGS: [(&str, serde_json::Value); 2] = [
-    ("guarded", serde_json::Value::Bool(false)),
-    ("approach_reward_per_m", serde_json::Value::Null),
-];
-
-/// `state.json` text as a [`State`], reading an older checkpoint's settings as it was trained.
-fn parse_state(text: &str, origin: &Path) -> Result<State> {
-    let mut value: serde_json::Value =
-        serde_json::from_str(text).map_err(|e| corrupt(origin, e))?;
-    if let Some(config) = value.get_mut("config").and_then(|c| c.as_object_mut()) {
-        for (field, trained_with) in LEGACY_SETTINGS {
-            config.entry(field).or_insert(trained_with);
-        }
-    }
-    serde_json::from_value(value).map_err(|e| corrupt(origin, e))
-}
-
-/// Reads `state.json` and checks every file it lists (size and hash).
-fn read_state(dir: &Path) -> Result<(State, Vec<(String, Vec<u8>)>)> {
-    let state_path = dir.join(STATE_FILE);
-    let text = crate::config::read_text(&state_path)?;
-    let state = parse_state(&text, &state_path)?;
-    if state.format_version != FORMAT_VERSION {
-        return Err(corrupt(
-            &state_path,
-            format!(
-                "format version {} (this build reads {FORMAT_VERSION})",
-                state.format_version
-            ),
-        ));
-    }
-    let mut contents = Vec::new();
-    for f in &state.files {
-        let bytes = read_checked(dir, f)?;
-        contents.push((f.name.clone(), bytes));
-    }
-    Ok((state, contents))
-}
-
-fn take(contents: &mut Vec<(String, Vec<u8>)>, name: &str, dir: &Path) -> Result<Vec<u8>> {
-    let i = contents
-        .iter()
-        .position(|(n, _)| n == name)
-        .ok_or_else(|| corrupt(&dir.join(STATE_FILE), format!("it lists no {name}")))?;
-    Ok(contents.swap_remove(i).1)
-}
-
 /// The learner and progress of the checkpoint in `dir` (a `checkpoint/` folder), on the CPU.
 pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
     load_on(dir, Device::flex())
@@ -295,7 +194,7 @@ pub fn load(dir: &Path) -> Result<(Learner, Progress, String)> {
 
 /// [`load`] onto `device`.
 pub fn load_on(dir: &Path, device: Device) -> Result<(Learner, Progress, String)> {
-    let (state, mut contents) = read_state(dir)?;
+    let (state, mut contents) = read_state::<State>(dir)?;
     state
         .config
         .validate(&dir.join(STATE_FILE).display().to_string())?;
@@ -345,7 +244,7 @@ pub fn load_on(dir: &Path, device: Device) -> Result<(Learner, Progress, String)
 pub fn load_replay(dir: &Path) -> Result<Option<ReplayBuffer>> {
     let state_path = dir.join(STATE_FILE);
     let text = crate::config::read_text(&state_path)?;
-    let state = parse_state(&text, &state_path)?;
+    let state: State = parse_state(&text, &state_path)?;
     let Some(digest) = state.replay else {
         return Ok(None);
     };
@@ -365,65 +264,9 @@ pub fn load_replay(dir: &Path) -> Result<Option<ReplayBuffer>> {
     Ok(Some(buffer))
 }
 
-/// Only the actor of the checkpoint or policy folder `dir`, ready to act.
-pub fn load_actor(dir: &Path) -> Result<InferenceActor> {
-    Ok(load_policy(dir)?.0)
-}
-
-/// The actor of the checkpoint or policy folder `dir` and the settings it was trained with
-/// (which say how it sees the observation).
-pub fn load_policy(dir: &Path) -> Result<(InferenceActor, DsacConfig)> {
-    let (state, mut contents) = read_state(dir)?;
-    let bytes = take(&mut contents, "actor.bpk", dir)?;
-    Ok((actor_from(&state, bytes, dir)?, state.config))
-}
-
-/// The actor of a policy held in memory (`state.json` text and `actor.bpk` bytes), e.g. the
-/// one embedded in the binary; `origin` names it in errors.
-pub fn load_actor_from_bytes(
-    state_json: &str,
-    actor_bpk: &[u8],
-    origin: &Path,
-) -> Result<InferenceActor> {
-    Ok(load_policy_from_bytes(state_json, actor_bpk, origin)?.0)
-}
-
-/// [`load_policy`] from memory, as [`load_actor_from_bytes`].
-pub fn load_policy_from_bytes(
-    state_json: &str,
-    actor_bpk: &[u8],
-    origin: &Path,
-) -> Result<(InferenceActor, DsacConfig)> {
-    let state = parse_state(state_json, origin)?;
-    let digest = state
-        .files
-        .iter()
-        .find(|f| f.name == "actor.bpk")
-        .ok_or_else(|| corrupt(origin, "it lists no actor.bpk"))?;
-    if digest.fnv1a64 != format!("{:016x}", fnv1a64(actor_bpk)) {
-        return Err(corrupt(origin, "actor.bpk does not match its hash"));
-    }
-    Ok((
-        actor_from(&state, actor_bpk.to_vec(), origin)?,
-        state.config,
-    ))
-}
-
-fn actor_from(state: &State, bytes: Vec<u8>, dir: &Path) -> Result<InferenceActor> {
-    let device = Device::flex();
-    let mut actor = Actor::new(
-        state.obs_dim,
-        state.config.hidden,
-        state.action_dim,
-        &device,
-    );
-    load_network(&mut actor, bytes, &dir.join("actor.bpk"))?;
-    Ok(InferenceActor::from_actor(&actor))
-}
-
 /// Writes just the actor and its state (a policy to ship, e.g. in `assets/policies/`).
 pub fn export_policy(checkpoint_dir: &Path, out_dir: &Path, notes: &str) -> Result<()> {
-    let (mut state, mut contents) = read_state(checkpoint_dir)?;
+    let (mut state, mut contents) = read_state::<State>(checkpoint_dir)?;
     let actor = take(&mut contents, "actor.bpk", checkpoint_dir)?;
     std::fs::create_dir_all(out_dir).map_err(io(out_dir, "create folder"))?;
     state.files.retain(|f| f.name == "actor.bpk");
@@ -456,11 +299,7 @@ pub fn save_policy(
         log_alpha: config.initial_alpha.ln(),
         alpha_optim: ScalarAdam::default(),
         progress: progress.clone(),
-        files: vec![FileDigest {
-            name: "actor.bpk".into(),
-            bytes: bytes.len() as u64,
-            fnv1a64: format!("{:016x}", fnv1a64(&bytes)),
-        }],
+        files: vec![FileDigest::of("actor.bpk".into(), &bytes)],
         notes: notes.to_string(),
         replay: None,
     };

@@ -1,0 +1,12 @@
+//! Learning: what turns experience into a policy's weights. It sits above the policies
+//! ([`crate::agents`], which act), the task, the evaluation and the telemetry, and uses them;
+//! none of them uses it (the telemetry only implements the training loop's observer,
+//! [`dsac::train::TrainObserver`]).
+//!
+//! * [`dsac`]: distributional soft actor-critic: the update, the replay buffer, checkpoints,
+//!   and the training loop with its parallel workers (`huauv train`).
+//! * [`distill`]: DAgger distillation of a teacher policy into a DSAC-architecture actor
+//!   (`huauv distill`).
+
+pub mod distill;
+pub mod dsac;
