@@ -3,7 +3,7 @@ beside the Ray trainer (actors on a local two-node cluster on 127.0.0.1, one CPU
 in lock-step and asynchronous modes, and the same without updates, which shows where the
 learner becomes the bound.
 
-    python benches/ray_scaling.py --workers 1 2 4 --seconds 60 --csv docs/ray_scaling.csv
+    python benches/ray_scaling.py --workers 1 2 4 --seconds 60 --csv docs/data/bench/ray/ray_scaling.csv
 
 Each configuration trains a fresh Env 1 air run (the default network and recipe, unguarded)
 for about `--seconds` of wall time after a warm-up, and reports environment steps and updates

@@ -3,7 +3,7 @@
 # huauv (say, before and after a change), in interleaved rounds (the VM's speed drifts within a
 # minute, so each comparison is taken within its round); 64 and 256 envs, Env 2 air. Prints CSV
 # of env steps/s. Needs 2 cores.
-#   bash benches/vector_threads.sh OLD/huauv target/release/huauv > docs/vector_threads.csv
+#   bash benches/vector_threads.sh OLD/huauv target/release/huauv > docs/data/bench/vector/vector_threads.csv
 OLD=${1:?usage: benches/vector_threads.sh OLD_HUAUV NEW_HUAUV}
 NEW=${2:?usage: benches/vector_threads.sh OLD_HUAUV NEW_HUAUV}
 S=${SECS:-2}

@@ -3,7 +3,7 @@
     python scripts/readme_tables.py           # rewrite the tables in README.md
     python scripts/readme_tables.py --check   # exit 1 if README.md is out of date (a test runs this)
 
-`docs/results/NAME/trials.csv` holds one evaluation each (100 paired trials per cell, seed 0,
+`docs/data/results/NAME/trials.csv` holds one evaluation each (100 paired trials per cell, seed 0,
 T = 5000 steps), written by the commands in `RESULTS` below. `huauv report` turns them into the
 paper's Table I and the paired ratios to Bug2, and this script puts its output between the
 markers `<!-- report:begin -->` and `<!-- report:end -->` in README.md. To refresh the figures,
@@ -21,7 +21,7 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-RESULTS = REPO / "docs" / "results"
+RESULTS = REPO / "docs" / "data" / "results"
 README = REPO / "README.md"
 BEGIN, END = "<!-- report:begin -->", "<!-- report:end -->"
 
@@ -72,7 +72,7 @@ def spliced(readme: str, tables: str) -> str:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--check", action="store_true", help="only check that README.md is up to date")
-    p.add_argument("--evaluate", action="store_true", help="first rerun the evaluations into docs/results")
+    p.add_argument("--evaluate", action="store_true", help="first rerun the evaluations into docs/data/results")
     args = p.parse_args()
     if args.evaluate:
         evaluate()
@@ -81,7 +81,7 @@ def main() -> None:
     if args.check:
         if new != readme:
             raise SystemExit("README.md's result tables are not what `python scripts/readme_tables.py` makes "
-                             "from docs/results: run it and commit the result")
+                             "from docs/data/results: run it and commit the result")
         return
     if new != readme:
         tmp = README.with_suffix(".md.tmp")

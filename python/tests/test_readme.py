@@ -1,5 +1,5 @@
 """The README's result tables are made by `scripts/readme_tables.py` from the result files in
-docs/results (issue 16, point 5): anyone can check them, and they cannot drift from the data."""
+docs/data/results (issue 16, point 5): anyone can check them, and they cannot drift from the data."""
 
 from __future__ import annotations
 
