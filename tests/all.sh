@@ -8,8 +8,10 @@ cd "$(dirname "$0")/.."
 echo "== Rust tests (cargo test --release)"
 cargo test --release
 
-echo "== Python package (pip install ./python)"
-python3 -m pip install --quiet --disable-pip-version-check ./python
+# With its `test` extra: everything the Python tests import (pytest, Stable-Baselines3 and
+# PyTorch, Ray with RLlib), listed once, in python/pyproject.toml.
+echo "== Python package and its test dependencies (pip install ./python[test])"
+python3 -m pip install --quiet --disable-pip-version-check "./python[test]"
 
 echo "== Python tests (pytest python/tests)"
 python3 -m pytest -q python/tests
