@@ -15,6 +15,11 @@ class ArgumentError(Error, ValueError):
     """A wrong argument from Python: an array of the wrong shape, a pose outside the tank."""
 
 
+class PlacementError(ArgumentError):
+    """A Ray run that asks for more than its cluster has (CPUs on one node, GPUs on the
+    driver's); the message names what was asked, what the cluster has and the flags that fit."""
+
+
 class ParseError(Error, ValueError):
     """A file (scene, vehicle, training config, checkpoint, CSV) that does not parse."""
 
@@ -54,6 +59,7 @@ class InternalError(Error, RuntimeError):
 __all__ = [
     "Error",
     "ArgumentError",
+    "PlacementError",
     "ParseError",
     "InvalidError",
     "UnknownNameError",

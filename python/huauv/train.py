@@ -18,15 +18,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import signal
 import sys
 import threading
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 from . import _huauv
-from .errors import ArgumentError
+from .errors import ArgumentError, Error, PlacementError
 
 
 def _ray():
@@ -35,6 +37,145 @@ def _ray():
     except ImportError as e:  # pragma: no cover - ray is an optional dependency
         raise ImportError("huauv.train needs Ray: pip install 'ray>=2.40'") from e
     return ray
+
+
+# --- Fitting the run's actors to the cluster -------------------------------------------------
+# Ray queues an actor whose resources no node has free and never says so: a run that asks for
+# more CPUs than the cluster has would wait forever with nothing printed. The run's request is
+# held against the cluster's nodes before any actor starts (pure functions, tested without Ray).
+
+#: Ray's resource precision: amounts are multiples of 1/10000 (fractions of a CPU or GPU).
+_RAY_QUANTUM = 1e-4
+#: Slack for float sums (0.1 + 0.2 CPUs), well under Ray's quantum.
+_EPS = 1e-9
+
+
+@dataclass(frozen=True)
+class NodeResources:
+    """One alive node of the cluster: its id and the CPUs and GPUs it declares to Ray."""
+
+    node_id: str
+    cpus: float
+    gpus: float = 0.0
+
+
+@dataclass(frozen=True)
+class ResourceAsk:
+    """What a run asks of Ray: ``worker_actors`` actors of ``worker_cpus`` each (the run's
+    ``workers`` in groups of ``envs_per_actor``) and a learner of ``learner_cpus`` and
+    ``learner_gpus`` on the driver's node."""
+
+    workers: int
+    envs_per_actor: int
+    worker_cpus: float
+    learner_cpus: float
+    learner_gpus: float = 0.0
+
+    @property
+    def worker_actors(self) -> int:
+        return -(-self.workers // self.envs_per_actor)
+
+    @property
+    def total_cpus(self) -> float:
+        return self.learner_cpus + self.worker_actors * self.worker_cpus
+
+
+def _ray_amount(x: float) -> float:
+    """The largest amount of CPUs Ray takes that is not above `x` (a multiple of its quantum)."""
+    return round(math.floor(x / _RAY_QUANTUM + 1e-6) * _RAY_QUANTUM, 4)
+
+
+def _actors_that_fit(free_cpus: Sequence[float], cpus_each: float) -> int | float:
+    """How many actors of `cpus_each` the nodes hold (an actor runs on one node)."""
+    if cpus_each <= 0:
+        return math.inf
+    return sum(math.floor(f / cpus_each + _EPS) for f in free_cpus if f > 0)
+
+
+def _largest_share(free_cpus: Sequence[float], actors: int) -> float | None:
+    """The most CPUs each of `actors` actors can ask for and all still fit (None: no CPU free)."""
+    # The best share fills some node exactly: one of free / k for k actors on that node. The
+    # smaller the share the more actors fit, so the first candidate that fits, largest first, is
+    # found by bisection.
+    candidates = sorted({_ray_amount(f / k) for f in free_cpus if f > 0 for k in range(1, actors + 1)} - {0.0},
+                        reverse=True)
+    lo, hi = 0, len(candidates)
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if _actors_that_fit(free_cpus, candidates[mid]) >= actors:
+            hi = mid
+        else:
+            lo = mid + 1
+    return candidates[lo] if lo < len(candidates) else None
+
+
+def _cpus(x: float) -> str:
+    return f"{x:g} CPU" + ("" if x == 1 else "s")
+
+
+def placement_problem(ask: ResourceAsk, nodes: Sequence[NodeResources], driver_node: str,
+                      can_change_workers: bool = True) -> str | None:
+    """Why `ask` cannot be placed on `nodes` (None: it can), naming what was asked, what the
+    cluster has, and the flags that would fit. The learner runs on the driver's node, each worker
+    actor on any one node."""
+    for name, value in (("worker_cpus", ask.worker_cpus), ("learner_cpus", ask.learner_cpus),
+                        ("learner_gpus", ask.learner_gpus)):
+        if value < 0:
+            raise ArgumentError(f"{name} {value:g}: not negative")
+    if ask.envs_per_actor < 1:
+        raise ArgumentError(f"envs_per_actor {ask.envs_per_actor}: at least 1")
+    driver = next((n for n in nodes if n.node_id == driver_node), NodeResources(driver_node, 0.0, 0.0))
+    if ask.learner_gpus > driver.gpus + _EPS:
+        return (f"learner_gpus {ask.learner_gpus:g}: the driver's node, where the learner runs, has {driver.gpus:g} "
+                "GPU(s) in Ray (start it with `ray start --num-gpus N`, or leave learner_gpus at 0)")
+    layout = ", ".join(_cpus(n.cpus) for n in nodes)
+    where = f"the cluster has {_cpus(sum(n.cpus for n in nodes))} on {len(nodes)} node(s) ({layout})"
+    if ask.learner_cpus > driver.cpus + _EPS:
+        return (f"learner_cpus {ask.learner_cpus:g}: the driver's node, where the learner runs, has "
+                f"{_cpus(driver.cpus)} in Ray ({where}); it would fit with `--learner-cpus {_ray_amount(driver.cpus):g}` "
+                f"(learner_cpus={_ray_amount(driver.cpus):g}), or run the driver on a larger node")
+    free = [n.cpus - (ask.learner_cpus if n.node_id == driver.node_id else 0.0) for n in nodes]
+    fit = _actors_that_fit(free, ask.worker_cpus)
+    if fit >= ask.worker_actors:
+        return None
+    n = ask.worker_actors
+    grouping = "" if ask.envs_per_actor == 1 else f" ({ask.workers} workers, {ask.envs_per_actor} per actor)"
+    fixes = []
+    share = _largest_share(free, n)
+    if share is not None:
+        fixes.append(f"`--worker-cpus {share:g}`")
+    if fit >= 1:
+        per_actor = -(-ask.workers // fit)
+        fixes.append(f"`--envs-per-actor {per_actor}`")
+        if can_change_workers:
+            fixes.append(f"`--workers {fit * ask.envs_per_actor}`")
+    fits = ("It would fit with " + " or ".join(fixes) + " (from Python: the same names with underscores)"
+            if fixes else "No CPU is left for the workers: add nodes, or lower `--learner-cpus`.")
+    return (f"the run asks for {_cpus(ask.total_cpus)}: {n} worker actor(s) of {_cpus(ask.worker_cpus)} each{grouping} "
+            f"and the learner's {_cpus(ask.learner_cpus)} on the driver's node, but {where}, which holds "
+            f"{fit} of the worker actors beside the learner; Ray would wait for the rest forever. {fits}")
+
+
+def fit_to_local_cluster(ask: ResourceAsk, cpus: float) -> ResourceAsk:
+    """`ask` sized to a one-node cluster of `cpus` that this run started (``--ray local``): the
+    worker actors share what the learner leaves, or, where the learner would leave them too
+    little, the learner and the workers share the CPUs equally. Unchanged if it fits."""
+    n = ask.worker_actors
+    if ask.total_cpus <= cpus + _EPS:
+        return ask
+    if ask.learner_cpus < cpus:
+        share = _ray_amount((cpus - ask.learner_cpus) / n)
+        if share > 0:
+            return replace(ask, worker_cpus=min(share, ask.worker_cpus))
+    share = _ray_amount(cpus / (n + 1))
+    return replace(ask, worker_cpus=min(share, ask.worker_cpus), learner_cpus=min(share, ask.learner_cpus))
+
+
+def cluster_nodes(ray) -> list[NodeResources]:
+    """The cluster's alive nodes and the CPUs and GPUs each declares."""
+    return [NodeResources(n["NodeID"], float(n.get("Resources", {}).get("CPU", 0.0)),
+                          float(n.get("Resources", {}).get("GPU", 0.0)))
+            for n in ray.nodes() if n.get("Alive", True)]
 
 
 def _placement(ray) -> dict[str, Any]:
@@ -112,17 +253,22 @@ class RayTrainer:
     bit for bit) and ``async`` (see ``train``)."""
 
     def __init__(self, settings: dict[str, Any], *, mode: str, worker_cpus: float, learner_cpus: float,
-                 envs_per_actor: int = 1, learner_gpus: float = 0.0, max_learner_restarts: int = 3):
+                 envs_per_actor: int = 1, learner_gpus: float = 0.0, max_learner_restarts: int = 3,
+                 size_to_fit: bool = False):
+        """`size_to_fit`: the cluster is this run's own (``--ray local``), so a request larger
+        than it is shrunk to fit (one line on stderr says so) instead of refused."""
         if mode not in ("lockstep", "async"):
             raise ArgumentError(f"mode `{mode}`: lockstep or async")
         self.ray = _ray()
         if envs_per_actor < 1:
             raise ArgumentError(f"envs_per_actor {envs_per_actor}: at least 1")
-        self.mode, self.worker_cpus, self.learner_cpus = mode, worker_cpus, learner_cpus
-        self.learner_gpus = learner_gpus
-        self._check_learner_gpus()
+        self.mode = mode
         self.envs_per_actor = envs_per_actor
         self.settings = settings
+        ask = ResourceAsk(workers=_huauv.check_train(**settings), envs_per_actor=envs_per_actor,
+                          worker_cpus=worker_cpus, learner_cpus=learner_cpus, learner_gpus=learner_gpus)
+        ask = self._fit(ask, size_to_fit, can_change_workers="resume" not in settings)
+        self.worker_cpus, self.learner_cpus, self.learner_gpus = ask.worker_cpus, ask.learner_cpus, ask.learner_gpus
         self.WorkerActor, self.LearnerActor = _actors(self.ray)
         self.lost_rounds = 0
         self.lost_steps = 0
@@ -131,19 +277,23 @@ class RayTrainer:
         self.max_learner_restarts = max_learner_restarts
         self._start_learner(settings)
 
-    def _check_learner_gpus(self) -> None:
-        """A learner asking for GPUs its node does not have would wait for them forever."""
-        if self.learner_gpus < 0:
-            raise ArgumentError(f"learner_gpus {self.learner_gpus}: not negative")
-        if self.learner_gpus == 0:
-            return
+    def _fit(self, ask: ResourceAsk, size_to_fit: bool, can_change_workers: bool) -> ResourceAsk:
+        """The run's request held against the cluster before any actor starts: Ray would
+        otherwise queue an actor no node can hold, forever and without a word."""
+        nodes = cluster_nodes(self.ray)
         here = self.ray.get_runtime_context().get_node_id()
-        node = next((n for n in self.ray.nodes() if n.get("NodeID") == here), {})
-        has = node.get("Resources", {}).get("GPU", 0.0)
-        if has < self.learner_gpus:
-            raise ArgumentError(
-                f"learner_gpus {self.learner_gpus}: the driver's node, where the learner runs, has {has:g} GPU(s) "
-                "in Ray (start it with `ray start --num-gpus N`, or leave learner_gpus at 0)")
+        problem = placement_problem(ask, nodes, here, can_change_workers)
+        if problem is None:
+            return ask
+        if size_to_fit and len(nodes) == 1 and ask.learner_gpus <= nodes[0].gpus:
+            fitted = fit_to_local_cluster(ask, nodes[0].cpus)
+            if placement_problem(fitted, nodes, here) is None:
+                print(f"huauv.train: the local Ray cluster has {_cpus(nodes[0].cpus)}, the run asks for "
+                      f"{_cpus(ask.total_cpus)} (learner {ask.learner_cpus:g}, {ask.worker_actors} worker actor(s) "
+                      f"of {ask.worker_cpus:g}): sized to fit, --learner-cpus {fitted.learner_cpus:g} "
+                      f"--worker-cpus {fitted.worker_cpus:g}", file=sys.stderr, flush=True)
+                return fitted
+        raise PlacementError(problem)
 
     def _start_learner(self, settings: dict[str, Any]) -> None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -301,7 +451,9 @@ class RayTrainer:
     def summary(self) -> dict[str, Any]:
         return dict(self.state, lost_rounds=self.lost_rounds, lost_steps=self.lost_steps,
                     worker_restarts=self.worker_restarts, learner_restarts=self.learner_restarts,
-                    learner=self.learner_placement, workers=self.worker_placements)
+                    learner=self.learner_placement, workers=self.worker_placements,
+                    resources=dict(worker_cpus=self.worker_cpus, learner_cpus=self.learner_cpus,
+                                   learner_gpus=self.learner_gpus))
 
 
 #: Set by the SIGINT handler that `train` installs: a Ctrl-C is acted on between rounds, where a
@@ -321,12 +473,20 @@ def train(
     envs_per_actor: int = 1,
     learner_cpus: float = 1.0,
     learner_gpus: float = 0.0,
+    local_cpus: int | None = None,
     progress: bool = True,
     **settings: Any,
 ) -> Path:
     """Trains (``out=``) or resumes (``resume=``) a run with Ray actors; returns the final
-    checkpoint's folder. Connects to ``ray_address`` (``"auto"``: the running cluster) unless
+    checkpoint's folder. Connects to ``ray_address`` (``"auto"``: the running cluster;
+    ``"local"``: a new one-node cluster of this machine, of ``local_cpus`` CPUs if given) unless
     Ray is already initialised in this process.
+
+    The run's actors are held against the cluster before any starts: one that no node could
+    hold raises :class:`huauv.errors.PlacementError` at once (what was asked, what the cluster
+    has, the flags that would fit), where Ray would wait for it forever. On a ``"local"``
+    cluster, this run's own, the CPUs asked are shrunk to fit instead, and a line on stderr
+    says so.
 
     ``mode="lockstep"`` follows ``huauv train``'s rounds, bit for bit. ``mode="async"`` is for
     throughput: a worker starts its next round as soon as its last one is delivered, with the
@@ -343,26 +503,33 @@ def train(
     writes a checkpoint and raises KeyboardInterrupt."""
     settings = {k: str(v) if isinstance(v, Path) else v for k, v in settings.items()}
     _huauv.check_train(**settings)
+    if local_cpus is not None and ray_address != "local":
+        raise ArgumentError(f"local_cpus {local_cpus}: only for a cluster started here (ray_address=\"local\")")
     _INTERRUPTED.clear()
     previous = None
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGINT, lambda *_: _INTERRUPTED.set())
     try:
-        return _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, progress,
-                      settings)
+        return _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, local_cpus,
+                      progress, settings)
     finally:
         if previous is not None:
             signal.signal(signal.SIGINT, previous)
 
 
-def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, progress, settings) -> Path:
+def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, local_cpus, progress,
+           settings) -> Path:
     ray = _ray()
+    started_here = False
     if not ray.is_initialized():
-        ray.init(address=ray_address, include_dashboard=False, log_to_driver=False)
+        local = {} if local_cpus is None else dict(num_cpus=local_cpus)
+        ray.init(address=ray_address, include_dashboard=False, log_to_driver=False,
+                 **(local if ray_address == "local" else {}))
+        started_here = ray_address == "local"
     if _INTERRUPTED.is_set():
         raise KeyboardInterrupt
     trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
-                         learner_gpus=learner_gpus, envs_per_actor=envs_per_actor)
+                         learner_gpus=learner_gpus, envs_per_actor=envs_per_actor, size_to_fit=started_here)
     bar = _bar(progress, settings.get("episodes", 2500), trainer.state["episodes"])
 
     def show(t: RayTrainer) -> None:
@@ -397,8 +564,12 @@ def main(argv: list[str] | None = None) -> None:
                    help="the cluster's address (auto: the running one; local: start one here)")
     p.add_argument("--out", type=Path)
     p.add_argument("--resume", type=Path)
-    p.add_argument("--worker-cpus", type=float, default=1.0)
-    p.add_argument("--learner-cpus", type=float, default=1.0)
+    p.add_argument("--worker-cpus", type=float, default=1.0,
+                   help="CPUs reserved for each worker actor (with --ray local: shrunk to fit the machine)")
+    p.add_argument("--learner-cpus", type=float, default=1.0,
+                   help="CPUs reserved for the learner, on the driver's node")
+    p.add_argument("--local-cpus", type=int,
+                   help="with --ray local: the CPUs the cluster declares (default: this machine's)")
     p.add_argument("--learner-gpus", type=float, default=0.0,
                    help="GPUs reserved for the learner on the driver's node (with --device wgpu)")
     p.add_argument("--mode", choices=["lockstep", "async"], default="lockstep")
@@ -417,7 +588,7 @@ def main(argv: list[str] | None = None) -> None:
     args = vars(p.parse_args(argv))
     ray_address = args.pop("ray_address")
     worker_cpus, learner_cpus, mode = args.pop("worker_cpus"), args.pop("learner_cpus"), args.pop("mode")
-    learner_gpus = args.pop("learner_gpus")
+    learner_gpus, local_cpus = args.pop("learner_gpus"), args.pop("local_cpus")
     envs_per_actor = args.pop("envs_per_actor")
     unguarded = args.pop("unguarded")
     settings = {k: v for k, v in args.items() if v is not None}
@@ -428,12 +599,14 @@ def main(argv: list[str] | None = None) -> None:
         # A cluster of this machine only: on loopback (read when Ray is imported).
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
-        checkpoint = train(ray_address=None if ray_address == "local" else ray_address, mode=mode,
-                           worker_cpus=worker_cpus, learner_cpus=learner_cpus, learner_gpus=learner_gpus,
-                           envs_per_actor=envs_per_actor,
+        checkpoint = train(ray_address=ray_address, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
+                           learner_gpus=learner_gpus, envs_per_actor=envs_per_actor, local_cpus=local_cpus,
                            **settings)
     except KeyboardInterrupt:
         sys.exit(130)
+    except Error as e:
+        # Bad input is the user's to fix: the message, not a traceback.
+        p.exit(2, f"{p.prog}: error: {e}\n")
     print(f"checkpoint: {checkpoint}")
     print("summary: " + json.dumps(train.last_summary))  # type: ignore[attr-defined]
 

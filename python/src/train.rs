@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict};
 
+use huauv::agents::dsac::DsacConfig;
 use huauv::agents::dsac::nets::InferenceActor;
 use huauv::agents::dsac::train::{
     NoTrainObserver, RoundOutput, TrainOptions, TrainWorker as RustTrainWorker,
@@ -239,10 +240,21 @@ pub fn train_run(py: Python<'_>, kwargs: Option<&Bound<'_, PyDict>>) -> PyResult
 
 /// Checks `huauv train`'s settings as `Trainer` would (scenes, config, flags), without
 /// opening the run: a driver calls it before it starts any actor, so a bad setting raises
-/// here, by name, rather than inside a remote actor.
+/// here, by name, rather than inside a remote actor. Returns the run's number of workers (a
+/// resumed run's own, from its `config.toml`), so that the driver can size its actors to the
+/// cluster before it starts any.
 #[pyfunction]
 #[pyo3(signature = (**kwargs))]
-pub fn check_train(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<()> {
+pub fn check_train(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<usize> {
     let options = options(kwargs)?;
-    guarded(|| options.spec().map(|_| ()))
+    guarded(|| {
+        let spec = options.spec()?;
+        if spec.resume {
+            // The run keeps its own workers (`--workers` is refused on resume); Trainer::open
+            // rewrites config.toml from the checkpoint's settings, so it holds them.
+            Ok(DsacConfig::from_file(&spec.out.join("config.toml"))?.workers)
+        } else {
+            Ok(spec.config.workers)
+        }
+    })
 }
