@@ -161,6 +161,16 @@ fn poses_csv_errors_name_the_line() {
         &["line 3", "column `y`", "oops"],
     );
     bad("x,y,z,yaw\n0,0,1.5\n", &["line 2", "3 values"]);
+    bad(
+        "x,y,z,yaw\n0,0,1.5,0,9\n",
+        &["line 2", "5 values, the header has 4"],
+    );
+    bad("x,y,z,x\n", &["line 1", "column `x` appears twice"]);
+    // Lines count from the top of the file, comments and blank lines included.
+    bad(
+        "# poses\n\nx,y,z,yaw\n0,0,1.5,0\n  # later\n1,0,1.5,?\n",
+        &["p.csv line 6", "column `yaw`: `?` is not a number"],
+    );
     bad("x,y,z,yaw\nNaN,0,1.5,0\n", &["line 2", "not finite"]);
     bad("x,y,z,yaw\n0,0,1.5,inf\n", &["line 2", "not finite"]);
     bad("x,y,z,yaw\n7,0,1.5,0\n", &["line 2", "outside the tank"]);
@@ -173,6 +183,14 @@ fn poses_csv_errors_name_the_line() {
     let ok = parse_poses_csv("# poses\nyaw,z,y,x\n\n0.5,1.5,1,2\n", "p.csv", &scene).unwrap();
     assert_eq!(ok.len(), 1);
     assert_eq!(ok[0].position.x, 2.0);
+    // Quoted fields, as a spreadsheet may write them.
+    let quoted = parse_poses_csv(
+        "\"x\",\"y\",\"z\",\"yaw\"\n\"1\",\"0\",1.5,0\n",
+        "p.csv",
+        &scene,
+    )
+    .unwrap();
+    assert_eq!(quoted[0].position.x, 1.0);
 }
 
 #[test]

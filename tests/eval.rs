@@ -41,7 +41,7 @@ fn run(policy: &str, trials: u32, threads: usize) -> Vec<huauv::eval::harness::T
 fn same_spec_gives_the_same_numbers_whatever_the_threads() {
     let a = run("random", 6, 1);
     let b = run("random", 6, 2);
-    assert_eq!(trials_csv(&a), trials_csv(&b));
+    assert_eq!(trials_csv(&a).unwrap(), trials_csv(&b).unwrap());
     assert_eq!(a.len(), 4 * 6);
 }
 
@@ -68,9 +68,9 @@ fn trial_k_has_the_same_seed_in_every_cell_and_for_every_policy() {
 fn trials_csv_round_trips_and_summaries_count_collisions() {
     let records = run("random", 5, 0);
     let dir = tmp("roundtrip");
-    std::fs::write(dir.join("trials.csv"), trials_csv(&records)).unwrap();
+    std::fs::write(dir.join("trials.csv"), trials_csv(&records).unwrap()).unwrap();
     let back = read_trials_csv(&dir.join("trials.csv")).unwrap();
-    assert_eq!(trials_csv(&back), trials_csv(&records));
+    assert_eq!(trials_csv(&back).unwrap(), trials_csv(&records).unwrap());
     let cells = summarise(&records, 0.1);
     assert_eq!(cells.len(), 4);
     for c in &cells {
@@ -194,9 +194,9 @@ fn a_lost_vehicle_waits_for_its_unvisited_targets_until_the_horizon() {
             .all(|r| r.collided && r.horizon_steps == horizon)
     );
     let dir = tmp("lost_first_visit");
-    std::fs::write(dir.join("trials.csv"), trials_csv(&records)).unwrap();
+    std::fs::write(dir.join("trials.csv"), trials_csv(&records).unwrap()).unwrap();
     let back = read_trials_csv(&dir.join("trials.csv")).unwrap();
-    assert_eq!(trials_csv(&back), trials_csv(&records));
+    assert_eq!(trials_csv(&back).unwrap(), trials_csv(&records).unwrap());
     for r in &back {
         let want: f64 = r
             .first_visit_s
@@ -231,6 +231,176 @@ fn trials_csv_from_before_the_horizon_column_still_reads() {
     assert_eq!(records[0].first_visit_s, vec![Some(3.5), None]);
     let f = huauv::eval::report::trial_first_visit_s(&records[1], 0.1);
     assert!((f - 30.0).abs() < 1e-9, "{f}");
+}
+
+/// Two hand-made trials and one hand-made cell, written as the files have always been
+/// written: a change of columns, number format, quoting or line ending fails here.
+#[test]
+fn trials_and_summary_csv_keep_their_format() {
+    use huauv::eval::harness::{Cell, TrialRecord};
+    use huauv::eval::report::{CellSummary, summary_csv};
+    use huauv::eval::stats::Summary;
+    let records = vec![
+        TrialRecord {
+            policy: "bug2".into(),
+            scene: "env1".into(),
+            domain: Domain::Air,
+            trial: 0,
+            seed: 12345678901234567890,
+            steps: 300,
+            collided: false,
+            ending: "horizon".into(),
+            horizon_steps: 300,
+            first_visit_s: vec![Some(3.25), None],
+            mean_sigma: vec![0.1234567, 2.0],
+            max_revisit_s: vec![20.0, 29.9996],
+            visits: vec![3, 0],
+        },
+        TrialRecord {
+            policy: "dsac:runs/a".into(),
+            scene: "env1".into(),
+            domain: Domain::Water,
+            trial: 1,
+            seed: 7,
+            steps: 40,
+            collided: true,
+            ending: "collision".into(),
+            horizon_steps: 300,
+            first_visit_s: vec![None, Some(0.1)],
+            mean_sigma: vec![1.5, 0.0000004],
+            max_revisit_s: vec![4.0, 4.0006],
+            visits: vec![0, 1],
+        },
+    ];
+    let text = trials_csv(&records).unwrap();
+    assert_eq!(
+        text,
+        "policy,scene,domain,trial,seed,steps,collided,ending,horizon_steps,\
+         first_visit_1_s,first_visit_2_s,mean_sigma_1,mean_sigma_2,max_revisit_1_s,max_revisit_2_s,\
+         visits_1,visits_2\n\
+         bug2,env1,air,0,12345678901234567890,300,0,horizon,300,3.250,,0.123457,2.000000,20.000,30.000,3,0\n\
+         dsac:runs/a,env1,water,1,7,40,1,collision,300,,0.100,1.500000,0.000000,4.000,4.001,0,1\n"
+    );
+    let back = huauv::eval::report::parse_trials_csv(&text, "t.csv").unwrap();
+    assert_eq!(back[0].first_visit_s, vec![Some(3.25), None]);
+    assert_eq!(back[1].visits, vec![0, 1]);
+    assert!(back[1].collided && !back[0].collided);
+    assert_eq!(trials_csv(&back).unwrap(), text);
+
+    let s = |mean: f64, std: f64, ci95: f64| Summary {
+        n: 2,
+        mean,
+        std,
+        ci95,
+    };
+    let cell = CellSummary {
+        policy: "bug2".into(),
+        cell: Cell {
+            scene: "env1".into(),
+            domain: Domain::Water,
+        },
+        trials: 2,
+        first_visit_s: s(12.3456, 1.0, f64::NAN),
+        never_visited: 1,
+        sigma: vec![s(0.12346, 0.0, 0.5), s(1.0, 0.0, f64::NAN)],
+        sigma_all: s(0.5, 0.0, 0.25),
+        max_revisit_s: s(100.126, 0.0, 3.0),
+        collisions: 1,
+        collision_ci95: (0.09453, 0.90547),
+    };
+    assert_eq!(
+        summary_csv(&[cell]).unwrap(),
+        "policy,scene,domain,trials,first_visit_mean_s,first_visit_std_s,first_visit_ci95_s,\
+         never_visited,sigma1_mean,sigma1_ci95,sigma2_mean,sigma2_ci95,sigma_mean,sigma_ci95,\
+         max_revisit_mean_s,max_revisit_ci95_s,collision_rate,collision_ci95_low,collision_ci95_high\n\
+         bug2,env1,water,2,12.346,1.000,NaN,1,0.1235,0.5000,1.0000,NaN,0.5000,0.2500,100.13,3.00,\
+         0.5000,0.0945,0.9055\n"
+    );
+}
+
+#[test]
+fn trials_csv_errors_name_the_file_line_and_column() {
+    let header = "policy,scene,domain,trial,seed,steps,collided,ending,horizon_steps,\
+                  first_visit_1_s,mean_sigma_1,max_revisit_1_s,visits_1\n";
+    let good = "bug2,env1,air,0,5,300,0,horizon,300,3.5,0.1,20.0,1\n";
+    let bad = |text: &str, needles: &[&str]| {
+        let e = huauv::eval::report::parse_trials_csv(text, "t.csv")
+            .unwrap_err()
+            .to_string();
+        for n in needles {
+            assert!(e.contains(n), "`{e}` should mention `{n}`");
+        }
+    };
+    bad("", &["t.csv", "file is empty"]);
+    bad(
+        "policy,scene\nbug2,env1\n",
+        &["t.csv line 1", "not a huauv trials.csv header"],
+    );
+    bad(
+        "policy,scene,domain,trial,seed,steps,collided,ending,horizon_steps,a,b\n",
+        &["t.csv line 1", "do not come in fours"],
+    );
+    let with = |row: &str| format!("{header}{good}\n{row}\n");
+    bad(
+        &with("bug2,env1,air,1,5,300,0,horizon,300,3.5,0.1,20.0"),
+        &["t.csv line 4", "12 fields, the header has 13"],
+    );
+    bad(
+        &with("bug2,env1,fire,1,5,300,0,horizon,300,3.5,0.1,20.0,1"),
+        &["t.csv line 4", "unknown domain `fire`"],
+    );
+    bad(
+        &with("bug2,env1,air,x,5,300,0,horizon,300,3.5,0.1,20.0,1"),
+        &["t.csv line 4", "column `trial`: `x` is not a number"],
+    );
+    bad(
+        &with("bug2,env1,air,1,s33d,300,0,horizon,300,3.5,0.1,20.0,1"),
+        &["t.csv line 4", "column `seed`: `s33d`"],
+    );
+    bad(
+        &with("bug2,env1,air,1,5,2.5,0,horizon,300,3.5,0.1,20.0,1"),
+        &[
+            "t.csv line 4",
+            "column `steps`: `2.5` is not a whole number",
+        ],
+    );
+    bad(
+        &with("bug2,env1,air,1,5,300,2,horizon,300,3.5,0.1,20.0,1"),
+        &["t.csv line 4", "column `collided`: `2` is not 0 or 1"],
+    );
+    bad(
+        &with("bug2,env1,air,1,5,300,0,horizon,3x0,3.5,0.1,20.0,1"),
+        &[
+            "t.csv line 4",
+            "column `horizon_steps`: `3x0` is not a number",
+        ],
+    );
+    bad(
+        &with("bug2,env1,air,1,5,300,0,horizon,300,soon,0.1,20.0,1"),
+        &[
+            "t.csv line 4",
+            "column `first_visit_1_s`: `soon` is not a number",
+        ],
+    );
+    bad(
+        &with("bug2,env1,air,1,5,300,0,horizon,300,3.5,,20.0,1"),
+        &["t.csv line 4", "column `mean_sigma_1`: `` is not a number"],
+    );
+    bad(
+        &with("bug2,env1,air,1,5,300,0,horizon,300,3.5,0.1,20.0,1.5"),
+        &[
+            "t.csv line 4",
+            "column `visits_1`: `1.5` is not a whole number",
+        ],
+    );
+    // Blank lines are skipped; CRLF line ends read as LF ones.
+    let records = huauv::eval::report::parse_trials_csv(
+        &format!("{header}\n{good}").replace('\n', "\r\n"),
+        "t.csv",
+    )
+    .unwrap();
+    assert_eq!(records.len(), 1);
+    assert_eq!(records[0].max_revisit_s, vec![20.0]);
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -531,7 +701,11 @@ fn report_gives_table_i_and_each_folders_paired_ratio_to_the_baseline() {
     let write = |name: &str, policy: &str| {
         let folder = dir.join(name);
         std::fs::create_dir_all(&folder).unwrap();
-        std::fs::write(folder.join("trials.csv"), trials_csv(&run(policy, 3, 0))).unwrap();
+        std::fs::write(
+            folder.join("trials.csv"),
+            trials_csv(&run(policy, 3, 0)).unwrap(),
+        )
+        .unwrap();
         folder
     };
     let (idle, random) = (write("idle", "idle"), write("random", "random"));

@@ -2,6 +2,7 @@
 //! the paper's evaluation (trials in parallel over scene x domain cells, Table I, Fig. 3).
 
 pub mod compare;
+pub mod csv_io;
 pub mod harness;
 pub mod plots;
 pub mod report;
@@ -383,8 +384,8 @@ fn write_results(
             "summary.csv".into(),
             "table.md".into(),
         ];
-        report::write_text(&staging, "trials.csv", &report::trials_csv(&records))?;
-        report::write_text(&staging, "summary.csv", &report::summary_csv(&cells))?;
+        report::write_text(&staging, "trials.csv", &report::trials_csv(&records)?)?;
+        report::write_text(&staging, "summary.csv", &report::summary_csv(&cells)?)?;
         report::write_text(&staging, "table.md", &table_md)?;
         for cell in &cells {
             let scene = spec

@@ -4,6 +4,9 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use serde::{Deserialize, Serialize};
+
+use super::csv_io::{self, Fixed, Shortest, Style, Table, ZeroOne};
 use super::harness::{Cell, TrialRecord};
 use super::stats::{Summary, wilson95};
 use crate::config::write_atomically;
@@ -105,10 +108,6 @@ pub fn summarise(records: &[TrialRecord], dt_s: f64) -> Vec<CellSummary> {
         .collect()
 }
 
-fn opt(v: Option<f64>) -> String {
-    v.map(|t| format!("{t:.3}")).unwrap_or_default()
-}
-
 /// The columns of `trials.csv` before the per-target ones. Files written before
 /// `horizon_steps` existed lack it; they are read with the file's longest trial as T.
 const FIXED_COLUMNS: [&str; 9] = [
@@ -123,50 +122,64 @@ const FIXED_COLUMNS: [&str; 9] = [
     "horizon_steps",
 ];
 
-/// `trials.csv`: one row per trial.
-pub fn trials_csv(records: &[TrialRecord]) -> String {
-    let n = records.first().map_or(0, |r| r.mean_sigma.len());
-    let mut out = String::from(FIXED_COLUMNS.join(","));
+/// A row of `trials.csv` as written: the per-target columns come in four groups (first visit,
+/// mean sigma, longest revisit gap, visits), each with one column per target.
+#[derive(Serialize)]
+struct TrialRowOut<'a> {
+    policy: &'a str,
+    scene: &'a str,
+    domain: Shortest<Domain>,
+    trial: u32,
+    seed: u64,
+    steps: u32,
+    collided: ZeroOne,
+    ending: &'a str,
+    horizon_steps: u32,
+    /// Empty for a target never visited.
+    first_visit_s: Vec<Option<Fixed<3>>>,
+    mean_sigma: Vec<Fixed<6>>,
+    max_revisit_s: Vec<Fixed<3>>,
+    visits: &'a [u32],
+}
+
+impl<'a> From<&'a TrialRecord> for TrialRowOut<'a> {
+    fn from(r: &'a TrialRecord) -> Self {
+        TrialRowOut {
+            policy: &r.policy,
+            scene: &r.scene,
+            domain: Shortest(r.domain),
+            trial: r.trial,
+            seed: r.seed,
+            steps: r.steps,
+            collided: ZeroOne(r.collided),
+            ending: &r.ending,
+            horizon_steps: r.horizon_steps,
+            first_visit_s: r.first_visit_s.iter().map(|v| v.map(Fixed)).collect(),
+            mean_sigma: r.mean_sigma.iter().map(|&v| Fixed(v)).collect(),
+            max_revisit_s: r.max_revisit_s.iter().map(|&v| Fixed(v)).collect(),
+            visits: &r.visits,
+        }
+    }
+}
+
+/// The header of `trials.csv` for `n` targets.
+fn trials_header(n: usize) -> Vec<String> {
+    let mut header: Vec<String> = FIXED_COLUMNS.iter().map(|c| c.to_string()).collect();
     for (name, unit) in [
         ("first_visit", "_s"),
         ("mean_sigma", ""),
         ("max_revisit", "_s"),
         ("visits", ""),
     ] {
-        for i in 1..=n {
-            let _ = write!(out, ",{name}_{i}{unit}");
-        }
+        header.extend((1..=n).map(|i| format!("{name}_{i}{unit}")));
     }
-    out.push('\n');
-    for r in records {
-        let _ = write!(
-            out,
-            "{},{},{},{},{},{},{},{},{}",
-            r.policy,
-            r.scene,
-            r.domain,
-            r.trial,
-            r.seed,
-            r.steps,
-            r.collided as u8,
-            r.ending,
-            r.horizon_steps
-        );
-        for v in &r.first_visit_s {
-            let _ = write!(out, ",{}", opt(*v));
-        }
-        for v in &r.mean_sigma {
-            let _ = write!(out, ",{v:.6}");
-        }
-        for v in &r.max_revisit_s {
-            let _ = write!(out, ",{v:.3}");
-        }
-        for v in &r.visits {
-            let _ = write!(out, ",{v}");
-        }
-        out.push('\n');
-    }
-    out
+    header
+}
+
+/// `trials.csv`: one row per trial.
+pub fn trials_csv(records: &[TrialRecord]) -> Result<String> {
+    let n = records.first().map_or(0, |r| r.mean_sigma.len());
+    csv_io::to_text(&trials_header(n), records.iter().map(TrialRowOut::from))
 }
 
 /// Reads a `trials.csv` written by [`trials_csv`]; errors name the file and line.
@@ -175,84 +188,103 @@ pub fn read_trials_csv(path: &Path) -> Result<Vec<TrialRecord>> {
     parse_trials_csv(&text, &path.display().to_string())
 }
 
+/// The columns every `trials.csv` starts with.
+#[derive(Deserialize)]
+struct TrialColumnsIn {
+    policy: String,
+    scene: String,
+    /// Parsed afterwards (by `Domain`'s `FromStr`), for its error message.
+    domain: String,
+    trial: u32,
+    seed: u64,
+    steps: u32,
+    collided: u8,
+    ending: String,
+}
+
+/// A row of `trials.csv` as read (the per-target columns checked afterwards, by group).
+#[derive(Deserialize)]
+struct TrialRowIn {
+    start: TrialColumnsIn,
+    horizon_steps: u32,
+    per_target: Vec<Option<f64>>,
+}
+
+/// A row of a `trials.csv` from before the `horizon_steps` column.
+#[derive(Deserialize)]
+struct TrialRowBeforeHorizonIn {
+    start: TrialColumnsIn,
+    per_target: Vec<Option<f64>>,
+}
+
 /// [`read_trials_csv`] on text; `origin` names the source in errors.
 pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
-    let origin = origin.to_string();
-    let err = |line: usize, m: String| Error::Parse {
-        origin: format!("{origin} line {line}"),
-        message: m,
-    };
-    let mut lines = text.lines().enumerate();
-    let Some((_, header)) = lines.next() else {
+    let Some(table) = Table::parse(text, origin, Style::default())? else {
         return Err(Error::Parse {
-            origin,
+            origin: origin.to_string(),
             message: "file is empty".into(),
         });
     };
-    let cols: Vec<&str> = header.split(',').collect();
-    if cols.len() < 8 || cols[..8] != FIXED_COLUMNS[..8] {
-        return Err(err(1, "not a huauv trials.csv header".into()));
+    let cols = table.header();
+    if cols.len() < 8 || cols.iter().take(8).ne(FIXED_COLUMNS[..8].iter().copied()) {
+        return Err(table.header_error("not a huauv trials.csv header"));
     }
-    let has_horizon = cols.get(8) == Some(&FIXED_COLUMNS[8]);
+    let has_horizon = cols.get(8) == Some(FIXED_COLUMNS[8]);
     let fixed = if has_horizon { 9 } else { 8 };
     let n = (cols.len() - fixed) / 4;
     if n == 0 || fixed + 4 * n != cols.len() {
-        return Err(err(1, "the per-target columns do not come in fours".into()));
+        return Err(table.header_error("the per-target columns do not come in fours"));
     }
     let mut records = Vec::new();
-    for (i, line) in lines {
-        let line_no = i + 1;
-        if line.trim().is_empty() {
-            continue;
+    for row in table.rows() {
+        if row.fields().len() != cols.len() {
+            return Err(row.error(format_args!(
+                "{} fields, the header has {}",
+                row.fields().len(),
+                cols.len()
+            )));
         }
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() != cols.len() {
-            return Err(err(
-                line_no,
-                format!("{} fields, the header has {}", f.len(), cols.len()),
-            ));
-        }
-        let num = |k: usize| -> Result<f64> {
-            f[k].parse::<f64>().map_err(|_| {
-                err(
-                    line_no,
-                    format!("column `{}`: `{}` is not a number", cols[k], f[k]),
-                )
-            })
+        let (start, horizon_steps, per_target) = if has_horizon {
+            let r: TrialRowIn = row.deserialize()?;
+            (r.start, Some(r.horizon_steps), r.per_target)
+        } else {
+            let r: TrialRowBeforeHorizonIn = row.deserialize()?;
+            (r.start, None, r.per_target)
         };
-        let domain: Domain = f[2]
-            .parse()
-            .map_err(|e: Error| err(line_no, e.to_string()))?;
-        let first_visit_s = (0..n)
-            .map(|k| {
-                if f[fixed + k].is_empty() {
-                    Ok(None)
-                } else {
-                    num(fixed + k).map(Some)
-                }
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let steps = num(5)? as u32;
+        let domain: Domain = start.domain.parse().map_err(|e: Error| row.error(e))?;
+        if start.collided > 1 {
+            return Err(row.column_error(6, format_args!("`{}` is not 0 or 1", start.collided)));
+        }
+        // Group g's value for target k, which must be there (only a first visit may be empty).
+        let value = |g: usize, k: usize| -> Result<f64> {
+            per_target[g * n + k]
+                .ok_or_else(|| row.column_error(fixed + g * n + k, "`` is not a number"))
+        };
+        let visits = |k: usize| -> Result<u32> {
+            let v = value(3, k)?;
+            if v.fract() != 0.0 || !(0.0..=u32::MAX as f64).contains(&v) {
+                let raw = &row.fields()[fixed + 3 * n + k];
+                return Err(row.column_error(
+                    fixed + 3 * n + k,
+                    format_args!("`{raw}` is not a whole number >= 0"),
+                ));
+            }
+            Ok(v as u32)
+        };
         records.push(TrialRecord {
-            policy: f[0].to_string(),
-            scene: f[1].to_string(),
+            policy: start.policy,
+            scene: start.scene,
             domain,
-            trial: num(3)? as u32,
-            seed: f[4]
-                .parse()
-                .map_err(|_| err(line_no, format!("column `seed`: `{}`", f[4])))?,
-            steps,
-            collided: f[6] == "1",
-            ending: f[7].to_string(),
-            horizon_steps: if has_horizon { num(8)? as u32 } else { steps },
-            first_visit_s,
-            mean_sigma: (0..n).map(|k| num(fixed + n + k)).collect::<Result<_>>()?,
-            max_revisit_s: (0..n)
-                .map(|k| num(fixed + 2 * n + k))
-                .collect::<Result<_>>()?,
-            visits: (0..n)
-                .map(|k| num(fixed + 3 * n + k).map(|v| v as u32))
-                .collect::<Result<_>>()?,
+            trial: start.trial,
+            seed: start.seed,
+            steps: start.steps,
+            collided: start.collided == 1,
+            ending: start.ending,
+            horizon_steps: horizon_steps.unwrap_or(start.steps),
+            first_visit_s: per_target[..n].to_vec(),
+            mean_sigma: (0..n).map(|k| value(1, k)).collect::<Result<_>>()?,
+            max_revisit_s: (0..n).map(|k| value(2, k)).collect::<Result<_>>()?,
+            visits: (0..n).map(visits).collect::<Result<_>>()?,
         });
     }
     if !has_horizon {
@@ -266,45 +298,87 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
     Ok(records)
 }
 
-/// `summary.csv`: one row per cell.
-pub fn summary_csv(cells: &[CellSummary]) -> String {
-    let n = cells.first().map_or(0, |c| c.sigma.len());
-    let mut out = String::from(
-        "policy,scene,domain,trials,first_visit_mean_s,first_visit_std_s,first_visit_ci95_s,never_visited",
-    );
-    for i in 1..=n {
-        let _ = write!(out, ",sigma{i}_mean,sigma{i}_ci95");
-    }
-    out.push_str(",sigma_mean,sigma_ci95,max_revisit_mean_s,max_revisit_ci95_s,collision_rate,collision_ci95_low,collision_ci95_high\n");
-    for c in cells {
-        let _ = write!(
-            out,
-            "{},{},{},{},{:.3},{:.3},{:.3},{}",
-            c.policy,
-            c.cell.scene,
-            c.cell.domain,
-            c.trials,
-            c.first_visit_s.mean,
-            c.first_visit_s.std,
-            c.first_visit_s.ci95,
-            c.never_visited
-        );
-        for s in &c.sigma {
-            let _ = write!(out, ",{:.4},{:.4}", s.mean, s.ci95);
+/// A row of `summary.csv`.
+#[derive(Serialize)]
+struct SummaryRowOut<'a> {
+    policy: &'a str,
+    scene: &'a str,
+    domain: Shortest<Domain>,
+    trials: usize,
+    first_visit_mean_s: Fixed<3>,
+    first_visit_std_s: Fixed<3>,
+    first_visit_ci95_s: Fixed<3>,
+    never_visited: usize,
+    /// Per target: mean, ci95.
+    sigma: Vec<(Fixed<4>, Fixed<4>)>,
+    sigma_mean: Fixed<4>,
+    sigma_ci95: Fixed<4>,
+    max_revisit_mean_s: Fixed<2>,
+    max_revisit_ci95_s: Fixed<2>,
+    collision_rate: Fixed<4>,
+    collision_ci95_low: Fixed<4>,
+    collision_ci95_high: Fixed<4>,
+}
+
+impl<'a> From<&'a CellSummary> for SummaryRowOut<'a> {
+    fn from(c: &'a CellSummary) -> Self {
+        SummaryRowOut {
+            policy: &c.policy,
+            scene: &c.cell.scene,
+            domain: Shortest(c.cell.domain),
+            trials: c.trials,
+            first_visit_mean_s: Fixed(c.first_visit_s.mean),
+            first_visit_std_s: Fixed(c.first_visit_s.std),
+            first_visit_ci95_s: Fixed(c.first_visit_s.ci95),
+            never_visited: c.never_visited,
+            sigma: c
+                .sigma
+                .iter()
+                .map(|s| (Fixed(s.mean), Fixed(s.ci95)))
+                .collect(),
+            sigma_mean: Fixed(c.sigma_all.mean),
+            sigma_ci95: Fixed(c.sigma_all.ci95),
+            max_revisit_mean_s: Fixed(c.max_revisit_s.mean),
+            max_revisit_ci95_s: Fixed(c.max_revisit_s.ci95),
+            collision_rate: Fixed(c.collision_rate()),
+            collision_ci95_low: Fixed(c.collision_ci95.0),
+            collision_ci95_high: Fixed(c.collision_ci95.1),
         }
-        let _ = writeln!(
-            out,
-            ",{:.4},{:.4},{:.2},{:.2},{:.4},{:.4},{:.4}",
-            c.sigma_all.mean,
-            c.sigma_all.ci95,
-            c.max_revisit_s.mean,
-            c.max_revisit_s.ci95,
-            c.collision_rate(),
-            c.collision_ci95.0,
-            c.collision_ci95.1
-        );
     }
-    out
+}
+
+/// `summary.csv`: one row per cell.
+pub fn summary_csv(cells: &[CellSummary]) -> Result<String> {
+    let n = cells.first().map_or(0, |c| c.sigma.len());
+    let mut header: Vec<String> = [
+        "policy",
+        "scene",
+        "domain",
+        "trials",
+        "first_visit_mean_s",
+        "first_visit_std_s",
+        "first_visit_ci95_s",
+        "never_visited",
+    ]
+    .map(String::from)
+    .into();
+    for i in 1..=n {
+        header.push(format!("sigma{i}_mean"));
+        header.push(format!("sigma{i}_ci95"));
+    }
+    header.extend(
+        [
+            "sigma_mean",
+            "sigma_ci95",
+            "max_revisit_mean_s",
+            "max_revisit_ci95_s",
+            "collision_rate",
+            "collision_ci95_low",
+            "collision_ci95_high",
+        ]
+        .map(String::from),
+    );
+    csv_io::to_text(&header, cells.iter().map(SummaryRowOut::from))
 }
 
 fn env_label(scene: &str) -> String {

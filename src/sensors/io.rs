@@ -6,6 +6,7 @@ use std::path::Path;
 
 use super::SensorPose;
 use crate::error::{Error, Result};
+use crate::eval::csv_io::{self, Shortest, Style, Table};
 use crate::scene::Scene;
 
 const COLUMNS: [&str; 4] = ["x", "y", "z", "yaw"];
@@ -17,79 +18,68 @@ pub fn read_poses_csv(path: &Path, scene: &Scene) -> Result<Vec<SensorPose>> {
     parse_poses_csv(&text, &path.display().to_string(), scene)
 }
 
+/// A row of a pose file, its columns in any order.
+#[derive(serde::Deserialize)]
+struct PoseIn {
+    x: f32,
+    y: f32,
+    z: f32,
+    yaw: f32,
+}
+
 /// [`read_poses_csv`] on text; `origin` names the source in errors.
 pub fn parse_poses_csv(text: &str, origin: &str, scene: &Scene) -> Result<Vec<SensorPose>> {
-    let err = |line: usize, msg: String| Error::Parse {
-        origin: format!("{origin} line {line}"),
-        message: msg,
+    let style = Style {
+        trim: true,
+        comments: true,
     };
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim()))
-        .filter(|(_, l)| !l.is_empty() && !l.starts_with('#'));
-    let Some((header_line, header)) = lines.next() else {
+    let Some(table) = Table::parse(text, origin, style)? else {
         return Err(Error::Parse {
             origin: origin.into(),
             message: "file is empty: expected the header `x,y,z,yaw` and one pose per line".into(),
         });
     };
-    let names: Vec<&str> = header.split(',').map(str::trim).collect();
+    let names = table.header();
+    // Checked here rather than by serde, whose messages do not say what the header must be.
     let mut index = [usize::MAX; 4];
     for (col, name) in names.iter().enumerate() {
-        match COLUMNS.iter().position(|c| c == name) {
+        match COLUMNS.iter().position(|c| *c == name) {
             Some(k) if index[k] == usize::MAX => index[k] = col,
-            Some(_) => return Err(err(header_line, format!("column `{name}` appears twice"))),
+            Some(_) => {
+                return Err(table.header_error(format_args!("column `{name}` appears twice")));
+            }
             None => {
-                return Err(err(
-                    header_line,
-                    format!("unknown column `{name}` (the header must be `x,y,z,yaw`)"),
-                ));
+                return Err(table.header_error(format_args!(
+                    "unknown column `{name}` (the header must be `x,y,z,yaw`)"
+                )));
             }
         }
     }
     if let Some(k) = index.iter().position(|i| *i == usize::MAX) {
-        return Err(err(
-            header_line,
-            format!(
-                "missing column `{}` (the header must be `x,y,z,yaw`)",
-                COLUMNS[k]
-            ),
-        ));
+        return Err(table.header_error(format_args!(
+            "missing column `{}` (the header must be `x,y,z,yaw`)",
+            COLUMNS[k]
+        )));
     }
     let mut poses = Vec::new();
-    for (n, line) in lines {
-        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
-        if fields.len() != names.len() {
-            return Err(err(
-                n,
-                format!("{} values, the header has {}", fields.len(), names.len()),
-            ));
+    for row in table.rows() {
+        if row.fields().len() != names.len() {
+            return Err(row.error(format_args!(
+                "{} values, the header has {}",
+                row.fields().len(),
+                names.len()
+            )));
         }
-        let mut v = [0f32; 4];
-        for k in 0..4 {
-            let raw = fields[index[k]];
-            let value: f32 = raw.parse().map_err(|_| {
-                err(
-                    n,
-                    format!("column `{}`: `{raw}` is not a number", COLUMNS[k]),
-                )
-            })?;
-            if !value.is_finite() {
-                return Err(err(
-                    n,
-                    format!("column `{}`: {raw} is not finite", COLUMNS[k]),
-                ));
-            }
-            v[k] = value;
+        let p: PoseIn = row.deserialize_by_name()?;
+        let v = [p.x, p.y, p.z, p.yaw];
+        if let Some(k) = v.iter().position(|v| !v.is_finite()) {
+            let raw = &row.fields()[index[k]];
+            return Err(row.column_error(index[k], format_args!("{raw} is not finite")));
         }
-        poses.push(checked_pose(scene, v).map_err(|m| err(n, m))?);
+        poses.push(checked_pose(scene, v).map_err(|m| row.error(m))?);
     }
     if poses.is_empty() {
-        return Err(Error::Parse {
-            origin: origin.into(),
-            message: "no poses after the header".into(),
-        });
+        return Err(table.error("no poses after the header"));
     }
     Ok(poses)
 }
@@ -123,26 +113,20 @@ pub fn checked_pose(scene: &Scene, pose: [f32; 4]) -> std::result::Result<Sensor
     Ok(SensorPose::level(x, y, z, yaw))
 }
 
+/// One row of a scan file: one range per beam, each written as Rust writes an `f32`.
+struct BeamsOut<'a>(&'a [f32]);
+
+impl serde::Serialize for BeamsOut<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.collect_seq(self.0.iter().map(Shortest))
+    }
+}
+
 /// Writes `rows x cols` values (row-major) as CSV with a header `beam_0, beam_1, ...`;
 /// atomically.
 pub fn write_rows_csv(path: &Path, values: &[f32], cols: usize) -> Result<()> {
-    crate::config::write_atomically(path, |tmp| {
-        let mut w = std::io::BufWriter::new(std::fs::File::create(tmp)?);
-        let header: Vec<String> = (0..cols).map(|b| format!("beam_{b}")).collect();
-        writeln!(w, "{}", header.join(","))?;
-        for row in values.chunks(cols) {
-            let mut first = true;
-            for v in row {
-                if !first {
-                    w.write_all(b",")?;
-                }
-                first = false;
-                write!(w, "{v}")?;
-            }
-            w.write_all(b"\n")?;
-        }
-        w.flush()
-    })
+    let header: Vec<String> = (0..cols).map(|b| format!("beam_{b}")).collect();
+    csv_io::write_atomically(path, &header, values.chunks(cols.max(1)).map(BeamsOut))
 }
 
 /// Writes `rows x cols` little-endian f32 values as a NumPy `.npy` file (format 1.0);
