@@ -1,4 +1,7 @@
-//! Small statistics for the evaluation tables: means, spreads and 95 % intervals.
+//! Small statistics for the evaluation tables: means, spreads and 95 % intervals. The t and
+//! normal quantiles come from statrs.
+
+use statrs::distribution::{ContinuousCDF, Normal, StudentsT};
 
 /// Mean, sample standard deviation and the half width of the 95 % confidence interval of the
 /// mean (Student's t).
@@ -11,6 +14,9 @@ pub struct Summary {
 }
 
 impl Summary {
+    /// Sum and divide, written out: statrs' `Statistics::mean` and `variance` update a running
+    /// mean, whose rounding differs in the last bits from the sum over n that every committed
+    /// figure was made with, for no gain at these sizes (a few hundred values).
     pub fn of(values: &[f64]) -> Summary {
         let n = values.len();
         if n == 0 {
@@ -41,30 +47,26 @@ impl Summary {
     }
 }
 
-/// The two-sided 95 % quantile of Student's t with `dof` degrees of freedom.
+/// The two-sided 95 % quantile of Student's t with `dof` degrees of freedom (NaN for none).
 pub fn t95(dof: usize) -> f64 {
-    const TABLE: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-        2.052, 2.048, 2.045, 2.042,
-    ];
-    match dof {
-        0 => f64::NAN,
-        1..=30 => TABLE[dof - 1],
-        // Beyond 30 the Cornish-Fisher expansion around 1.96 is within 1e-3.
-        _ => {
-            let d = dof as f64;
-            1.959964 + 2.372 / d + 2.82 / (d * d)
-        }
+    if dof == 0 {
+        return f64::NAN;
     }
+    StudentsT::new(0.0, 1.0, dof as f64).map_or(f64::NAN, |t| t.inverse_cdf(0.975))
 }
 
-/// Wilson score interval (95 %) of a proportion `k / n`: (low, high).
+/// The two-sided 95 % quantile of the standard normal, 1.959964.
+pub fn z95() -> f64 {
+    Normal::standard().inverse_cdf(0.975)
+}
+
+/// Wilson score interval (95 %) of a proportion `k / n`: (low, high). Written out because
+/// statrs has no interval for a proportion; the formula is three lines.
 pub fn wilson95(k: usize, n: usize) -> (f64, f64) {
     if n == 0 {
         return (f64::NAN, f64::NAN);
     }
-    let z = 1.959964f64;
+    let z = z95();
     let n = n as f64;
     let p = k as f64 / n;
     let denom = 1.0 + z * z / n;
@@ -98,6 +100,10 @@ pub fn paired_ratio_ci95(a: &[f64], b: &[f64], resamples: usize, seed: u64) -> (
         return (f64::NAN, f64::NAN);
     }
     ratios.sort_by(f64::total_cmp);
+    // The nearest-rank percentile, written out: statrs' `OrderStatistics::quantile`
+    // interpolates between ranks (its own estimator), which would move every committed
+    // interval. (statrs has no bootstrap; the resampling above draws from the project's
+    // seeded stream, so the same data give the same interval bit for bit.)
     let at =
         |q: f64| ratios[((q * (ratios.len() - 1) as f64).round() as usize).min(ratios.len() - 1)];
     (at(0.025), at(0.975))
@@ -112,20 +118,59 @@ mod tests {
         let s = Summary::of(&[1.0, 2.0, 3.0, 4.0]);
         assert_eq!(s.mean, 2.5);
         assert!((s.std - 1.2909944).abs() < 1e-6);
-        assert!((s.ci95 - 3.182 * 1.2909944 / 2.0).abs() < 1e-5);
+        assert!((s.ci95 - 3.182446305 * 1.2909944 / 2.0).abs() < 1e-6);
         assert!(Summary::of(&[]).mean.is_nan());
+        assert!(Summary::of(&[1.0]).ci95.is_nan());
+    }
+
+    /// The quantiles the project used before statrs: a table to three decimals up to 30
+    /// degrees of freedom, then a Cornish-Fisher expansion within 1e-3.
+    fn t95_before_statrs(dof: usize) -> f64 {
+        const TABLE: [f64; 30] = [
+            12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179,
+            2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064,
+            2.060, 2.056, 2.052, 2.048, 2.045, 2.042,
+        ];
+        match dof {
+            1..=30 => TABLE[dof - 1],
+            _ => {
+                let d = dof as f64;
+                1.959964 + 2.372 / d + 2.82 / (d * d)
+            }
+        }
     }
 
     #[test]
-    fn t_quantiles_and_wilson_intervals() {
-        assert_eq!(t95(1), 12.706);
-        assert!((t95(99) - 1.984).abs() < 2e-3);
-        assert!((t95(1000) - 1.962).abs() < 1e-3);
+    fn t_quantiles_match_closed_forms_and_the_old_table() {
+        // dof 1: tan(0.475 pi); dof 2: (2p - 1) / sqrt(2 p (1 - p)) at p = 0.975.
+        assert!((t95(1) - (0.475 * std::f64::consts::PI).tan()).abs() < 1e-9);
+        assert!((t95(2) - 0.95 / (2.0f64 * 0.975 * 0.025).sqrt()).abs() < 1e-9);
+        assert!(t95(0).is_nan());
+        // The old table is rounded to three decimals: within half a unit of its last digit.
+        for dof in 1..=30 {
+            let (new, old) = (t95(dof), t95_before_statrs(dof));
+            assert!(
+                (new - old).abs() <= 5e-4 + 1e-12,
+                "dof {dof}: {new} against {old}"
+            );
+        }
+        for dof in [31, 40, 60, 99, 120, 299, 1000, 100_000] {
+            let (new, old) = (t95(dof), t95_before_statrs(dof));
+            assert!((new - old).abs() < 1e-3, "dof {dof}: {new} against {old}");
+        }
+        assert!((t95(99) - 1.984217).abs() < 1e-6);
+        assert!((t95(1_000_000) - z95()).abs() < 1e-5);
+        assert!((z95() - 1.959964).abs() < 1e-6);
+    }
+
+    #[test]
+    fn wilson_intervals() {
         let (lo, hi) = wilson95(0, 100);
         assert_eq!(lo, 0.0);
         assert!((hi - 0.037).abs() < 1e-3);
         let (lo, hi) = wilson95(50, 100);
         assert!((lo - 0.4038).abs() < 1e-3 && (hi - 0.5962).abs() < 1e-3);
+        assert!(wilson95(0, 0).0.is_nan());
     }
 
     #[test]
