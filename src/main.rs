@@ -659,6 +659,43 @@ enum BenchCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Frames per second of the off-screen renderer (render and read back), per camera.
+    Render {
+        #[arg(long, default_value = "env2")]
+        scene: String,
+        #[arg(long, default_value = "water")]
+        domain: String,
+        /// Image width (px).
+        #[arg(long, default_value_t = 640)]
+        width: u32,
+        /// Image height (px).
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Timed frames per camera.
+        #[arg(long, default_value_t = 200)]
+        frames: usize,
+        /// Untimed frames per camera before them (first-use costs).
+        #[arg(long, default_value_t = 10)]
+        warmup: usize,
+        /// chase, top or both.
+        #[arg(long, default_value = "both")]
+        views: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Every GPU path against the CPU on this machine (bulk sensors, renderer, DSAC learner):
+    /// one table, also written as CSV. `benches/gpu.sh` builds with the `gpu` feature and runs
+    /// it. Fails when any measurement fails or gives no figure.
+    Gpu {
+        /// Small sizes, seconds on a software adapter: a check that every path runs.
+        #[arg(long)]
+        smoke: bool,
+        /// Folder of gpu_bench.csv (created if missing).
+        #[arg(long, default_value = ".")]
+        out: std::path::PathBuf,
+        #[arg(long, default_value = "env2")]
+        scene: String,
+    },
     /// Environment steps per second on one thread: physics + sensor + targets + observation.
     Env {
         #[arg(long, default_value = "env2")]
@@ -798,6 +835,85 @@ fn main() -> ExitCode {
                 "{}",
                 huauv::bench::bench_dsac(&config, 45, updates, device)?
             );
+            Ok(())
+        })(),
+        Some(Command::Bench {
+            command:
+                BenchCommand::Render {
+                    scene,
+                    domain,
+                    width,
+                    height,
+                    frames,
+                    warmup,
+                    views,
+                    seed,
+                },
+        }) => (|| {
+            let scene = Scene::load(&scene)?;
+            let rows = huauv::bench::bench_render(
+                &scene,
+                domain.parse()?,
+                width,
+                height,
+                frames,
+                warmup,
+                &huauv::render::CameraView::parse_list(&views)?,
+                seed,
+            )?;
+            let Some(first) = rows.first() else {
+                return Ok(());
+            };
+            let software = if first.software {
+                format!(" ({})", huauv::bench::SOFTWARE_MARK)
+            } else {
+                String::new()
+            };
+            println!(
+                "bench render: scene {} | domain {domain} | {width}x{height} | {frames} frames \
+                 per camera after {warmup} | render + readback on {}{software} | renderer built \
+                 in {:.1} ms",
+                scene.name,
+                first.adapter,
+                first.build_seconds * 1e3
+            );
+            println!("{:<6} {:>10} {:>10}", "camera", "ms/frame", "frames/s");
+            for r in rows {
+                println!(
+                    "{:<6} {:>10.3} {:>10.1}",
+                    r.view.name(),
+                    r.seconds_per_frame * 1e3,
+                    r.frames_per_s()
+                );
+            }
+            Ok(())
+        })(),
+        Some(Command::Bench {
+            command: BenchCommand::Gpu { smoke, out, scene },
+        }) => (|| {
+            let plan = if smoke {
+                huauv::bench::GpuBenchPlan::smoke(&scene)
+            } else {
+                huauv::bench::GpuBenchPlan::full(&scene)
+            };
+            std::fs::create_dir_all(&out).map_err(|source| huauv::Error::Io {
+                path: out.clone(),
+                action: "create folder",
+                source,
+            })?;
+            let table = huauv::bench::bench_gpu(&plan)?;
+            print!("{table}");
+            let csv = out.join("gpu_bench.csv");
+            table.write_csv(&csv)?;
+            println!("wrote {}", csv.display());
+            let failures = table.failures();
+            if !failures.is_empty() {
+                return Err(huauv::Error::State(format!(
+                    "bench gpu: {} of {} measurements failed or gave no figure (listed above)",
+                    failures.len(),
+                    table.rows.len()
+                )));
+            }
             Ok(())
         })(),
         None => huauv::demo::run_demo(&Default::default(), &Terminal::default()).map(|_| ()),
