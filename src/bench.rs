@@ -499,9 +499,9 @@ pub fn bench_dsac(
 #[cfg_attr(not(feature = "gpu"), allow(unused_variables))]
 fn learner_adapter(
     burn_device: &burn::prelude::Device,
-    device: crate::agents::dsac::algorithm::LearnerDevice,
+    device: crate::learn::dsac::algorithm::LearnerDevice,
 ) -> (String, bool) {
-    use crate::agents::dsac::algorithm::LearnerDevice;
+    use crate::learn::dsac::algorithm::LearnerDevice;
     match device {
         LearnerDevice::Cpu => (format!("cpu: {} threads", available_threads()), false),
         #[cfg(feature = "gpu")]
@@ -891,43 +891,47 @@ impl GpuBenchTable {
 
     /// The table as CSV: `path,size,backend,adapter,software,figure,unit,vs_cpu,error`, one
     /// line per row, fields quoted where they hold a comma or a quote (RFC 4180).
-    pub fn to_csv(&self) -> String {
-        let mut out = String::from("path,size,backend,adapter,software,figure,unit,vs_cpu,error\n");
-        for r in &self.rows {
-            let fields = [
-                r.path.clone(),
-                r.size.clone(),
-                r.backend.to_string(),
-                r.adapter.clone(),
-                r.software.to_string(),
-                if r.figure.is_finite() {
-                    format!("{:.4}", r.figure)
-                } else {
-                    String::new()
-                },
-                r.unit.label().to_string(),
-                r.vs_cpu.map_or(String::new(), |v| format!("{v:.3}")),
-                r.error.clone().unwrap_or_default(),
-            ];
-            let line: Vec<String> = fields.iter().map(|f| csv_field(f)).collect();
-            out.push_str(&line.join(","));
-            out.push('\n');
-        }
-        out
+    pub fn to_csv(&self) -> Result<String> {
+        crate::csv_io::to_text(&GPU_BENCH_HEADER, self.rows.iter().map(GpuBenchRowOut::from))
     }
 
     /// Writes [`GpuBenchTable::to_csv`] to `path` atomically.
     pub fn write_csv(&self, path: &std::path::Path) -> Result<()> {
-        let text = self.to_csv();
-        crate::config::write_atomically(path, |tmp| std::fs::write(tmp, text))
+        crate::csv_io::write_atomically(path, &GPU_BENCH_HEADER, self.rows.iter().map(GpuBenchRowOut::from))
     }
 }
 
-fn csv_field(field: &str) -> String {
-    if field.contains([',', '"', '\n', '\r']) {
-        format!("\"{}\"", field.replace('"', "\"\""))
-    } else {
-        field.to_string()
+const GPU_BENCH_HEADER: [&str; 9] = [
+    "path", "size", "backend", "adapter", "software", "figure", "unit", "vs_cpu", "error",
+];
+
+/// A row of `gpu_bench.csv`: empty fields where a measurement gave no figure.
+#[derive(serde::Serialize)]
+struct GpuBenchRowOut<'a> {
+    path: &'a str,
+    size: &'a str,
+    backend: &'a str,
+    adapter: &'a str,
+    software: bool,
+    figure: Option<crate::csv_io::Fixed<4>>,
+    unit: &'a str,
+    vs_cpu: Option<crate::csv_io::Fixed<3>>,
+    error: &'a str,
+}
+
+impl<'a> From<&'a GpuBenchRow> for GpuBenchRowOut<'a> {
+    fn from(r: &'a GpuBenchRow) -> Self {
+        GpuBenchRowOut {
+            path: &r.path,
+            size: &r.size,
+            backend: r.backend,
+            adapter: &r.adapter,
+            software: r.software,
+            figure: r.figure.is_finite().then_some(crate::csv_io::Fixed(r.figure)),
+            unit: r.unit.label(),
+            vs_cpu: r.vs_cpu.map(crate::csv_io::Fixed),
+            error: r.error.as_deref().unwrap_or(""),
+        }
     }
 }
 
@@ -1049,7 +1053,7 @@ fn catching<T>(f: impl FnOnce() -> Result<T>) -> Result<T> {
 /// fails becomes a row with its error and the others still run; [`GpuBenchTable::failures`]
 /// lists them. Each row is also reported on stderr as it is measured.
 pub fn bench_gpu(plan: &GpuBenchPlan) -> Result<GpuBenchTable> {
-    use crate::agents::dsac::algorithm::LearnerDevice;
+    use crate::learn::dsac::algorithm::LearnerDevice;
     use crate::render::CameraView;
     use crate::sensors::bulk::{BackendChoice, SensorConfig};
 
@@ -1307,7 +1311,7 @@ mod tests {
         t.compare_with_cpu();
         let failed: Vec<&str> = t.failures().iter().map(|r| r.path.as_str()).collect();
         assert_eq!(failed, ["bulk sensors", "render top"]);
-        let csv = t.to_csv();
+        let csv = t.to_csv().unwrap();
         let lines: Vec<&str> = csv.lines().collect();
         assert_eq!(
             lines[0],

@@ -7,12 +7,16 @@
 //! Data flows one way, and each stage is a module:
 //! [`scene`] (what the world is, immutable) -> [`physics`] (rapier3d world, fluid forces,
 //! low-level controller) -> [`sensors`] (LiDAR, sonar) -> [`task`] (observation, reward) ->
-//! [`agents`] (policies) -> action -> [`physics`]. Around it: [`eval`] (trials, tables, plots),
-//! [`render`] (off-screen frames) and [`telemetry`] (Rerun recordings and live streams).
+//! [`agents`] (policies: what acts) -> action -> [`physics`]. Above them: [`learn`] (what
+//! learns a policy: DSAC's learner, replay and training loop; the distillation), [`eval`]
+//! (trials, tables, plots), [`render`] (off-screen frames) and [`telemetry`] (Rerun recordings
+//! and live streams, and the training observer that feeds them). [`csv_io`] is how every CSV
+//! file is read and written.
 
 pub mod agents;
 pub mod bench;
 mod config;
+pub mod csv_io;
 pub mod demo;
 pub mod error;
 pub mod eval;

@@ -42,9 +42,17 @@ enum Command {
     Eval(EvalArgs),
     /// Train DSAC (in air, on LiDAR, by default) with parallel workers; checkpoints and metrics
     /// go into the run folder.
+    ///
+    /// `-h` lists the run's own flags; `--help` lists every flag, grouped by concern (episode,
+    /// guard, network, schedule, telemetry). A recipe file (`--config FILE`, TOML with any
+    /// subset of DSAC's settings) carries the rest; a flag given overrides the file.
     Train(TrainArgs),
     /// Distil a teacher policy (by default the shipped one under its guard) into a bare actor
     /// by DAgger: the actor learns the teacher's commands on the states its own driving reaches.
+    ///
+    /// `-h` lists the run's own flags; `--help` lists every flag, grouped by concern (schedule,
+    /// guard, imitation). A recipe file (`--config FILE`, TOML with any subset of the
+    /// distillation's settings) carries the rest; a flag given overrides the file.
     Distill(DistillArgs),
     /// Copy the actor of a training run's latest checkpoint into a policy folder (what
     /// `--policy dsac:FOLDER` loads; assets/policies/ holds the shipped one).

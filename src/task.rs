@@ -858,6 +858,34 @@ fn approach_potential(task: &crate::scene::TaskConfig, episode: &Episode) -> f32
     -task.approach_reward_per_m * t.position_m.distance(Vec2::new(p.x, p.y))
 }
 
+/// The water domain's view of an observation taken in air: what a policy trained in air on
+/// LiDAR sees once the sonar's narrower fan fills fewer range sectors (used to train and test
+/// for the crossing).
+/// `observation` with the range sectors the sonar does not fill reading 1.0, as under water.
+pub fn narrow_view(observation: &Observation, sonar_sectors: &[bool]) -> Observation {
+    let mut view = observation.clone();
+    let start = view.values.len() - sonar_sectors.len();
+    for (v, &seen) in view.values[start..].iter_mut().zip(sonar_sectors) {
+        if !seen {
+            *v = 1.0;
+        }
+    }
+    view
+}
+
+/// Which range sectors the water domain's sensor fills in `scene` (the others read 1.0 under
+/// water).
+pub fn sonar_sectors(scene: &Scene, vehicle: &VehicleParams) -> Vec<bool> {
+    let env = MonitoringEnv::new(scene.clone(), Domain::Water, vehicle.clone());
+    let n = scene.task.range_sectors;
+    let map = SectorMap::new(env.beam_angles_rad(), n);
+    let mut seen = vec![false; n];
+    for beam in 0..map.n_beams() {
+        seen[map.sector_of_beam(beam)] = true;
+    }
+    seen
+}
+
 /// Several environments of one scene and domain stepped together, their sensing done in one
 /// batch through [`BulkSensors`] (on the CPU's cores or a GPU): physics for every env, then one
 /// sensor call for all their poses, then every observation.

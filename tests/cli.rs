@@ -444,3 +444,58 @@ fn distill_writes_each_rounds_student_and_refuses_a_bad_setting_by_name() {
     assert!(stderr.contains("teacher_share"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `train` and `distill` have dozens of research knobs: `-h` shows a run's own flags in one
+/// screen, `--help` every flag under a heading per concern, each group one screen or less, and
+/// both name the recipe file that carries the rest.
+#[test]
+fn train_and_distill_help_is_grouped_by_concern() {
+    let groups: [(&str, &[&str]); 2] = [
+        (
+            "train",
+            &["Episode", "Guard", "Network", "Schedule", "Telemetry"],
+        ),
+        ("distill", &["Schedule", "Guard", "Imitation"]),
+    ];
+    for (command, headings) in groups {
+        let short = huauv(&[command, "-h"]);
+        let (short_text, stderr) = text(&short);
+        assert!(short.status.success(), "{stderr}");
+        let long = huauv(&[command, "--help"]);
+        let (long_text, stderr) = text(&long);
+        assert!(long.status.success(), "{stderr}");
+        for help in [&short_text, &long_text] {
+            assert!(help.contains("Run:"), "{command}: no Run group in\n{help}");
+            assert!(help.contains("--config"), "{command}: no recipe file in\n{help}");
+            assert!(help.contains("--out"), "{command}: no run folder in\n{help}");
+        }
+        assert!(
+            short_text.lines().count() <= 50,
+            "{command} -h is longer than a screen:\n{short_text}"
+        );
+        // The group headings start a line of their own, as clap writes them.
+        let sections: Vec<(&str, usize)> = long_text
+            .lines()
+            .enumerate()
+            .filter(|(_, line)| line.ends_with(':') && !line.starts_with(' '))
+            .map(|(i, line)| (line.trim_end_matches(':'), i))
+            .collect();
+        for heading in headings {
+            assert!(
+                !short_text.contains(&format!("\n{heading}:\n")),
+                "{command} -h shows the {heading} group"
+            );
+            let at = sections
+                .iter()
+                .position(|(name, _)| name == heading)
+                .unwrap_or_else(|| panic!("{command} --help has no {heading} group:\n{long_text}"));
+            let start = sections[at].1;
+            let end = sections.get(at + 1).map_or(long_text.lines().count(), |s| s.1);
+            assert!(
+                end - start <= 60,
+                "{command} --help: the {heading} group is {} lines",
+                end - start
+            );
+        }
+    }
+}

@@ -202,10 +202,9 @@ impl RangeMemory {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::learn::distill::{narrow_view, sonar_sectors};
     use crate::physics::VehicleParams;
     use crate::scene::Domain;
-    use crate::task::{Action, MonitoringEnv};
+    use crate::task::{Action, MonitoringEnv, narrow_view, sonar_sectors};
 
     #[test]
     fn a_return_seen_ahead_is_still_read_once_it_is_beside_the_vehicle() {

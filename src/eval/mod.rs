@@ -2,7 +2,6 @@
 //! the paper's evaluation (trials in parallel over scene x domain cells, Table I, Fig. 3).
 
 pub mod compare;
-pub mod csv_io;
 pub mod harness;
 pub mod plots;
 pub mod report;

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use super::csv_io::{self, Fixed, Shortest, Style, Table, ZeroOne};
+use crate::csv_io::{self, Fixed, Shortest, Style, Table, ZeroOne};
 use super::harness::{Cell, TrialRecord};
 use super::stats::{Summary, wilson95};
 use crate::config::write_atomically;

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use super::SensorPose;
 use crate::error::{Error, Result};
-use crate::eval::csv_io::{self, Shortest, Style, Table};
+use crate::csv_io::{self, Shortest, Style, Table};
 use crate::scene::Scene;
 
 const COLUMNS: [&str; 4] = ["x", "y", "z", "yaw"];

@@ -16,9 +16,8 @@ use crate::agents::range_memory::RangeMemory;
 use crate::agents::safety::SafetyConfig;
 use crate::agents::{Policy, guarded_by_name, policy_by_name};
 use crate::error::{Error, Result};
-use crate::physics::vehicle::VehicleParams;
 use crate::rng::{self, SimRng, mix64};
-use crate::scene::{Domain, Scene};
+use crate::scene::Scene;
 use crate::task::{Action, MonitoringEnv, Observation};
 
 /// The teacher of one environment: a guarded policy (whose interventions are counted) or any
@@ -144,31 +143,6 @@ impl Lane {
         // A fresh guard is a reset one, with this episode's view's margin.
         self.student_guard = Guard::new(self.student_guard_configs[self.narrow as usize]);
     }
-}
-
-/// `observation` with the range sectors the sonar does not fill reading 1.0, as under water.
-pub fn narrow_view(observation: &Observation, sonar_sectors: &[bool]) -> Observation {
-    let mut view = observation.clone();
-    let start = view.values.len() - sonar_sectors.len();
-    for (v, &seen) in view.values[start..].iter_mut().zip(sonar_sectors) {
-        if !seen {
-            *v = 1.0;
-        }
-    }
-    view
-}
-
-/// Which range sectors the water domain's sensor fills in `scene` (the others read 1.0 under
-/// water).
-pub fn sonar_sectors(scene: &Scene, vehicle: &VehicleParams) -> Vec<bool> {
-    let env = MonitoringEnv::new(scene.clone(), Domain::Water, vehicle.clone());
-    let n = scene.task.range_sectors;
-    let map = crate::sensors::SectorMap::new(env.beam_angles_rad(), n);
-    let mut seen = vec![false; n];
-    for beam in 0..map.n_beams() {
-        seen[map.sector_of_beam(beam)] = true;
-    }
-    seen
 }
 
 /// The seed of lane `lane`'s `episode`-th episode.

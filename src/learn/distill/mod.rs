@@ -25,7 +25,7 @@ mod config;
 mod lanes;
 
 pub use config::{DistillConfig, DistillOptions, ImitationLoss};
-pub use lanes::{narrow_view, sonar_sectors};
+pub use crate::task::{narrow_view, sonar_sectors};
 use lanes::{Dataset, Lane, Teacher, student_start};
 
 use std::path::{Path, PathBuf};
@@ -38,6 +38,7 @@ use rand::RngExt;
 use serde::Serialize;
 
 use crate::agents::dsac::nets::{Actor, InferenceActor};
+use crate::csv_io::{Fixed, Shortest};
 use crate::agents::dsac::{DsacPolicy, NetworkInput, ResidualBase};
 use crate::learn::dsac::algorithm::adam;
 use crate::learn::dsac::checkpoint::{self, Progress};
@@ -356,29 +357,57 @@ fn imitation_loss(
     (per_row * weights).sum().div_scalar(weight_sum)
 }
 
+const ROUNDS_HEADER: [&str; 13] = [
+    "round",
+    "teacher_share",
+    "samples",
+    "guard_samples",
+    "student_steps",
+    "own_guard_steps",
+    "episodes",
+    "collisions",
+    "fresh_error",
+    "fresh_error_guard",
+    "fresh_error_free",
+    "loss",
+    "seconds",
+];
+
+/// A row of `rounds.csv`, in the number formats the file has always had.
+#[derive(Serialize)]
+struct RoundRow {
+    round: usize,
+    teacher_share: Shortest<f32>,
+    samples: u64,
+    guard_samples: u64,
+    student_steps: u64,
+    own_guard_steps: u64,
+    episodes: u64,
+    collisions: u64,
+    fresh_error: Fixed<6>,
+    fresh_error_guard: Fixed<6>,
+    fresh_error_free: Fixed<6>,
+    loss: Fixed<6>,
+    seconds: Fixed<2>,
+}
+
 fn write_rounds_csv(path: &Path, records: &[RoundRecord]) -> Result<()> {
-    let mut text = String::from(
-        "round,teacher_share,samples,guard_samples,student_steps,own_guard_steps,episodes,collisions,fresh_error,fresh_error_guard,fresh_error_free,loss,seconds\n",
-    );
-    for r in records {
-        text.push_str(&format!(
-            "{},{},{},{},{},{},{},{},{:.6},{:.6},{:.6},{:.6},{:.2}\n",
-            r.round,
-            r.teacher_share,
-            r.samples,
-            r.guard_samples,
-            r.student_steps,
-            r.own_guard_steps,
-            r.episodes,
-            r.collisions,
-            r.fresh_error,
-            r.fresh_error_guard,
-            r.fresh_error_free,
-            r.loss,
-            r.seconds
-        ));
-    }
-    crate::config::write_atomically(path, |tmp| std::fs::write(tmp, text))
+    let rows = records.iter().map(|r| RoundRow {
+        round: r.round,
+        teacher_share: Shortest(r.teacher_share),
+        samples: r.samples,
+        guard_samples: r.guard_samples,
+        student_steps: r.student_steps,
+        own_guard_steps: r.own_guard_steps,
+        episodes: r.episodes,
+        collisions: r.collisions,
+        fresh_error: Fixed(r.fresh_error),
+        fresh_error_guard: Fixed(r.fresh_error_guard),
+        fresh_error_free: Fixed(r.fresh_error_free),
+        loss: Fixed(r.loss),
+        seconds: Fixed(r.seconds),
+    });
+    crate::csv_io::write_atomically(path, &ROUNDS_HEADER, rows)
 }
 
 #[cfg(test)]

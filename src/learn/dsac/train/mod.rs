@@ -37,7 +37,7 @@ use crate::physics::VehicleParams;
 use crate::rng::{self, SimRng, mix64};
 use crate::scene::{Domain, Scene};
 use crate::task::MonitoringEnv;
-use log::CsvLog;
+use log::TrainLogs;
 
 /// What to train.
 pub struct TrainSpec {
@@ -107,8 +107,7 @@ pub struct Trainer {
     config: DsacConfig,
     progress: Progress,
     replay: ReplayBuffer,
-    episodes_log: CsvLog,
-    updates_log: CsvLog,
+    logs: TrainLogs,
     fresh: bool,
     learn_from: usize,
     steps_learning: u64,
@@ -242,25 +241,13 @@ impl Trainer {
             if let Some(saved) = checkpoint::load_replay(&ckpt_dir)? {
                 replay = saved;
             }
-            CsvLog::truncate_after_checkpoint(&out.join("episodes.csv"), progress.episodes)?;
-            CsvLog::truncate_after_checkpoint(&out.join("updates.csv"), progress.updates + 1)?;
+            TrainLogs::truncate_after_checkpoint(out, progress.episodes, progress.updates + 1)?;
         }
-        let episodes_log = CsvLog::open(
-            out.join("episodes.csv"),
-            "episode,worker,seed,steps,return,mean_sigma,collided,env_steps,updates",
-        )?;
-        let updates_log = CsvLog::open(
-            out.join("updates.csv"),
-            "update,env_steps,critic_loss,actor_loss,alpha,alpha_loss,q_mean,quantile_spread,entropy",
-        )?;
-        std::fs::write(
-            out.join("config.toml"),
-            toml::to_string(&config).unwrap_or_default(),
-        )
-        .map_err(|source| Error::Io {
-            path: out.join("config.toml"),
-            action: "write file",
-            source,
+        let logs = TrainLogs::open(out)?;
+        let config_text = toml::to_string(&config)
+            .map_err(|e| Error::State(format!("train: cannot write the run's settings: {e}")))?;
+        crate::config::write_atomically(&out.join("config.toml"), |tmp| {
+            std::fs::write(tmp, &config_text)
         })?;
         let learn_from = config.warmup_steps.max(config.batch_size as u64) as usize;
         let actor = InferenceActor::from_actor(&learner.actor);
@@ -274,8 +261,7 @@ impl Trainer {
             config,
             progress,
             replay,
-            episodes_log,
-            updates_log,
+            logs,
             fresh: !spec.resume,
             learn_from,
             steps_learning: 0,
@@ -339,7 +325,7 @@ impl Trainer {
         let mut outputs = outputs;
         outputs.sort_by_key(|o| o.worker);
         let progress = &mut self.progress;
-        let (replay, episodes_log) = (&mut self.replay, &mut self.episodes_log);
+        let (replay, logs) = (&mut self.replay, &mut self.logs);
         for o in outputs {
             for t in &o.transitions {
                 replay.push(t);
@@ -351,18 +337,7 @@ impl Trainer {
             for mut e in o.finished {
                 e.episode = progress.episodes;
                 progress.episodes += 1;
-                episodes_log.line(format!(
-                    "{},{},{},{},{:.4},{:.6},{},{},{}",
-                    e.episode,
-                    e.worker,
-                    e.seed,
-                    e.steps,
-                    e.episode_return,
-                    e.mean_sigma,
-                    e.collided as u8,
-                    progress.env_steps,
-                    progress.updates
-                ))?;
+                logs.episode(&e, progress.env_steps, progress.updates)?;
                 observer.on_episode(&e, progress);
             }
             if let Some(slot) = progress.worker_episodes.get_mut(o.worker) {
@@ -398,18 +373,7 @@ impl Trainer {
             progress.updates = self.learner.updates;
             let s = &self.last_stats;
             if progress.updates % 100 == 0 {
-                self.updates_log.line(format!(
-                    "{},{},{},{},{},{},{},{},{}",
-                    progress.updates,
-                    progress.env_steps,
-                    s.critic_loss,
-                    s.actor_loss,
-                    s.alpha,
-                    s.alpha_loss,
-                    s.q_mean,
-                    s.quantile_spread,
-                    s.entropy
-                ))?;
+                self.logs.update(progress.updates, progress.env_steps, s)?;
             }
             observer.on_update(s, progress);
             if !s.critic_loss.is_finite() || !s.actor_loss.is_finite() {
