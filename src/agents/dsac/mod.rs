@@ -473,7 +473,7 @@ impl Policy for DsacPolicy {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::agents::dsac::nets::{Actor, LOG_STD_MIN};
     use crate::physics::VehicleParams;
@@ -481,7 +481,7 @@ mod tests {
     use crate::task::MonitoringEnv;
 
     /// An actor whose mean action is 0 everywhere and whose noise is e^-20 (nothing).
-    pub(super) fn still_actor(obs_dim: usize) -> InferenceActor {
+    pub(crate) fn still_actor(obs_dim: usize) -> InferenceActor {
         let device = burn::prelude::Device::flex();
         let mut actor = InferenceActor::from_actor(&Actor::new(obs_dim, 8, 2, &device));
         let out = &mut actor.layers[2];

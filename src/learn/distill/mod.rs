@@ -419,7 +419,7 @@ mod tests {
     #[test]
     fn the_absolute_loss_fits_the_labels_median_and_the_squared_their_mean() {
         let fit = |kind: ImitationLoss| {
-            let start = crate::learn::dsac::algorithm::seeded_parameters(
+            let start = crate::learn::dsac::params::seeded_parameters(
                 Actor::new(3, 16, 2, &Device::flex()),
                 5,
                 "test/absolute loss",

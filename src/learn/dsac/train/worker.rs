@@ -412,12 +412,12 @@ mod tests {
         let scene = Scene::builtin("env2").unwrap();
         let vehicle = VehicleParams::builtin();
         let config = DsacConfig {
-            residual: super::super::Residual::Pursuit,
+            residual: crate::agents::dsac::Residual::Pursuit,
             ..DsacConfig::default()
         };
         let mut w = Worker::new(0, &scene, Domain::Air, &vehicle, 7, 0, &config);
         // The actor asks for no correction.
-        let actor = super::super::tests::still_actor(w.observation.values.len());
+        let actor = crate::agents::dsac::tests::still_actor(w.observation.values.len());
         let (mut transitions, mut finished) = (Vec::new(), Vec::new());
         w.run(600, &actor, false, 7, &mut transitions, &mut finished)
             .unwrap();
@@ -448,7 +448,7 @@ mod tests {
                     assert_eq!(t.action, g, "step {k}");
                     let base =
                         Action::to_unit(wanted, scene.task.v_max_m_s, scene.task.w_max_rad_s);
-                    let command = super::super::ResidualBase::compose(base, g);
+                    let command = crate::agents::dsac::ResidualBase::compose(base, g);
                     let executed =
                         Action::to_unit(safe, scene.task.v_max_m_s, scene.task.w_max_rad_s);
                     for i in 0..2 {
