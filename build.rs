@@ -25,9 +25,12 @@ fn main() {
     if let Some(git_dir) = git(&["rev-parse", "--absolute-git-dir"]) {
         let git_dir = Path::new(&git_dir);
         watch(&git_dir.join("HEAD"));
-        watch(&git_dir.join("packed-refs"));
+        // In a linked worktree the branch refs live in the common folder, not beside HEAD.
+        let common = git(&["rev-parse", "--path-format=absolute", "--git-common-dir"]);
+        let refs_dir = common.as_deref().map_or(git_dir, Path::new);
+        watch(&refs_dir.join("packed-refs"));
         if let Some(reference) = git(&["symbolic-ref", "-q", "HEAD"]) {
-            watch(&git_dir.join(reference));
+            watch(&refs_dir.join(reference));
         }
     }
     for path in [

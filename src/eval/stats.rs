@@ -72,7 +72,9 @@ pub fn wilson95(k: usize, n: usize) -> (f64, f64) {
     let denom = 1.0 + z * z / n;
     let centre = (p + z * z / (2.0 * n)) / denom;
     let half = z * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt() / denom;
-    ((centre - half).max(0.0), (centre + half).min(1.0))
+    // At k = 0 or k = n the bounds equal p exactly in real numbers; rounding may put them a
+    // hair on the wrong side of it.
+    ((centre - half).clamp(0.0, p), (centre + half).clamp(p, 1.0))
 }
 
 /// Percentile bootstrap (95 %) of the ratio of means `mean(a) / mean(b)` over paired samples,
