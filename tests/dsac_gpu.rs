@@ -3,7 +3,8 @@
 //!
 //! `cargo test --release --features gpu --test dsac_gpu`. Any wgpu adapter will do, software
 //! ones (lavapipe, llvmpipe) included. With none, the test prints why and passes, unless `CI` is
-//! `true`. The default build (and so CI) does not have the feature, and this file is then empty.
+//! `true`. The test command (tests/all.sh, and so CI) builds with the feature; a build without it
+//! leaves this file empty.
 //!
 //! Tolerance: a GPU sums matrix products in another order and may fuse multiply-adds, so the
 //! two devices agree to float rounding, not bit for bit. One Adam step moves a weight by about
