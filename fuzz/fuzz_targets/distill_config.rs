@@ -4,5 +4,5 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     let Ok(text) = std::str::from_utf8(data) else { return };
-    let _ = huauv::agents::dsac::distill::DistillConfig::from_toml_str(text, "fuzz.toml");
+    let _ = huauv::learn::distill::DistillConfig::from_toml_str(text, "fuzz.toml");
 });
