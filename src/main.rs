@@ -372,6 +372,16 @@ struct TrainArgs {
     /// Continue the run in this folder from its checkpoint.
     #[arg(help_heading = "Run", long)]
     resume: Option<PathBuf>,
+    /// The learner: dsac (the paper's: K workers sharing one replay buffer) or ppo (on the
+    /// native vector env, from the task's reward alone; its --config is a PpoConfig).
+    #[arg(help_heading = "Run", long, default_value = "dsac")]
+    algo: String,
+    /// With --algo ppo: environments stepped together.
+    #[arg(help_heading = "Run", long)]
+    envs: Option<usize>,
+    /// With --algo ppo: environment steps to train for (whole rollouts).
+    #[arg(help_heading = "Run", long)]
+    env_steps: Option<u64>,
     /// A TOML file of DSAC settings (any subset; see `DsacConfig`). Flags below override it.
     #[arg(help_heading = "Run", long)]
     config: Option<PathBuf>,
@@ -597,6 +607,28 @@ enum SceneCommand {
 
 #[derive(Subcommand)]
 enum BenchCommand {
+    /// Environment steps per second a whole training loop consumes (rollouts, inference and
+    /// updates) against the vector env's own figure at the same envs, from one run.
+    Train {
+        /// ppo (DSAC on the vector env is to come).
+        #[arg(long, default_value = "ppo")]
+        algo: String,
+        #[arg(long, default_value_t = 256)]
+        envs: usize,
+        /// Timed iterations (rollout and update), after one untimed one.
+        #[arg(long, default_value_t = 3)]
+        iterations: u64,
+        #[arg(long, default_value = "env2")]
+        scene: String,
+        #[arg(long, default_value = "air")]
+        domain: String,
+        /// A TOML file of PPO settings (any subset; see `PpoConfig`); --envs overrides it.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Vector env threads (0: one per core).
+        #[arg(long, default_value_t = 0)]
+        threads: usize,
+    },
     /// Rays per second of each sensor on each back end, for batches of 1 to 8192 poses.
     Sensors {
         #[arg(long, default_value = "env2")]
@@ -760,6 +792,42 @@ fn main() -> ExitCode {
             let notes = format!("exported from {} by huauv export-policy", run.display());
             huauv::learn::dsac::checkpoint::export_policy(&dir, &out, &notes)?;
             println!("wrote {} (from {})", out.display(), state.display());
+            Ok(())
+        })(),
+        Some(Command::Bench {
+            command:
+                BenchCommand::Train {
+                    algo,
+                    envs,
+                    iterations,
+                    scene,
+                    domain,
+                    config,
+                    threads,
+                },
+        }) => (|| {
+            if algo != "ppo" {
+                return Err(huauv::Error::State(format!(
+                    "bench train: --algo {algo} is not measured yet (ppo is)"
+                )));
+            }
+            let mut cfg = match &config {
+                Some(path) => {
+                    let text = std::fs::read_to_string(path).map_err(|source| huauv::Error::Io {
+                        path: path.clone(),
+                        action: "read file",
+                        source,
+                    })?;
+                    huauv::learn::ppo::PpoConfig::from_toml_str(&text, &path.display().to_string())?
+                }
+                None => huauv::learn::ppo::PpoConfig::default(),
+            };
+            cfg.envs = envs;
+            cfg.threads = threads;
+            cfg.validate("bench train")?;
+            let scene = huauv::Scene::load(&scene)?;
+            let report = huauv::bench::bench_train_ppo(&scene, domain.parse()?, &cfg, iterations)?;
+            print!("{report}");
             Ok(())
         })(),
         Some(Command::Bench {
@@ -1315,6 +1383,20 @@ fn bench_sensors(scene: &str, backends: &str, batches: &str, seconds: f64) -> Re
 }
 
 fn train(args: &TrainArgs) -> Result<()> {
+    match args.algo.as_str() {
+        "dsac" => {}
+        "ppo" => return train_ppo(args),
+        other => {
+            return Err(huauv::Error::State(format!(
+                "train: unknown --algo `{other}` (expected dsac or ppo)"
+            )));
+        }
+    }
+    if args.envs.is_some() || args.env_steps.is_some() {
+        return Err(huauv::Error::State(
+            "train: --envs and --env-steps are settings of --algo ppo (DSAC's run is sized by --workers and --episodes)".into(),
+        ));
+    }
     let bar = indicatif::ProgressBar::new(args.episodes);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -1334,6 +1416,101 @@ fn train(args: &TrainArgs) -> Result<()> {
     if let Some(report) = &outcome.telemetry {
         eprint!("{report}");
     }
+    Ok(())
+}
+
+/// `huauv train --algo ppo`: the PPO settings from --config (a PpoConfig) and the flags PPO
+/// shares with DSAC's run; a DSAC-only flag is refused, not ignored.
+fn train_ppo(args: &TrainArgs) -> Result<()> {
+    use huauv::learn::dsac::train::TrainOptions;
+    use huauv::learn::ppo::{PpoConfig, PpoOptions};
+    let mut others = args.options();
+    let defaults = TrainOptions::default();
+    others.scene = defaults.scene.clone();
+    others.domain = defaults.domain.clone();
+    others.out = defaults.out.clone();
+    others.config = defaults.config.clone();
+    others.seed = defaults.seed;
+    others.episode_steps = defaults.episode_steps;
+    others.hidden = defaults.hidden;
+    others.command = defaults.command.clone();
+    if others != defaults {
+        return Err(huauv::Error::State(
+            "train --algo ppo: a DSAC-only flag was given; PPO takes --scene (one), --domain, --out, --config (PPO settings), --seed, --episode-steps, --hidden, --envs and --env-steps (see `huauv train --help`)".into(),
+        ));
+    }
+    let out = args.out.clone().ok_or_else(|| {
+        huauv::Error::State("train --algo ppo: give the run folder with --out".into())
+    })?;
+    if out.join("iterations.csv").exists() {
+        return Err(huauv::Error::State(format!(
+            "train --algo ppo: {} already holds a run (iterations.csv); give a new folder",
+            out.display()
+        )));
+    }
+    if args.scene.contains(',') {
+        return Err(huauv::Error::State(
+            "train --algo ppo: one scene (--scene env1 or env2 or a file); several at once are DSAC's for now".into(),
+        ));
+    }
+    let mut config = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|source| huauv::Error::Io {
+                path: path.clone(),
+                action: "read file",
+                source,
+            })?;
+            PpoConfig::from_toml_str(&text, &path.display().to_string())?
+        }
+        None => PpoConfig::default(),
+    };
+    config.envs = args.envs.unwrap_or(config.envs);
+    config.seed = args.seed.unwrap_or(config.seed);
+    config.episode_steps = args.episode_steps.unwrap_or(config.episode_steps);
+    config.hidden = args.hidden.unwrap_or(config.hidden);
+    config.validate("train --algo ppo")?;
+    let env_steps = args.env_steps.unwrap_or(1_000_000);
+    let options = PpoOptions {
+        scene: huauv::Scene::load(&args.scene)?,
+        domain: args.domain.parse()?,
+        vehicle: huauv::physics::VehicleParams::builtin(),
+        config: config.clone(),
+        env_steps,
+        out: Some(out.clone()),
+    };
+    let iterations = env_steps.div_ceil(config.batch_size() as u64).max(1);
+    let bar = indicatif::ProgressBar::new(iterations);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "train ppo {bar:30} {pos}/{len} rollouts, {elapsed} elapsed, eta {eta} | {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let outcome = huauv::learn::ppo::train(&options, &mut |r| {
+        bar.inc(1);
+        bar.set_message(format!(
+            "return {:.1}, {} collisions, {:.0} steps/s",
+            r.mean_return,
+            r.collisions,
+            r.consumed_per_s(config.batch_size() as u64)
+        ));
+    });
+    bar.finish_and_clear();
+    let outcome = outcome?;
+    let last = outcome.iterations.last().copied().unwrap_or_default();
+    println!(
+        "ppo: {} env steps in {} rollouts; last rollout: mean return {:.2} over {} episodes, {} collisions",
+        last.env_steps,
+        outcome.iterations.len(),
+        last.mean_return,
+        last.episodes,
+        last.collisions
+    );
+    println!(
+        "policy: {} (evaluate with --policy dsac:{}); per-rollout log in iterations.csv",
+        out.display(),
+        out.display()
+    );
     Ok(())
 }
 

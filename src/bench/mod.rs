@@ -690,3 +690,98 @@ pub fn bench_render(
     Ok(rows)
 }
 
+
+/// What `huauv bench train --algo ppo` measured: the environment steps per second the whole
+/// training loop consumed (rollouts and updates), against the vector env's own figure at the
+/// same envs, measured in the same run.
+#[derive(Clone, Debug)]
+pub struct TrainBenchReport {
+    pub algo: &'static str,
+    pub envs: usize,
+    /// Iterations timed (after one untimed warm-up iteration).
+    pub iterations: u64,
+    pub env_steps: u64,
+    pub env_s: f64,
+    pub inference_s: f64,
+    pub update_s: f64,
+    /// The vector env alone, random actions, at the same envs and threads.
+    pub vector_env_steps_per_s: f64,
+}
+
+impl TrainBenchReport {
+    pub fn consumed_per_s(&self) -> f64 {
+        self.env_steps as f64 / (self.env_s + self.inference_s + self.update_s).max(1e-9)
+    }
+}
+
+impl fmt::Display for TrainBenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let total = (self.env_s + self.inference_s + self.update_s).max(1e-9);
+        writeln!(
+            f,
+            "bench train --algo {}: {} envs, {} iterations, {} env steps in {:.2} s",
+            self.algo, self.envs, self.iterations, self.env_steps, total
+        )?;
+        for (name, s) in [
+            ("environment", self.env_s),
+            ("inference", self.inference_s),
+            ("update", self.update_s),
+        ] {
+            writeln!(f, "  {name:<12} {:>8.3} s  {:>5.1} %", s, 100.0 * s / total)?;
+        }
+        let consumed = self.consumed_per_s();
+        writeln!(
+            f,
+            "consumed: {:.0} env steps/s, {:.0} % of the vector env's {:.0}",
+            consumed,
+            100.0 * consumed / self.vector_env_steps_per_s.max(1e-9),
+            self.vector_env_steps_per_s
+        )
+    }
+}
+
+/// Times PPO's training loop for `iterations` iterations (after one untimed warm-up), then the
+/// vector env alone at the same envs and threads for about as long.
+pub fn bench_train_ppo(
+    scene: &Scene,
+    domain: Domain,
+    config: &crate::learn::ppo::PpoConfig,
+    iterations: u64,
+) -> Result<TrainBenchReport> {
+    use crate::learn::ppo::{PpoOptions, train};
+    let per_iteration = config.batch_size() as u64;
+    let options = PpoOptions {
+        scene: scene.clone(),
+        domain,
+        vehicle: VehicleParams::builtin(),
+        config: config.clone(),
+        env_steps: per_iteration * (iterations.max(1) + 1),
+        out: None,
+    };
+    let outcome = train(&options, &mut |_| {})?;
+    let timed = &outcome.iterations[1..];
+    let mut report = TrainBenchReport {
+        algo: "ppo",
+        envs: config.envs,
+        iterations: timed.len() as u64,
+        env_steps: per_iteration * timed.len() as u64,
+        env_s: timed.iter().map(|r| r.env_s).sum(),
+        inference_s: timed.iter().map(|r| r.inference_s).sum(),
+        update_s: timed.iter().map(|r| r.update_s).sum(),
+        vector_env_steps_per_s: 0.0,
+    };
+    let seconds = (report.env_s + report.inference_s + report.update_s).clamp(1.0, 10.0);
+    let mut scene = scene.clone();
+    scene.task.horizon_steps = config.episode_steps;
+    let rows = bench_vector_env(
+        &scene,
+        domain,
+        &VehicleParams::builtin(),
+        &[config.envs],
+        config.threads,
+        seconds,
+        config.seed,
+    )?;
+    report.vector_env_steps_per_s = rows.first().map_or(f64::NAN, |r| r.env_steps_per_s);
+    Ok(report)
+}

@@ -7,6 +7,9 @@
 //!   and the training loop with its parallel workers (`huauv train`).
 //! * [`distill`]: DAgger distillation of a teacher policy into a DSAC-architecture actor
 //!   (`huauv distill`).
+//! * [`ppo`]: proximal policy optimisation on the native vector env, from the task's reward
+//!   alone (`huauv train --algo ppo`).
 
 pub mod distill;
 pub mod dsac;
+pub mod ppo;

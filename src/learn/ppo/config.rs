@@ -1,0 +1,134 @@
+//! PPO's settings ([`PpoConfig`]): a recipe file (TOML, any subset) or flags. The defaults are
+//! CleanRL's `ppo_continuous_action.py` with the rollout widened to many envs.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Environments stepped together (the native vector env, shared tanks).
+    pub envs: usize,
+    /// Steps per env in one rollout; a rollout is `envs * rollout_steps` transitions.
+    pub rollout_steps: usize,
+    /// Passes over each rollout.
+    pub epochs: usize,
+    /// Minibatches per pass.
+    pub minibatches: usize,
+    pub gamma: f32,
+    /// GAE's lambda.
+    pub gae_lambda: f32,
+    /// epsilon of the clipped surrogate: the ratio is held in [1 - eps, 1 + eps].
+    pub clip: f32,
+    /// Weight of the value loss.
+    pub value_coef: f32,
+    /// Weight of the entropy bonus.
+    pub entropy_coef: f32,
+    /// Adam's step size, annealed linearly to 0 over the run when `anneal_lr`.
+    pub lr: f64,
+    pub anneal_lr: bool,
+    /// Each parameter tensor's gradient is clipped to this norm (burn clips per tensor).
+    pub max_grad_norm: f32,
+    /// Advantages normalised to mean 0, std 1 in each minibatch.
+    pub normalize_advantages: bool,
+    /// Rewards divided by the running standard deviation of the discounted return (as
+    /// Gymnasium's NormalizeReward), so the value targets keep one scale whatever the task's.
+    pub normalize_rewards: bool,
+    /// Hidden width of the actor and the critic (two layers each).
+    pub hidden: usize,
+    /// Control steps per episode (shorter than the evaluation's 5000, for more starts).
+    pub episode_steps: u32,
+    /// Worker threads of the vector env (0: one per core).
+    pub threads: usize,
+    pub seed: u64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        PpoConfig {
+            envs: 256,
+            rollout_steps: 64,
+            epochs: 4,
+            minibatches: 8,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip: 0.2,
+            value_coef: 0.5,
+            entropy_coef: 0.0,
+            lr: 3e-4,
+            anneal_lr: true,
+            max_grad_norm: 0.5,
+            normalize_advantages: true,
+            normalize_rewards: true,
+            hidden: 64,
+            episode_steps: 1000,
+            threads: 0,
+            seed: 0,
+        }
+    }
+}
+
+impl PpoConfig {
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<PpoConfig> {
+        let config: PpoConfig = crate::config::parse_settings(text, origin)?;
+        config.validate(origin)?;
+        Ok(config)
+    }
+
+    /// Transitions in one rollout.
+    pub fn batch_size(&self) -> usize {
+        self.envs * self.rollout_steps
+    }
+
+    pub fn validate(&self, origin: &str) -> Result<()> {
+        let bad = |field: &str, message: String| {
+            Err(Error::Invalid {
+                origin: origin.into(),
+                field: field.into(),
+                message,
+            })
+        };
+        for (field, value) in [
+            ("envs", self.envs),
+            ("rollout_steps", self.rollout_steps),
+            ("epochs", self.epochs),
+            ("minibatches", self.minibatches),
+            ("hidden", self.hidden),
+            ("episode_steps", self.episode_steps as usize),
+        ] {
+            if value == 0 {
+                return bad(field, "must be at least 1".into());
+            }
+        }
+        if self.minibatches > self.batch_size() {
+            return bad(
+                "minibatches",
+                format!(
+                    "{} minibatches of a rollout of {} transitions (envs x rollout_steps)",
+                    self.minibatches,
+                    self.batch_size()
+                ),
+            );
+        }
+        for (field, value) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+            if !(0.0..=1.0).contains(&value) {
+                return bad(field, format!("{value} is outside [0, 1]"));
+            }
+        }
+        for (field, value) in [
+            ("clip", self.clip),
+            ("value_coef", self.value_coef),
+            ("entropy_coef", self.entropy_coef),
+            ("max_grad_norm", self.max_grad_norm),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return bad(field, format!("{value} is not a finite number >= 0"));
+            }
+        }
+        if !(self.lr.is_finite() && self.lr > 0.0) {
+            return bad("lr", format!("{} is not a finite number > 0", self.lr));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,152 @@
+//! PPO on the native vector env (`huauv::learn::ppo`, `huauv train --algo ppo`): it learns from
+//! the task's reward on a small task, the same seed gives the same run bit for bit, what it
+//! writes is a policy every command loads, and bad settings are refused by name.
+
+use std::process::Command;
+
+use huauv::agents::policy_by_name;
+use huauv::learn::ppo::{IterationRecord, PpoConfig, PpoOptions, train};
+use huauv::physics::VehicleParams;
+use huauv::scene::{Domain, Scene};
+use huauv::task::MonitoringEnv;
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("huauv-ppo-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// A small task: Env 1 in air, short episodes, 64 envs on one thread.
+fn small(seed: u64) -> PpoConfig {
+    PpoConfig {
+        envs: 64,
+        rollout_steps: 64,
+        episode_steps: 256,
+        hidden: 32,
+        threads: 1,
+        seed,
+        ..PpoConfig::default()
+    }
+}
+
+fn options(config: PpoConfig, env_steps: u64, out: Option<std::path::PathBuf>) -> PpoOptions {
+    PpoOptions {
+        scene: Scene::builtin("env1").unwrap(),
+        domain: Domain::Air,
+        vehicle: VehicleParams::builtin(),
+        config,
+        env_steps,
+        out,
+    }
+}
+
+/// Mean of the iterations' mean returns (those in which an episode ended) and their
+/// collisions.
+fn returns_and_collisions(records: &[IterationRecord]) -> (f64, u64) {
+    let finished: Vec<f64> = records
+        .iter()
+        .map(|r| r.mean_return)
+        .filter(|r| r.is_finite())
+        .collect();
+    let mean = finished.iter().sum::<f64>() / finished.len().max(1) as f64;
+    (mean, records.iter().map(|r| r.collisions).sum())
+}
+
+/// The untrained policy drives into the walls (the collision penalty, -100, ends its
+/// episodes); 120,000 steps later the policy keeps clear and its return is far higher.
+#[test]
+fn a_short_run_learns_from_the_reward_alone() {
+    let out = scratch("learns");
+    let outcome = train(&options(small(1), 120_000, Some(out.clone())), &mut |_| {}).unwrap();
+    let records = &outcome.iterations;
+    assert_eq!(records.len(), 30);
+    let (first, first_collisions) = returns_and_collisions(&records[..6]);
+    let (last, last_collisions) = returns_and_collisions(&records[records.len() - 6..]);
+    assert!(
+        last > first + 30.0,
+        "mean return {first:.1} in the first 6 rollouts, {last:.1} in the last 6"
+    );
+    assert!(
+        last_collisions < first_collisions,
+        "{first_collisions} collisions in the first 6 rollouts, {last_collisions} in the last 6"
+    );
+    // The log has a row per rollout, and the run folder is a policy folder: it loads as
+    // `dsac:FOLDER` and drives the vehicle.
+    let log = std::fs::read_to_string(out.join("iterations.csv")).unwrap();
+    assert_eq!(log.lines().count(), 31);
+    assert!(log.starts_with("iteration,env_steps,episodes,mean_return,collisions,"));
+    let scene = Scene::builtin("env1").unwrap();
+    let mut policy = policy_by_name(&format!("dsac:{}", out.display()), &scene.task).unwrap();
+    policy.prepare(&scene, &VehicleParams::builtin()).unwrap();
+    let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+    let mut obs = env.reset(3);
+    policy.reset(3);
+    for _ in 0..50 {
+        let action = policy.act(&obs);
+        assert!(action.v_m_s.is_finite() && action.w_rad_s.is_finite());
+        obs = env.step(action).unwrap().observation;
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// One thread, one seed: the same rollouts, losses and weights, bit for bit; another seed
+/// gives another run.
+#[test]
+fn the_same_seed_gives_the_same_run() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 32,
+        minibatches: 4,
+        epochs: 2,
+        ..small(5)
+    };
+    let run = |config: PpoConfig| train(&options(config, 2 * 8 * 32, None), &mut |_| {}).unwrap();
+    let (a, b, c) = (run(config.clone()), run(config.clone()), run(PpoConfig { seed: 6, ..config }));
+    let strip = |records: &[IterationRecord]| -> Vec<String> {
+        records
+            .iter()
+            .map(|r| format!("{} {} {:?} {} {:?}", r.env_steps, r.episodes, r.mean_return.to_bits(), r.collisions, r.update))
+            .collect()
+    };
+    assert_eq!(strip(&a.iterations), strip(&b.iterations));
+    let weights = |o: &huauv::learn::ppo::PpoOutcome| {
+        huauv::agents::dsac::nets::InferenceActor::from_actor(&o.learner.actor)
+    };
+    assert_eq!(weights(&a), weights(&b));
+    assert_ne!(weights(&a), weights(&c));
+}
+
+#[test]
+fn bad_settings_are_refused_by_name() {
+    for (text, field) in [
+        ("minibatches = 0", "minibatches"),
+        ("clip = -0.1", "clip"),
+        ("gamma = 1.5", "gamma"),
+        ("envs = 2\nrollout_steps = 2\nminibatches = 5", "minibatches"),
+        ("lr = 0.0", "lr"),
+    ] {
+        let err = PpoConfig::from_toml_str(text, "ppo.toml").unwrap_err().to_string();
+        assert!(err.contains("ppo.toml") && err.contains(field), "{text}: {err}");
+    }
+    let err = PpoConfig::from_toml_str("clip_range = 0.2", "ppo.toml").unwrap_err().to_string();
+    assert!(err.contains("clip_range"), "{err}");
+}
+
+/// The command line: DSAC-only flags and unknown learners are refused, not ignored.
+#[test]
+fn the_command_line_refuses_what_ppo_does_not_take() {
+    let huauv = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_huauv")).args(args).output().unwrap();
+        (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    let dir = scratch("cli");
+    let dir = dir.display().to_string();
+    let (ok, err) = huauv(&["train", "--algo", "ppo", "--workers", "3", "--out", &dir]);
+    assert!(!ok && err.contains("DSAC-only flag"), "{err}");
+    let (ok, err) = huauv(&["train", "--algo", "a2c", "--out", &dir]);
+    assert!(!ok && err.contains("unknown --algo `a2c`"), "{err}");
+    let (ok, err) = huauv(&["train", "--envs", "16", "--out", &dir]);
+    assert!(!ok && err.contains("--algo ppo"), "{err}");
+    let (ok, err) = huauv(&["train", "--algo", "ppo", "--envs", "0", "--out", &dir]);
+    assert!(!ok && err.contains("envs"), "{err}");
+}
