@@ -1,5 +1,9 @@
 //! PPO's settings ([`PpoConfig`]): a recipe file (TOML, any subset) or flags. The defaults are
-//! CleanRL's `ppo_continuous_action.py` with the rollout widened to many envs.
+//! CleanRL's `ppo_continuous_action.py` where they carry over (gamma, lambda, clip, value
+//! weight, lr, gradient norm), with the rollout widened to many envs and, as for massively
+//! parallel PPO (Rudin et al. 2021), few passes over big batches: 2 epochs of 4 minibatches
+//! learned as well as 4 of 8 on Env 1 and Env 2 in a million steps, at 1.6 times the speed
+//! (docs/ppo.md).
 
 use serde::{Deserialize, Serialize};
 
@@ -49,8 +53,8 @@ impl Default for PpoConfig {
         PpoConfig {
             envs: 256,
             rollout_steps: 64,
-            epochs: 4,
-            minibatches: 8,
+            epochs: 2,
+            minibatches: 4,
             gamma: 0.99,
             gae_lambda: 0.95,
             clip: 0.2,

@@ -209,6 +209,7 @@ impl PpoLearner {
         }
     }
 
+    #[cfg(test)]
     fn plain(&self, data: &[f32], rows: usize) -> Tensor<2> {
         let device = self.device.clone().without_autodiff();
         Tensor::from_data(TensorData::new(data.to_vec(), [rows, data.len() / rows.max(1)]), &device)
@@ -219,11 +220,35 @@ impl PpoLearner {
         Tensor::from_data(TensorData::new(data, [rows, cols]), &self.device)
     }
 
-    /// The actor and the critic on `rows` inputs, each in one call, with no gradient kept.
+    /// Copies of the actor and the critic on the plain device, for acting: made once per
+    /// rollout (the weights do not change during one), not once per step.
+    pub fn acting_nets(&self) -> ActerNets {
+        ActerNets {
+            actor: self.actor.valid(),
+            critic: self.critic.valid(),
+            device: self.device.clone().without_autodiff(),
+        }
+    }
+}
+
+/// The actor and the critic without autodiff, for the rollout's network calls.
+pub struct ActerNets {
+    actor: Actor,
+    critic: ValueNet,
+    device: Device,
+}
+
+impl ActerNets {
+    fn tensor(&self, data: &[f32], rows: usize) -> Tensor<2> {
+        let cols = data.len() / rows.max(1);
+        Tensor::from_data(TensorData::new(data.to_vec(), [rows, cols]), &self.device)
+    }
+
+    /// The actor and the critic on `rows` inputs, each in one call.
     pub fn act(&self, inputs: &[f32], rows: usize) -> Acting {
-        let obs = self.plain(inputs, rows);
-        let (mean, log_std) = self.actor.valid().forward(obs.clone());
-        let values = self.critic.valid().forward(obs);
+        let obs = self.tensor(inputs, rows);
+        let (mean, log_std) = self.actor.forward(obs.clone());
+        let values = self.critic.forward(obs);
         Acting {
             mean: to_vec(mean),
             log_std: to_vec(log_std),
@@ -236,9 +261,11 @@ impl PpoLearner {
         if rows == 0 {
             return Vec::new();
         }
-        to_vec(self.critic.valid().forward(self.plain(inputs, rows)))
+        to_vec(self.critic.forward(self.tensor(inputs, rows)))
     }
+}
 
+impl PpoLearner {
     /// `epochs` passes over `rollout` in `minibatches` shuffled minibatches, at step size `lr`.
     pub fn update(&mut self, rollout: &Rollout, lr: f64, rng: &mut impl rand::Rng) -> UpdateRecord {
         let cfg = self.config.clone();
@@ -507,9 +534,10 @@ pub fn train(
         };
         let mut return_sum = 0.0f64;
         rollout.clear(n);
+        let nets = learner.acting_nets();
         for _ in 0..cfg.rollout_steps {
             let clock = Instant::now();
-            let acted = learner.act(&current, n);
+            let acted = nets.act(&current, n);
             for i in 0..n {
                 let mut pre = [0.0f32; 2];
                 for k in 0..2 {
@@ -560,7 +588,7 @@ pub fn train(
                 for &i in &cut_off {
                     map_rows(&rows.final_observations[i * obs_len..(i + 1) * obs_len], &mut finals);
                 }
-                let values = learner.values(&finals, cut_off.len());
+                let values = nets.values(&finals, cut_off.len());
                 let base = rollout.end_values.len() - n;
                 for (&i, v) in cut_off.iter().zip(values) {
                     rollout.end_values[base + i] = v;
@@ -577,7 +605,7 @@ pub fn train(
             )));
         }
         let clock = Instant::now();
-        rollout.last_values = learner.values(&current, n);
+        rollout.last_values = nets.values(&current, n);
         record.inference_s += clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
@@ -650,7 +678,7 @@ mod tests {
     fn the_rollouts_log_probability_is_the_updates() {
         let learner = PpoLearner::new(PpoConfig { hidden: 8, ..PpoConfig::default() }, 5);
         let inputs = [0.1f32, -0.2, 0.3, 0.5, 0.9, 1.0, 0.0, -1.0, 0.25, 0.75];
-        let acted = learner.act(&inputs, 2);
+        let acted = learner.acting_nets().act(&inputs, 2);
         let pre = [0.3f32, -1.2, 2.5, 0.0];
         let (lp, _) = log_prob_and_entropy(
             &learner.actor.valid(),
