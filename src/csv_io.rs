@@ -160,6 +160,33 @@ impl Appender {
     }
 }
 
+/// Cuts a log back to a checkpoint: keeps the header and the rows whose first column (an
+/// episode, update or iteration number) is below `first_dropped`; a row whose first field is
+/// no number (a line cut short when a run was killed) goes too. Rewritten atomically, and only
+/// when something is dropped; no file is no log yet.
+pub fn truncate_log(path: &Path, first_dropped: u64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let origin = path.display().to_string();
+    let Some(table) = Table::parse(&text, &origin, Style::default())? else {
+        return Ok(());
+    };
+    let header: Vec<&str> = table.header().iter().collect();
+    let kept: Vec<Vec<&str>> = table
+        .rows()
+        .filter(|row| {
+            let number = row.fields().get(0).and_then(|f| f.parse::<u64>().ok());
+            number.is_some_and(|n| n < first_dropped)
+        })
+        .map(|row| row.fields().iter().collect())
+        .collect();
+    if kept.len() == table.rows().count() {
+        return Ok(());
+    }
+    write_atomically(path, &header, kept)
+}
+
 /// How a text is split into rows.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Style {

@@ -1434,15 +1434,38 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
     others.episode_steps = defaults.episode_steps;
     others.hidden = defaults.hidden;
     others.command = defaults.command.clone();
+    others.resume = defaults.resume.clone();
     if others != defaults {
         return Err(huauv::Error::State(
             "train --algo ppo: a DSAC-only flag was given; PPO takes --scene (one), --domain, --out, --config (PPO settings), --seed, --episode-steps, --hidden, --envs and --env-steps (see `huauv train --help`)".into(),
         ));
     }
-    let out = args.out.clone().ok_or_else(|| {
-        huauv::Error::State("train --algo ppo: give the run folder with --out".into())
-    })?;
-    if out.join("iterations.csv").exists() {
+    let resume = args.resume.is_some();
+    let out = match (&args.out, &args.resume) {
+        (Some(_), Some(_)) => {
+            return Err(huauv::Error::State(
+                "train --algo ppo: give --out (a new run) or --resume (a run to go on), not both".into(),
+            ));
+        }
+        (Some(out), None) | (None, Some(out)) => out.clone(),
+        (None, None) => {
+            return Err(huauv::Error::State(
+                "train --algo ppo: give the run folder with --out (or --resume)".into(),
+            ));
+        }
+    };
+    if resume
+        && (args.config.is_some()
+            || args.envs.is_some()
+            || args.seed.is_some()
+            || args.episode_steps.is_some()
+            || args.hidden.is_some())
+    {
+        return Err(huauv::Error::State(
+            "train --algo ppo --resume: the run goes on with its checkpoint's settings; give only --env-steps (the total)".into(),
+        ));
+    }
+    if !resume && out.join("iterations.csv").exists() {
         return Err(huauv::Error::State(format!(
             "train --algo ppo: {} already holds a run (iterations.csv); give a new folder",
             out.display()
@@ -1477,6 +1500,8 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
         config: config.clone(),
         env_steps,
         out: Some(out.clone()),
+        resume,
+        checkpoint_every: 10,
     };
     let iterations = env_steps.div_ceil(config.batch_size() as u64).max(1);
     let bar = indicatif::ProgressBar::new(iterations);
@@ -1487,7 +1512,7 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
         .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
     );
     let outcome = huauv::learn::ppo::train(&options, &mut |r| {
-        bar.inc(1);
+        bar.set_position(r.iteration + 1);
         bar.set_message(format!(
             "return {:.1}, {} collisions, {:.0} steps/s",
             r.mean_return,
@@ -1499,15 +1524,16 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
     let outcome = outcome?;
     let last = outcome.iterations.last().copied().unwrap_or_default();
     println!(
-        "ppo: {} env steps in {} rollouts; last rollout: mean return {:.2} over {} episodes, {} collisions",
-        last.env_steps,
+        "ppo: {} env steps in {} rollouts ({} in this call); last rollout: mean return {:.2} over {} episodes, {} collisions",
+        outcome.progress.env_steps,
+        outcome.progress.iterations,
         outcome.iterations.len(),
         last.mean_return,
         last.episodes,
         last.collisions
     );
     println!(
-        "policy: {} (evaluate with --policy dsac:{}); per-rollout log in iterations.csv",
+        "policy: {} (evaluate with --policy dsac:{}); per-rollout log in iterations.csv; a checkpoint every 10 rollouts (--resume goes on)",
         out.display(),
         out.display()
     );

@@ -16,13 +16,16 @@ fn scratch(name: &str) -> std::path::PathBuf {
     dir
 }
 
-/// A small task: Env 1 in air, short episodes, 64 envs on one thread.
+/// A small task: Env 1 in air, short episodes, 64 envs on one thread, 4 passes of 8
+/// minibatches over each rollout.
 fn small(seed: u64) -> PpoConfig {
     PpoConfig {
         envs: 64,
         rollout_steps: 64,
         episode_steps: 256,
         hidden: 32,
+        epochs: 4,
+        minibatches: 8,
         threads: 1,
         seed,
         ..PpoConfig::default()
@@ -37,6 +40,8 @@ fn options(config: PpoConfig, env_steps: u64, out: Option<std::path::PathBuf>) -
         config,
         env_steps,
         out,
+        resume: false,
+        checkpoint_every: 0,
     }
 }
 
@@ -53,13 +58,13 @@ fn returns_and_collisions(records: &[IterationRecord]) -> (f64, u64) {
 }
 
 /// The untrained policy drives into the walls (the collision penalty, -100, ends its
-/// episodes); 120,000 steps later the policy keeps clear and its return is far higher.
+/// episodes); 160,000 steps later the policy keeps clear and its return is far higher.
 #[test]
 fn a_short_run_learns_from_the_reward_alone() {
     let out = scratch("learns");
-    let outcome = train(&options(small(1), 120_000, Some(out.clone())), &mut |_| {}).unwrap();
+    let outcome = train(&options(small(1), 160_000, Some(out.clone())), &mut |_| {}).unwrap();
     let records = &outcome.iterations;
-    assert_eq!(records.len(), 30);
+    assert_eq!(records.len(), 40);
     let (first, first_collisions) = returns_and_collisions(&records[..6]);
     let (last, last_collisions) = returns_and_collisions(&records[records.len() - 6..]);
     assert!(
@@ -73,7 +78,7 @@ fn a_short_run_learns_from_the_reward_alone() {
     // The log has a row per rollout, and the run folder is a policy folder: it loads as
     // `dsac:FOLDER` and drives the vehicle.
     let log = std::fs::read_to_string(out.join("iterations.csv")).unwrap();
-    assert_eq!(log.lines().count(), 31);
+    assert_eq!(log.lines().count(), 41);
     assert!(log.starts_with("iteration,env_steps,episodes,mean_return,collisions,"));
     let scene = Scene::builtin("env1").unwrap();
     let mut policy = policy_by_name(&format!("dsac:{}", out.display()), &scene.task).unwrap();
@@ -149,4 +154,73 @@ fn the_command_line_refuses_what_ppo_does_not_take() {
     assert!(!ok && err.contains("--algo ppo"), "{err}");
     let (ok, err) = huauv(&["train", "--algo", "ppo", "--envs", "0", "--out", &dir]);
     assert!(!ok && err.contains("envs"), "{err}");
+}
+
+/// A run stopped after two rollouts goes on from its checkpoint: the log and the counters
+/// continue, and two resumptions of one checkpoint give the same run, bit for bit.
+#[test]
+fn resume_continues_the_run_from_its_checkpoint() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 32,
+        minibatches: 4,
+        epochs: 2,
+        ..small(9)
+    };
+    let batch = 8 * 32;
+    let (first, copy) = (scratch("resume-a"), scratch("resume-b"));
+    let started = train(&options(config.clone(), 2 * batch, Some(first.clone())), &mut |_| {}).unwrap();
+    assert_eq!(started.progress.iterations, 2);
+    // A second start in the same folder is refused: it would mix two runs.
+    let err = train(&options(config.clone(), 2 * batch, Some(first.clone())), &mut |_| {})
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("already holds a checkpoint"), "{err}");
+    copy_dir(&first, &copy);
+    let resume = |out: &std::path::Path| {
+        let mut o = options(config.clone(), 4 * batch, Some(out.to_path_buf()));
+        o.resume = true;
+        train(&o, &mut |_| {}).unwrap()
+    };
+    let (a, b) = (resume(&first), resume(&copy));
+    assert_eq!(a.iterations.len(), 2, "two more rollouts");
+    assert_eq!(a.iterations[0].iteration, 2);
+    assert_eq!(a.progress.iterations, 4);
+    assert_eq!(a.progress.env_steps, 4 * batch);
+    let weights = |o: &huauv::learn::ppo::PpoOutcome| {
+        huauv::agents::dsac::nets::InferenceActor::from_actor(&o.learner.actor)
+    };
+    assert_eq!(weights(&a), weights(&b));
+    assert_ne!(weights(&a), weights(&started));
+    let log = std::fs::read_to_string(first.join("iterations.csv")).unwrap();
+    let numbers: Vec<&str> = log.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    assert_eq!(numbers, ["0", "1", "2", "3"]);
+
+    // A damaged checkpoint is refused, naming the file.
+    let critic = copy.join("checkpoint/critic.bpk");
+    let mut bytes = std::fs::read(&critic).unwrap();
+    let last = bytes.len() - 1;
+    bytes[last] ^= 0xff;
+    std::fs::write(&critic, bytes).unwrap();
+    let mut o = options(config.clone(), 6 * batch, Some(copy.clone()));
+    o.resume = true;
+    let err = train(&o, &mut |_| {}).err().unwrap().to_string();
+    assert!(err.contains("critic.bpk"), "{err}");
+    for dir in [first, copy] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
 }

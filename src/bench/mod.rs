@@ -757,6 +757,8 @@ pub fn bench_train_ppo(
         config: config.clone(),
         env_steps: per_iteration * (iterations.max(1) + 1),
         out: None,
+        resume: false,
+        checkpoint_every: 0,
     };
     let outcome = train(&options, &mut |_| {})?;
     let timed = &outcome.iterations[1..];

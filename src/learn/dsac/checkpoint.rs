@@ -84,7 +84,7 @@ impl StateHeader for State {
     }
 }
 
-fn network_bytes<M: Module>(m: &M, what: &str) -> Result<Vec<u8>> {
+pub(crate) fn network_bytes<M: Module>(m: &M, what: &str) -> Result<Vec<u8>> {
     let mut store = BurnpackStore::from_bytes(None);
     m.save_into(&mut store)
         .map_err(|e| Error::State(format!("cannot encode {what}: {e}")))?;
@@ -94,14 +94,14 @@ fn network_bytes<M: Module>(m: &M, what: &str) -> Result<Vec<u8>> {
     Ok(bytes.to_vec())
 }
 
-/// Writes `learner`, `progress` and (when given) the replay buffer as the checkpoint of
-/// `run_dir`.
-pub fn save(
+/// Writes `files` and then the `state.json` that `state_json` makes from their digests as the
+/// checkpoint of `run_dir`: into `checkpoint.partial/`, then swapped into place (the previous
+/// checkpoint moved aside first and removed after), so an interrupted write never leaves a
+/// half checkpoint under the real name. Every learner's checkpoints are written by it.
+pub(crate) fn write_checkpoint(
     run_dir: &Path,
-    learner: &Learner,
-    progress: &Progress,
-    notes: &str,
-    replay: Option<&ReplayBuffer>,
+    files: Vec<(String, Vec<u8>)>,
+    state_json: impl FnOnce(Vec<FileDigest>) -> Result<String>,
 ) -> Result<PathBuf> {
     let final_dir = run_dir.join(CHECKPOINT_DIR);
     let partial = run_dir.join(format!("{CHECKPOINT_DIR}.partial"));
@@ -111,64 +111,13 @@ pub fn save(
             .map_err(io(&partial, "remove a stale partial checkpoint"))?;
     }
     std::fs::create_dir_all(&partial).map_err(io(&partial, "create folder"))?;
-    let mut files = Vec::new();
-    let mut write = |name: String, bytes: Vec<u8>| -> Result<()> {
+    let mut digests = Vec::with_capacity(files.len());
+    for (name, bytes) in files {
         let path = partial.join(&name);
         std::fs::write(&path, &bytes).map_err(io(&path, "write file"))?;
-        files.push(FileDigest::of(name, &bytes));
-        Ok(())
-    };
-    let nets: [(&str, Vec<u8>); 5] = [
-        ("actor", network_bytes(&learner.actor, "the actor")?),
-        ("critic1", network_bytes(&learner.critic1, "critic 1")?),
-        ("critic2", network_bytes(&learner.critic2, "critic 2")?),
-        ("target1", network_bytes(&learner.target1, "target 1")?),
-        ("target2", network_bytes(&learner.target2, "target 2")?),
-    ];
-    for (name, bytes) in nets {
-        write(format!("{name}.bpk"), bytes)?;
+        digests.push(FileDigest::of(name, &bytes));
     }
-    if let Some(target) = &learner.target_actor {
-        write(
-            "target_actor.bpk".into(),
-            network_bytes(target, "the target actor")?,
-        )?;
-    }
-    let optims = [
-        ("actor_optim", &learner.actor_optim),
-        ("critic1_optim", &learner.critic1_optim),
-        ("critic2_optim", &learner.critic2_optim),
-    ];
-    for (name, o) in optims {
-        let bytes = o
-            .clone()
-            .into_bytes()
-            .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))?;
-        write(format!("{name}.bin"), bytes.to_vec())?;
-    }
-    let replay = match replay {
-        Some(buffer) => {
-            let bytes = buffer.to_bytes();
-            write(REPLAY_FILE.into(), bytes)?;
-            // Its digest goes in `state.replay`, not `files`: loading an actor must not read it.
-            files.pop()
-        }
-        None => None,
-    };
-    let state = State {
-        format_version: FORMAT_VERSION,
-        config: learner.config.clone(),
-        obs_dim: learner.obs_dim,
-        action_dim: learner.action_dim,
-        log_alpha: learner.log_alpha,
-        alpha_optim: learner.alpha_optim,
-        progress: progress.clone(),
-        files,
-        notes: notes.to_string(),
-        replay,
-    };
-    let json = serde_json::to_string_pretty(&state)
-        .map_err(|e| Error::State(format!("cannot encode the checkpoint state: {e}")))?;
+    let json = state_json(digests)?;
     let state_path = partial.join(STATE_FILE);
     std::fs::write(&state_path, json).map_err(io(&state_path, "write file"))?;
     // Swap it in: the old one aside, the new one in, the old one away.
@@ -185,6 +134,65 @@ pub fn save(
         std::fs::remove_dir_all(&old).map_err(io(&old, "remove the previous checkpoint"))?;
     }
     Ok(final_dir)
+}
+
+/// Writes `learner`, `progress` and (when given) the replay buffer as the checkpoint of
+/// `run_dir`.
+pub fn save(
+    run_dir: &Path,
+    learner: &Learner,
+    progress: &Progress,
+    notes: &str,
+    replay: Option<&ReplayBuffer>,
+) -> Result<PathBuf> {
+    let mut files = vec![
+        ("actor.bpk".to_string(), network_bytes(&learner.actor, "the actor")?),
+        ("critic1.bpk".into(), network_bytes(&learner.critic1, "critic 1")?),
+        ("critic2.bpk".into(), network_bytes(&learner.critic2, "critic 2")?),
+        ("target1.bpk".into(), network_bytes(&learner.target1, "target 1")?),
+        ("target2.bpk".into(), network_bytes(&learner.target2, "target 2")?),
+    ];
+    if let Some(target) = &learner.target_actor {
+        files.push((
+            "target_actor.bpk".into(),
+            network_bytes(target, "the target actor")?,
+        ));
+    }
+    let optims = [
+        ("actor_optim", &learner.actor_optim),
+        ("critic1_optim", &learner.critic1_optim),
+        ("critic2_optim", &learner.critic2_optim),
+    ];
+    for (name, o) in optims {
+        let bytes = o
+            .clone()
+            .into_bytes()
+            .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))?;
+        files.push((format!("{name}.bin"), bytes.to_vec()));
+    }
+    let with_replay = replay.is_some();
+    if let Some(buffer) = replay {
+        files.push((REPLAY_FILE.into(), buffer.to_bytes()));
+    }
+    write_checkpoint(run_dir, files, |mut files| {
+        // The buffer's digest goes in `state.replay`, not `files`: loading an actor must not
+        // read it.
+        let replay = if with_replay { files.pop() } else { None };
+        let state = State {
+            format_version: FORMAT_VERSION,
+            config: learner.config.clone(),
+            obs_dim: learner.obs_dim,
+            action_dim: learner.action_dim,
+            log_alpha: learner.log_alpha,
+            alpha_optim: learner.alpha_optim,
+            progress: progress.clone(),
+            files,
+            notes: notes.to_string(),
+            replay,
+        };
+        serde_json::to_string_pretty(&state)
+            .map_err(|e| Error::State(format!("cannot encode the checkpoint state: {e}")))
+    })
 }
 
 /// The learner and progress of the checkpoint in `dir` (a `checkpoint/` folder), on the CPU.

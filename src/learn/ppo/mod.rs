@@ -9,10 +9,12 @@
 //! plain device), steps the vector env in one call, and updates on the rollout. Each phase is
 //! timed, so `huauv bench train --algo ppo` can say where the time goes.
 
+pub mod checkpoint;
 pub mod config;
 pub mod gae;
 pub mod loss;
 
+pub use checkpoint::PpoProgress;
 pub use config::PpoConfig;
 pub use gae::advantages;
 pub use loss::{LossTerms, ppo_loss};
@@ -33,7 +35,6 @@ use crate::agents::dsac::nets::{Actor, log_tanh_derivative};
 use crate::agents::dsac::{DsacConfig, NetworkInput};
 use crate::csv_io::{Appender, Fixed, Shortest};
 use crate::error::{Error, Result};
-use crate::learn::dsac::checkpoint::{self, Progress};
 use crate::learn::dsac::params::seeded_parameters;
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
@@ -345,8 +346,9 @@ impl PpoLearner {
 }
 
 /// Rewards divided by the running standard deviation of each env's discounted return
-/// (Welford's mean and variance over every env and step).
-struct RewardScale {
+/// (Welford's mean and variance over every env and step); saved with a checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct RewardScale {
     gamma: f64,
     returns: Vec<f64>,
     count: f64,
@@ -386,8 +388,14 @@ pub struct PpoOptions {
     pub config: PpoConfig,
     /// Environment steps to train for (rounded up to whole rollouts).
     pub env_steps: u64,
-    /// The run folder: `iterations.csv` and the policy (`dsac:FOLDER` loads it).
+    /// The run folder: `iterations.csv` and the checkpoint, which is the policy
+    /// (`dsac:FOLDER` loads it).
     pub out: Option<PathBuf>,
+    /// Go on from the checkpoint in `out` (its settings, not `config`'s, hold; `env_steps`
+    /// counts the steps it has done).
+    pub resume: bool,
+    /// A checkpoint every this many rollouts (0: only at the end).
+    pub checkpoint_every: u64,
 }
 
 /// One iteration: a rollout and the update on it.
@@ -449,8 +457,10 @@ struct IterationRow {
 
 /// What a run did.
 pub struct PpoOutcome {
+    /// The iterations this call ran.
     pub iterations: Vec<IterationRecord>,
     pub learner: PpoLearner,
+    pub progress: PpoProgress,
 }
 
 /// The DSAC settings that describe a PPO actor to the policy reader: its width, and the
@@ -464,12 +474,33 @@ fn policy_settings(config: &PpoConfig) -> DsacConfig {
     }
 }
 
-/// Trains for `options.env_steps` environment steps; `on_iteration` sees each iteration.
+/// Trains until `options.env_steps` environment steps are done (a resumed run counts the
+/// ones it has); `on_iteration` sees each iteration.
 pub fn train(
     options: &PpoOptions,
     on_iteration: &mut dyn FnMut(&IterationRecord),
 ) -> Result<PpoOutcome> {
-    let cfg = options.config.clone();
+    let ckpt_dir = options
+        .out
+        .as_ref()
+        .map(|out| out.join(crate::agents::dsac::policy_file::CHECKPOINT_DIR));
+    let resumed = match (&ckpt_dir, options.resume) {
+        (Some(dir), true) => Some(checkpoint::load(dir)?),
+        (None, true) => {
+            return Err(Error::State("ppo: resume needs the run folder (out)".into()));
+        }
+        (Some(dir), false) if dir.exists() => {
+            return Err(Error::State(format!(
+                "ppo: {} already holds a checkpoint; resume it or give a new folder",
+                dir.display()
+            )));
+        }
+        _ => None,
+    };
+    let cfg = match &resumed {
+        Some((learner, _, _)) => learner.config.clone(),
+        None => options.config.clone(),
+    };
     cfg.validate("ppo")?;
     let mut scene = options.scene.clone();
     scene.task.horizon_steps = cfg.episode_steps;
@@ -482,18 +513,35 @@ pub fn train(
         cfg.threads,
     )?;
     let n = cfg.envs;
-    let mut rows = StepBuffers::for_env(&env);
-    let seeds: Vec<Option<u64>> = (0..n)
-        .map(|i| Some(crate::rng::mix64(cfg.seed ^ crate::rng::mix64(i as u64 ^ 0x990))))
-        .collect();
-    env.reset(&seeds, rows.rows())?;
     let input = NetworkInput::of(&policy_settings(&cfg));
     let (obs_len, targets) = (env.observation_len(), env.n_targets());
     let d = input.input_len(obs_len, targets);
-    let mut learner = PpoLearner::new(cfg.clone(), d);
-    let mut noise = crate::rng::stream(cfg.seed, "ppo/actions");
-    let mut shuffle = crate::rng::stream(cfg.seed, "ppo/minibatches");
-    let mut scale = RewardScale::new(n, cfg.gamma);
+    let (mut learner, start, mut scale) = match resumed {
+        Some((learner, progress, scale)) => {
+            if learner.obs_dim != d {
+                return Err(Error::State(format!(
+                    "ppo: the checkpoint's networks take {} inputs, this scene's observation gives {d}",
+                    learner.obs_dim
+                )));
+            }
+            (learner, progress, scale)
+        }
+        None => (
+            PpoLearner::new(cfg.clone(), d),
+            PpoProgress::default(),
+            RewardScale::new(n, cfg.gamma),
+        ),
+    };
+    // Every stream, and the envs' first episodes, from the seed and the iteration the run
+    // starts at: a resumed run is reproducible from its checkpoint.
+    let key = cfg.seed ^ crate::rng::mix64(start.iterations ^ 0x9970);
+    let mut rows = StepBuffers::for_env(&env);
+    let seeds: Vec<Option<u64>> = (0..n)
+        .map(|i| Some(crate::rng::mix64(key ^ crate::rng::mix64(i as u64 ^ 0x990))))
+        .collect();
+    env.reset(&seeds, rows.rows())?;
+    let mut noise = crate::rng::stream(key, "ppo/actions");
+    let mut shuffle = crate::rng::stream(key, "ppo/minibatches");
     let mut log = match &options.out {
         Some(out) => {
             std::fs::create_dir_all(out).map_err(|source| Error::Io {
@@ -501,12 +549,19 @@ pub fn train(
                 action: "create folder",
                 source,
             })?;
-            Some(Appender::open(out.join("iterations.csv"), &ITERATIONS_HEADER)?)
+            let path = out.join("iterations.csv");
+            crate::csv_io::truncate_log(&path, start.iterations)?;
+            Some(Appender::open(path, &ITERATIONS_HEADER)?)
         }
         None => None,
     };
     let per_iteration = cfg.batch_size() as u64;
     let iterations = options.env_steps.div_ceil(per_iteration).max(1);
+    let mut progress = start;
+    let notes = format!(
+        "PPO, from the task's reward alone (no teacher, no guard); {} envs x {} steps per rollout, seed {}",
+        cfg.envs, cfg.rollout_steps, cfg.seed
+    );
     let mut rollout = Rollout::default();
     let mut records = Vec::new();
     let map_rows = |raw: &[f32], out: &mut Vec<f32>| {
@@ -521,7 +576,7 @@ pub fn train(
     let mut current = Vec::with_capacity(n * d);
     map_rows(&rows.observations, &mut current);
     let mut actions = vec![0.0f32; 2 * n];
-    for iteration in 0..iterations {
+    for iteration in start.iterations..iterations {
         let lr = if cfg.anneal_lr {
             cfg.lr * (1.0 - iteration as f64 / iterations as f64)
         } else {
@@ -529,7 +584,7 @@ pub fn train(
         };
         let mut record = IterationRecord {
             iteration,
-            env_steps: (iteration + 1) * per_iteration,
+            env_steps: progress.env_steps + per_iteration,
             ..Default::default()
         };
         let mut return_sum = 0.0f64;
@@ -622,6 +677,9 @@ pub fn train(
         } else {
             f64::NAN
         };
+        progress.iterations = iteration + 1;
+        progress.env_steps += per_iteration;
+        progress.episodes += record.episodes;
         if let Some(log) = log.as_mut() {
             let u = &record.update;
             log.append(&IterationRow {
@@ -640,32 +698,20 @@ pub fn train(
                 update_s: Fixed(record.update_s),
             })?;
         }
+        let last = iteration + 1 == iterations;
+        let due = options.checkpoint_every > 0 && progress.iterations % options.checkpoint_every == 0;
+        if let Some(out) = &options.out
+            && (last || due)
+        {
+            checkpoint::save(out, &learner, progress, &scale, &notes)?;
+        }
         on_iteration(&record);
         records.push(record);
-    }
-    if let Some(out) = &options.out {
-        let progress = Progress {
-            updates: iterations * (cfg.epochs * cfg.minibatches) as u64,
-            env_steps: iterations * per_iteration,
-            episodes: records.iter().map(|r| r.episodes).sum(),
-            rounds: iterations,
-            worker_episodes: Vec::new(),
-        };
-        checkpoint::save_policy(
-            out,
-            &learner.actor,
-            &policy_settings(&cfg),
-            d,
-            &progress,
-            &format!(
-                "PPO, from the task's reward alone (no teacher, no guard); {} envs x {} steps per rollout, seed {}",
-                cfg.envs, cfg.rollout_steps, cfg.seed
-            ),
-        )?;
     }
     Ok(PpoOutcome {
         iterations: records,
         learner,
+        progress,
     })
 }
 

@@ -7,7 +7,7 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::EpisodeRecord;
-use crate::csv_io::{self, Appender, Fixed, Shortest, Style, Table, ZeroOne};
+use crate::csv_io::{self, Appender, Fixed, Shortest, ZeroOne};
 use crate::error::Result;
 use crate::learn::dsac::algorithm::UpdateStats;
 
@@ -88,8 +88,8 @@ impl TrainLogs {
         episodes: u64,
         first_update: u64,
     ) -> Result<()> {
-        truncate(&out.join(EPISODES_FILE), episodes)?;
-        truncate(&out.join(UPDATES_FILE), first_update)
+        csv_io::truncate_log(&out.join(EPISODES_FILE), episodes)?;
+        csv_io::truncate_log(&out.join(UPDATES_FILE), first_update)
     }
 
     pub(super) fn episode(&mut self, e: &EpisodeRecord, env_steps: u64, updates: u64) -> Result<()> {
@@ -119,32 +119,6 @@ impl TrainLogs {
             entropy: Shortest(s.entropy),
         })
     }
-}
-
-/// Keeps the header and the rows whose first column (an episode or update number) is below
-/// `first_dropped`; a row whose first field is no number (a line cut short when a run was
-/// killed) goes too. Rewritten atomically, and only when something is dropped.
-fn truncate(path: &Path, first_dropped: u64) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(()); // no log yet
-    };
-    let origin = path.display().to_string();
-    let Some(table) = Table::parse(&text, &origin, Style::default())? else {
-        return Ok(());
-    };
-    let header: Vec<&str> = table.header().iter().collect();
-    let kept: Vec<Vec<&str>> = table
-        .rows()
-        .filter(|row| {
-            let number = row.fields().get(0).and_then(|f| f.parse::<u64>().ok());
-            number.is_some_and(|n| n < first_dropped)
-        })
-        .map(|row| row.fields().iter().collect())
-        .collect();
-    if kept.len() == table.rows().count() {
-        return Ok(());
-    }
-    csv_io::write_atomically(path, &header, kept)
 }
 
 #[cfg(test)]

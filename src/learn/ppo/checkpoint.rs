@@ -1,0 +1,133 @@
+//! PPO's checkpoints: a run's `checkpoint/` folder, written by the same atomic writer as DSAC's
+//! ([`crate::learn::dsac::checkpoint`]). Its `state.json` carries the policy header the
+//! policy reader takes (DSAC's settings that describe the actor, the shapes, the files), so a
+//! PPO run folder is a `dsac:FOLDER` policy like a DSAC run's; the rest is PPO's: its settings,
+//! its counters and the reward scale's running statistics. The random streams are derived
+//! from the seed and the iteration a run starts at, so the counters are the RNG state.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use super::{PpoConfig, PpoLearner, RewardScale, adam, policy_settings};
+use crate::agents::dsac::DsacConfig;
+use crate::agents::dsac::policy_file::{
+    FORMAT_VERSION, FileDigest, STATE_FILE, StateHeader, corrupt, load_network, read_state, take,
+};
+use crate::error::{Error, Result};
+use crate::learn::dsac::checkpoint::{network_bytes, write_checkpoint};
+
+const ALGO: &str = "ppo";
+
+/// How far a run is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PpoProgress {
+    /// Rollouts done (each followed by its update).
+    pub iterations: u64,
+    pub env_steps: u64,
+    pub episodes: u64,
+}
+
+#[derive(Serialize, Deserialize)]
+struct PpoState {
+    format_version: u32,
+    /// The actor as the policy reader sees it.
+    config: DsacConfig,
+    obs_dim: usize,
+    action_dim: usize,
+    files: Vec<FileDigest>,
+    notes: String,
+    algo: String,
+    ppo: PpoConfig,
+    progress: PpoProgress,
+    reward_scale: RewardScale,
+}
+
+impl StateHeader for PpoState {
+    fn format_version(&self) -> u32 {
+        self.format_version
+    }
+    fn files(&self) -> &[FileDigest] {
+        &self.files
+    }
+}
+
+/// Writes the checkpoint of `run_dir`.
+pub(super) fn save(
+    run_dir: &Path,
+    learner: &PpoLearner,
+    progress: PpoProgress,
+    reward_scale: &RewardScale,
+    notes: &str,
+) -> Result<PathBuf> {
+    let optim = |name: &str, o: &burn::optim::ModuleOptimizer| {
+        o.clone()
+            .into_bytes()
+            .map(|b| b.to_vec())
+            .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))
+    };
+    let files = vec![
+        ("actor.bpk".to_string(), network_bytes(&learner.actor, "the actor")?),
+        ("critic.bpk".into(), network_bytes(&learner.critic, "the critic")?),
+        ("actor_optim.bin".into(), optim("actor_optim", &learner.actor_optim)?),
+        ("critic_optim.bin".into(), optim("critic_optim", &learner.critic_optim)?),
+    ];
+    write_checkpoint(run_dir, files, |files| {
+        let state = PpoState {
+            format_version: FORMAT_VERSION,
+            config: policy_settings(&learner.config),
+            obs_dim: learner.obs_dim,
+            action_dim: 2,
+            files,
+            notes: notes.to_string(),
+            algo: ALGO.into(),
+            ppo: learner.config.clone(),
+            progress,
+            reward_scale: reward_scale.clone(),
+        };
+        serde_json::to_string_pretty(&state)
+            .map_err(|e| Error::State(format!("cannot encode the checkpoint state: {e}")))
+    })
+}
+
+/// The learner, progress and reward scale of the checkpoint in `dir` (a `checkpoint/` folder).
+pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)> {
+    let origin = dir.join(STATE_FILE);
+    let text = crate::config::read_text(&origin)?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| corrupt(&origin, e))?;
+    if value.get("algo").and_then(|a| a.as_str()) != Some(ALGO) {
+        return Err(corrupt(
+            &origin,
+            "not a PPO checkpoint (a DSAC run resumes with `huauv train --resume` alone)",
+        ));
+    }
+    let (state, mut contents) = read_state::<PpoState>(dir)?;
+    state.ppo.validate(&origin.display().to_string())?;
+    if state.reward_scale.returns.len() != state.ppo.envs {
+        return Err(corrupt(
+            &origin,
+            format!(
+                "its reward scale holds {} envs' returns, its settings {} envs",
+                state.reward_scale.returns.len(),
+                state.ppo.envs
+            ),
+        ));
+    }
+    let mut learner = PpoLearner::new(state.ppo.clone(), state.obs_dim);
+    let bytes = take(&mut contents, "actor.bpk", dir)?;
+    load_network(&mut learner.actor, bytes, &dir.join("actor.bpk"))?;
+    let bytes = take(&mut contents, "critic.bpk", dir)?;
+    load_network(&mut learner.critic, bytes, &dir.join("critic.bpk"))?;
+    for name in ["actor_optim", "critic_optim"] {
+        let file = format!("{name}.bin");
+        let bytes = take(&mut contents, &file, dir)?;
+        let optim = adam(state.ppo.max_grad_norm)
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| corrupt(&dir.join(&file), e))?;
+        match name {
+            "actor_optim" => learner.actor_optim = optim,
+            _ => learner.critic_optim = optim,
+        }
+    }
+    Ok((learner, state.progress, state.reward_scale))
+}
