@@ -811,17 +811,7 @@ fn main() -> ExitCode {
                     "bench train: --algo {algo} is not measured yet (ppo is)"
                 )));
             }
-            let mut cfg = match &config {
-                Some(path) => {
-                    let text = std::fs::read_to_string(path).map_err(|source| huauv::Error::Io {
-                        path: path.clone(),
-                        action: "read file",
-                        source,
-                    })?;
-                    huauv::learn::ppo::PpoConfig::from_toml_str(&text, &path.display().to_string())?
-                }
-                None => huauv::learn::ppo::PpoConfig::default(),
-            };
+            let mut cfg = huauv::learn::ppo::PpoConfig::from_file(config.as_deref())?;
             cfg.envs = envs;
             cfg.threads = threads;
             cfg.validate("bench train")?;
@@ -1476,17 +1466,7 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
             "train --algo ppo: one scene (--scene env1 or env2 or a file); several at once are DSAC's for now".into(),
         ));
     }
-    let mut config = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|source| huauv::Error::Io {
-                path: path.clone(),
-                action: "read file",
-                source,
-            })?;
-            PpoConfig::from_toml_str(&text, &path.display().to_string())?
-        }
-        None => PpoConfig::default(),
-    };
+    let mut config = PpoConfig::from_file(args.config.as_deref())?;
     config.envs = args.envs.unwrap_or(config.envs);
     config.seed = args.seed.unwrap_or(config.seed);
     config.episode_steps = args.episode_steps.unwrap_or(config.episode_steps);

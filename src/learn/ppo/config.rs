@@ -80,6 +80,17 @@ impl PpoConfig {
         Ok(config)
     }
 
+    /// The settings of a recipe file (any subset, the rest the defaults), or the defaults.
+    pub fn from_file(path: Option<&std::path::Path>) -> Result<PpoConfig> {
+        match path {
+            Some(path) => {
+                let text = crate::config::read_text(path)?;
+                PpoConfig::from_toml_str(&text, &path.display().to_string())
+            }
+            None => Ok(PpoConfig::default()),
+        }
+    }
+
     /// Transitions in one rollout.
     pub fn batch_size(&self) -> usize {
         self.envs * self.rollout_steps
