@@ -96,7 +96,7 @@ struct RunArgs {
     #[arg(long, default_value = "water")]
     domain: String,
     /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, dsac (the shipped one), dsac:PATH (a run or
-    /// policy folder), dsac-sampled[:PATH], or guarded:NAME (any of these under the safety
+    /// policy folder), dsac-sampled[:PATH], ppo:PATH (a PPO run), or guarded:NAME (any of these under the safety
     /// guard).
     #[arg(long, default_value = "random")]
     policy: String,
@@ -155,7 +155,7 @@ impl RerunArgs {
 #[derive(clap::Args)]
 struct EvalArgs {
     /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, dsac (the shipped one), dsac:PATH (a run or
-    /// policy folder), dsac-sampled[:PATH], or guarded:NAME (any of these under the safety
+    /// policy folder), dsac-sampled[:PATH], ppo:PATH (a PPO run), or guarded:NAME (any of these under the safety
     /// guard).
     #[arg(long, default_value = "bug2")]
     policy: String,
@@ -1513,7 +1513,7 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
         last.collisions
     );
     println!(
-        "policy: {} (evaluate with --policy dsac:{}); per-rollout log in iterations.csv; a checkpoint every 10 rollouts (--resume goes on)",
+        "policy: {} (evaluate with --policy ppo:{}); per-rollout log in iterations.csv; a checkpoint every 10 rollouts (--resume goes on)",
         out.display(),
         out.display()
     );

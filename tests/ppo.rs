@@ -76,12 +76,16 @@ fn a_short_run_learns_from_the_reward_alone() {
         "{first_collisions} collisions in the first 6 rollouts, {last_collisions} in the last 6"
     );
     // The log has a row per rollout, and the run folder is a policy folder: it loads as
-    // `dsac:FOLDER` and drives the vehicle.
+    // `ppo:FOLDER` and drives the vehicle.
     let log = std::fs::read_to_string(out.join("iterations.csv")).unwrap();
     assert_eq!(log.lines().count(), 41);
     assert!(log.starts_with("iteration,env_steps,episodes,mean_return,collisions,"));
     let scene = Scene::builtin("env1").unwrap();
-    let mut policy = policy_by_name(&format!("dsac:{}", out.display()), &scene.task).unwrap();
+    // Named for how it was made: `dsac:` refuses it and says so.
+    let err = policy_by_name(&format!("dsac:{}", out.display()), &scene.task).err().unwrap();
+    assert!(err.to_string().contains("trained by ppo; load it as ppo:"), "{err}");
+    let mut policy = policy_by_name(&format!("ppo:{}", out.display()), &scene.task).unwrap();
+    assert_eq!(policy.name(), format!("ppo:{}", out.display()));
     policy.prepare(&scene, &VehicleParams::builtin()).unwrap();
     let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
     let mut obs = env.reset(3);

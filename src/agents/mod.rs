@@ -158,6 +158,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "dsac:PATH",
     "dsac-sampled",
     "dsac-sampled:PATH",
+    "ppo:PATH",
     "guarded:NAME",
 ];
 
@@ -225,7 +226,8 @@ fn note_unguarded(name: &str) {
 /// (embedded; best under the guard, as `guarded:dsac`); `dsac-bare`: the shipped bare policy
 /// (embedded; best without the guard); `dsac:PATH`: a trained actor, from a run folder (its
 /// latest checkpoint) or a policy folder; `dsac-sampled[:PATH]`: the same actors acting as
-/// trained, with sampled actions (seeded per episode).
+/// trained, with sampled actions (seeded per episode); `ppo:PATH`: an actor trained by PPO
+/// (`huauv train --algo ppo`, the same network).
 fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy>> {
     use std::path::Path;
     Ok(Some(match name {
@@ -234,6 +236,9 @@ fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy
         "dsac-sampled" => dsac::DsacPolicy::shipped(task)?.into_sampled(),
         _ if name.starts_with("dsac:") => {
             dsac::DsacPolicy::load(Path::new(&name["dsac:".len()..]), task)?
+        }
+        _ if name.starts_with("ppo:") => {
+            dsac::DsacPolicy::load_as(Path::new(&name["ppo:".len()..]), task, "ppo")?
         }
         _ if name.starts_with("dsac-sampled:") => {
             dsac::DsacPolicy::load(Path::new(&name["dsac-sampled:".len()..]), task)?.into_sampled()

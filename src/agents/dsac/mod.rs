@@ -306,12 +306,28 @@ impl DsacPolicy {
     /// Loads the actor of a run folder (`runs/NAME`: its latest checkpoint) or of a policy
     /// folder (`assets/policies/NAME`: `actor.bpk` beside `policy.json`).
     pub fn load(path: &Path, task: &TaskConfig) -> Result<DsacPolicy> {
-        let (actor, config) = policy_file::load_policy(&policy_dir(path))?;
+        DsacPolicy::load_as(path, task, "dsac")
+    }
+
+    /// [`DsacPolicy::load`] of a policy trained by `algo` (`dsac` or `ppo`: the same actor),
+    /// named `algo:PATH`, so that tables name it for how it was made; a policy trained by
+    /// another learner is refused with the name to load it by.
+    pub fn load_as(path: &Path, task: &TaskConfig, algo: &str) -> Result<DsacPolicy> {
+        let dir = policy_dir(path);
+        let trained_by = policy_file::trained_by(&dir)?;
+        if trained_by != algo {
+            return Err(Error::State(format!(
+                "{algo}:{}: this policy was trained by {trained_by}; load it as {trained_by}:{}",
+                path.display(),
+                path.display()
+            )));
+        }
+        let (actor, config) = policy_file::load_policy(&dir)?;
         Ok(DsacPolicy::trained(
             actor,
             &config,
             task,
-            format!("dsac:{}", path.display()),
+            format!("{algo}:{}", path.display()),
         ))
     }
 

@@ -140,6 +140,21 @@ pub(crate) fn parse_state<S: DeserializeOwned>(text: &str, origin: &Path) -> Res
     serde_json::from_value(value).map_err(|e| corrupt(origin, e))
 }
 
+/// The learner that wrote the policy or checkpoint in `dir`: its `state.json`'s `algo`
+/// (`ppo`), or `dsac` where it names none (DSAC's runs and the distilled students, which
+/// predate the field).
+pub fn trained_by(dir: &Path) -> Result<String> {
+    let state_path = dir.join(STATE_FILE);
+    let text = crate::config::read_text(&state_path)?;
+    let value: serde_json::Value =
+        serde_json::from_str(&text).map_err(|e| corrupt(&state_path, e))?;
+    Ok(value
+        .get("algo")
+        .and_then(|a| a.as_str())
+        .unwrap_or("dsac")
+        .to_string())
+}
+
 /// Reads `state.json` and checks every file it lists (size and hash).
 pub(crate) fn read_state<S: DeserializeOwned + StateHeader>(
     dir: &Path,

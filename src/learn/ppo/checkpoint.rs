@@ -1,7 +1,7 @@
 //! PPO's checkpoints: a run's `checkpoint/` folder, written by the same atomic writer as DSAC's
 //! ([`crate::learn::dsac::checkpoint`]). Its `state.json` carries the policy header the
 //! policy reader takes (DSAC's settings that describe the actor, the shapes, the files), so a
-//! PPO run folder is a `dsac:FOLDER` policy like a DSAC run's; the rest is PPO's: its settings,
+//! PPO run folder is a `ppo:FOLDER` policy as a DSAC run is a `dsac:` one; the rest is PPO's: its settings,
 //! its counters and the reward scale's running statistics. The random streams are derived
 //! from the seed and the iteration a run starts at, so the counters are the RNG state.
 

@@ -2,7 +2,7 @@
 //! has it: rollouts of `envs x rollout_steps` transitions, GAE, the clipped surrogate, a value
 //! loss, advantage normalisation per minibatch and rewards scaled by the running spread of the
 //! discounted return. What is this module's own: the policy is DSAC's tanh-squashed Gaussian
-//! actor (so a trained PPO policy is a `dsac:FOLDER` policy folder that every command loads),
+//! actor (so a trained PPO run is a `ppo:FOLDER` policy that every command loads),
 //! and a truncated episode bootstraps from the critic's value of its last observation.
 //!
 //! The loop acts on the whole batch of envs in one network call (actor and critic on burn's
