@@ -1427,7 +1427,7 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
     others.resume = defaults.resume.clone();
     if others != defaults {
         return Err(huauv::Error::State(
-            "train --algo ppo: a DSAC-only flag was given; PPO takes --scene (one), --domain, --out, --config (PPO settings), --seed, --episode-steps, --hidden, --envs and --env-steps (see `huauv train --help`)".into(),
+            "train --algo ppo: a DSAC-only flag was given; PPO takes --scene (one or a comma-separated list), --domain, --out, --config (PPO settings), --seed, --episode-steps, --hidden, --envs and --env-steps (see `huauv train --help`)".into(),
         ));
     }
     let resume = args.resume.is_some();
@@ -1461,11 +1461,6 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
             out.display()
         )));
     }
-    if args.scene.contains(',') {
-        return Err(huauv::Error::State(
-            "train --algo ppo: one scene (--scene env1 or env2 or a file); several at once are DSAC's for now".into(),
-        ));
-    }
     let mut config = PpoConfig::from_file(args.config.as_deref())?;
     config.envs = args.envs.unwrap_or(config.envs);
     config.seed = args.seed.unwrap_or(config.seed);
@@ -1474,7 +1469,11 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
     config.validate("train --algo ppo")?;
     let env_steps = args.env_steps.unwrap_or(1_000_000);
     let options = PpoOptions {
-        scene: huauv::Scene::load(&args.scene)?,
+        scenes: args
+            .scene
+            .split(',')
+            .map(|name| huauv::Scene::load(name.trim()))
+            .collect::<Result<Vec<_>>>()?,
         domain: args.domain.parse()?,
         vehicle: huauv::physics::VehicleParams::builtin(),
         config: config.clone(),

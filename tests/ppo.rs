@@ -34,7 +34,7 @@ fn small(seed: u64) -> PpoConfig {
 
 fn options(config: PpoConfig, env_steps: u64, out: Option<std::path::PathBuf>) -> PpoOptions {
     PpoOptions {
-        scene: Scene::builtin("env1").unwrap(),
+        scenes: vec![Scene::builtin("env1").unwrap()],
         domain: Domain::Air,
         vehicle: VehicleParams::builtin(),
         config,
@@ -227,4 +227,24 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
             std::fs::copy(entry.path(), target).unwrap();
         }
     }
+}
+
+/// A run learns in several scenes at once: the envs split evenly over them, or are refused.
+#[test]
+fn the_envs_split_over_several_scenes() {
+    let scenes = vec![Scene::builtin("env1").unwrap(), Scene::builtin("env2").unwrap()];
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 16,
+        minibatches: 2,
+        epochs: 1,
+        ..small(4)
+    };
+    let mut o = options(config.clone(), 8 * 16, None);
+    o.scenes = scenes.clone();
+    let outcome = train(&o, &mut |_| {}).unwrap();
+    assert_eq!(outcome.progress.env_steps, 8 * 16);
+    o.config = PpoConfig { envs: 7, ..config };
+    let err = train(&o, &mut |_| {}).err().unwrap().to_string();
+    assert!(err.contains("7 envs do not split evenly over 2 scenes"), "{err}");
 }

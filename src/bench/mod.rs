@@ -751,7 +751,7 @@ pub fn bench_train_ppo(
     use crate::learn::ppo::{PpoOptions, train};
     let per_iteration = config.batch_size() as u64;
     let options = PpoOptions {
-        scene: scene.clone(),
+        scenes: vec![scene.clone()],
         domain,
         vehicle: VehicleParams::builtin(),
         config: config.clone(),

@@ -11,6 +11,7 @@
 
 pub mod checkpoint;
 pub mod config;
+mod envs;
 pub mod gae;
 pub mod loss;
 
@@ -38,7 +39,6 @@ use crate::error::{Error, Result};
 use crate::learn::dsac::params::seeded_parameters;
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
-use crate::vector::{AutoReset, StepBuffers, VectorEnv};
 
 const HALF_LN_2PI: f32 = 0.918_938_5;
 
@@ -382,7 +382,8 @@ impl RewardScale {
 /// What `huauv train --algo ppo` is given.
 #[derive(Clone, Debug)]
 pub struct PpoOptions {
-    pub scene: Scene,
+    /// The scenes trained in, `envs / scenes` envs each (the envs must split evenly).
+    pub scenes: Vec<Scene>,
     pub domain: Domain,
     pub vehicle: VehicleParams,
     pub config: PpoConfig,
@@ -502,19 +503,17 @@ pub fn train(
         None => options.config.clone(),
     };
     cfg.validate("ppo")?;
-    let mut scene = options.scene.clone();
-    scene.task.horizon_steps = cfg.episode_steps;
-    let mut env = VectorEnv::new(
-        &scene,
+    let mut envs = envs::Envs::new(
+        &options.scenes,
         options.domain,
         &options.vehicle,
         cfg.envs,
-        AutoReset::SameStep,
+        cfg.episode_steps,
         cfg.threads,
     )?;
     let n = cfg.envs;
     let input = NetworkInput::of(&policy_settings(&cfg));
-    let (obs_len, targets) = (env.observation_len(), env.n_targets());
+    let (obs_len, targets) = (envs.observation_len, envs.n_targets);
     let d = input.input_len(obs_len, targets);
     let (mut learner, start, mut scale) = match resumed {
         Some((learner, progress, scale)) => {
@@ -535,11 +534,10 @@ pub fn train(
     // Every stream, and the envs' first episodes, from the seed and the iteration the run
     // starts at: a resumed run is reproducible from its checkpoint.
     let key = cfg.seed ^ crate::rng::mix64(start.iterations ^ 0x9970);
-    let mut rows = StepBuffers::for_env(&env);
     let seeds: Vec<Option<u64>> = (0..n)
         .map(|i| Some(crate::rng::mix64(key ^ crate::rng::mix64(i as u64 ^ 0x990))))
         .collect();
-    env.reset(&seeds, rows.rows())?;
+    envs.reset(&seeds)?;
     let mut noise = crate::rng::stream(key, "ppo/actions");
     let mut shuffle = crate::rng::stream(key, "ppo/minibatches");
     let mut log = match &options.out {
@@ -574,7 +572,9 @@ pub fn train(
         }
     };
     let mut current = Vec::with_capacity(n * d);
-    map_rows(&rows.observations, &mut current);
+    for block in envs.observations() {
+        map_rows(block, &mut current);
+    }
     let mut actions = vec![0.0f32; 2 * n];
     for iteration in start.iterations..iterations {
         let lr = if cfg.anneal_lr {
@@ -609,14 +609,15 @@ pub fn train(
             record.inference_s += clock.elapsed().as_secs_f64();
 
             let clock = Instant::now();
-            env.step(&actions, rows.rows())?;
+            envs.step(&actions)?;
             record.env_s += clock.elapsed().as_secs_f64();
 
             let clock = Instant::now();
             let mut cut_off = Vec::new();
             for i in 0..n {
-                let ended = rows.terminated[i] || rows.truncated[i];
-                let reward = rows.rewards[i];
+                let (rows, j) = envs.row(i);
+                let ended = rows.terminated[j] || rows.truncated[j];
+                let reward = rows.rewards[j];
                 if !reward.is_finite() {
                     return Err(Error::State(format!(
                         "ppo: env {i} gave a non-finite reward ({reward}) in iteration {iteration}"
@@ -629,19 +630,20 @@ pub fn train(
                 });
                 rollout.ended.push(ended);
                 rollout.end_values.push(0.0);
-                if rows.truncated[i] && !rows.terminated[i] {
+                if rows.truncated[j] && !rows.terminated[j] {
                     cut_off.push(i);
                 }
-                if rows.episode_done[i] {
+                if rows.episode_done[j] {
                     record.episodes += 1;
-                    return_sum += rows.episode_return[i];
-                    record.collisions += rows.final_info.collided[i] as u64;
+                    return_sum += rows.episode_return[j];
+                    record.collisions += rows.final_info.collided[j] as u64;
                 }
             }
             if !cut_off.is_empty() {
                 let mut finals = Vec::with_capacity(cut_off.len() * d);
                 for &i in &cut_off {
-                    map_rows(&rows.final_observations[i * obs_len..(i + 1) * obs_len], &mut finals);
+                    let (rows, j) = envs.row(i);
+                    map_rows(&rows.final_observations[j * obs_len..(j + 1) * obs_len], &mut finals);
                 }
                 let values = nets.values(&finals, cut_off.len());
                 let base = rollout.end_values.len() - n;
@@ -650,7 +652,9 @@ pub fn train(
                 }
             }
             current.clear();
-            map_rows(&rows.observations, &mut current);
+            for block in envs.observations() {
+                map_rows(block, &mut current);
+            }
             record.inference_s += clock.elapsed().as_secs_f64();
         }
         if let Some(k) = rollout.inputs.iter().position(|v| !v.is_finite()) {
