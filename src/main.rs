@@ -6,10 +6,10 @@ use std::sync::Mutex;
 
 use clap::{Parser, Subcommand};
 
-use huauv::learn::dsac::train::TrainOptions;
 use huauv::agents::policy_by_name;
 use huauv::bench::bench_env;
 use huauv::demo::{EvalOptions, JobObserver};
+use huauv::learn::dsac::train::TrainOptions;
 use huauv::physics::VehicleParams;
 use huauv::{Domain, MonitoringEnv, Result, Scene};
 
@@ -425,7 +425,12 @@ struct TrainArgs {
     /// Train through the safety guard (Bug2's escape reflex, braking cap and deflection) that
     /// the policy will act under (`--policy guarded:dsac:RUN`). The default; the flag is kept
     /// so that older command lines still run.
-    #[arg(help_heading = "Guard", hide_short_help = true, long, conflicts_with = "unguarded")]
+    #[arg(
+        help_heading = "Guard",
+        hide_short_help = true,
+        long,
+        conflicts_with = "unguarded"
+    )]
     guarded: bool,
     /// Train the bare network, without the safety guard (`guarded = false`).
     #[arg(help_heading = "Guard", hide_short_help = true, long)]
@@ -437,7 +442,12 @@ struct TrainArgs {
     guard_action: Option<String>,
     /// Through the guard: reward added on each step the guard changes the command (negative:
     /// a penalty, so the network learns to need it less; 0 by default).
-    #[arg(help_heading = "Guard", hide_short_help = true, long, allow_hyphen_values = true)]
+    #[arg(
+        help_heading = "Guard",
+        hide_short_help = true,
+        long,
+        allow_hyphen_values = true
+    )]
     guard_penalty: Option<f32>,
     /// Through the guard: weight of an imitation term in the actor's loss that pulls the
     /// network's action towards the guard's command where the guard overrode it (so that it
@@ -477,16 +487,31 @@ struct TrainArgs {
     approach_reward: Option<f32>,
     /// Reward shaping for training only: this much reward per metre that the sensor's nearest
     /// reading is inside --clearance-margin (negative: a penalty; `task.clearance_reward_per_m`).
-    #[arg(help_heading = "Episode", hide_short_help = true, long, allow_hyphen_values = true)]
+    #[arg(
+        help_heading = "Episode",
+        hide_short_help = true,
+        long,
+        allow_hyphen_values = true
+    )]
     clearance_reward: Option<f32>,
     /// The clearance (m) inside which --clearance-reward applies.
     #[arg(help_heading = "Episode", hide_short_help = true, long)]
     clearance_margin: Option<f32>,
     /// With --rerun: record a deterministic episode of the current actor every N episodes.
-    #[arg(help_heading = "Telemetry", hide_short_help = true, long, default_value_t = 100)]
+    #[arg(
+        help_heading = "Telemetry",
+        hide_short_help = true,
+        long,
+        default_value_t = 100
+    )]
     record_every: u64,
     /// save:PATH.rrd or connect:HOST:PORT (repeatable): training metrics and recorded episodes.
-    #[arg(help_heading = "Telemetry", hide_short_help = true, long = "rerun", value_name = "SINK")]
+    #[arg(
+        help_heading = "Telemetry",
+        hide_short_help = true,
+        long = "rerun",
+        value_name = "SINK"
+    )]
     sinks: Vec<String>,
     /// Where the learner runs: cpu (burn flex) or wgpu (needs the `gpu` cargo feature). The
     /// workers act on the CPU either way.
@@ -495,11 +520,21 @@ struct TrainArgs {
     /// Start the actor from this policy folder (a distilled student, or a run) instead of fresh
     /// weights, taking its network settings; it acts from the first step (no random warm-up
     /// unless --warmup-steps asks for one).
-    #[arg(help_heading = "Schedule", hide_short_help = true, long, value_name = "POLICY_DIR")]
+    #[arg(
+        help_heading = "Schedule",
+        hide_short_help = true,
+        long,
+        value_name = "POLICY_DIR"
+    )]
     init_actor: Option<PathBuf>,
     /// With --init-actor: the log standard deviation its actor starts with in every state (a
     /// distilled actor was taught only its means).
-    #[arg(help_heading = "Schedule", hide_short_help = true, long, allow_hyphen_values = true)]
+    #[arg(
+        help_heading = "Schedule",
+        hide_short_help = true,
+        long,
+        allow_hyphen_values = true
+    )]
     init_log_std: Option<f32>,
     /// The first N updates train the critics only, holding the actor and the temperature (so
     /// that an --init-actor's first steps follow a critic that knows it).
@@ -1434,7 +1469,8 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
     let out = match (&args.out, &args.resume) {
         (Some(_), Some(_)) => {
             return Err(huauv::Error::State(
-                "train --algo ppo: give --out (a new run) or --resume (a run to go on), not both".into(),
+                "train --algo ppo: give --out (a new run) or --resume (a run to go on), not both"
+                    .into(),
             ));
         }
         (Some(out), None) | (None, Some(out)) => out.clone(),
@@ -1454,12 +1490,6 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
         return Err(huauv::Error::State(
             "train --algo ppo --resume: the run goes on with its checkpoint's settings; give only --env-steps (the total)".into(),
         ));
-    }
-    if !resume && out.join("iterations.csv").exists() {
-        return Err(huauv::Error::State(format!(
-            "train --algo ppo: {} already holds a run (iterations.csv); give a new folder",
-            out.display()
-        )));
     }
     let mut config = PpoConfig::from_file(args.config.as_deref())?;
     config.envs = args.envs.unwrap_or(config.envs);

@@ -13,6 +13,7 @@ use super::{PpoConfig, PpoLearner, RewardScale, adam, policy_settings};
 use crate::agents::dsac::DsacConfig;
 use crate::agents::dsac::policy_file::{
     FORMAT_VERSION, FileDigest, STATE_FILE, StateHeader, corrupt, load_network, read_state, take,
+    trained_by,
 };
 use crate::error::{Error, Result};
 use crate::learn::dsac::checkpoint::{network_bytes, write_checkpoint};
@@ -67,10 +68,22 @@ pub(super) fn save(
             .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))
     };
     let files = vec![
-        ("actor.bpk".to_string(), network_bytes(&learner.actor, "the actor")?),
-        ("critic.bpk".into(), network_bytes(&learner.critic, "the critic")?),
-        ("actor_optim.bin".into(), optim("actor_optim", &learner.actor_optim)?),
-        ("critic_optim.bin".into(), optim("critic_optim", &learner.critic_optim)?),
+        (
+            "actor.bpk".to_string(),
+            network_bytes(&learner.actor, "the actor")?,
+        ),
+        (
+            "critic.bpk".into(),
+            network_bytes(&learner.critic, "the critic")?,
+        ),
+        (
+            "actor_optim.bin".into(),
+            optim("actor_optim", &learner.actor_optim)?,
+        ),
+        (
+            "critic_optim.bin".into(),
+            optim("critic_optim", &learner.critic_optim)?,
+        ),
     ];
     write_checkpoint(run_dir, files, |files| {
         let state = PpoState {
@@ -93,9 +106,7 @@ pub(super) fn save(
 /// The learner, progress and reward scale of the checkpoint in `dir` (a `checkpoint/` folder).
 pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)> {
     let origin = dir.join(STATE_FILE);
-    let text = crate::config::read_text(&origin)?;
-    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| corrupt(&origin, e))?;
-    if value.get("algo").and_then(|a| a.as_str()) != Some(ALGO) {
+    if trained_by(dir)? != ALGO {
         return Err(corrupt(
             &origin,
             "not a PPO checkpoint (a DSAC run resumes with `huauv train --resume` alone)",

@@ -175,9 +175,9 @@ pub struct Acting {
 fn adam(max_grad_norm: f32) -> ModuleOptimizer {
     AdamConfig::new()
         .with_epsilon(1e-5)
-        .with_grad_clipping(Some(burn::optim::grad_clipping::GradientClippingConfig::Norm(
-            max_grad_norm,
-        )))
+        .with_grad_clipping(Some(
+            burn::optim::grad_clipping::GradientClippingConfig::Norm(max_grad_norm),
+        ))
         .init()
 }
 
@@ -213,7 +213,10 @@ impl PpoLearner {
     #[cfg(test)]
     fn plain(&self, data: &[f32], rows: usize) -> Tensor<2> {
         let device = self.device.clone().without_autodiff();
-        Tensor::from_data(TensorData::new(data.to_vec(), [rows, data.len() / rows.max(1)]), &device)
+        Tensor::from_data(
+            TensorData::new(data.to_vec(), [rows, data.len() / rows.max(1)]),
+            &device,
+        )
     }
 
     fn tensor(&self, data: Vec<f32>, rows: usize) -> Tensor<2> {
@@ -280,7 +283,11 @@ impl PpoLearner {
             cfg.gamma,
             cfg.gae_lambda,
         );
-        let returns: Vec<f32> = adv.iter().zip(&rollout.values).map(|(a, v)| a + v).collect();
+        let returns: Vec<f32> = adv
+            .iter()
+            .zip(&rollout.values)
+            .map(|(a, v)| a + v)
+            .collect();
         let d = self.obs_dim;
         let mut order: Vec<usize> = (0..n).collect();
         let size = n / cfg.minibatches;
@@ -374,7 +381,11 @@ impl RewardScale {
         let delta = g - self.mean;
         self.mean += delta / self.count;
         self.m2 += delta * (g - self.mean);
-        let var = if self.count > 1.0 { self.m2 / (self.count - 1.0) } else { 1.0 };
+        let var = if self.count > 1.0 {
+            self.m2 / (self.count - 1.0)
+        } else {
+            1.0
+        };
         (reward as f64 / (var + 1e-8).sqrt()).clamp(-10.0, 10.0) as f32
     }
 }
@@ -422,6 +433,9 @@ impl IterationRecord {
         steps as f64 / (self.env_s + self.inference_s + self.update_s).max(1e-9)
     }
 }
+
+/// The run's log, a row per rollout.
+pub const ITERATIONS_FILE: &str = "iterations.csv";
 
 const ITERATIONS_HEADER: [&str; 13] = [
     "iteration",
@@ -488,12 +502,21 @@ pub fn train(
     let resumed = match (&ckpt_dir, options.resume) {
         (Some(dir), true) => Some(checkpoint::load(dir)?),
         (None, true) => {
-            return Err(Error::State("ppo: resume needs the run folder (out)".into()));
+            return Err(Error::State(
+                "ppo: resume needs the run folder (out)".into(),
+            ));
         }
         (Some(dir), false) if dir.exists() => {
             return Err(Error::State(format!(
                 "ppo: {} already holds a checkpoint; resume it or give a new folder",
                 dir.display()
+            )));
+        }
+        // A log without a checkpoint is another run's: appending would mix the two.
+        (Some(dir), false) if dir.with_file_name(ITERATIONS_FILE).exists() => {
+            return Err(Error::State(format!(
+                "ppo: {} already holds a run ({ITERATIONS_FILE}); give a new folder",
+                dir.with_file_name("").display()
             )));
         }
         _ => None,
@@ -547,8 +570,10 @@ pub fn train(
                 action: "create folder",
                 source,
             })?;
-            let path = out.join("iterations.csv");
-            crate::csv_io::truncate_log(&path, start.iterations)?;
+            let path = out.join(ITERATIONS_FILE);
+            if options.resume {
+                crate::csv_io::truncate_log(&path, start.iterations)?;
+            }
             Some(Appender::open(path, &ITERATIONS_HEADER)?)
         }
         None => None,
@@ -600,7 +625,11 @@ pub fn train(
                     pre[k] = acted.mean[i * 2 + k] + acted.log_std[i * 2 + k].exp() * eps;
                     actions[i * 2 + k] = pre[k].tanh();
                 }
-                let lp = log_prob_of(&acted.mean[i * 2..i * 2 + 2], &acted.log_std[i * 2..i * 2 + 2], &pre);
+                let lp = log_prob_of(
+                    &acted.mean[i * 2..i * 2 + 2],
+                    &acted.log_std[i * 2..i * 2 + 2],
+                    &pre,
+                );
                 rollout.pre_tanh.extend_from_slice(&pre);
                 rollout.log_probs.push(lp);
             }
@@ -643,7 +672,10 @@ pub fn train(
                 let mut finals = Vec::with_capacity(cut_off.len() * d);
                 for &i in &cut_off {
                     let (rows, j) = envs.row(i);
-                    map_rows(&rows.final_observations[j * obs_len..(j + 1) * obs_len], &mut finals);
+                    map_rows(
+                        &rows.final_observations[j * obs_len..(j + 1) * obs_len],
+                        &mut finals,
+                    );
                 }
                 let values = nets.values(&finals, cut_off.len());
                 let base = rollout.end_values.len() - n;
@@ -703,7 +735,8 @@ pub fn train(
             })?;
         }
         let last = iteration + 1 == iterations;
-        let due = options.checkpoint_every > 0 && progress.iterations % options.checkpoint_every == 0;
+        let due =
+            options.checkpoint_every > 0 && progress.iterations % options.checkpoint_every == 0;
         if let Some(out) = &options.out
             && (last || due)
         {
@@ -726,7 +759,13 @@ mod tests {
     /// The rollout's plain-Rust log-probability is the tensor one the update recomputes.
     #[test]
     fn the_rollouts_log_probability_is_the_updates() {
-        let learner = PpoLearner::new(PpoConfig { hidden: 8, ..PpoConfig::default() }, 5);
+        let learner = PpoLearner::new(
+            PpoConfig {
+                hidden: 8,
+                ..PpoConfig::default()
+            },
+            5,
+        );
         let inputs = [0.1f32, -0.2, 0.3, 0.5, 0.9, 1.0, 0.0, -1.0, 0.25, 0.75];
         let acted = learner.acting_nets().act(&inputs, 2);
         let pre = [0.3f32, -1.2, 2.5, 0.0];
@@ -737,7 +776,11 @@ mod tests {
         );
         let lp = to_vec(lp);
         for i in 0..2 {
-            let plain = log_prob_of(&acted.mean[i * 2..i * 2 + 2], &acted.log_std[i * 2..i * 2 + 2], &pre[i * 2..i * 2 + 2]);
+            let plain = log_prob_of(
+                &acted.mean[i * 2..i * 2 + 2],
+                &acted.log_std[i * 2..i * 2 + 2],
+                &pre[i * 2..i * 2 + 2],
+            );
             assert!((plain - lp[i]).abs() < 1e-4, "{plain} against {}", lp[i]);
         }
     }
