@@ -466,8 +466,14 @@ fn train_and_distill_help_is_grouped_by_concern() {
         assert!(long.status.success(), "{stderr}");
         for help in [&short_text, &long_text] {
             assert!(help.contains("Run:"), "{command}: no Run group in\n{help}");
-            assert!(help.contains("--config"), "{command}: no recipe file in\n{help}");
-            assert!(help.contains("--out"), "{command}: no run folder in\n{help}");
+            assert!(
+                help.contains("--config"),
+                "{command}: no recipe file in\n{help}"
+            );
+            assert!(
+                help.contains("--out"),
+                "{command}: no run folder in\n{help}"
+            );
         }
         assert!(
             short_text.lines().count() <= 50,
@@ -490,7 +496,9 @@ fn train_and_distill_help_is_grouped_by_concern() {
                 .position(|(name, _)| name == heading)
                 .unwrap_or_else(|| panic!("{command} --help has no {heading} group:\n{long_text}"));
             let start = sections[at].1;
-            let end = sections.get(at + 1).map_or(long_text.lines().count(), |s| s.1);
+            let end = sections
+                .get(at + 1)
+                .map_or(long_text.lines().count(), |s| s.1);
             assert!(
                 end - start <= 60,
                 "{command} --help: the {heading} group is {} lines",

@@ -5,8 +5,8 @@
 use std::path::Path;
 
 use huauv::agents::Policy;
-use huauv::learn::distill::{self, DistillConfig, DistillOptions};
 use huauv::agents::dsac::{DsacConfig, DsacPolicy};
+use huauv::learn::distill::{self, DistillConfig, DistillOptions};
 use huauv::scene::Scene;
 use huauv::task::MonitoringEnv;
 

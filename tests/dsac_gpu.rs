@@ -20,8 +20,8 @@ use common::random_batch;
 
 use huauv::agents::dsac::DsacConfig;
 use huauv::learn::dsac::algorithm::{Learner, LearnerDevice};
-use huauv::learn::dsac::params::flat_parameters;
 use huauv::learn::dsac::checkpoint::{self, Progress};
+use huauv::learn::dsac::params::flat_parameters;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};

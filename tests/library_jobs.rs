@@ -5,11 +5,11 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use huauv::agents::policy_by_name;
+use huauv::demo::{CollectedOutput, DemoOptions, EvalOptions, JobObserver, run_demo, run_eval};
 use huauv::learn::dsac::algorithm::UpdateStats;
 use huauv::learn::dsac::checkpoint::Progress;
 use huauv::learn::dsac::train::{self, EpisodeRecord, TrainObserver, TrainOptions};
-use huauv::agents::policy_by_name;
-use huauv::demo::{CollectedOutput, DemoOptions, EvalOptions, JobObserver, run_demo, run_eval};
 use huauv::physics::VehicleParams;
 use huauv::{Domain, MonitoringEnv, Scene};
 

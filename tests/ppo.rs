@@ -82,8 +82,13 @@ fn a_short_run_learns_from_the_reward_alone() {
     assert!(log.starts_with("iteration,env_steps,episodes,mean_return,collisions,"));
     let scene = Scene::builtin("env1").unwrap();
     // Named for how it was made: `dsac:` refuses it and says so.
-    let err = policy_by_name(&format!("dsac:{}", out.display()), &scene.task).err().unwrap();
-    assert!(err.to_string().contains("trained by ppo; load it as ppo:"), "{err}");
+    let err = policy_by_name(&format!("dsac:{}", out.display()), &scene.task)
+        .err()
+        .unwrap();
+    assert!(
+        err.to_string().contains("trained by ppo; load it as ppo:"),
+        "{err}"
+    );
     let mut policy = policy_by_name(&format!("ppo:{}", out.display()), &scene.task).unwrap();
     assert_eq!(policy.name(), format!("ppo:{}", out.display()));
     policy.prepare(&scene, &VehicleParams::builtin()).unwrap();
@@ -110,11 +115,24 @@ fn the_same_seed_gives_the_same_run() {
         ..small(5)
     };
     let run = |config: PpoConfig| train(&options(config, 2 * 8 * 32, None), &mut |_| {}).unwrap();
-    let (a, b, c) = (run(config.clone()), run(config.clone()), run(PpoConfig { seed: 6, ..config }));
+    let (a, b, c) = (
+        run(config.clone()),
+        run(config.clone()),
+        run(PpoConfig { seed: 6, ..config }),
+    );
     let strip = |records: &[IterationRecord]| -> Vec<String> {
         records
             .iter()
-            .map(|r| format!("{} {} {:?} {} {:?}", r.env_steps, r.episodes, r.mean_return.to_bits(), r.collisions, r.update))
+            .map(|r| {
+                format!(
+                    "{} {} {:?} {} {:?}",
+                    r.env_steps,
+                    r.episodes,
+                    r.mean_return.to_bits(),
+                    r.collisions,
+                    r.update
+                )
+            })
             .collect()
     };
     assert_eq!(strip(&a.iterations), strip(&b.iterations));
@@ -131,13 +149,23 @@ fn bad_settings_are_refused_by_name() {
         ("minibatches = 0", "minibatches"),
         ("clip = -0.1", "clip"),
         ("gamma = 1.5", "gamma"),
-        ("envs = 2\nrollout_steps = 2\nminibatches = 5", "minibatches"),
+        (
+            "envs = 2\nrollout_steps = 2\nminibatches = 5",
+            "minibatches",
+        ),
         ("lr = 0.0", "lr"),
     ] {
-        let err = PpoConfig::from_toml_str(text, "ppo.toml").unwrap_err().to_string();
-        assert!(err.contains("ppo.toml") && err.contains(field), "{text}: {err}");
+        let err = PpoConfig::from_toml_str(text, "ppo.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("ppo.toml") && err.contains(field),
+            "{text}: {err}"
+        );
     }
-    let err = PpoConfig::from_toml_str("clip_range = 0.2", "ppo.toml").unwrap_err().to_string();
+    let err = PpoConfig::from_toml_str("clip_range = 0.2", "ppo.toml")
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("clip_range"), "{err}");
 }
 
@@ -145,8 +173,14 @@ fn bad_settings_are_refused_by_name() {
 #[test]
 fn the_command_line_refuses_what_ppo_does_not_take() {
     let huauv = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_huauv")).args(args).output().unwrap();
-        (out.status.success(), String::from_utf8_lossy(&out.stderr).into_owned())
+        let out = Command::new(env!("CARGO_BIN_EXE_huauv"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
     };
     let dir = scratch("cli");
     let dir = dir.display().to_string();
@@ -173,13 +207,20 @@ fn resume_continues_the_run_from_its_checkpoint() {
     };
     let batch = 8 * 32;
     let (first, copy) = (scratch("resume-a"), scratch("resume-b"));
-    let started = train(&options(config.clone(), 2 * batch, Some(first.clone())), &mut |_| {}).unwrap();
+    let started = train(
+        &options(config.clone(), 2 * batch, Some(first.clone())),
+        &mut |_| {},
+    )
+    .unwrap();
     assert_eq!(started.progress.iterations, 2);
     // A second start in the same folder is refused: it would mix two runs.
-    let err = train(&options(config.clone(), 2 * batch, Some(first.clone())), &mut |_| {})
-        .err()
-        .unwrap()
-        .to_string();
+    let err = train(
+        &options(config.clone(), 2 * batch, Some(first.clone())),
+        &mut |_| {},
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(err.contains("already holds a checkpoint"), "{err}");
     copy_dir(&first, &copy);
     let resume = |out: &std::path::Path| {
@@ -198,7 +239,11 @@ fn resume_continues_the_run_from_its_checkpoint() {
     assert_eq!(weights(&a), weights(&b));
     assert_ne!(weights(&a), weights(&started));
     let log = std::fs::read_to_string(first.join("iterations.csv")).unwrap();
-    let numbers: Vec<&str> = log.lines().skip(1).map(|l| l.split(',').next().unwrap()).collect();
+    let numbers: Vec<&str> = log
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
     assert_eq!(numbers, ["0", "1", "2", "3"]);
 
     // A damaged checkpoint is refused, naming the file.
@@ -232,7 +277,10 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
 /// A run learns in several scenes at once: the envs split evenly over them, or are refused.
 #[test]
 fn the_envs_split_over_several_scenes() {
-    let scenes = vec![Scene::builtin("env1").unwrap(), Scene::builtin("env2").unwrap()];
+    let scenes = vec![
+        Scene::builtin("env1").unwrap(),
+        Scene::builtin("env2").unwrap(),
+    ];
     let config = PpoConfig {
         envs: 8,
         rollout_steps: 16,
@@ -246,5 +294,8 @@ fn the_envs_split_over_several_scenes() {
     assert_eq!(outcome.progress.env_steps, 8 * 16);
     o.config = PpoConfig { envs: 7, ..config };
     let err = train(&o, &mut |_| {}).err().unwrap().to_string();
-    assert!(err.contains("7 envs do not split evenly over 2 scenes"), "{err}");
+    assert!(
+        err.contains("7 envs do not split evenly over 2 scenes"),
+        "{err}"
+    );
 }

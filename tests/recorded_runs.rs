@@ -176,7 +176,11 @@ fn check(produced: &Path, name: &str) -> bool {
     let recorded =
         Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("tests/data/recorded_runs/{name}"));
     let now = files(produced);
-    assert!(!now.is_empty(), "the run wrote nothing in {}", produced.display());
+    assert!(
+        !now.is_empty(),
+        "the run wrote nothing in {}",
+        produced.display()
+    );
     if std::env::var_os("HUAUV_RECORD").is_some() {
         let _ = std::fs::remove_dir_all(&recorded);
         for (file, bytes) in &now {
@@ -210,23 +214,26 @@ fn evaluate(dir: &Path, run: &str) {
     let results = dir.join(format!("{run}_results"));
     let out = dir.join(format!("{run}_eval"));
     let policy = format!("dsac:{run}");
-    huauv_in(dir, &[
-        "eval",
-        "--policy",
-        &policy,
-        "--scenes",
-        "env1",
-        "--domains",
-        "air,water",
-        "--trials",
-        "2",
-        "--horizon",
-        "120",
-        "--seed",
-        "5",
-        "--out",
-        results.to_str().unwrap(),
-    ]);
+    huauv_in(
+        dir,
+        &[
+            "eval",
+            "--policy",
+            &policy,
+            "--scenes",
+            "env1",
+            "--domains",
+            "air,water",
+            "--trials",
+            "2",
+            "--horizon",
+            "120",
+            "--seed",
+            "5",
+            "--out",
+            results.to_str().unwrap(),
+        ],
+    );
     std::fs::create_dir_all(&out).unwrap();
     std::fs::copy(results.join("trials.csv"), out.join("trials.csv")).unwrap();
 }
@@ -284,7 +291,13 @@ fn a_short_train_and_distill_and_their_evaluations_write_what_was_recorded() {
     args.extend(TINY_NETWORKS);
     huauv(&args);
     // The second leg learns with the Adam states the first saved.
-    huauv(&["train", "--resume", run.to_str().unwrap(), "--episodes", "10"]);
+    huauv(&[
+        "train",
+        "--resume",
+        run.to_str().unwrap(),
+        "--episodes",
+        "10",
+    ]);
     evaluate(&dir, "train");
 
     let student = dir.join("student.toml");
@@ -327,6 +340,9 @@ fn a_short_train_and_distill_and_their_evaluations_write_what_was_recorded() {
              (record them with HUAUV_RECORD=1; a_run_inside_its_warm_up_... still checked)"
         );
     } else {
-        assert!(recorded.iter().all(|r| *r), "a recording of {set} is incomplete");
+        assert!(
+            recorded.iter().all(|r| *r),
+            "a recording of {set} is incomplete"
+        );
     }
 }

@@ -216,12 +216,19 @@ impl GpuBenchTable {
     /// The table as CSV: `path,size,backend,adapter,software,figure,unit,vs_cpu,error`, one
     /// line per row, fields quoted where they hold a comma or a quote (RFC 4180).
     pub fn to_csv(&self) -> Result<String> {
-        crate::csv_io::to_text(&GPU_BENCH_HEADER, self.rows.iter().map(GpuBenchRowOut::from))
+        crate::csv_io::to_text(
+            &GPU_BENCH_HEADER,
+            self.rows.iter().map(GpuBenchRowOut::from),
+        )
     }
 
     /// Writes [`GpuBenchTable::to_csv`] to `path` atomically.
     pub fn write_csv(&self, path: &std::path::Path) -> Result<()> {
-        crate::csv_io::write_atomically(path, &GPU_BENCH_HEADER, self.rows.iter().map(GpuBenchRowOut::from))
+        crate::csv_io::write_atomically(
+            path,
+            &GPU_BENCH_HEADER,
+            self.rows.iter().map(GpuBenchRowOut::from),
+        )
     }
 }
 
@@ -251,7 +258,10 @@ impl<'a> From<&'a GpuBenchRow> for GpuBenchRowOut<'a> {
             backend: r.backend,
             adapter: &r.adapter,
             software: r.software,
-            figure: r.figure.is_finite().then_some(crate::csv_io::Fixed(r.figure)),
+            figure: r
+                .figure
+                .is_finite()
+                .then_some(crate::csv_io::Fixed(r.figure)),
             unit: r.unit.label(),
             vs_cpu: r.vs_cpu.map(crate::csv_io::Fixed),
             error: r.error.as_deref().unwrap_or(""),

@@ -690,7 +690,6 @@ pub fn bench_render(
     Ok(rows)
 }
 
-
 /// What `huauv bench train --algo ppo` measured: the environment steps per second the whole
 /// training loop consumed (rollouts and updates), against the vector env's own figure at the
 /// same envs, measured in the same run.

@@ -6,10 +6,10 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::csv_io::{self, Fixed, Shortest, Style, Table, ZeroOne};
 use super::harness::{Cell, TrialRecord};
 use super::stats::{Summary, wilson95};
 use crate::config::write_atomically;
+use crate::csv_io::{self, Fixed, Shortest, Style, Table, ZeroOne};
 use crate::error::{Error, Result};
 use crate::scene::Domain;
 

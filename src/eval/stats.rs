@@ -166,7 +166,8 @@ mod tests {
         // of freedom, 1.2e-4 at a million.
         let z = z95();
         let series = |d: f64| {
-            z + (z.powi(3) + z) / (4.0 * d) + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * d * d)
+            z + (z.powi(3) + z) / (4.0 * d)
+                + (5.0 * z.powi(5) + 16.0 * z.powi(3) + 3.0 * z) / (96.0 * d * d)
         };
         for dof in [1000, 10_000] {
             assert!((t95(dof) - series(dof as f64)).abs() < 1e-6, "dof {dof}");

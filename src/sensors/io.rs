@@ -5,8 +5,8 @@ use std::io::Write;
 use std::path::Path;
 
 use super::SensorPose;
-use crate::error::{Error, Result};
 use crate::csv_io::{self, Shortest, Style, Table};
+use crate::error::{Error, Result};
 use crate::scene::Scene;
 
 const COLUMNS: [&str; 4] = ["x", "y", "z", "yaw"];

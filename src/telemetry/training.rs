@@ -1,11 +1,11 @@
 //! A training run's telemetry: its metrics, and now and then an episode of the current actor.
 
 use super::{Telemetry, record_episode};
+use crate::agents::dsac::nets::InferenceActor;
+use crate::agents::dsac::{DsacConfig, DsacPolicy};
 use crate::learn::dsac::algorithm::UpdateStats;
 use crate::learn::dsac::checkpoint::Progress;
-use crate::agents::dsac::nets::InferenceActor;
 use crate::learn::dsac::train::{EpisodeRecord, TrainObserver};
-use crate::agents::dsac::{DsacConfig, DsacPolicy};
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
 use crate::task::MonitoringEnv;

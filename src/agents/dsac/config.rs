@@ -7,8 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use std::path::Path;
 
-use crate::agents::range_memory::{RangeMemory, RangeMemoryFill};
 use super::{Residual, SectorScale, TargetOrder};
+use crate::agents::range_memory::{RangeMemory, RangeMemoryFill};
 use crate::error::{Error, Result};
 use crate::scene::TaskConfig;
 
@@ -378,4 +378,3 @@ impl DsacConfig {
         Ok(())
     }
 }
-

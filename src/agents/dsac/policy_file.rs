@@ -71,7 +71,10 @@ pub fn fnv1a64(bytes: &[u8]) -> u64 {
     })
 }
 
-pub(crate) fn io<'a>(path: &'a Path, action: &'static str) -> impl FnOnce(std::io::Error) -> Error + 'a {
+pub(crate) fn io<'a>(
+    path: &'a Path,
+    action: &'static str,
+) -> impl FnOnce(std::io::Error) -> Error + 'a {
     move |source| Error::Io {
         path: path.to_path_buf(),
         action,
@@ -179,7 +182,11 @@ pub(crate) fn read_state<S: DeserializeOwned + StateHeader>(
     Ok((state, contents))
 }
 
-pub(crate) fn take(contents: &mut Vec<(String, Vec<u8>)>, name: &str, dir: &Path) -> Result<Vec<u8>> {
+pub(crate) fn take(
+    contents: &mut Vec<(String, Vec<u8>)>,
+    name: &str,
+    dir: &Path,
+) -> Result<Vec<u8>> {
     let i = contents
         .iter()
         .position(|(n, _)| n == name)
@@ -242,4 +249,3 @@ fn actor_from(state: &PolicyState, bytes: Vec<u8>, dir: &Path) -> Result<Inferen
     load_network(&mut actor, bytes, &dir.join("actor.bpk"))?;
     Ok(InferenceActor::from_actor(&actor))
 }
-

@@ -249,4 +249,3 @@ pub struct DistillOptions {
     /// The command line, for the policy's notes.
     pub command: String,
 }
-

@@ -7,8 +7,8 @@ use std::path::Path;
 use burn::prelude::*;
 use rand::RngExt;
 
-use crate::agents::dsac::nets::{Actor, InferenceActor};
 use super::config::{DistillConfig, DistillOptions};
+use crate::agents::dsac::nets::{Actor, InferenceActor};
 use crate::agents::dsac::policy_file;
 use crate::agents::dsac::{DsacConfig, NetworkInput, ResidualBase};
 use crate::agents::guard::{Guard, SafetyGuard};
@@ -189,9 +189,9 @@ pub(super) fn student_start(
             );
             (InferenceActor::from_actor(&actor), config)
         }
-        _ if name.starts_with("dsac:") => {
-            policy_file::load_policy(&crate::agents::dsac::policy_dir(Path::new(&name["dsac:".len()..])))?
-        }
+        _ if name.starts_with("dsac:") => policy_file::load_policy(
+            &crate::agents::dsac::policy_dir(Path::new(&name["dsac:".len()..])),
+        )?,
         _ => {
             return Err(Error::Unknown {
                 kind: "student",
@@ -207,4 +207,3 @@ pub(super) fn student_start(
     config.guard_action = Default::default();
     Ok((actor, config))
 }
-

@@ -20,12 +20,11 @@
 //! The student is saved as a policy folder after every round (`OUT/rounds/NN/`, for selection
 //! on validation seeds) and the last round's in `OUT` itself, so `dsac:OUT` acts as it.
 
-
 mod config;
 mod lanes;
 
-pub use config::{DistillConfig, DistillOptions, ImitationLoss};
 pub use crate::task::{narrow_view, sonar_sectors};
+pub use config::{DistillConfig, DistillOptions, ImitationLoss};
 use lanes::{Dataset, Lane, Teacher, student_start};
 
 use std::path::{Path, PathBuf};
@@ -37,13 +36,13 @@ use burn::prelude::*;
 use rand::RngExt;
 use serde::Serialize;
 
+use crate::agents::Policy;
 use crate::agents::dsac::nets::{Actor, InferenceActor};
-use crate::csv_io::{Fixed, Shortest};
 use crate::agents::dsac::{DsacPolicy, NetworkInput, ResidualBase};
+use crate::csv_io::{Fixed, Shortest};
+use crate::error::{Error, Result};
 use crate::learn::dsac::algorithm::adam;
 use crate::learn::dsac::checkpoint::{self, Progress};
-use crate::agents::Policy;
-use crate::error::{Error, Result};
 use crate::physics::vehicle::VehicleParams;
 use crate::rng::{self};
 use crate::scene::{Domain, Scene};

@@ -26,11 +26,9 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 
-use super::params::{ScalarAdam, seeded_parameters, soft_update};
-use super::quantile::{
-    Fractions, quantile_fractions, quantile_huber_weighted, target_quantiles,
-};
 use super::critic::Critic;
+use super::params::{ScalarAdam, seeded_parameters, soft_update};
+use super::quantile::{Fractions, quantile_fractions, quantile_huber_weighted, target_quantiles};
 use crate::agents::dsac::DsacConfig;
 use crate::agents::dsac::nets::{Actor, InferenceActor};
 

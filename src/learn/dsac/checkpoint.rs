@@ -35,8 +35,7 @@ use crate::agents::dsac::DsacConfig;
 use crate::agents::dsac::nets::Actor;
 pub use crate::agents::dsac::policy_file::{CHECKPOINT_DIR, FORMAT_VERSION, STATE_FILE};
 use crate::agents::dsac::policy_file::{
-    FileDigest, StateHeader, corrupt, io, load_network, parse_state, read_checked, read_state,
-    take,
+    FileDigest, StateHeader, corrupt, io, load_network, parse_state, read_checked, read_state, take,
 };
 use crate::error::{Error, Result};
 
@@ -146,11 +145,26 @@ pub fn save(
     replay: Option<&ReplayBuffer>,
 ) -> Result<PathBuf> {
     let mut files = vec![
-        ("actor.bpk".to_string(), network_bytes(&learner.actor, "the actor")?),
-        ("critic1.bpk".into(), network_bytes(&learner.critic1, "critic 1")?),
-        ("critic2.bpk".into(), network_bytes(&learner.critic2, "critic 2")?),
-        ("target1.bpk".into(), network_bytes(&learner.target1, "target 1")?),
-        ("target2.bpk".into(), network_bytes(&learner.target2, "target 2")?),
+        (
+            "actor.bpk".to_string(),
+            network_bytes(&learner.actor, "the actor")?,
+        ),
+        (
+            "critic1.bpk".into(),
+            network_bytes(&learner.critic1, "critic 1")?,
+        ),
+        (
+            "critic2.bpk".into(),
+            network_bytes(&learner.critic2, "critic 2")?,
+        ),
+        (
+            "target1.bpk".into(),
+            network_bytes(&learner.target1, "target 1")?,
+        ),
+        (
+            "target2.bpk".into(),
+            network_bytes(&learner.target2, "target 2")?,
+        ),
     ];
     if let Some(target) = &learner.target_actor {
         files.push((

@@ -136,4 +136,3 @@ impl Critic {
         (q, g1.matmul(w1_action.transpose()))
     }
 }
-

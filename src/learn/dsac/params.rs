@@ -116,4 +116,3 @@ pub fn flat_parameters<M: Module>(module: &M) -> Vec<f32> {
         .flat_map(|t| t.into_data().try_to_vec::<f32>().unwrap_or_default())
         .collect()
 }
-

@@ -223,4 +223,3 @@ pub fn target_quantiles(
     }
     y
 }
-

@@ -38,7 +38,14 @@ impl Envs {
         for scene in scenes {
             let mut scene = scene.clone();
             scene.task.horizon_steps = episode_steps;
-            let env = VectorEnv::new(&scene, domain, vehicle, per_scene, AutoReset::SameStep, threads)?;
+            let env = VectorEnv::new(
+                &scene,
+                domain,
+                vehicle,
+                per_scene,
+                AutoReset::SameStep,
+                threads,
+            )?;
             let rows = StepBuffers::for_env(&env);
             blocks.push((env, rows));
         }
@@ -89,6 +96,8 @@ impl Envs {
 
     /// Every env's observation, in env order, one block's slice at a time.
     pub(super) fn observations(&self) -> impl Iterator<Item = &[f32]> {
-        self.blocks.iter().map(|(_, rows)| rows.observations.as_slice())
+        self.blocks
+            .iter()
+            .map(|(_, rows)| rows.observations.as_slice())
     }
 }

@@ -40,7 +40,10 @@ pub fn ppo_loss(
     let loss = policy.clone() - entropy.clone().mul_scalar(config.entropy_coef)
         + value.clone().mul_scalar(config.value_coef);
 
-    let log_ratio: Vec<f32> = log_ratio.into_data().try_to_vec::<f32>().unwrap_or_default();
+    let log_ratio: Vec<f32> = log_ratio
+        .into_data()
+        .try_to_vec::<f32>()
+        .unwrap_or_default();
     let n = log_ratio.len().max(1) as f32;
     let approx_kl = log_ratio.iter().map(|&l| l.exp() - 1.0 - l).sum::<f32>() / n;
     let clip_fraction = log_ratio
@@ -93,7 +96,10 @@ mod tests {
         assert!((terms.value - 1.25).abs() < 1e-6, "{}", terms.value);
         assert!((terms.entropy - 2.0).abs() < 1e-6);
         let loss = terms.loss.into_scalar::<f32>();
-        assert!((loss - (-0.2 - 0.01 * 2.0 + 0.5 * 1.25)).abs() < 1e-6, "{loss}");
+        assert!(
+            (loss - (-0.2 - 0.01 * 2.0 + 0.5 * 1.25)).abs() < 1e-6,
+            "{loss}"
+        );
         assert_eq!(terms.clip_fraction, 1.0);
         let kl = ((0.5 - 1.5f32.ln()) + (-0.5 - 0.5f32.ln())) / 2.0;
         assert!((terms.approx_kl - kl).abs() < 1e-6);

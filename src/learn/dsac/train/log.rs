@@ -92,7 +92,12 @@ impl TrainLogs {
         csv_io::truncate_log(&out.join(UPDATES_FILE), first_update)
     }
 
-    pub(super) fn episode(&mut self, e: &EpisodeRecord, env_steps: u64, updates: u64) -> Result<()> {
+    pub(super) fn episode(
+        &mut self,
+        e: &EpisodeRecord,
+        env_steps: u64,
+        updates: u64,
+    ) -> Result<()> {
         self.episodes.append(&EpisodeRow {
             episode: e.episode,
             worker: e.worker,
@@ -145,7 +150,8 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let mut logs = TrainLogs::open(&dir).unwrap();
         for episode in 0..4 {
-            logs.episode(&record(episode), 300 * (episode + 1), 0).unwrap();
+            logs.episode(&record(episode), 300 * (episode + 1), 0)
+                .unwrap();
         }
         let stats = UpdateStats {
             critic_loss: 0.25,
@@ -175,9 +181,16 @@ mod tests {
         TrainLogs::truncate_after_checkpoint(&dir, 2, 101).unwrap();
         let kept = std::fs::read_to_string(dir.join(EPISODES_FILE)).unwrap();
         assert_eq!(kept.lines().count(), 3, "{kept}");
-        assert!(kept.ends_with("1,1,77,300,-12.3457,0.500000,0,600,0\n"), "{kept}");
+        assert!(
+            kept.ends_with("1,1,77,300,-12.3457,0.500000,0,600,0\n"),
+            "{kept}"
+        );
         let updates = std::fs::read_to_string(dir.join(UPDATES_FILE)).unwrap();
-        assert_eq!(updates.lines().count(), 2, "update 100 is before the checkpoint");
+        assert_eq!(
+            updates.lines().count(),
+            2,
+            "update 100 is before the checkpoint"
+        );
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -74,7 +74,6 @@ pub struct ResumeSchedule {
     pub approach_reward_per_m: Option<f32>,
 }
 
-
 /// The result of [`train`].
 #[derive(Clone, Debug)]
 pub struct TrainSummary {
@@ -441,4 +440,3 @@ pub fn train(spec: &TrainSpec, observer: &mut dyn TrainObserver) -> Result<Train
     }
     trainer.finish(observer)
 }
-

@@ -37,7 +37,6 @@ pub trait TrainObserver {
 pub struct NoTrainObserver;
 impl TrainObserver for NoTrainObserver {}
 
-
 /// Tells two observers the same thing, in order.
 pub(super) struct Both<'a>(
     pub(super) &'a mut dyn TrainObserver,

@@ -5,8 +5,8 @@
 use std::path::{Path, PathBuf};
 
 use super::{ResumeSchedule, TrainSpec, TrainSummary};
-use crate::agents::dsac::nets::InferenceActor;
 use crate::agents::dsac::DsacConfig;
+use crate::agents::dsac::nets::InferenceActor;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::scene::Scene;
@@ -238,7 +238,8 @@ impl TrainOptions {
                 given.join(", ")
             )));
         }
-        let (actor, own) = crate::agents::dsac::policy_file::load_policy(&crate::agents::dsac::policy_dir(path))?;
+        let (actor, own) =
+            crate::agents::dsac::policy_file::load_policy(&crate::agents::dsac::policy_dir(path))?;
         config.hidden = own.hidden;
         config.target_order = own.target_order;
         config.sector_scale = own.sector_scale;
@@ -428,4 +429,3 @@ impl std::fmt::Display for TrainOutcome {
         )
     }
 }
-

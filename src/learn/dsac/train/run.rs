@@ -50,4 +50,3 @@ pub fn run(options: &TrainOptions, observer: &mut dyn TrainObserver) -> Result<T
         telemetry: crate::telemetry::finish_telemetry(telemetry)?,
     })
 }
-
