@@ -287,7 +287,7 @@ pub struct DemoOutcome {
 /// water, recorded to `demo.rrd` and rendered as a PNG sequence, then a short evaluation in Env
 /// 2 in air and water beside Bug2's on the same trials, and their paired comparison.
 pub fn run_demo(options: &DemoOptions, observer: &dyn JobObserver) -> Result<DemoOutcome> {
-    let policy_name = "guarded:dsac";
+    let policy_name = "guarded:distilled";
     let baseline_name = "bug2";
     let dir = &options.dir;
     let out = dir.join("results/demo");

@@ -95,9 +95,9 @@ struct RunArgs {
     /// air or water: sets the medium, its disturbance and its sensor.
     #[arg(long, default_value = "water")]
     domain: String,
-    /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, dsac (the shipped one), dsac:PATH (a run or
-    /// policy folder), dsac-sampled[:PATH], ppo:PATH (a PPO run), or guarded:NAME (any of these under the safety
-    /// guard).
+    /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, distilled and distilled-bare (the shipped
+    /// students of a teacher; once dsac, dsac-bare), dsac:PATH (a run or policy folder), dsac-sampled:PATH,
+    /// ppo:PATH (a PPO run), or guarded:NAME (any of these under the safety guard).
     #[arg(long, default_value = "random")]
     policy: String,
     /// Control steps to run at most (the scene's horizon ends the episode earlier).
@@ -154,9 +154,9 @@ impl RerunArgs {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, dsac (the shipped one), dsac:PATH (a run or
-    /// policy folder), dsac-sampled[:PATH], ppo:PATH (a PPO run), or guarded:NAME (any of these under the safety
-    /// guard).
+    /// Policy: idle, random, bug2, oracle, oracle-pursued, pursuit, distilled and distilled-bare (the shipped
+    /// students of a teacher; once dsac, dsac-bare), dsac:PATH (a run or policy folder), dsac-sampled:PATH,
+    /// ppo:PATH (a PPO run), or guarded:NAME (any of these under the safety guard).
     #[arg(long, default_value = "bug2")]
     policy: String,
     /// Comma-separated scenes: built-in names or .toml paths.
@@ -212,11 +212,12 @@ impl EvalArgs {
 
 #[derive(clap::Args)]
 struct DistillArgs {
-    /// The policy to imitate: any policy name (guarded:dsac, guarded:pursuit, oracle, ...).
-    #[arg(help_heading = "Run", long, default_value = "guarded:dsac")]
+    /// The policy to imitate: any policy name (guarded:distilled, guarded:pursuit, oracle, ...).
+    #[arg(help_heading = "Run", long, default_value = "guarded:distilled")]
     teacher: String,
-    /// Where the student starts: dsac (the shipped actor), dsac:PATH, or new (fresh weights).
-    #[arg(help_heading = "Run", long, default_value = "dsac")]
+    /// Where the student starts: distilled (the shipped actor; once dsac), dsac:PATH, or new
+    /// (fresh weights).
+    #[arg(help_heading = "Run", long, default_value = "distilled")]
     student: String,
     /// With --student new: a TOML file of DSAC settings (as `train --config`) whose network
     /// settings the new student takes (hidden, sector_scale, target_order, target_velocity,

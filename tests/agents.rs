@@ -524,12 +524,13 @@ fn guarded_fixed(action: Action) -> SafetyGuard {
 fn guarded_policies_are_named_on_the_command_line_and_in_tables() {
     let task = Scene::builtin("env2").expect("env2").task;
     assert!(POLICY_NAMES.contains(&"guarded:NAME"));
-    for inner in ["bug2", "random", "dsac"] {
+    for inner in ["bug2", "random", "distilled"] {
         let name = format!("guarded:{inner}");
         let policy = policy_by_name(&name, &task).expect("guarded policy by name");
         assert_eq!(policy.name(), name);
     }
     assert!(policy_by_name("guarded:nonsense", &task).is_err());
+    assert_eq!(model_label("guarded:distilled"), "DISTILLED+GUARD");
     assert_eq!(model_label("guarded:dsac:runs/x"), "DSAC+GUARD");
     assert_eq!(model_label("dsac:runs/x"), "DSAC");
 }
@@ -679,8 +680,8 @@ fn the_shipped_dsac_policy_runs_under_the_guard_through_env2() {
         !shipped.trained_guarded(),
         "its state.json says guarded = false"
     );
-    let mut guarded = policy_by_name("guarded:dsac", &task).expect("guarded:dsac");
-    assert_eq!(guarded.name(), "guarded:dsac");
+    let mut guarded = policy_by_name("guarded:distilled", &task).expect("guarded:distilled");
+    assert_eq!(guarded.name(), "guarded:distilled");
     for domain in Domain::ALL {
         let mut env = env("env2", domain);
         let mut sigmas = Vec::new();
@@ -707,13 +708,13 @@ fn the_shipped_dsac_policy_runs_under_the_guard_through_env2() {
 
 #[test]
 fn the_shipped_bare_policy_keeps_off_the_risers_without_the_guard() {
-    // `dsac-bare` (assets/policies/dsac_bare/README.md) is meant to act bare: through env2, in
-    // both domains, its episodes run to the step limit, where the guarded policy's actor run
-    // bare (`dsac`) hits a riser in some of the same episodes.
+    // `distilled-bare` (assets/policies/dsac_bare/README.md) is meant to act bare: through
+    // env2, in both domains, its episodes run to the step limit, where the guarded policy's
+    // actor run bare (`distilled`) hits a riser in some of the same episodes.
     let task = Scene::builtin("env2").expect("env2").task;
-    let mut bare = policy_by_name("dsac-bare", &task).expect("dsac-bare");
-    assert_eq!(bare.name(), "dsac-bare");
-    let mut guarded_actor = policy_by_name("dsac", &task).expect("dsac");
+    let mut bare = policy_by_name("distilled-bare", &task).expect("distilled-bare");
+    assert_eq!(bare.name(), "distilled-bare");
+    let mut guarded_actor = policy_by_name("distilled", &task).expect("distilled");
     let mut guarded_actor_collided = 0;
     for domain in Domain::ALL {
         let mut env = env("env2", domain);
@@ -848,4 +849,21 @@ fn the_guard_deflects_round_a_riser_where_braking_alone_stalls() {
             );
         }
     }
+}
+
+#[test]
+fn the_old_names_of_the_shipped_policies_still_work_and_give_the_new_ones() {
+    // `dsac` and `dsac-bare` were the shipped students' names before they were named for how
+    // they were made; scripts that use them keep working, and the tables say what they are.
+    let task = Scene::builtin("env2").expect("env2").task;
+    for (old, new) in huauv::agents::OLD_POLICY_NAMES {
+        assert_eq!(huauv::agents::current_policy_name(old), *new);
+        assert!(POLICY_NAMES.contains(new), "{new}");
+        assert!(!POLICY_NAMES.contains(old), "{old} is not offered any more");
+        let by_old = policy_by_name(old, &task).expect("the old name");
+        assert_eq!(by_old.name(), *new);
+        let guarded = policy_by_name(&format!("guarded:{old}"), &task).expect("guarded old name");
+        assert_eq!(guarded.name(), format!("guarded:{new}"));
+    }
+    assert_eq!(huauv::agents::current_policy_name("bug2"), "bug2");
 }

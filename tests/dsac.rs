@@ -861,9 +861,9 @@ fn sampled_dsac_actions_are_seeded_per_episode() {
         );
         std::fs::read_to_string(out_dir.join("trials.csv")).unwrap()
     };
-    let a = trials("dsac-sampled", "a");
-    let b = trials("dsac-sampled", "b");
-    let deterministic = trials("dsac", "c");
+    let a = trials("distilled-sampled", "a");
+    let b = trials("distilled-sampled", "b");
+    let deterministic = trials("distilled", "c");
     assert_eq!(a, b, "the same seeds, the same sampled episodes");
     let numbers = |t: &str| -> Vec<String> {
         t.lines()

@@ -12,8 +12,8 @@ from .errors import ArgumentError
 
 
 class Policy:
-    """A policy of the project: ``bug2``, ``oracle``, ``oracle-pursued``, ``pursuit``, ``idle``, ``random``, ``dsac``
-    (the shipped network, meant to act under the guard), ``dsac-bare`` (the shipped network meant
+    """A policy of the project: ``bug2``, ``oracle``, ``oracle-pursued``, ``pursuit``, ``idle``, ``random``, ``distilled``
+    (the shipped network, meant to act under the guard), ``distilled-bare`` (the shipped network meant
     to act without it), ``dsac:PATH`` (a trained run or exported policy folder), and any of
     them as ``guarded:NAME`` (under the safety guard).
 

@@ -71,8 +71,8 @@ def test_a_missing_policy_folder_is_file_not_found(tmp_path):
 
 
 def test_a_corrupt_checkpoint_is_a_huauv_error_naming_the_file(tmp_path):
-    shipped = huauv.policy("dsac")
-    assert shipped.name == "dsac"
+    shipped = huauv.policy("distilled")
+    assert shipped.name == "distilled"
     run = tmp_path / "corrupt"
     run.mkdir()
     (run / "state.json").write_text("{ not json")

@@ -153,14 +153,47 @@ pub const POLICY_NAMES: &[&str] = &[
     "oracle",
     "oracle-pursued",
     "pursuit",
-    "dsac",
-    "dsac-bare",
+    "distilled",
+    "distilled-bare",
     "dsac:PATH",
-    "dsac-sampled",
+    "distilled-sampled",
     "dsac-sampled:PATH",
     "ppo:PATH",
     "guarded:NAME",
 ];
+
+/// Names that still work but are old, with the names they stand for now: the shipped networks
+/// are DAgger students of a teacher, named for how they were made.
+pub const OLD_POLICY_NAMES: &[(&str, &str)] = &[
+    ("dsac", "distilled"),
+    ("dsac-bare", "distilled-bare"),
+    ("dsac-sampled", "distilled-sampled"),
+];
+
+/// The current name of `name`: itself unless it is an old name.
+pub fn renamed_policy(name: &str) -> &str {
+    OLD_POLICY_NAMES
+        .iter()
+        .find(|(old, _)| *old == name)
+        .map_or(name, |(_, new)| new)
+}
+
+/// [`renamed_policy`], saying once per process that an old name was used.
+pub fn current_policy_name(name: &str) -> &str {
+    let Some(&(old, new)) = OLD_POLICY_NAMES.iter().find(|(old, _)| *old == name) else {
+        return name;
+    };
+    static SAID: std::sync::Mutex<Vec<&str>> = std::sync::Mutex::new(Vec::new());
+    let mut said = SAID.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if !said.contains(&old) {
+        said.push(old);
+        eprintln!(
+            "note: `{old}` is the old name of `{new}` (a network distilled from a teacher, not \
+             learned by DSAC); it still works"
+        );
+    }
+    new
+}
 
 /// A policy from its command-line name.
 pub fn policy_by_name(name: &str, task: &TaskConfig) -> Result<Box<dyn Policy>> {
@@ -222,18 +255,19 @@ fn note_unguarded(name: &str) {
     }
 }
 
-/// The DSAC forms of [`policy_by_name`]; None for any other name. `dsac`: the shipped policy
-/// (embedded; best under the guard, as `guarded:dsac`); `dsac-bare`: the shipped bare policy
-/// (embedded; best without the guard); `dsac:PATH`: a trained actor, from a run folder (its
-/// latest checkpoint) or a policy folder; `dsac-sampled[:PATH]`: the same actors acting as
+/// The network forms of [`policy_by_name`]; None for any other name. `distilled`: the shipped
+/// student (embedded; best under the guard, as `guarded:distilled`); `distilled-bare`: the
+/// shipped bare student (embedded; best without the guard); both were `dsac` and `dsac-bare`,
+/// names that still work; `dsac:PATH`: a trained actor, from a run folder (its
+/// latest checkpoint) or a policy folder; `distilled-sampled`, `dsac-sampled:PATH`: the same actors acting as
 /// trained, with sampled actions (seeded per episode); `ppo:PATH`: an actor trained by PPO
 /// (`huauv train --algo ppo`, the same network).
 fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy>> {
     use std::path::Path;
-    Ok(Some(match name {
-        "dsac" => dsac::DsacPolicy::shipped(task)?,
-        "dsac-bare" => dsac::DsacPolicy::shipped_bare(task)?,
-        "dsac-sampled" => dsac::DsacPolicy::shipped(task)?.into_sampled(),
+    Ok(Some(match current_policy_name(name) {
+        "distilled" => dsac::DsacPolicy::shipped(task)?,
+        "distilled-bare" => dsac::DsacPolicy::shipped_bare(task)?,
+        "distilled-sampled" => dsac::DsacPolicy::shipped(task)?.into_sampled(),
         _ if name.starts_with("dsac:") => {
             dsac::DsacPolicy::load(Path::new(&name["dsac:".len()..]), task)?
         }

@@ -496,10 +496,12 @@ pub fn write_text(dir: &Path, name: &str, text: &str) -> Result<()> {
 }
 
 /// A policy's name in tables: upper case, without the path of a `dsac:PATH` policy; a
-/// guarded policy (`guarded:NAME`) reads `NAME+GUARD`.
+/// guarded policy (`guarded:NAME`) reads `NAME+GUARD`; an old name (results written before
+/// the shipped students were renamed) reads as the new one.
 pub fn model_label(policy: &str) -> String {
     if let Some(inner) = policy.strip_prefix(crate::agents::guard::GUARDED_PREFIX) {
         return format!("{}+GUARD", model_label(inner));
     }
+    let policy = crate::agents::renamed_policy(policy);
     policy.split(':').next().unwrap_or(policy).to_uppercase()
 }

@@ -332,21 +332,26 @@ impl DsacPolicy {
     }
 
     /// The policy shipped in `assets/policies/dsac_air/` (embedded in the binary), meant to
-    /// act under the guard (`guarded:dsac`).
+    /// act under the guard (`guarded:distilled`): a DAgger student of the guarded oracle.
     pub fn shipped(task: &TaskConfig) -> Result<DsacPolicy> {
         let (actor, config) = SHIPPED.load()?;
-        Ok(DsacPolicy::trained(actor, &config, task, "dsac".into()))
+        Ok(DsacPolicy::trained(
+            actor,
+            &config,
+            task,
+            "distilled".into(),
+        ))
     }
 
     /// The bare policy shipped in `assets/policies/dsac_bare/` (embedded in the binary),
-    /// meant to act without the guard (`dsac-bare`).
+    /// meant to act without the guard (`distilled-bare`).
     pub fn shipped_bare(task: &TaskConfig) -> Result<DsacPolicy> {
         let (actor, config) = SHIPPED_BARE.load()?;
         Ok(DsacPolicy::trained(
             actor,
             &config,
             task,
-            "dsac-bare".into(),
+            "distilled-bare".into(),
         ))
     }
 
@@ -376,9 +381,12 @@ impl DsacPolicy {
         &self.actor
     }
 
-    /// This policy acting with sampled actions (`dsac-sampled`, `dsac-sampled:PATH`).
+    /// This policy acting with sampled actions (`distilled-sampled`, `dsac-sampled:PATH`).
     pub fn into_sampled(mut self) -> DsacPolicy {
-        self.name = self.name.replacen("dsac", "dsac-sampled", 1);
+        self.name = match self.name.split_once(':') {
+            Some((algo, path)) => format!("{algo}-sampled:{path}"),
+            None => format!("{}-sampled", self.name),
+        };
         self.sampled = Some(crate::rng::stream(0, "dsac/action-noise"));
         self
     }
@@ -409,7 +417,7 @@ const SHIPPED: EmbeddedPolicy = EmbeddedPolicy {
     actor: include_bytes!("../../../assets/policies/dsac_air/actor.bpk"),
 };
 
-/// The shipped bare policy (`dsac-bare`): distilled in air from `guarded:dsac`, best without
+/// The shipped bare policy (`distilled-bare`): distilled in air from `guarded:distilled`, best without
 /// the guard (see its README).
 const SHIPPED_BARE: EmbeddedPolicy = EmbeddedPolicy {
     dir: "assets/policies/dsac_bare",

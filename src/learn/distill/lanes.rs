@@ -172,8 +172,8 @@ pub(super) fn student_start(
     n_targets: usize,
 ) -> Result<(InferenceActor, DsacConfig)> {
     let name = options.student.as_str();
-    let (actor, mut config) = match name {
-        "dsac" => crate::agents::dsac::shipped_actor()?,
+    let (actor, mut config) = match crate::agents::current_policy_name(name) {
+        "distilled" => crate::agents::dsac::shipped_actor()?,
         "new" => {
             // Its first weights come from the distillation's seed, like everything else.
             let config = DsacConfig {

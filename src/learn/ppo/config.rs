@@ -46,6 +46,26 @@ pub struct PpoConfig {
     /// Worker threads of the vector env (0: one per core).
     pub threads: usize,
     pub seed: u64,
+    /// Training-only shaping: reward per metre of progress towards the target the task flags
+    /// as pursued (the highest sigma), potential-based for this run's `gamma` (the scene's
+    /// `task.approach_reward_per_m`; 0 = the task's reward alone; evaluation never shapes).
+    pub approach_reward_per_m: f32,
+    /// Training-only: the reward on a collision in place of the scene's
+    /// `task.collision_reward` (None: the scene's; the episode terminates either way).
+    pub collision_reward: Option<f32>,
+    /// Training-only shaping: reward per metre by which the sensor's nearest reading is inside
+    /// `clearance_margin_m`, each step (negative to penalise closeness; 0 = off). The LiDAR's
+    /// reading, in narrowed envs too: the task's own state, not what the policy sees.
+    pub clearance_reward_per_m: f32,
+    /// The clearance (m, from the sensor) inside which `clearance_reward_per_m` applies.
+    pub clearance_margin_m: f32,
+    /// Share of the envs (in each scene) whose observation shows only the range sectors the
+    /// water domain's sonar fills, the rest reading 1.0 as under water: the sonar's narrower
+    /// view seen in air, so a policy trained in air can run on sonar zero-shot.
+    pub narrow_view_fraction: f32,
+    /// Keep the targets' observed velocities in the networks' input (DSAC's
+    /// `target_velocity`); off, the networks see the paper's positions-only input.
+    pub target_velocity: bool,
 }
 
 impl Default for PpoConfig {
@@ -69,6 +89,12 @@ impl Default for PpoConfig {
             episode_steps: 1000,
             threads: 0,
             seed: 0,
+            approach_reward_per_m: 2.0,
+            collision_reward: None,
+            clearance_reward_per_m: 0.0,
+            clearance_margin_m: 1.0,
+            narrow_view_fraction: 0.5,
+            target_velocity: false,
         }
     }
 }
@@ -140,6 +166,27 @@ impl PpoConfig {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(field, format!("{value} is not a finite number >= 0"));
             }
+        }
+        for (field, value) in [
+            ("approach_reward_per_m", self.approach_reward_per_m),
+            ("collision_reward", self.collision_reward.unwrap_or(0.0)),
+            ("clearance_reward_per_m", self.clearance_reward_per_m),
+        ] {
+            if !value.is_finite() {
+                return bad(field, format!("{value} is not a finite number"));
+            }
+        }
+        if !(self.clearance_margin_m.is_finite() && self.clearance_margin_m >= 0.0) {
+            return bad(
+                "clearance_margin_m",
+                format!("{} is not a finite number >= 0", self.clearance_margin_m),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.narrow_view_fraction) {
+            return bad(
+                "narrow_view_fraction",
+                format!("{} is outside [0, 1]", self.narrow_view_fraction),
+            );
         }
         if !(self.lr.is_finite() && self.lr > 0.0) {
             return bad("lr", format!("{} is not a finite number > 0", self.lr));

@@ -1,7 +1,9 @@
 //! The envs a PPO run steps: one native vector env per scene (`envs / scenes` each, so a run
 //! can learn in Env 1 and Env 2 at once), seen by the loop as one batch: env `i` is env
-//! `i mod per` of scene `i / per`'s block.
+//! `i mod per` of scene `i / per`'s block. Some envs of each block see the world as the sonar
+//! would (its sectors only), the rest as the LiDAR does.
 
+use super::PpoConfig;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
@@ -10,20 +12,24 @@ use crate::vector::{AutoReset, StepBuffers, VectorEnv};
 pub(super) struct Envs {
     blocks: Vec<(VectorEnv, StepBuffers)>,
     per_scene: usize,
+    /// Per scene, the range sectors the water domain's sonar fills.
+    sonar_sectors: Vec<Vec<bool>>,
+    /// Per env, whether its observation is narrowed to the sonar's sectors.
+    narrowed: Vec<bool>,
     pub(super) observation_len: usize,
     pub(super) n_targets: usize,
 }
 
 impl Envs {
-    /// `envs` envs split evenly over `scenes`, each episode `episode_steps` long.
+    /// `config.envs` envs split evenly over `scenes`, each episode `config.episode_steps`
+    /// long, the approach shaping and the narrowed views as `config` sets them.
     pub(super) fn new(
         scenes: &[Scene],
         domain: Domain,
         vehicle: &VehicleParams,
-        envs: usize,
-        episode_steps: u32,
-        threads: usize,
+        config: &PpoConfig,
     ) -> Result<Envs> {
+        let envs = config.envs;
         if scenes.is_empty() {
             return Err(Error::State("ppo: no scene to train in".into()));
         }
@@ -35,16 +41,26 @@ impl Envs {
         }
         let per_scene = envs / scenes.len();
         let mut blocks = Vec::with_capacity(scenes.len());
+        let mut sonar_sectors = Vec::with_capacity(scenes.len());
         for scene in scenes {
             let mut scene = scene.clone();
-            scene.task.horizon_steps = episode_steps;
+            scene.task.horizon_steps = config.episode_steps;
+            scene.task.approach_reward_per_m = config.approach_reward_per_m;
+            if let Some(reward) = config.collision_reward {
+                scene.task.collision_reward = reward;
+            }
+            scene.task.clearance_reward_per_m = config.clearance_reward_per_m;
+            scene.task.clearance_margin_m = config.clearance_margin_m;
+            // The shaping is potential-based for this learner's discount only.
+            scene.task.approach_discount = config.gamma;
+            sonar_sectors.push(crate::task::sonar_sectors(&scene, vehicle));
             let env = VectorEnv::new(
                 &scene,
                 domain,
                 vehicle,
                 per_scene,
                 AutoReset::SameStep,
-                threads,
+                config.threads,
             )?;
             let rows = StepBuffers::for_env(&env);
             blocks.push((env, rows));
@@ -63,9 +79,20 @@ impl Envs {
                 )));
             }
         }
+        // Spread evenly through each block: env j is narrowed when the running share
+        // floor((j + 1) f) steps up.
+        let f = config.narrow_view_fraction as f64;
+        let narrowed = (0..envs)
+            .map(|i| {
+                let j = (i % per_scene) as f64;
+                ((j + 1.0) * f).floor() > (j * f).floor()
+            })
+            .collect();
         Ok(Envs {
             blocks,
             per_scene,
+            sonar_sectors,
+            narrowed,
             observation_len,
             n_targets,
         })
@@ -92,6 +119,21 @@ impl Envs {
     /// The buffers env `i`'s last step wrote, and its row in them.
     pub(super) fn row(&self, i: usize) -> (&StepBuffers, usize) {
         (&self.blocks[i / self.per_scene].1, i % self.per_scene)
+    }
+
+    /// Env `i`'s raw observation as its policy sees it: the sectors the sonar does not fill
+    /// read 1.0 when env `i` is narrowed (as `task::narrow_view`).
+    pub(super) fn view(&self, i: usize, observation: &mut [f32]) {
+        if !self.narrowed[i] {
+            return;
+        }
+        let seen = &self.sonar_sectors[i / self.per_scene];
+        let start = observation.len() - seen.len();
+        for (v, &seen) in observation[start..].iter_mut().zip(seen) {
+            if !seen {
+                *v = 1.0;
+            }
+        }
     }
 
     /// Every env's observation, in env order, one block's slice at a time.

@@ -483,6 +483,8 @@ pub struct PpoOutcome {
 fn policy_settings(config: &PpoConfig) -> DsacConfig {
     DsacConfig {
         hidden: config.hidden,
+        target_velocity: config.target_velocity,
+        approach_reward_per_m: Some(config.approach_reward_per_m),
         guarded: false,
         seed: config.seed,
         ..DsacConfig::default()
@@ -526,14 +528,7 @@ pub fn train(
         None => options.config.clone(),
     };
     cfg.validate("ppo")?;
-    let mut envs = envs::Envs::new(
-        &options.scenes,
-        options.domain,
-        &options.vehicle,
-        cfg.envs,
-        cfg.episode_steps,
-        cfg.threads,
-    )?;
+    let mut envs = envs::Envs::new(&options.scenes, options.domain, &options.vehicle, &cfg)?;
     let n = cfg.envs;
     let input = NetworkInput::of(&policy_settings(&cfg));
     let (obs_len, targets) = (envs.observation_len, envs.n_targets);
@@ -587,19 +582,27 @@ pub fn train(
     );
     let mut rollout = Rollout::default();
     let mut records = Vec::new();
-    let map_rows = |raw: &[f32], out: &mut Vec<f32>| {
+    // The networks' inputs of raw observations of envs `first..`, in order.
+    let map_rows = |envs: &envs::Envs, first: usize, raw: &[f32], out: &mut Vec<f32>| {
         let mut row = Vec::with_capacity(obs_len);
-        for chunk in raw.chunks_exact(obs_len) {
+        for (k, chunk) in raw.chunks_exact(obs_len).enumerate() {
             row.clear();
             row.extend_from_slice(chunk);
+            envs.view(first + k, &mut row);
             input.apply(&mut row, targets);
             out.extend_from_slice(&row);
         }
     };
+    let observe_all = |envs: &envs::Envs, out: &mut Vec<f32>| {
+        out.clear();
+        let mut first = 0;
+        for block in envs.observations() {
+            map_rows(envs, first, block, out);
+            first += block.len() / obs_len;
+        }
+    };
     let mut current = Vec::with_capacity(n * d);
-    for block in envs.observations() {
-        map_rows(block, &mut current);
-    }
+    observe_all(&envs, &mut current);
     let mut actions = vec![0.0f32; 2 * n];
     for iteration in start.iterations..iterations {
         let lr = if cfg.anneal_lr {
@@ -673,6 +676,8 @@ pub fn train(
                 for &i in &cut_off {
                     let (rows, j) = envs.row(i);
                     map_rows(
+                        &envs,
+                        i,
                         &rows.final_observations[j * obs_len..(j + 1) * obs_len],
                         &mut finals,
                     );
@@ -683,10 +688,7 @@ pub fn train(
                     rollout.end_values[base + i] = v;
                 }
             }
-            current.clear();
-            for block in envs.observations() {
-                map_rows(block, &mut current);
-            }
+            observe_all(&envs, &mut current);
             record.inference_s += clock.elapsed().as_secs_f64();
         }
         if let Some(k) = rollout.inputs.iter().position(|v| !v.is_finite()) {
