@@ -826,7 +826,10 @@ fn main() -> ExitCode {
             let dir = huauv::agents::dsac::policy_dir(&run);
             let state = dir.join(huauv::learn::dsac::checkpoint::STATE_FILE);
             let notes = format!("exported from {} by huauv export-policy", run.display());
-            huauv::learn::dsac::checkpoint::export_policy(&dir, &out, &notes)?;
+            match huauv::agents::dsac::policy_file::trained_by(&dir)?.as_str() {
+                "ppo" => huauv::learn::ppo::checkpoint::export_policy(&dir, &out, &notes)?,
+                _ => huauv::learn::dsac::checkpoint::export_policy(&dir, &out, &notes)?,
+            }
             println!("wrote {} (from {})", out.display(), state.display());
             Ok(())
         })(),

@@ -867,3 +867,30 @@ fn the_old_names_of_the_shipped_policies_still_work_and_give_the_new_ones() {
     }
     assert_eq!(huauv::agents::current_policy_name("bug2"), "bug2");
 }
+
+#[test]
+fn the_shipped_rl_policy_loads_acts_and_is_labelled_with_its_learner() {
+    // `rl` (assets/policies/rl/README.md): learned from the task's reward alone, bare.
+    let scene = Scene::builtin("env2").expect("env2");
+    let mut policy = policy_by_name("rl", &scene.task).expect("rl");
+    assert_eq!(policy.name(), "rl");
+    let algo = huauv::agents::dsac::shipped_rl_algo();
+    assert!(["ppo", "dsac"].contains(&algo.as_str()), "{algo}");
+    assert_eq!(model_label("rl"), format!("RL-{}", algo.to_uppercase()));
+    let readme = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/policies/rl/README.md"),
+    )
+    .expect("the rl policy's README");
+    assert!(readme.contains("no teacher, no guard"), "{readme}");
+    policy
+        .prepare(&scene, &huauv::physics::VehicleParams::builtin())
+        .unwrap();
+    let mut env = env("env2", Domain::Air);
+    let mut obs = env.reset(1);
+    policy.reset(1);
+    for _ in 0..20 {
+        let action = policy.act(&obs);
+        assert!(action.v_m_s.is_finite() && action.w_rad_s.is_finite());
+        obs = env.step(action).unwrap().observation;
+    }
+}

@@ -76,7 +76,7 @@ fn demo_runs_the_shipped_policy_beside_bug2_with_no_arguments() {
         .unwrap();
     let (stdout, stderr) = text(&out);
     assert!(out.status.success(), "{stderr}");
-    assert!(stdout.contains("| DSAC+GUARD (Env2) |"), "{stdout}");
+    assert!(stdout.contains("| DISTILLED+GUARD (Env2) |"), "{stdout}");
     assert!(stdout.contains("| BUG2 (Env2) |"), "{stdout}");
     for f in [
         "trials.csv",

@@ -280,9 +280,9 @@ fn the_demo_job_writes_its_recording_results_and_comparison_into_its_folder() {
     let printed = output.printed();
     assert!(printed.starts_with("huauv demo: "), "{printed}");
     for needle in [
-        "one episode of the guarded:dsac policy",
+        "one episode of the guarded:distilled policy",
         "2 paired trials of T = 200 steps per cell",
-        "| DSAC+GUARD (Env2) |",
+        "| DISTILLED+GUARD (Env2) |",
         "| BUG2 (Env2) |",
         // The paired comparison, one row per cell.
         "ratio A / B",

@@ -100,6 +100,36 @@ fn a_short_run_learns_from_the_reward_alone() {
         assert!(action.v_m_s.is_finite() && action.w_rad_s.is_finite());
         obs = env.step(action).unwrap().observation;
     }
+    // Exported, the policy folder holds the actor and says how it was made; it loads as
+    // `ppo:FOLDER` and acts as the run does.
+    let exported = out.join("exported");
+    huauv::learn::ppo::checkpoint::export_policy(&out.join("checkpoint"), &exported, "a test")
+        .unwrap();
+    let mut files: Vec<String> = std::fs::read_dir(&exported)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    files.sort();
+    assert_eq!(files, ["actor.bpk", "state.json"]);
+    let state = std::fs::read_to_string(exported.join("state.json")).unwrap();
+    assert!(
+        state.contains("\"algo\": \"ppo\"") && state.contains("a test"),
+        "{state}"
+    );
+    let scene = Scene::builtin("env1").unwrap();
+    let mut from_run = policy_by_name(&format!("ppo:{}", out.display()), &scene.task).unwrap();
+    let mut from_folder =
+        policy_by_name(&format!("ppo:{}", exported.display()), &scene.task).unwrap();
+    from_run.prepare(&scene, &VehicleParams::builtin()).unwrap();
+    from_folder
+        .prepare(&scene, &VehicleParams::builtin())
+        .unwrap();
+    from_run.reset(4);
+    from_folder.reset(4);
+    let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+    let obs = env.reset(4);
+    let (a, b) = (from_run.act(&obs), from_folder.act(&obs));
+    assert_eq!((a.v_m_s, a.w_rad_s), (b.v_m_s, b.w_rad_s));
     let _ = std::fs::remove_dir_all(&out);
 }
 
@@ -154,6 +184,10 @@ fn bad_settings_are_refused_by_name() {
             "minibatches",
         ),
         ("lr = 0.0", "lr"),
+        ("narrow_view_fraction = 1.5", "narrow_view_fraction"),
+        ("reward_clip = -1.0", "reward_clip"),
+        ("clearance_margin_m = -0.5", "clearance_margin_m"),
+        ("collision_reward = nan", "collision_reward"),
     ] {
         let err = PpoConfig::from_toml_str(text, "ppo.toml")
             .unwrap_err()

@@ -155,6 +155,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "pursuit",
     "distilled",
     "distilled-bare",
+    "rl",
     "dsac:PATH",
     "distilled-sampled",
     "dsac-sampled:PATH",
@@ -258,7 +259,7 @@ fn note_unguarded(name: &str) {
 /// The network forms of [`policy_by_name`]; None for any other name. `distilled`: the shipped
 /// student (embedded; best under the guard, as `guarded:distilled`); `distilled-bare`: the
 /// shipped bare student (embedded; best without the guard); both were `dsac` and `dsac-bare`,
-/// names that still work; `dsac:PATH`: a trained actor, from a run folder (its
+/// names that still work; `rl`: the shipped reward-only policy (embedded; bare); `dsac:PATH`: a trained actor, from a run folder (its
 /// latest checkpoint) or a policy folder; `distilled-sampled`, `dsac-sampled:PATH`: the same actors acting as
 /// trained, with sampled actions (seeded per episode); `ppo:PATH`: an actor trained by PPO
 /// (`huauv train --algo ppo`, the same network).
@@ -267,6 +268,7 @@ fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy
     Ok(Some(match current_policy_name(name) {
         "distilled" => dsac::DsacPolicy::shipped(task)?,
         "distilled-bare" => dsac::DsacPolicy::shipped_bare(task)?,
+        "rl" => dsac::DsacPolicy::shipped_rl(task)?,
         "distilled-sampled" => dsac::DsacPolicy::shipped(task)?.into_sampled(),
         _ if name.starts_with("dsac:") => {
             dsac::DsacPolicy::load(Path::new(&name["dsac:".len()..]), task)?

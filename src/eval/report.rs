@@ -503,5 +503,12 @@ pub fn model_label(policy: &str) -> String {
         return format!("{}+GUARD", model_label(inner));
     }
     let policy = crate::agents::renamed_policy(policy);
+    if policy == "rl" {
+        // Named for how it was made: the learner beside the slot's name.
+        return format!(
+            "RL-{}",
+            crate::agents::dsac::shipped_rl_algo().to_uppercase()
+        );
+    }
     policy.split(':').next().unwrap_or(policy).to_uppercase()
 }

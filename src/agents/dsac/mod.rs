@@ -355,6 +355,14 @@ impl DsacPolicy {
         ))
     }
 
+    /// The shipped reward-only policy in `assets/policies/rl/` (embedded in the binary), meant
+    /// to act bare (`rl`): learned from the task's reward alone, no teacher, no guard (its
+    /// README says by which learner and how).
+    pub fn shipped_rl(task: &TaskConfig) -> Result<DsacPolicy> {
+        let (actor, config) = SHIPPED_RL.load()?;
+        Ok(DsacPolicy::trained(actor, &config, task, "rl".into()))
+    }
+
     /// An actor with the run's settings that decide how it acts: its input mapping, whether
     /// it was trained through the guard, and the controller it corrects.
     pub fn trained(
@@ -424,6 +432,21 @@ const SHIPPED_BARE: EmbeddedPolicy = EmbeddedPolicy {
     state: include_str!("../../../assets/policies/dsac_bare/state.json"),
     actor: include_bytes!("../../../assets/policies/dsac_bare/actor.bpk"),
 };
+
+/// The shipped reward-only policy (`rl`): see its README.
+const SHIPPED_RL: EmbeddedPolicy = EmbeddedPolicy {
+    dir: "assets/policies/rl",
+    state: include_str!("../../../assets/policies/rl/state.json"),
+    actor: include_bytes!("../../../assets/policies/rl/actor.bpk"),
+};
+
+/// The learner that made the shipped `rl` policy (its state.json's `algo`, e.g. `ppo`).
+pub fn shipped_rl_algo() -> String {
+    serde_json::from_str::<serde_json::Value>(SHIPPED_RL.state)
+        .ok()
+        .and_then(|v| v.get("algo").and_then(|a| a.as_str()).map(str::to_string))
+        .unwrap_or_else(|| "dsac".into())
+}
 
 /// Where the actor of `path` is: a run's `checkpoint/` folder, or `path` itself.
 pub fn policy_dir(path: &Path) -> PathBuf {

@@ -142,3 +142,40 @@ pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)>
     }
     Ok((learner, state.progress, state.reward_scale))
 }
+
+/// Writes just the actor and the policy header of the checkpoint in `checkpoint_dir` (a
+/// policy to ship, e.g. in `assets/policies/`): PPO's settings and counters stay, saying how
+/// it was made; the critic, the optimisers and the reward scale, which only a resumed run
+/// needs, do not.
+pub fn export_policy(checkpoint_dir: &Path, out_dir: &Path, notes: &str) -> Result<()> {
+    let origin = checkpoint_dir.join(STATE_FILE);
+    if trained_by(checkpoint_dir)? != ALGO {
+        return Err(corrupt(&origin, "not a PPO checkpoint"));
+    }
+    let (state, mut contents) = read_state::<PpoState>(checkpoint_dir)?;
+    let actor = take(&mut contents, "actor.bpk", checkpoint_dir)?;
+    let mut header = serde_json::to_value(&state)
+        .map_err(|e| Error::State(format!("cannot encode the policy state: {e}")))?;
+    let files: Vec<&FileDigest> = state
+        .files
+        .iter()
+        .filter(|f| f.name == "actor.bpk")
+        .collect();
+    header["files"] = serde_json::to_value(files)
+        .map_err(|e| Error::State(format!("cannot encode the policy state: {e}")))?;
+    header["notes"] = format!("{}; {notes}", state.notes).into();
+    if let Some(map) = header.as_object_mut() {
+        map.remove("reward_scale");
+    }
+    std::fs::create_dir_all(out_dir).map_err(|source| Error::Io {
+        path: out_dir.to_path_buf(),
+        action: "create folder",
+        source,
+    })?;
+    crate::config::write_atomically(&out_dir.join("actor.bpk"), |tmp| {
+        std::fs::write(tmp, &actor)
+    })?;
+    let json = serde_json::to_string_pretty(&header)
+        .map_err(|e| Error::State(format!("cannot encode the policy state: {e}")))?;
+    crate::config::write_atomically(&out_dir.join(STATE_FILE), |tmp| std::fs::write(tmp, json))
+}

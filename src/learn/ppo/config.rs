@@ -39,6 +39,10 @@ pub struct PpoConfig {
     /// Rewards divided by the running standard deviation of the discounted return (as
     /// Gymnasium's NormalizeReward), so the value targets keep one scale whatever the task's.
     pub normalize_rewards: bool,
+    /// Scaled rewards are held in `[-reward_clip, reward_clip]` (Gymnasium's and SB3's 10;
+    /// 0 = not clipped). A clip caps the collision penalty: at a return spread of about 17,
+    /// a -300 penalty scales to -18 and is clipped to -10.
+    pub reward_clip: f32,
     /// Hidden width of the actor and the critic (two layers each).
     pub hidden: usize,
     /// Control steps per episode (shorter than the evaluation's 5000, for more starts).
@@ -50,6 +54,12 @@ pub struct PpoConfig {
     /// as pursued (the highest sigma), potential-based for this run's `gamma` (the scene's
     /// `task.approach_reward_per_m`; 0 = the task's reward alone; evaluation never shapes).
     pub approach_reward_per_m: f32,
+    /// The discount of the approach shaping's potential (`gamma Phi(s') - Phi(s)`); None: this
+    /// run's `gamma`, for which the shaping provably leaves the optimal policy alone (Ng et
+    /// al. 1999). Below 1 it also pays `(1 - discount) * approach_reward_per_m * distance`
+    /// for every step spent far from the target, which a cautious learner can settle for;
+    /// 1 pays progress only.
+    pub approach_discount: Option<f32>,
     /// Training-only: the reward on a collision in place of the scene's
     /// `task.collision_reward` (None: the scene's; the episode terminates either way).
     pub collision_reward: Option<f32>,
@@ -85,11 +95,13 @@ impl Default for PpoConfig {
             max_grad_norm: 0.5,
             normalize_advantages: true,
             normalize_rewards: true,
+            reward_clip: 10.0,
             hidden: 64,
             episode_steps: 1000,
             threads: 0,
             seed: 0,
             approach_reward_per_m: 2.0,
+            approach_discount: None,
             collision_reward: None,
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
@@ -152,7 +164,11 @@ impl PpoConfig {
                 ),
             );
         }
-        for (field, value) in [("gamma", self.gamma), ("gae_lambda", self.gae_lambda)] {
+        for (field, value) in [
+            ("gamma", self.gamma),
+            ("gae_lambda", self.gae_lambda),
+            ("approach_discount", self.approach_discount.unwrap_or(0.0)),
+        ] {
             if !(0.0..=1.0).contains(&value) {
                 return bad(field, format!("{value} is outside [0, 1]"));
             }
@@ -162,6 +178,7 @@ impl PpoConfig {
             ("value_coef", self.value_coef),
             ("entropy_coef", self.entropy_coef),
             ("max_grad_norm", self.max_grad_norm),
+            ("reward_clip", self.reward_clip),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(field, format!("{value} is not a finite number >= 0"));

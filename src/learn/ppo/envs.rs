@@ -51,8 +51,7 @@ impl Envs {
             }
             scene.task.clearance_reward_per_m = config.clearance_reward_per_m;
             scene.task.clearance_margin_m = config.clearance_margin_m;
-            // The shaping is potential-based for this learner's discount only.
-            scene.task.approach_discount = config.gamma;
+            scene.task.approach_discount = config.approach_discount.unwrap_or(config.gamma);
             sonar_sectors.push(crate::task::sonar_sectors(&scene, vehicle));
             let env = VectorEnv::new(
                 &scene,
@@ -141,5 +140,57 @@ impl Envs {
         self.blocks
             .iter()
             .map(|(_, rows)| rows.observations.as_slice())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A share of each scene's envs sees the sonar's sectors only, spread through the block;
+    /// the others see every sector.
+    #[test]
+    fn a_share_of_the_envs_sees_only_the_sonars_sectors() {
+        let scenes = [
+            Scene::builtin("env1").unwrap(),
+            Scene::builtin("env2").unwrap(),
+        ];
+        let vehicle = VehicleParams::builtin();
+        let config = PpoConfig {
+            envs: 8,
+            narrow_view_fraction: 0.5,
+            threads: 1,
+            ..PpoConfig::default()
+        };
+        let envs = Envs::new(&scenes, Domain::Air, &vehicle, &config).unwrap();
+        assert_eq!(
+            envs.narrowed,
+            [false, true, false, true, false, true, false, true]
+        );
+        let seen = crate::task::sonar_sectors(&scenes[0], &vehicle);
+        assert!(seen.iter().any(|s| *s) && seen.iter().any(|s| !*s));
+        let n = envs.observation_len;
+        let raw = vec![0.25f32; n];
+        for i in 0..8 {
+            let mut view = raw.clone();
+            envs.view(i, &mut view);
+            let sectors = &view[n - seen.len()..];
+            for (k, (&v, &s)) in sectors.iter().zip(&seen).enumerate() {
+                let expected = if envs.narrowed[i] && !s { 1.0 } else { 0.25 };
+                assert_eq!(v, expected, "env {i} sector {k}");
+            }
+            assert_eq!(view[..n - seen.len()], raw[..n - seen.len()], "env {i}");
+        }
+        let none = Envs::new(
+            &scenes,
+            Domain::Air,
+            &vehicle,
+            &PpoConfig {
+                narrow_view_fraction: 0.0,
+                ..config.clone()
+            },
+        )
+        .unwrap();
+        assert!(none.narrowed.iter().all(|n| !n));
     }
 }

@@ -139,6 +139,28 @@ impl Rollout {
         self.rewards.len()
     }
 
+    /// Refuses a rollout holding a non-finite input or reward (a physics blow-up, a broken
+    /// sensor), naming the iteration and the env, before any update learns from it.
+    pub fn check_finite(&self, iteration: u64) -> Result<()> {
+        let n = self.envs.max(1);
+        let d = self.inputs.len() / self.rewards.len().max(1);
+        if let Some(k) = self.inputs.iter().position(|v| !v.is_finite()) {
+            return Err(Error::State(format!(
+                "ppo: a non-finite observation value in iteration {iteration} (env {}, step {}); the rollout is refused",
+                (k / d.max(1)) % n,
+                k / d.max(1) / n
+            )));
+        }
+        if let Some(k) = self.rewards.iter().position(|v| !v.is_finite()) {
+            return Err(Error::State(format!(
+                "ppo: a non-finite reward in iteration {iteration} (env {}, step {}); the rollout is refused",
+                k % n,
+                k / n
+            )));
+        }
+        Ok(())
+    }
+
     pub fn is_empty(&self) -> bool {
         self.rewards.is_empty()
     }
@@ -374,7 +396,8 @@ impl RewardScale {
         }
     }
 
-    fn scale(&mut self, env: usize, reward: f32, ended: bool) -> f32 {
+    /// `reward` scaled, then held in `[-clip, clip]` when `clip > 0`.
+    fn scale(&mut self, env: usize, reward: f32, ended: bool, clip: f32) -> f32 {
         let g = self.returns[env] * self.gamma + reward as f64;
         self.returns[env] = if ended { 0.0 } else { g };
         self.count += 1.0;
@@ -386,7 +409,12 @@ impl RewardScale {
         } else {
             1.0
         };
-        (reward as f64 / (var + 1e-8).sqrt()).clamp(-10.0, 10.0) as f32
+        let scaled = reward as f64 / (var + 1e-8).sqrt();
+        if clip > 0.0 {
+            scaled.clamp(-clip as f64, clip as f64) as f32
+        } else {
+            scaled as f32
+        }
     }
 }
 
@@ -656,7 +684,7 @@ pub fn train(
                     )));
                 }
                 rollout.rewards.push(if cfg.normalize_rewards {
-                    scale.scale(i, reward, ended)
+                    scale.scale(i, reward, ended, cfg.reward_clip)
                 } else {
                     reward
                 });
@@ -691,12 +719,7 @@ pub fn train(
             observe_all(&envs, &mut current);
             record.inference_s += clock.elapsed().as_secs_f64();
         }
-        if let Some(k) = rollout.inputs.iter().position(|v| !v.is_finite()) {
-            return Err(Error::State(format!(
-                "ppo: a non-finite observation value in iteration {iteration} (env {}); the rollout is refused",
-                (k / d) % n
-            )));
-        }
+        rollout.check_finite(iteration)?;
         let clock = Instant::now();
         rollout.last_values = nets.values(&current, n);
         record.inference_s += clock.elapsed().as_secs_f64();
@@ -757,6 +780,31 @@ pub fn train(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A NaN anywhere in a rollout's inputs or rewards is refused, naming env and step.
+    #[test]
+    fn a_non_finite_rollout_is_refused() {
+        let mut rollout = Rollout::default();
+        rollout.clear(2);
+        rollout.inputs = vec![0.0; 2 * 3 * 2];
+        rollout.rewards = vec![0.0; 2 * 2];
+        assert!(rollout.check_finite(7).is_ok());
+        rollout.inputs[9] = f32::NAN; // step 1, env 1
+        let err = rollout.check_finite(7).unwrap_err().to_string();
+        assert!(
+            err.contains("observation")
+                && err.contains("iteration 7")
+                && err.contains("env 1, step 1"),
+            "{err}"
+        );
+        rollout.inputs[9] = 0.0;
+        rollout.rewards[2] = f32::INFINITY; // step 1, env 0
+        let err = rollout.check_finite(3).unwrap_err().to_string();
+        assert!(
+            err.contains("reward") && err.contains("env 0, step 1"),
+            "{err}"
+        );
+    }
 
     /// The rollout's plain-Rust log-probability is the tensor one the update recomputes.
     #[test]
