@@ -377,10 +377,11 @@ struct TrainArgs {
     /// native vector env, from the task's reward alone; its --config is a PpoConfig).
     #[arg(help_heading = "Run", long, default_value = "dsac")]
     algo: String,
-    /// With --algo ppo: environments stepped together.
+    /// Environments stepped together on the native vector env: with --algo ppo, or with
+    /// --algo dsac (DSAC then collects from the vector env, bare, instead of K workers).
     #[arg(help_heading = "Run", long)]
     envs: Option<usize>,
-    /// With --algo ppo: environment steps to train for (whole rollouts).
+    /// With --envs: environment steps to train for (whole rollouts or iterations).
     #[arg(help_heading = "Run", long)]
     env_steps: Option<u64>,
     /// A TOML file of DSAC settings (any subset; see `DsacConfig`). Flags below override it.
@@ -646,7 +647,7 @@ enum BenchCommand {
     /// Environment steps per second a whole training loop consumes (rollouts, inference and
     /// updates) against the vector env's own figure at the same envs, from one run.
     Train {
-        /// ppo (DSAC on the vector env is to come).
+        /// ppo, or dsac (DSAC collecting from the vector env, bare).
         #[arg(long, default_value = "ppo")]
         algo: String,
         #[arg(long, default_value_t = 256)]
@@ -658,7 +659,8 @@ enum BenchCommand {
         scene: String,
         #[arg(long, default_value = "air")]
         domain: String,
-        /// A TOML file of PPO settings (any subset; see `PpoConfig`); --envs overrides it.
+        /// A TOML file of settings (any subset): a `PpoConfig` with --algo ppo (--envs
+        /// overrides it), a `DsacConfig` with --algo dsac.
         #[arg(long)]
         config: Option<PathBuf>,
         /// Vector env threads (0: one per core).
@@ -842,9 +844,26 @@ fn main() -> ExitCode {
                     threads,
                 },
         }) => (|| {
+            if algo == "dsac" {
+                let cfg = match &config {
+                    Some(path) => huauv::agents::dsac::DsacConfig::from_file(path)?,
+                    None => huauv::agents::dsac::DsacConfig::default(),
+                };
+                let scene = huauv::Scene::load(&scene)?;
+                let report = huauv::bench::bench_train_dsac(
+                    &scene,
+                    domain.parse()?,
+                    &cfg,
+                    envs,
+                    threads,
+                    iterations,
+                )?;
+                print!("{report}");
+                return Ok(());
+            }
             if algo != "ppo" {
                 return Err(huauv::Error::State(format!(
-                    "bench train: --algo {algo} is not measured yet (ppo is)"
+                    "bench train: unknown --algo {algo} (expected ppo or dsac)"
                 )));
             }
             let mut cfg = huauv::learn::ppo::PpoConfig::from_file(config.as_deref())?;
@@ -1418,9 +1437,12 @@ fn train(args: &TrainArgs) -> Result<()> {
             )));
         }
     }
-    if args.envs.is_some() || args.env_steps.is_some() {
+    if args.envs.is_some() {
+        return train_dsac_vector(args);
+    }
+    if args.env_steps.is_some() {
         return Err(huauv::Error::State(
-            "train: --envs and --env-steps are settings of --algo ppo (DSAC's run is sized by --workers and --episodes)".into(),
+            "train: --env-steps sizes a run on the native vector env: give --envs N too (without --envs, DSAC's run is sized by --workers and --episodes)".into(),
         ));
     }
     let bar = indicatif::ProgressBar::new(args.episodes);
@@ -1442,6 +1464,94 @@ fn train(args: &TrainArgs) -> Result<()> {
     if let Some(report) = &outcome.telemetry {
         eprint!("{report}");
     }
+    Ok(())
+}
+
+/// `huauv train --algo dsac --envs N`: DSAC collecting from the native vector env
+/// (`learn::dsac::vector`), bare. It takes DSAC's settings (--config, the schedule and network
+/// flags); what only the workers' path has is refused, not ignored.
+fn train_dsac_vector(args: &TrainArgs) -> Result<()> {
+    use huauv::learn::dsac::train::TrainOptions;
+    use huauv::learn::dsac::vector::{VectorOptions, train};
+    let options = args.options();
+    let defaults = TrainOptions::default();
+    let refused = [
+        (
+            "--resume (this path does not resume yet)",
+            options.resume.is_some(),
+        ),
+        (
+            "--workers (the envs replace them)",
+            options.workers.is_some(),
+        ),
+        (
+            "--guarded (this path trains the bare network)",
+            options.guarded == Some(true),
+        ),
+        ("--guard-action", options.guard_action.is_some()),
+        ("--guard-penalty", options.guard_penalty.is_some()),
+        ("--init-actor", options.init_actor.is_some()),
+        ("--init-log-std", options.init_log_std.is_some()),
+        ("--rerun", options.sinks != defaults.sinks),
+        (
+            "--device (the learner runs on the CPU here)",
+            options.device != defaults.device,
+        ),
+    ];
+    let given: Vec<&str> = refused.iter().filter(|r| r.1).map(|r| r.0).collect();
+    if !given.is_empty() {
+        return Err(huauv::Error::State(format!(
+            "train --algo dsac --envs: not offered on the vector env: {}",
+            given.join(", ")
+        )));
+    }
+    let out = options.out.clone().ok_or_else(|| {
+        huauv::Error::State("train --algo dsac --envs: give the run folder with --out".into())
+    })?;
+    let spec = options.spec()?;
+    let envs = args.envs.unwrap_or(256);
+    let env_steps = args.env_steps.unwrap_or(1_000_000);
+    let mut vector = VectorOptions::new(spec.scenes, spec.domain, spec.config, envs, env_steps);
+    vector.out = Some(out.clone());
+    vector.notes = spec.notes;
+    vector.check()?;
+    let per_iteration = vector.iteration_env_steps();
+    let iterations = env_steps.div_ceil(per_iteration).max(1);
+    let bar = indicatif::ProgressBar::new(iterations);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "train dsac {bar:30} {pos}/{len} iterations, {elapsed} elapsed, eta {eta} | {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let outcome = train(&vector, &mut |r| {
+        bar.set_position(r.iteration + 1);
+        bar.set_message(format!(
+            "return {:.1}, {} collisions, {} updates, {:.0} steps/s",
+            r.mean_return,
+            r.collisions,
+            r.updates,
+            r.consumed_per_s(per_iteration)
+        ));
+    });
+    bar.finish_and_clear();
+    let outcome = outcome?;
+    let last = outcome.iterations.last().copied().unwrap_or_default();
+    println!(
+        "dsac on the vector env: {} env steps, {} updates in {} iterations; last iteration: mean return {:.2} over {} episodes, {} collisions",
+        outcome.progress.env_steps,
+        outcome.progress.updates,
+        outcome.iterations.len(),
+        last.mean_return,
+        last.episodes,
+        last.collisions
+    );
+    println!(
+        "policy: {} (evaluate with --policy dsac:{}); per-iteration log in iterations.csv; a checkpoint every {} iterations",
+        out.display(),
+        out.display(),
+        vector.checkpoint_every
+    );
     Ok(())
 }
 

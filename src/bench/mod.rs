@@ -705,6 +705,8 @@ pub struct TrainBenchReport {
     pub update_s: f64,
     /// The vector env alone, random actions, at the same envs and threads.
     pub vector_env_steps_per_s: f64,
+    /// The loop's settings that set its speed, printed under the first line (may be empty).
+    pub settings: String,
 }
 
 impl TrainBenchReport {
@@ -721,6 +723,9 @@ impl fmt::Display for TrainBenchReport {
             "bench train --algo {}: {} envs, {} iterations, {} env steps in {:.2} s",
             self.algo, self.envs, self.iterations, self.env_steps, total
         )?;
+        if !self.settings.is_empty() {
+            writeln!(f, "  {}", self.settings)?;
+        }
         for (name, s) in [
             ("environment", self.env_s),
             ("inference", self.inference_s),
@@ -770,6 +775,10 @@ pub fn bench_train_ppo(
         inference_s: timed.iter().map(|r| r.inference_s).sum(),
         update_s: timed.iter().map(|r| r.update_s).sum(),
         vector_env_steps_per_s: 0.0,
+        settings: format!(
+            "{} epochs x {} minibatches of a {}-step rollout",
+            config.epochs, config.minibatches, config.rollout_steps
+        ),
     };
     let seconds = (report.env_s + report.inference_s + report.update_s).clamp(1.0, 10.0);
     let mut scene = scene.clone();
@@ -782,6 +791,65 @@ pub fn bench_train_ppo(
         config.threads,
         seconds,
         config.seed,
+    )?;
+    report.vector_env_steps_per_s = rows.first().map_or(f64::NAN, |r| r.env_steps_per_s);
+    Ok(report)
+}
+
+/// Times DSAC's vector collector ([`crate::learn::dsac::vector`]) for `iterations` iterations
+/// after the untimed ones that fill the buffer (the warm-up is set to one iteration's steps, or
+/// a batch where that is more), so every timed iteration updates at the settings' ratio; then
+/// the vector env alone at the same envs and threads for about as long.
+pub fn bench_train_dsac(
+    scene: &Scene,
+    domain: Domain,
+    config: &crate::agents::dsac::DsacConfig,
+    envs: usize,
+    threads: usize,
+    iterations: u64,
+) -> Result<TrainBenchReport> {
+    use crate::learn::dsac::vector::{VectorOptions, train};
+    let mut options = VectorOptions::new(vec![scene.clone()], domain, config.clone(), envs, 0);
+    options.threads = threads;
+    options.checkpoint_every = 0;
+    let per_iteration = options.iteration_env_steps();
+    options.config.warmup_steps = per_iteration;
+    let learn_from = per_iteration.max(options.config.batch_size as u64);
+    let untimed = learn_from.div_ceil(per_iteration) as usize;
+    options.env_steps = per_iteration * (untimed as u64 + iterations.max(1));
+    let outcome = train(&options, &mut |_| {})?;
+    let timed = &outcome.iterations[untimed..];
+    let mut report = TrainBenchReport {
+        algo: "dsac",
+        envs,
+        iterations: timed.len() as u64,
+        env_steps: per_iteration * timed.len() as u64,
+        env_s: timed.iter().map(|r| r.env_s).sum(),
+        inference_s: timed.iter().map(|r| r.inference_s).sum(),
+        update_s: timed.iter().map(|r| r.update_s).sum(),
+        vector_env_steps_per_s: 0.0,
+        settings: format!(
+            "batch {}, {} updates per env step ({} updates timed), hidden {}, {} vector steps per iteration",
+            options.config.batch_size,
+            options.config.updates_per_step,
+            timed.last().map_or(0, |r| r.updates) - outcome.iterations[untimed - 1].updates,
+            options.config.hidden,
+            options.iteration_steps
+        ),
+    };
+    let seconds = (report.env_s + report.inference_s + report.update_s).clamp(1.0, 10.0);
+    let mut scene = scene.clone();
+    if let Some(steps) = options.config.episode_steps {
+        scene.task.horizon_steps = steps;
+    }
+    let rows = bench_vector_env(
+        &scene,
+        domain,
+        &VehicleParams::builtin(),
+        &[envs],
+        threads,
+        seconds,
+        options.config.seed,
     )?;
     report.vector_env_steps_per_s = rows.first().map_or(f64::NAN, |r| r.env_steps_per_s);
     Ok(report)

@@ -9,7 +9,10 @@
 //!   (`huauv distill`).
 //! * [`ppo`]: proximal policy optimisation on the native vector env, from the task's reward
 //!   alone (`huauv train --algo ppo`).
+//! * `vector_envs`: the batch of native vector envs (one per scene) that PPO and DSAC's
+//!   vector collector step.
 
 pub mod distill;
 pub mod dsac;
 pub mod ppo;
+pub(crate) mod vector_envs;

@@ -8,6 +8,8 @@
 //! * [`replay`]: the bounded replay buffer.
 //! * [`train`]: workers, the learner, metrics and checkpoints (`huauv train`).
 //! * [`checkpoint`]: saving and loading everything a run needs to continue.
+//! * [`vector`]: DSAC collecting from the native vector env (hundreds of envs, one actor call
+//!   per step; `huauv train --algo dsac --envs N`).
 
 pub mod algorithm;
 pub mod checkpoint;
@@ -16,3 +18,4 @@ pub mod params;
 pub mod quantile;
 pub mod replay;
 pub mod train;
+pub mod vector;

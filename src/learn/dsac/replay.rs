@@ -75,29 +75,49 @@ impl ReplayBuffer {
     }
 
     pub fn push(&mut self, t: &Transition) {
-        debug_assert_eq!(t.obs.len(), self.obs_dim);
+        self.push_row(
+            &t.obs,
+            t.action,
+            t.reward,
+            &t.next_obs,
+            t.done,
+            t.guard_command,
+        );
+    }
+
+    /// [`Self::push`] from borrowed parts (a vector env's rows, without a `Transition` per
+    /// step).
+    pub fn push_row(
+        &mut self,
+        obs: &[f32],
+        action: [f32; 2],
+        reward: f32,
+        next_obs: &[f32],
+        done: bool,
+        guard_command: Option<[f32; 2]>,
+    ) {
+        debug_assert_eq!(obs.len(), self.obs_dim);
         let d = self.obs_dim;
         if self.len < self.capacity {
-            self.obs.extend_from_slice(&t.obs);
-            self.next_obs.extend_from_slice(&t.next_obs);
-            self.action.extend_from_slice(&t.action);
-            self.reward.push(t.reward);
-            self.done.push(t.done as u8 as f32);
-            self.guard_acted
-                .push(t.guard_command.is_some() as u8 as f32);
+            self.obs.extend_from_slice(obs);
+            self.next_obs.extend_from_slice(next_obs);
+            self.action.extend_from_slice(&action);
+            self.reward.push(reward);
+            self.done.push(done as u8 as f32);
+            self.guard_acted.push(guard_command.is_some() as u8 as f32);
             self.guard_command
-                .extend_from_slice(&t.guard_command.unwrap_or_default());
+                .extend_from_slice(&guard_command.unwrap_or_default());
             self.len += 1;
         } else {
             let i = self.head;
-            self.obs[i * d..(i + 1) * d].copy_from_slice(&t.obs);
-            self.next_obs[i * d..(i + 1) * d].copy_from_slice(&t.next_obs);
-            self.action[i * 2..(i + 1) * 2].copy_from_slice(&t.action);
-            self.reward[i] = t.reward;
-            self.done[i] = t.done as u8 as f32;
-            self.guard_acted[i] = t.guard_command.is_some() as u8 as f32;
+            self.obs[i * d..(i + 1) * d].copy_from_slice(obs);
+            self.next_obs[i * d..(i + 1) * d].copy_from_slice(next_obs);
+            self.action[i * 2..(i + 1) * 2].copy_from_slice(&action);
+            self.reward[i] = reward;
+            self.done[i] = done as u8 as f32;
+            self.guard_acted[i] = guard_command.is_some() as u8 as f32;
             self.guard_command[i * 2..(i + 1) * 2]
-                .copy_from_slice(&t.guard_command.unwrap_or_default());
+                .copy_from_slice(&guard_command.unwrap_or_default());
         }
         self.head = (self.head + 1) % self.capacity;
         self.pushed += 1;

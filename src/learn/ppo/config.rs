@@ -117,6 +117,22 @@ impl PpoConfig {
         }
     }
 
+    /// The envs these settings make ([`crate::learn::vector_envs::Envs`]).
+    pub(crate) fn env_settings(&self) -> crate::learn::vector_envs::EnvSettings {
+        crate::learn::vector_envs::EnvSettings {
+            learner: "ppo",
+            envs: self.envs,
+            episode_steps: Some(self.episode_steps),
+            approach_reward_per_m: Some(self.approach_reward_per_m),
+            collision_reward: self.collision_reward,
+            clearance_reward_per_m: Some(self.clearance_reward_per_m),
+            clearance_margin_m: Some(self.clearance_margin_m),
+            gamma: self.gamma,
+            threads: self.threads,
+            narrow_view_fraction: self.narrow_view_fraction,
+        }
+    }
+
     /// Transitions in one rollout.
     pub fn batch_size(&self) -> usize {
         self.envs * self.rollout_steps

@@ -11,7 +11,6 @@
 
 pub mod checkpoint;
 pub mod config;
-mod envs;
 pub mod gae;
 pub mod loss;
 
@@ -37,6 +36,7 @@ use crate::agents::dsac::{DsacConfig, NetworkInput};
 use crate::csv_io::{Appender, Fixed, Shortest};
 use crate::error::{Error, Result};
 use crate::learn::dsac::params::seeded_parameters;
+use crate::learn::vector_envs::Envs;
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
 
@@ -528,7 +528,12 @@ pub fn train(
         None => options.config.clone(),
     };
     cfg.validate("ppo")?;
-    let mut envs = envs::Envs::new(&options.scenes, options.domain, &options.vehicle, &cfg)?;
+    let mut envs = Envs::new(
+        &options.scenes,
+        options.domain,
+        &options.vehicle,
+        &cfg.env_settings(),
+    )?;
     let n = cfg.envs;
     let input = NetworkInput::of(&policy_settings(&cfg));
     let (obs_len, targets) = (envs.observation_len, envs.n_targets);
@@ -583,7 +588,7 @@ pub fn train(
     let mut rollout = Rollout::default();
     let mut records = Vec::new();
     // The networks' inputs of raw observations of envs `first..`, in order.
-    let map_rows = |envs: &envs::Envs, first: usize, raw: &[f32], out: &mut Vec<f32>| {
+    let map_rows = |envs: &Envs, first: usize, raw: &[f32], out: &mut Vec<f32>| {
         let mut row = Vec::with_capacity(obs_len);
         for (k, chunk) in raw.chunks_exact(obs_len).enumerate() {
             row.clear();
@@ -593,7 +598,7 @@ pub fn train(
             out.extend_from_slice(&row);
         }
     };
-    let observe_all = |envs: &envs::Envs, out: &mut Vec<f32>| {
+    let observe_all = |envs: &Envs, out: &mut Vec<f32>| {
         out.clear();
         let mut first = 0;
         for block in envs.observations() {

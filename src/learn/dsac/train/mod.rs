@@ -86,11 +86,11 @@ pub struct TrainSummary {
 }
 
 /// The minibatch and actor noise of update number `update` (0-based).
-fn update_stream(seed: u64, update: u64) -> SimRng {
+pub(crate) fn update_stream(seed: u64, update: u64) -> SimRng {
     rng::stream(mix64(seed ^ mix64(update ^ 0xB47C)), "dsac/update")
 }
 
-fn normals(rng: &mut SimRng, n: usize) -> Vec<f32> {
+pub(crate) fn normals(rng: &mut SimRng, n: usize) -> Vec<f32> {
     (0..n).map(|_| StandardNormal.sample(rng)).collect()
 }
 

@@ -1,41 +1,64 @@
-//! The envs a PPO run steps: one native vector env per scene (`envs / scenes` each, so a run
-//! can learn in Env 1 and Env 2 at once), seen by the loop as one batch: env `i` is env
-//! `i mod per` of scene `i / per`'s block. Some envs of each block see the world as the sonar
-//! would (its sectors only), the rest as the LiDAR does.
+//! The envs a learner on the native vector env steps (PPO's and DSAC's vector collector): one
+//! vector env per scene (`envs / scenes` each, so a run can learn in Env 1 and Env 2 at once),
+//! seen by the loop as one batch: env `i` is env `i mod per` of scene `i / per`'s block. Some
+//! envs of each block see the world as the sonar would (its sectors only), the rest as the
+//! LiDAR does.
 
-use super::PpoConfig;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
 use crate::vector::{AutoReset, StepBuffers, VectorEnv};
 
-pub(super) struct Envs {
+/// How the envs are made: their number, horizon, training-only shaping and narrowed share.
+/// `None` keeps the scene's own value.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct EnvSettings {
+    /// Names the learner in errors (`ppo`, `dsac`).
+    pub learner: &'static str,
+    pub envs: usize,
+    pub episode_steps: Option<u32>,
+    pub approach_reward_per_m: Option<f32>,
+    pub collision_reward: Option<f32>,
+    pub clearance_reward_per_m: Option<f32>,
+    pub clearance_margin_m: Option<f32>,
+    /// The learner's discount, for which the approach shaping is potential-based.
+    pub gamma: f32,
+    /// Vector env threads (0: one per core).
+    pub threads: usize,
+    /// Share of each scene's envs that see only the sonar's sectors.
+    pub narrow_view_fraction: f32,
+}
+
+pub(crate) struct Envs {
     blocks: Vec<(VectorEnv, StepBuffers)>,
     per_scene: usize,
     /// Per scene, the range sectors the water domain's sonar fills.
     sonar_sectors: Vec<Vec<bool>>,
     /// Per env, whether its observation is narrowed to the sonar's sectors.
     narrowed: Vec<bool>,
-    pub(super) observation_len: usize,
-    pub(super) n_targets: usize,
+    pub(crate) observation_len: usize,
+    pub(crate) n_targets: usize,
 }
 
 impl Envs {
     /// `config.envs` envs split evenly over `scenes`, each episode `config.episode_steps`
-    /// long, the approach shaping and the narrowed views as `config` sets them.
-    pub(super) fn new(
+    /// long, the shaping and the narrowed views as `config` sets them.
+    pub(crate) fn new(
         scenes: &[Scene],
         domain: Domain,
         vehicle: &VehicleParams,
-        config: &PpoConfig,
+        config: &EnvSettings,
     ) -> Result<Envs> {
-        let envs = config.envs;
+        let (envs, learner) = (config.envs, config.learner);
         if scenes.is_empty() {
-            return Err(Error::State("ppo: no scene to train in".into()));
+            return Err(Error::State(format!("{learner}: no scene to train in")));
+        }
+        if envs == 0 {
+            return Err(Error::State(format!("{learner}: envs must be at least 1")));
         }
         if envs % scenes.len() != 0 {
             return Err(Error::State(format!(
-                "ppo: {envs} envs do not split evenly over {} scenes (envs must be a multiple of the scenes)",
+                "{learner}: {envs} envs do not split evenly over {} scenes (envs must be a multiple of the scenes)",
                 scenes.len()
             )));
         }
@@ -44,13 +67,21 @@ impl Envs {
         let mut sonar_sectors = Vec::with_capacity(scenes.len());
         for scene in scenes {
             let mut scene = scene.clone();
-            scene.task.horizon_steps = config.episode_steps;
-            scene.task.approach_reward_per_m = config.approach_reward_per_m;
+            if let Some(steps) = config.episode_steps {
+                scene.task.horizon_steps = steps;
+            }
+            if let Some(reward) = config.approach_reward_per_m {
+                scene.task.approach_reward_per_m = reward;
+            }
             if let Some(reward) = config.collision_reward {
                 scene.task.collision_reward = reward;
             }
-            scene.task.clearance_reward_per_m = config.clearance_reward_per_m;
-            scene.task.clearance_margin_m = config.clearance_margin_m;
+            if let Some(reward) = config.clearance_reward_per_m {
+                scene.task.clearance_reward_per_m = reward;
+            }
+            if let Some(margin) = config.clearance_margin_m {
+                scene.task.clearance_margin_m = margin;
+            }
             // The shaping is potential-based for this learner's discount only.
             scene.task.approach_discount = config.gamma;
             sonar_sectors.push(crate::task::sonar_sectors(&scene, vehicle));
@@ -69,7 +100,7 @@ impl Envs {
         for (k, (env, _)) in blocks.iter().enumerate() {
             if (env.observation_len(), env.n_targets()) != (observation_len, n_targets) {
                 return Err(Error::State(format!(
-                    "ppo: scene {} gives {} observation values for {} targets, scene {} {} for {}; one network cannot take both",
+                    "{learner}: scene {} gives {} observation values for {} targets, scene {} {} for {}; one network cannot take both",
                     k,
                     env.observation_len(),
                     env.n_targets(),
@@ -99,7 +130,7 @@ impl Envs {
     }
 
     /// Resets env `i` with `seeds[i]`.
-    pub(super) fn reset(&mut self, seeds: &[Option<u64>]) -> Result<()> {
+    pub(crate) fn reset(&mut self, seeds: &[Option<u64>]) -> Result<()> {
         let per = self.per_scene;
         for (k, (env, rows)) in self.blocks.iter_mut().enumerate() {
             env.reset(&seeds[k * per..(k + 1) * per], rows.rows())?;
@@ -108,7 +139,7 @@ impl Envs {
     }
 
     /// Steps env `i` with `actions[2i..2i + 2]` (unit actions).
-    pub(super) fn step(&mut self, actions: &[f32]) -> Result<()> {
+    pub(crate) fn step(&mut self, actions: &[f32]) -> Result<()> {
         let per = self.per_scene;
         for (k, (env, rows)) in self.blocks.iter_mut().enumerate() {
             env.step(&actions[2 * k * per..2 * (k + 1) * per], rows.rows())?;
@@ -117,13 +148,13 @@ impl Envs {
     }
 
     /// The buffers env `i`'s last step wrote, and its row in them.
-    pub(super) fn row(&self, i: usize) -> (&StepBuffers, usize) {
+    pub(crate) fn row(&self, i: usize) -> (&StepBuffers, usize) {
         (&self.blocks[i / self.per_scene].1, i % self.per_scene)
     }
 
     /// Env `i`'s raw observation as its policy sees it: the sectors the sonar does not fill
     /// read 1.0 when env `i` is narrowed (as `task::narrow_view`).
-    pub(super) fn view(&self, i: usize, observation: &mut [f32]) {
+    pub(crate) fn view(&self, i: usize, observation: &mut [f32]) {
         if !self.narrowed[i] {
             return;
         }
@@ -137,7 +168,7 @@ impl Envs {
     }
 
     /// Every env's observation, in env order, one block's slice at a time.
-    pub(super) fn observations(&self) -> impl Iterator<Item = &[f32]> {
+    pub(crate) fn observations(&self) -> impl Iterator<Item = &[f32]> {
         self.blocks
             .iter()
             .map(|(_, rows)| rows.observations.as_slice())
