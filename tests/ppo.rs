@@ -188,8 +188,9 @@ fn the_command_line_refuses_what_ppo_does_not_take() {
     assert!(!ok && err.contains("DSAC-only flag"), "{err}");
     let (ok, err) = huauv(&["train", "--algo", "a2c", "--out", &dir]);
     assert!(!ok && err.contains("unknown --algo `a2c`"), "{err}");
-    let (ok, err) = huauv(&["train", "--envs", "16", "--out", &dir]);
-    assert!(!ok && err.contains("--algo ppo"), "{err}");
+    // --env-steps sizes a vector-env run: DSAC takes it with --envs only.
+    let (ok, err) = huauv(&["train", "--env-steps", "1000", "--out", &dir]);
+    assert!(!ok && err.contains("give --envs N too"), "{err}");
     let (ok, err) = huauv(&["train", "--algo", "ppo", "--envs", "0", "--out", &dir]);
     assert!(!ok && err.contains("envs"), "{err}");
 }

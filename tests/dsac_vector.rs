@@ -1,0 +1,280 @@
+//! DSAC collecting from the native vector env (`huauv::learn::dsac::vector`, `huauv train
+//! --algo dsac --envs N`): the same seed gives the same run bit for bit, a short run learns,
+//! what it writes loads as `dsac:FOLDER`, and bad settings are refused by name.
+
+use std::process::Command;
+
+use huauv::agents::dsac::nets::InferenceActor;
+use huauv::agents::dsac::{DsacConfig, EpisodeEnd};
+use huauv::agents::policy_by_name;
+use huauv::learn::dsac::vector::{IterationRecord, VectorOptions, train};
+use huauv::physics::VehicleParams;
+use huauv::scene::{Domain, Scene};
+use huauv::task::MonitoringEnv;
+
+fn scratch(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!("huauv-dsacvec-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+/// Small networks on one thread, Env 1 in air, every env on the LiDAR's full view.
+fn small(config: DsacConfig, envs: usize, env_steps: u64) -> VectorOptions {
+    let mut options = VectorOptions::new(
+        vec![Scene::builtin("env1").unwrap()],
+        Domain::Air,
+        config,
+        envs,
+        env_steps,
+    );
+    options.threads = 1;
+    options.narrow_view_fraction = 0.0;
+    options.checkpoint_every = 0;
+    options
+}
+
+/// The log's rows without the timing columns (the last three).
+fn untimed_log(dir: &std::path::Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("iterations.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplitn(4, ',').last().unwrap().to_string())
+        .collect()
+}
+
+/// One thread, one seed: the same log and the same actor, bit for bit, across the warm-up and
+/// the updates; another seed gives another run.
+#[test]
+fn the_same_seed_gives_the_same_run() {
+    let config = DsacConfig {
+        hidden: 16,
+        quantiles: 8,
+        batch_size: 32,
+        warmup_steps: 64,
+        updates_per_step: 0.125,
+        episode_steps: Some(40),
+        seed: 5,
+        ..DsacConfig::default()
+    };
+    let run = |config: DsacConfig, name: &str| {
+        let out = scratch(name);
+        let mut options = small(config, 8, 8 * 8 * 4);
+        options.iteration_steps = 8;
+        options.out = Some(out.clone());
+        let outcome = train(&options, &mut |_| {}).unwrap();
+        (outcome, out)
+    };
+    let (a, dir_a) = run(config.clone(), "same-a");
+    let (b, dir_b) = run(config.clone(), "same-b");
+    let (c, dir_c) = run(DsacConfig { seed: 6, ..config }, "same-c");
+    assert_eq!(a.iterations.len(), 4);
+    // 256 steps, learning from the 64th: (256 - 64) / 8 = 24 updates.
+    assert_eq!(a.progress.updates, 24);
+    assert!(a.iterations.iter().any(|r| r.episodes > 0));
+    assert_eq!(untimed_log(&dir_a), untimed_log(&dir_b));
+    let weights = |o: &huauv::learn::dsac::vector::VectorOutcome| {
+        InferenceActor::from_actor(&o.learner.actor)
+    };
+    assert_eq!(weights(&a), weights(&b));
+    assert_ne!(weights(&a), weights(&c));
+    assert_ne!(untimed_log(&dir_a), untimed_log(&dir_c));
+    for dir in [dir_a, dir_b, dir_c] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}
+
+/// Mean of the iterations' mean returns (those in which an episode ended), and their
+/// collisions.
+fn returns_and_collisions(records: &[IterationRecord]) -> (f64, u64) {
+    let finished: Vec<f64> = records
+        .iter()
+        .map(|r| r.mean_return)
+        .filter(|r| r.is_finite())
+        .collect();
+    let mean = finished.iter().sum::<f64>() / finished.len().max(1) as f64;
+    (mean, records.iter().map(|r| r.collisions).sum())
+}
+
+/// The warm-up's random driving mostly ends in the walls; after LEARN_STEPS steps of learning
+/// the policy keeps clear and its return is far higher. The settings and the margin are in
+/// the assertion's comment.
+#[test]
+fn a_short_run_learns() {
+    let out = scratch("learns");
+    let config = DsacConfig {
+        hidden: 64,
+        quantiles: 16,
+        batch_size: 128,
+        warmup_steps: 4096,
+        updates_per_step: 0.25,
+        episode_steps: Some(256),
+        seed: 1,
+        ..DsacConfig::default()
+    };
+    let mut options = small(config, 64, LEARN_STEPS);
+    options.out = Some(out.clone());
+    let outcome = train(&options, &mut |_| {}).unwrap();
+    let records = &outcome.iterations;
+    assert_eq!(records.len() as u64, LEARN_STEPS / 1024);
+    let (first, first_collisions) = returns_and_collisions(&records[..6]);
+    let (last, last_collisions) = returns_and_collisions(&records[records.len() - 6..]);
+    // MARGIN
+    assert!(
+        last > first + 30.0,
+        "mean return {first:.1} in the first 6 iterations, {last:.1} in the last 6"
+    );
+    assert!(
+        last_collisions < first_collisions,
+        "{first_collisions} collisions in the first 6 iterations, {last_collisions} in the last 6"
+    );
+    // The run folder is a DSAC policy folder: it loads as `dsac:FOLDER` and drives.
+    let log = std::fs::read_to_string(out.join("iterations.csv")).unwrap();
+    assert_eq!(log.lines().count(), records.len() + 1);
+    assert!(log.starts_with("iteration,env_steps,updates,episodes,mean_return,collisions,"));
+    let scene = Scene::builtin("env1").unwrap();
+    let mut policy = policy_by_name(&format!("dsac:{}", out.display()), &scene.task).unwrap();
+    policy.prepare(&scene, &VehicleParams::builtin()).unwrap();
+    let mut env = MonitoringEnv::new(scene, Domain::Air, VehicleParams::builtin());
+    let mut obs = env.reset(3);
+    policy.reset(3);
+    for _ in 0..50 {
+        let action = policy.act(&obs);
+        assert!(action.v_m_s.is_finite() && action.w_rad_s.is_finite());
+        obs = env.step(action).unwrap().observation;
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+const LEARN_STEPS: u64 = 40 * 1024;
+
+#[test]
+fn bad_settings_are_refused_by_name() {
+    let refused = |options: VectorOptions| {
+        train(&options, &mut |_| {})
+            .err()
+            .expect("refused")
+            .to_string()
+    };
+    let base = || small(DsacConfig::default(), 8, 64);
+    let cases: Vec<(VectorOptions, &str)> = vec![
+        (
+            {
+                let mut o = base();
+                o.config.guarded = true;
+                o
+            },
+            "guarded",
+        ),
+        (
+            {
+                let mut o = base();
+                o.envs = 0;
+                o
+            },
+            "envs",
+        ),
+        (
+            {
+                let mut o = base();
+                o.config.episode_end = EpisodeEnd::FirstVisit;
+                o
+            },
+            "episode_end",
+        ),
+        (
+            {
+                let mut o = base();
+                o.config.range_memory_s = 3.0;
+                o
+            },
+            "range_memory_s",
+        ),
+        (
+            {
+                let mut o = base();
+                o.config.batch_size = 0;
+                o
+            },
+            "batch_size",
+        ),
+        (
+            {
+                let mut o = base();
+                o.config.guard_imitation = 0.5;
+                o
+            },
+            "guard_imitation",
+        ),
+        (
+            {
+                let mut o = base();
+                o.narrow_view_fraction = 1.5;
+                o
+            },
+            "narrow_view_fraction",
+        ),
+        (
+            {
+                let mut o = base();
+                o.envs = 7;
+                o.scenes.push(Scene::builtin("env2").unwrap());
+                o
+            },
+            "do not split evenly",
+        ),
+    ];
+    for (options, field) in cases {
+        let err = refused(options);
+        assert!(err.contains(field), "{field}: {err}");
+    }
+}
+
+/// The command line: --envs puts DSAC on the vector env; what only the workers' path has is
+/// refused by name, and a folder holding a run is not written over.
+#[test]
+fn the_command_line_refuses_what_the_vector_path_does_not_take() {
+    let huauv = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_huauv"))
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let dir = scratch("cli");
+    let d = dir.display().to_string();
+    let (ok, err) = huauv(&["train", "--envs", "8", "--workers", "3", "--out", &d]);
+    assert!(!ok && err.contains("--workers"), "{err}");
+    let (ok, err) = huauv(&["train", "--envs", "8", "--guarded", "--out", &d]);
+    assert!(!ok && err.contains("--guarded"), "{err}");
+    let (ok, err) = huauv(&["train", "--envs", "8", "--resume", &d]);
+    assert!(!ok && err.contains("--resume"), "{err}");
+    let (ok, err) = huauv(&["train", "--envs", "0", "--out", &d]);
+    assert!(!ok && err.contains("envs"), "{err}");
+    let (ok, err) = huauv(&[
+        "train",
+        "--envs",
+        "8",
+        "--env-steps",
+        "256",
+        "--warmup-steps",
+        "64",
+        "--batch-size",
+        "16",
+        "--hidden",
+        "8",
+        "--quantiles",
+        "4",
+        "--out",
+        &d,
+    ]);
+    assert!(ok, "{err}");
+    assert!(dir.join("checkpoint").exists() && dir.join("iterations.csv").exists());
+    let (ok, err) = huauv(&["train", "--envs", "8", "--env-steps", "256", "--out", &d]);
+    assert!(!ok && err.contains("already holds a run"), "{err}");
+    let (ok, err) = huauv(&["bench", "train", "--algo", "a2c"]);
+    assert!(!ok && err.contains("unknown --algo"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
