@@ -1485,6 +1485,10 @@ fn train_dsac_vector(args: &TrainArgs) -> Result<()> {
             options.workers.is_some(),
         ),
         (
+            "--episodes (the run is sized by --env-steps)",
+            options.episodes != defaults.episodes,
+        ),
+        (
             "--guarded (this path trains the bare network)",
             options.guarded == Some(true),
         ),

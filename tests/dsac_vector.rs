@@ -251,6 +251,8 @@ fn the_command_line_refuses_what_the_vector_path_does_not_take() {
     let d = dir.display().to_string();
     let (ok, err) = huauv(&["train", "--envs", "8", "--workers", "3", "--out", &d]);
     assert!(!ok && err.contains("--workers"), "{err}");
+    let (ok, err) = huauv(&["train", "--envs", "8", "--episodes", "10", "--out", &d]);
+    assert!(!ok && err.contains("--episodes"), "{err}");
     let (ok, err) = huauv(&["train", "--envs", "8", "--guarded", "--out", &d]);
     assert!(!ok && err.contains("--guarded"), "{err}");
     let (ok, err) = huauv(&["train", "--envs", "8", "--resume", &d]);
