@@ -384,6 +384,15 @@ struct TrainArgs {
     /// With --envs: environment steps to train for (whole rollouts or iterations).
     #[arg(help_heading = "Run", long)]
     env_steps: Option<u64>,
+    /// With --algo ppo: a policy folder every this many rollouts, RUN/snapshots/<env steps>/
+    /// (for selection on validation seeds and learning curves); 0: none.
+    #[arg(
+        help_heading = "Run",
+        hide_short_help = true,
+        long,
+        default_value_t = 0
+    )]
+    snapshot_every: u64,
     /// A TOML file of DSAC settings (any subset; see `DsacConfig`). Flags below override it.
     #[arg(help_heading = "Run", long)]
     config: Option<PathBuf>,
@@ -1440,6 +1449,11 @@ fn train(args: &TrainArgs) -> Result<()> {
             )));
         }
     }
+    if args.snapshot_every != 0 {
+        return Err(huauv::Error::State(
+            "train: --snapshot-every is a setting of --algo ppo (DSAC's runs keep their checkpoint; export one with `huauv export-policy`)".into(),
+        ));
+    }
     if args.envs.is_some() {
         return train_dsac_vector(args);
     }
@@ -1629,6 +1643,7 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
         out: Some(out.clone()),
         resume,
         checkpoint_every: 10,
+        snapshot_every: args.snapshot_every,
     };
     let iterations = env_steps.div_ceil(config.batch_size() as u64).max(1);
     let bar = indicatif::ProgressBar::new(iterations);

@@ -42,6 +42,7 @@ fn options(config: PpoConfig, env_steps: u64, out: Option<std::path::PathBuf>) -
         out,
         resume: false,
         checkpoint_every: 0,
+        snapshot_every: 0,
     }
 }
 
@@ -62,7 +63,14 @@ fn returns_and_collisions(records: &[IterationRecord]) -> (f64, u64) {
 #[test]
 fn a_short_run_learns_from_the_reward_alone() {
     let out = scratch("learns");
-    let outcome = train(&options(small(1), 160_000, Some(out.clone())), &mut |_| {}).unwrap();
+    let outcome = train(
+        &PpoOptions {
+            snapshot_every: 20,
+            ..options(small(1), 160_000, Some(out.clone()))
+        },
+        &mut |_| {},
+    )
+    .unwrap();
     let records = &outcome.iterations;
     assert_eq!(records.len(), 40);
     let (first, first_collisions) = returns_and_collisions(&records[..6]);
@@ -100,6 +108,15 @@ fn a_short_run_learns_from_the_reward_alone() {
         assert!(action.v_m_s.is_finite() && action.w_rad_s.is_finite());
         obs = env.step(action).unwrap().observation;
     }
+    // A snapshot every 20 rollouts (of 4,096 steps), each a policy folder named by its steps.
+    let mut snapshots: Vec<String> = std::fs::read_dir(out.join("snapshots"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    snapshots.sort();
+    assert_eq!(snapshots, ["000000081920", "000000163840"]);
+    let first = format!("ppo:{}/snapshots/000000081920", out.display());
+    assert!(policy_by_name(&first, &Scene::builtin("env1").unwrap().task).is_ok());
     // Exported, the policy folder holds the actor and says how it was made; it loads as
     // `ppo:FOLDER` and acts as the run does.
     let exported = out.join("exported");

@@ -763,6 +763,7 @@ pub fn bench_train_ppo(
         out: None,
         resume: false,
         checkpoint_every: 0,
+        snapshot_every: 0,
     };
     let outcome = train(&options, &mut |_| {})?;
     let timed = &outcome.iterations[1..];

@@ -76,6 +76,9 @@ pub struct PpoConfig {
     /// Keep the targets' observed velocities in the networks' input (DSAC's
     /// `target_velocity`); off, the networks see the paper's positions-only input.
     pub target_velocity: bool,
+    /// How the range sectors reach the networks (DSAC's `sector_scale`: `linear`, or `sqrt`,
+    /// which spreads the near readings that decide a collision over more of [0, 1]).
+    pub sector_scale: crate::agents::dsac::SectorScale,
 }
 
 impl Default for PpoConfig {
@@ -107,6 +110,7 @@ impl Default for PpoConfig {
             clearance_margin_m: 1.0,
             narrow_view_fraction: 0.5,
             target_velocity: false,
+            sector_scale: crate::agents::dsac::SectorScale::Linear,
         }
     }
 }

@@ -436,7 +436,14 @@ pub struct PpoOptions {
     pub resume: bool,
     /// A checkpoint every this many rollouts (0: only at the end).
     pub checkpoint_every: u64,
+    /// A policy folder every this many rollouts (0: none), `snapshots/<env steps>/` in the
+    /// run folder: what selection on validation seeds and the learning curves score.
+    pub snapshot_every: u64,
 }
+
+/// The run folder's snapshots: one policy folder per `snapshot_every` rollouts, named by the
+/// environment steps done (zero-padded, so they sort).
+pub const SNAPSHOTS_DIR: &str = "snapshots";
 
 /// One iteration: a rollout and the update on it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -512,6 +519,7 @@ fn policy_settings(config: &PpoConfig) -> DsacConfig {
     DsacConfig {
         hidden: config.hidden,
         target_velocity: config.target_velocity,
+        sector_scale: config.sector_scale,
         approach_reward_per_m: Some(config.approach_reward_per_m),
         guarded: false,
         seed: config.seed,
@@ -765,12 +773,20 @@ pub fn train(
             })?;
         }
         let last = iteration + 1 == iterations;
-        let due =
-            options.checkpoint_every > 0 && progress.iterations % options.checkpoint_every == 0;
+        let every = |k: u64| k > 0 && progress.iterations % k == 0;
+        let snapshot = every(options.snapshot_every);
         if let Some(out) = &options.out
-            && (last || due)
+            && (last || snapshot || every(options.checkpoint_every))
         {
-            checkpoint::save(out, &learner, progress, &scale, &notes)?;
+            let dir = checkpoint::save(out, &learner, progress, &scale, &notes)?;
+            if snapshot {
+                let name = format!("{:012}", progress.env_steps);
+                checkpoint::export_policy(
+                    &dir,
+                    &out.join(SNAPSHOTS_DIR).join(name),
+                    &format!("snapshot at {} env steps", progress.env_steps),
+                )?;
+            }
         }
         on_iteration(&record);
         records.push(record);
