@@ -351,3 +351,70 @@ fn the_envs_split_over_several_scenes() {
         "{err}"
     );
 }
+
+/// The mirror the symmetry term holds the actor to is the tank's own: a LiDAR scan from the
+/// pose reflected in the x axis reads the reflected sectors (to the beams that fall on a
+/// sector's edge), and mirroring twice gives the input back.
+#[test]
+fn the_mirrored_input_is_the_mirrored_tanks() {
+    use huauv::agents::dsac::{NetworkInput, SectorScale};
+    use huauv::sensors::cpu::CpuLidar;
+    use huauv::sensors::{LidarSpec, RayScene, SectorMap, SensorPose};
+    let scene = Scene::builtin("env2").unwrap();
+    let rays = RayScene::from_scene(&scene);
+    let lidar = CpuLidar::new(LidarSpec::hokuyo_ust10lx());
+    let map = SectorMap::new(lidar.beam_angles_rad(), scene.task.range_sectors);
+    let sectors = |x: f32, y: f32, yaw: f32| {
+        let mut ranges = vec![0.0f32; map.n_beams()];
+        lidar.scan(&rays, &SensorPose::level(x, y, 1.5, yaw), &mut ranges);
+        let mut out = vec![0.0f32; map.n_sectors()];
+        map.reduce(&ranges, scene.task.common_max_range_m, &mut out);
+        out
+    };
+    let input = NetworkInput {
+        sector_scale: SectorScale::Linear,
+        ..NetworkInput::of(&huauv::agents::dsac::DsacConfig {
+            target_velocity: true,
+            ..Default::default()
+        })
+    };
+    for (x, y, yaw) in [
+        (1.0f32, 1.7f32, 0.6f32),
+        (-3.1, -0.4, 2.9),
+        (2.0, 3.5, -1.2),
+    ] {
+        let seen = sectors(x, y, yaw);
+        let mirrored = sectors(x, -y, -yaw);
+        // Vehicle block, three targets of 7 values, then the sectors.
+        let mut values = vec![x / 5.0, y / 5.0, yaw.cos(), yaw.sin(), 0.4, 0.3];
+        for t in 0..3 {
+            let b = 0.7 * t as f32 - 0.9;
+            values.extend([
+                0.3,
+                b.cos(),
+                b.sin(),
+                0.1 * t as f32,
+                (t == 0) as u8 as f32,
+                0.2,
+                -0.1,
+            ]);
+        }
+        values.extend(&seen);
+        let original = values.clone();
+        input.mirror(&mut values, 3);
+        assert_eq!(values[1], -y / 5.0);
+        assert_eq!(values[3], -yaw.sin());
+        assert_eq!((values[4], values[5]), (0.4, -0.3));
+        assert_eq!((values[6 + 2], values[6 + 6]), (-original[6 + 2], 0.1));
+        let flipped = &values[6 + 21..];
+        let off: Vec<usize> = (0..flipped.len())
+            .filter(|&k| (flipped[k] - mirrored[k]).abs() > 0.02)
+            .collect();
+        assert!(
+            off.len() <= 2,
+            "pose ({x}, {y}, {yaw}): sectors {off:?} differ: {flipped:?} against {mirrored:?}"
+        );
+        input.mirror(&mut values, 3);
+        assert_eq!(values, original);
+    }
+}

@@ -180,6 +180,35 @@ impl NetworkInput {
         self.apply(values, n_targets);
     }
 
+    /// The networks' input of the tank reflected in its x axis (y -> -y), in place on an input
+    /// this mapping made: the vehicle's y, sin(yaw) and yaw rate, each target's sin(bearing)
+    /// and leftward velocity change sign, and the range sectors run the other way (sector k
+    /// spans `[-pi + k w, -pi + (k+1) w)`, its mirror image is sector `n - 1 - k`). The
+    /// built-in tanks, their risers, the sensors' fans and the disturbances' laws are
+    /// symmetric so, which a mirrored action (the yaw rate's sign flipped) respects.
+    pub fn mirror(self, values: &mut [f32], n_targets: usize) {
+        let block = if self.target_velocity {
+            Observation::TARGET_LEN
+        } else {
+            TARGET_LEN_NO_VELOCITY
+        };
+        let start = Observation::VEHICLE_LEN;
+        if values.len() < start + n_targets * block {
+            return;
+        }
+        for k in [1, 3, 5] {
+            values[k] = -values[k];
+        }
+        for i in 0..n_targets {
+            let t = start + i * block;
+            values[t + 2] = -values[t + 2];
+            if self.target_velocity {
+                values[t + 6] = -values[t + 6];
+            }
+        }
+        values[start + n_targets * block..].reverse();
+    }
+
     /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets (no
     /// allocation: dropping the velocities shifts the values down and truncates).
     pub fn apply(self, values: &mut Vec<f32>, n_targets: usize) {

@@ -29,6 +29,10 @@ pub struct PpoConfig {
     pub value_coef: f32,
     /// Weight of the entropy bonus.
     pub entropy_coef: f32,
+    /// Weight of a symmetry term on the actor (Yu, Turk and Liu 2018): the squared difference
+    /// between its output and its mirrored output on the tank reflected in its x axis, so the
+    /// policy steers both ways alike (0 = off; a prior on the policy, not a teacher).
+    pub mirror_coef: f32,
     /// Adam's step size, annealed linearly to 0 over the run when `anneal_lr`.
     pub lr: f64,
     pub anneal_lr: bool,
@@ -93,6 +97,7 @@ impl Default for PpoConfig {
             clip: 0.2,
             value_coef: 0.5,
             entropy_coef: 0.0,
+            mirror_coef: 0.0,
             lr: 3e-4,
             anneal_lr: true,
             max_grad_norm: 0.5,
@@ -198,6 +203,7 @@ impl PpoConfig {
             ("clip", self.clip),
             ("value_coef", self.value_coef),
             ("entropy_coef", self.entropy_coef),
+            ("mirror_coef", self.mirror_coef),
             ("max_grad_norm", self.max_grad_norm),
             ("reward_clip", self.reward_clip),
         ] {

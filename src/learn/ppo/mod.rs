@@ -76,6 +76,15 @@ pub fn log_prob_and_entropy(
     pre_tanh: Tensor<2>,
 ) -> (Tensor<2>, Tensor<2>) {
     let (mean, log_std) = actor.forward(obs);
+    log_prob_and_entropy_of(mean, log_std, pre_tanh)
+}
+
+/// [`log_prob_and_entropy`] from the actor's outputs.
+fn log_prob_and_entropy_of(
+    mean: Tensor<2>,
+    log_std: Tensor<2>,
+    pre_tanh: Tensor<2>,
+) -> (Tensor<2>, Tensor<2>) {
     let z = (pre_tanh.clone() - mean) / log_std.clone().exp();
     let log_prob = (z.square().mul_scalar(-0.5)
         - log_std.clone()
@@ -174,6 +183,8 @@ pub struct UpdateRecord {
     pub entropy: f32,
     pub approx_kl: f32,
     pub clip_fraction: f32,
+    /// The mirror-symmetry term (0 without `mirror_coef`).
+    pub mirror_loss: f32,
 }
 
 /// The actor, the critic and their optimisers.
@@ -293,7 +304,15 @@ impl ActerNets {
 
 impl PpoLearner {
     /// `epochs` passes over `rollout` in `minibatches` shuffled minibatches, at step size `lr`.
-    pub fn update(&mut self, rollout: &Rollout, lr: f64, rng: &mut impl rand::Rng) -> UpdateRecord {
+    /// With `mirror` (the input mapping and the targets' count) and a `mirror_coef`, the
+    /// actor is also held to the tank's mirror symmetry ([`NetworkInput::mirror`]).
+    pub fn update(
+        &mut self,
+        rollout: &Rollout,
+        lr: f64,
+        rng: &mut impl rand::Rng,
+        mirror: Option<(NetworkInput, usize)>,
+    ) -> UpdateRecord {
         let cfg = self.config.clone();
         let n = rollout.len();
         let adv = advantages(
@@ -335,11 +354,33 @@ impl PpoLearner {
                     let std = var.sqrt() + 1e-8;
                     a.iter_mut().for_each(|x| *x = (*x - mean) / std);
                 }
+                let mirrored = match mirror {
+                    Some((input, targets)) if cfg.mirror_coef > 0.0 => {
+                        let mut m = obs.clone();
+                        for row in m.chunks_exact_mut(d) {
+                            input.mirror(row, targets);
+                        }
+                        Some(self.tensor(m, b))
+                    }
+                    _ => None,
+                };
                 let obs = self.tensor(obs, b);
+                let (mean, log_std) = self.actor.forward(obs.clone());
+                let symmetry = mirrored.map(|m| {
+                    // The mirror image's action, mirrored back: the same forward speed, the
+                    // yaw rate's sign flipped; the same spread.
+                    let (m_mean, m_log_std) = self.actor.forward(m);
+                    let flip = Tensor::<2>::from_data(
+                        TensorData::new(vec![1.0f32, -1.0], [1, 2]),
+                        &self.device,
+                    );
+                    (mean.clone() - m_mean * flip).square().mean()
+                        + (log_std.clone() - m_log_std).square().mean()
+                });
                 let (new_log_prob, entropy) =
-                    log_prob_and_entropy(&self.actor, obs.clone(), self.tensor(pre, b));
+                    log_prob_and_entropy_of(mean, log_std, self.tensor(pre, b));
                 let new_value = self.critic.forward(obs);
-                let terms = ppo_loss(
+                let mut terms = ppo_loss(
                     new_log_prob,
                     self.tensor(old, b),
                     self.tensor(a, b),
@@ -348,6 +389,10 @@ impl PpoLearner {
                     entropy,
                     &cfg,
                 );
+                if let Some(symmetry) = symmetry {
+                    sum.mirror_loss += symmetry.clone().into_scalar::<f32>();
+                    terms.loss = terms.loss + symmetry.mul_scalar(cfg.mirror_coef);
+                }
                 let mut grads = terms.loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
                 let critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
@@ -370,6 +415,7 @@ impl PpoLearner {
             entropy: sum.entropy / c,
             approx_kl: sum.approx_kl / c,
             clip_fraction: sum.clip_fraction / c,
+            mirror_loss: sum.mirror_loss / c,
         }
     }
 }
@@ -738,7 +784,7 @@ pub fn train(
         record.inference_s += clock.elapsed().as_secs_f64();
 
         let clock = Instant::now();
-        record.update = learner.update(&rollout, lr, &mut shuffle);
+        record.update = learner.update(&rollout, lr, &mut shuffle, Some((input, targets)));
         record.update_s = clock.elapsed().as_secs_f64();
         if !(record.update.policy_loss.is_finite() && record.update.value_loss.is_finite()) {
             return Err(Error::State(format!(
