@@ -28,10 +28,11 @@ BEGIN, END = "<!-- report:begin -->", "<!-- report:end -->"
 #: Folder -> the `huauv eval` policy that wrote it. The baseline (Bug2) comes first.
 RESULTS_POLICIES = {
     "bug2": "bug2",
-    "dsac_guarded": "guarded:dsac",
+    "dsac_guarded": "guarded:distilled",
     "pursuit_guarded": "guarded:pursuit",
-    "dsac_bare": "dsac",
-    "dsac_bare_policy": "dsac-bare",
+    "dsac_bare": "distilled",
+    "dsac_bare_policy": "distilled-bare",
+    "rl": "rl",
     "oracle": "oracle",
 }
 
