@@ -1580,7 +1580,7 @@ fn train_dsac_vector(args: &TrainArgs) -> Result<()> {
 /// shares with DSAC's run; a DSAC-only flag is refused, not ignored.
 fn train_ppo(args: &TrainArgs) -> Result<()> {
     use huauv::learn::dsac::train::TrainOptions;
-    use huauv::learn::ppo::{PpoConfig, PpoOptions};
+    use huauv::learn::ppo::PpoSettings;
     let mut others = args.options();
     let defaults = TrainOptions::default();
     others.scene = defaults.scene.clone();
@@ -1597,54 +1597,23 @@ fn train_ppo(args: &TrainArgs) -> Result<()> {
             "train --algo ppo: a DSAC-only flag was given; PPO takes --scene (one or a comma-separated list), --domain, --out, --config (PPO settings), --seed, --episode-steps, --hidden, --envs and --env-steps (see `huauv train --help`)".into(),
         ));
     }
-    let resume = args.resume.is_some();
-    let out = match (&args.out, &args.resume) {
-        (Some(_), Some(_)) => {
-            return Err(huauv::Error::State(
-                "train --algo ppo: give --out (a new run) or --resume (a run to go on), not both"
-                    .into(),
-            ));
-        }
-        (Some(out), None) | (None, Some(out)) => out.clone(),
-        (None, None) => {
-            return Err(huauv::Error::State(
-                "train --algo ppo: give the run folder with --out (or --resume)".into(),
-            ));
-        }
-    };
-    if resume
-        && (args.config.is_some()
-            || args.envs.is_some()
-            || args.seed.is_some()
-            || args.episode_steps.is_some()
-            || args.hidden.is_some())
-    {
-        return Err(huauv::Error::State(
-            "train --algo ppo --resume: the run goes on with its checkpoint's settings; give only --env-steps (the total)".into(),
-        ));
+    let options = PpoSettings {
+        scene: Some(args.scene.clone()),
+        domain: Some(args.domain.clone()),
+        out: args.out.clone(),
+        resume: args.resume.clone(),
+        config: args.config.clone(),
+        envs: args.envs,
+        seed: args.seed,
+        episode_steps: args.episode_steps,
+        hidden: args.hidden,
+        env_steps: args.env_steps,
+        snapshot_every: Some(args.snapshot_every),
+        checkpoint_every: None,
     }
-    let mut config = PpoConfig::from_file(args.config.as_deref())?;
-    config.envs = args.envs.unwrap_or(config.envs);
-    config.seed = args.seed.unwrap_or(config.seed);
-    config.episode_steps = args.episode_steps.unwrap_or(config.episode_steps);
-    config.hidden = args.hidden.unwrap_or(config.hidden);
-    config.validate("train --algo ppo")?;
-    let env_steps = args.env_steps.unwrap_or(1_000_000);
-    let options = PpoOptions {
-        scenes: args
-            .scene
-            .split(',')
-            .map(|name| huauv::Scene::load(name.trim()))
-            .collect::<Result<Vec<_>>>()?,
-        domain: args.domain.parse()?,
-        vehicle: huauv::physics::VehicleParams::builtin(),
-        config: config.clone(),
-        env_steps,
-        out: Some(out.clone()),
-        resume,
-        checkpoint_every: 10,
-        snapshot_every: args.snapshot_every,
-    };
+    .options()?;
+    let (config, env_steps) = (options.config.clone(), options.env_steps);
+    let out = options.out.clone().unwrap_or_default();
     let iterations = env_steps.div_ceil(config.batch_size() as u64).max(1);
     let bar = indicatif::ProgressBar::new(iterations);
     bar.set_style(

@@ -167,22 +167,7 @@ fn the_same_seed_gives_the_same_run() {
         run(config.clone()),
         run(PpoConfig { seed: 6, ..config }),
     );
-    let strip = |records: &[IterationRecord]| -> Vec<String> {
-        records
-            .iter()
-            .map(|r| {
-                format!(
-                    "{} {} {:?} {} {:?}",
-                    r.env_steps,
-                    r.episodes,
-                    r.mean_return.to_bits(),
-                    r.collisions,
-                    r.update
-                )
-            })
-            .collect()
-    };
-    assert_eq!(strip(&a.iterations), strip(&b.iterations));
+    assert_eq!(untimed(&a.iterations), untimed(&b.iterations));
     let weights = |o: &huauv::learn::ppo::PpoOutcome| {
         huauv::agents::dsac::nets::InferenceActor::from_actor(&o.learner.actor)
     };
@@ -417,4 +402,141 @@ fn the_mirrored_input_is_the_mirrored_tanks() {
         input.mirror(&mut values, 3);
         assert_eq!(values, original);
     }
+}
+
+/// A run's iterations without their timings: what must match bit for bit.
+fn untimed(records: &[IterationRecord]) -> Vec<String> {
+    records
+        .iter()
+        .map(|r| {
+            format!(
+                "{} {} {} {:?} {} {:?}",
+                r.iteration,
+                r.env_steps,
+                r.episodes,
+                r.mean_return.to_bits(),
+                r.collisions,
+                r.update
+            )
+        })
+        .collect()
+}
+
+/// The learner's side driven with collectors, each a block of the envs, their weights and
+/// rollouts sent as bytes (as the Ray trainer sends them), makes the one-process run bit for
+/// bit: the same iterations and weights. Three collectors over two scenes (one block spans
+/// both).
+#[test]
+fn collectors_in_lock_step_make_the_one_process_run() {
+    use huauv::learn::ppo::{ActingWeights, CollectedRollout, PpoCollector, PpoRun};
+    let config = PpoConfig {
+        envs: 12,
+        rollout_steps: 16,
+        minibatches: 4,
+        epochs: 2,
+        episode_steps: 40,
+        ..small(11)
+    };
+    let mut o = options(config.clone(), 3 * 12 * 16, None);
+    o.scenes = vec![
+        Scene::builtin("env1").unwrap(),
+        Scene::builtin("env2").unwrap(),
+    ];
+    let reference = train(&o, &mut |_| {}).unwrap();
+    assert!(reference.iterations.iter().any(|r| r.episodes > 0));
+    let mut run = PpoRun::open(&o).unwrap();
+    let specs = run.collector_specs(3).unwrap();
+    assert_eq!(
+        specs
+            .iter()
+            .map(|s| (s.first_env, s.envs))
+            .collect::<Vec<_>>(),
+        [(0, 4), (4, 4), (8, 4)]
+    );
+    let mut collectors: Vec<PpoCollector> = specs
+        .iter()
+        .map(|s| PpoCollector::new(s).unwrap())
+        .collect();
+    let mut records = Vec::new();
+    while !run.done() {
+        let weights = ActingWeights::from_bytes(&run.acting_weights().unwrap().to_bytes()).unwrap();
+        let nets = weights.nets().unwrap();
+        // Delivered in any order: the learner takes them in env order.
+        let parts = collectors
+            .iter_mut()
+            .rev()
+            .map(|c| {
+                let bytes = c.collect(&nets, weights.iteration).unwrap().to_bytes();
+                CollectedRollout::from_bytes(&bytes).unwrap()
+            })
+            .collect();
+        records.push(run.iterate(parts).unwrap());
+    }
+    assert_eq!(untimed(&records), untimed(&reference.iterations));
+    let weights = |o: &huauv::learn::ppo::PpoOutcome| {
+        huauv::agents::dsac::nets::InferenceActor::from_actor(&o.learner.actor)
+    };
+    assert_eq!(weights(&run.into_outcome(records)), weights(&reference));
+    // Envs that do not split evenly over the collectors are refused, naming the setting.
+    let run = PpoRun::open(&o).unwrap();
+    let err = run.collector_specs(5).err().unwrap().to_string();
+    assert!(
+        err.contains("collectors") && err.contains("12 envs"),
+        "{err}"
+    );
+}
+
+/// Rollouts taken one by one (async mode) make a batch once they hold the run's envs' worth;
+/// those that acted with older weights are counted stale, those after the last iteration
+/// dropped, and a rollout of another shape, or a batch that misses envs, is refused.
+#[test]
+fn rollouts_taken_as_they_come_make_batches_and_stale_ones_are_counted() {
+    use huauv::learn::ppo::{CollectedRollout, PpoCollector, PpoRun};
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 16,
+        minibatches: 2,
+        epochs: 1,
+        ..small(12)
+    };
+    let o = options(config.clone(), 2 * 8 * 16, None);
+    let mut run = PpoRun::open(&o).unwrap();
+    let specs = run.collector_specs(2).unwrap();
+    let (mut a, mut b) = (
+        PpoCollector::new(&specs[0]).unwrap(),
+        PpoCollector::new(&specs[1]).unwrap(),
+    );
+    let first = run.acting_nets();
+    // Collector a delivers twice before b once: its two rollouts make the first batch.
+    assert!(run.take(a.collect(&first, 0).unwrap()).unwrap().is_none());
+    let record = run.take(a.collect(&first, 0).unwrap()).unwrap().unwrap();
+    assert_eq!((record.iteration, run.stale_rollouts()), (0, 0));
+    // b's rollout acted with iteration 0's weights, learnt from in iteration 1: stale.
+    assert!(run.take(b.collect(&first, 0).unwrap()).unwrap().is_none());
+    let newer = run.acting_nets();
+    let record = run.take(a.collect(&newer, 1).unwrap()).unwrap().unwrap();
+    assert_eq!((record.iteration, run.stale_rollouts()), (1, 1));
+    assert!(run.done());
+    assert!(run.take(b.collect(&newer, 1).unwrap()).unwrap().is_none());
+    assert_eq!(run.dropped_rollouts(), 1);
+
+    // In lock-step, every env once.
+    let mut run = PpoRun::open(&o).unwrap();
+    let nets = run.acting_nets();
+    let err = run
+        .iterate(vec![a.collect(&nets, 0).unwrap()])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("cover 4 envs, the run has 8"), "{err}");
+    // Truncated bytes are refused, not read.
+    let bytes = b.collect(&nets, 0).unwrap().to_bytes();
+    let err = CollectedRollout::from_bytes(&bytes[..bytes.len() - 3])
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("a PPO rollout") && err.contains("end early"),
+        "{err}"
+    );
 }

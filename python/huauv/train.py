@@ -1,6 +1,8 @@
-"""DSAC training on Ray: the paper's K workers and one central learner, past one machine.
+"""DSAC and PPO training on Ray: the paper's K workers and one central learner, past one
+machine; or PPO's collectors of the native vector env feeding its learner.
 
     python -m huauv.train --ray auto --out runs/NAME --workers 8 --episodes 2500
+    python -m huauv.train --algo ppo --ray auto --out runs/NAME --collectors 4 --envs 256 --env-steps 1000000
 
 Each worker actor holds ``envs_per_actor`` of the run's Rust training workers (a vector of
 environments in one process, stepped with the round's copy of the actor); the learner is a Ray actor holding the Rust learner, the shared replay buffer, the
@@ -17,6 +19,7 @@ Settings are ``huauv train``'s flags with underscores (``episode_steps=2000``, `
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -114,10 +117,11 @@ def _cpus(x: float) -> str:
 
 
 def placement_problem(ask: ResourceAsk, nodes: Sequence[NodeResources], driver_node: str,
-                      can_change_workers: bool = True) -> str | None:
+                      can_change_workers: bool = True, kind: str = "worker") -> str | None:
     """Why `ask` cannot be placed on `nodes` (None: it can), naming what was asked, what the
     cluster has, and the flags that would fit. The learner runs on the driver's node, each worker
-    actor on any one node."""
+    actor on any one node. `kind` "collector": the actors are PPO's collectors (``--collectors``
+    of them, one vector of envs each, so no ``--envs-per-actor``)."""
     for name, value in (("worker_cpus", ask.worker_cpus), ("learner_cpus", ask.learner_cpus),
                         ("learner_gpus", ask.learner_gpus)):
         if value < 0:
@@ -146,14 +150,15 @@ def placement_problem(ask: ResourceAsk, nodes: Sequence[NodeResources], driver_n
         fixes.append(f"`--worker-cpus {share:g}`")
     if fit >= 1:
         per_actor = -(-ask.workers // fit)
-        fixes.append(f"`--envs-per-actor {per_actor}`")
+        if kind == "worker":
+            fixes.append(f"`--envs-per-actor {per_actor}`")
         if can_change_workers:
-            fixes.append(f"`--workers {fit * ask.envs_per_actor}`")
+            fixes.append(f"`--{kind}s {fit * ask.envs_per_actor}`")
     fits = ("It would fit with " + " or ".join(fixes) + " (from Python: the same names with underscores)"
-            if fixes else "No CPU is left for the workers: add nodes, or lower `--learner-cpus`.")
-    return (f"the run asks for {_cpus(ask.total_cpus)}: {n} worker actor(s) of {_cpus(ask.worker_cpus)} each{grouping} "
+            if fixes else f"No CPU is left for the {kind}s: add nodes, or lower `--learner-cpus`.")
+    return (f"the run asks for {_cpus(ask.total_cpus)}: {n} {kind} actor(s) of {_cpus(ask.worker_cpus)} each{grouping} "
             f"and the learner's {_cpus(ask.learner_cpus)} on the driver's node, but {where}, which holds "
-            f"{fit} of the worker actors beside the learner; Ray would wait for the rest forever. {fits}")
+            f"{fit} of the {kind} actors beside the learner; Ray would wait for the rest forever. {fits}")
 
 
 def fit_to_local_cluster(ask: ResourceAsk, cpus: float) -> ResourceAsk:
@@ -178,9 +183,48 @@ def cluster_nodes(ray) -> list[NodeResources]:
             for n in ray.nodes() if n.get("Alive", True)]
 
 
+def fit_to_cluster(ray, ask: ResourceAsk, size_to_fit: bool, can_change_workers: bool,
+                   kind: str = "worker") -> ResourceAsk:
+    """The run's request held against the cluster before any actor starts: Ray would
+    otherwise queue an actor no node can hold, forever and without a word. `size_to_fit`: the
+    cluster is this run's own (``--ray local``), so a request larger than it is shrunk to fit
+    (one line on stderr says so) instead of refused with :class:`PlacementError`."""
+    nodes = cluster_nodes(ray)
+    here = ray.get_runtime_context().get_node_id()
+    problem = placement_problem(ask, nodes, here, can_change_workers, kind)
+    if problem is None:
+        return ask
+    if size_to_fit and len(nodes) == 1 and ask.learner_gpus <= nodes[0].gpus:
+        fitted = fit_to_local_cluster(ask, nodes[0].cpus)
+        if placement_problem(fitted, nodes, here, kind=kind) is None:
+            print(f"huauv.train: the local Ray cluster has {_cpus(nodes[0].cpus)}, the run asks for "
+                  f"{_cpus(ask.total_cpus)} (learner {ask.learner_cpus:g}, {ask.worker_actors} {kind} actor(s) "
+                  f"of {ask.worker_cpus:g}): sized to fit, --learner-cpus {fitted.learner_cpus:g} "
+                  f"--worker-cpus {fitted.worker_cpus:g}", file=sys.stderr, flush=True)
+            return fitted
+    raise PlacementError(problem)
+
+
 def _placement(ray) -> dict[str, Any]:
     """The node an actor runs on and the GPUs Ray lent it."""
     return dict(node=ray.get_runtime_context().get_node_id(), gpu_ids=ray.get_gpu_ids())
+
+
+@contextlib.contextmanager
+def _checkpoint_on_interrupt(ray, learner, actors):
+    """Around a run: on KeyboardInterrupt the `learner()` actor writes a checkpoint first (and
+    says where); whatever happens, the `actors()` are stopped. Callables, as a run replaces its
+    actors when they die."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        try:
+            print(f"interrupted: checkpoint written to {ray.get(learner().checkpoint.remote())}", file=sys.stderr)
+        finally:
+            raise
+    finally:
+        for handle in actors():
+            ray.kill(handle)
 
 
 def _actors(ray):
@@ -278,22 +322,7 @@ class RayTrainer:
         self._start_learner(settings)
 
     def _fit(self, ask: ResourceAsk, size_to_fit: bool, can_change_workers: bool) -> ResourceAsk:
-        """The run's request held against the cluster before any actor starts: Ray would
-        otherwise queue an actor no node can hold, forever and without a word."""
-        nodes = cluster_nodes(self.ray)
-        here = self.ray.get_runtime_context().get_node_id()
-        problem = placement_problem(ask, nodes, here, can_change_workers)
-        if problem is None:
-            return ask
-        if size_to_fit and len(nodes) == 1 and ask.learner_gpus <= nodes[0].gpus:
-            fitted = fit_to_local_cluster(ask, nodes[0].cpus)
-            if placement_problem(fitted, nodes, here) is None:
-                print(f"huauv.train: the local Ray cluster has {_cpus(nodes[0].cpus)}, the run asks for "
-                      f"{_cpus(ask.total_cpus)} (learner {ask.learner_cpus:g}, {ask.worker_actors} worker actor(s) "
-                      f"of {ask.worker_cpus:g}): sized to fit, --learner-cpus {fitted.learner_cpus:g} "
-                      f"--worker-cpus {fitted.worker_cpus:g}", file=sys.stderr, flush=True)
-                return fitted
-        raise PlacementError(problem)
+        return fit_to_cluster(self.ray, ask, size_to_fit, can_change_workers)
 
     def _start_learner(self, settings: dict[str, Any]) -> None:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -348,7 +377,7 @@ class RayTrainer:
         called after each round the learner takes. Ctrl-C writes a checkpoint first, then
         raises KeyboardInterrupt."""
         ray = self.ray
-        try:
+        with _checkpoint_on_interrupt(ray, lambda: self.learner, lambda: [*self.workers, self.learner]):
             while not self.state["done"]:
                 try:
                     if self.mode == "lockstep":
@@ -364,15 +393,6 @@ class RayTrainer:
                     else:
                         raise e
             return Path(ray.get(self.learner.finish.remote()))
-        except KeyboardInterrupt:
-            try:
-                print(f"interrupted: checkpoint written to {ray.get(self.learner.checkpoint.remote())}",
-                      file=sys.stderr)
-            finally:
-                raise
-        finally:
-            for handle in [*self.workers, self.learner]:
-                ray.kill(handle)
 
     def _learner_alive(self) -> bool:
         try:
@@ -456,6 +476,175 @@ class RayTrainer:
                                    learner_gpus=self.learner_gpus))
 
 
+# --- PPO: collectors as Ray actors -------------------------------------------------------------
+# The learner's side of a PPO run (`_huauv.PpoTrainer`: networks, reward scale, GAE, updates,
+# iterations.csv, checkpoints) in one actor on the driver's node; each collector
+# (`_huauv.PpoCollector`: a block of the run's envs on the native vector env) in its own actor.
+# The weights go out once per iteration through the object store; the rollouts come back as bytes
+# and are passed to the learner by reference, not through the driver.
+
+
+def _ppo_actors(ray):
+    @ray.remote(max_restarts=0)
+    class PpoCollectorActor:
+        """One block of the run's envs, stepped with the weights it is sent."""
+
+        def __init__(self, spec_json: str):
+            self.collector = _huauv.PpoCollector(spec_json)
+
+        def rollout(self, weights: bytes) -> bytes:
+            return self.collector.rollout(weights)
+
+        def pid(self) -> int:
+            return os.getpid()
+
+        def placement(self) -> dict[str, Any]:
+            return dict(_placement(ray), first_env=self.collector.first_env, envs=self.collector.envs)
+
+    @ray.remote(max_restarts=0)
+    class PpoLearnerActor:
+        def __init__(self, settings: dict[str, Any]):
+            self.trainer = _huauv.PpoTrainer(**settings)
+            self.taken = 0
+
+        def collector_specs(self, collectors: int) -> list[str]:
+            return self.trainer.collector_specs(collectors)
+
+        @ray.method(num_returns=2)
+        def weights(self) -> tuple[bytes, int]:
+            """The weights and the iteration they are of, as two objects: the driver passes
+            the weights' reference on to the collectors and reads only the iteration."""
+            return self.trainer.weights(), self.trainer.state()["iterations"]
+
+        def iterate(self, *rollouts: bytes) -> dict[str, Any]:
+            self.taken += len(rollouts)
+            self.trainer.iterate(list(rollouts))
+            return self.state()
+
+        def take(self, rollout: bytes) -> dict[str, Any]:
+            self.taken += 1
+            self.trainer.take(rollout)
+            return self.state()
+
+        def state(self) -> dict[str, Any]:
+            return dict(self.trainer.state(), rollouts_taken=self.taken)
+
+        def checkpoint(self) -> str:
+            return self.trainer.checkpoint()
+
+        def pid(self) -> int:
+            return os.getpid()
+
+        def placement(self) -> dict[str, Any]:
+            return _placement(ray)
+
+    return PpoCollectorActor, PpoLearnerActor
+
+
+class PpoRayTrainer:
+    """A PPO run on Ray (``train(algo="ppo")`` runs it to the end): the learner actor and
+    ``collectors`` collector actors, each stepping an equal block of the run's envs. Modes:
+    ``lockstep`` (each iteration the weights go out once, every collector rolls out its envs, the
+    learner takes the rollouts in env order: ``huauv train --algo ppo``'s batches) and ``async``
+    (a collector starts its next rollout at once, with the newest weights it has; the learner
+    makes a batch of the first rollouts to come, the run's envs' worth, and counts those that
+    acted with older weights than its newest, ``stale_rollouts``)."""
+
+    def __init__(self, settings: dict[str, Any], *, mode: str = "lockstep", collectors: int = 1,
+                 worker_cpus: float = 1.0, learner_cpus: float = 1.0, size_to_fit: bool = False):
+        if mode not in ("lockstep", "async"):
+            raise ArgumentError(f"mode `{mode}`: lockstep or async")
+        if not isinstance(collectors, int) or isinstance(collectors, bool) or collectors < 1:
+            raise ArgumentError(f"collectors {collectors!r}: a whole number, at least 1")
+        self.ray = _ray()
+        self.mode = mode
+        self.settings = settings
+        self.envs = _huauv.check_train_ppo(collectors, **settings)
+        ask = ResourceAsk(workers=collectors, envs_per_actor=1, worker_cpus=worker_cpus, learner_cpus=learner_cpus)
+        ask = fit_to_cluster(self.ray, ask, size_to_fit, can_change_workers=True, kind="collector")
+        self.worker_cpus, self.learner_cpus = ask.worker_cpus, ask.learner_cpus
+        self.CollectorActor, self.LearnerActor = _ppo_actors(self.ray)
+        from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+        ray = self.ray
+        # On the driver's node, so that the run folder is where the driver is.
+        here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
+        self.learner = self.LearnerActor.options(num_cpus=self.learner_cpus, scheduling_strategy=here).remote(settings)
+        self.run_dir = Path(settings.get("out") or settings["resume"])
+        specs = ray.get(self.learner.collector_specs.remote(collectors))
+        # Spread over the nodes (best effort): more machines, more env steps.
+        self.collectors = [self.CollectorActor.options(num_cpus=self.worker_cpus, scheduling_strategy="SPREAD")
+                           .remote(spec) for spec in specs]
+        self.state = ray.get(self.learner.state.remote())
+        self.learner_placement = ray.get(self.learner.placement.remote())
+        self.collector_placements = ray.get([c.placement.remote() for c in self.collectors])
+        self._start_steps = self.state["env_steps"]
+        self._wall_s = 0.0
+
+    def run(self, on_iteration=None) -> Path:
+        """To the end of the run; returns the checkpoint's folder. `on_iteration(self)` is
+        called after each iteration the learner makes. Ctrl-C writes a checkpoint first, then
+        raises KeyboardInterrupt."""
+        import time
+
+        ray = self.ray
+        start = time.perf_counter()
+        with _checkpoint_on_interrupt(ray, lambda: self.learner, lambda: [*self.collectors, self.learner]):
+            if self.mode == "lockstep":
+                while not self.state["done"]:
+                    weights, _ = self.learner.weights.remote()
+                    rollouts = [c.rollout.remote(weights) for c in self.collectors]
+                    self.state = ray.get(self.learner.iterate.remote(*rollouts))
+                    if on_iteration is not None:
+                        on_iteration(self)
+                    if _INTERRUPTED.is_set():
+                        raise KeyboardInterrupt
+            else:
+                self._async(on_iteration)
+            self._wall_s = time.perf_counter() - start
+            return self.run_dir / "checkpoint"
+
+    def _publish(self):
+        weights, iteration = self.learner.weights.remote()
+        return weights, self.ray.get(iteration)
+
+    def _async(self, on_iteration) -> None:
+        """Collectors never wait for the learner: each starts its next rollout, with the newest
+        weights, as soon as its last one is in; the learner takes the rollouts as they come, at
+        most 2 x collectors queued (a collector whose rollout would overflow the queue waits)."""
+        ray = self.ray
+        weights, version = self._publish()
+        inflight = {c.rollout.remote(weights): i for i, c in enumerate(self.collectors)}
+        queue: list = []
+        limit = 2 * len(self.collectors)
+        while not self.state["done"]:
+            ready, _ = ray.wait(list(inflight), num_returns=1)
+            i = inflight.pop(ready[0])
+            queue.append(self.learner.take.remote(ready[0]))
+            while len(queue) > limit or (queue and ray.wait(queue, timeout=0)[0]):
+                before = self.state["iterations"]
+                self.state = ray.get(queue.pop(0))
+                if self.state["iterations"] > before and on_iteration is not None:
+                    on_iteration(self)
+                if _INTERRUPTED.is_set():
+                    raise KeyboardInterrupt
+                if self.state["iterations"] > version:
+                    weights, version = self._publish()
+            if not self.state["done"]:
+                inflight[self.collectors[i].rollout.remote(weights)] = i
+        # Rollouts queued after the last iteration are dropped by the learner (counted); those
+        # still being collected are abandoned with their actors.
+        for ref in queue:
+            self.state = ray.get(ref)
+
+    def summary(self) -> dict[str, Any]:
+        steps = self.state["env_steps"] - self._start_steps
+        return dict(self.state, mode=self.mode, collectors=len(self.collectors), wall_s=self._wall_s,
+                    env_steps_per_s=steps / self._wall_s if self._wall_s > 0 else None,
+                    learner=self.learner_placement, collector_placements=self.collector_placements,
+                    resources=dict(worker_cpus=self.worker_cpus, learner_cpus=self.learner_cpus))
+
+
 #: Set by the SIGINT handler that `train` installs: a Ctrl-C is acted on between rounds, where a
 #: checkpoint can be written, not wherever Ray's own code happens to be.
 _INTERRUPTED = threading.Event()
@@ -475,6 +664,8 @@ def train(
     learner_gpus: float = 0.0,
     local_cpus: int | None = None,
     progress: bool = True,
+    algo: str = "dsac",
+    collectors: int | None = None,
     **settings: Any,
 ) -> Path:
     """Trains (``out=``) or resumes (``resume=``) a run with Ray actors; returns the final
@@ -500,9 +691,26 @@ def train(
 
     Faults: a worker actor that dies is replaced, its round's steps lost (counted, never played
     twice); a learner actor that dies is replaced by one resumed from the last checkpoint; Ctrl-C
-    writes a checkpoint and raises KeyboardInterrupt."""
+    writes a checkpoint and raises KeyboardInterrupt.
+
+    ``algo="ppo"``: PPO (``huauv train --algo ppo``'s settings: ``envs``, ``env_steps``,
+    ``config``, ...) with ``collectors`` collector actors (1 by default) of ``worker_cpus`` each,
+    each stepping an equal block of the run's envs; see :class:`PpoRayTrainer` for the two modes.
+    ``lockstep`` writes the run ``huauv train --algo ppo`` writes. Ctrl-C writes a checkpoint; a
+    lost actor ends the run (resume it from its last checkpoint)."""
     settings = {k: str(v) if isinstance(v, Path) else v for k, v in settings.items()}
-    _huauv.check_train(**settings)
+    if algo not in ("dsac", "ppo"):
+        raise ArgumentError(f"algo `{algo}`: dsac or ppo")
+    if algo == "ppo":
+        for name, value, default in (("envs_per_actor", envs_per_actor, 1), ("learner_gpus", learner_gpus, 0.0)):
+            if value != default:
+                raise ArgumentError(f"{name} {value}: a DSAC setting (PPO's learner is on the CPU, and each "
+                                    "collector is one vector of envs; give `collectors`)")
+        _huauv.check_train_ppo(1 if collectors is None else collectors, **settings)
+    elif collectors is not None:
+        raise ArgumentError(f"collectors {collectors}: a setting of algo=\"ppo\" (DSAC's are `workers`)")
+    else:
+        _huauv.check_train(**settings)
     if local_cpus is not None and ray_address != "local":
         raise ArgumentError(f"local_cpus {local_cpus}: only for a cluster started here (ray_address=\"local\")")
     _INTERRUPTED.clear()
@@ -510,6 +718,9 @@ def train(
     if threading.current_thread() is threading.main_thread():
         previous = signal.signal(signal.SIGINT, lambda *_: _INTERRUPTED.set())
     try:
+        if algo == "ppo":
+            return _train_ppo(ray_address, mode, collectors or 1, worker_cpus, learner_cpus, local_cpus, progress,
+                              settings)
         return _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, local_cpus,
                       progress, settings)
     finally:
@@ -517,8 +728,8 @@ def train(
             signal.signal(signal.SIGINT, previous)
 
 
-def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, local_cpus, progress,
-           settings) -> Path:
+def _connect(ray_address, local_cpus) -> bool:
+    """Ray initialised for the run (unless it already is); whether the cluster was started here."""
     ray = _ray()
     started_here = False
     if not ray.is_initialized():
@@ -528,6 +739,42 @@ def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_
         started_here = ray_address == "local"
     if _INTERRUPTED.is_set():
         raise KeyboardInterrupt
+    return started_here
+
+
+def _train_ppo(ray_address, mode, collectors, worker_cpus, learner_cpus, local_cpus, progress, settings) -> Path:
+    started_here = _connect(ray_address, local_cpus)
+    trainer = PpoRayTrainer(settings, mode=mode, collectors=collectors, worker_cpus=worker_cpus,
+                            learner_cpus=learner_cpus, size_to_fit=started_here)
+    bar = None
+    if progress:
+        try:
+            from tqdm import tqdm
+
+            bar = tqdm(total=trainer.state["total_iterations"], initial=trainer.state["iterations"],
+                       unit="iteration", desc=f"train ppo (ray, {mode})")
+        except ImportError:
+            pass
+
+    def show(t: PpoRayTrainer) -> None:
+        if bar is not None:
+            bar.n = t.state["iterations"]
+            last = t.state["last"] or {}
+            bar.set_postfix(env_steps=t.state["env_steps"], mean_return=last.get("mean_return"), refresh=False)
+            bar.refresh()
+
+    try:
+        checkpoint = trainer.run(on_iteration=show)
+    finally:
+        if bar is not None:
+            bar.close()
+    train.last_summary = trainer.summary()  # type: ignore[attr-defined]
+    return checkpoint
+
+
+def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_actor, local_cpus, progress,
+           settings) -> Path:
+    started_here = _connect(ray_address, local_cpus)
     trainer = RayTrainer(settings, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
                          learner_gpus=learner_gpus, envs_per_actor=envs_per_actor, size_to_fit=started_here)
     bar = _bar(progress, settings.get("episodes", 2500), trainer.state["episodes"])
@@ -573,6 +820,10 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--learner-gpus", type=float, default=0.0,
                    help="GPUs reserved for the learner on the driver's node (with --device wgpu)")
     p.add_argument("--mode", choices=["lockstep", "async"], default="lockstep")
+    p.add_argument("--algo", choices=["dsac", "ppo"], default="dsac",
+                   help="dsac (K workers, one replay buffer) or ppo (collectors of the native vector env)")
+    p.add_argument("--collectors", type=int,
+                   help="with --algo ppo: collector actors, each an equal block of the run's --envs (default 1)")
     p.add_argument("--envs-per-actor", type=int, default=1,
                    help="the run's workers per worker actor (a vector of environments in one process)")
     for flag, kind in [("scene", str), ("domain", str), ("episodes", int), ("workers", int), ("seed", int),
@@ -582,7 +833,8 @@ def main(argv: list[str] | None = None) -> None:
                        ("guard-imitation", float), ("behaviour-imitation", float), ("init-actor", Path),
                        ("init-log-std", float), ("actor-frozen-updates", int), ("residual", str), ("range-memory", float),
                        ("range-memory-reach", float), ("range-memory-fill", str),
-                       ("approach-reward", float), ("config", Path), ("device", str)]:
+                       ("approach-reward", float), ("config", Path), ("device", str),
+                       ("envs", int), ("env-steps", int), ("snapshot-every", int)]:
         p.add_argument(f"--{flag}", type=kind)
     p.add_argument("--unguarded", action="store_true")
     args = vars(p.parse_args(argv))
@@ -591,17 +843,19 @@ def main(argv: list[str] | None = None) -> None:
     learner_gpus, local_cpus = args.pop("learner_gpus"), args.pop("local_cpus")
     envs_per_actor = args.pop("envs_per_actor")
     unguarded = args.pop("unguarded")
+    algo, collectors = args.pop("algo"), args.pop("collectors")
     settings = {k: v for k, v in args.items() if v is not None}
     if unguarded:
         settings["guarded"] = False
-    settings["command"] = "python -m huauv.train " + " ".join(sys.argv[1:] if argv is None else argv)
+    if algo == "dsac":
+        settings["command"] = "python -m huauv.train " + " ".join(sys.argv[1:] if argv is None else argv)
     if ray_address == "local":
         # A cluster of this machine only: on loopback (read when Ray is imported).
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         checkpoint = train(ray_address=ray_address, mode=mode, worker_cpus=worker_cpus, learner_cpus=learner_cpus,
                            learner_gpus=learner_gpus, envs_per_actor=envs_per_actor, local_cpus=local_cpus,
-                           **settings)
+                           algo=algo, collectors=collectors, **settings)
     except KeyboardInterrupt:
         sys.exit(130)
     except Error as e:

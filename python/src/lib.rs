@@ -5,6 +5,7 @@
 mod env;
 mod errors;
 mod eval;
+mod ppo;
 mod sense;
 mod train;
 mod vector;
@@ -147,6 +148,9 @@ fn _huauv(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<train::TrainWorker>()?;
     m.add_function(wrap_pyfunction!(train::train_run, m)?)?;
     m.add_function(wrap_pyfunction!(train::check_train, m)?)?;
+    m.add_class::<ppo::PpoTrainer>()?;
+    m.add_class::<ppo::PpoCollector>()?;
+    m.add_function(wrap_pyfunction!(ppo::check_train_ppo, m)?)?;
     m.add_function(wrap_pyfunction!(sense::sense, m)?)?;
     m.add_function(wrap_pyfunction!(sense::sonar_images, m)?)?;
     m.add_function(wrap_pyfunction!(eval::evaluate, m)?)?;

@@ -36,3 +36,21 @@ def has_adapter() -> bool:
     return any(Path(p).exists() for p in ("/usr/share/vulkan/icd.d", "/etc/vulkan/icd.d")) or bool(
         shutil.which("nvidia-smi")
     )
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    """A Ray cluster of two nodes of one CPU each on 127.0.0.1, as `ray start --head` and a second
+    `ray start --address`; the head, the driver's node, also declares one GPU (`ray start
+    --num-gpus 1`), for a learner. Ray itself is imported by the test module (skipped without it)."""
+    import ray
+    from ray.cluster_utils import Cluster
+
+    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "num_gpus": 1})
+    c.add_node(num_cpus=1)
+    ray.init(address=c.address, include_dashboard=False, log_to_driver=False)
+    assert c.address.startswith("127.0.0.1:"), c.address
+    assert len([n for n in ray.nodes() if n["Alive"]]) == 2
+    yield c
+    ray.shutdown()
+    c.shutdown()

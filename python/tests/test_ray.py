@@ -33,22 +33,6 @@ def cli_flags(settings: dict) -> list[str]:
     return [a for k, v in settings.items() for a in (f"--{k.replace('_', '-')}", str(v))]
 
 
-@pytest.fixture(scope="module")
-def cluster():
-    """Two nodes of one CPU each, as `ray start --head` and a second `ray start --address`; the
-    head, the driver's node, also declares one GPU (`ray start --num-gpus 1`), for the learner."""
-    from ray.cluster_utils import Cluster
-
-    c = Cluster(initialize_head=True, head_node_args={"num_cpus": 1, "num_gpus": 1})
-    c.add_node(num_cpus=1)
-    ray.init(address=c.address, include_dashboard=False, log_to_driver=False)
-    assert c.address.startswith("127.0.0.1:"), c.address
-    assert len([n for n in ray.nodes() if n["Alive"]]) == 2
-    yield c
-    ray.shutdown()
-    c.shutdown()
-
-
 def same_actions(run_a: Path, run_b: Path) -> bool:
     env = huauv.MonitoringEnv("env1", "air")
     obs, _ = env.reset(seed=0)

@@ -4,6 +4,7 @@
 //! envs of each block see the world as the sonar would (its sectors only), the rest as the
 //! LiDAR does.
 
+use crate::agents::dsac::NetworkInput;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
@@ -32,14 +33,34 @@ pub(crate) struct EnvSettings {
 }
 
 pub(crate) struct Envs {
+    /// One vector env per scene the envs fall in, in env order.
     blocks: Vec<(VectorEnv, StepBuffers)>,
-    per_scene: usize,
-    /// Per scene, the range sectors the water domain's sonar fills.
+    /// The first (local) env of each block.
+    starts: Vec<usize>,
+    /// Per block, the range sectors the water domain's sonar fills.
     sonar_sectors: Vec<Vec<bool>>,
     /// Per env, whether its observation is narrowed to the sonar's sectors.
     narrowed: Vec<bool>,
     pub(crate) observation_len: usize,
     pub(crate) n_targets: usize,
+}
+
+/// Envs per scene of `config.envs` split evenly over `scenes`, or why they do not split.
+fn per_scene(scenes: &[Scene], config: &EnvSettings) -> Result<usize> {
+    let (envs, learner) = (config.envs, config.learner);
+    if scenes.is_empty() {
+        return Err(Error::State(format!("{learner}: no scene to train in")));
+    }
+    if envs == 0 {
+        return Err(Error::State(format!("{learner}: envs must be at least 1")));
+    }
+    if envs % scenes.len() != 0 {
+        return Err(Error::State(format!(
+            "{learner}: {envs} envs do not split evenly over {} scenes (envs must be a multiple of the scenes)",
+            scenes.len()
+        )));
+    }
+    Ok(envs / scenes.len())
 }
 
 impl Envs {
@@ -51,23 +72,35 @@ impl Envs {
         vehicle: &VehicleParams,
         config: &EnvSettings,
     ) -> Result<Envs> {
-        let (envs, learner) = (config.envs, config.learner);
-        if scenes.is_empty() {
-            return Err(Error::State(format!("{learner}: no scene to train in")));
-        }
-        if envs == 0 {
-            return Err(Error::State(format!("{learner}: envs must be at least 1")));
-        }
-        if envs % scenes.len() != 0 {
+        Envs::block(scenes, domain, vehicle, config, 0..config.envs)
+    }
+
+    /// Envs `range` of the run's `config.envs` (a collector's share): each env is what env
+    /// `range.start + i` of [`Envs::new`]'s batch is (its scene, its narrowed view; a vector
+    /// env's envs play the same episodes whatever their number), here as local env `i`.
+    pub(crate) fn block(
+        scenes: &[Scene],
+        domain: Domain,
+        vehicle: &VehicleParams,
+        config: &EnvSettings,
+        range: std::ops::Range<usize>,
+    ) -> Result<Envs> {
+        let per_scene = per_scene(scenes, config)?;
+        let learner = config.learner;
+        if range.is_empty() || range.end > config.envs {
             return Err(Error::State(format!(
-                "{learner}: {envs} envs do not split evenly over {} scenes (envs must be a multiple of the scenes)",
-                scenes.len()
+                "{learner}: envs {}..{} are not a block of the run's {} envs",
+                range.start, range.end, config.envs
             )));
         }
-        let per_scene = envs / scenes.len();
         let mut blocks = Vec::with_capacity(scenes.len());
+        let mut starts = Vec::with_capacity(scenes.len());
         let mut sonar_sectors = Vec::with_capacity(scenes.len());
-        for scene in scenes {
+        for (k, scene) in scenes.iter().enumerate() {
+            let own = (k * per_scene).max(range.start)..((k + 1) * per_scene).min(range.end);
+            if own.is_empty() {
+                continue;
+            }
             let mut scene = scene.clone();
             if let Some(steps) = config.episode_steps {
                 scene.task.horizon_steps = steps;
@@ -91,11 +124,12 @@ impl Envs {
                 &scene,
                 domain,
                 vehicle,
-                per_scene,
+                own.len(),
                 AutoReset::SameStep,
                 config.threads,
             )?;
             let rows = StepBuffers::for_env(&env);
+            starts.push(own.start - range.start);
             blocks.push((env, rows));
         }
         let (observation_len, n_targets) = (blocks[0].0.observation_len(), blocks[0].0.n_targets());
@@ -112,10 +146,10 @@ impl Envs {
                 )));
             }
         }
-        // Spread evenly through each block: env j is narrowed when the running share
+        // Spread evenly through each scene's block: env j is narrowed when the running share
         // floor((j + 1) f) steps up.
         let f = config.narrow_view_fraction as f64;
-        let narrowed = (0..envs)
+        let narrowed = range
             .map(|i| {
                 let j = (i % per_scene) as f64;
                 ((j + 1.0) * f).floor() > (j * f).floor()
@@ -123,7 +157,7 @@ impl Envs {
             .collect();
         Ok(Envs {
             blocks,
-            per_scene,
+            starts,
             sonar_sectors,
             narrowed,
             observation_len,
@@ -131,27 +165,79 @@ impl Envs {
         })
     }
 
+    /// The observation length and targets' count of the run's envs, from one env per scene
+    /// (a learner that steps no envs itself sizes its networks by it), or why the scenes do
+    /// not go together.
+    pub(crate) fn shape(
+        scenes: &[Scene],
+        domain: Domain,
+        vehicle: &VehicleParams,
+        config: &EnvSettings,
+    ) -> Result<(usize, usize)> {
+        let per_scene = per_scene(scenes, config)?;
+        let one_each = EnvSettings {
+            threads: 1,
+            ..config.clone()
+        };
+        let mut shape = None;
+        for k in 0..scenes.len() {
+            let first = k * per_scene;
+            let envs = Envs::block(scenes, domain, vehicle, &one_each, first..first + 1)?;
+            let this = (envs.observation_len, envs.n_targets);
+            match shape {
+                None => shape = Some(this),
+                Some(first) if first != this => {
+                    return Err(Error::State(format!(
+                        "{}: scene {k} gives {} observation values for {} targets, scene 0 {} for {}; one network cannot take both",
+                        config.learner, this.0, this.1, first.0, first.1
+                    )));
+                }
+                Some(_) => {}
+            }
+        }
+        shape.ok_or_else(|| Error::State(format!("{}: no scene to train in", config.learner)))
+    }
+
+    /// The number of envs.
+    pub(crate) fn len(&self) -> usize {
+        self.narrowed.len()
+    }
+
+    /// The block env `i` is in and its row there.
+    fn locate(&self, i: usize) -> (usize, usize) {
+        let k = self.starts.partition_point(|&s| s <= i) - 1;
+        (k, i - self.starts[k])
+    }
+
+    /// Block `k`'s envs, as a range of env indices.
+    fn span(&self, k: usize) -> std::ops::Range<usize> {
+        self.starts[k]..self.starts.get(k + 1).copied().unwrap_or(self.len())
+    }
+
     /// Resets env `i` with `seeds[i]`.
     pub(crate) fn reset(&mut self, seeds: &[Option<u64>]) -> Result<()> {
-        let per = self.per_scene;
-        for (k, (env, rows)) in self.blocks.iter_mut().enumerate() {
-            env.reset(&seeds[k * per..(k + 1) * per], rows.rows())?;
+        for k in 0..self.blocks.len() {
+            let span = self.span(k);
+            let (env, rows) = &mut self.blocks[k];
+            env.reset(&seeds[span], rows.rows())?;
         }
         Ok(())
     }
 
     /// Steps env `i` with `actions[2i..2i + 2]` (unit actions).
     pub(crate) fn step(&mut self, actions: &[f32]) -> Result<()> {
-        let per = self.per_scene;
-        for (k, (env, rows)) in self.blocks.iter_mut().enumerate() {
-            env.step(&actions[2 * k * per..2 * (k + 1) * per], rows.rows())?;
+        for k in 0..self.blocks.len() {
+            let span = self.span(k);
+            let (env, rows) = &mut self.blocks[k];
+            env.step(&actions[2 * span.start..2 * span.end], rows.rows())?;
         }
         Ok(())
     }
 
     /// The buffers env `i`'s last step wrote, and its row in them.
     pub(crate) fn row(&self, i: usize) -> (&StepBuffers, usize) {
-        (&self.blocks[i / self.per_scene].1, i % self.per_scene)
+        let (k, j) = self.locate(i);
+        (&self.blocks[k].1, j)
     }
 
     /// Env `i`'s raw observation as its policy sees it: the sectors the sonar does not fill
@@ -160,12 +246,41 @@ impl Envs {
         if !self.narrowed[i] {
             return;
         }
-        let seen = &self.sonar_sectors[i / self.per_scene];
+        let seen = &self.sonar_sectors[self.locate(i).0];
         let start = observation.len() - seen.len();
         for (v, &seen) in observation[start..].iter_mut().zip(seen) {
             if !seen {
                 *v = 1.0;
             }
+        }
+    }
+
+    /// The networks' inputs (`input`'s mapping of each env's view) of the raw observations
+    /// `raw` of envs `first..`, in order, appended to `out`.
+    pub(crate) fn network_inputs(
+        &self,
+        first: usize,
+        raw: &[f32],
+        input: &NetworkInput,
+        out: &mut Vec<f32>,
+    ) {
+        let mut row = Vec::with_capacity(self.observation_len);
+        for (k, chunk) in raw.chunks_exact(self.observation_len).enumerate() {
+            row.clear();
+            row.extend_from_slice(chunk);
+            self.view(first + k, &mut row);
+            input.apply(&mut row, self.n_targets);
+            out.extend_from_slice(&row);
+        }
+    }
+
+    /// Every env's network input after the last reset or step, in env order, into `out`.
+    pub(crate) fn current_inputs(&self, input: &NetworkInput, out: &mut Vec<f32>) {
+        out.clear();
+        let mut first = 0;
+        for block in self.observations() {
+            self.network_inputs(first, block, input, out);
+            first += block.len() / self.observation_len;
         }
     }
 

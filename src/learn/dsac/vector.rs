@@ -301,27 +301,8 @@ pub fn train(
     let mut last_stats = UpdateStats::default();
     let plain = learner.device.clone().without_autodiff();
 
-    // The networks' inputs of raw observations of envs `first..`, in order.
-    let map_rows = |envs: &Envs, first: usize, raw: &[f32], out: &mut Vec<f32>| {
-        let mut row = Vec::with_capacity(obs_len);
-        for (k, chunk) in raw.chunks_exact(obs_len).enumerate() {
-            row.clear();
-            row.extend_from_slice(chunk);
-            envs.view(first + k, &mut row);
-            input.apply(&mut row, targets);
-            out.extend_from_slice(&row);
-        }
-    };
-    let observe_all = |envs: &Envs, out: &mut Vec<f32>| {
-        out.clear();
-        let mut first = 0;
-        for block in envs.observations() {
-            map_rows(envs, first, block, out);
-            first += block.len() / obs_len;
-        }
-    };
     let mut current = Vec::with_capacity(n * d);
-    observe_all(&envs, &mut current);
+    envs.current_inputs(&input, &mut current);
     let mut next = Vec::with_capacity(n * d);
     let mut finals = Vec::with_capacity(d);
     let mut actions = vec![0.0f32; 2 * n];
@@ -356,7 +337,7 @@ pub fn train(
             record.env_s += clock.elapsed().as_secs_f64();
 
             let clock = Instant::now();
-            observe_all(&envs, &mut next);
+            envs.current_inputs(&input, &mut next);
             for i in 0..n {
                 let (rows, j) = envs.row(i);
                 let reward = rows.rewards[j];
@@ -370,10 +351,10 @@ pub fn train(
                 // transition's is the last one, before the reset.
                 let next_obs = if ended {
                     finals.clear();
-                    map_rows(
-                        &envs,
+                    envs.network_inputs(
                         i,
                         &rows.final_observations[j * obs_len..(j + 1) * obs_len],
+                        &input,
                         &mut finals,
                     );
                     &finals[..]

@@ -143,6 +143,17 @@ pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)>
     Ok((learner, state.progress, state.reward_scale))
 }
 
+/// The settings of the PPO checkpoint in `dir` (what a resumed run trains with).
+pub(super) fn settings(dir: &Path) -> Result<PpoConfig> {
+    let origin = dir.join(STATE_FILE);
+    if trained_by(dir)? != ALGO {
+        return Err(corrupt(&origin, "not a PPO checkpoint"));
+    }
+    let (state, _) = read_state::<PpoState>(dir)?;
+    state.ppo.validate(&origin.display().to_string())?;
+    Ok(state.ppo)
+}
+
 /// Writes just the actor and the policy header of the checkpoint in `checkpoint_dir` (a
 /// policy to ship, e.g. in `assets/policies/`): PPO's settings and counters stay, saying how
 /// it was made; the critic, the optimisers and the reward scale, which only a resumed run

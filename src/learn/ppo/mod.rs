@@ -5,40 +5,42 @@
 //! actor (so a trained PPO run is a `ppo:FOLDER` policy that every command loads),
 //! and a truncated episode bootstraps from the critic's value of its last observation.
 //!
-//! The loop acts on the whole batch of envs in one network call (actor and critic on burn's
-//! plain device), steps the vector env in one call, and updates on the rollout. Each phase is
-//! timed, so `huauv bench train --algo ppo` can say where the time goes.
+//! The loop is in two parts that share nothing but weights and rollouts: the collector
+//! ([`collector`]: a block of envs, acting on the whole block in one network call with actor and
+//! critic on burn's plain device, stepping the vector env in one call) and the learner's side
+//! ([`run`]: reward scale, GAE, the update, the log and the checkpoints). `huauv train --algo
+//! ppo` runs one collector of all the envs beside the learner in one process; the Python
+//! package's Ray trainer runs several in Ray actors. Each phase is timed, so `huauv bench
+//! train --algo ppo` can say where the time goes.
 
 pub mod checkpoint;
+pub mod collector;
 pub mod config;
 pub mod gae;
 pub mod loss;
+pub mod run;
 
 pub use checkpoint::PpoProgress;
+pub use collector::{ActingWeights, CollectedRollout, CollectorSpec, PpoCollector};
 pub use config::PpoConfig;
 pub use gae::advantages;
 pub use loss::{LossTerms, ppo_loss};
-
-use std::path::PathBuf;
-use std::time::Instant;
+pub use run::{
+    ITERATIONS_FILE, IterationRecord, PpoOptions, PpoOutcome, PpoRun, PpoSettings, SNAPSHOTS_DIR,
+    train,
+};
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
-use rand::RngExt;
 use rand::seq::SliceRandom;
-use rand_distr::StandardNormal;
 use serde::Serialize;
 
 use crate::agents::dsac::nets::{Actor, log_tanh_derivative};
 use crate::agents::dsac::{DsacConfig, NetworkInput};
-use crate::csv_io::{Appender, Fixed, Shortest};
 use crate::error::{Error, Result};
 use crate::learn::dsac::params::seeded_parameters;
-use crate::learn::vector_envs::Envs;
-use crate::physics::VehicleParams;
-use crate::scene::{Domain, Scene};
 
 const HALF_LN_2PI: f32 = 0.918_938_5;
 
@@ -114,7 +116,7 @@ fn softplus(x: f32) -> f32 {
 }
 
 /// One rollout, time-major (`t * envs + i`).
-#[derive(Default)]
+#[derive(Debug, Default, PartialEq)]
 pub struct Rollout {
     pub envs: usize,
     pub inputs: Vec<f32>,
@@ -172,6 +174,40 @@ impl Rollout {
 
     pub fn is_empty(&self) -> bool {
         self.rewards.is_empty()
+    }
+
+    /// The rollouts `parts`, each of its own envs over the same steps, side by side as one
+    /// (their envs in the order given), time-major as every rollout is.
+    fn side_by_side(parts: &[&Rollout]) -> Result<Rollout> {
+        let steps = parts.first().map_or(0, |p| p.len() / p.envs.max(1));
+        if let Some(p) = parts.iter().find(|p| p.len() != steps * p.envs) {
+            return Err(Error::State(format!(
+                "ppo: rollouts of {} and {} steps cannot make one batch",
+                steps,
+                p.len() / p.envs.max(1)
+            )));
+        }
+        let mut out = Rollout::default();
+        out.clear(parts.iter().map(|p| p.envs).sum());
+        for t in 0..steps {
+            for p in parts {
+                let rows = t * p.envs..(t + 1) * p.envs;
+                let d = p.inputs.len() / p.len().max(1);
+                out.inputs
+                    .extend_from_slice(&p.inputs[rows.start * d..rows.end * d]);
+                out.pre_tanh
+                    .extend_from_slice(&p.pre_tanh[2 * rows.start..2 * rows.end]);
+                out.log_probs.extend_from_slice(&p.log_probs[rows.clone()]);
+                out.values.extend_from_slice(&p.values[rows.clone()]);
+                out.rewards.extend_from_slice(&p.rewards[rows.clone()]);
+                out.ended.extend_from_slice(&p.ended[rows.clone()]);
+                out.end_values.extend_from_slice(&p.end_values[rows]);
+            }
+        }
+        for p in parts {
+            out.last_values.extend_from_slice(&p.last_values);
+        }
+        Ok(out)
     }
 }
 
@@ -442,6 +478,21 @@ impl RewardScale {
         }
     }
 
+    /// The rewards of a rollout of envs `first_env..` (time-major, `ended` beside them)
+    /// scaled in place, step by step, each step's envs in order.
+    fn scale_rewards(
+        &mut self,
+        rewards: &mut [f32],
+        ended: &[bool],
+        first_env: usize,
+        envs: usize,
+        clip: f32,
+    ) {
+        for (k, (reward, &ended)) in rewards.iter_mut().zip(ended).enumerate() {
+            *reward = self.scale(first_env + k % envs.max(1), *reward, ended, clip);
+        }
+    }
+
     /// `reward` scaled, then held in `[-clip, clip]` when `clip > 0`.
     fn scale(&mut self, env: usize, reward: f32, ended: bool, clip: f32) -> f32 {
         let g = self.returns[env] * self.gamma + reward as f64;
@@ -464,101 +515,6 @@ impl RewardScale {
     }
 }
 
-/// What `huauv train --algo ppo` is given.
-#[derive(Clone, Debug)]
-pub struct PpoOptions {
-    /// The scenes trained in, `envs / scenes` envs each (the envs must split evenly).
-    pub scenes: Vec<Scene>,
-    pub domain: Domain,
-    pub vehicle: VehicleParams,
-    pub config: PpoConfig,
-    /// Environment steps to train for (rounded up to whole rollouts).
-    pub env_steps: u64,
-    /// The run folder: `iterations.csv` and the checkpoint, which is the policy
-    /// (`dsac:FOLDER` loads it).
-    pub out: Option<PathBuf>,
-    /// Go on from the checkpoint in `out` (its settings, not `config`'s, hold; `env_steps`
-    /// counts the steps it has done).
-    pub resume: bool,
-    /// A checkpoint every this many rollouts (0: only at the end).
-    pub checkpoint_every: u64,
-    /// A policy folder every this many rollouts (0: none), `snapshots/<env steps>/` in the
-    /// run folder: what selection on validation seeds and the learning curves score.
-    pub snapshot_every: u64,
-}
-
-/// The run folder's snapshots: one policy folder per `snapshot_every` rollouts, named by the
-/// environment steps done (zero-padded, so they sort).
-pub const SNAPSHOTS_DIR: &str = "snapshots";
-
-/// One iteration: a rollout and the update on it.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct IterationRecord {
-    pub iteration: u64,
-    pub env_steps: u64,
-    /// Episodes that ended in this rollout, their mean (unscaled) return and collisions.
-    pub episodes: u64,
-    pub mean_return: f64,
-    pub collisions: u64,
-    pub update: UpdateRecord,
-    /// Wall time of the iteration's phases (s): stepping the envs, the network calls while
-    /// acting, the update.
-    pub env_s: f64,
-    pub inference_s: f64,
-    pub update_s: f64,
-}
-
-impl IterationRecord {
-    /// Environment steps per second of the whole iteration.
-    pub fn consumed_per_s(&self, steps: u64) -> f64 {
-        steps as f64 / (self.env_s + self.inference_s + self.update_s).max(1e-9)
-    }
-}
-
-/// The run's log, a row per rollout.
-pub const ITERATIONS_FILE: &str = "iterations.csv";
-
-const ITERATIONS_HEADER: [&str; 13] = [
-    "iteration",
-    "env_steps",
-    "episodes",
-    "mean_return",
-    "collisions",
-    "policy_loss",
-    "value_loss",
-    "entropy",
-    "approx_kl",
-    "clip_fraction",
-    "env_s",
-    "inference_s",
-    "update_s",
-];
-
-#[derive(Serialize)]
-struct IterationRow {
-    iteration: u64,
-    env_steps: u64,
-    episodes: u64,
-    mean_return: Fixed<4>,
-    collisions: u64,
-    policy_loss: Shortest<f32>,
-    value_loss: Shortest<f32>,
-    entropy: Shortest<f32>,
-    approx_kl: Shortest<f32>,
-    clip_fraction: Shortest<f32>,
-    env_s: Fixed<4>,
-    inference_s: Fixed<4>,
-    update_s: Fixed<4>,
-}
-
-/// What a run did.
-pub struct PpoOutcome {
-    /// The iterations this call ran.
-    pub iterations: Vec<IterationRecord>,
-    pub learner: PpoLearner,
-    pub progress: PpoProgress,
-}
-
 /// The DSAC settings that describe a PPO actor to the policy reader: its width, and the
 /// default input mapping it was trained on, bare.
 fn policy_settings(config: &PpoConfig) -> DsacConfig {
@@ -573,275 +529,11 @@ fn policy_settings(config: &PpoConfig) -> DsacConfig {
     }
 }
 
-/// Trains until `options.env_steps` environment steps are done (a resumed run counts the
-/// ones it has); `on_iteration` sees each iteration.
-pub fn train(
-    options: &PpoOptions,
-    on_iteration: &mut dyn FnMut(&IterationRecord),
-) -> Result<PpoOutcome> {
-    let ckpt_dir = options
-        .out
-        .as_ref()
-        .map(|out| out.join(crate::agents::dsac::policy_file::CHECKPOINT_DIR));
-    let resumed = match (&ckpt_dir, options.resume) {
-        (Some(dir), true) => Some(checkpoint::load(dir)?),
-        (None, true) => {
-            return Err(Error::State(
-                "ppo: resume needs the run folder (out)".into(),
-            ));
-        }
-        (Some(dir), false) if dir.exists() => {
-            return Err(Error::State(format!(
-                "ppo: {} already holds a checkpoint; resume it or give a new folder",
-                dir.display()
-            )));
-        }
-        // A log without a checkpoint is another run's: appending would mix the two.
-        (Some(dir), false) if dir.with_file_name(ITERATIONS_FILE).exists() => {
-            return Err(Error::State(format!(
-                "ppo: {} already holds a run ({ITERATIONS_FILE}); give a new folder",
-                dir.with_file_name("").display()
-            )));
-        }
-        _ => None,
-    };
-    let cfg = match &resumed {
-        Some((learner, _, _)) => learner.config.clone(),
-        None => options.config.clone(),
-    };
-    cfg.validate("ppo")?;
-    let mut envs = Envs::new(
-        &options.scenes,
-        options.domain,
-        &options.vehicle,
-        &cfg.env_settings(),
-    )?;
-    let n = cfg.envs;
-    let input = NetworkInput::of(&policy_settings(&cfg));
-    let (obs_len, targets) = (envs.observation_len, envs.n_targets);
-    let d = input.input_len(obs_len, targets);
-    let (mut learner, start, mut scale) = match resumed {
-        Some((learner, progress, scale)) => {
-            if learner.obs_dim != d {
-                return Err(Error::State(format!(
-                    "ppo: the checkpoint's networks take {} inputs, this scene's observation gives {d}",
-                    learner.obs_dim
-                )));
-            }
-            (learner, progress, scale)
-        }
-        None => (
-            PpoLearner::new(cfg.clone(), d),
-            PpoProgress::default(),
-            RewardScale::new(n, cfg.gamma),
-        ),
-    };
-    // Every stream, and the envs' first episodes, from the seed and the iteration the run
-    // starts at: a resumed run is reproducible from its checkpoint.
-    let key = cfg.seed ^ crate::rng::mix64(start.iterations ^ 0x9970);
-    let seeds: Vec<Option<u64>> = (0..n)
-        .map(|i| Some(crate::rng::mix64(key ^ crate::rng::mix64(i as u64 ^ 0x990))))
-        .collect();
-    envs.reset(&seeds)?;
-    let mut noise = crate::rng::stream(key, "ppo/actions");
-    let mut shuffle = crate::rng::stream(key, "ppo/minibatches");
-    let mut log = match &options.out {
-        Some(out) => {
-            std::fs::create_dir_all(out).map_err(|source| Error::Io {
-                path: out.clone(),
-                action: "create folder",
-                source,
-            })?;
-            let path = out.join(ITERATIONS_FILE);
-            if options.resume {
-                crate::csv_io::truncate_log(&path, start.iterations)?;
-            }
-            Some(Appender::open(path, &ITERATIONS_HEADER)?)
-        }
-        None => None,
-    };
-    let per_iteration = cfg.batch_size() as u64;
-    let iterations = options.env_steps.div_ceil(per_iteration).max(1);
-    let mut progress = start;
-    let notes = format!(
-        "PPO, from the task's reward alone (no teacher, no guard); {} envs x {} steps per rollout, seed {}",
-        cfg.envs, cfg.rollout_steps, cfg.seed
-    );
-    let mut rollout = Rollout::default();
-    let mut records = Vec::new();
-    // The networks' inputs of raw observations of envs `first..`, in order.
-    let map_rows = |envs: &Envs, first: usize, raw: &[f32], out: &mut Vec<f32>| {
-        let mut row = Vec::with_capacity(obs_len);
-        for (k, chunk) in raw.chunks_exact(obs_len).enumerate() {
-            row.clear();
-            row.extend_from_slice(chunk);
-            envs.view(first + k, &mut row);
-            input.apply(&mut row, targets);
-            out.extend_from_slice(&row);
-        }
-    };
-    let observe_all = |envs: &Envs, out: &mut Vec<f32>| {
-        out.clear();
-        let mut first = 0;
-        for block in envs.observations() {
-            map_rows(envs, first, block, out);
-            first += block.len() / obs_len;
-        }
-    };
-    let mut current = Vec::with_capacity(n * d);
-    observe_all(&envs, &mut current);
-    let mut actions = vec![0.0f32; 2 * n];
-    for iteration in start.iterations..iterations {
-        let lr = if cfg.anneal_lr {
-            cfg.lr * (1.0 - iteration as f64 / iterations as f64)
-        } else {
-            cfg.lr
-        };
-        let mut record = IterationRecord {
-            iteration,
-            env_steps: progress.env_steps + per_iteration,
-            ..Default::default()
-        };
-        let mut return_sum = 0.0f64;
-        rollout.clear(n);
-        let nets = learner.acting_nets();
-        for _ in 0..cfg.rollout_steps {
-            let clock = Instant::now();
-            let acted = nets.act(&current, n);
-            for i in 0..n {
-                let mut pre = [0.0f32; 2];
-                for k in 0..2 {
-                    let eps: f32 = noise.sample(StandardNormal);
-                    pre[k] = acted.mean[i * 2 + k] + acted.log_std[i * 2 + k].exp() * eps;
-                    actions[i * 2 + k] = pre[k].tanh();
-                }
-                let lp = log_prob_of(
-                    &acted.mean[i * 2..i * 2 + 2],
-                    &acted.log_std[i * 2..i * 2 + 2],
-                    &pre,
-                );
-                rollout.pre_tanh.extend_from_slice(&pre);
-                rollout.log_probs.push(lp);
-            }
-            rollout.inputs.extend_from_slice(&current);
-            rollout.values.extend_from_slice(&acted.values);
-            record.inference_s += clock.elapsed().as_secs_f64();
-
-            let clock = Instant::now();
-            envs.step(&actions)?;
-            record.env_s += clock.elapsed().as_secs_f64();
-
-            let clock = Instant::now();
-            let mut cut_off = Vec::new();
-            for i in 0..n {
-                let (rows, j) = envs.row(i);
-                let ended = rows.terminated[j] || rows.truncated[j];
-                let reward = rows.rewards[j];
-                if !reward.is_finite() {
-                    return Err(Error::State(format!(
-                        "ppo: env {i} gave a non-finite reward ({reward}) in iteration {iteration}"
-                    )));
-                }
-                rollout.rewards.push(if cfg.normalize_rewards {
-                    scale.scale(i, reward, ended, cfg.reward_clip)
-                } else {
-                    reward
-                });
-                rollout.ended.push(ended);
-                rollout.end_values.push(0.0);
-                if rows.truncated[j] && !rows.terminated[j] {
-                    cut_off.push(i);
-                }
-                if rows.episode_done[j] {
-                    record.episodes += 1;
-                    return_sum += rows.episode_return[j];
-                    record.collisions += rows.final_info.collided[j] as u64;
-                }
-            }
-            if !cut_off.is_empty() {
-                let mut finals = Vec::with_capacity(cut_off.len() * d);
-                for &i in &cut_off {
-                    let (rows, j) = envs.row(i);
-                    map_rows(
-                        &envs,
-                        i,
-                        &rows.final_observations[j * obs_len..(j + 1) * obs_len],
-                        &mut finals,
-                    );
-                }
-                let values = nets.values(&finals, cut_off.len());
-                let base = rollout.end_values.len() - n;
-                for (&i, v) in cut_off.iter().zip(values) {
-                    rollout.end_values[base + i] = v;
-                }
-            }
-            observe_all(&envs, &mut current);
-            record.inference_s += clock.elapsed().as_secs_f64();
-        }
-        rollout.check_finite(iteration)?;
-        let clock = Instant::now();
-        rollout.last_values = nets.values(&current, n);
-        record.inference_s += clock.elapsed().as_secs_f64();
-
-        let clock = Instant::now();
-        record.update = learner.update(&rollout, lr, &mut shuffle, Some((input, targets)));
-        record.update_s = clock.elapsed().as_secs_f64();
-        if !(record.update.policy_loss.is_finite() && record.update.value_loss.is_finite()) {
-            return Err(Error::State(format!(
-                "ppo: the loss became non-finite in iteration {iteration} (policy {}, value {}); lower lr",
-                record.update.policy_loss, record.update.value_loss
-            )));
-        }
-        record.mean_return = if record.episodes > 0 {
-            return_sum / record.episodes as f64
-        } else {
-            f64::NAN
-        };
-        progress.iterations = iteration + 1;
-        progress.env_steps += per_iteration;
-        progress.episodes += record.episodes;
-        if let Some(log) = log.as_mut() {
-            let u = &record.update;
-            log.append(&IterationRow {
-                iteration,
-                env_steps: record.env_steps,
-                episodes: record.episodes,
-                mean_return: Fixed(record.mean_return),
-                collisions: record.collisions,
-                policy_loss: Shortest(u.policy_loss),
-                value_loss: Shortest(u.value_loss),
-                entropy: Shortest(u.entropy),
-                approx_kl: Shortest(u.approx_kl),
-                clip_fraction: Shortest(u.clip_fraction),
-                env_s: Fixed(record.env_s),
-                inference_s: Fixed(record.inference_s),
-                update_s: Fixed(record.update_s),
-            })?;
-        }
-        let last = iteration + 1 == iterations;
-        let every = |k: u64| k > 0 && progress.iterations % k == 0;
-        let snapshot = every(options.snapshot_every);
-        if let Some(out) = &options.out
-            && (last || snapshot || every(options.checkpoint_every))
-        {
-            let dir = checkpoint::save(out, &learner, progress, &scale, &notes)?;
-            if snapshot {
-                let name = format!("{:012}", progress.env_steps);
-                checkpoint::export_policy(
-                    &dir,
-                    &out.join(SNAPSHOTS_DIR).join(name),
-                    &format!("snapshot at {} env steps", progress.env_steps),
-                )?;
-            }
-        }
-        on_iteration(&record);
-        records.push(record);
-    }
-    Ok(PpoOutcome {
-        iterations: records,
-        learner,
-        progress,
-    })
+/// The key of a run's random streams (action noise, minibatches, the envs' first episodes):
+/// its seed and the iteration it starts at, so that a resumed run is reproducible from its
+/// checkpoint.
+fn stream_key(seed: u64, start_iteration: u64) -> u64 {
+    seed ^ crate::rng::mix64(start_iteration ^ 0x9970)
 }
 
 #[cfg(test)]

@@ -1,0 +1,541 @@
+//! PPO's collector: a block of the run's envs (a [`Envs`] of envs `first_env..first_env +
+//! envs`), acting with the actor's and the critic's weights of one iteration and filling a
+//! [`Rollout`] of its envs, with the critic's values at truncations and after the last step
+//! (GAE's bootstrap). The learner's side ([`super::run::PpoRun`]) takes the collectors'
+//! rollouts, scales their rewards, and updates. `huauv train --algo ppo` runs one collector of
+//! all the envs in its own process; the Python package's Ray trainer runs several, each in a
+//! Ray actor, and sends weights and rollouts between them as bytes
+//! ([`ActingWeights::to_bytes`], [`CollectedRollout::to_bytes`]).
+//!
+//! A collector of envs `a..b` is what envs `a..b` of the one-process run are, bit for bit: each
+//! env plays the same episodes in a vector env of any size, its episodes' seeds are those of
+//! its index in the run, and each step draws the whole run's action noise, in env order, and
+//! uses its envs' share of it (a few thousand normal draws a step, against milliseconds of
+//! physics), so the noise an env sees does not depend on how the envs are split.
+
+use std::ops::Range;
+use std::time::Instant;
+
+use burn::prelude::*;
+use rand::RngExt;
+use rand_distr::StandardNormal;
+use serde::{Deserialize, Serialize};
+
+use super::{ActerNets, PpoConfig, Rollout, ValueNet, log_prob_of, policy_settings, stream_key};
+use crate::agents::dsac::NetworkInput;
+use crate::agents::dsac::nets::Actor;
+use crate::error::{Error, Result};
+use crate::learn::dsac::checkpoint::network_bytes;
+use crate::learn::vector_envs::Envs;
+use crate::physics::VehicleParams;
+use crate::rng::SimRng;
+use crate::scene::{Domain, Scene};
+
+/// What a collector is built from: the run's scenes, domain, vehicle and settings, its block
+/// of the run's envs, and the iteration the run starts at (its streams are keyed by it, as a
+/// resumed run's are).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CollectorSpec {
+    pub scenes: Vec<Scene>,
+    pub domain: Domain,
+    pub vehicle: VehicleParams,
+    pub config: PpoConfig,
+    pub first_env: usize,
+    pub envs: usize,
+    pub start_iteration: u64,
+}
+
+impl CollectorSpec {
+    /// The spec of each of `collectors` collectors, in env order: the run's envs cut into
+    /// equal blocks (equal, so that a batch of any `collectors` rollouts in async mode is one
+    /// rollout's worth of envs), or why they do not cut evenly.
+    pub fn blocks(
+        scenes: &[Scene],
+        domain: Domain,
+        vehicle: &VehicleParams,
+        config: &PpoConfig,
+        start_iteration: u64,
+        collectors: usize,
+    ) -> Result<Vec<CollectorSpec>> {
+        let per = collector_envs(config, collectors)?;
+        Ok((0..collectors)
+            .map(|c| CollectorSpec {
+                scenes: scenes.to_vec(),
+                domain,
+                vehicle: vehicle.clone(),
+                config: config.clone(),
+                first_env: c * per,
+                envs: per,
+                start_iteration,
+            })
+            .collect())
+    }
+
+    fn range(&self) -> Range<usize> {
+        self.first_env..self.first_env + self.envs
+    }
+}
+
+/// Envs per collector of `collectors` collectors, or why the run's envs do not split evenly.
+pub fn collector_envs(config: &PpoConfig, collectors: usize) -> Result<usize> {
+    if collectors == 0 || config.envs % collectors != 0 {
+        return Err(Error::Invalid {
+            origin: "ppo".into(),
+            field: "collectors".into(),
+            message: format!(
+                "{collectors} collectors do not split the run's {} envs evenly (give a divisor of envs)",
+                config.envs
+            ),
+        });
+    }
+    Ok(config.envs / collectors)
+}
+
+/// An episode that ended in a rollout: the step it ended at, its env (the run's index), its
+/// (unscaled) return and whether it ended in a collision.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EpisodeEnd {
+    pub step: u32,
+    pub env: u32,
+    pub episode_return: f64,
+    pub collided: bool,
+}
+
+/// One collector's rollout of its envs (rewards as the task gave them; the learner scales
+/// them), the iteration whose weights acted, its episodes and its time.
+#[derive(Debug, Default, PartialEq)]
+pub struct CollectedRollout {
+    pub first_env: usize,
+    /// The iteration whose actor and critic acted (the learner's `iterations` when it
+    /// published them): older than the learner's newest in async mode, a stale rollout.
+    pub actor_iteration: u64,
+    pub rollout: Rollout,
+    pub episodes: Vec<EpisodeEnd>,
+    /// Wall time (s) stepping the envs, and in network calls.
+    pub env_s: f64,
+    pub inference_s: f64,
+}
+
+/// The acting networks of one iteration as the learner sends them to its collectors.
+pub struct ActingWeights {
+    pub iteration: u64,
+    pub obs_dim: usize,
+    pub hidden: usize,
+    /// Burn's records of the actor and the critic.
+    pub actor: Vec<u8>,
+    pub critic: Vec<u8>,
+}
+
+const WEIGHTS_MAGIC: &[u8; 8] = b"HUPPOW01";
+const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR01";
+
+impl ActingWeights {
+    pub(super) fn of(learner: &super::PpoLearner, iteration: u64) -> Result<ActingWeights> {
+        Ok(ActingWeights {
+            iteration,
+            obs_dim: learner.obs_dim,
+            hidden: learner.config.hidden,
+            actor: network_bytes(&learner.actor, "the actor")?,
+            critic: network_bytes(&learner.critic, "the critic")?,
+        })
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let mut w = Writer(Vec::with_capacity(
+            self.actor.len() + self.critic.len() + 64,
+        ));
+        w.0.extend_from_slice(WEIGHTS_MAGIC);
+        w.u64(self.iteration);
+        w.u64(self.obs_dim as u64);
+        w.u64(self.hidden as u64);
+        w.blob(&self.actor);
+        w.blob(&self.critic);
+        w.0
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<ActingWeights> {
+        let mut r = Reader::new(bytes, WEIGHTS_MAGIC, "PPO weights")?;
+        let weights = ActingWeights {
+            iteration: r.u64()?,
+            obs_dim: r.u64()? as usize,
+            hidden: r.u64()? as usize,
+            actor: r.blob()?.to_vec(),
+            critic: r.blob()?.to_vec(),
+        };
+        r.end()?;
+        Ok(weights)
+    }
+
+    /// The networks to act with, on the plain device.
+    pub fn nets(&self) -> Result<ActerNets> {
+        let device = Device::flex();
+        let mut actor = Actor::new(self.obs_dim, self.hidden, 2, &device);
+        let mut critic = ValueNet::new(self.obs_dim, self.hidden, &device);
+        let at = std::path::Path::new("PPO weights");
+        crate::agents::dsac::policy_file::load_network(
+            &mut actor,
+            self.actor.clone(),
+            &at.join("actor"),
+        )?;
+        crate::agents::dsac::policy_file::load_network(
+            &mut critic,
+            self.critic.clone(),
+            &at.join("critic"),
+        )?;
+        Ok(ActerNets {
+            actor,
+            critic,
+            device,
+        })
+    }
+}
+
+/// A block of the run's envs and the state a rollout leaves for the next: the envs' current
+/// inputs and the action noise's stream.
+pub struct PpoCollector {
+    envs: Envs,
+    first_env: usize,
+    /// The run's envs: each step draws all their noise.
+    run_envs: usize,
+    rollout_steps: usize,
+    input: NetworkInput,
+    obs_dim: usize,
+    noise: SimRng,
+    current: Vec<f32>,
+    actions: Vec<f32>,
+}
+
+impl PpoCollector {
+    pub fn new(spec: &CollectorSpec) -> Result<PpoCollector> {
+        let cfg = &spec.config;
+        cfg.validate("ppo collector")?;
+        let mut envs = Envs::block(
+            &spec.scenes,
+            spec.domain,
+            &spec.vehicle,
+            &cfg.env_settings(),
+            spec.range(),
+        )?;
+        let input = NetworkInput::of(&policy_settings(cfg));
+        let obs_dim = input.input_len(envs.observation_len, envs.n_targets);
+        // Every env's first episode from the seed, its index in the run and the iteration
+        // the run starts at: a resumed run is reproducible from its checkpoint.
+        let key = stream_key(cfg.seed, spec.start_iteration);
+        let seeds: Vec<Option<u64>> = spec
+            .range()
+            .map(|i| Some(crate::rng::mix64(key ^ crate::rng::mix64(i as u64 ^ 0x990))))
+            .collect();
+        envs.reset(&seeds)?;
+        let mut current = Vec::with_capacity(spec.envs * obs_dim);
+        envs.current_inputs(&input, &mut current);
+        Ok(PpoCollector {
+            envs,
+            first_env: spec.first_env,
+            run_envs: cfg.envs,
+            rollout_steps: cfg.rollout_steps,
+            input,
+            obs_dim,
+            noise: crate::rng::stream(key, "ppo/actions"),
+            current,
+            actions: vec![0.0; 2 * spec.envs],
+        })
+    }
+
+    /// The networks' input length.
+    pub fn input_len(&self) -> usize {
+        self.obs_dim
+    }
+
+    /// One rollout of `rollout_steps` steps of every env, acting with `nets`, the weights of
+    /// iteration `actor_iteration`.
+    pub fn collect(&mut self, nets: &ActerNets, actor_iteration: u64) -> Result<CollectedRollout> {
+        let n = self.envs.len();
+        let d = self.obs_dim;
+        let own = 2 * self.first_env..2 * (self.first_env + n);
+        let mut out = CollectedRollout {
+            first_env: self.first_env,
+            actor_iteration,
+            ..Default::default()
+        };
+        let rollout = &mut out.rollout;
+        rollout.clear(n);
+        let mut eps = vec![0.0f32; 2 * self.run_envs];
+        for step in 0..self.rollout_steps {
+            let clock = Instant::now();
+            let acted = nets.act(&self.current, n);
+            for e in eps.iter_mut() {
+                *e = self.noise.sample(StandardNormal);
+            }
+            let own_eps = &eps[own.clone()];
+            for i in 0..n {
+                let mut pre = [0.0f32; 2];
+                for k in 0..2 {
+                    pre[k] =
+                        acted.mean[i * 2 + k] + acted.log_std[i * 2 + k].exp() * own_eps[i * 2 + k];
+                    self.actions[i * 2 + k] = pre[k].tanh();
+                }
+                let lp = log_prob_of(
+                    &acted.mean[i * 2..i * 2 + 2],
+                    &acted.log_std[i * 2..i * 2 + 2],
+                    &pre,
+                );
+                rollout.pre_tanh.extend_from_slice(&pre);
+                rollout.log_probs.push(lp);
+            }
+            rollout.inputs.extend_from_slice(&self.current);
+            rollout.values.extend_from_slice(&acted.values);
+            out.inference_s += clock.elapsed().as_secs_f64();
+
+            let clock = Instant::now();
+            self.envs.step(&self.actions)?;
+            out.env_s += clock.elapsed().as_secs_f64();
+
+            let clock = Instant::now();
+            let mut cut_off = Vec::new();
+            for i in 0..n {
+                let (rows, j) = self.envs.row(i);
+                let ended = rows.terminated[j] || rows.truncated[j];
+                let reward = rows.rewards[j];
+                if !reward.is_finite() {
+                    return Err(Error::State(format!(
+                        "ppo: env {} gave a non-finite reward ({reward}) in iteration {actor_iteration}",
+                        self.first_env + i
+                    )));
+                }
+                rollout.rewards.push(reward);
+                rollout.ended.push(ended);
+                rollout.end_values.push(0.0);
+                if rows.truncated[j] && !rows.terminated[j] {
+                    cut_off.push(i);
+                }
+                if rows.episode_done[j] {
+                    out.episodes.push(EpisodeEnd {
+                        step: step as u32,
+                        env: (self.first_env + i) as u32,
+                        episode_return: rows.episode_return[j],
+                        collided: rows.final_info.collided[j],
+                    });
+                }
+            }
+            if !cut_off.is_empty() {
+                let obs_len = self.envs.observation_len;
+                let mut finals = Vec::with_capacity(cut_off.len() * d);
+                for &i in &cut_off {
+                    let (rows, j) = self.envs.row(i);
+                    self.envs.network_inputs(
+                        i,
+                        &rows.final_observations[j * obs_len..(j + 1) * obs_len],
+                        &self.input,
+                        &mut finals,
+                    );
+                }
+                let values = nets.values(&finals, cut_off.len());
+                let base = rollout.end_values.len() - n;
+                for (&i, v) in cut_off.iter().zip(values) {
+                    rollout.end_values[base + i] = v;
+                }
+            }
+            self.envs.current_inputs(&self.input, &mut self.current);
+            out.inference_s += clock.elapsed().as_secs_f64();
+        }
+        let clock = Instant::now();
+        out.rollout.last_values = nets.values(&self.current, n);
+        out.inference_s += clock.elapsed().as_secs_f64();
+        Ok(out)
+    }
+}
+
+impl CollectedRollout {
+    /// Little-endian: a magic, the counts, then each array whole (f32s, ended as bytes, the
+    /// episodes as step, env, return, collided).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        let r = &self.rollout;
+        let mut w = Writer(Vec::with_capacity(
+            64 + 4 * (r.inputs.len() + r.pre_tanh.len() + 5 * r.rewards.len()),
+        ));
+        w.0.extend_from_slice(ROLLOUT_MAGIC);
+        let steps = r.rewards.len() / r.envs.max(1);
+        let d = r.inputs.len() / r.rewards.len().max(1);
+        for v in [
+            self.first_env as u64,
+            r.envs as u64,
+            steps as u64,
+            d as u64,
+            self.actor_iteration,
+            self.episodes.len() as u64,
+        ] {
+            w.u64(v);
+        }
+        w.f64(self.env_s);
+        w.f64(self.inference_s);
+        for array in [
+            &r.inputs,
+            &r.pre_tanh,
+            &r.log_probs,
+            &r.values,
+            &r.rewards,
+            &r.end_values,
+            &r.last_values,
+        ] {
+            w.f32s(array);
+        }
+        w.0.extend(r.ended.iter().map(|&e| e as u8));
+        for e in &self.episodes {
+            w.0.extend_from_slice(&e.step.to_le_bytes());
+            w.0.extend_from_slice(&e.env.to_le_bytes());
+            w.f64(e.episode_return);
+            w.0.push(e.collided as u8);
+        }
+        w.0
+    }
+
+    /// The rollout [`CollectedRollout::to_bytes`] wrote, or why these bytes are not one.
+    pub fn from_bytes(bytes: &[u8]) -> Result<CollectedRollout> {
+        let mut r = Reader::new(bytes, ROLLOUT_MAGIC, "a PPO rollout")?;
+        let first_env = r.u64()? as usize;
+        let envs = r.u64()? as usize;
+        let steps = r.u64()? as usize;
+        let d = r.u64()? as usize;
+        let actor_iteration = r.u64()?;
+        let episodes = r.u64()? as usize;
+        let env_s = r.f64()?;
+        let inference_s = r.f64()?;
+        let (Some(k), Some(kd)) = (
+            envs.checked_mul(steps),
+            envs.checked_mul(steps).and_then(|k| k.checked_mul(d)),
+        ) else {
+            return Err(r.bad("its counts overflow"));
+        };
+        let mut rollout = Rollout {
+            envs,
+            inputs: r.f32s(kd)?,
+            pre_tanh: r.f32s(2 * k)?,
+            log_probs: r.f32s(k)?,
+            values: r.f32s(k)?,
+            rewards: r.f32s(k)?,
+            end_values: r.f32s(k)?,
+            last_values: r.f32s(envs)?,
+            ended: Vec::new(),
+        };
+        rollout.ended = r.take(k)?.iter().map(|&b| b != 0).collect();
+        let mut ends = Vec::with_capacity(episodes.min(k));
+        for _ in 0..episodes {
+            let step = u32::from_le_bytes(r.array()?);
+            let env = u32::from_le_bytes(r.array()?);
+            let episode_return = r.f64()?;
+            let collided = r.take(1)?[0] != 0;
+            ends.push(EpisodeEnd {
+                step,
+                env,
+                episode_return,
+                collided,
+            });
+        }
+        r.end()?;
+        Ok(CollectedRollout {
+            first_env,
+            actor_iteration,
+            rollout,
+            episodes: ends,
+            env_s,
+            inference_s,
+        })
+    }
+}
+
+struct Writer(Vec<u8>);
+
+impl Writer {
+    fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f64(&mut self, v: f64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn f32s(&mut self, v: &[f32]) {
+        for x in v {
+            self.0.extend_from_slice(&x.to_le_bytes());
+        }
+    }
+    fn blob(&mut self, v: &[u8]) {
+        self.u64(v.len() as u64);
+        self.0.extend_from_slice(v);
+    }
+}
+
+/// Reads what a [`Writer`] wrote, refusing truncated or foreign bytes by name.
+struct Reader<'a> {
+    bytes: &'a [u8],
+    at: usize,
+    what: &'static str,
+}
+
+impl<'a> Reader<'a> {
+    fn new(bytes: &'a [u8], magic: &[u8; 8], what: &'static str) -> Result<Reader<'a>> {
+        let r = Reader {
+            bytes,
+            at: magic.len(),
+            what,
+        };
+        if bytes.get(..magic.len()) != Some(magic.as_slice()) {
+            return Err(r.bad("they do not start with its magic"));
+        }
+        Ok(r)
+    }
+
+    fn bad(&self, why: &str) -> Error {
+        Error::State(format!(
+            "{} bytes are not one ({} bytes): {why}",
+            self.what,
+            self.bytes.len()
+        ))
+    }
+
+    fn take(&mut self, n: usize) -> Result<&'a [u8]> {
+        let end = self
+            .at
+            .checked_add(n)
+            .filter(|&e| e <= self.bytes.len())
+            .ok_or_else(|| self.bad("they end early"))?;
+        let out = &self.bytes[self.at..end];
+        self.at = end;
+        Ok(out)
+    }
+
+    fn array<const N: usize>(&mut self) -> Result<[u8; N]> {
+        let mut a = [0u8; N];
+        a.copy_from_slice(self.take(N)?);
+        Ok(a)
+    }
+
+    fn u64(&mut self) -> Result<u64> {
+        Ok(u64::from_le_bytes(self.array()?))
+    }
+
+    fn f64(&mut self) -> Result<f64> {
+        Ok(f64::from_le_bytes(self.array()?))
+    }
+
+    fn f32s(&mut self, n: usize) -> Result<Vec<f32>> {
+        let Some(len) = n.checked_mul(4) else {
+            return Err(self.bad("its counts overflow"));
+        };
+        let bytes = self.take(len)?;
+        Ok(bytes
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect())
+    }
+
+    fn blob(&mut self) -> Result<&'a [u8]> {
+        let n = self.u64()? as usize;
+        self.take(n)
+    }
+
+    fn end(&self) -> Result<()> {
+        if self.at != self.bytes.len() {
+            return Err(self.bad("bytes are left over after it"));
+        }
+        Ok(())
+    }
+}
