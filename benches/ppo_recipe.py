@@ -21,7 +21,8 @@ selected snapshots on test seeds no selection has seen.
 Writes into `--out`: `curves.csv` (seed, env steps, the training loop's minutes, four ratios,
 four collision counts, score), `selected.csv`, `report.md` (per seed, then the median and the
 range over seeds) and `curves.png` when matplotlib is installed. Evaluations already on disk are
-reused, so a rerun only does what is missing.
+reused, so a rerun only does what is missing; `--no-train` scores the snapshots of runs
+stopped early.
 """
 
 from __future__ import annotations
@@ -92,7 +93,9 @@ def loop_minutes(run: Path) -> dict[int, float]:
 
 def train_command(exe: Path, args, config: Path, seed: int, run: Path) -> list[str]:
     if (run / "checkpoint").exists():
-        return [str(exe), "train", "--algo", "ppo", "--resume", str(run), "--env-steps", str(args.env_steps)]
+        # A run's snapshots are a setting of each invocation, not of the run: keep taking them.
+        return [str(exe), "train", "--algo", "ppo", "--resume", str(run), "--env-steps", str(args.env_steps),
+                "--snapshot-every", str(args.snapshot_every)]
     return [str(exe), "train", "--algo", "ppo", "--scene", "env1,env2", "--domain", "air",
             "--config", str(config), "--seed", str(seed), "--env-steps", str(args.env_steps),
             "--snapshot-every", str(args.snapshot_every), "--out", str(run)]
@@ -152,13 +155,15 @@ def main() -> None:
     p.add_argument("--val-trials", type=int, default=20)
     p.add_argument("--val-seed", type=int, default=1_000_000)
     p.add_argument("--test-trials", type=int, default=100)
+    p.add_argument("--no-train", action="store_true",
+                   help="score the snapshots already on disk (runs stopped early), training nothing")
     p.add_argument("--exe", type=Path, default=EXE)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
     if not args.exe.exists():
         sys.exit(f"ppo_recipe: no binary at {args.exe} (build it, or give --exe)")
     config = recipe_config(args)
-    wall = train_all(args.exe, args, config)
+    wall = {} if args.no_train else train_all(args.exe, args, config)
 
     val_bug2 = evaluate(args.exe, "bug2", args.val_trials, args.val_seed, args.out / "val_bug2")
     curves, selected = [], []
