@@ -37,36 +37,30 @@ import sys
 import time
 from pathlib import Path
 
+from ship_rule import paired_sigmas, trial_sigmas
+
 REPO = Path(__file__).resolve().parents[1]
 EXE = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "release" / "huauv"
 CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
 TEST_BUG2 = REPO / "docs" / "data" / "results" / "bug2"
 
 
-def cell_sigmas(folder: Path) -> tuple[dict, dict]:
-    """Per cell: each trial's mean sigma over the targets (by trial), and the trials that collided."""
-    sigmas: dict = {}
-    collided: dict = {}
+def collisions(folder: Path) -> dict:
+    """Per cell, the trials that collided."""
+    hits: dict = {}
     with open(folder / "trials.csv", newline="") as f:
         for row in csv.DictReader(f):
             cell = (row["scene"], row["domain"])
-            keys = [k for k in row if k.startswith("mean_sigma_")]
-            sigmas.setdefault(cell, {})[int(row["trial"])] = statistics.fmean(float(row[k]) for k in keys)
-            collided[cell] = collided.get(cell, 0) + int(row["collided"])
-    return sigmas, collided
+            hits[cell] = hits.get(cell, 0) + int(row["collided"])
+    return hits
 
 
 def ratios(policy: Path, bug2: Path) -> tuple[list[float], list[int]]:
     """The four cells' mean-sigma ratios to Bug2 on the paired trials, and their collisions."""
-    mine, hits = cell_sigmas(policy)
-    base, _ = cell_sigmas(bug2)
-    out = []
-    for cell in CELLS:
-        trials = sorted(mine[cell])
-        if any(t not in base[cell] for t in trials):
-            sys.exit(f"ppo_recipe: {policy} has trials that {bug2} has not ({cell[0]} {cell[1]})")
-        out.append(statistics.fmean(mine[cell][t] for t in trials) / statistics.fmean(base[cell][t] for t in trials))
-    return out, [hits.get(cell, 0) for cell in CELLS]
+    base = trial_sigmas(bug2)
+    mine = paired_sigmas(policy, base, bug2)
+    hits = collisions(policy)
+    return [float(mine[c].mean() / base[c].mean()) for c in CELLS], [hits.get(c, 0) for c in CELLS]
 
 
 def score(cell_ratios: list[float]) -> float:

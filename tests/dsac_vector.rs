@@ -4,6 +4,8 @@
 
 use std::process::Command;
 
+mod common;
+
 use huauv::agents::dsac::nets::InferenceActor;
 use huauv::agents::dsac::{DsacConfig, EpisodeEnd};
 use huauv::agents::policy_by_name;
@@ -84,16 +86,8 @@ fn the_same_seed_gives_the_same_run() {
     }
 }
 
-/// Mean of the iterations' mean returns (those in which an episode ended), and their
-/// collisions.
 fn returns_and_collisions(records: &[IterationRecord]) -> (f64, u64) {
-    let finished: Vec<f64> = records
-        .iter()
-        .map(|r| r.mean_return)
-        .filter(|r| r.is_finite())
-        .collect();
-    let mean = finished.iter().sum::<f64>() / finished.len().max(1) as f64;
-    (mean, records.iter().map(|r| r.collisions).sum())
+    common::returns_and_collisions(records.iter().map(|r| (r.mean_return, r.collisions)))
 }
 
 /// The warm-up's random driving mostly ends in the walls; 40,960 steps later (about 9,200

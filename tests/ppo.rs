@@ -4,6 +4,8 @@
 
 use std::process::Command;
 
+mod common;
+
 use huauv::agents::policy_by_name;
 use huauv::learn::ppo::{IterationRecord, PpoConfig, PpoOptions, train};
 use huauv::physics::VehicleParams;
@@ -46,16 +48,8 @@ fn options(config: PpoConfig, env_steps: u64, out: Option<std::path::PathBuf>) -
     }
 }
 
-/// Mean of the iterations' mean returns (those in which an episode ended) and their
-/// collisions.
 fn returns_and_collisions(records: &[IterationRecord]) -> (f64, u64) {
-    let finished: Vec<f64> = records
-        .iter()
-        .map(|r| r.mean_return)
-        .filter(|r| r.is_finite())
-        .collect();
-    let mean = finished.iter().sum::<f64>() / finished.len().max(1) as f64;
-    (mean, records.iter().map(|r| r.collisions).sum())
+    common::returns_and_collisions(records.iter().map(|r| (r.mean_return, r.collisions)))
 }
 
 /// The untrained policy drives into the walls (the collision penalty, -100, ends its

@@ -746,15 +746,8 @@ def _train_ppo(ray_address, mode, collectors, worker_cpus, learner_cpus, local_c
     started_here = _connect(ray_address, local_cpus)
     trainer = PpoRayTrainer(settings, mode=mode, collectors=collectors, worker_cpus=worker_cpus,
                             learner_cpus=learner_cpus, size_to_fit=started_here)
-    bar = None
-    if progress:
-        try:
-            from tqdm import tqdm
-
-            bar = tqdm(total=trainer.state["total_iterations"], initial=trainer.state["iterations"],
-                       unit="iteration", desc=f"train ppo (ray, {mode})")
-        except ImportError:
-            pass
+    bar = _bar(progress, trainer.state["total_iterations"], trainer.state["iterations"], unit="iteration",
+               desc=f"train ppo (ray, {mode})")
 
     def show(t: PpoRayTrainer) -> None:
         if bar is not None:
@@ -794,14 +787,14 @@ def _train(ray_address, mode, worker_cpus, learner_cpus, learner_gpus, envs_per_
     return checkpoint
 
 
-def _bar(enabled: bool, total: int, start: int):
+def _bar(enabled: bool, total: int, start: int, unit: str = "episode", desc: str = "train (ray)"):
     if not enabled:
         return None
     try:
         from tqdm import tqdm
     except ImportError:
         return None
-    return tqdm(total=total, initial=start, unit="episode", desc="train (ray)")
+    return tqdm(total=total, initial=start, unit=unit, desc=desc)
 
 
 def main(argv: list[str] | None = None) -> None:

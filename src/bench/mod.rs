@@ -713,6 +713,59 @@ impl TrainBenchReport {
     pub fn consumed_per_s(&self) -> f64 {
         self.env_steps as f64 / (self.env_s + self.inference_s + self.update_s).max(1e-9)
     }
+
+    /// The timed iterations of a training loop, `per_iteration` env steps each, their phases
+    /// (environment, inference, update; s) summed; the vector env's figure still to measure.
+    fn timed(
+        algo: &'static str,
+        envs: usize,
+        per_iteration: u64,
+        phases: impl Iterator<Item = (f64, f64, f64)>,
+        settings: String,
+    ) -> TrainBenchReport {
+        let mut report = TrainBenchReport {
+            algo,
+            envs,
+            iterations: 0,
+            env_steps: 0,
+            env_s: 0.0,
+            inference_s: 0.0,
+            update_s: 0.0,
+            vector_env_steps_per_s: 0.0,
+            settings,
+        };
+        for (env_s, inference_s, update_s) in phases {
+            report.iterations += 1;
+            report.env_s += env_s;
+            report.inference_s += inference_s;
+            report.update_s += update_s;
+        }
+        report.env_steps = per_iteration * report.iterations;
+        report
+    }
+
+    /// Adds the vector env alone (random actions) in `scene` at the loop's envs and threads,
+    /// for about as long as the loop was timed (1 to 10 s), in the same run.
+    fn with_vector_env(
+        mut self,
+        scene: &Scene,
+        domain: Domain,
+        threads: usize,
+        seed: u64,
+    ) -> Result<TrainBenchReport> {
+        let seconds = (self.env_s + self.inference_s + self.update_s).clamp(1.0, 10.0);
+        let rows = bench_vector_env(
+            scene,
+            domain,
+            &VehicleParams::builtin(),
+            &[self.envs],
+            threads,
+            seconds,
+            seed,
+        )?;
+        self.vector_env_steps_per_s = rows.first().map_or(f64::NAN, |r| r.env_steps_per_s);
+        Ok(self)
+    }
 }
 
 impl fmt::Display for TrainBenchReport {
@@ -767,34 +820,19 @@ pub fn bench_train_ppo(
     };
     let outcome = train(&options, &mut |_| {})?;
     let timed = &outcome.iterations[1..];
-    let mut report = TrainBenchReport {
-        algo: "ppo",
-        envs: config.envs,
-        iterations: timed.len() as u64,
-        env_steps: per_iteration * timed.len() as u64,
-        env_s: timed.iter().map(|r| r.env_s).sum(),
-        inference_s: timed.iter().map(|r| r.inference_s).sum(),
-        update_s: timed.iter().map(|r| r.update_s).sum(),
-        vector_env_steps_per_s: 0.0,
-        settings: format!(
+    let report = TrainBenchReport::timed(
+        "ppo",
+        config.envs,
+        per_iteration,
+        timed.iter().map(|r| (r.env_s, r.inference_s, r.update_s)),
+        format!(
             "{} epochs x {} minibatches of a {}-step rollout",
             config.epochs, config.minibatches, config.rollout_steps
         ),
-    };
-    let seconds = (report.env_s + report.inference_s + report.update_s).clamp(1.0, 10.0);
+    );
     let mut scene = scene.clone();
     scene.task.horizon_steps = config.episode_steps;
-    let rows = bench_vector_env(
-        &scene,
-        domain,
-        &VehicleParams::builtin(),
-        &[config.envs],
-        config.threads,
-        seconds,
-        config.seed,
-    )?;
-    report.vector_env_steps_per_s = rows.first().map_or(f64::NAN, |r| r.env_steps_per_s);
-    Ok(report)
+    report.with_vector_env(&scene, domain, config.threads, config.seed)
 }
 
 /// Times DSAC's vector collector ([`crate::learn::dsac::vector`]) for `iterations` iterations
@@ -820,16 +858,12 @@ pub fn bench_train_dsac(
     options.env_steps = per_iteration * (untimed as u64 + iterations.max(1));
     let outcome = train(&options, &mut |_| {})?;
     let timed = &outcome.iterations[untimed..];
-    let mut report = TrainBenchReport {
-        algo: "dsac",
+    let report = TrainBenchReport::timed(
+        "dsac",
         envs,
-        iterations: timed.len() as u64,
-        env_steps: per_iteration * timed.len() as u64,
-        env_s: timed.iter().map(|r| r.env_s).sum(),
-        inference_s: timed.iter().map(|r| r.inference_s).sum(),
-        update_s: timed.iter().map(|r| r.update_s).sum(),
-        vector_env_steps_per_s: 0.0,
-        settings: format!(
+        per_iteration,
+        timed.iter().map(|r| (r.env_s, r.inference_s, r.update_s)),
+        format!(
             "batch {}, {} updates per env step ({} updates timed), hidden {}, {} vector steps per iteration",
             options.config.batch_size,
             options.config.updates_per_step,
@@ -837,21 +871,10 @@ pub fn bench_train_dsac(
             options.config.hidden,
             options.iteration_steps
         ),
-    };
-    let seconds = (report.env_s + report.inference_s + report.update_s).clamp(1.0, 10.0);
+    );
     let mut scene = scene.clone();
     if let Some(steps) = options.config.episode_steps {
         scene.task.horizon_steps = steps;
     }
-    let rows = bench_vector_env(
-        &scene,
-        domain,
-        &VehicleParams::builtin(),
-        &[envs],
-        threads,
-        seconds,
-        options.config.seed,
-    )?;
-    report.vector_env_steps_per_s = rows.first().map_or(f64::NAN, |r| r.env_steps_per_s);
-    Ok(report)
+    report.with_vector_env(&scene, domain, threads, options.config.seed)
 }

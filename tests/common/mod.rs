@@ -53,3 +53,17 @@ pub fn random_batch(
         guard_command: Vec::new(),
     }
 }
+
+/// Mean of a training run's per-iteration mean returns over the iterations in which an episode
+/// ended (the others read NaN), and their collisions; each item is (mean return, collisions).
+pub fn returns_and_collisions(records: impl Iterator<Item = (f64, u64)>) -> (f64, u64) {
+    let (mut sum, mut finished, mut collisions) = (0.0, 0usize, 0);
+    for (mean_return, hits) in records {
+        if mean_return.is_finite() {
+            sum += mean_return;
+            finished += 1;
+        }
+        collisions += hits;
+    }
+    (sum / finished.max(1) as f64, collisions)
+}
