@@ -675,6 +675,10 @@ enum BenchCommand {
         /// Vector env threads (0: one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// With --algo ppo: the update overlapped with the next rollout (the config's
+        /// `overlap_update`).
+        #[arg(long)]
+        overlap_update: bool,
     },
     /// Rays per second of each sensor on each back end, for batches of 1 to 8192 poses.
     Sensors {
@@ -854,9 +858,15 @@ fn main() -> ExitCode {
                     domain,
                     config,
                     threads,
+                    overlap_update,
                 },
         }) => (|| {
             if algo == "dsac" {
+                if overlap_update {
+                    return Err(huauv::Error::State(
+                        "bench train: --overlap-update is a setting of --algo ppo".into(),
+                    ));
+                }
                 let cfg = match &config {
                     Some(path) => huauv::agents::dsac::DsacConfig::from_file(path)?,
                     None => huauv::agents::dsac::DsacConfig::default(),
@@ -881,6 +891,7 @@ fn main() -> ExitCode {
             let mut cfg = huauv::learn::ppo::PpoConfig::from_file(config.as_deref())?;
             cfg.envs = envs;
             cfg.threads = threads;
+            cfg.overlap_update |= overlap_update;
             cfg.validate("bench train")?;
             let scene = huauv::Scene::load(&scene)?;
             let report = huauv::bench::bench_train_ppo(&scene, domain.parse()?, &cfg, iterations)?;

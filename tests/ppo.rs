@@ -184,6 +184,8 @@ fn bad_settings_are_refused_by_name() {
         ("reward_clip = -1.0", "reward_clip"),
         ("clearance_margin_m = -0.5", "clearance_margin_m"),
         ("collision_reward = nan", "collision_reward"),
+        ("collision_limit = -0.1", "collision_limit"),
+        ("lagrange_lr = nan", "lagrange_lr"),
     ] {
         let err = PpoConfig::from_toml_str(text, "ppo.toml")
             .unwrap_err()
@@ -533,4 +535,137 @@ fn rollouts_taken_as_they_come_make_batches_and_stale_ones_are_counted() {
         err.contains("a PPO rollout") && err.contains("end early"),
         "{err}"
     );
+}
+
+/// With `overlap_update`, rollout i + 1 is collected while the update learns from rollout i,
+/// acting with the weights rollout i acted with: the run is the one a learner makes that
+/// collects each rollout one update late, bit for bit, and runs alike from one seed.
+#[test]
+fn the_overlapped_update_acts_one_update_behind() {
+    use huauv::learn::ppo::{PpoCollector, PpoRun};
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 16,
+        minibatches: 2,
+        epochs: 2,
+        overlap_update: true,
+        ..small(13)
+    };
+    let o = options(config.clone(), 3 * 8 * 16, None);
+    let overlapped = train(&o, &mut |_| {}).unwrap();
+    let again = train(&o, &mut |_| {}).unwrap();
+    assert_eq!(untimed(&overlapped.iterations), untimed(&again.iterations));
+
+    // By hand: rollout 0 and 1 with the first weights, rollout 2 with those after update 0.
+    let mut run = PpoRun::open(&o).unwrap();
+    let mut collector = PpoCollector::new(&run.collector_specs(1).unwrap()[0]).unwrap();
+    let mut by_hand = Vec::new();
+    let mut acting = (run.acting_nets(), 0);
+    let mut part = collector.collect(&acting.0, acting.1).unwrap();
+    for _ in 0..3 {
+        let next = (!run.done()).then(|| collector.collect(&acting.0, acting.1).unwrap());
+        by_hand.push(run.iterate(vec![part]).unwrap());
+        acting = (run.acting_nets(), run.progress().iterations);
+        part = match next {
+            Some(p) => p,
+            None => break,
+        };
+    }
+    assert_eq!(untimed(&overlapped.iterations), untimed(&by_hand));
+    assert_eq!(
+        run.stale_rollouts(),
+        2,
+        "rollouts 1 and 2 acted one update late"
+    );
+
+    // Not the same run as the one whose rollouts act with the newest weights.
+    let fresh = train(
+        &options(
+            PpoConfig {
+                overlap_update: false,
+                ..config
+            },
+            3 * 8 * 16,
+            None,
+        ),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert_eq!(
+        untimed(&fresh.iterations[..1]),
+        untimed(&overlapped.iterations[..1])
+    );
+    assert_ne!(untimed(&fresh.iterations), untimed(&overlapped.iterations));
+}
+
+/// PPO-Lagrangian: the multiplier follows dual ascent on the share of episodes that collide
+/// (the untrained policy drives into the walls, so it rises), the cost critic learns, and a
+/// resumed run carries both on from its checkpoint (the chain below runs through the resume).
+#[test]
+fn the_collision_limit_raises_its_multiplier_while_episodes_collide() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 64,
+        episode_steps: 64,
+        minibatches: 2,
+        epochs: 2,
+        collision_limit: Some(0.1),
+        lagrange_lr: 0.5,
+        lagrange_init: 0.25,
+        ..small(14)
+    };
+    let batch = 8 * 64;
+    let first = scratch("lagrange");
+    let started = train(
+        &options(config.clone(), 2 * batch, Some(first.clone())),
+        &mut |_| {},
+    )
+    .unwrap();
+    let mut o = options(config.clone(), 4 * batch, Some(first.clone()));
+    o.resume = true;
+    let resumed = train(&o, &mut |_| {}).unwrap();
+    let records: Vec<&IterationRecord> = started
+        .iterations
+        .iter()
+        .chain(&resumed.iterations)
+        .collect();
+    let mut multiplier = 0.25f32;
+    for r in &records {
+        assert!(r.episodes > 0, "64-step episodes end in every rollout");
+        let share = r.collisions as f32 / r.episodes as f32;
+        multiplier = (multiplier + 0.5 * (share - 0.1)).max(0.0);
+        assert_eq!(
+            r.collision_multiplier, multiplier,
+            "iteration {}",
+            r.iteration
+        );
+        assert!(r.update.cost_value_loss.is_finite());
+    }
+    assert!(records[0].collisions > 0 && records[0].collision_multiplier > 0.25);
+    assert!(records.iter().any(|r| r.update.cost_value_loss > 0.0));
+    let log = std::fs::read_to_string(first.join("iterations.csv")).unwrap();
+    assert!(
+        log.lines()
+            .next()
+            .unwrap()
+            .ends_with(",cost_value_loss,collision_multiplier")
+    );
+    assert!(first.join("checkpoint/cost_critic.bpk").exists());
+    // A run without the limit has no cost critic and a multiplier of 0.
+    let plain = train(
+        &options(
+            PpoConfig {
+                collision_limit: None,
+                ..config
+            },
+            batch,
+            None,
+        ),
+        &mut |_| {},
+    )
+    .unwrap();
+    assert!(plain.learner.cost_critic.is_none());
+    assert_eq!(plain.iterations[0].collision_multiplier, 0.0);
+    assert_eq!(plain.iterations[0].update.cost_value_loss, 0.0);
+    let _ = std::fs::remove_dir_all(first);
 }

@@ -69,6 +69,9 @@ fn record_dict<'py>(py: Python<'py>, r: &IterationRecord) -> PyResult<Bound<'py,
     d.set_item("env_s", r.env_s)?;
     d.set_item("inference_s", r.inference_s)?;
     d.set_item("update_s", r.update_s)?;
+    d.set_item("wall_s", r.wall_s)?;
+    d.set_item("cost_value_loss", r.update.cost_value_loss)?;
+    d.set_item("collision_multiplier", r.collision_multiplier)?;
     Ok(d)
 }
 

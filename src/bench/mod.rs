@@ -703,6 +703,9 @@ pub struct TrainBenchReport {
     pub env_s: f64,
     pub inference_s: f64,
     pub update_s: f64,
+    /// The loop's wall time over the timed iterations (s): the phases' sum, or less where
+    /// they overlap.
+    pub wall_s: f64,
     /// The vector env alone, random actions, at the same envs and threads.
     pub vector_env_steps_per_s: f64,
     /// The loop's settings that set its speed, printed under the first line (may be empty).
@@ -711,16 +714,17 @@ pub struct TrainBenchReport {
 
 impl TrainBenchReport {
     pub fn consumed_per_s(&self) -> f64 {
-        self.env_steps as f64 / (self.env_s + self.inference_s + self.update_s).max(1e-9)
+        self.env_steps as f64 / self.wall_s.max(1e-9)
     }
 
     /// The timed iterations of a training loop, `per_iteration` env steps each, their phases
-    /// (environment, inference, update; s) summed; the vector env's figure still to measure.
+    /// (environment, inference, update; s) and wall times summed; the vector env's figure
+    /// still to measure.
     fn timed(
         algo: &'static str,
         envs: usize,
         per_iteration: u64,
-        phases: impl Iterator<Item = (f64, f64, f64)>,
+        phases: impl Iterator<Item = (f64, f64, f64, f64)>,
         settings: String,
     ) -> TrainBenchReport {
         let mut report = TrainBenchReport {
@@ -731,14 +735,16 @@ impl TrainBenchReport {
             env_s: 0.0,
             inference_s: 0.0,
             update_s: 0.0,
+            wall_s: 0.0,
             vector_env_steps_per_s: 0.0,
             settings,
         };
-        for (env_s, inference_s, update_s) in phases {
+        for (env_s, inference_s, update_s, wall_s) in phases {
             report.iterations += 1;
             report.env_s += env_s;
             report.inference_s += inference_s;
             report.update_s += update_s;
+            report.wall_s += wall_s;
         }
         report.env_steps = per_iteration * report.iterations;
         report
@@ -753,7 +759,7 @@ impl TrainBenchReport {
         threads: usize,
         seed: u64,
     ) -> Result<TrainBenchReport> {
-        let seconds = (self.env_s + self.inference_s + self.update_s).clamp(1.0, 10.0);
+        let seconds = self.wall_s.clamp(1.0, 10.0);
         let rows = bench_vector_env(
             scene,
             domain,
@@ -774,8 +780,15 @@ impl fmt::Display for TrainBenchReport {
         writeln!(
             f,
             "bench train --algo {}: {} envs, {} iterations, {} env steps in {:.2} s",
-            self.algo, self.envs, self.iterations, self.env_steps, total
+            self.algo, self.envs, self.iterations, self.env_steps, self.wall_s
         )?;
+        if self.wall_s < 0.95 * total {
+            writeln!(
+                f,
+                "  overlapped: the phases sum to {total:.2} s, {:.0} % of them hidden",
+                100.0 * (1.0 - self.wall_s / total)
+            )?;
+        }
         if !self.settings.is_empty() {
             writeln!(f, "  {}", self.settings)?;
         }
@@ -824,10 +837,19 @@ pub fn bench_train_ppo(
         "ppo",
         config.envs,
         per_iteration,
-        timed.iter().map(|r| (r.env_s, r.inference_s, r.update_s)),
+        timed
+            .iter()
+            .map(|r| (r.env_s, r.inference_s, r.update_s, r.wall_s)),
         format!(
-            "{} epochs x {} minibatches of a {}-step rollout",
-            config.epochs, config.minibatches, config.rollout_steps
+            "{} epochs x {} minibatches of a {}-step rollout{}",
+            config.epochs,
+            config.minibatches,
+            config.rollout_steps,
+            if config.overlap_update {
+                ", the update overlapped with the next rollout"
+            } else {
+                ""
+            }
         ),
     );
     let mut scene = scene.clone();
@@ -862,7 +884,14 @@ pub fn bench_train_dsac(
         "dsac",
         envs,
         per_iteration,
-        timed.iter().map(|r| (r.env_s, r.inference_s, r.update_s)),
+        timed.iter().map(|r| {
+            (
+                r.env_s,
+                r.inference_s,
+                r.update_s,
+                r.env_s + r.inference_s + r.update_s,
+            )
+        }),
         format!(
             "batch {}, {} updates per env step ({} updates timed), hidden {}, {} vector steps per iteration",
             options.config.batch_size,

@@ -42,6 +42,9 @@ struct PpoState {
     ppo: PpoConfig,
     progress: PpoProgress,
     reward_scale: RewardScale,
+    /// PPO-Lagrangian's multiplier (absent in checkpoints from before it, which had none).
+    #[serde(default)]
+    collision_multiplier: f32,
 }
 
 impl StateHeader for PpoState {
@@ -59,6 +62,7 @@ pub(super) fn save(
     learner: &PpoLearner,
     progress: PpoProgress,
     reward_scale: &RewardScale,
+    collision_multiplier: f32,
     notes: &str,
 ) -> Result<PathBuf> {
     let optim = |name: &str, o: &burn::optim::ModuleOptimizer| {
@@ -67,7 +71,7 @@ pub(super) fn save(
             .map(|b| b.to_vec())
             .map_err(|e| Error::State(format!("cannot encode {name}: {e}")))
     };
-    let files = vec![
+    let mut files = vec![
         (
             "actor.bpk".to_string(),
             network_bytes(&learner.actor, "the actor")?,
@@ -85,6 +89,16 @@ pub(super) fn save(
             optim("critic_optim", &learner.critic_optim)?,
         ),
     ];
+    if let (Some(critic), Some(o)) = (&learner.cost_critic, &learner.cost_critic_optim) {
+        files.push((
+            "cost_critic.bpk".into(),
+            network_bytes(critic, "the cost critic")?,
+        ));
+        files.push((
+            "cost_critic_optim.bin".into(),
+            optim("cost_critic_optim", o)?,
+        ));
+    }
     write_checkpoint(run_dir, files, |files| {
         let state = PpoState {
             format_version: FORMAT_VERSION,
@@ -97,14 +111,16 @@ pub(super) fn save(
             ppo: learner.config.clone(),
             progress,
             reward_scale: reward_scale.clone(),
+            collision_multiplier,
         };
         serde_json::to_string_pretty(&state)
             .map_err(|e| Error::State(format!("cannot encode the checkpoint state: {e}")))
     })
 }
 
-/// The learner, progress and reward scale of the checkpoint in `dir` (a `checkpoint/` folder).
-pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)> {
+/// The learner, progress, reward scale and collision multiplier of the checkpoint in `dir`
+/// (a `checkpoint/` folder).
+pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale, f32)> {
     let origin = dir.join(STATE_FILE);
     if trained_by(dir)? != ALGO {
         return Err(corrupt(
@@ -129,7 +145,15 @@ pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)>
     load_network(&mut learner.actor, bytes, &dir.join("actor.bpk"))?;
     let bytes = take(&mut contents, "critic.bpk", dir)?;
     load_network(&mut learner.critic, bytes, &dir.join("critic.bpk"))?;
-    for name in ["actor_optim", "critic_optim"] {
+    if let Some(critic) = learner.cost_critic.as_mut() {
+        let bytes = take(&mut contents, "cost_critic.bpk", dir)?;
+        load_network(critic, bytes, &dir.join("cost_critic.bpk"))?;
+    }
+    let mut names = vec!["actor_optim", "critic_optim"];
+    if learner.cost_critic.is_some() {
+        names.push("cost_critic_optim");
+    }
+    for name in names {
         let file = format!("{name}.bin");
         let bytes = take(&mut contents, &file, dir)?;
         let optim = adam(state.ppo.max_grad_norm)
@@ -137,10 +161,25 @@ pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale)>
             .map_err(|e| corrupt(&dir.join(&file), e))?;
         match name {
             "actor_optim" => learner.actor_optim = optim,
-            _ => learner.critic_optim = optim,
+            "critic_optim" => learner.critic_optim = optim,
+            _ => learner.cost_critic_optim = Some(optim),
         }
     }
-    Ok((learner, state.progress, state.reward_scale))
+    if !(state.collision_multiplier.is_finite() && state.collision_multiplier >= 0.0) {
+        return Err(corrupt(
+            &origin,
+            format!(
+                "collision_multiplier {} is not a finite number >= 0",
+                state.collision_multiplier
+            ),
+        ));
+    }
+    Ok((
+        learner,
+        state.progress,
+        state.reward_scale,
+        state.collision_multiplier,
+    ))
 }
 
 /// The settings of the PPO checkpoint in `dir` (what a resumed run trains with).

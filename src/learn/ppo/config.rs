@@ -83,6 +83,24 @@ pub struct PpoConfig {
     /// How the range sectors reach the networks (DSAC's `sector_scale`: `linear`, or `sqrt`,
     /// which spreads the near readings that decide a collision over more of [0, 1]).
     pub sector_scale: crate::agents::dsac::SectorScale,
+    /// PPO-Lagrangian (Ray, Achiam and Amodei 2019, Safety Gym): the collisions per training
+    /// episode the policy may have, as a constraint rather than a fixed penalty (None: off).
+    /// A second critic learns the collision cost (1 on the step that collides), the actor
+    /// follows `(A_reward - lambda A_cost) / (1 + lambda)` of the two advantages, each
+    /// normalised, and the multiplier lambda rises while the run's episodes collide more
+    /// often than the limit and falls (to 0 at least) while they collide less. The task's
+    /// `collision_reward` (or this config's) still applies on top.
+    pub collision_limit: Option<f32>,
+    /// lambda's step per iteration per unit of (collision share - limit); the share is that
+    /// of the iteration's ended episodes.
+    pub lagrange_lr: f32,
+    /// lambda at the start of a run.
+    pub lagrange_init: f32,
+    /// Collect the next rollout while the update learns from this one (the rollout then acts
+    /// with the weights of one update before, as Sample Factory's and async PPO's do: the
+    /// clipped ratio is taken against the weights that acted). Off, every rollout acts with
+    /// the newest weights.
+    pub overlap_update: bool,
 }
 
 impl Default for PpoConfig {
@@ -116,6 +134,10 @@ impl Default for PpoConfig {
             narrow_view_fraction: 0.5,
             target_velocity: false,
             sector_scale: crate::agents::dsac::SectorScale::Linear,
+            collision_limit: None,
+            lagrange_lr: 0.2,
+            lagrange_init: 0.0,
+            overlap_update: false,
         }
     }
 }
@@ -206,6 +228,9 @@ impl PpoConfig {
             ("mirror_coef", self.mirror_coef),
             ("max_grad_norm", self.max_grad_norm),
             ("reward_clip", self.reward_clip),
+            ("collision_limit", self.collision_limit.unwrap_or(0.0)),
+            ("lagrange_lr", self.lagrange_lr),
+            ("lagrange_init", self.lagrange_init),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(field, format!("{value} is not a finite number >= 0"));

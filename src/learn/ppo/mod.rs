@@ -221,6 +221,16 @@ pub struct UpdateRecord {
     pub clip_fraction: f32,
     /// The mirror-symmetry term (0 without `mirror_coef`).
     pub mirror_loss: f32,
+    /// The cost critic's loss (0 without `collision_limit`).
+    pub cost_value_loss: f32,
+}
+
+/// What PPO-Lagrangian's update takes beside the rollout: the collision cost of each step
+/// (time-major, 1 on the step that collided) and the multiplier lambda.
+#[derive(Clone, Copy, Debug)]
+pub struct CollisionCost<'a> {
+    pub costs: &'a [f32],
+    pub multiplier: f32,
 }
 
 /// The actor, the critic and their optimisers.
@@ -232,6 +242,9 @@ pub struct PpoLearner {
     pub critic: ValueNet,
     actor_optim: ModuleOptimizer,
     critic_optim: ModuleOptimizer,
+    /// PPO-Lagrangian's critic of the collision cost, with `collision_limit`.
+    pub cost_critic: Option<ValueNet>,
+    cost_critic_optim: Option<ModuleOptimizer>,
 }
 
 /// The actor's and the critic's outputs for a batch of inputs.
@@ -268,9 +281,19 @@ impl PpoLearner {
             config.seed,
             "ppo/init critic",
         );
+        // Its own stream: a run without the constraint draws what it drew before.
+        let cost_critic = config.collision_limit.map(|_| {
+            seeded_parameters(
+                ValueNet::new(obs_dim, config.hidden, &device),
+                config.seed,
+                "ppo/init cost critic",
+            )
+        });
         PpoLearner {
             actor_optim: adam(config.max_grad_norm),
             critic_optim: adam(config.max_grad_norm),
+            cost_critic_optim: cost_critic.as_ref().map(|_| adam(config.max_grad_norm)),
+            cost_critic,
             config,
             obs_dim,
             device,
@@ -348,9 +371,17 @@ impl PpoLearner {
         lr: f64,
         rng: &mut impl rand::Rng,
         mirror: Option<(NetworkInput, usize)>,
+        cost: Option<CollisionCost>,
     ) -> UpdateRecord {
         let cfg = self.config.clone();
         let n = rollout.len();
+        let cost = match (cost, &self.cost_critic) {
+            (Some(cost), Some(critic)) => Some((
+                cost.multiplier,
+                self.cost_targets(critic, rollout, cost.costs),
+            )),
+            _ => None,
+        };
         let adv = advantages(
             &rollout.rewards,
             &rollout.values,
@@ -377,18 +408,28 @@ impl PpoLearner {
                 let mut obs = Vec::with_capacity(b * d);
                 let mut pre = Vec::with_capacity(b * 2);
                 let (mut old, mut a, mut ret) = (Vec::new(), Vec::new(), Vec::new());
+                let (mut a_cost, mut ret_cost) = (Vec::new(), Vec::new());
                 for &k in mb {
                     obs.extend_from_slice(&rollout.inputs[k * d..(k + 1) * d]);
                     pre.extend_from_slice(&rollout.pre_tanh[k * 2..k * 2 + 2]);
                     old.push(rollout.log_probs[k]);
                     a.push(adv[k]);
                     ret.push(returns[k]);
+                    if let Some((_, (adv_cost, returns_cost))) = &cost {
+                        a_cost.push(adv_cost[k]);
+                        ret_cost.push(returns_cost[k]);
+                    }
                 }
-                if cfg.normalize_advantages && b > 1 {
-                    let mean = a.iter().sum::<f32>() / b as f32;
-                    let var = a.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / (b - 1) as f32;
-                    let std = var.sqrt() + 1e-8;
-                    a.iter_mut().for_each(|x| *x = (*x - mean) / std);
+                if cfg.normalize_advantages {
+                    normalize(&mut a);
+                    normalize(&mut a_cost);
+                }
+                if let Some((multiplier, _)) = &cost {
+                    // The Lagrangian's advantage, scaled so its size does not grow with lambda.
+                    let l = *multiplier;
+                    for (a, c) in a.iter_mut().zip(&a_cost) {
+                        *a = (*a - l * c) / (1.0 + l);
+                    }
                 }
                 let mirrored = match mirror {
                     Some((input, targets)) if cfg.mirror_coef > 0.0 => {
@@ -415,7 +456,7 @@ impl PpoLearner {
                 });
                 let (new_log_prob, entropy) =
                     log_prob_and_entropy_of(mean, log_std, self.tensor(pre, b));
-                let new_value = self.critic.forward(obs);
+                let new_value = self.critic.forward(obs.clone());
                 let mut terms = ppo_loss(
                     new_log_prob,
                     self.tensor(old, b),
@@ -429,6 +470,15 @@ impl PpoLearner {
                     sum.mirror_loss += symmetry.clone().into_scalar::<f32>();
                     terms.loss = terms.loss + symmetry.mul_scalar(cfg.mirror_coef);
                 }
+                if let (Some(critic), true) = (&self.cost_critic, cost.is_some()) {
+                    let v = critic.forward(obs);
+                    let cost_loss = (v - self.tensor(ret_cost, b))
+                        .square()
+                        .mean()
+                        .mul_scalar(0.5);
+                    sum.cost_value_loss += cost_loss.clone().into_scalar::<f32>();
+                    terms.loss = terms.loss + cost_loss.mul_scalar(cfg.value_coef);
+                }
                 let mut grads = terms.loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
                 let critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
@@ -436,6 +486,13 @@ impl PpoLearner {
                 self.actor = self.actor_optim.step(lr, actor, actor_grads);
                 let critic = std::mem::replace(&mut self.critic, ValueNet::new(1, 1, &self.device));
                 self.critic = self.critic_optim.step(lr, critic, critic_grads);
+                if cost.is_some()
+                    && let (Some(critic), Some(optim)) =
+                        (self.cost_critic.take(), self.cost_critic_optim.as_mut())
+                {
+                    let grads = GradientsParams::from_module(&mut grads, &critic);
+                    self.cost_critic = Some(optim.step(lr, critic, grads));
+                }
                 sum.policy_loss += terms.policy;
                 sum.value_loss += terms.value;
                 sum.entropy += terms.entropy;
@@ -452,8 +509,62 @@ impl PpoLearner {
             approx_kl: sum.approx_kl / c,
             clip_fraction: sum.clip_fraction / c,
             mirror_loss: sum.mirror_loss / c,
+            cost_value_loss: sum.cost_value_loss / c,
         }
     }
+
+    /// The cost critic's advantages and returns over `rollout` by GAE, from `costs` (1 on a
+    /// collision). Its values are taken here, on the rollout's inputs, rather than while
+    /// acting: an episode cut off by the horizon bootstraps from its last step's input, not
+    /// the observation after it, and the rollout's end likewise (one step's difference, where
+    /// the cost-to-go changes slowly). A collision is the task's only terminal state, so an
+    /// episode that ended with cost 0 was cut off.
+    fn cost_targets(
+        &self,
+        critic: &ValueNet,
+        rollout: &Rollout,
+        costs: &[f32],
+    ) -> (Vec<f32>, Vec<f32>) {
+        let n = rollout.len();
+        let envs = rollout.envs;
+        let values = to_vec(critic.valid().forward(Tensor::from_data(
+            TensorData::new(rollout.inputs.clone(), [n, self.obs_dim]),
+            &self.device.clone().without_autodiff(),
+        )));
+        let end_values: Vec<f32> = (0..n)
+            .map(|k| {
+                if rollout.ended[k] && costs[k] == 0.0 {
+                    values[k]
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let last_values = values[n - envs..].to_vec();
+        let adv = advantages(
+            costs,
+            &values,
+            &rollout.ended,
+            &end_values,
+            &last_values,
+            self.config.gamma,
+            self.config.gae_lambda,
+        );
+        let returns = adv.iter().zip(&values).map(|(a, v)| a + v).collect();
+        (adv, returns)
+    }
+}
+
+/// Mean 0 and standard deviation 1, in place (left as it is below two values).
+fn normalize(values: &mut [f32]) {
+    let b = values.len();
+    if b < 2 {
+        return;
+    }
+    let mean = values.iter().sum::<f32>() / b as f32;
+    let var = values.iter().map(|x| (x - mean).powi(2)).sum::<f32>() / (b - 1) as f32;
+    let std = var.sqrt() + 1e-8;
+    values.iter_mut().for_each(|x| *x = (*x - mean) / std);
 }
 
 /// Rewards divided by the running standard deviation of each env's discounted return

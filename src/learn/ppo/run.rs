@@ -12,8 +12,8 @@ use serde::Serialize;
 
 use super::collector::{CollectedRollout, CollectorSpec, EpisodeEnd, PpoCollector};
 use super::{
-    ActerNets, ActingWeights, PpoConfig, PpoLearner, PpoProgress, RewardScale, Rollout,
-    UpdateRecord, checkpoint, policy_settings, stream_key,
+    ActerNets, ActingWeights, CollisionCost, PpoConfig, PpoLearner, PpoProgress, RewardScale,
+    Rollout, UpdateRecord, checkpoint, policy_settings, stream_key,
 };
 use crate::agents::dsac::NetworkInput;
 use crate::csv_io::{Appender, Fixed, Shortest};
@@ -65,6 +65,13 @@ pub struct IterationRecord {
     pub env_s: f64,
     pub inference_s: f64,
     pub update_s: f64,
+    /// PPO-Lagrangian's multiplier lambda this iteration's update used (0 without
+    /// `collision_limit`).
+    pub collision_multiplier: f32,
+    /// Wall time (s) from the end of the iteration before to the end of this one, where the
+    /// loop measures it (`train`; 0 elsewhere): with `overlap_update` less than the phases'
+    /// sum.
+    pub wall_s: f64,
 }
 
 impl IterationRecord {
@@ -77,7 +84,7 @@ impl IterationRecord {
 /// The run's log, a row per rollout.
 pub const ITERATIONS_FILE: &str = "iterations.csv";
 
-const ITERATIONS_HEADER: [&str; 13] = [
+const ITERATIONS_HEADER: [&str; 15] = [
     "iteration",
     "env_steps",
     "episodes",
@@ -91,6 +98,8 @@ const ITERATIONS_HEADER: [&str; 13] = [
     "env_s",
     "inference_s",
     "update_s",
+    "cost_value_loss",
+    "collision_multiplier",
 ];
 
 #[derive(Serialize)]
@@ -108,6 +117,8 @@ struct IterationRow {
     env_s: Fixed<4>,
     inference_s: Fixed<4>,
     update_s: Fixed<4>,
+    cost_value_loss: Shortest<f32>,
+    collision_multiplier: Shortest<f32>,
 }
 
 /// What a run did.
@@ -229,6 +240,8 @@ pub struct PpoRun {
     stale_rollouts: u64,
     /// Rollouts taken after the run's last iteration (async mode's collectors still running).
     dropped_rollouts: u64,
+    /// PPO-Lagrangian's multiplier lambda (with `collision_limit`).
+    collision_multiplier: f32,
 }
 
 impl PpoRun {
@@ -262,7 +275,7 @@ impl PpoRun {
             _ => None,
         };
         let cfg = match &resumed {
-            Some((learner, _, _)) => learner.config.clone(),
+            Some((learner, ..)) => learner.config.clone(),
             None => options.config.clone(),
         };
         cfg.validate("ppo")?;
@@ -274,20 +287,21 @@ impl PpoRun {
         )?;
         let input = NetworkInput::of(&policy_settings(&cfg));
         let d = input.input_len(obs_len, targets);
-        let (learner, progress, scale) = match resumed {
-            Some((learner, progress, scale)) => {
+        let (learner, progress, scale, multiplier) = match resumed {
+            Some((learner, progress, scale, multiplier)) => {
                 if learner.obs_dim != d {
                     return Err(Error::State(format!(
                         "ppo: the checkpoint's networks take {} inputs, this scene's observation gives {d}",
                         learner.obs_dim
                     )));
                 }
-                (learner, progress, scale)
+                (learner, progress, scale, multiplier)
             }
             None => (
                 PpoLearner::new(cfg.clone(), d),
                 PpoProgress::default(),
                 RewardScale::new(cfg.envs, cfg.gamma),
+                cfg.lagrange_init,
             ),
         };
         let shuffle =
@@ -329,6 +343,7 @@ impl PpoRun {
             pending: Vec::new(),
             stale_rollouts: 0,
             dropped_rollouts: 0,
+            collision_multiplier: multiplier,
         })
     }
 
@@ -526,12 +541,26 @@ impl PpoRun {
             record.collisions += e.collided as u64;
         }
         batch.rollout.check_finite(iteration)?;
+        if let Some(limit) = cfg.collision_limit {
+            // Dual ascent on the constraint, from this rollout's ended episodes.
+            if record.episodes > 0 {
+                let share = record.collisions as f32 / record.episodes as f32;
+                self.collision_multiplier =
+                    (self.collision_multiplier + cfg.lagrange_lr * (share - limit)).max(0.0);
+            }
+            record.collision_multiplier = self.collision_multiplier;
+        }
+        let costs = batch.costs();
         let clock = std::time::Instant::now();
         record.update = self.learner.update(
             &batch.rollout,
             lr,
             &mut self.shuffle,
             Some((self.input, self.targets)),
+            cfg.collision_limit.map(|_| CollisionCost {
+                costs: &costs,
+                multiplier: self.collision_multiplier,
+            }),
         );
         record.update_s = clock.elapsed().as_secs_f64();
         if !(record.update.policy_loss.is_finite() && record.update.value_loss.is_finite()) {
@@ -564,6 +593,8 @@ impl PpoRun {
                 env_s: Fixed(record.env_s),
                 inference_s: Fixed(record.inference_s),
                 update_s: Fixed(record.update_s),
+                cost_value_loss: Shortest(u.cost_value_loss),
+                collision_multiplier: Shortest(record.collision_multiplier),
             })?;
         }
         let every = |k: u64| k > 0 && self.progress.iterations % k == 0;
@@ -580,7 +611,14 @@ impl PpoRun {
         let Some(out) = &self.options.out else {
             return Ok(None);
         };
-        let dir = checkpoint::save(out, &self.learner, self.progress, &self.scale, &self.notes)?;
+        let dir = checkpoint::save(
+            out,
+            &self.learner,
+            self.progress,
+            &self.scale,
+            self.collision_multiplier,
+            &self.notes,
+        )?;
         if snapshot {
             let name = format!("{:012}", self.progress.env_steps);
             checkpoint::export_policy(
@@ -614,6 +652,8 @@ impl PpoRun {
 struct Batch {
     rollout: Rollout,
     episodes: Vec<EpisodeEnd>,
+    /// Where in the rollout (time-major) an episode ended in a collision.
+    collided_at: Vec<usize>,
     env_s: f64,
     inference_s: f64,
     actor_iterations: Vec<u64>,
@@ -632,14 +672,29 @@ impl Batch {
             column += p.rollout.envs;
         }
         keyed.sort_by_key(|(key, _)| *key);
+        let collided_at = keyed
+            .iter()
+            .filter(|(_, e)| e.collided)
+            .map(|((step, column), _)| *step as usize * rollout.envs + column)
+            .collect();
         let slowest = |f: fn(&CollectedRollout) -> f64| parts.iter().map(f).fold(0.0, f64::max);
         Ok(Batch {
             rollout,
             episodes: keyed.into_iter().map(|(_, e)| e).collect(),
+            collided_at,
             env_s: slowest(|p| p.env_s),
             inference_s: slowest(|p| p.inference_s),
             actor_iterations: parts.iter().map(|p| p.actor_iteration).collect(),
         })
+    }
+
+    /// The collision cost of each step (time-major): 1 where an episode collided.
+    fn costs(&self) -> Vec<f32> {
+        let mut costs = vec![0.0; self.rollout.len()];
+        for &k in &self.collided_at {
+            costs[k] = 1.0;
+        }
+        costs
     }
 
     /// The rollouts that acted with weights older than `iteration`'s.
@@ -662,9 +717,43 @@ pub fn train(
     let spec = run.collector_specs(1)?.remove(0);
     let mut collector = PpoCollector::new(&spec)?;
     let mut records = Vec::new();
+    let mut clock = std::time::Instant::now();
+    if !run.config().overlap_update {
+        while !run.done() {
+            let part = collector.collect(&run.acting_nets(), run.progress().iterations)?;
+            let mut record = run.iterate(vec![part])?;
+            record.wall_s = clock.elapsed().as_secs_f64();
+            clock = std::time::Instant::now();
+            on_iteration(&record);
+            records.push(record);
+        }
+        return Ok(run.into_outcome(records));
+    }
+    // Overlapped: while the learner updates on rollout i, the collector fills rollout i + 1
+    // with the weights rollout i acted with (one update old), on its own thread.
+    let mut acting = (run.acting_nets(), run.progress().iterations);
+    let mut part = Some(collector.collect(&acting.0, acting.1)?);
     while !run.done() {
-        let part = collector.collect(&run.acting_nets(), run.progress().iterations)?;
-        let record = run.iterate(vec![part])?;
+        let last = run.progress().iterations + 1 >= run.iterations();
+        let (record, next) = std::thread::scope(|scope| {
+            let next = (!last).then(|| {
+                let (nets, iteration) = (&acting.0, acting.1);
+                let collector = &mut collector;
+                scope.spawn(move || collector.collect(nets, iteration))
+            });
+            let record = run.iterate(vec![part.take().expect("a rollout waits")]);
+            let next = next.map(|handle| {
+                handle.join().unwrap_or_else(|_| {
+                    Err(Error::State("ppo: the collector's thread panicked".into()))
+                })
+            });
+            (record, next)
+        });
+        let mut record = record?;
+        part = next.transpose()?;
+        acting = (run.acting_nets(), run.progress().iterations);
+        record.wall_s = clock.elapsed().as_secs_f64();
+        clock = std::time::Instant::now();
         on_iteration(&record);
         records.push(record);
     }
