@@ -84,8 +84,16 @@ impl PpoTrainer {
     fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let settings = settings(kwargs)?;
         guarded(|| {
+            let options = settings.options()?;
+            if huauv::learn::ppo::run::run_config(&options)?.overlap_update {
+                // Its collectors are actors here: async mode is what overlaps them with the
+                // update; the setting would otherwise be silently ignored.
+                return Err(huauv::Error::State(
+                    "ppo: overlap_update is the one-process loop's (huauv train --algo ppo); on Ray give mode='async'".into(),
+                ));
+            }
             Ok(PpoTrainer {
-                inner: PpoRun::open(&settings.options()?)?,
+                inner: PpoRun::open(&options)?,
                 last: None,
             })
         })

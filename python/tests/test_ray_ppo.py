@@ -159,4 +159,9 @@ def test_bad_settings_are_refused_by_name(cluster, config, tmp_path):
     # A run that does not fit the cluster is refused by its numbers, not left waiting.
     with pytest.raises(huauv.errors.PlacementError, match="2 collector actor\\(s\\) of 1 CPU each.*`--worker-cpus"):
         train(algo="ppo", out=tmp_path / "g", collectors=2, config=config, progress=False)
-    assert not any((tmp_path / name).exists() for name in "abcdefg")
+    # The one-process loop's overlap has no meaning for actors (async mode is theirs).
+    overlapped = tmp_path / "overlap.toml"
+    overlapped.write_text(TINY_CONFIG + "overlap_update = true\n")
+    with pytest.raises(huauv.errors.Error, match="overlap_update is the one-process loop's.*mode='async'"):
+        on_ray(out=tmp_path / "h", config=overlapped)
+    assert not any((tmp_path / name).exists() for name in "abcdefgh")
