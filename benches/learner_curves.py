@@ -34,14 +34,12 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import os
-import shutil
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from ppo_recipe import CELLS, EXE, REPO, evaluate, ratios, score, write_csv
+from snapshots import export_while_training, sb3_callback
 
 LEARNERS = ("sb3-ppo", "dsac-vector", "dsac")
 LABELS = {"sb3-ppo": "SB3's PPO (64 envs)", "dsac-vector": "huauv DSAC at scale (256 envs)",
@@ -105,7 +103,6 @@ class TwoScenes:
 def train_sb3_ppo(out: Path, minutes: float, seed: int, every_s: float) -> list[dict]:
     import torch
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
 
     # One thread: on this machine's cores two torch threads are slower than one.
     torch.set_num_threads(1)
@@ -113,73 +110,20 @@ def train_sb3_ppo(out: Path, minutes: float, seed: int, every_s: float) -> list[
                     approach_discount=1.0)
     model = PPO("MlpPolicy", env, n_steps=256, batch_size=2048, n_epochs=4, seed=seed, device="cpu", verbose=0)
     snaps: list[dict] = []
-    start = time.time()
-
-    class Snapshots(BaseCallback):
-        last = start
-
-        def _on_step(self) -> bool:
-            now = time.time()
-            if now - self.last >= every_s or now - start >= minutes * 60:
-                self.last = now
-                path = out / f"snap_{len(snaps):03d}.zip"
-                self.model.save(path)
-                snaps.append({"learner": "sb3-ppo", "seed": seed, "path": str(path), "minutes": (now - start) / 60,
-                              "env_steps": self.num_timesteps})
-                print(f"sb3-ppo seed {seed}: snapshot {len(snaps)} at {snaps[-1]['minutes']:.1f} min, "
-                      f"{self.num_timesteps} steps", flush=True)
-            return now - start < minutes * 60
-
-    model.learn(total_timesteps=10**10, callback=Snapshots())
+    model.learn(total_timesteps=10**10, callback=sb3_callback(out, minutes, every_s, "sb3-ppo", seed, snaps))
     return snaps
 
 
 def train_dsac(out: Path, minutes: float, seed: int, every_s: float, learner: str, exe: Path) -> list[dict]:
     """`huauv train` for `minutes`, exporting the latest checkpoint every `every_s` seconds."""
     run = out / "run"
-    if run.exists():
-        shutil.rmtree(run)
     common = ["--scene", "env1,env2", "--domain", "air", "--seed", str(seed), "--out", str(run)]
     if learner == "dsac-vector":
         cmd = [str(exe), "train", "--algo", "dsac", "--envs", "256", "--env-steps", str(10**10),
                "--config", str(DSAC_VECTOR_CONFIG), *common]
     else:
         cmd = [str(exe), "train", "--unguarded", "--episodes", "100000000", "--checkpoint-every", "2000", *common]
-    log = open(out / "train.log", "w")
-    proc = subprocess.Popen(cmd, stdout=log, stderr=log)
-    snaps: list[dict] = []
-    start = time.time()
-    seen = None
-    try:
-        while time.time() - start < minutes * 60:
-            time.sleep(min(every_s, max(1.0, minutes * 60 - (time.time() - start))))
-            if proc.poll() is not None:
-                sys.exit(f"learner_curves: {learner} seed {seed} stopped; see {out / 'train.log'}")
-            state = run / "checkpoint" / "state.json"
-            if not state.exists():
-                continue
-            try:
-                progress = json.loads(state.read_text()).get("progress", {})
-            except json.JSONDecodeError:
-                continue
-            if progress.get("env_steps") == seen:
-                continue
-            snap = out / f"snap_{len(snaps):03d}"
-            if snap.exists():
-                shutil.rmtree(snap)
-            done = subprocess.run([str(exe), "export-policy", str(run), str(snap)], capture_output=True, text=True)
-            if done.returncode != 0:
-                print("export failed (retried at the next snapshot):", done.stderr.strip(), flush=True)
-                continue
-            seen = progress.get("env_steps")
-            snaps.append({"learner": learner, "seed": seed, "path": str(snap), "minutes": (time.time() - start) / 60,
-                          "env_steps": seen})
-            print(f"{learner} seed {seed}: snapshot {len(snaps)} at {snaps[-1]['minutes']:.1f} min, {seen} env steps",
-                  flush=True)
-    finally:
-        proc.terminate()
-        proc.wait()
-    return snaps
+    return export_while_training(exe, cmd, run, out, minutes, every_s, learner, seed)
 
 
 def train_one(args) -> None:

@@ -20,14 +20,13 @@ import argparse
 import csv
 import json
 import os
-import shutil
 import statistics
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import huauv
+from snapshots import export_while_training, sb3_callback
 
 REPO = Path(__file__).resolve().parents[1]
 EXE = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "release" / "huauv"
@@ -41,7 +40,6 @@ def mean_sigma(result: dict, scene: str = "env1", domain: str = "air") -> float:
 def train_sb3(out: Path, minutes: float, seed: int, every_s: float) -> list[dict]:
     import torch
     from stable_baselines3 import SAC
-    from stable_baselines3.common.callbacks import BaseCallback
 
     from huauv.sb3 import HuauvVecEnv
 
@@ -51,24 +49,7 @@ def train_sb3(out: Path, minutes: float, seed: int, every_s: float) -> list[dict
     env.seed(seed)
     model = SAC("MlpPolicy", env, learning_starts=5000, seed=seed, device="cpu", verbose=0)
     snaps: list[dict] = []
-    start = time.time()
-
-    class Snapshots(BaseCallback):
-        last = start
-
-        def _on_step(self) -> bool:
-            now = time.time()
-            if now - self.last >= every_s or now - start >= minutes * 60:
-                self.last = now
-                path = out / f"snap_{len(snaps):03d}.zip"
-                self.model.save(path)
-                snaps.append({"learner": "sb3-sac", "seed": seed, "path": str(path), "minutes": (now - start) / 60,
-                              "env_steps": self.num_timesteps, "updates": self.model._n_updates})
-                print(f"sb3 seed {seed}: snapshot {len(snaps)} at {snaps[-1]['minutes']:.1f} min, "
-                      f"{self.num_timesteps} steps", flush=True)
-            return now - start < minutes * 60
-
-    model.learn(total_timesteps=10**9, callback=Snapshots())
+    model.learn(total_timesteps=10**9, callback=sb3_callback(out, minutes, every_s, "sb3-sac", seed, snaps))
     return snaps
 
 
@@ -76,41 +57,9 @@ def train_dsac(out: Path, minutes: float, seed: int, every_s: float, flags: tupl
                learner: str = "dsac") -> list[dict]:
     """`huauv train FLAGS` for `minutes`, exporting a snapshot every `every_s` seconds."""
     run = out / "run"
-    if run.exists():
-        shutil.rmtree(run)
     cmd = [str(EXE), "train", *flags, "--seed", str(seed), "--out", str(run), "--episodes", "1000000",
            "--checkpoint-every", "2000"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    snaps: list[dict] = []
-    start = time.time()
-    seen = None
-    try:
-        while time.time() - start < minutes * 60:
-            time.sleep(min(every_s, max(1.0, minutes * 60 - (time.time() - start))))
-            state = run / "checkpoint" / "state.json"
-            if not state.exists():
-                state = run / "state.json"
-            if not state.exists():
-                continue
-            progress = json.loads(state.read_text()).get("progress", {})
-            if progress.get("updates") == seen:
-                continue
-            seen = progress.get("updates")
-            snap = out / f"snap_{len(snaps):03d}"
-            if snap.exists():
-                shutil.rmtree(snap)
-            done = subprocess.run([str(EXE), "export-policy", str(run), str(snap)], capture_output=True, text=True)
-            if done.returncode != 0:
-                print("export failed:", done.stderr.strip(), flush=True)
-                continue
-            snaps.append({"learner": learner, "seed": seed, "path": str(snap), "minutes": (time.time() - start) / 60,
-                          "env_steps": progress.get("env_steps"), "updates": progress.get("updates")})
-            print(f"{learner} seed {seed}: snapshot {len(snaps)} at {snaps[-1]['minutes']:.1f} min, {seen} updates",
-                  flush=True)
-    finally:
-        proc.terminate()
-        proc.wait()
-    return snaps
+    return export_while_training(EXE, cmd, run, out, minutes, every_s, learner, seed)
 
 
 def train_one(learner: str, out: Path, minutes: float, seed: int, every_s: float, core: int | None) -> None:
