@@ -84,16 +84,8 @@ impl PpoTrainer {
     fn new(kwargs: Option<&Bound<'_, PyDict>>) -> PyResult<Self> {
         let settings = settings(kwargs)?;
         guarded(|| {
-            let options = settings.options()?;
-            if huauv::learn::ppo::run::run_config(&options)?.overlap_update {
-                // Its collectors are actors here: async mode is what overlaps them with the
-                // update; the setting would otherwise be silently ignored.
-                return Err(huauv::Error::State(
-                    "ppo: overlap_update is the one-process loop's (huauv train --algo ppo); on Ray give mode='async'".into(),
-                ));
-            }
             Ok(PpoTrainer {
-                inner: PpoRun::open(&options)?,
+                inner: PpoRun::open(&settings.options()?)?,
                 last: None,
             })
         })
@@ -244,6 +236,13 @@ pub fn check_train_ppo(collectors: usize, kwargs: Option<&Bound<'_, PyDict>>) ->
     guarded(|| {
         let options = settings.options()?;
         let config = huauv::learn::ppo::run::run_config(&options)?;
+        if config.overlap_update {
+            // The collectors are actors here, and async mode is what overlaps them with the
+            // update: the setting would otherwise be silently ignored.
+            return Err(huauv::Error::State(
+                "ppo: overlap_update is the one-process loop's (huauv train --algo ppo); on Ray give mode='async'".into(),
+            ));
+        }
         huauv::learn::ppo::collector::collector_envs(&config, collectors)?;
         Ok(config.envs)
     })
