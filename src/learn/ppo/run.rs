@@ -550,15 +550,15 @@ impl PpoRun {
             }
             record.collision_multiplier = self.collision_multiplier;
         }
-        let costs = batch.costs();
+        let costs = cfg.collision_limit.map(|_| batch.costs());
         let clock = std::time::Instant::now();
         record.update = self.learner.update(
             &batch.rollout,
             lr,
             &mut self.shuffle,
             Some((self.input, self.targets)),
-            cfg.collision_limit.map(|_| CollisionCost {
-                costs: &costs,
+            costs.as_deref().map(|costs| CollisionCost {
+                costs,
                 multiplier: self.collision_multiplier,
             }),
         );
@@ -717,26 +717,16 @@ pub fn train(
     let spec = run.collector_specs(1)?.remove(0);
     let mut collector = PpoCollector::new(&spec)?;
     let mut records = Vec::new();
+    let overlap = run.config().overlap_update;
     let mut clock = std::time::Instant::now();
-    if !run.config().overlap_update {
-        while !run.done() {
-            let part = collector.collect(&run.acting_nets(), run.progress().iterations)?;
-            let mut record = run.iterate(vec![part])?;
-            record.wall_s = clock.elapsed().as_secs_f64();
-            clock = std::time::Instant::now();
-            on_iteration(&record);
-            records.push(record);
-        }
-        return Ok(run.into_outcome(records));
-    }
-    // Overlapped: while the learner updates on rollout i, the collector fills rollout i + 1
-    // with the weights rollout i acted with (one update old), on its own thread.
     let mut acting = (run.acting_nets(), run.progress().iterations);
     let mut part = Some(collector.collect(&acting.0, acting.1)?);
     while !run.done() {
-        let last = run.progress().iterations + 1 >= run.iterations();
+        let more = run.progress().iterations + 1 < run.iterations();
+        // Overlapped, the collector fills rollout i + 1 on its own thread while the learner
+        // updates on rollout i, with the weights rollout i acted with (one update old).
         let (record, next) = std::thread::scope(|scope| {
-            let next = (!last).then(|| {
+            let next = (overlap && more).then(|| {
                 let (nets, iteration) = (&acting.0, acting.1);
                 let collector = &mut collector;
                 scope.spawn(move || collector.collect(nets, iteration))
@@ -750,8 +740,13 @@ pub fn train(
             (record, next)
         });
         let mut record = record?;
-        part = next.transpose()?;
         acting = (run.acting_nets(), run.progress().iterations);
+        // Not overlapped, the next rollout acts with the weights this update made.
+        part = match next {
+            Some(next) => Some(next?),
+            None if more => Some(collector.collect(&acting.0, acting.1)?),
+            None => None,
+        };
         record.wall_s = clock.elapsed().as_secs_f64();
         clock = std::time::Instant::now();
         on_iteration(&record);
