@@ -1,14 +1,19 @@
-"""A PPO recipe on the protocol of docs/experiments.md: train it with several seeds, score every
-snapshot on validation seeds, select one per seed by a rule fixed here in advance, and report the
-selected snapshots on test seeds no selection has seen.
+"""A recipe of a learner on the native vector env (PPO, or DSAC at scale with `--algo dsac`) on
+the protocol of docs/experiments.md: train it with several seeds, score every snapshot on
+validation seeds, select one per seed by a rule fixed here in advance, and report the selected
+snapshots on test seeds no selection has seen.
 
     python benches/ppo_recipe.py --config recipe.toml --seeds 0 1 2 --env-steps 20000000 \\
         --out runs/ppo_recipe [--parallel 2]
+    python benches/ppo_recipe.py --algo dsac --config dsac.toml --seeds 0 1 2 --parallel 3 \\
+        --env-steps 4000000 --snapshot-every 61 --out runs/dsac_recipe
 
-- **Training**: `huauv train --algo ppo` in air, Env 1 and Env 2 together (half the envs in
-  each), `--snapshot-every` rollouts a policy folder. With `--parallel 2` two seeds train at
-  once, each on one vector-env thread (`threads = 1` is added to the recipe unless it sets its
-  own). An interrupted seed is resumed from its checkpoint.
+- **Training**: `huauv train --algo ppo` (or `--algo dsac --envs 256`) in air, Env 1 and Env 2
+  together (half the envs in each), `--snapshot-every` rollouts (PPO) or iterations of 16 vector
+  steps (DSAC) a policy folder. With `--parallel 2` two seeds train at once, each on one
+  vector-env thread (PPO: `threads = 1` is added to the recipe unless it sets its own; DSAC:
+  `--vector-threads 1`). An interrupted PPO seed is resumed from its checkpoint; DSAC's vector
+  path does not resume, so an interrupted DSAC seed's folder must be removed.
 - **Validation**: each snapshot, bare, `--val-trials` (20) trials per cell on seeds from
   `--val-seed` (1,000,000), all four cells (water zero-shot, on sonar), paired with Bug2 on the
   same seeds. The score is the geometric mean of the four cells' mean-sigma ratios to Bug2 (a
@@ -86,6 +91,13 @@ def loop_minutes(run: Path) -> dict[int, float]:
 
 
 def train_command(exe: Path, args, config: Path, seed: int, run: Path) -> list[str]:
+    if args.algo == "dsac":
+        if run.exists():
+            sys.exit(f"ppo_recipe: {run} holds an unfinished DSAC run, which cannot resume: remove it")
+        threads = ["--vector-threads", "1"] if args.parallel > 1 else []
+        return [str(exe), "train", "--algo", "dsac", "--envs", str(args.envs), "--scene", "env1,env2",
+                "--domain", "air", "--config", str(config), "--seed", str(seed), "--env-steps",
+                str(args.env_steps), "--snapshot-every", str(args.snapshot_every), *threads, "--out", str(run)]
     if (run / "checkpoint").exists():
         # A run's snapshots are a setting of each invocation, not of the run: keep taking them.
         return [str(exe), "train", "--algo", "ppo", "--resume", str(run), "--env-steps", str(args.env_steps),
@@ -131,7 +143,7 @@ def recipe_config(args) -> Path:
 
     text = args.config.read_text()
     settings = tomllib.loads(text)
-    if args.parallel > 1 and "threads" not in settings:
+    if args.algo == "ppo" and args.parallel > 1 and "threads" not in settings:
         text += "\n# added by benches/ppo_recipe.py: seeds train side by side, one thread each\nthreads = 1\n"
     args.out.mkdir(parents=True, exist_ok=True)
     path = args.out / "recipe.toml"
@@ -141,7 +153,10 @@ def recipe_config(args) -> Path:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--config", type=Path, required=True, help="the recipe: a PpoConfig TOML")
+    p.add_argument("--algo", choices=["ppo", "dsac"], default="ppo",
+                   help="the learner: PPO, or DSAC at scale (`huauv train --algo dsac --envs N`)")
+    p.add_argument("--envs", type=int, default=256, help="with --algo dsac: envs stepped together (PPO's are its config's)")
+    p.add_argument("--config", type=Path, required=True, help="the recipe: a PpoConfig TOML (a DsacConfig with --algo dsac)")
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     p.add_argument("--env-steps", type=int, default=20_000_000)
     p.add_argument("--snapshot-every", type=int, default=100, help="rollouts between snapshots")
@@ -168,7 +183,7 @@ def main() -> None:
         best = None
         for snap in snapshots:
             steps = int(snap.name)
-            val = evaluate(args.exe, f"ppo:{snap}", args.val_trials, args.val_seed,
+            val = evaluate(args.exe, f"{args.algo}:{snap}", args.val_trials, args.val_seed,
                            args.out / f"seed_{seed}" / "val" / snap.name)
             r, hits = ratios(val, val_bug2)
             row = {"seed": seed, "env_steps": steps, "loop_minutes": round(minutes.get(steps, float("nan")), 2),
@@ -182,7 +197,7 @@ def main() -> None:
         if best is None:
             sys.exit(f"ppo_recipe: {run} has no snapshots (train with --snapshot-every)")
         snap, row = best
-        test = evaluate(args.exe, f"ppo:{snap}", args.test_trials, 0, args.out / f"seed_{seed}" / "test")
+        test = evaluate(args.exe, f"{args.algo}:{snap}", args.test_trials, 0, args.out / f"seed_{seed}" / "test")
         r, hits = ratios(test, TEST_BUG2)
         selected.append({"seed": seed, "snapshot": str(snap.relative_to(args.out)), "env_steps": row["env_steps"],
                          "loop_minutes": row["loop_minutes"], "train_wall_minutes": round(wall.get(seed, float("nan")), 1),
@@ -208,7 +223,7 @@ def write_csv(path: Path, rows: list[dict]) -> None:
 
 def report(selected: list[dict], args) -> str:
     names = [f"{s} {d}" for s, d in CELLS]
-    lines = [f"PPO recipe `{args.config}`, {args.env_steps:,} env steps per seed; selected on validation "
+    lines = [f"{args.algo.upper()} recipe `{args.config}`, {args.env_steps:,} env steps per seed; selected on validation "
              f"({args.val_trials} trials per cell, seeds from {args.val_seed}), reported on test seeds "
              f"({args.test_trials} trials per cell, seeds from 0). Ratio = mean sigma / Bug2's on the same trials.", "",
              "| seed | snapshot (env steps) | " + " | ".join(names) + " | collisions | score |",

@@ -384,8 +384,9 @@ struct TrainArgs {
     /// With --envs: environment steps to train for (whole rollouts or iterations).
     #[arg(help_heading = "Run", long)]
     env_steps: Option<u64>,
-    /// With --algo ppo: a policy folder every this many rollouts, RUN/snapshots/<env steps>/
-    /// (for selection on validation seeds and learning curves); 0: none.
+    /// With --envs: a policy folder every this many rollouts (--algo ppo) or iterations
+    /// (--algo dsac), RUN/snapshots/<env steps>/ (for selection on validation seeds and
+    /// learning curves); 0: none.
     #[arg(
         help_heading = "Run",
         hide_short_help = true,
@@ -393,6 +394,10 @@ struct TrainArgs {
         default_value_t = 0
     )]
     snapshot_every: u64,
+    /// With --algo dsac --envs: the vector env's threads (0: one per core; PPO's is its
+    /// config's `threads`).
+    #[arg(help_heading = "Run", hide_short_help = true, long)]
+    vector_threads: Option<usize>,
     /// A TOML file of DSAC settings (any subset; see `DsacConfig`). Flags below override it.
     #[arg(help_heading = "Run", long)]
     config: Option<PathBuf>,
@@ -1460,13 +1465,13 @@ fn train(args: &TrainArgs) -> Result<()> {
             )));
         }
     }
-    if args.snapshot_every != 0 {
-        return Err(huauv::Error::State(
-            "train: --snapshot-every is a setting of --algo ppo (DSAC's runs keep their checkpoint; export one with `huauv export-policy`)".into(),
-        ));
-    }
     if args.envs.is_some() {
         return train_dsac_vector(args);
+    }
+    if args.snapshot_every != 0 || args.vector_threads.is_some() {
+        return Err(huauv::Error::State(
+            "train: --snapshot-every and --vector-threads are settings of a run on the native vector env (--envs N); the K workers' run keeps its checkpoint (export one with `huauv export-policy`)".into(),
+        ));
     }
     if args.env_steps.is_some() {
         return Err(huauv::Error::State(
@@ -1545,6 +1550,8 @@ fn train_dsac_vector(args: &TrainArgs) -> Result<()> {
     let env_steps = args.env_steps.unwrap_or(1_000_000);
     let mut vector = VectorOptions::new(spec.scenes, spec.domain, spec.config, envs, env_steps);
     vector.out = Some(out.clone());
+    vector.snapshot_every = args.snapshot_every;
+    vector.threads = args.vector_threads.unwrap_or(0);
     vector.notes = spec.notes;
     vector.check()?;
     let per_iteration = vector.iteration_env_steps();
@@ -1592,6 +1599,11 @@ fn train_dsac_vector(args: &TrainArgs) -> Result<()> {
 fn train_ppo(args: &TrainArgs) -> Result<()> {
     use huauv::learn::dsac::train::TrainOptions;
     use huauv::learn::ppo::PpoSettings;
+    if args.vector_threads.is_some() {
+        return Err(huauv::Error::State(
+            "train --algo ppo: --vector-threads is --algo dsac's; PPO's vector env threads are its config's `threads`".into(),
+        ));
+    }
     let mut others = args.options();
     let defaults = TrainOptions::default();
     others.scene = defaults.scene.clone();

@@ -224,11 +224,15 @@ fn the_target_actor_trails_the_actor_by_polyak_averaging() {
     }
 }
 
+/// The hand-made Q and dQ/da of a critic match autodiff's, for the mean of its quantiles and
+/// for their CVaR at a quarter (the risk-averse actor's objective).
 #[test]
 fn the_critics_action_gradient_matches_autodiff() {
     use burn::prelude::*;
+    use huauv::learn::dsac::quantile::cvar_weights;
     let learner = Learner::new(tiny_config(), 6, 2);
     let device = learner.device.clone();
+    let n = tiny_config().quantiles;
     let mut rng = ChaCha8Rng::seed_from_u64(4);
     let mut normal =
         |n: usize| -> Vec<f32> { (0..n).map(|_| StandardNormal.sample(&mut rng)).collect() };
@@ -237,25 +241,114 @@ fn the_critics_action_gradient_matches_autodiff() {
     let t = |v: &[f32], cols: usize, d: &Device| {
         Tensor::<2>::from_data(TensorData::new(v.to_vec(), [v.len() / cols, cols]), d)
     };
-    let (q, grad) = learner
-        .critic1
-        .valid()
-        .q_and_action_gradient(t(&obs, 6, &plain), t(&action, 2, &plain));
-    let action_leaf = t(&action, 2, &device).require_grad();
-    let q_auto = learner
-        .critic1
-        .forward(t(&obs, 6, &device), action_leaf.clone())
-        .mean_dim(1);
-    let grads = q_auto.clone().sum().backward();
-    let want = action_leaf.grad(&grads).expect("a gradient for the action");
-    let to = |x: Tensor<2>| x.into_data().try_to_vec::<f32>().unwrap();
-    let (q, q_auto) = (to(q), to(q_auto.without_autodiff()));
-    let (grad, want) = (to(grad), to(want));
-    for (a, b) in q.iter().zip(&q_auto) {
-        assert!((a - b).abs() < 1e-5, "{a} vs {b}");
+    for level in [None, Some(0.25f32)] {
+        let weights = level.map(|l| cvar_weights(n, l));
+        let (q, grad) = learner.critic1.valid().q_and_action_gradient(
+            t(&obs, 6, &plain),
+            t(&action, 2, &plain),
+            weights.as_ref().map(|w| t(w, 1, &plain)).as_ref(),
+        );
+        let action_leaf = t(&action, 2, &device).require_grad();
+        let z = learner
+            .critic1
+            .forward(t(&obs, 6, &device), action_leaf.clone());
+        let q_auto = match &weights {
+            None => z.mean_dim(1),
+            // The CVaR at a quarter of N quantiles: the mean of the lowest N / 4 heads.
+            Some(_) => z.narrow(1, 0, n / 4).mean_dim(1),
+        };
+        let grads = q_auto.clone().sum().backward();
+        let want = action_leaf.grad(&grads).expect("a gradient for the action");
+        let to = |x: Tensor<2>| x.into_data().try_to_vec::<f32>().unwrap();
+        let (q, q_auto) = (to(q), to(q_auto.without_autodiff()));
+        let (grad, want) = (to(grad), to(want));
+        for (a, b) in q.iter().zip(&q_auto) {
+            assert!((a - b).abs() < 1e-5, "{level:?}: {a} vs {b}");
+        }
+        for (a, b) in grad.iter().zip(&want) {
+            assert!(
+                (a - b).abs() < 1e-5 * (1.0 + b.abs()),
+                "{level:?}: {a} vs {b}"
+            );
+        }
     }
-    for (a, b) in grad.iter().zip(&want) {
-        assert!((a - b).abs() < 1e-5 * (1.0 + b.abs()), "{a} vs {b}");
+}
+
+/// CVaR weights: the share of each quantile's bin inside [0, level], over the level.
+#[test]
+fn the_cvar_weights_take_the_lower_tail_of_the_bins() {
+    use huauv::learn::dsac::quantile::cvar_weights;
+    let close = |a: &[f32], b: &[f32]| {
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-6)
+    };
+    assert!(close(&cvar_weights(4, 1.0), &[0.25; 4]));
+    assert!(close(
+        &cvar_weights(8, 0.25),
+        &[0.5, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    ));
+    // 0.35 of 10 bins: three whole bins and half of the fourth.
+    let w = cvar_weights(10, 0.35);
+    let (whole, half) = (0.1 / 0.35, 0.05 / 0.35);
+    assert!(close(&w[..5], &[whole, whole, whole, half, 0.0]), "{w:?}");
+    assert!((w.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+}
+
+/// A risk-averse actor learns differently from the risk-neutral one on the same batch, and the
+/// risk level is refused out of (0, 1] or with IQN fractions, by name.
+#[test]
+fn the_risk_level_changes_the_actor_and_is_checked() {
+    let mut rng = ChaCha8Rng::seed_from_u64(8);
+    let batch = random_batch(&mut rng, 32, 6);
+    let eps: Vec<f32> = (0..64).map(|_| StandardNormal.sample(&mut rng)).collect();
+    let actor_after = |risk_cvar: f32| {
+        let mut learner = Learner::new(
+            DsacConfig {
+                risk_cvar,
+                ..tiny_config()
+            },
+            6,
+            2,
+        );
+        for _ in 0..3 {
+            learner.update(&batch, &eps, &eps);
+        }
+        flat_parameters(&learner.actor)
+    };
+    assert_eq!(actor_after(1.0), actor_after(1.0));
+    assert_ne!(actor_after(1.0), actor_after(0.25));
+    for (config, field) in [
+        (
+            DsacConfig {
+                risk_cvar: 0.0,
+                ..DsacConfig::default()
+            },
+            "risk_cvar",
+        ),
+        (
+            DsacConfig {
+                risk_cvar: 1.5,
+                ..DsacConfig::default()
+            },
+            "risk_cvar",
+        ),
+        (
+            DsacConfig {
+                risk_cvar: 0.5,
+                fractions: huauv::agents::dsac::QuantileFractions::Iqn,
+                ..DsacConfig::default()
+            },
+            "risk_cvar",
+        ),
+        (
+            DsacConfig {
+                collision_reward: Some(f32::NAN),
+                ..DsacConfig::default()
+            },
+            "collision_reward",
+        ),
+    ] {
+        let err = config.validate("test").unwrap_err().to_string();
+        assert!(err.contains(field), "{field}: {err}");
     }
 }
 

@@ -251,6 +251,18 @@ fn the_command_line_refuses_what_the_vector_path_does_not_take() {
     assert!(!ok && err.contains("--guarded"), "{err}");
     let (ok, err) = huauv(&["train", "--envs", "8", "--resume", &d]);
     assert!(!ok && err.contains("--resume"), "{err}");
+    let (ok, err) = huauv(&["train", "--snapshot-every", "5", "--out", &d]);
+    assert!(!ok && err.contains("--snapshot-every"), "{err}");
+    let (ok, err) = huauv(&[
+        "train",
+        "--algo",
+        "ppo",
+        "--vector-threads",
+        "1",
+        "--out",
+        &d,
+    ]);
+    assert!(!ok && err.contains("--vector-threads"), "{err}");
     let (ok, err) = huauv(&["train", "--envs", "0", "--out", &d]);
     assert!(!ok && err.contains("envs"), "{err}");
     let (ok, err) = huauv(&[
@@ -277,4 +289,69 @@ fn the_command_line_refuses_what_the_vector_path_does_not_take() {
     let (ok, err) = huauv(&["bench", "train", "--algo", "a2c"]);
     assert!(!ok && err.contains("unknown --algo"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `collision_reward` replaces the scene's -100 in training: over the warm-up (random actions
+/// from the seed, the same in both runs) Env 2's episodes collide the same way, and the
+/// returns differ by the penalties' difference times the collisions. Snapshots are policy
+/// folders named by env steps, taken every `snapshot_every` iterations.
+#[test]
+fn the_collision_reward_is_the_runs_and_snapshots_are_taken_on_schedule() {
+    let config = DsacConfig {
+        hidden: 8,
+        quantiles: 4,
+        batch_size: 16,
+        warmup_steps: 1_000_000,
+        episode_steps: Some(200),
+        seed: 2,
+        ..DsacConfig::default()
+    };
+    let run = |collision_reward: Option<f32>, name: &str| {
+        let out = scratch(name);
+        let mut options = small(
+            DsacConfig {
+                collision_reward,
+                ..config.clone()
+            },
+            32,
+            32 * 16 * 40,
+        );
+        options.scenes = vec![Scene::builtin("env2").unwrap()];
+        options.snapshot_every = 16;
+        options.out = Some(out.clone());
+        (train(&options, &mut |_| {}).unwrap(), out)
+    };
+    let (base, base_dir) = run(None, "collide-base");
+    let (harsh, harsh_dir) = run(Some(-1000.0), "collide-harsh");
+    let total = |o: &huauv::learn::dsac::vector::VectorOutcome| {
+        let returns: f64 = o
+            .iterations
+            .iter()
+            .filter(|r| r.episodes > 0)
+            .map(|r| r.mean_return * r.episodes as f64)
+            .sum();
+        let collisions: u64 = o.iterations.iter().map(|r| r.collisions).sum();
+        (returns, collisions)
+    };
+    let ((base_return, base_hits), (harsh_return, harsh_hits)) = (total(&base), total(&harsh));
+    assert!(base_hits > 0, "random driving among the risers collides");
+    assert_eq!(base_hits, harsh_hits);
+    let want = base_return - 900.0 * base_hits as f64;
+    assert!(
+        (harsh_return - want).abs() < 1e-3 * want.abs(),
+        "{harsh_return} vs {want}"
+    );
+    // 40 iterations of 512 env steps: snapshots after iterations 16 and 32.
+    let mut snaps: Vec<String> = std::fs::read_dir(base_dir.join("snapshots"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    snaps.sort();
+    assert_eq!(snaps, ["000000008192", "000000016384"]);
+    let scene = Scene::builtin("env2").unwrap();
+    let path = base_dir.join("snapshots").join(&snaps[0]);
+    policy_by_name(&format!("dsac:{}", path.display()), &scene.task).unwrap();
+    for dir in [base_dir, harsh_dir] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

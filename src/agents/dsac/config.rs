@@ -139,6 +139,16 @@ pub struct DsacConfig {
     /// The clearance (m) inside which `clearance_reward_per_m` applies, in place of the
     /// scene's `task.clearance_margin_m` (the scene's when absent).
     pub clearance_margin_m: Option<f32>,
+    /// Training only: the reward of a collision, in place of the scene's
+    /// `task.collision_reward` (-100; the scene's when absent). Evaluation keeps the scene's.
+    pub collision_reward: Option<f32>,
+    /// The actor's risk measure: it maximises the CVaR at this level of each critic's return
+    /// distribution, the mean of its lowest `risk_cvar` share of quantiles (DSAC's
+    /// risk-sensitive form, Ma et al. 2020; Dabney et al. 2018), instead of the mean. 1, the
+    /// default, is the mean (risk-neutral); below 1 the actor weighs the lower tail, where a
+    /// collision's penalty lies, more. The critics learn the whole distribution either way.
+    /// Fixed fractions only.
+    pub risk_cvar: f32,
     /// A checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
     pub seed: u64,
@@ -264,6 +274,8 @@ impl Default for DsacConfig {
             approach_reward_per_m: Some(2.0),
             clearance_reward_per_m: None,
             clearance_margin_m: None,
+            collision_reward: None,
+            risk_cvar: 1.0,
             checkpoint_every: 5_000,
             seed: 0,
         }
@@ -337,6 +349,23 @@ impl DsacConfig {
         }
         if let Some(m) = self.clearance_margin_m {
             unit("clearance_margin_m", m, 0.0, 1e3)?;
+        }
+        if let Some(r) = self.collision_reward {
+            unit("collision_reward", r, -1e6, 1e6)?;
+        }
+        if !(self.risk_cvar.is_finite() && self.risk_cvar > 0.0 && self.risk_cvar <= 1.0) {
+            return Err(Error::invalid(
+                origin,
+                "risk_cvar",
+                format!("must be in (0, 1] (1: the mean), got {}", self.risk_cvar),
+            ));
+        }
+        if self.risk_cvar < 1.0 && self.fractions == QuantileFractions::Iqn {
+            return Err(Error::invalid(
+                origin,
+                "risk_cvar",
+                "a CVaR below 1 is taken over fixed fractions (fractions = \"fixed\")",
+            ));
         }
         unit("range_memory_s", self.range_memory_s, 0.0, 1e4)?;
         unit("range_memory_reach_m", self.range_memory_reach_m, 1e-3, 1e3)?;

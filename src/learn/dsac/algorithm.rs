@@ -11,7 +11,9 @@
 //!    ([`quantile_huber`]) and pushed through the network as `sum(z * dL/dz)`: the same
 //!    gradient as autodiff through the N x N pairs, at a fraction of the cost.
 //! 3. **Actor.** a ~ pi(.|s) reparameterised; `L_pi = mean(alpha log pi(a|s) - min_k Q_k(s, a))`
-//!    with `Q_k` the mean of critic k's quantiles; one Adam step on the actor only.
+//!    with `Q_k` the mean of critic k's quantiles (with `risk_cvar` below 1, their CVaR at that
+//!    level: the mean of the lowest share, the risk-averse form of Ma et al.'s DSAC); one Adam
+//!    step on the actor only.
 //! 4. **Temperature.** `L_alpha = -mean(log alpha (log pi(a|s) + H_target))`, H_target =
 //!    -dim(A) by default; one Adam step on log alpha.
 //! 5. **Targets.** Polyak averaging, `theta' <- tau theta + (1 - tau) theta'`, for the target
@@ -28,7 +30,9 @@ use burn::prelude::*;
 
 use super::critic::Critic;
 use super::params::{ScalarAdam, seeded_parameters, soft_update};
-use super::quantile::{Fractions, quantile_fractions, quantile_huber_weighted, target_quantiles};
+use super::quantile::{
+    Fractions, cvar_weights, quantile_fractions, quantile_huber_weighted, target_quantiles,
+};
 use crate::agents::dsac::DsacConfig;
 use crate::agents::dsac::nets::{Actor, InferenceActor};
 
@@ -347,6 +351,10 @@ impl Learner {
                     &plain_device,
                 ),
             }),
+            risk: (cfg.risk_cvar < 1.0).then(|| {
+                let w = cvar_weights(n, cfg.risk_cvar);
+                Tensor::<2>::from_data(TensorData::new(w, [n, 1]), &plain_device)
+            }),
             alpha,
             imitation: (cfg.guard_imitation > 0.0 && batch.guard_acted.contains(&1.0)).then_some((
                 cfg.guard_imitation,
@@ -557,6 +565,9 @@ struct ActorInputs<'a> {
     /// The critics as they were before this update's critic step (plain device).
     critics: [&'a Critic; 2],
     iqn: Option<IqnActorInputs>,
+    /// With `risk_cvar` below 1: the quantiles' CVaR weights [N, 1] (plain device); None: Q is
+    /// the mean.
+    risk: Option<Tensor<2>>,
     alpha: f32,
     /// The imitation term's weight, the guard's flags and its commands ([`imitation_loss`]).
     imitation: Option<(f32, &'a [f32], &'a [f32])>,
@@ -571,9 +582,12 @@ fn held_actor(actor: Actor, x: &ActorInputs<'_>) -> (Actor, f32, Vec<f32>) {
     let plain = actor.valid();
     let (pi_action, log_prob) = plain.sample(x.obs.clone(), x.eps.clone().without_autodiff());
     let [critic1, critic2] = x.critics;
-    let q = |c: &Critic| match &x.iqn {
-        Some(iqn) => iqn.q(c, x.obs.clone(), pi_action.clone()),
-        None => c.forward(x.obs.clone(), pi_action.clone()).mean_dim(1),
+    let q = |c: &Critic| match (&x.iqn, &x.risk) {
+        (Some(iqn), _) => iqn.q(c, x.obs.clone(), pi_action.clone()),
+        (None, Some(w)) => c
+            .forward(x.obs.clone(), pi_action.clone())
+            .matmul(w.clone()),
+        (None, None) => c.forward(x.obs.clone(), pi_action.clone()).mean_dim(1),
     };
     let q_min = q(critic1).min_pair(q(critic2));
     let actor_loss = (log_prob.clone().mul_scalar(x.alpha) - q_min)
@@ -609,8 +623,9 @@ fn actor_step(
     }
     let b = x.obs.dims()[0];
     let action_values = pi_action.clone().without_autodiff();
-    let (q1, g1) = critic1.q_and_action_gradient(x.obs.clone(), action_values.clone());
-    let (q2, g2) = critic2.q_and_action_gradient(x.obs.clone(), action_values);
+    let risk = x.risk.as_ref();
+    let (q1, g1) = critic1.q_and_action_gradient(x.obs.clone(), action_values.clone(), risk);
+    let (q2, g2) = critic2.q_and_action_gradient(x.obs.clone(), action_values, risk);
     let (q1, q2, g1, g2) = (to_vec(q1), to_vec(q2), to_vec(g1), to_vec(g2));
     let log_probs = to_vec(log_prob.clone());
     let a_dim = g1.len() / b;

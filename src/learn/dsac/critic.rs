@@ -110,11 +110,13 @@ impl Critic {
     /// `Q(s, a) = mean_i Z_i(s, a)` [B, 1] and its gradient with respect to the action,
     /// `dQ/da` [B, A], by hand: the actor's loss needs only this from a critic, and the
     /// weights' gradients that autodiff would also compute are a third more matrix products.
-    /// Call it on a plain (non-autodiff) copy.
+    /// With `weights` ([N, 1], summing to 1, as [`super::quantile::cvar_weights`]) Q is
+    /// `sum_i w_i Z_i` instead of the mean. Call it on a plain (non-autodiff) copy.
     pub fn q_and_action_gradient(
         &self,
         obs: Tensor<2>,
         action: Tensor<2>,
+        weights: Option<&Tensor<2>>,
     ) -> (Tensor<2>, Tensor<2>) {
         let action_dim = action.dims()[1];
         let x = Tensor::cat(vec![obs, action], 1);
@@ -123,11 +125,19 @@ impl Critic {
         let h2 = self.l2.forward(relu(h1));
         let m2 = h2.clone().greater_elem(0.0).float();
         let z = self.out.forward(relu(h2));
-        let q = z.mean_dim(1);
-        // dQ/dz = 1/N for every quantile, so dQ/d relu(h2) is one row vector for the batch.
         let w_out = self.out.weight.val();
-        let n = w_out.dims()[1];
-        let dq_dr2 = w_out.sum_dim(1).div_scalar(n as f32).transpose(); // [1, H]
+        // dQ/dz is the same row for every row of the batch (1/N, or the weights), so dQ/d
+        // relu(h2) is one row vector for the batch.
+        let (q, dq_dr2) = match weights {
+            None => {
+                let n = w_out.dims()[1];
+                (
+                    z.mean_dim(1),
+                    w_out.sum_dim(1).div_scalar(n as f32).transpose(),
+                )
+            }
+            Some(w) => (z.matmul(w.clone()), w_out.matmul(w.clone()).transpose()), // [1, H]
+        };
         let g2 = m2 * dq_dr2;
         let g1 = g2.matmul(self.l2.weight.val().transpose()) * m1;
         let w1 = self.l1.weight.val();

@@ -9,6 +9,20 @@ pub fn quantile_fractions(n: usize) -> Vec<f32> {
     (0..n).map(|i| (i as f32 + 0.5) / n as f32).collect()
 }
 
+/// The weights of N fixed-fraction quantiles whose sum is the CVaR at `level` of the return:
+/// the quantile function is taken as constant on each bin [i/N, (i+1)/N), so quantile i weighs
+/// the share of its bin inside [0, level], over `level`. They sum to 1; at level 1 each is 1/N
+/// (the mean).
+pub fn cvar_weights(n: usize, level: f32) -> Vec<f32> {
+    let level = level as f64;
+    (0..n)
+        .map(|i| {
+            let (lo, hi) = (i as f64 / n as f64, (i + 1) as f64 / n as f64);
+            ((hi.min(level) - lo).max(0.0) / level) as f32
+        })
+        .collect()
+}
+
 /// The quantile Huber loss of online quantiles `z` against targets `y` (both `[batch, n]`
 /// row-major) at fractions `taus`, and its gradient with respect to `z`:
 /// `L = 1/(B N) sum_b sum_i sum_j |tau_i - 1{u < 0}| H_kappa(u)`, `u = y_bj - z_bi`,

@@ -54,6 +54,10 @@ pub struct VectorOptions {
     pub out: Option<PathBuf>,
     /// A checkpoint every this many iterations (0: only at the end).
     pub checkpoint_every: u64,
+    /// A policy folder every this many iterations (0: none), `snapshots/<env steps>/` in the
+    /// run folder (what `dsac:FOLDER` loads): the snapshots a selection on validation seeds
+    /// chooses from, taken at env-step counts fixed by the settings, not by the clock.
+    pub snapshot_every: u64,
     /// Recorded in the checkpoint (command line, code revision).
     pub notes: String,
 }
@@ -84,6 +88,7 @@ impl VectorOptions {
             iteration_steps: 16,
             out: None,
             checkpoint_every: 25,
+            snapshot_every: 0,
             notes: String::new(),
         }
     }
@@ -175,6 +180,10 @@ impl IterationRecord {
     }
 }
 
+/// The run folder's snapshots, one policy folder per `snapshot_every` iterations, named by
+/// the env steps done (zero-padded, so that they sort).
+pub const SNAPSHOTS_DIR: &str = "snapshots";
+
 /// The run's log, a row per iteration.
 pub const ITERATIONS_FILE: &str = "iterations.csv";
 
@@ -250,7 +259,7 @@ pub fn train(
             envs: options.envs,
             episode_steps: cfg.episode_steps,
             approach_reward_per_m: cfg.approach_reward_per_m,
-            collision_reward: None,
+            collision_reward: cfg.collision_reward,
             clearance_reward_per_m: cfg.clearance_reward_per_m,
             clearance_margin_m: cfg.clearance_margin_m,
             gamma: cfg.gamma,
@@ -439,12 +448,21 @@ pub fn train(
             })?;
         }
         let last = iteration + 1 == iterations;
-        let due = options.checkpoint_every > 0 && progress.rounds % options.checkpoint_every == 0;
+        let every = |k: u64| k > 0 && progress.rounds % k == 0;
+        let snapshot = every(options.snapshot_every);
         if let Some(out) = &options.out
-            && (last || due)
+            && (last || snapshot || every(options.checkpoint_every))
         {
             // Without the buffer (about 380 bytes a transition): this path does not resume.
-            checkpoint::save(out, &learner, &progress, &notes, None)?;
+            let dir = checkpoint::save(out, &learner, &progress, &notes, None)?;
+            if snapshot {
+                checkpoint::export_policy(
+                    &dir,
+                    &out.join(SNAPSHOTS_DIR)
+                        .join(format!("{:012}", progress.env_steps)),
+                    &format!("snapshot at {} env steps", progress.env_steps),
+                )?;
+            }
         }
         on_iteration(&record);
         records.push(record);

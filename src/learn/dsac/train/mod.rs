@@ -209,6 +209,9 @@ impl Trainer {
             if let Some(margin) = config.clearance_margin_m {
                 scene.task.clearance_margin_m = margin;
             }
+            if let Some(reward) = config.collision_reward {
+                scene.task.collision_reward = reward;
+            }
             // The shaping is potential-based for this learner's discount only.
             scene.task.approach_discount = config.gamma;
         }
