@@ -65,6 +65,12 @@ pub struct Tank {
     pub size_y_m: f32,
     /// Wall height above the floor (m).
     pub height_m: f32,
+    /// The tank filled to this height (m above the floor): air above, water below, in one
+    /// episode, with the crossing physics (`physics::crossing`); the domain then names the
+    /// medium the vehicle starts in, and `water.surface_z_m` is this level. Absent (the paper's
+    /// scenes): the domain picks one medium for the whole episode.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub water_level_m: Option<f32>,
 }
 
 impl Tank {
@@ -386,19 +392,38 @@ pub struct Scene {
 }
 
 /// The paper's scenes, embedded so that the CLI works with no files around.
-pub const BUILTIN_SCENES: [(&str, &str); 2] = [
+pub const BUILTIN_SCENES: [(&str, &str); 3] = [
     ("env1", include_str!("../scenes/env1.toml")),
     ("env2", include_str!("../scenes/env2.toml")),
+    ("crossing", include_str!("../scenes/crossing.toml")),
 ];
 
 impl Scene {
     /// Parses and validates scene text; `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scene> {
-        let scene: Scene = crate::config::parse_toml(
+        let mut scene: Scene = crate::config::parse_toml(
             text,
             origin,
             "a scene needs at least `name` and a [tank] table",
         )?;
+        if let Some(level) = scene.tank.water_level_m {
+            // One surface: the water level is the water's surface, written once.
+            let table: toml::Table = toml::from_str(text).unwrap_or_default();
+            let given = table
+                .get("water")
+                .and_then(|w| w.get("surface_z_m"))
+                .is_some();
+            if given && scene.water.surface_z_m != level {
+                return Err(Error::invalid(
+                    origin,
+                    "water.surface_z_m",
+                    format!(
+                        "differs from tank.water_level_m ({level} m): a scene with a water level has one surface (leave water.surface_z_m out)"
+                    ),
+                ));
+            }
+            scene.water.surface_z_m = level;
+        }
         scene.validate(origin)?;
         Ok(scene)
     }
@@ -417,7 +442,7 @@ impl Scene {
             .ok_or_else(|| Error::Unknown {
                 kind: "scene",
                 name: name.into(),
-                expected: "env1, env2, or a path to a .toml file".into(),
+                expected: "env1, env2, crossing, or a path to a .toml file".into(),
             })?;
         Scene::from_toml_str(text, &format!("<embedded {name}>"))
     }
@@ -739,6 +764,28 @@ impl Scene {
             ));
         }
         check.flow("water.current", &w.current)?;
+        if let Some(level) = self.tank.water_level_m {
+            check.positive("tank.water_level_m", level)?;
+            if level >= self.tank.height_m {
+                return Err(Error::invalid(
+                    origin,
+                    "tank.water_level_m",
+                    format!(
+                        "must be below the tank's walls ({} m): the vehicle needs air above the water",
+                        self.tank.height_m
+                    ),
+                ));
+            }
+            if a.hold_altitude_m <= level {
+                return Err(Error::invalid(
+                    origin,
+                    "air.hold_altitude_m",
+                    format!(
+                        "must be above the water level ({level} m): the air domain starts there"
+                    ),
+                ));
+            }
+        }
         Ok(())
     }
 }

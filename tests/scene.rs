@@ -36,7 +36,10 @@ fn load_accepts_names_and_paths() {
     assert_eq!(Scene::load("env2").unwrap().name, "env2");
     assert_eq!(Scene::load("scenes/env1.toml").unwrap().name, "env1");
     let e = Scene::load("env9").unwrap_err().to_string();
-    assert!(e.contains("env9") && e.contains("env1, env2"), "{e}");
+    assert!(
+        e.contains("env9") && e.contains("env1, env2, crossing"),
+        "{e}"
+    );
     let e = Scene::load("no/such/file.toml").unwrap_err().to_string();
     assert!(
         e.contains("no/such/file.toml") && e.contains("cannot read"),

@@ -21,12 +21,14 @@ def test_gymnasium_checker_passes_on_every_registered_id(env_id):
     env.close()
 
 
-def test_the_four_cells_are_registered():
+def test_the_four_cells_and_the_crossing_scene_are_registered():
     assert huauv.ENV_IDS == (
         "huauv/Env1-Air-v0",
         "huauv/Env1-Water-v0",
         "huauv/Env2-Air-v0",
         "huauv/Env2-Water-v0",
+        "huauv/Crossing-Air-v0",
+        "huauv/Crossing-Water-v0",
     )
     env = gym.make("huauv/Env2-Water-v0")
     assert env.unwrapped.scene == "env2" and env.unwrapped.domain == "water"

@@ -44,6 +44,16 @@ pub struct Wrench {
     pub torque_n_m: Vec3,
 }
 
+impl std::ops::Mul<f32> for Wrench {
+    type Output = Wrench;
+    fn mul(self, k: f32) -> Wrench {
+        Wrench {
+            force_n: self.force_n * k,
+            torque_n_m: self.torque_n_m * k,
+        }
+    }
+}
+
 impl std::ops::Add for Wrench {
     type Output = Wrench;
     fn add(self, o: Wrench) -> Wrench {
@@ -69,6 +79,11 @@ pub trait FluidModel: Send {
     /// The steady vertical force (N, up positive) the actuators must supply to hover when
     /// level and, in water, fully submerged: weight minus buoyancy.
     fn hover_force_n(&self) -> f32;
+    /// The crossing medium (air above a surface, water below), whose added mass, hover force
+    /// and actuators change with the hull's immersion; None for one medium.
+    fn crossing(&self) -> Option<&crate::physics::crossing::CrossingModel> {
+        None
+    }
 }
 
 /// An Ornstein-Uhlenbeck velocity in the floor plane, sampled exactly at any step size:
@@ -120,7 +135,7 @@ impl OuProcess {
 
 /// Body-frame damping, shared by both media: `-(D_lin + D_quad |x|) x` per axis.
 #[derive(Clone, Debug)]
-struct Damping {
+pub(crate) struct Damping {
     linear: Vec3,
     quadratic: Vec3,
     angular_linear: Vec3,
@@ -128,7 +143,7 @@ struct Damping {
 }
 
 impl Damping {
-    fn new(m: &MediumParams) -> Self {
+    pub(crate) fn new(m: &MediumParams) -> Self {
         Damping {
             linear: Vec3::from(m.linear_drag_n_s_m),
             quadratic: Vec3::from(m.quadratic_drag_n_s2_m2),
@@ -138,7 +153,7 @@ impl Damping {
     }
 
     /// Drag wrench (scene frame) for a body moving at `linvel` through a medium flowing at `flow`.
-    fn wrench(&self, body: &BodyState, flow: Vec3) -> Wrench {
+    pub(crate) fn wrench(&self, body: &BodyState, flow: Vec3) -> Wrench {
         let inv = body.rotation.inverse();
         let v = inv * (body.linvel_m_s - flow);
         let w = inv * body.angvel_rad_s;
@@ -272,13 +287,19 @@ impl FluidModel for WaterModel {
     }
 }
 
-/// The medium of `domain`, seeded.
+/// The medium of `domain`, seeded; in a scene with a water level, both media, the domain
+/// naming the one the vehicle starts in.
 pub fn fluid_model(
     domain: Domain,
     scene: &Scene,
     vehicle: &VehicleParams,
     rng: SimRng,
 ) -> Box<dyn FluidModel> {
+    if scene.tank.water_level_m.is_some() {
+        return Box::new(crate::physics::crossing::CrossingModel::new(
+            scene, domain, vehicle, rng,
+        ));
+    }
     match domain {
         Domain::Air => Box::new(AirModel::new(scene, vehicle, rng)),
         Domain::Water => Box::new(WaterModel::new(scene, vehicle, rng)),

@@ -15,6 +15,7 @@
 //! vehicles (a vector env's group), which [`World::step_together`] steps all at once.
 
 pub mod controller;
+pub mod crossing;
 pub mod fluid;
 pub mod vehicle;
 
@@ -155,6 +156,9 @@ struct Vehicle {
     /// Per body axis, the share of an applied force (torque) that accelerates the rigid body.
     force_scale: Vec3,
     torque_scale: Vec3,
+    /// The rigid body's mass and inertia per axis (kg, kg m^2), for the scales above.
+    mass: Vec3,
+    inertia: Vec3,
     substep_dt_s: f32,
     substeps_taken: u64,
     /// Set when the vehicle has left a shared tank before its world ended (its substeps
@@ -236,7 +240,10 @@ impl World {
         let (added_mass, added_inertia) = fluid.added_mass();
         let mass = Vec3::splat(body.mass_kg);
         let inertia = Vec3::from(body.inertia_kg_m2);
-        let controller = LowLevelController::new(vehicle, domain, fluid.hover_force_n());
+        let controller = match fluid.crossing() {
+            Some(_) => LowLevelController::crossing(vehicle, domain, fluid.hover_force_n()),
+            None => LowLevelController::new(vehicle, domain, fluid.hover_force_n()),
+        };
         World {
             tank,
             v: Vehicle {
@@ -246,6 +253,8 @@ impl World {
                 controller,
                 force_scale: mass / (mass + added_mass),
                 torque_scale: inertia / (inertia + added_inertia),
+                mass,
+                inertia,
                 substep_dt_s,
                 substeps_taken: 0,
                 left: None,
@@ -448,6 +457,15 @@ impl Vehicle {
         let dt = self.substep_dt_s;
         self.fluid.advance(dt);
         let body = self.body_state_in(tank);
+        if let Some(crossing) = self.fluid.crossing() {
+            // Through the surface the added mass, the hover force and the pushing actuators
+            // follow the hull's and the rotors' immersion.
+            let share = crossing.share(&body);
+            self.force_scale = self.mass / (self.mass + share.added_mass_kg);
+            self.torque_scale = self.inertia / (self.inertia + share.added_inertia_kg_m2);
+            self.controller
+                .set_medium_share(share.rotors_wet, share.hover_force_n);
+        }
         let total = actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body);
         if !(total.force_n.is_finite() && total.torque_n_m.is_finite()) {
             report.non_finite = true;

@@ -141,6 +141,9 @@ pub struct DsacConfig {
     pub clearance_margin_m: Option<f32>,
     /// Training only: the reward of a collision, in place of the scene's
     /// `task.collision_reward` (-100; the scene's when absent). Evaluation keeps the scene's.
+    /// (Neither this nor `risk_cvar` is written at its default, so that the state files of
+    /// runs that do not use them read as they did before the settings.)
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub collision_reward: Option<f32>,
     /// The actor's risk measure: it maximises the CVaR at this level of each critic's return
     /// distribution, the mean of its lowest `risk_cvar` share of quantiles (DSAC's
@@ -148,10 +151,15 @@ pub struct DsacConfig {
     /// default, is the mean (risk-neutral); below 1 the actor weighs the lower tail, where a
     /// collision's penalty lies, more. The critics learn the whole distribution either way.
     /// Fixed fractions only.
+    #[serde(skip_serializing_if = "is_risk_neutral")]
     pub risk_cvar: f32,
     /// A checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
     pub seed: u64,
+}
+
+fn is_risk_neutral(level: &f32) -> bool {
+    *level == 1.0
 }
 
 /// Which command a guarded worker stores where the guard overrides the network
