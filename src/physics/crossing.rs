@@ -196,21 +196,10 @@ impl FluidModel for CrossingModel {
         }
     }
     fn wrench(&self, body: &BodyState) -> Wrench {
-        let wet = self.immersion(body);
-        let full = Vec3::new(0.0, 0.0, self.full_buoyancy_n);
-        let hydrostatic = Wrench {
-            force_n: full * wet.fraction
-                + Vec3::new(0.0, 0.0, -self.vehicle.body.mass_kg * GRAVITY_M_S2),
-            torque_n_m: wet.weighted_lever_m.cross(full),
-        };
-        let wind = self.wind.value().extend(0.0);
-        let current = self.current.value().extend(0.0);
-        hydrostatic
-            + self.air_damping.wrench(body, wind) * (1.0 - wet.fraction)
-            + self.water_damping.wrench(body, current) * wet.fraction
+        self.wrench_at(body, &self.immersion(body))
     }
     fn added_mass(&self) -> (Vec3, Vec3) {
-        // Fully submerged; `added_mass_at` gives the share the hull's immersion adds.
+        // Fully submerged; `CrossingModel::share` gives the share the hull's immersion adds.
         (
             Vec3::from(self.vehicle.water.added_mass_kg),
             Vec3::from(self.vehicle.water.added_inertia_kg_m2),
@@ -224,6 +213,23 @@ impl FluidModel for CrossingModel {
     }
     fn crossing(&self) -> Option<&CrossingModel> {
         Some(self)
+    }
+}
+
+impl CrossingModel {
+    /// [`FluidModel::wrench`] for an immersion already computed.
+    fn wrench_at(&self, body: &BodyState, wet: &HullImmersion) -> Wrench {
+        let full = Vec3::new(0.0, 0.0, self.full_buoyancy_n);
+        let hydrostatic = Wrench {
+            force_n: full * wet.fraction
+                + Vec3::new(0.0, 0.0, -self.vehicle.body.mass_kg * GRAVITY_M_S2),
+            torque_n_m: wet.weighted_lever_m.cross(full),
+        };
+        let wind = self.wind.value().extend(0.0);
+        let current = self.current.value().extend(0.0);
+        hydrostatic
+            + self.air_damping.wrench(body, wind) * (1.0 - wet.fraction)
+            + self.water_damping.wrench(body, current) * wet.fraction
     }
 }
 
@@ -242,7 +248,20 @@ pub struct MediumShare {
 impl CrossingModel {
     /// The state-dependent terms at `body`, from air's (none) and water's by immersion.
     pub fn share(&self, body: &BodyState) -> MediumShare {
-        let wet = self.immersion(body).fraction;
+        self.share_at(body, self.immersion(body).fraction)
+    }
+
+    /// The fluid wrench and the state-dependent terms at `body`, the hull's immersion computed
+    /// once for both (what the world takes every substep).
+    pub fn wrench_and_share(&self, body: &BodyState) -> (Wrench, MediumShare) {
+        let wet = self.immersion(body);
+        (
+            self.wrench_at(body, &wet),
+            self.share_at(body, wet.fraction),
+        )
+    }
+
+    fn share_at(&self, body: &BodyState, wet: f32) -> MediumShare {
         let air = &self.vehicle.air;
         let water = &self.vehicle.water;
         let mix = |a: [f32; 3], w: [f32; 3]| Vec3::from(a) * (1.0 - wet) + Vec3::from(w) * wet;

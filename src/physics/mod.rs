@@ -457,16 +457,19 @@ impl Vehicle {
         let dt = self.substep_dt_s;
         self.fluid.advance(dt);
         let body = self.body_state_in(tank);
-        if let Some(crossing) = self.fluid.crossing() {
-            // Through the surface the added mass, the hover force and the pushing actuators
-            // follow the hull's and the rotors' immersion.
-            let share = crossing.share(&body);
-            self.force_scale = self.mass / (self.mass + share.added_mass_kg);
-            self.torque_scale = self.inertia / (self.inertia + share.added_inertia_kg_m2);
-            self.controller
-                .set_medium_share(share.rotors_wet, share.hover_force_n);
-        }
-        let total = actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body);
+        let total = match self.fluid.crossing() {
+            Some(crossing) => {
+                // Through the surface the added mass, the hover force and the pushing
+                // actuators follow the hull's and the rotors' immersion.
+                let (fluid, share) = crossing.wrench_and_share(&body);
+                self.force_scale = self.mass / (self.mass + share.added_mass_kg);
+                self.torque_scale = self.inertia / (self.inertia + share.added_inertia_kg_m2);
+                self.controller
+                    .set_medium_share(share.rotors_wet, share.hover_force_n);
+                actuator(&mut self.controller, &body, dt) + fluid
+            }
+            None => actuator(&mut self.controller, &body, dt) + self.fluid.wrench(&body),
+        };
         if !(total.force_n.is_finite() && total.torque_n_m.is_finite()) {
             report.non_finite = true;
             report.non_finite_cause = "the actuator and fluid forces became non-finite";
