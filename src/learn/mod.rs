@@ -16,3 +16,15 @@ pub mod distill;
 pub mod dsac;
 pub mod ppo;
 pub(crate) mod vector_envs;
+
+use std::path::{Path, PathBuf};
+
+/// A run folder's snapshots (PPO's and DSAC's on the vector env): one policy folder per
+/// `snapshot_every` rollouts or iterations, named by the environment steps done.
+pub const SNAPSHOTS_DIR: &str = "snapshots";
+
+/// The snapshot of `run` at `env_steps`: `RUN/snapshots/<env steps>/`, zero-padded so that
+/// the folders sort by steps.
+pub fn snapshot_dir(run: &Path, env_steps: u64) -> PathBuf {
+    run.join(SNAPSHOTS_DIR).join(format!("{env_steps:012}"))
+}

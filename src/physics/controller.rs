@@ -33,17 +33,24 @@ pub const MAX_CLIMB_M_S: f32 = 0.4;
 #[derive(Clone, Debug)]
 pub struct LowLevelController {
     terms: MediumTerms,
-    /// In a crossing scene, the air's and the water's terms, blended into `terms` by the
-    /// rotors' immersion each substep ([`LowLevelController::set_medium_share`]).
-    media: Option<Box<[MediumTerms; 2]>>,
-    /// In a crossing scene: the share of the rotors under water, and the largest tilt (rad) of
-    /// the rotors' thrust in air (where the air's horizontal force limit is reached at hover).
-    rotors_wet: f32,
-    tilt_limit_rad: f32,
+    /// In a crossing scene, what the controller keeps of both media (None in one medium).
+    crossing: Option<Box<CrossingTerms>>,
     hover_force_n: f32,
     speed_integral: f32,
     yaw_rate_integral: f32,
     height_integral: f32,
+}
+
+/// A crossing controller's own state: the air's and the water's terms, blended into the
+/// controller's `terms` by the rotors' immersion each substep
+/// ([`LowLevelController::set_medium_share`]), that share, and the largest tilt (rad) of the
+/// rotors' thrust in air (where the air's horizontal force limit is reached at hover).
+#[derive(Clone, Debug)]
+struct CrossingTerms {
+    air: MediumTerms,
+    water: MediumTerms,
+    rotors_wet: f32,
+    tilt_limit_rad: f32,
 }
 
 /// What the controller knows of one medium: its gains, the model it was tuned on, and what
@@ -127,9 +134,7 @@ impl LowLevelController {
     pub fn new(vehicle: &VehicleParams, domain: Domain, hover_force_n: f32) -> Self {
         LowLevelController {
             terms: MediumTerms::of(vehicle, domain),
-            media: None,
-            rotors_wet: 0.0,
-            tilt_limit_rad: 0.0,
+            crossing: None,
             hover_force_n,
             speed_integral: 0.0,
             yaw_rate_integral: 0.0,
@@ -140,15 +145,15 @@ impl LowLevelController {
     /// The controller of a vehicle that crosses the surface, starting in `domain`: both
     /// media's terms, blended by [`LowLevelController::set_medium_share`].
     pub fn crossing(vehicle: &VehicleParams, domain: Domain, hover_force_n: f32) -> Self {
-        let media = [
-            MediumTerms::of(vehicle, Domain::Air),
-            MediumTerms::of(vehicle, Domain::Water),
-        ];
         let weight = vehicle.body.mass_kg * crate::physics::fluid::GRAVITY_M_S2;
-        LowLevelController {
-            media: Some(Box::new(media)),
+        let crossing = CrossingTerms {
+            air: MediumTerms::of(vehicle, Domain::Air),
+            water: MediumTerms::of(vehicle, Domain::Water),
             rotors_wet: if domain == Domain::Water { 1.0 } else { 0.0 },
             tilt_limit_rad: vehicle.air.max_horizontal_force_n.atan2(weight),
+        };
+        LowLevelController {
+            crossing: Some(Box::new(crossing)),
             ..LowLevelController::new(vehicle, domain, hover_force_n)
         }
     }
@@ -158,9 +163,9 @@ impl LowLevelController {
     /// the hull's immersed part). A single-medium controller keeps its medium's terms and only
     /// takes the hover force.
     pub fn set_medium_share(&mut self, rotors_wet: f32, hover_force_n: f32) {
-        if let Some(media) = &self.media {
-            self.rotors_wet = rotors_wet.clamp(0.0, 1.0);
-            self.terms = MediumTerms::blend(&media[0], &media[1], self.rotors_wet);
+        if let Some(c) = &mut self.crossing {
+            c.rotors_wet = rotors_wet.clamp(0.0, 1.0);
+            self.terms = MediumTerms::blend(&c.air, &c.water, c.rotors_wet);
         }
         self.hover_force_n = hover_force_n;
     }
@@ -198,31 +203,35 @@ impl LowLevelController {
         }
 
         // Height: feed-forward of weight minus buoyancy + PID.
-        let crossing = self.media.is_some();
         let height_error = sp.hold_z_m - body.position.z;
-        let f_up_raw = if crossing {
-            // A cascade, as PX4's: the height error asks for a climb rate of at most
-            // MAX_CLIMB_M_S, which the force tracks, so that a crossing of metres is a ramp and
-            // not a step that saturates the loop (the same PD for small errors).
-            let climb = (g.height_gain_per_s2 / g.height_damping_per_s * height_error)
-                .clamp(-MAX_CLIMB_M_S, MAX_CLIMB_M_S);
-            self.hover_force_n
-                + self.terms.mass_kg.z
-                    * (g.height_damping_per_s * (climb - body.linvel_m_s.z)
-                        + g.height_integral_per_s3 * self.height_integral)
-        } else {
-            self.hover_force_n
-                + self.terms.mass_kg.z
-                    * (g.height_gain_per_s2 * height_error
-                        - g.height_damping_per_s * body.linvel_m_s.z
-                        + g.height_integral_per_s3 * self.height_integral)
+        // In a crossing scene a cascade, as PX4's: the height error asks for a climb rate of
+        // at most MAX_CLIMB_M_S, which the force tracks, so that a crossing of metres is a
+        // ramp and not a step that saturates the loop (the same PD for small errors).
+        let wanted_climb = self
+            .crossing
+            .is_some()
+            .then(|| g.height_gain_per_s2 / g.height_damping_per_s * height_error);
+        let f_up_raw = match wanted_climb {
+            Some(wanted) => {
+                let climb = wanted.clamp(-MAX_CLIMB_M_S, MAX_CLIMB_M_S);
+                self.hover_force_n
+                    + self.terms.mass_kg.z
+                        * (g.height_damping_per_s * (climb - body.linvel_m_s.z)
+                            + g.height_integral_per_s3 * self.height_integral)
+            }
+            None => {
+                self.hover_force_n
+                    + self.terms.mass_kg.z
+                        * (g.height_gain_per_s2 * height_error
+                            - g.height_damping_per_s * body.linvel_m_s.z
+                            + g.height_integral_per_s3 * self.height_integral)
+            }
         };
         let [lo, hi] = self.terms.vertical_force_range_n;
         let f_up = f_up_raw.clamp(lo, hi);
         // Anti-windup, and in a crossing scene no integral while the climb rate is held at its
         // limit (the error then is the ramp's, not a disturbance's).
-        let ramping = crossing
-            && (g.height_gain_per_s2 / g.height_damping_per_s * height_error).abs() > MAX_CLIMB_M_S;
+        let ramping = wanted_climb.is_some_and(|wanted| wanted.abs() > MAX_CLIMB_M_S);
         if (f_up == f_up_raw && !ramping) || height_error * self.height_integral < 0.0 {
             self.height_integral += height_error * dt_s;
         }
@@ -239,20 +248,20 @@ impl LowLevelController {
         }
         let mut force = forward * f_forward + left * f_side + Vec3::new(0.0, 0.0, f_up);
         let (mut roll_target, mut pitch_target) = (0.0f32, 0.0f32);
-        if crossing {
+        if let Some(c) = &self.crossing {
             // The rotors out of the water push along the body's z axis only (a multirotor's
             // attitude-thrust coupling): the vehicle tilts towards the horizontal force wanted,
             // as far as hover thrust at the tilt limit gives, and their thrust is the share of
             // the wanted force along that axis, so it accelerates once it has tilted. The
             // rotors in the water push as vectored thrusters.
-            let dry = 1.0 - self.rotors_wet;
+            let dry = 1.0 - c.rotors_wet;
             let thrust_scale = self.hover_force_n.max(f_up).max(1.0);
-            let limit = self.tilt_limit_rad;
+            let limit = c.tilt_limit_rad;
             pitch_target = dry * (f_forward / thrust_scale).atan().clamp(-limit, limit);
             roll_target = dry * (-f_side / thrust_scale).atan().clamp(-limit, limit);
             let axis = body.rotation * Vec3::new(0.0, 0.0, 1.0);
             let thrust = (force * dry).dot(axis).max(0.0);
-            force = force * self.rotors_wet + axis * thrust;
+            force = force * c.rotors_wet + axis * thrust;
         }
         let tx = (self.terms.inertia_kg_m2.x
             * (-g.attitude_gain_per_s2 * (roll - roll_target)

@@ -199,7 +199,7 @@ impl FluidModel for CrossingModel {
         self.wrench_at(body, &self.immersion(body))
     }
     fn added_mass(&self) -> (Vec3, Vec3) {
-        // Fully submerged; `CrossingModel::share` gives the share the hull's immersion adds.
+        // Fully submerged; `wrench_and_share` gives the share the hull's immersion adds.
         (
             Vec3::from(self.vehicle.water.added_mass_kg),
             Vec3::from(self.vehicle.water.added_inertia_kg_m2),
@@ -246,30 +246,21 @@ pub struct MediumShare {
 }
 
 impl CrossingModel {
-    /// The state-dependent terms at `body`, from air's (none) and water's by immersion.
-    pub fn share(&self, body: &BodyState) -> MediumShare {
-        self.share_at(body, self.immersion(body).fraction)
-    }
-
-    /// The fluid wrench and the state-dependent terms at `body`, the hull's immersion computed
-    /// once for both (what the world takes every substep).
+    /// The fluid wrench and the state-dependent terms at `body` (air's added mass, none, and
+    /// water's by immersion), the hull's immersion computed once for both: what the world
+    /// takes every substep.
     pub fn wrench_and_share(&self, body: &BodyState) -> (Wrench, MediumShare) {
-        let wet = self.immersion(body);
-        (
-            self.wrench_at(body, &wet),
-            self.share_at(body, wet.fraction),
-        )
-    }
-
-    fn share_at(&self, body: &BodyState, wet: f32) -> MediumShare {
+        let immersion = self.immersion(body);
+        let wet = immersion.fraction;
         let air = &self.vehicle.air;
         let water = &self.vehicle.water;
         let mix = |a: [f32; 3], w: [f32; 3]| Vec3::from(a) * (1.0 - wet) + Vec3::from(w) * wet;
-        MediumShare {
+        let share = MediumShare {
             added_mass_kg: mix(air.added_mass_kg, water.added_mass_kg),
             added_inertia_kg_m2: mix(air.added_inertia_kg_m2, water.added_inertia_kg_m2),
             hover_force_n: self.vehicle.body.mass_kg * GRAVITY_M_S2 - self.full_buoyancy_n * wet,
             rotors_wet: rotor_immersion(body, &self.rotors, self.level_m),
-        }
+        };
+        (self.wrench_at(body, &immersion), share)
     }
 }

@@ -180,10 +180,6 @@ impl IterationRecord {
     }
 }
 
-/// The run folder's snapshots, one policy folder per `snapshot_every` iterations, named by
-/// the env steps done (zero-padded, so that they sort).
-pub const SNAPSHOTS_DIR: &str = "snapshots";
-
 /// The run's log, a row per iteration.
 pub const ITERATIONS_FILE: &str = "iterations.csv";
 
@@ -458,8 +454,7 @@ pub fn train(
             if snapshot {
                 checkpoint::export_policy(
                     &dir,
-                    &out.join(SNAPSHOTS_DIR)
-                        .join(format!("{:012}", progress.env_steps)),
+                    &crate::learn::snapshot_dir(out, progress.env_steps),
                     &format!("snapshot at {} env steps", progress.env_steps),
                 )?;
             }

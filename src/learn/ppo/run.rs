@@ -46,9 +46,7 @@ pub struct PpoOptions {
     pub snapshot_every: u64,
 }
 
-/// The run folder's snapshots: one policy folder per `snapshot_every` rollouts, named by the
-/// environment steps done (zero-padded, so they sort).
-pub const SNAPSHOTS_DIR: &str = "snapshots";
+pub use crate::learn::SNAPSHOTS_DIR;
 
 /// One iteration: a rollout and the update on it.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -620,10 +618,9 @@ impl PpoRun {
             &self.notes,
         )?;
         if snapshot {
-            let name = format!("{:012}", self.progress.env_steps);
             checkpoint::export_policy(
                 &dir,
-                &out.join(SNAPSHOTS_DIR).join(name),
+                &crate::learn::snapshot_dir(out, self.progress.env_steps),
                 &format!("snapshot at {} env steps", self.progress.env_steps),
             )?;
         }
