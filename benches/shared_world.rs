@@ -34,6 +34,7 @@ fn set_point(i: usize, k: usize, hold_z_m: f32) -> SetPoint {
         v_m_s: 0.6 + 0.4 * ((i as f32 * 0.7 + k as f32 * 0.05).sin()).abs(),
         w_rad_s: 0.8 * (i as f32 * 1.3 + k as f32 * 0.021).sin(),
         hold_z_m,
+        climb_m_s: 0.0,
     }
 }
 

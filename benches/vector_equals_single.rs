@@ -41,7 +41,7 @@ fn main() {
                     .collect();
                 venv.step(&actions, buf.rows()).unwrap();
                 for (i, s) in singles.iter_mut().enumerate() {
-                    let r = s.step_unit([actions[2 * i], actions[2 * i + 1]]).unwrap();
+                    let r = s.step_unit(&actions[2 * i..2 * i + 2]).unwrap();
                     coll += r.info.collided as usize;
                     let ok = if r.terminated || r.truncated {
                         let fo = r.observation.values == buf.final_observations[i * o..(i + 1) * o];

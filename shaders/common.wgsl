@@ -18,6 +18,7 @@ const CLASS_SOLID: u32 = 2u;
 const KIND_FLOOR: u32 = 0u;
 const KIND_WALL: u32 = 1u;
 const KIND_OBSTACLE: u32 = 2u;
+const KIND_WATER_SURFACE: u32 = 3u;
 
 // Stream ids of the noise draws (src/sensors/noise.rs).
 const STREAM_LIDAR_RANGE_A: u32 = 1u;
@@ -29,6 +30,8 @@ const STREAM_SONAR_FLOOR: u32 = 5u;
 // Params.flags bits.
 const FLAG_LIDAR_NOISE: u32 = 1u;
 const FLAG_SPECKLE: u32 = 2u;
+// The scene has a water surface at Params.surface_z.
+const FLAG_SURFACE: u32 = 4u;
 
 // One chunk's settings; the Rust twin is `Params` in gpu.rs (32 words).
 struct Params {
@@ -59,8 +62,9 @@ struct Params {
     threshold: f32,
     // Where the first returns start in `out` (image kernel only).
     first_return_base: u32,
-    _pad0: u32,
-    _pad1: u32,
+    // The water surface's height (m), with FLAG_SURFACE.
+    surface_z: f32,
+    refl_surface: f32,
     _pad2: u32,
     _pad3: u32,
     _pad4: u32,
@@ -264,7 +268,32 @@ fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
             best = fmin(best, box_cap(b0, b1, l, o.z, d));
         }
     }
+    // ray.rs `end_at_surface`: a ray that meets the water surface first returns nothing.
+    if (surface_crossing(o.z, d.z) < best) {
+        best = max_range;
+    }
     return best;
+}
+
+// ray.rs `surface_crossing`: where the ray meets the water surface ahead of its origin, BIG
+// when it does not (no surface, parallel to it, leaving it, or from exactly on it).
+fn surface_crossing(oz: f32, dz: f32) -> f32 {
+    if ((P.flags & FLAG_SURFACE) == 0u || dz == 0.0) {
+        return BIG;
+    }
+    let t = (P.surface_z - oz) / dz;
+    return select(BIG, t, t > 0.0);
+}
+
+// RayScene::sees_from: whether a sensor of the given medium sees from height `oz`.
+fn sees_from(oz: f32, in_water: bool) -> bool {
+    if ((P.flags & FLAG_SURFACE) == 0u) {
+        return true;
+    }
+    if (in_water) {
+        return !(oz > P.surface_z);
+    }
+    return !(oz < P.surface_z);
 }
 
 // The origin class of a pose.

@@ -33,7 +33,11 @@ fn lidar_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ps = poses[pose];
     let o = ps.position.xyz;
     let d = rotate(ps, dirs[beam].xyz);
-    var t = cast_ray_from(o, pose_class(ps), d, P.max_range);
+    let cls = pose_class(ps);
+    var t = cast_ray_from(o, cls, d, P.max_range);
+    if (cls != CLASS_SOLID && !sees_from(o.z, false)) {
+        t = select(0.0, P.max_range, P.max_range > 0.0); // under water: no return
+    }
     if ((P.flags & FLAG_LIDAR_NOISE) != 0u) {
         t = lidar_noise(t, P.max_range, P.first_pose_id + pose, beam);
     }

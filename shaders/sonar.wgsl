@@ -20,7 +20,9 @@ fn sonar_first_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let max_range = P.max_range;
     var best = select(0.0, max_range, max_range > 0.0);
     let base = beam * P.rays_per_beam;
-    for (var r = 0u; r < P.rays_per_beam; r++) {
+    // From above the water surface: no return (from inside a solid the rays read 0).
+    let blind = cls != CLASS_SOLID && !sees_from(o.z, true);
+    for (var r = 0u; r < P.rays_per_beam && !blind; r++) {
         let d = rotate(ps, dirs[base + r].xyz);
         best = min(best, cast_ray_from(o, cls, d, max_range));
     }
@@ -33,6 +35,9 @@ fn reflectivity(kind: u32) -> f32 {
     }
     if (kind == KIND_FLOOR) {
         return P.refl_floor;
+    }
+    if (kind == KIND_WATER_SURFACE) {
+        return P.refl_surface;
     }
     return P.refl_obstacle;
 }
@@ -56,13 +61,26 @@ fn sonar_image_main(@builtin(global_invocation_id) gid: vec3<u32>) {
 
     // Echoes, ray by ray in table order (the CPU's summation order).
     let base = beam * P.rays_per_beam;
-    for (var r = 0u; r < P.rays_per_beam; r++) {
+    // CpuSonarImager::render: from above the surface nothing; from below, a ray that returns
+    // nothing may have ended on the surface, and its echo is the surface's.
+    let blind = cls != CLASS_SOLID && !sees_from(o.z, true);
+    let surface_echoes = (P.flags & FLAG_SURFACE) != 0u && cls != CLASS_SOLID && !blind;
+    for (var r = 0u; r < P.rays_per_beam && !blind; r++) {
         let d = rotate(ps, dirs[base + r].xyz);
-        let t = cast_ray_from(o, cls, d, max_range);
-        if (!(t < max_range) || t <= 0.0) {
-            continue;
+        var t = cast_ray_from(o, cls, d, max_range);
+        var s: Surface;
+        if (surface_echoes && t >= max_range) {
+            t = surface_crossing(o.z, d.z);
+            if (!(t < max_range)) {
+                continue;
+            }
+            s = Surface(0.0, vec3<f32>(0.0, 0.0, -1.0), KIND_WATER_SURFACE);
+        } else {
+            if (!(t < max_range) || t <= 0.0) {
+                continue;
+            }
+            s = surface_at(o + t * d);
         }
-        let s = surface_at(o + t * d);
         let cos_inc = min(abs(s.normal.x * d.x + s.normal.y * d.y + s.normal.z * d.z), 1.0);
         let echo = ((reflectivity(s.kind) * cos_inc) * exp(P.absorption * t)) * P.weight;
         let b = min(u32(t * P.bins_per_m), bins - 1u);

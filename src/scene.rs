@@ -202,6 +202,12 @@ pub struct TargetConfig {
     pub speed_m_s: [f32; 2],
     /// Centre of every Lissajous curve (m).
     pub center_m: [f32; 2],
+    /// Height bands `[low, high]` (m above the floor) for 3-D paths: target i moves up and
+    /// down within band `i mod len`, `z = mid + half sin(theta + chi_i)` along its curve's
+    /// parameter theta (chi_i drawn U[0, 2 pi)). Empty (the default, the paper's): the
+    /// targets move in the floor plane and have no height.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub heights_m: Vec<[f32; 2]>,
 }
 
 impl Default for TargetConfig {
@@ -212,6 +218,7 @@ impl Default for TargetConfig {
             frequency: [2.0, 2.0],
             speed_m_s: [0.1, 0.25],
             center_m: [0.0, 0.0],
+            heights_m: Vec::new(),
         }
     }
 }
@@ -264,6 +271,15 @@ pub struct TaskConfig {
     pub target_position_noise_m: f32,
     /// Minimum distance (m) from the vehicle's random start to walls and obstacles.
     pub start_clearance_m: f32,
+    /// The 3-D task (off by default: the paper's 2-D task). On, the action adds a vertical
+    /// speed set-point for the held height, the observation adds a block on the vertical
+    /// motion (see [`crate::task`]), and a visit needs the vehicle within `sense_radius_m` of
+    /// the target in 3-D (of its height, for targets on 3-D paths: `targets.heights_m`).
+    pub vertical: bool,
+    /// In the 3-D task, the bound on the vertical speed set-point: climb in
+    /// `[-climb_max, climb_max]` (m/s). 0.4 by default, about the water thrusters' terminal
+    /// speed in heave (the crossing controller's fastest climb).
+    pub climb_max_m_s: f32,
 }
 
 impl Default for TaskConfig {
@@ -287,6 +303,8 @@ impl Default for TaskConfig {
             common_max_range_m: 10.0,
             target_position_noise_m: 0.0,
             start_clearance_m: 1.0,
+            vertical: false,
+            climb_max_m_s: crate::physics::MAX_CLIMB_M_S,
         }
     }
 }
@@ -492,7 +510,16 @@ impl Scene {
                     format!("{value} is not finite"),
                 ));
             }
-            *slot = if slot.is_u64() {
+            *slot = if slot.is_boolean() {
+                if *value != 0.0 && *value != 1.0 {
+                    return Err(Error::invalid(
+                        origin,
+                        field,
+                        format!("{value} is not 0 (off) or 1 (on)"),
+                    ));
+                }
+                serde_json::Value::from(*value == 1.0)
+            } else if slot.is_u64() {
                 if value.fract() != 0.0 || *value < 0.0 || *value > u32::MAX as f64 {
                     return Err(Error::invalid(
                         origin,
@@ -512,6 +539,16 @@ impl Scene {
         })?;
         scene.validate(origin)?;
         Ok(scene)
+    }
+
+    /// The height of the water surface an episode in `domain` has (m above the floor): the
+    /// water level in a scene with one, the water domain's surface otherwise, none in air.
+    pub fn water_surface_m(&self, domain: Domain) -> Option<f32> {
+        match (self.tank.water_level_m, domain) {
+            (Some(level), _) => Some(level),
+            (None, Domain::Water) => Some(self.water.surface_z_m),
+            (None, Domain::Air) => None,
+        }
     }
 
     /// The settings the low-level controller holds in a domain: altitude or depth (m).
@@ -683,6 +720,18 @@ impl Scene {
             ));
         }
 
+        for (i, band) in t.heights_m.iter().enumerate() {
+            let field = format!("targets.heights_m[{i}]");
+            check.range_pair(&field, *band, false)?;
+            if band[1] > self.tank.height_m {
+                return Err(Error::invalid(
+                    origin,
+                    field,
+                    format!("must be below the tank's walls ({} m)", self.tank.height_m),
+                ));
+            }
+        }
+
         let k = &self.task;
         check.positive("task.control_hz", k.control_hz)?;
         if k.physics_substeps == 0 {
@@ -722,6 +771,7 @@ impl Scene {
         check.positive("task.common_max_range_m", k.common_max_range_m)?;
         check.non_negative("task.target_position_noise_m", k.target_position_noise_m)?;
         check.non_negative("task.start_clearance_m", k.start_clearance_m)?;
+        check.positive("task.climb_max_m_s", k.climb_max_m_s)?;
         if k.start_clearance_m >= hx.min(hy) {
             return Err(Error::invalid(
                 origin,

@@ -249,7 +249,26 @@ pub struct Target {
     pub arc_m: f64,
     /// True position (m).
     pub position_m: Vec2,
+    /// The height path, for targets on 3-D paths (`targets.heights_m`).
+    pub height: Option<HeightPath>,
+    /// True height above the floor (m), for targets on 3-D paths.
+    pub height_m: Option<f32>,
     search_hint: SearchHint,
+}
+
+/// A target's height along its curve: `z = mid + half sin(theta + phase)` (m), theta the
+/// curve's parameter.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeightPath {
+    pub mid_m: f32,
+    pub half_m: f32,
+    pub phase_rad: f32,
+}
+
+impl HeightPath {
+    pub fn at_param(&self, theta: f64) -> f32 {
+        self.mid_m + self.half_m * (theta + self.phase_rad as f64).sin() as f32
+    }
 }
 
 impl Target {
@@ -257,6 +276,13 @@ impl Target {
     pub fn position_after_m(&self, dt_s: f64) -> Vec2 {
         self.path
             .point_at_arc(self.arc_m + self.speed_m_s as f64 * dt_s)
+    }
+
+    /// Its height `dt_s` seconds from now (m), for a target on a 3-D path.
+    pub fn height_after_m(&self, dt_s: f64) -> Option<f32> {
+        let h = self.height?;
+        let arc = self.arc_m + self.speed_m_s as f64 * dt_s;
+        Some(h.at_param(self.path.param_at_arc(arc)))
     }
 }
 
@@ -311,9 +337,25 @@ impl TargetSet {
                 speed_m_s: speed,
                 arc_m: 0.0,
                 position_m,
+                height: None,
+                height_m: None,
                 search_hint: SearchHint::default(),
             });
             sigma.push(uniform(rng, [0.0, initial_sigma_max]));
+        }
+        // Drawn after everything else, so that a scene's planar paths are the same with
+        // heights or without.
+        if !config.heights_m.is_empty() {
+            for (i, t) in targets.iter_mut().enumerate() {
+                let [lo, hi] = config.heights_m[i % config.heights_m.len()];
+                let h = HeightPath {
+                    mid_m: 0.5 * (lo + hi),
+                    half_m: 0.5 * (hi - lo),
+                    phase_rad: rng.random_range(0.0..std::f32::consts::TAU),
+                };
+                t.height_m = Some(h.at_param(t.path.param_at_arc(0.0)));
+                t.height = Some(h);
+            }
         }
         TargetSet { targets, sigma }
     }
@@ -338,22 +380,33 @@ impl TargetSet {
             t.path.cover(t.arc_m);
             let theta = t.path.param_at_arc_hinted(t.arc_m, &mut t.search_hint);
             t.position_m = t.path.point_at_param(theta);
+            if let Some(h) = &t.height {
+                t.height_m = Some(h.at_param(theta));
+            }
         }
     }
 
     /// The paper's update: sigma_i resets to 0 when the vehicle is within `sense_radius_m` of
     /// the true target position, and grows by `growth_per_step` otherwise. Returns the resets
-    /// (a target already at 0 that stays in range is not a new visit).
+    /// (a target already at 0 that stays in range is not a new visit). With `vehicle_z_m` (the
+    /// 3-D task), the distance is in 3-D to a target on a 3-D path (in the floor plane to one
+    /// without a height).
     pub fn update_uncertainty(
         &mut self,
         vehicle_xy_m: Vec2,
+        vehicle_z_m: Option<f32>,
         sense_radius_m: f32,
         growth_per_step: f32,
         visits: &mut Vec<Visit>,
     ) {
         visits.clear();
         for (i, t) in self.targets.iter().enumerate() {
-            if t.position_m.distance(vehicle_xy_m) <= sense_radius_m {
+            let planar_m = t.position_m.distance(vehicle_xy_m);
+            let distance_m = match (vehicle_z_m, t.height_m) {
+                (Some(z), Some(h)) => planar_m.hypot(h - z),
+                _ => planar_m,
+            };
+            if distance_m <= sense_radius_m {
                 if self.sigma[i] > 0.0 {
                     visits.push(Visit {
                         target: i,

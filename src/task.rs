@@ -4,9 +4,12 @@
 //!
 //! # Action
 //! `a = (v, w)`: forward-speed (m/s) and yaw-rate (rad/s) set-points for the low-level
-//! controller. Rule for bad actions: a NaN or infinite component is **refused**
-//! ([`Error::Action`](crate::Error) is returned, nothing is simulated and the episode stays as
-//! it was); finite values outside the bounds `v in [0, v_max]`, `w in [-w_max, w_max]` are
+//! controller; in the 3-D task (`task.vertical`) also `climb` (m/s, up positive), the rate at
+//! which the held height moves (within [`VERTICAL_CLEARANCE_M`] of the floor and of the wall
+//! top); the 2-D task holds its domain's height. Rule for bad actions: a NaN or infinite
+//! component is **refused** ([`Error::Action`](crate::Error) is returned, nothing is simulated
+//! and the episode stays as it was); finite values outside the bounds `v in [0, v_max]`,
+//! `w in [-w_max, w_max]`, `climb in [-climb_max, climb_max]` (`[0, 0]` in the 2-D task) are
 //! **clamped** to them and the step's `info.action_clamped` is set.
 //!
 //! # Observation (a flat `f32` vector, [`Observation::LAYOUT`])
@@ -18,6 +21,7 @@
 //! | 5 | yaw rate / w_max |
 //! | 6 + 7i .. 6 + 7i + 6 | target i: range / common_max, cos(bearing), sin(bearing), sigma_i, 1 if pursued else 0, velocity forward / v_max, velocity leftward / v_max |
 //! | 6 + 7N .. | range sectors: per sector, the closest return / common_max in [0, 1] |
+//! | then, in the 3-D task only | height / wall height, (height - water surface) / wall height, vertical speed / climb_max, 1 under water (0 in air), then per target (target height - height) / common_max (0 for a target with no height) |
 //!
 //! Bearings and target velocities are relative to the vehicle's heading, counter-clockwise
 //! positive. A target's velocity (m/s, in the vehicle's current frame) is the change of its
@@ -27,7 +31,12 @@
 //! (DSAC's `target_velocity = false`). Sector k spans
 //! `[-pi + k w, -pi + (k+1) w)` around the heading, `w = 2 pi / n`; LiDAR (270 deg) and sonar
 //! (90 deg) readings go through the same reduction, and sectors outside a sensor's field of
-//! view read 1.0, the common maximum, so one policy runs in both domains.
+//! view read 1.0, the common maximum, so one policy runs in both domains. In a scene with a
+//! water level the sectors come from the sensor of the medium the vehicle is in (the LiDAR at
+//! or above the surface, the sonar below it).
+//!
+//! In the 3-D task a visit needs the vehicle within `sense_radius_m` of the target in 3-D
+//! (for a target on a 3-D path, `targets.heights_m`; in the floor plane for one without).
 //!
 //! # Reward
 //! - `reward_per_sigma * sigma_i` for each target whose uncertainty is reset this step (so a
@@ -57,6 +66,13 @@ use crate::sensors::cpu::{CpuLidar, CpuSonar};
 use crate::sensors::{LidarSpec, RayScene, SectorMap, SensorPose, SonarSpec};
 use crate::targets::{TargetSet, Visit};
 
+/// In the 3-D task, the held height keeps the hull this far (m) from the floor and from the
+/// wall top.
+pub const VERTICAL_CLEARANCE_M: f32 = 0.3;
+
+/// In the 3-D task, the held height leads the vehicle's by at most this (m).
+pub const HELD_LEAD_M: f32 = 0.3;
+
 /// Set-points for the low-level controller.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Action {
@@ -64,12 +80,16 @@ pub struct Action {
     pub v_m_s: f32,
     /// Yaw rate (rad/s), counter-clockwise positive.
     pub w_rad_s: f32,
+    /// Vertical speed (m/s, up positive) of the held height, in the 3-D task
+    /// (`task.vertical`); the 2-D task holds its domain's height and clamps this to 0.
+    pub climb_m_s: f32,
 }
 
 impl Action {
     pub const IDLE: Action = Action {
         v_m_s: 0.0,
         w_rad_s: 0.0,
+        climb_m_s: 0.0,
     };
 
     /// From a policy's output in [-1, 1]^2: v = (a0 + 1)/2 * v_max, w = a1 * w_max.
@@ -77,7 +97,41 @@ impl Action {
         Action {
             v_m_s: 0.5 * (a[0] + 1.0) * v_max_m_s,
             w_rad_s: a[1] * w_max_rad_s,
+            climb_m_s: 0.0,
         }
+    }
+
+    /// A normalised action of `task`: 2 values in [-1, 1] as [`Action::from_unit`] maps them,
+    /// and in the 3-D task a third, climb = `a2 * climb_max`. A wrong length is an error
+    /// naming both lengths.
+    pub fn from_unit_for(a: &[f32], task: &crate::scene::TaskConfig) -> Result<Action> {
+        let want = if task.vertical { 3 } else { 2 };
+        if a.len() != want {
+            return Err(Error::Action(format!(
+                "an action of this task has {want} values ({}), got {}",
+                if task.vertical {
+                    "speed, yaw rate, climb"
+                } else {
+                    "speed, yaw rate"
+                },
+                a.len()
+            )));
+        }
+        let mut action = Action::from_unit([a[0], a[1]], task.v_max_m_s, task.w_max_rad_s);
+        if task.vertical {
+            action.climb_m_s = a[2] * task.climb_max_m_s;
+        }
+        Ok(action)
+    }
+
+    /// The inverse of [`Action::from_unit_for`]: 2 or, in the 3-D task, 3 values, each clamped
+    /// to [-1, 1].
+    pub fn to_unit_for(self, task: &crate::scene::TaskConfig) -> Vec<f32> {
+        let mut unit = self.to_unit(task.v_max_m_s, task.w_max_rad_s).to_vec();
+        if task.vertical {
+            unit.push((self.climb_m_s / task.climb_max_m_s.max(1e-6)).clamp(-1.0, 1.0));
+        }
+        unit
     }
 
     /// The inverse of [`Action::from_unit`], clamped to [-1, 1]^2.
@@ -94,6 +148,8 @@ impl Action {
 pub struct Observation {
     pub values: Vec<f32>,
     n_targets: usize,
+    /// Whether it ends with the 3-D task's vertical block.
+    vertical: bool,
 }
 
 /// What one target looks like in the observation.
@@ -113,6 +169,8 @@ impl Observation {
     /// Lengths of the vehicle block and of each target's block (layout in the module docs).
     pub const VEHICLE_LEN: usize = 6;
     pub const TARGET_LEN: usize = 7;
+    /// The vehicle's part of the 3-D task's vertical block.
+    pub const VERTICAL_VEHICLE_LEN: usize = 4;
     pub const LAYOUT: &'static str = "x/hx, y/hy, cos(yaw), sin(yaw), u/v_max, r/w_max, \
         then per target [range/max, cos(bearing), sin(bearing), sigma, pursued, \
         v_forward/v_max, v_left/v_max], then sectors";
@@ -127,12 +185,56 @@ impl Observation {
                 values.len()
             )));
         }
-        Ok(Observation { values, n_targets })
+        Ok(Observation {
+            values,
+            n_targets,
+            vertical: false,
+        })
     }
 
-    /// Length of the vector for `n_targets` targets and `n_sectors` range sectors.
+    /// [`Observation::from_values`] for the 3-D task's observations (`vertical`), which end
+    /// with the vertical block; checked to hold it.
+    pub fn from_values_of_task(
+        values: Vec<f32>,
+        n_targets: usize,
+        vertical: bool,
+    ) -> Result<Observation> {
+        let mut observation = Self::from_values(values, n_targets)?;
+        let need = Self::len_for(n_targets, 0) + Self::vertical_len(n_targets, vertical);
+        if observation.values.len() < need {
+            return Err(Error::State(format!(
+                "an observation of the 3-D task with {n_targets} targets holds at least {need} \
+                 values, got {}",
+                observation.values.len()
+            )));
+        }
+        observation.vertical = vertical;
+        Ok(observation)
+    }
+
+    /// Length of the vector for `n_targets` targets and `n_sectors` range sectors (the 2-D
+    /// task's).
     pub fn len_for(n_targets: usize, n_sectors: usize) -> usize {
         Self::VEHICLE_LEN + Self::TARGET_LEN * n_targets + n_sectors
+    }
+
+    /// Length of the 3-D task's vertical block ([`Observation::VERTICAL_VEHICLE_LEN`] and one
+    /// relative height per target); 0 for the 2-D task.
+    pub fn vertical_len(n_targets: usize, vertical: bool) -> usize {
+        if vertical {
+            Self::VERTICAL_VEHICLE_LEN + n_targets
+        } else {
+            0
+        }
+    }
+
+    /// The 3-D task's vertical block (empty in the 2-D task): height / wall height, height
+    /// above the water surface / wall height, vertical speed / climb_max, 1 under water (0 in
+    /// air), then each target's height minus the vehicle's / common_max (0 for a target with
+    /// no height).
+    pub fn vertical(&self) -> &[f32] {
+        let len = Self::vertical_len(self.n_targets, self.vertical);
+        &self.values[self.values.len() - len..]
     }
 
     pub fn n_targets(&self) -> usize {
@@ -157,7 +259,8 @@ impl Observation {
 
     /// Normalised range sectors in [0, 1].
     pub fn sectors(&self) -> &[f32] {
-        &self.values[Self::VEHICLE_LEN + Self::TARGET_LEN * self.n_targets..]
+        let end = self.values.len() - Self::vertical_len(self.n_targets, self.vertical);
+        &self.values[Self::VEHICLE_LEN + Self::TARGET_LEN * self.n_targets..end]
     }
 }
 
@@ -279,6 +382,72 @@ impl DomainSensor {
     }
 }
 
+/// A medium's sensor and the reduction of its scan to the observation's sectors.
+#[derive(Clone)]
+struct MediumSensor {
+    sensor: DomainSensor,
+    sectors: SectorMap,
+}
+
+impl MediumSensor {
+    fn new(medium: Domain, range_sectors: usize) -> Self {
+        let sensor = DomainSensor::for_domain(medium);
+        let sectors = SectorMap::new(sensor.beam_angles_rad(), range_sectors);
+        MediumSensor { sensor, sectors }
+    }
+}
+
+/// The vehicle's range sensors: the domain's alone in a one-medium scene; in a scene with a
+/// water level both, the LiDAR sensing from at or above the surface and the sonar from below
+/// it, so that the observation's sectors come from the sensor that can see.
+#[derive(Clone)]
+struct Sensors {
+    /// Indexed by [`medium_index`]; None for a medium the scene does not have.
+    by_medium: [Option<MediumSensor>; 2],
+    water_level_m: Option<f32>,
+    domain: Domain,
+}
+
+fn medium_index(medium: Domain) -> usize {
+    match medium {
+        Domain::Air => 0,
+        Domain::Water => 1,
+    }
+}
+
+impl Sensors {
+    fn new(scene: &Scene, domain: Domain) -> Self {
+        let n = scene.task.range_sectors;
+        let water_level_m = scene.tank.water_level_m;
+        let mut by_medium = [None, None];
+        for medium in [Domain::Air, Domain::Water] {
+            if medium == domain || water_level_m.is_some() {
+                by_medium[medium_index(medium)] = Some(MediumSensor::new(medium, n));
+            }
+        }
+        Sensors {
+            by_medium,
+            water_level_m,
+            domain,
+        }
+    }
+
+    /// The medium a sensor at height `z_m` (m) is in: the domain's in a one-medium scene.
+    fn medium_at(&self, z_m: f32) -> Domain {
+        match self.water_level_m {
+            Some(level) if z_m < level => Domain::Water,
+            Some(_) => Domain::Air,
+            None => self.domain,
+        }
+    }
+
+    fn get(&self, medium: Domain) -> &MediumSensor {
+        self.by_medium[medium_index(medium)]
+            .as_ref()
+            .expect("a medium's sensor exists wherever medium_at can name it")
+    }
+}
+
 struct Episode {
     world: World,
     targets: TargetSet,
@@ -290,6 +459,9 @@ struct Episode {
     potential: f32,
     /// Each target's position (m) as the last observation saw it (empty before the first).
     last_seen_m: Vec<Vec2>,
+    /// The height the controller holds (m): the domain's in the 2-D task; in the 3-D task the
+    /// start's, then moved by each action's climb.
+    hold_z_m: f32,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -298,8 +470,9 @@ pub struct MonitoringEnv {
     domain: Domain,
     vehicle: VehicleParams,
     ray_scene: RayScene,
-    sensor: DomainSensor,
-    sectors: SectorMap,
+    sensors: Sensors,
+    /// The medium whose sensor took `ranges_m`.
+    sensing: Domain,
     ranges_m: Vec<f32>,
     visits: Vec<Visit>,
     episode: Option<Episode>,
@@ -309,16 +482,15 @@ pub struct MonitoringEnv {
 
 impl MonitoringEnv {
     pub fn new(scene: Scene, domain: Domain, vehicle: VehicleParams) -> MonitoringEnv {
-        let sensor = DomainSensor::for_domain(domain);
-        let sectors = SectorMap::new(sensor.beam_angles_rad(), scene.task.range_sectors);
-        let ranges_m = vec![0.0; sensor.beam_angles_rad().len()];
+        let sensors = Sensors::new(&scene, domain);
+        let ranges_m = vec![0.0; sensors.get(domain).sensor.beam_angles_rad().len()];
         MonitoringEnv {
             ray_scene: RayScene::from_scene(&scene),
             scene,
             domain,
             vehicle,
-            sensor,
-            sectors,
+            sensors,
+            sensing: domain,
             ranges_m,
             visits: Vec::new(),
             episode: None,
@@ -335,9 +507,9 @@ impl MonitoringEnv {
             domain: self.domain,
             vehicle: self.vehicle.clone(),
             ray_scene: self.ray_scene.clone(),
-            sensor: self.sensor.clone(),
-            sectors: self.sectors.clone(),
-            ranges_m: vec![0.0; self.ranges_m.len()],
+            sensors: self.sensors.clone(),
+            sensing: self.domain,
+            ranges_m: vec![0.0; self.sensors.get(self.domain).sensor.beam_angles_rad().len()],
             visits: Vec::new(),
             episode: None,
             tank: None,
@@ -386,7 +558,14 @@ impl MonitoringEnv {
 
     /// Length of the observation vector.
     pub fn observation_len(&self) -> usize {
-        Observation::len_for(self.scene.targets.count, self.scene.task.range_sectors)
+        let n = self.scene.targets.count;
+        Observation::len_for(n, self.scene.task.range_sectors)
+            + Observation::vertical_len(n, self.scene.task.vertical)
+    }
+
+    /// Length of the action: 2 (speed, yaw rate), 3 in the 3-D task (and climb).
+    pub fn action_len(&self) -> usize {
+        if self.scene.task.vertical { 3 } else { 2 }
     }
 
     /// Finite bounds `(low, high)` that every observation of this env lies within, index by
@@ -422,20 +601,65 @@ impl MonitoringEnv {
                 high[k] = speed_max + 1e-3;
             }
         }
-        for k in Observation::len_for(n, 0)..len {
+        let vertical = Observation::vertical_len(n, task.vertical);
+        for k in Observation::len_for(n, 0)..len - vertical {
             low[k] = 0.0;
+        }
+        if task.vertical {
+            let v = len - vertical;
+            let height_m = self.scene.tank.height_m;
+            // Height and height above the surface over the wall height; the climb rate as the
+            // speeds; the medium a flag; relative heights within the tank's.
+            (low[v], high[v]) = (-0.1, 1.1);
+            (low[v + 1], high[v + 1]) = (-1.1, 1.1);
+            (low[v + 2], high[v + 2]) = (-10.0, 10.0);
+            (low[v + 3], high[v + 3]) = (0.0, 1.0);
+            let reach = 1.1 * height_m / task.common_max_range_m + 1e-3;
+            for k in v + Observation::VERTICAL_VEHICLE_LEN..len {
+                (low[k], high[k]) = (-reach, reach);
+            }
         }
         (low, high)
     }
 
-    /// The latest sensor ranges (m), in the sensor's beam order.
+    /// The latest sensor ranges (m), in the beam order of the sensor that took them
+    /// ([`MonitoringEnv::sensing_medium`]).
     pub fn ranges_m(&self) -> &[f32] {
         &self.ranges_m
     }
 
-    /// Beam angles of the domain's sensor relative to the heading (rad).
+    /// Beam angles relative to the heading (rad) of the sensor that took the latest ranges.
     pub fn beam_angles_rad(&self) -> &[f32] {
-        self.sensor.beam_angles_rad()
+        self.sensors.get(self.sensing).sensor.beam_angles_rad()
+    }
+
+    /// The medium whose sensor took the latest ranges: the domain's in a one-medium scene; in
+    /// a scene with a water level, air (the LiDAR) from at or above the surface and water (the
+    /// sonar) from below it.
+    pub fn sensing_medium(&self) -> Domain {
+        self.sensing
+    }
+
+    /// The height the controller holds now (m above the floor; None before the first reset):
+    /// the domain's in the 2-D task, moved by the actions' climb in the 3-D task.
+    pub fn held_height_m(&self) -> Option<f32> {
+        self.episode.as_ref().map(|e| e.hold_z_m)
+    }
+
+    /// The medium the sensor is in now (the domain before the first reset): the one whose
+    /// sensor the next ranges must come from ([`MonitoringEnv::set_ranges`]).
+    pub fn medium_now(&self) -> Domain {
+        self.sensor_pose()
+            .map_or(self.domain, |p| self.sensors.medium_at(p.position.z))
+    }
+
+    /// Points the range buffer at `medium`'s sensor.
+    fn sense_in(&mut self, medium: Domain) {
+        if medium != self.sensing {
+            self.sensing = medium;
+            let beams = self.sensors.get(medium).sensor.beam_angles_rad().len();
+            self.ranges_m.resize(beams, 0.0);
+        }
     }
 
     /// The running episode's world, targets and statistics (None before the first reset).
@@ -486,9 +710,11 @@ impl MonitoringEnv {
             last_observation: Observation {
                 values: Vec::new(),
                 n_targets: n,
+                vertical: task.vertical,
             },
             potential: 0.0,
             last_seen_m: Vec::with_capacity(n),
+            hold_z_m: start.z_m,
         };
         episode.potential = approach_potential(task, &episode);
         self.episode = Some(episode);
@@ -571,14 +797,16 @@ impl MonitoringEnv {
     /// clamped): what precedes the physics of a step. A vector env steps the physics of many
     /// envs together ([`World::step_together`]), then calls [`MonitoringEnv::finish_advance`].
     pub(crate) fn begin_advance(&mut self, action: Action) -> Result<(SetPoint, bool)> {
-        if !action.v_m_s.is_finite() || !action.w_rad_s.is_finite() {
+        if !action.v_m_s.is_finite() || !action.w_rad_s.is_finite() || !action.climb_m_s.is_finite()
+        {
             return Err(Error::Action(format!(
-                "non-finite action (v = {} m/s, w = {} rad/s) refused; nothing was simulated",
-                action.v_m_s, action.w_rad_s
+                "non-finite action (v = {} m/s, w = {} rad/s, climb = {} m/s) refused; nothing \
+                 was simulated",
+                action.v_m_s, action.w_rad_s, action.climb_m_s
             )));
         }
         let task = &self.scene.task;
-        let hold_z_m = self.scene.hold_z_m(self.domain);
+        let (z_low_m, z_high_m) = self.held_height_bounds_m();
         let Some(episode) = self.episode.as_mut() else {
             return Err(Error::State("step called before reset".into()));
         };
@@ -589,13 +817,45 @@ impl MonitoringEnv {
         }
         let v = action.v_m_s.clamp(0.0, task.v_max_m_s);
         let w = action.w_rad_s.clamp(-task.w_max_rad_s, task.w_max_rad_s);
-        let action_clamped = v != action.v_m_s || w != action.w_rad_s;
+        // The 2-D task holds its domain's height: its climb bound is 0.
+        let climb_max = if task.vertical {
+            task.climb_max_m_s
+        } else {
+            0.0
+        };
+        let climb = action.climb_m_s.clamp(-climb_max, climb_max);
+        let action_clamped = v != action.v_m_s || w != action.w_rad_s || climb != action.climb_m_s;
+        // The held height's rate as it moves (0 once it stops at a bound), fed forward to the
+        // controller.
+        let mut held_climb_m_s = 0.0;
+        if task.vertical {
+            let dt_s = task.control_dt_s();
+            // No further than HELD_LEAD_M from the vehicle (which climbs and dives slower under
+            // water than in air), so that a long dive does not leave it far behind.
+            let z = episode.world.body_state().position.z;
+            let held = (episode.hold_z_m + climb * dt_s)
+                .max(z - HELD_LEAD_M)
+                .min(z + HELD_LEAD_M)
+                .clamp(z_low_m, z_high_m);
+            held_climb_m_s = (held - episode.hold_z_m) / dt_s;
+            episode.hold_z_m = held;
+        }
         let set_point = SetPoint {
             v_m_s: v,
             w_rad_s: w,
-            hold_z_m,
+            hold_z_m: episode.hold_z_m,
+            climb_m_s: held_climb_m_s,
         };
         Ok((set_point, action_clamped))
+    }
+
+    /// The range (m above the floor) the 3-D task's held height stays in: the vehicle's hull
+    /// [`VERTICAL_CLEARANCE_M`] clear of the floor and below the wall top.
+    fn held_height_bounds_m(&self) -> (f32, f32) {
+        let half_height_m = self.vehicle.body.half_extents_m[2];
+        let low = half_height_m + VERTICAL_CLEARANCE_M;
+        let high = (self.scene.tank.height_m - half_height_m - VERTICAL_CLEARANCE_M).max(low);
+        (low, high)
     }
 
     /// The rest of a step after its physics: [`MonitoringEnv::finish_advance`], the domain's
@@ -641,6 +901,7 @@ impl MonitoringEnv {
             let p = episode.world.body_state().position;
             episode.targets.update_uncertainty(
                 Vec2::new(p.x, p.y),
+                task.vertical.then_some(p.z),
                 task.sense_radius_m,
                 task.sigma_growth_per_s * dt,
                 &mut self.visits,
@@ -716,16 +977,20 @@ impl MonitoringEnv {
         })
     }
 
-    /// Hands over ranges (m) sensed elsewhere for the current pose, in the sensor's beam order.
+    /// Hands over ranges (m) sensed elsewhere for the current pose, in the beam order of the
+    /// sensor of the medium it is in ([`MonitoringEnv::medium_now`]).
     pub fn set_ranges(&mut self, ranges_m: &[f32]) -> Result<()> {
-        if ranges_m.len() != self.ranges_m.len() {
+        let medium = self.medium_now();
+        let beams = self.sensors.get(medium).sensor.beam_angles_rad().len();
+        if ranges_m.len() != beams {
             return Err(Error::State(format!(
                 "set_ranges: {} ranges given, the {} sensor has {} beams",
                 ranges_m.len(),
-                self.domain,
-                self.ranges_m.len()
+                medium,
+                beams
             )));
         }
+        self.sense_in(medium);
         self.ranges_m.copy_from_slice(ranges_m);
         Ok(())
     }
@@ -745,7 +1010,9 @@ impl MonitoringEnv {
                     reward += shaping;
                     episode.stats.total_reward += shaping as f64;
                 }
-                let obs = build_observation(&self.scene, &self.sectors, &self.ranges_m, episode);
+                let sectors = &self.sensors.get(self.sensing).sectors;
+                let obs =
+                    build_observation(&self.scene, sectors, &self.ranges_m, self.sensing, episode);
                 episode.last_observation = obs.clone();
                 obs
             }
@@ -753,6 +1020,7 @@ impl MonitoringEnv {
             None => Observation {
                 values: Vec::new(),
                 n_targets: 0,
+                vertical: false,
             },
         };
         StepResult {
@@ -764,16 +1032,20 @@ impl MonitoringEnv {
         }
     }
 
-    /// Runs the domain's own sensor at the current pose into the range buffer.
+    /// Runs the sensor of the medium the vehicle is in at the current pose into the range
+    /// buffer.
     fn sense(&mut self) {
         if let Some(pose) = self.sensor_pose() {
-            self.sensor
+            self.sense_in(self.sensors.medium_at(pose.position.z));
+            self.sensors
+                .get(self.sensing)
+                .sensor
                 .sense(&self.ray_scene, &pose, &mut self.ranges_m);
         }
     }
 
-    /// Re-runs the domain's sensor at the current pose and returns the ranges (m); for
-    /// benchmarks and tools. Empty before the first reset.
+    /// Re-runs the sensor at the current pose and returns the ranges (m); for benchmarks and
+    /// tools. Empty before the first reset.
     pub fn rescan(&mut self) -> &[f32] {
         if self.episode.is_none() {
             return &[];
@@ -788,12 +1060,15 @@ fn build_observation(
     scene: &Scene,
     sectors: &SectorMap,
     ranges_m: &[f32],
+    sensing: Domain,
     episode: &mut Episode,
 ) -> Observation {
     let task = &scene.task;
     let body = episode.world.body_state();
     let n = episode.targets.targets.len();
-    let mut values = Vec::with_capacity(Observation::len_for(n, task.range_sectors));
+    let mut values = Vec::with_capacity(
+        Observation::len_for(n, task.range_sectors) + Observation::vertical_len(n, task.vertical),
+    );
     let (yaw, _, _) = body.rotation.to_euler(EulerRot::ZYX);
     let (sin_yaw, cos_yaw) = yaw.sin_cos();
     let forward = body.linvel_m_s.x * cos_yaw + body.linvel_m_s.y * sin_yaw;
@@ -844,9 +1119,24 @@ fn build_observation(
     let start = values.len();
     values.resize(start + task.range_sectors, 1.0);
     sectors.reduce(ranges_m, task.common_max_range_m, &mut values[start..]);
+    if task.vertical {
+        let height_m = scene.tank.height_m;
+        let z = body.position.z;
+        values.extend_from_slice(&[
+            z / height_m,
+            (z - scene.water.surface_z_m) / height_m,
+            body.linvel_m_s.z / task.climb_max_m_s,
+            if sensing == Domain::Water { 1.0 } else { 0.0 },
+        ]);
+        for t in &episode.targets.targets {
+            let dz = t.height_m.map_or(0.0, |h| h - z);
+            values.push(dz / task.common_max_range_m);
+        }
+    }
     Observation {
         values,
         n_targets: n,
+        vertical: task.vertical,
     }
 }
 
@@ -864,7 +1154,7 @@ fn approach_potential(task: &crate::scene::TaskConfig, episode: &Episode) -> f32
 /// `observation` with the range sectors the sonar does not fill reading 1.0, as under water.
 pub fn narrow_view(observation: &Observation, sonar_sectors: &[bool]) -> Observation {
     let mut view = observation.clone();
-    let start = view.values.len() - sonar_sectors.len();
+    let start = Observation::len_for(observation.n_targets, 0);
     for (v, &seen) in view.values[start..].iter_mut().zip(sonar_sectors) {
         if !seen {
             *v = 1.0;
@@ -971,33 +1261,44 @@ impl VecMonitoringEnv {
             .zip(actions)
             .map(|(e, a)| e.advance(*a))
             .collect();
-        self.poses.clear();
-        let mut sensed = Vec::with_capacity(self.envs.len());
-        for (i, p) in pending.iter().enumerate() {
-            if let Ok(p) = p
-                && p.needs_observation()
-                && let Some(pose) = self.envs[i].sensor_pose()
-            {
-                self.poses.push(pose);
-                sensed.push(i);
+        // One sensor call per medium, for the envs whose sensor is in it (in a one-medium
+        // scene, every env's is in the domain's).
+        for medium in [Domain::Air, Domain::Water] {
+            self.poses.clear();
+            let mut sensed = Vec::with_capacity(self.envs.len());
+            for (i, p) in pending.iter().enumerate() {
+                if let Ok(p) = p
+                    && p.needs_observation()
+                    && self.envs[i].medium_now() == medium
+                    && let Some(pose) = self.envs[i].sensor_pose()
+                {
+                    self.poses.push(pose);
+                    sensed.push(i);
+                }
             }
-        }
-        let domain = self.envs[0].domain();
-        let beams = self.envs[0].ranges_m().len();
-        self.ranges_m.resize(self.poses.len() * beams, 0.0);
-        match domain {
-            Domain::Air => {
-                // The environments' LiDAR is exact (no noise), so the noise key's pose id
-                // plays no part.
-                self.sensors
-                    .lidar_scans(&self.poses, 0, &mut self.ranges_m)?
+            if sensed.is_empty() {
+                continue;
             }
-            Domain::Water => self
-                .sensors
-                .sonar_first_returns(&self.poses, &mut self.ranges_m)?,
-        }
-        for (k, i) in sensed.iter().enumerate() {
-            self.envs[*i].set_ranges(&self.ranges_m[k * beams..(k + 1) * beams])?;
+            let config = self.sensors.config();
+            let beams = match medium {
+                Domain::Air => config.lidar.beams,
+                Domain::Water => config.sonar.beams,
+            };
+            self.ranges_m.resize(self.poses.len() * beams, 0.0);
+            match medium {
+                Domain::Air => {
+                    // The environments' LiDAR is exact (no noise), so the noise key's pose id
+                    // plays no part.
+                    self.sensors
+                        .lidar_scans(&self.poses, 0, &mut self.ranges_m)?
+                }
+                Domain::Water => self
+                    .sensors
+                    .sonar_first_returns(&self.poses, &mut self.ranges_m)?,
+            }
+            for (k, i) in sensed.iter().enumerate() {
+                self.envs[*i].set_ranges(&self.ranges_m[k * beams..(k + 1) * beams])?;
+            }
         }
         Ok(self
             .envs

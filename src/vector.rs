@@ -133,15 +133,11 @@ impl SeededEnv {
         Ok(self.env.reset(self.seed))
     }
 
-    /// One step with a normalised action in [-1, 1]^2 (see [`Action::from_unit`]).
-    pub fn step_unit(&mut self, action: [f32; 2]) -> Result<StepResult> {
-        let action = self.action_from_unit(action);
+    /// One step with a normalised action in [-1, 1], 2 values or 3 in the 3-D task (see
+    /// [`Action::from_unit_for`]).
+    pub fn step_unit(&mut self, action: &[f32]) -> Result<StepResult> {
+        let action = Action::from_unit_for(action, &self.env.scene().task)?;
         self.env.step(action)
-    }
-
-    fn action_from_unit(&self, action: [f32; 2]) -> Action {
-        let task = &self.env.scene().task;
-        Action::from_unit(action, task.v_max_m_s, task.w_max_rad_s)
     }
 }
 
@@ -545,15 +541,16 @@ fn step_group(
     t: usize,
 ) -> Result<()> {
     let mut begun = Vec::with_capacity(slots.len());
+    let slots_len = slots.len().max(1);
     for (i, slot) in slots.iter_mut().enumerate() {
         rows.episode_done[i] = false;
         if slot.needs_reset {
             slot.reset_into(None, i, rows, o, t)?;
             begun.push(None);
         } else {
-            let action = slot
-                .env
-                .action_from_unit([actions_unit[2 * i], actions_unit[2 * i + 1]]);
+            let task = &slot.env.env().scene().task;
+            let a = actions_unit.len() / slots_len;
+            let action = Action::from_unit_for(&actions_unit[a * i..a * (i + 1)], task)?;
             begun.push(Some(slot.env.env.begin_advance(action)?));
         }
     }
@@ -597,6 +594,7 @@ pub struct VectorEnv {
     /// `threads - 1` workers kept for the env's life (None for one thread).
     pool: Option<StepPool>,
     observation_len: usize,
+    action_len: usize,
     n_targets: usize,
 }
 
@@ -647,6 +645,7 @@ impl VectorEnv {
         };
         Ok(VectorEnv {
             observation_len: slots[0].env.env().observation_len(),
+            action_len: slots[0].env.env().action_len(),
             n_targets: scene.targets.count,
             slots,
             tanks,
@@ -668,6 +667,10 @@ impl VectorEnv {
     }
     pub fn n_targets(&self) -> usize {
         self.n_targets
+    }
+    /// Values per env's action: 2, or 3 in the 3-D task.
+    pub fn action_len(&self) -> usize {
+        self.action_len
     }
     pub fn autoreset(&self) -> AutoReset {
         self.autoreset
@@ -701,15 +704,15 @@ impl VectorEnv {
         })
     }
 
-    /// Steps every env with its row of `actions_unit` (`n * 2` values in [-1, 1]; values
-    /// outside are clamped by the env, which flags it; a non-finite value refuses the whole
-    /// step before any env moves).
+    /// Steps every env with its row of `actions_unit` (`n * action_len` values in [-1, 1];
+    /// values outside are clamped by the env, which flags it; a non-finite value refuses the
+    /// whole step before any env moves).
     pub fn step(&mut self, actions_unit: &[f32], rows: StepRows<'_>) -> Result<()> {
         self.check_rows(&rows)?;
-        let n = self.slots.len();
-        if actions_unit.len() != 2 * n {
+        let (n, a) = (self.slots.len(), self.action_len);
+        if actions_unit.len() != a * n {
             return Err(Error::State(format!(
-                "step: {} action values for {n} envs (expected shape ({n}, 2))",
+                "step: {} action values for {n} envs (expected shape ({n}, {a}))",
                 actions_unit.len()
             )));
         }
@@ -717,8 +720,8 @@ impl VectorEnv {
             return Err(Error::Action(format!(
                 "non-finite action {} for env {} (component {}); nothing was simulated",
                 actions_unit[k],
-                k / 2,
-                k % 2
+                k / a,
+                k % a
             )));
         }
         if let Some(i) = self.slots.iter().position(|s| s.env.episode.is_none()) {
@@ -728,7 +731,7 @@ impl VectorEnv {
         }
         let (o, t, mode) = (self.observation_len, self.n_targets, self.autoreset);
         self.parallel(rows, |slots, rows, first, tank| {
-            let actions = &actions_unit[2 * first..2 * (first + slots.len())];
+            let actions = &actions_unit[a * first..a * (first + slots.len())];
             step_group(slots, actions, tank, mode, rows, o, t)
         })
     }
@@ -915,7 +918,7 @@ mod tests {
                     pending_reset[i] = false;
                     continue;
                 }
-                let r = s.step_unit([actions[2 * i], actions[2 * i + 1]]).unwrap();
+                let r = s.step_unit(&actions[2 * i..2 * i + 2]).unwrap();
                 assert_eq!(r.reward, buf.rewards[i], "env {i} step {k}");
                 collisions += r.info.collided as usize;
                 assert_eq!(r.terminated, buf.terminated[i]);

@@ -540,6 +540,7 @@ fn the_guard_leaves_commands_alone_with_nothing_near_and_stops_short_of_a_wall()
     let cruise = Action {
         v_m_s: 0.4,
         w_rad_s: 0.1,
+        climb_m_s: 0.0,
     };
     let goal = Vec2::new(4.0, 0.0);
     let mut guard = guarded_fixed(cruise);
@@ -582,6 +583,7 @@ fn the_guard_deflects_a_command_towards_the_side_it_turns_to() {
         let command = Action {
             v_m_s: 0.4,
             w_rad_s: turn,
+            climb_m_s: 0.0,
         };
         let mut guard = guarded_fixed(command);
         let a = guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, ahead));
@@ -596,6 +598,7 @@ fn the_guard_deflects_a_command_towards_the_side_it_turns_to() {
     let slow = Action {
         v_m_s: 0.1,
         w_rad_s: 0.2,
+        climb_m_s: 0.0,
     };
     let mut guard = guarded_fixed(slow);
     assert_eq!(guard.act(&observe(Vec2::ZERO, 0.0, goal, 0, ahead)), slow);
@@ -603,6 +606,7 @@ fn the_guard_deflects_a_command_towards_the_side_it_turns_to() {
     let command = Action {
         v_m_s: 0.4,
         w_rad_s: 0.2,
+        climb_m_s: 0.0,
     };
     let mut braked = guarded_fixed(command).without_deflection();
     assert_eq!(
@@ -616,6 +620,7 @@ fn a_non_finite_command_passes_the_guard_and_the_environment_refuses_it() {
     let mut guard = guarded_fixed(Action {
         v_m_s: f32::NAN,
         w_rad_s: 0.0,
+        climb_m_s: 0.0,
     });
     let mut env = env("env1", Domain::Air);
     let observation = env.reset(3);
@@ -633,6 +638,7 @@ fn guarded_policies_that_crash_bare_do_not_collide() {
         Box::new(Fixed(Action {
             v_m_s: 0.5,
             w_rad_s: 0.0,
+            climb_m_s: 0.0,
         })) as Box<dyn Policy>
     };
     let mut failures = Vec::new();

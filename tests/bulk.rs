@@ -119,6 +119,7 @@ fn vector_env_steps_exactly_like_separate_envs() {
                 .map(|k| Action {
                     v_m_s: 0.1 + 0.02 * k as f32,
                     w_rad_s: 0.3 * ((step as f32) * 0.05 + k as f32).sin(),
+                    climb_m_s: 0.0,
                 })
                 .collect();
             let batched = vec_env.step(&actions).unwrap();

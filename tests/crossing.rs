@@ -158,6 +158,7 @@ fn in_air_it_tilts_to_accelerate() {
         v_m_s: 0.5,
         w_rad_s: 0.0,
         hold_z_m: 2.5,
+        climb_m_s: 0.0,
     };
     let (mut most_pitch, mut pitch_at_speed) = (0.0f32, 0.0f32);
     for k in 0..400 {
@@ -204,6 +205,7 @@ fn cross(world: &mut World, to_z_m: f32, seconds: f32) -> Crossing {
         v_m_s: 0.0,
         w_rad_s: 0.0,
         hold_z_m: to_z_m,
+        climb_m_s: 0.0,
     };
     let (mut settle_s, mut overshoot_m, mut attitude_deg) = (0.0f32, 0.0f32, 0.0f32);
     let steps = (seconds / DT) as usize;

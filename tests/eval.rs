@@ -98,6 +98,7 @@ impl huauv::agents::Policy for Ram {
         huauv::Action {
             v_m_s: 0.5,
             w_rad_s: 0.0,
+            climb_m_s: 0.0,
         }
     }
 }

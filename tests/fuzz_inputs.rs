@@ -47,6 +47,7 @@ fn scene_and_vehicle_and_config_parsers_never_panic() {
             let _ = env.step(huauv::Action {
                 v_m_s: 0.5,
                 w_rad_s: 0.2,
+                climb_m_s: 0.0,
             });
         }
     }

@@ -85,6 +85,11 @@ fn scenes() -> Vec<(&'static str, RayScene)> {
             RayScene::from_scene(&Scene::builtin("env2").expect("env2")),
         ),
         ("mixed", RayScene::from_scene(&mixed_scene())),
+        // A water surface at 1.5 m: rays end there, and each sensor is blind out of its medium.
+        (
+            "crossing",
+            RayScene::from_scene(&Scene::builtin("crossing").expect("crossing")),
+        ),
     ]
 }
 

@@ -36,6 +36,7 @@ fn step_response(domain: Domain, v: f32, w: f32, seconds: f32) -> (Vec<f32>, Vec
         v_m_s: v,
         w_rad_s: w,
         hold_z_m,
+        climb_m_s: 0.0,
     };
     let mut speed = Vec::new();
     let mut rate = Vec::new();
@@ -210,6 +211,7 @@ fn controller_holds_altitude_and_depth() {
             v_m_s: 0.3,
             w_rad_s: 0.2,
             hold_z_m: z0,
+            climb_m_s: 0.0,
         };
         w.step(&sp, 3000);
         let b = w.body_state();

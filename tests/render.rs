@@ -57,9 +57,11 @@ fn frame(x: f32, y: f32, yaw_rad: f32) -> FrameState {
         vehicle_half_extents_m: VEHICLE_HALF_M,
         targets_xy_m: vec![[1.5, 3.8], [3.8, -1.2], [-1.2, -3.8]],
         target_sigma: vec![0.0, 0.6, 1.5],
+        targets_z_m: Vec::new(),
         pursued: 1,
         sensor_half_fov_rad: 135f32.to_radians(),
         sensor_range_m: 10.0,
+        sensor_scan: Vec::new(),
         sense_radius_m: 1.0,
     }
 }
@@ -456,4 +458,110 @@ fn frame_cost_640x480() {
             r.adapter_description()
         );
     }
+}
+
+/// The wedge shows what the sensor saw: given a scan whose beams ahead read 2 m (a wall), the
+/// floor 1.5 m ahead is under the wedge and the floor 3.5 m ahead is not; with a scan from the
+/// environment, the wedge never reaches past the tank's walls.
+#[test]
+fn the_wedge_stops_where_the_scan_does() {
+    let scene = env2();
+    let Some(mut r) = renderer("wedge_stops_at_scan", &scene, Domain::Air, 640, 480) else {
+        return;
+    };
+    let floor = up(palette::FLOOR_RGB);
+    let wedge = palette::wedge_rgba(Domain::Air);
+    let scan: Vec<[f32; 2]> = (0..1081)
+        .map(|i| {
+            let a = (-135.0 + 0.25 * i as f32).to_radians();
+            [a, if a.abs() < 0.5 { 2.0 } else { 10.0 }]
+        })
+        .collect();
+    let f = FrameState {
+        sensor_scan: scan,
+        ..frame(0.0, 0.0, 0.0)
+    };
+    let img = r.render(&f, CameraView::Top).expect("frame renders");
+    let near = pixel_at(&r, &img, &f, CameraView::Top, Vec3::new(1.5, 0.3, 0.0));
+    assert_color(near, blend_up(wedge, floor), "floor inside the scan");
+    let far = pixel_at(&r, &img, &f, CameraView::Top, Vec3::new(3.5, 0.5, 0.0));
+    assert_color(far, floor, "floor past the scan's reach");
+
+    // A real scan near a wall: the top view's margin outside the walls shows no wedge tint.
+    let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, VehicleParams::builtin());
+    env.reset(4);
+    let f = render::frame_from_env(&env).expect("episode running");
+    assert_eq!(f.sensor_scan.len(), 1081);
+    let Some(mut bare) = renderer("wedge_stops_at_scan", &scene, Domain::Air, 640, 480) else {
+        return;
+    };
+    let without = FrameState {
+        sensor_range_m: 0.0,
+        ..f.clone()
+    };
+    let (img, img_without) = (
+        bare.render(&f, CameraView::Top).expect("frame renders"),
+        bare.render(&without, CameraView::Top)
+            .expect("frame renders"),
+    );
+    let (hx, hy) = (scene.tank.half_x_m(), scene.tank.half_y_m());
+    for k in 0..40 {
+        let t = k as f32 / 40.0 * std::f32::consts::TAU;
+        // 0.3 m outside the walls, all round.
+        let p = Vec3::new((hx + 0.3) * t.cos().signum(), (hy + 0.3) * t.sin(), 0.0);
+        let (a, b) = (
+            pixel_at(&bare, &img, &f, CameraView::Top, p),
+            pixel_at(&bare, &img_without, &without, CameraView::Top, p),
+        );
+        assert_eq!(a, b, "no wedge outside the tank at {p}");
+    }
+}
+
+/// From under the water surface (the chase camera 2 m above a vehicle at the water domain's
+/// hold depth, 0.75 m, is below the surface at 3 m) everything fades with distance into the
+/// water's colour, the background too: no pixel shows the old empty background, the top rows
+/// (past the far wall) are the water's colour, and a near thing is clearer than a far one.
+#[test]
+fn under_water_the_chase_view_fades_into_the_water_without_an_empty_band() {
+    let scene = env2();
+    let Some(mut r) = renderer("under_water_chase", &scene, Domain::Water, 320, 240) else {
+        return;
+    };
+    let f = FrameState {
+        vehicle_position: Vec3::new(-3.0, 0.0, 0.75),
+        sensor_half_fov_rad: 45f32.to_radians(),
+        sensor_range_m: 20.0,
+        ..frame(-3.0, 0.0, 0.0)
+    };
+    let img = r.render(&f, CameraView::Chase).expect("frame renders");
+    let empty = palette::WATER_BACKGROUND_RGB.map(|c| (c * 255.0).round() as u8);
+    let fog = palette::UNDERWATER_FOG_RGB.map(|c| (c * 255.0).round() as u8);
+    assert_eq!(
+        img.pixels()
+            .filter(|p| close([p[0], p[1], p[2]], empty, 6))
+            .count(),
+        0,
+        "no pixel shows the empty background"
+    );
+    for x in 0..img.width() {
+        let p = img.get_pixel(x, 0);
+        assert!(
+            close([p[0], p[1], p[2]], fog, 60),
+            "top row at x {x}: {p:?}, fog {fog:?}"
+        );
+    }
+    // The vehicle's top (3.6 m from the camera) against the fog: still nearer its own colour.
+    let top_centre = f.vehicle_position + Vec3::Z * VEHICLE_HALF_M[2];
+    let got = pixel_at(&r, &img, &f, CameraView::Chase, top_centre);
+    let own = up(palette::VEHICLE_RGB);
+    let dist = |a: [u8; 3], b: [u8; 3]| {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (*x as i32 - y as i32).abs())
+            .sum::<i32>()
+    };
+    assert!(
+        dist(got, own) < dist(got, fog),
+        "vehicle {got:?}: own {own:?}, fog {fog:?}"
+    );
 }

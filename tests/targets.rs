@@ -103,25 +103,25 @@ fn uncertainty_grows_linearly_and_resets_within_the_sensing_radius() {
     let mut visits = Vec::new();
     let far = set.targets[0].position_m + Vec2::new(3.0, 0.0);
     for k in 1..=10 {
-        set.update_uncertainty(far, 1.0, 0.001, &mut visits);
+        set.update_uncertainty(far, None, 1.0, 0.001, &mut visits);
         assert!(visits.is_empty());
         assert!((set.sigma[0] - 0.001 * k as f32).abs() < 1e-7);
     }
     // Exactly on the radius counts as within it (||s - g|| <= r_sense).
     let edge = set.targets[0].position_m + Vec2::new(0.0, 1.0);
     let before = set.sigma[0];
-    set.update_uncertainty(edge, 1.0, 0.001, &mut visits);
+    set.update_uncertainty(edge, None, 1.0, 0.001, &mut visits);
     assert_eq!(set.sigma[0], 0.0);
     assert_eq!(visits.len(), 1);
     assert_eq!(visits[0].target, 0);
     assert_eq!(visits[0].sigma_before, before);
     // Staying in range keeps sigma at 0 and is not a new visit.
-    set.update_uncertainty(edge, 1.0, 0.001, &mut visits);
+    set.update_uncertainty(edge, None, 1.0, 0.001, &mut visits);
     assert_eq!(set.sigma[0], 0.0);
     assert!(visits.is_empty());
     // Just outside: grows again.
     let outside = set.targets[0].position_m + Vec2::new(0.0, 1.001);
-    set.update_uncertainty(outside, 1.0, 0.001, &mut visits);
+    set.update_uncertainty(outside, None, 1.0, 0.001, &mut visits);
     assert!((set.sigma[0] - 0.001).abs() < 1e-7);
 }
 

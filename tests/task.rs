@@ -90,6 +90,7 @@ fn non_finite_actions_are_refused_and_change_nothing() {
     let good = Action {
         v_m_s: 0.2,
         w_rad_s: 0.1,
+        climb_m_s: 0.0,
     };
     a.step(good).unwrap();
     b.step(good).unwrap();
@@ -97,14 +98,17 @@ fn non_finite_actions_are_refused_and_change_nothing() {
         Action {
             v_m_s: f32::NAN,
             w_rad_s: 0.0,
+            climb_m_s: 0.0,
         },
         Action {
             v_m_s: 0.1,
             w_rad_s: f32::INFINITY,
+            climb_m_s: 0.0,
         },
         Action {
             v_m_s: f32::NEG_INFINITY,
             w_rad_s: f32::NAN,
+            climb_m_s: 0.0,
         },
     ] {
         let err = a.step(bad).unwrap_err();
@@ -129,6 +133,7 @@ fn out_of_range_actions_are_clamped_and_flagged() {
         .step(Action {
             v_m_s: 0.2,
             w_rad_s: 0.1,
+            climb_m_s: 0.0,
         })
         .unwrap();
     assert!(!r.info.action_clamped);
@@ -136,6 +141,7 @@ fn out_of_range_actions_are_clamped_and_flagged() {
         .step(Action {
             v_m_s: 9.0,
             w_rad_s: -9.0,
+            climb_m_s: 0.0,
         })
         .unwrap();
     assert!(r.info.action_clamped);
@@ -143,6 +149,7 @@ fn out_of_range_actions_are_clamped_and_flagged() {
         .step(Action {
             v_m_s: -1.0,
             w_rad_s: 0.0,
+            climb_m_s: 0.0,
         })
         .unwrap();
     assert!(r.info.action_clamped);
@@ -178,6 +185,7 @@ fn drive_straight(e: &mut MonitoringEnv, seed: u64) -> StepResult {
             .step(Action {
                 v_m_s: 0.5,
                 w_rad_s: 0.0,
+                climb_m_s: 0.0,
             })
             .unwrap();
         if r.terminated || r.truncated {
@@ -311,6 +319,7 @@ fn target_velocities_are_the_last_steps_observed_motion_in_the_vehicles_frame() 
                 .step(Action {
                     v_m_s: 0.2,
                     w_rad_s: 0.3,
+                    climb_m_s: 0.0,
                 })
                 .unwrap();
             obs = r.observation;
@@ -417,6 +426,7 @@ fn approach_shaping_is_potential_based_with_the_learners_discount() {
             Action {
                 v_m_s: 0.5,
                 w_rad_s: 0.0,
+                climb_m_s: 0.0,
             }
         }
     }
@@ -482,6 +492,7 @@ fn physics_blow_up_ends_the_episode_with_an_error_not_a_panic() {
             .step(Action {
                 v_m_s: 0.5,
                 w_rad_s: 0.5,
+                climb_m_s: 0.0,
             })
             .unwrap();
         if r.terminated {
@@ -513,6 +524,7 @@ fn clearance_shaping_charges_the_metres_inside_the_margin_on_the_new_scan() {
     let action = Action {
         v_m_s: 0.3,
         w_rad_s: 0.1,
+        climb_m_s: 0.0,
     };
     for _ in 0..30 {
         let (ra, rb) = (a.step(action).unwrap(), b.step(action).unwrap());

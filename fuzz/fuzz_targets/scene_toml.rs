@@ -8,6 +8,6 @@ fuzz_target!(|data: &[u8]| {
         let _ = scene.resolved();
         let mut env = huauv::MonitoringEnv::new(scene, huauv::Domain::Water, huauv::physics::VehicleParams::builtin());
         env.reset(0);
-        let _ = env.step(huauv::Action { v_m_s: 0.5, w_rad_s: 0.2 });
+        let _ = env.step(huauv::Action { v_m_s: 0.5, w_rad_s: 0.2, climb_m_s: 0.0 });
     }
 });

@@ -29,10 +29,14 @@ SCENES: tuple[str, ...] = tuple(builtin_scenes())
 LEARNER_DEVICES: tuple[str, ...] = tuple(learner_devices())
 #: The media: air (LiDAR, wind) and water (sonar, current).
 DOMAINS: tuple[str, ...] = ("air", "water")
-#: The registered Gymnasium ids, one per (scene, domain) cell of the paper's Table I.
+#: The 3-D task in the crossing scene (``vertical=1``: the action adds a climb rate, the
+#: observation a vertical block; targets above and below the surface), starting in air.
+CROSSING_3D_ID = "huauv/Crossing-v0"
+#: The registered Gymnasium ids: one per (scene, domain) cell of the paper's Table I, and the
+#: 3-D crossing task.
 ENV_IDS: tuple[str, ...] = tuple(
     f"huauv/{scene.capitalize()}-{domain.capitalize()}-v0" for scene in SCENES for domain in DOMAINS
-)
+) + (CROSSING_3D_ID,)
 
 
 def _register() -> None:
@@ -49,6 +53,13 @@ def _register() -> None:
                 vector_entry_point="huauv.vector:VectorMonitoringEnv",
                 kwargs={"scene": scene, "domain": domain},
             )
+    if CROSSING_3D_ID not in gymnasium.registry:
+        gymnasium.register(
+            id=CROSSING_3D_ID,
+            entry_point="huauv.env:MonitoringEnv",
+            vector_entry_point="huauv.vector:VectorMonitoringEnv",
+            kwargs={"scene": "crossing", "domain": "air", "vertical": 1},
+        )
 
 
 _register()

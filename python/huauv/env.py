@@ -40,6 +40,10 @@ class MonitoringEnv(gym.Env[np.ndarray, np.ndarray]):
     ``a1 * w_max``. Values outside are clamped (``info["action_clamped"]``); a NaN raises
     ``huauv.errors.ActionError`` (a ``ValueError``) and simulates nothing. The observation is the
     flat float32 vector described in the project's docs (vehicle, targets, range sectors).
+
+    The 3-D task (``vertical=1``; ``huauv/Crossing-v0``) adds ``a2``, the climb rate
+    ``a2 * climb_max`` of the held height, and a vertical block at the end of the observation
+    (height, height above the surface, climb rate, medium, each target's relative height).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -61,7 +65,7 @@ class MonitoringEnv(gym.Env[np.ndarray, np.ndarray]):
         self._env = _huauv.Env(str(scene), str(domain), split_settings(settings), vehicle)
         low, high = self._env.observation_bounds()
         self.observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(self._env.action_len,), dtype=np.float32)
         self.render_mode = render_mode
         self.camera = camera
         self.render_size = tuple(int(v) for v in render_size)
@@ -100,9 +104,10 @@ class MonitoringEnv(gym.Env[np.ndarray, np.ndarray]):
 
     def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
         a = np.asarray(action, dtype=np.float32)
-        if a.shape != (2,):
-            raise ArgumentError(f"action of shape {a.shape}: expected (2,)")
-        return self._env.step((float(a[0]), float(a[1])))
+        n = self._env.action_len
+        if a.shape != (n,):
+            raise ArgumentError(f"action of shape {a.shape}: expected ({n},)")
+        return self._env.step([float(v) for v in a])
 
     def render(self) -> np.ndarray | None:
         if self.render_mode != "rgb_array":

@@ -85,7 +85,7 @@ class VectorMonitoringEnv(VectorEnv):
         self.num_envs = int(num_envs)
         low, high = self._venv.observation_bounds()
         self.single_observation_space = spaces.Box(low, high, dtype=np.float32)
-        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(2,), dtype=np.float32)
+        self.single_action_space = spaces.Box(-1.0, 1.0, shape=(self._venv.action_len,), dtype=np.float32)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.metadata = {"autoreset_mode": mode, "render_modes": []}
@@ -121,8 +121,10 @@ class VectorMonitoringEnv(VectorEnv):
 
     def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
         a = np.ascontiguousarray(actions, dtype=np.float32)
-        if a.shape != (self.num_envs, 2):
-            raise ArgumentError(f"actions of shape {a.shape}: expected ({self.num_envs}, 2)")
+        if a.shape != (self.num_envs, self._venv.action_len):
+            raise ArgumentError(
+                f"actions of shape {a.shape}: expected ({self.num_envs}, {self._venv.action_len})"
+            )
         self._venv.step(a)
         b = self._buffers
         infos = self._infos(b["info"], self._all)

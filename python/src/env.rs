@@ -153,6 +153,11 @@ impl Env {
     fn beams(&self) -> usize {
         self.beams
     }
+    /// Values of an action: 2 (speed, yaw rate), 3 in the 3-D task (and climb).
+    #[getter]
+    fn action_len(&self) -> usize {
+        self.lock().env.env().action_len()
+    }
     /// The scene's task settings as a dict (after the settings given).
     fn task_settings<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
         let text = serde_json::to_string(&self.lock().env.env().scene().task)
@@ -183,12 +188,13 @@ impl Env {
     }
 
     /// One step with a normalised action `(a0, a1)` in [-1, 1]: speed `(a0 + 1) / 2 * v_max`,
-    /// yaw rate `a1 * w_max`. Returns `(obs, reward, terminated, truncated, info)`.
+    /// yaw rate `a1 * w_max`; in the 3-D task `(a0, a1, a2)`, climb `a2 * climb_max`. Returns
+    /// `(obs, reward, terminated, truncated, info)`.
     #[allow(clippy::type_complexity)]
     fn step<'py>(
         &self,
         py: Python<'py>,
-        action: [f32; 2],
+        action: Vec<f32>,
     ) -> PyResult<(
         Bound<'py, PyArray1<f32>>,
         f64,
@@ -197,7 +203,7 @@ impl Env {
         Bound<'py, PyDict>,
     )> {
         let mut inner = self.lock();
-        let result = guarded(|| inner.env.step_unit(action))?;
+        let result = guarded(|| inner.env.step_unit(&action))?;
         let info = info_dict(py, inner.env.env(), inner.env.episode_seed(), Some(&result))?;
         Ok((
             PyArray1::from_slice(py, &result.observation.values),

@@ -110,18 +110,22 @@ impl Policy {
                     }
                     rows.push(p);
                 }
-                let mut out = Vec::with_capacity(2 * shape[0]);
+                let task = &self.scene.task;
+                let mut out = Vec::with_capacity(3 * shape[0]);
                 for (row, p) in values.chunks(self.observation_len).zip(rows.iter_mut()) {
-                    let obs = Observation::from_values(row.to_vec(), self.n_targets)?;
-                    let a = p.act(&obs);
-                    let task = &self.scene.task;
-                    out.extend_from_slice(&a.to_unit(task.v_max_m_s, task.w_max_rad_s));
+                    let obs = Observation::from_values_of_task(
+                        row.to_vec(),
+                        self.n_targets,
+                        task.vertical,
+                    )?;
+                    out.extend_from_slice(&p.act(&obs).to_unit_for(task));
                 }
                 Ok(out)
             })
         })?;
+        let action_len = if self.scene.task.vertical { 3 } else { 2 };
         PyArray1::from_vec(py, out)
-            .reshape([shape[0], 2])
+            .reshape([shape[0], action_len])
             .map_err(|e| bad_argument(e.to_string()))
     }
 }

@@ -147,6 +147,7 @@ pub struct VectorEnv {
     arrays: Arrays,
     num_envs: usize,
     observation_len: usize,
+    action_len: usize,
     n_targets: usize,
     autoreset: AutoReset,
     bounds: (Vec<f32>, Vec<f32>),
@@ -215,6 +216,7 @@ impl VectorEnv {
             Ok((venv, mode))
         })?;
         let (n, o, t) = (venv.len(), venv.observation_len(), venv.n_targets());
+        let venv_action_len = venv.action_len();
         let bounds = venv
             .env(0)
             .map(|e| e.observation_bounds())
@@ -236,6 +238,7 @@ impl VectorEnv {
             inner: Mutex::new(venv),
             num_envs: n,
             observation_len: o,
+            action_len: venv_action_len,
             n_targets: t,
             autoreset: mode,
             bounds,
@@ -253,6 +256,11 @@ impl VectorEnv {
     #[getter]
     fn n_targets(&self) -> usize {
         self.n_targets
+    }
+    /// Values of each env's action: 2, 3 in the 3-D task.
+    #[getter]
+    fn action_len(&self) -> usize {
+        self.action_len
     }
     #[getter]
     fn autoreset(&self) -> &'static str {
@@ -308,14 +316,14 @@ impl VectorEnv {
         self.with_rows(py, move |env, rows| env.reset(&seeds, rows))
     }
 
-    /// Steps every env with its row of `actions`, a float32 array of shape (num_envs, 2) in
-    /// [-1, 1].
+    /// Steps every env with its row of `actions`, a float32 array of shape (num_envs,
+    /// action_len) in [-1, 1].
     fn step(&self, py: Python<'_>, actions: PyReadonlyArray2<'_, f32>) -> PyResult<()> {
         let shape = actions.shape();
-        if shape != [self.num_envs, 2] {
+        if shape != [self.num_envs, self.action_len] {
             return Err(bad_argument(format!(
-                "actions have shape {shape:?}; expected ({}, 2)",
-                self.num_envs
+                "actions have shape {shape:?}; expected ({}, {})",
+                self.num_envs, self.action_len
             )));
         }
         let actions = actions

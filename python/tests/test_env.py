@@ -29,9 +29,34 @@ def test_the_four_cells_and_the_crossing_scene_are_registered():
         "huauv/Env2-Water-v0",
         "huauv/Crossing-Air-v0",
         "huauv/Crossing-Water-v0",
+        "huauv/Crossing-v0",
     )
     env = gym.make("huauv/Env2-Water-v0")
     assert env.unwrapped.scene == "env2" and env.unwrapped.domain == "water"
+
+
+def test_the_3d_crossing_task_dives_through_the_surface_and_senses_by_medium():
+    env = gym.make("huauv/Crossing-v0")
+    planar = gym.make("huauv/Crossing-Air-v0")
+    assert env.action_space.shape == (3,) and planar.action_space.shape == (2,)
+    # The 2-D layout, then height, height above the surface, climb rate, medium, and one
+    # relative height per target.
+    assert env.observation_space.shape[0] == planar.observation_space.shape[0] + 4 + 3
+    obs, _ = env.reset(seed=2)
+    height0, medium0 = obs[-7], obs[-4]
+    assert medium0 == 0.0 and height0 > 0.5
+    for _ in range(150):
+        obs, _, terminated, _, info = env.step(np.array([-1.0, 0.0, -1.0], np.float32))
+        assert not terminated and not info["action_clamped"]
+        assert env.observation_space.contains(obs)
+    # Down at the floor's clearance, under water: the sonar's sectors.
+    assert obs[-4] == 1.0 and obs[-7] < 0.25
+    # The 2-D task's actions have two values: a third is refused, naming both lengths.
+    planar.reset(seed=2)
+    with pytest.raises(ValueError, match=r"expected \(2,\)"):
+        planar.unwrapped.step(np.array([0.0, 0.0, 0.5], np.float32))
+    env.close()
+    planar.close()
 
 
 def test_module_prefixed_id_works_without_importing_huauv_first():

@@ -24,9 +24,9 @@ def test_make_vec_uses_the_native_vector_env():
     envs.close()
 
 
-def single_rollouts(n, seed, actions, mode, horizon):
+def single_rollouts(n, seed, actions, mode, horizon, scene="env2", domain="air", **settings):
     """What n Gymnasium single envs give, sub-env i seeded seed + i, under `mode`."""
-    envs = [huauv.MonitoringEnv("env2", "air", horizon_steps=horizon) for _ in range(n)]
+    envs = [huauv.MonitoringEnv(scene, domain, horizon_steps=horizon, **settings) for _ in range(n)]
     obs = np.stack([e.reset(seed=seed + i)[0] for i, e in enumerate(envs)])
     steps = []
     pending = [False] * n
@@ -80,6 +80,33 @@ def test_vector_env_is_bit_identical_to_single_envs(mode, threads):
             elif "_episode" in info:
                 assert not info["_episode"][i]
     assert ended >= n * 2
+
+
+def test_the_3d_crossing_task_in_the_vector_env_is_bit_identical_to_single_envs():
+    # Three action values (speed, yaw rate, climb); the envs dive and climb through the surface,
+    # so the sensor changes from the LiDAR to the sonar and back within the batch.
+    n, seed, horizon, steps = 4, 7, 60, 130
+    rng = np.random.default_rng(1)
+    actions = rng.uniform(-1.0, 1.0, (steps, n, 3)).astype(np.float32)
+    actions[:, :, 2] = np.where(np.arange(steps)[:, None] < 60, -1.0, 1.0)
+    first, expected = single_rollouts(
+        n, seed, actions, AutoresetMode.NEXT_STEP, horizon, scene="crossing", vertical=1
+    )
+    envs = gym.make_vec("huauv/Crossing-v0", num_envs=n, horizon_steps=horizon)
+    assert envs.single_action_space.shape == (3,)
+    obs, _ = envs.reset(seed=seed)
+    np.testing.assert_array_equal(obs, first)
+    media = set()
+    for k in range(steps):
+        obs, rewards, terminated, truncated, _ = envs.step(actions[k])
+        for i, (o, r, term, trunc, _) in enumerate(expected[k]):
+            np.testing.assert_array_equal(obs[i], o, err_msg=f"step {k} env {i}")
+            assert rewards[i] == r and terminated[i] == term and truncated[i] == trunc
+        media.update(obs[:, -4].tolist())  # the medium flag (then 3 relative heights)
+    assert media == {0.0, 1.0}
+    with pytest.raises(ValueError, match=r"expected \(4, 3\)"):
+        envs.unwrapped.step(np.zeros((n, 2), np.float32))
+    envs.close()
 
 
 def test_episode_statistics_match_what_record_episode_statistics_counts():

@@ -542,6 +542,7 @@ impl Policy for Bug2Policy {
         Action {
             v_m_s: v.clamp(0.0, cfg.safety.v_max_m_s),
             w_rad_s: w.clamp(-cfg.safety.w_max_rad_s, cfg.safety.w_max_rad_s),
+            climb_m_s: 0.0,
         }
     }
 }

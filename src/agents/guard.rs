@@ -195,6 +195,8 @@ impl Guard {
         let safe = Action {
             v_m_s: safe_v.clamp(0.0, cfg.v_max_m_s),
             w_rad_s: safe_w.clamp(-cfg.w_max_rad_s, cfg.w_max_rad_s),
+            // The guard works in the plane: the height is the policy's.
+            climb_m_s: action.climb_m_s,
         };
         if safe.v_m_s != v || safe.w_rad_s != w {
             self.interventions += 1;

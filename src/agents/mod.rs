@@ -141,6 +141,7 @@ impl Policy for RandomPolicy {
         Action {
             v_m_s: self.rng.random_range(0.0..=self.v_max_m_s),
             w_rad_s: self.rng.random_range(-self.w_max_rad_s..=self.w_max_rad_s),
+            climb_m_s: 0.0,
         }
     }
 }

@@ -842,6 +842,7 @@ impl Policy for OraclePolicy {
         Action {
             v_m_s: v.max(0.0),
             w_rad_s: w,
+            climb_m_s: 0.0,
         }
     }
 }

@@ -49,6 +49,7 @@ impl Policy for PursuitPolicy {
             v_m_s: self.v_max_m_s,
             w_rad_s: (self.heading_gain_per_s * target.bearing_rad)
                 .clamp(-self.w_max_rad_s, self.w_max_rad_s),
+            climb_m_s: 0.0,
         }
     }
 }

@@ -104,6 +104,7 @@ pub fn bench_env(
         v_m_s: 0.0,
         w_rad_s: 0.2,
         hold_z_m,
+        climb_m_s: 0.0,
     };
     let physics_steps = (steps / 4).max(1000);
     let t1 = Instant::now();

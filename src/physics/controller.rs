@@ -23,6 +23,10 @@ pub struct SetPoint {
     pub w_rad_s: f32,
     /// Height of the centre of mass above the floor to hold (m).
     pub hold_z_m: f32,
+    /// The rate at which `hold_z_m` moves (m/s, up positive): a feed-forward of the vertical
+    /// speed, so that a held height moving at a steady rate is tracked without a lag for the
+    /// integral to wind up on (the 3-D task's climb); 0 for a held height at rest.
+    pub climb_m_s: f32,
 }
 
 /// In a crossing scene, the fastest climb or dive the height loop asks for (m/s): about the
@@ -213,7 +217,7 @@ impl LowLevelController {
             .then(|| g.height_gain_per_s2 / g.height_damping_per_s * height_error);
         let f_up_raw = match wanted_climb {
             Some(wanted) => {
-                let climb = wanted.clamp(-MAX_CLIMB_M_S, MAX_CLIMB_M_S);
+                let climb = (sp.climb_m_s + wanted).clamp(-MAX_CLIMB_M_S, MAX_CLIMB_M_S);
                 self.hover_force_n
                     + self.terms.mass_kg.z
                         * (g.height_damping_per_s * (climb - body.linvel_m_s.z)
@@ -223,7 +227,7 @@ impl LowLevelController {
                 self.hover_force_n
                     + self.terms.mass_kg.z
                         * (g.height_gain_per_s2 * height_error
-                            - g.height_damping_per_s * body.linvel_m_s.z
+                            + g.height_damping_per_s * (sp.climb_m_s - body.linvel_m_s.z)
                             + g.height_integral_per_s3 * self.height_integral)
             }
         };
@@ -231,7 +235,8 @@ impl LowLevelController {
         let f_up = f_up_raw.clamp(lo, hi);
         // Anti-windup, and in a crossing scene no integral while the climb rate is held at its
         // limit (the error then is the ramp's, not a disturbance's).
-        let ramping = wanted_climb.is_some_and(|wanted| wanted.abs() > MAX_CLIMB_M_S);
+        let ramping =
+            wanted_climb.is_some_and(|wanted| (sp.climb_m_s + wanted).abs() > MAX_CLIMB_M_S);
         if (f_up == f_up_raw && !ramping) || height_error * self.height_integral < 0.0 {
             self.height_integral += height_error * dt_s;
         }

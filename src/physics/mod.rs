@@ -30,7 +30,7 @@ use crate::math::{Quat, Vec3};
 use crate::rng::SimRng;
 use crate::scene::{Domain, Obstacle, Scene};
 
-pub use controller::{LowLevelController, SetPoint};
+pub use controller::{LowLevelController, MAX_CLIMB_M_S, SetPoint};
 pub use fluid::{BodyState, FluidModel, Wrench, fluid_model};
 pub use vehicle::VehicleParams;
 

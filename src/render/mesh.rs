@@ -50,6 +50,29 @@ const SENSE_RING_HALF_WIDTH_M: f32 = 0.03;
 /// Arc segments of the sensor's coverage wedge, whatever its field of view.
 const WEDGE_SEGMENTS: usize = 96;
 
+/// Each wedge segment's radius (m): the nearest reading of the `scan`'s beams (angle from the
+/// heading, rad; range, m) that fall in it, so the wedge covers only what the sensor saw (it
+/// stops at walls and obstacles); `radius_m` for a segment no beam falls in, and for all of
+/// them with no scan.
+fn segment_radii(half_angle_rad: f32, radius_m: f32, scan: &[[f32; 2]]) -> [f32; WEDGE_SEGMENTS] {
+    if scan.is_empty() {
+        return [radius_m; WEDGE_SEGMENTS];
+    }
+    let mut radii = [f32::INFINITY; WEDGE_SEGMENTS];
+    let width = 2.0 * half_angle_rad;
+    for &[angle_rad, range_m] in scan {
+        let u = (angle_rad + half_angle_rad) / width;
+        // A NaN or out-of-view beam falls in no segment (`as` saturates; the range check drops
+        // it).
+        if !(0.0..=1.0).contains(&u) || !range_m.is_finite() {
+            continue;
+        }
+        let s = ((u * WEDGE_SEGMENTS as f32) as usize).min(WEDGE_SEGMENTS - 1);
+        radii[s] = radii[s].min(range_m.clamp(0.0, radius_m));
+    }
+    radii.map(|r| if r.is_finite() { r } else { radius_m })
+}
+
 /// A growing triangle list.
 #[derive(Clone, Debug, Default)]
 pub(crate) struct Mesh {
@@ -186,16 +209,20 @@ impl Mesh {
         left: Vec3,
         half_angle_rad: f32,
         radius_m: f32,
+        scan: &[[f32; 2]],
         color: Rgba,
     ) {
         let n = forward.cross(left);
-        let at = |a: f32| apex + (forward * a.cos() + left * a.sin()) * radius_m;
         // More than a full turn would draw the overlap twice (and blend it twice).
         let half = half_angle_rad.min(0.5 * TAU);
-        for s in 0..WEDGE_SEGMENTS {
+        let radii = segment_radii(half, radius_m, scan);
+        for (s, r) in radii.iter().enumerate() {
+            let at = |a: f32| apex + (forward * a.cos() + left * a.sin()) * *r;
             let a0 = -half + 2.0 * half * s as f32 / WEDGE_SEGMENTS as f32;
             let a1 = -half + 2.0 * half * (s + 1) as f32 / WEDGE_SEGMENTS as f32;
-            self.flat_triangle([apex, at(a0), at(a1)], n, color);
+            if *r > 0.0 {
+                self.flat_triangle([apex, at(a0), at(a1)], n, color);
+            }
         }
     }
 
@@ -361,8 +388,7 @@ pub(crate) fn static_scene(scene: &Scene, domain: Domain) -> (Mesh, Mesh) {
     }
 
     let mut water = Mesh::default();
-    if domain == Domain::Water {
-        let z = scene.water.surface_z_m;
+    if let Some(z) = scene.water_surface_m(domain) {
         water.flat_quad(
             [
                 Vec3::new(-hx, -hy, z),
@@ -392,9 +418,9 @@ pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh
         rgba(palette::VEHICLE_FRONT_RGB, 1.0),
     );
 
-    // Targets float at the vehicle's height, in the plane the sensor sweeps, each on a pole
-    // down to the floor so that the chase view shows where it stands.
-    let marker_z = p.z.max(MARKER_HALF_HEIGHT_M * PURSUED_SCALE);
+    // Targets float at their own height (on 3-D paths) or the vehicle's, in the plane the
+    // sensor sweeps, each on a pole down to the floor so that the chase view shows where it
+    // stands.
     for (i, (xy, sigma)) in frame
         .targets_xy_m
         .iter()
@@ -402,6 +428,12 @@ pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh
         .enumerate()
         .take(MAX_TARGETS)
     {
+        let marker_z = frame
+            .targets_z_m
+            .get(i)
+            .copied()
+            .unwrap_or(p.z)
+            .max(MARKER_HALF_HEIGHT_M * PURSUED_SCALE);
         let c = Vec3::new(xy[0], xy[1], marker_z);
         let color = rgba(palette::sigma_rgb(*sigma), 1.0);
         let scale = if i == frame.pursued {
@@ -445,6 +477,7 @@ pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh
             rotation * Vec3::Y,
             frame.sensor_half_fov_rad,
             frame.sensor_range_m,
+            &frame.sensor_scan,
             palette::wedge_rgba(domain),
         );
     }

@@ -111,6 +111,10 @@ pub mod palette {
     /// Background: sky in air, deep water below the surface.
     pub const AIR_BACKGROUND_RGB: [f32; 3] = [0.82, 0.87, 0.93];
     pub const WATER_BACKGROUND_RGB: [f32; 3] = [0.04, 0.14, 0.28];
+    /// Seen from under the water surface, everything fades into this colour with distance,
+    /// by `exp(-UNDERWATER_FOG_PER_M * d)`: half of it at 7 m (a clear tank's visibility).
+    pub const UNDERWATER_FOG_RGB: [f32; 3] = [0.12, 0.36, 0.52];
+    pub const UNDERWATER_FOG_PER_M: f32 = 0.1;
     /// Uncertainty shown full red; 0 is green and half of it yellow. sigma grows by 0.01 /s in
     /// the paper's scenes, so a target turns red after about 100 s without a visit.
     pub const SIGMA_RED: f32 = 1.0;
@@ -181,12 +185,19 @@ pub struct FrameState {
     pub targets_xy_m: Vec<[f32; 2]>,
     /// Each target's uncertainty, as long as `targets_xy_m`.
     pub target_sigma: Vec<f32>,
+    /// Each target's height (m above the floor), for targets on 3-D paths; empty: they float
+    /// at the vehicle's height, in the plane its sensor sweeps.
+    pub targets_z_m: Vec<f32>,
     /// Index of the pursued target (highlighted); out of range highlights none.
     pub pursued: usize,
     /// Half the sensor's horizontal field of view (rad); 0 hides the wedge.
     pub sensor_half_fov_rad: f32,
     /// The sensor's maximum range (m): the wedge's radius; 0 hides the wedge.
     pub sensor_range_m: f32,
+    /// The sensor's latest scan, each beam's `[angle from the heading (rad), range (m)]`: the
+    /// wedge then reaches, in each of its segments, only as far as the nearest reading there
+    /// (it stops at walls and obstacles). Empty: the whole wedge, out to `sensor_range_m`.
+    pub sensor_scan: Vec<[f32; 2]>,
     /// Sensing radius of the task (m): a target this close in the floor plane is visited; 0
     /// hides the ring.
     pub sense_radius_m: f32,
@@ -194,12 +205,13 @@ pub struct FrameState {
 
 /// The frame of `env`'s running episode, `None` before its first reset.
 ///
-/// The sensor is the environment's own for its domain: in air the Hokuyo LiDAR (270 deg,
-/// 10 m), in water the paper's sonar (90 deg, 20 m).
+/// The sensor is the one that took the environment's latest ranges: in air the Hokuyo LiDAR
+/// (270 deg, 10 m), in water the paper's sonar (90 deg, 20 m), and in a scene with a water
+/// level the one of the medium the vehicle is in. Its wedge shows that scan.
 pub fn frame_from_env(env: &MonitoringEnv) -> Option<FrameState> {
     let body = env.world()?.body_state();
     let targets = env.targets()?;
-    let (fov_rad, range_m) = match env.domain() {
+    let (fov_rad, range_m) = match env.sensing_medium() {
         Domain::Air => {
             let s = LidarSpec::hokuyo_ust10lx();
             (s.fov_rad, s.max_range_m)
@@ -209,6 +221,12 @@ pub fn frame_from_env(env: &MonitoringEnv) -> Option<FrameState> {
             (s.h_fov_rad, s.max_range_m)
         }
     };
+    let sensor_scan = env
+        .beam_angles_rad()
+        .iter()
+        .zip(env.ranges_m())
+        .map(|(a, r)| [*a, *r])
+        .collect();
     Some(FrameState {
         vehicle_position: body.position,
         vehicle_rotation: body.rotation,
@@ -219,9 +237,16 @@ pub fn frame_from_env(env: &MonitoringEnv) -> Option<FrameState> {
             .map(|t| t.position_m.to_array())
             .collect(),
         target_sigma: targets.sigma.clone(),
+        targets_z_m: targets
+            .targets
+            .iter()
+            .map(|t| t.height_m)
+            .collect::<Option<Vec<f32>>>()
+            .unwrap_or_default(),
         pursued: targets.pursued(),
         sensor_half_fov_rad: 0.5 * fov_rad,
         sensor_range_m: range_m,
+        sensor_scan,
         sense_radius_m: env.scene().task.sense_radius_m,
     })
 }
@@ -242,6 +267,10 @@ struct Globals {
     view_proj: [[f32; 4]; 4],
     sun_dir: [f32; 4],
     light: [f32; 4],
+    /// The camera's position (m; w unused).
+    eye: [f32; 4],
+    /// Fog: colour (rgb) and extinction per metre (w; 0 off).
+    fog: [f32; 4],
 }
 
 const GLOBALS_SIZE: u64 = std::mem::size_of::<Globals>() as u64;
@@ -327,9 +356,11 @@ fn largest_frame() -> FrameState {
         vehicle_half_extents_m: [0.25, 0.25, 0.1],
         targets_xy_m: vec![[0.0, 0.0]; MAX_TARGETS],
         target_sigma: vec![0.0; MAX_TARGETS],
+        targets_z_m: vec![1.0; MAX_TARGETS],
         pursued: 0,
         sensor_half_fov_rad: 1.0,
         sensor_range_m: 1.0,
+        sensor_scan: Vec::new(),
         sense_radius_m: 1.0,
     }
 }
@@ -354,6 +385,7 @@ fn check_frame(frame: &FrameState) -> Result<()> {
         && frame.vehicle_rotation.length_squared() > 0.0
         && frame.vehicle_half_extents_m.iter().all(|h| h.is_finite())
         && frame.targets_xy_m.iter().flatten().all(|v| v.is_finite())
+        && frame.targets_z_m.iter().all(|v| v.is_finite())
         && frame.sensor_half_fov_rad.is_finite()
         && frame.sensor_range_m.is_finite()
         && frame.sense_radius_m.is_finite();
@@ -583,7 +615,7 @@ impl Renderer {
             height,
             tank_half_m: [scene.tank.half_x_m(), scene.tank.half_y_m()],
             wall_top_m: scene.tank.height_m,
-            water_surface_z_m: (domain == Domain::Water).then_some(scene.water.surface_z_m),
+            water_surface_z_m: scene.water_surface_m(domain),
             background: wgpu::Color { r, g, b, a: 1.0 },
             opaque_pipeline,
             translucent_pipeline,
@@ -725,10 +757,26 @@ impl Renderer {
     ) -> Result<()> {
         let (eye, view_proj) = self.camera(frame, view);
         let sun = sun_direction();
+        // Under water everything fades with distance into the water's colour (and so does the
+        // background): a view from below the surface has no empty band above the walls.
+        let under_water = self.water_surface_z_m.is_some_and(|z| eye.z < z);
+        let [fr, fg, fb] = palette::UNDERWATER_FOG_RGB;
         let globals = Globals {
             view_proj: view_proj.to_cols_array_2d(),
             sun_dir: [sun.x, sun.y, sun.z, 0.0],
             light: [AMBIENT, DIFFUSE, 0.0, 0.0],
+            eye: [eye.x, eye.y, eye.z, 0.0],
+            fog: if under_water {
+                [fr, fg, fb, palette::UNDERWATER_FOG_PER_M]
+            } else {
+                [0.0; 4]
+            },
+        };
+        let clear = if under_water {
+            let [r, g, b] = palette::UNDERWATER_FOG_RGB.map(f64::from);
+            wgpu::Color { r, g, b, a: 1.0 }
+        } else {
+            self.background
         };
         self.queue
             .write_buffer(&self.globals, 0, bytemuck::bytes_of(&globals));
@@ -767,7 +815,7 @@ impl Renderer {
                     depth_slice: None,
                     resolve_target: None,
                     ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(self.background),
+                        load: wgpu::LoadOp::Clear(clear),
                         store: wgpu::StoreOp::Store,
                     },
                 })],

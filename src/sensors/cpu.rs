@@ -16,6 +16,7 @@ use rapier3d::glamx::{Mat3, Vec3};
 
 use super::ray::{Cone, LANES, Lanes, OriginClass, RayScene, cast_ray};
 use super::{LidarSpec, SensorPose, SonarSpec};
+use crate::scene::Domain;
 
 /// A pose counts as level when the rotated sensor x and y axes rise or fall by at most this
 /// (sine of the tilt). At 1e-6 a level ray from inside the tank would meet the floor more than
@@ -64,12 +65,15 @@ impl DirTable {
     }
 
     /// Casts every ray from `pose` and hands each chunk's ranges (m, at most `max_range_m`) to
-    /// `sink(chunk_index, ranges)`; lanes past [`DirTable::len`] are padding.
+    /// `sink(chunk_index, ranges)`; lanes past [`DirTable::len`] are padding. A sensor that
+    /// works in `medium` and is outside it ([`RayScene::sees_from`]) reads no return on every
+    /// ray.
     pub(crate) fn cast(
         &self,
         scene: &RayScene,
         pose: &SensorPose,
         max_range_m: f32,
+        medium: Domain,
         mut sink: impl FnMut(usize, &Lanes),
     ) {
         let o = pose.position;
@@ -79,6 +83,7 @@ impl DirTable {
         let class = scene.classify(o);
         let max = if max_range_m > 0.0 { max_range_m } else { 0.0 };
         let level = self.planar && ax.z.abs() <= LEVEL_TOL && ay.z.abs() <= LEVEL_TOL;
+        let blind = class != OriginClass::Solid && !scene.sees_from(o, medium);
 
         let mut dx = [0.0f32; LANES];
         let mut dy = [0.0f32; LANES];
@@ -87,6 +92,7 @@ impl DirTable {
         for (k, ((vx, vy), vz)) in self.x.iter().zip(&self.y).zip(&self.z).enumerate() {
             match class {
                 OriginClass::Solid => t = [0.0; LANES],
+                _ if blind => t = [max; LANES],
                 OriginClass::Tank if level => {
                     for i in 0..LANES {
                         dx[i] = ax.x * vx[i] + ay.x * vy[i];
@@ -189,8 +195,8 @@ impl CpuLidar {
     }
 
     /// One scan from `pose`: writes each beam's range (m) into `out`, exactly
-    /// `spec.max_range_m` where the beam hits nothing in range, 0.0 from inside a solid (see
-    /// [`cast_ray`]).
+    /// `spec.max_range_m` where the beam hits nothing in range (or meets the water surface
+    /// first, and on every beam from under water), 0.0 from inside a solid (see [`cast_ray`]).
     ///
     /// # Panics
     /// If `out.len() != spec.beams`.
@@ -200,11 +206,12 @@ impl CpuLidar {
             self.spec.beams,
             "CpuLidar::scan: one output per beam"
         );
-        self.table.cast(scene, pose, self.spec.max_range_m, |k, t| {
-            let start = k * LANES;
-            let n = LANES.min(out.len() - start);
-            out[start..start + n].copy_from_slice(&t[..n]);
-        });
+        self.table
+            .cast(scene, pose, self.spec.max_range_m, Domain::Air, |k, t| {
+                let start = k * LANES;
+                let n = LANES.min(out.len() - start);
+                out[start..start + n].copy_from_slice(&t[..n]);
+            });
     }
 }
 
@@ -241,7 +248,8 @@ impl CpuSonar {
     }
 
     /// Each beam's first return from `pose`: the nearest hit (m) over the beam's rays,
-    /// exactly `spec.max_range_m` when none of them hits anything in range.
+    /// exactly `spec.max_range_m` when none of them hits a solid in range (rays that meet the
+    /// water surface first return nothing; from above the surface no ray does).
     ///
     /// # Panics
     /// If `out.len() != spec.beams`.
@@ -257,7 +265,7 @@ impl CpuSonar {
         if n_rays == 0 {
             return;
         }
-        self.table.cast(scene, pose, max, |k, t| {
+        self.table.cast(scene, pose, max, Domain::Water, |k, t| {
             // The chunk's rays [start, end) cover beams first..=last, each in part or whole.
             let start = k * LANES;
             let end = n_rays.min(start + LANES);

@@ -72,6 +72,7 @@ const CHUNK_TIMEOUT: Duration = Duration::from_secs(600);
 /// Params.flags bits (common.wgsl).
 const FLAG_LIDAR_NOISE: u32 = 1;
 const FLAG_SPECKLE: u32 = 2;
+const FLAG_SURFACE: u32 = 4;
 
 /// One chunk's settings: the twin of `struct Params` in `common.wgsl` (32 words).
 #[repr(C)]
@@ -103,7 +104,9 @@ struct Params {
     noise_floor: f32,
     threshold: f32,
     first_return_base: u32,
-    _pad: [u32; 6],
+    surface_z: f32,
+    refl_surface: f32,
+    _pad: [u32; 4],
 }
 
 const PARAMS_SIZE: u64 = std::mem::size_of::<Params>() as u64;
@@ -446,6 +449,11 @@ impl GpuSensors {
         });
 
         let max = sonar_spec.max_range_m;
+        let surface_flag = if scene.water_level_m().is_some() {
+            FLAG_SURFACE
+        } else {
+            0
+        };
         let base = Params {
             half_x: scene.half_x_m(),
             half_y: scene.half_y_m(),
@@ -465,7 +473,9 @@ impl GpuSensors {
             refl_obstacle: image_model.reflectivity_obstacle,
             noise_floor: image_model.noise_floor,
             threshold: image_model.threshold,
-            flags: if image_model.speckle { FLAG_SPECKLE } else { 0 },
+            refl_surface: image_model.reflectivity_surface,
+            surface_z: scene.water_level_m().unwrap_or(0.0),
+            flags: surface_flag | if image_model.speckle { FLAG_SPECKLE } else { 0 },
             ..Params::default()
         };
 
@@ -664,9 +674,9 @@ impl GpuSensors {
         params.max_range = self.lidar_spec.max_range_m;
         params.n_beams = to_u32(beams, "lidar beams")?;
         params.rays_per_beam = 1;
-        params.flags = 0;
+        params.flags &= FLAG_SURFACE;
         if let Some(n) = noise {
-            params.flags = FLAG_LIDAR_NOISE;
+            params.flags |= FLAG_LIDAR_NOISE;
             params.seed = fold_seed(n.seed);
             params.range_std = n.range_std_m;
             params.dropout_p = n.dropout_probability;
@@ -691,7 +701,7 @@ impl GpuSensors {
         params.max_range = self.sonar_spec.max_range_m;
         params.n_beams = to_u32(beams, "sonar beams")?;
         params.rays_per_beam = to_u32(self.sonar_spec.rays_per_beam(), "rays per beam")?;
-        params.flags = 0;
+        params.flags &= FLAG_SURFACE;
         self.run(Which::SonarFirst, poses, params, 0, |start, n, words| {
             out[start * beams..(start + n) * beams].copy_from_slice(words);
         })

@@ -6,12 +6,20 @@
 //! vertical boxes from the floor to their height, sides and top caps). Free space is the rest:
 //! the inside of the tank and everything above the wall top.
 //!
+//! A scene with a water level (`tank.water_level_m`) also has the water surface, the plane
+//! `z = level`: it is not a solid, but no range sensor sees through it. A ray that reaches it
+//! before any solid ends there and reads as no return (the maximum range): the LiDAR's
+//! near-infrared light is reflected specularly away from, or absorbed by, the water (LiDARs
+//! over water read dropouts), and the sonar's first returns count solid returns only (its image
+//! shows the surface's echo: [`crate::sensors::sonar_image`]). A sensor outside its own
+//! medium (a LiDAR under water, a sonar in air) sees nothing at all.
+//!
 //! The per-primitive tests below are written once, as small branch-free functions, and used by
 //! both the scalar [`cast_ray`] and the chunked kernels the sensors use, so that both agree.
 
 use rapier3d::glamx::Vec3;
 
-use crate::scene::{Obstacle, Scene};
+use crate::scene::{Domain, Obstacle, Scene};
 
 /// Rays per chunk in the batched kernels: a multiple of every SIMD width, small enough that a
 /// chunk's directions and ranges stay in L1.
@@ -34,6 +42,8 @@ pub struct RayScene {
     half_x_m: f32,
     half_y_m: f32,
     wall_top_m: f32,
+    /// The water surface's height (m), in a scene with a water level.
+    water_level_m: Option<f32>,
     cylinders: Cylinders,
     boxes: Boxes,
 }
@@ -76,6 +86,8 @@ pub enum SurfaceKind {
     Floor,
     Wall,
     Obstacle,
+    /// The water surface seen from below (only the sonar's image has its echo).
+    WaterSurface,
 }
 
 /// Where a ray starts, which decides how the tank is tested.
@@ -131,9 +143,33 @@ impl RayScene {
             half_x_m: tank.half_x_m(),
             half_y_m: tank.half_y_m(),
             wall_top_m: tank.height_m,
+            water_level_m: tank.water_level_m,
             cylinders,
             boxes,
         }
+    }
+
+    /// The water surface's height (m) in a scene with a water level (air above, water below).
+    pub fn water_level_m(&self) -> Option<f32> {
+        self.water_level_m
+    }
+
+    /// Whether a sensor that works in `medium` sees anything from `origin`: always, in a scene
+    /// without a water level; otherwise a LiDAR (air) from at or above the surface and a sonar
+    /// (water) from at or below it.
+    pub fn sees_from(&self, origin: Vec3, medium: Domain) -> bool {
+        match (self.water_level_m, medium) {
+            (None, _) => true,
+            (Some(level), Domain::Air) => !(origin.z < level),
+            (Some(level), Domain::Water) => !(origin.z > level),
+        }
+    }
+
+    /// Where a unit ray from `o` meets the water surface (m along the ray), or +inf when it
+    /// does not (no water level, parallel to it, or leaving it).
+    pub fn surface_crossing(&self, o: Vec3, d: Vec3) -> f32 {
+        self.water_level_m
+            .map_or(INF, |level| surface_crossing(level, o.z, d.z))
     }
 
     /// Half the tank's inner length along x (m).
@@ -459,7 +495,28 @@ impl RayScene {
             }
             reach = chunk_max(t);
         }
+
+        if let Some(level) = self.water_level_m {
+            for i in 0..LANES {
+                t[i] = end_at_surface(t[i], surface_crossing(level, o.z, dz[i]), max_range_m);
+            }
+        }
     }
+}
+
+/// Where a ray from height `oz` (m) with vertical component `dz` meets the plane
+/// `z = level` ahead of its origin, +inf otherwise (also from exactly on it).
+#[inline(always)]
+fn surface_crossing(level: f32, oz: f32, dz: f32) -> f32 {
+    let t = (level - oz) / dz;
+    if t > 0.0 { t } else { INF }
+}
+
+/// A ray's reading when the water surface is `t_surface` along it: its solid hit `t` if nearer,
+/// otherwise no return (`max_range_m`).
+#[inline(always)]
+fn end_at_surface(t: f32, t_surface: f32, max_range_m: f32) -> f32 {
+    if t_surface < t { max_range_m } else { t }
 }
 
 /// A cone that holds every direction of a chunk: unit `axis` (scene frame) and the sine of
@@ -665,6 +722,8 @@ fn box_cap(b: &BoxPrim, oz: f32, dx: f32, dy: f32, dz: f32) -> f32 {
 /// Distance (m) along a ray to the first solid it meets: a wall's inner face (below the wall
 /// top) or top, the floor, or an obstacle's side or top cap.
 ///
+/// * In a scene with a water level, a ray that reaches the water surface before any solid
+///   reads `max_range_m` (no return; see the module docs).
 /// * `dir_unit` must be a unit vector (the result is the ray parameter otherwise).
 /// * No hit within `max_range_m` returns exactly `max_range_m`; the result is never NaN, and
 ///   finite whenever `max_range_m` is. A `max_range_m` that is not positive (or NaN) gives 0.
@@ -719,5 +778,8 @@ pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32
             best = fmin(best, box_cap(&bx, o.z, d.x, d.y, d.z));
         }
     }
-    best
+    match scene.water_level_m {
+        Some(level) => end_at_surface(best, surface_crossing(level, o.z, d.z), max_range_m),
+        None => best,
+    }
 }

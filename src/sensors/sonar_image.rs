@@ -13,7 +13,10 @@
 //!
 //! to bin `b = min(floor(t * bins / max_range), bins - 1)`: the cosine law for the incidence
 //! angle, two-way absorption of `alpha` dB/m, and a time-varied gain that undoes spherical
-//! spreading (as sonar front ends do, so near and far targets read alike). Then per bin:
+//! spreading (as sonar front ends do, so near and far targets read alike). In a scene with a
+//! water level, a ray that meets the surface before any solid adds the surface's echo the same
+//! way (`n = -z`, `rho = reflectivity_surface`); from above the surface the sonar sees nothing.
+//! Then per bin:
 //!
 //! `v = gain * sum(e)`; with speckle `v *= -ln(1 - u_s)` (fully developed speckle: exponential
 //! intensity with mean 1); `v += noise_floor * u_f`,
@@ -29,9 +32,10 @@ use serde::{Deserialize, Serialize};
 
 use super::cpu::DirTable;
 use super::noise::{STREAM_SONAR_FLOOR, STREAM_SONAR_SPECKLE, fold_seed, hash32, unit};
-use super::ray::{LANES, RayScene, SurfaceKind};
+use super::ray::{LANES, OriginClass, RayScene, SurfaceKind};
 use super::{SensorPose, SonarSpec};
 use crate::error::{Error, Result};
+use crate::scene::Domain;
 
 /// The imaging model's settings (the beam geometry comes from [`SonarSpec`]).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -48,6 +52,12 @@ pub struct SonarImageModel {
     pub reflectivity_wall: f32,
     pub reflectivity_floor: f32,
     pub reflectivity_obstacle: f32,
+    /// Reflectivity of the water surface seen from below, in a scene with a water level: the
+    /// air-water interface reflects almost all of the sound's energy (pressure reflection
+    /// coefficient about -1), the strongest reflector in a tank; the cosine law then makes its
+    /// echo weak at the grazing angles a level sonar sees it at. 1 when a file leaves it out.
+    #[serde(default = "full_reflection")]
+    pub reflectivity_surface: f32,
     /// Multiplicative speckle (exponential, mean 1) on every echo.
     pub speckle: bool,
     /// Amplitude of the additive uniform noise floor.
@@ -56,6 +66,10 @@ pub struct SonarImageModel {
     pub threshold: f32,
     /// Seed of the speckle and the noise floor.
     pub seed: u64,
+}
+
+fn full_reflection() -> f32 {
+    1.0
 }
 
 impl SonarImageModel {
@@ -69,6 +83,7 @@ impl SonarImageModel {
             reflectivity_wall: 0.5,
             reflectivity_floor: 0.3,
             reflectivity_obstacle: 0.9,
+            reflectivity_surface: 1.0,
             speckle: true,
             noise_floor: 0.02,
             threshold: 0.05,
@@ -94,6 +109,7 @@ impl SonarImageModel {
             SurfaceKind::Wall => self.reflectivity_wall,
             SurfaceKind::Floor => self.reflectivity_floor,
             SurfaceKind::Obstacle => self.reflectivity_obstacle,
+            SurfaceKind::WaterSurface => self.reflectivity_surface,
         }
     }
 }
@@ -205,26 +221,45 @@ impl CpuSonarImager {
         // per beam, the span of bins that received one: speckle only multiplies those.
         let mut span = vec![(usize::MAX, 0usize); beams];
         let intensity = &mut out.intensity;
-        self.table.cast(scene, pose, max, |chunk, t| {
-            for (lane, &t) in t.iter().enumerate() {
-                let ray = chunk * LANES + lane;
-                // Written so that a NaN range is skipped too.
-                if ray >= self.dirs.len() || t.is_nan() || t >= max || t <= 0.0 {
-                    continue;
+        // From under a water surface, a ray that returns nothing may have ended on the surface
+        // (the ray kernels read it as no return): its echo is the surface's.
+        let surface_echoes = scene.water_level_m().is_some()
+            && scene.classify(pose.position) != OriginClass::Solid
+            && scene.sees_from(pose.position, Domain::Water);
+        self.table
+            .cast(scene, pose, max, Domain::Water, |chunk, t| {
+                for (lane, &t) in t.iter().enumerate() {
+                    let ray = chunk * LANES + lane;
+                    if ray >= self.dirs.len() {
+                        continue;
+                    }
+                    let (t, d, n, kind) = if surface_echoes && t >= max {
+                        let d = rot * self.dirs[ray];
+                        let t = scene.surface_crossing(pose.position, d);
+                        if !(t < max) {
+                            continue;
+                        }
+                        (t, d, Vec3::NEG_Z, SurfaceKind::WaterSurface)
+                    } else {
+                        // Written so that a NaN range is skipped too.
+                        if t.is_nan() || t >= max || t <= 0.0 {
+                            continue;
+                        }
+                        let d = rot * self.dirs[ray];
+                        let (n, kind) = scene.surface_at(pose.position + t * d);
+                        (t, d, n, kind)
+                    };
+                    let echo = self.model.reflectivity(kind)
+                        * n.dot(d).abs().min(1.0)
+                        * (absorption * t).exp()
+                        * weight;
+                    let beam = ray / per_beam;
+                    let b = ((t * bins_per_m) as usize).min(bins - 1);
+                    intensity[beam * bins + b] += echo;
+                    let s = &mut span[beam];
+                    *s = (s.0.min(b), s.1.max(b));
                 }
-                let d = rot * self.dirs[ray];
-                let (n, kind) = scene.surface_at(pose.position + t * d);
-                let echo = self.model.reflectivity(kind)
-                    * n.dot(d).abs().min(1.0)
-                    * (absorption * t).exp()
-                    * weight;
-                let beam = ray / per_beam;
-                let b = ((t * bins_per_m) as usize).min(bins - 1);
-                intensity[beam * bins + b] += echo;
-                let s = &mut span[beam];
-                *s = (s.0.min(b), s.1.max(b));
-            }
-        });
+            });
 
         // 2. Per bin: gain, speckle, noise floor; 3. the first bin above the threshold.
         let seed = fold_seed(self.model.seed);

@@ -241,10 +241,11 @@ impl EpisodeLogger {
         for (i, t) in targets.targets.iter().enumerate() {
             let points: Vec<[f32; 3]> = (0..=PATH_POINTS)
                 .map(|k| {
-                    let p = t
-                        .path
-                        .point_at_param(k as f64 / PATH_POINTS as f64 * TAU as f64);
-                    [p.x, p.y, MARK_Z_M]
+                    let theta = k as f64 / PATH_POINTS as f64 * TAU as f64;
+                    let p = t.path.point_at_param(theta);
+                    // On a 3-D path at its height; in the floor plane otherwise.
+                    let z = t.height.map_or(MARK_Z_M, |h| h.at_param(theta));
+                    [p.x, p.y, z]
                 })
                 .collect();
             telemetry.log(
@@ -318,10 +319,14 @@ impl EpisodeLogger {
             );
             telemetry.log(
                 &self.paths.targets[i],
-                &rerun::Points3D::new([[t.position_m.x, t.position_m.y, MARK_Z_M * 5.0]])
-                    .with_colors([rerun::Color::from_rgb(r, g, b)])
-                    .with_radii([if i == pursued { 0.14 } else { 0.1 }])
-                    .with_labels([label]),
+                &rerun::Points3D::new([[
+                    t.position_m.x,
+                    t.position_m.y,
+                    t.height_m.unwrap_or(MARK_Z_M * 5.0),
+                ]])
+                .with_colors([rerun::Color::from_rgb(r, g, b)])
+                .with_radii([if i == pursued { 0.14 } else { 0.1 }])
+                .with_labels([label]),
             );
             telemetry.scalar(&self.paths.sigma[i], sigma as f64);
         }
@@ -427,11 +432,11 @@ fn log_scene(
         &join(root, "world/floor"),
         &quad(0.0).with_albedo_factor(rerun::Rgba32::from_rgb(fr, fg, fb)),
     );
-    if domain == Domain::Water {
+    if let Some(surface_z_m) = scene.water_surface_m(domain) {
         let (r, g, b, a) = rgba8(palette::WATER_RGBA);
         telemetry.log_static(
             &join(root, "world/water_surface"),
-            &quad(scene.water.surface_z_m)
+            &quad(surface_z_m)
                 .with_albedo_factor(rerun::Rgba32::from_unmultiplied_rgba(r, g, b, a)),
         );
     }
