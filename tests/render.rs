@@ -534,7 +534,8 @@ fn under_water_the_chase_view_fades_into_the_water_without_an_empty_band() {
         ..frame(-3.0, 0.0, 0.0)
     };
     let img = r.render(&f, CameraView::Chase).expect("frame renders");
-    let empty = palette::WATER_BACKGROUND_RGB.map(|c| (c * 255.0).round() as u8);
+    // The dark blue the water domain's background was before.
+    let empty = [0.04f32, 0.14, 0.28].map(|c| (c * 255.0).round() as u8);
     let fog = palette::UNDERWATER_FOG_RGB.map(|c| (c * 255.0).round() as u8);
     assert_eq!(
         img.pixels()
@@ -564,4 +565,30 @@ fn under_water_the_chase_view_fades_into_the_water_without_an_empty_band() {
         dist(got, own) < dist(got, fog),
         "vehicle {got:?}: own {own:?}, fog {fog:?}"
     );
+}
+
+/// Above the water surface the water domain's chase view shows the sky over the far wall, as
+/// the air domain's does (the tank is open to the room), not an empty dark band.
+#[test]
+fn above_the_surface_the_water_domain_shows_the_sky_over_the_walls() {
+    let scene = env2();
+    let Some(mut water) = renderer("sky_over_walls", &scene, Domain::Water, 320, 240) else {
+        return;
+    };
+    // The vehicle at 1.5 m: the chase camera is 2 m above it, above the surface at 3 m.
+    let f = frame(-3.0, 0.0, 0.0);
+    let img = water.render(&f, CameraView::Chase).expect("frame renders");
+    let sky = palette::AIR_BACKGROUND_RGB.map(|c| (c * 255.0).round() as u8);
+    let old_dark = [0.04f32, 0.14, 0.28].map(|c| (c * 255.0).round() as u8);
+    let top_row_sky = (0..img.width())
+        .filter(|&x| {
+            let p = img.get_pixel(x, 0);
+            close([p[0], p[1], p[2]], sky, 1)
+        })
+        .count();
+    assert!(
+        top_row_sky > img.width() as usize / 2,
+        "{top_row_sky} sky pixels"
+    );
+    assert!(!img.pixels().any(|p| close([p[0], p[1], p[2]], old_dark, 6)));
 }

@@ -117,6 +117,8 @@ impl Policy for IdlePolicy {
 pub struct RandomPolicy {
     v_max_m_s: f32,
     w_max_rad_s: f32,
+    /// The 3-D task's climb bound (m/s); 0 in the 2-D task, where no climb is drawn.
+    climb_max_m_s: f32,
     rng: SimRng,
 }
 
@@ -125,6 +127,11 @@ impl RandomPolicy {
         RandomPolicy {
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
+            climb_max_m_s: if task.vertical {
+                task.climb_max_m_s
+            } else {
+                0.0
+            },
             rng: rng::stream(0, "policy/random"),
         }
     }
@@ -141,7 +148,13 @@ impl Policy for RandomPolicy {
         Action {
             v_m_s: self.rng.random_range(0.0..=self.v_max_m_s),
             w_rad_s: self.rng.random_range(-self.w_max_rad_s..=self.w_max_rad_s),
-            climb_m_s: 0.0,
+            // Drawn only in the 3-D task: the 2-D task's draws stay as they were.
+            climb_m_s: if self.climb_max_m_s > 0.0 {
+                self.rng
+                    .random_range(-self.climb_max_m_s..=self.climb_max_m_s)
+            } else {
+                0.0
+            },
         }
     }
 }

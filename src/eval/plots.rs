@@ -31,6 +31,37 @@ fn register_font() {
     });
 }
 
+#[cfg(test)]
+mod tests {
+    use super::simplified;
+
+    /// A ramp, a visit, then the vehicle dwelling at the sensing radius (sigma toggling between
+    /// 0 and 0.001, a third of a pixel at the demo's scale): the toggles go, the ramp's ends and
+    /// the drop stay, and no dropped point is further than the tolerance from the kept line.
+    #[test]
+    fn the_sawtooth_below_a_pixel_goes_and_the_shape_stays() {
+        let mut v: Vec<f32> = (0..400).map(|k| k as f32 * 0.001).collect();
+        v.extend((0..60).map(|k| if k % 2 == 0 { 0.0 } else { 0.001 }));
+        v.extend((0..400).map(|k| k as f32 * 0.001));
+        let scale = (830.0 / 5000.0, 340.0 / 1.05);
+        let kept = simplified(&v, scale, 0.5);
+        assert!(kept.len() < 12, "{kept:?}");
+        for k in [0, 399, 400, v.len() - 1] {
+            assert!(kept.contains(&k), "{k} dropped: {kept:?}");
+        }
+        for w in kept.windows(2) {
+            let (a, b) = (w[0], w[1]);
+            for k in a + 1..b {
+                let t = (k - a) as f64 / (b - a) as f64;
+                let on_line = v[a] as f64 + t * (v[b] - v[a]) as f64;
+                assert!(((v[k] as f64 - on_line) * scale.1).abs() <= 0.5 + 1e-9);
+            }
+        }
+        assert_eq!(simplified(&[1.0, 2.0], scale, 0.5), vec![0, 1]);
+        assert!(simplified(&[], scale, 0.5).is_empty());
+    }
+}
+
 fn plot_err(what: &str, e: impl std::fmt::Display) -> Error {
     Error::State(format!("plotting {what}: {e}"))
 }
@@ -43,6 +74,47 @@ fn save_rgb(path: &Path, buf: Vec<u8>, w: u32, h: u32) -> Result<()> {
         img.save_with_format(tmp, image::ImageFormat::Png)
             .map_err(|e| std::io::Error::other(e.to_string()))
     })
+}
+
+/// The indices of the points of the line `(k, values[k])` that Ramer-Douglas-Peucker keeps at
+/// `tolerance_px`, with `scale` the pixels per step and per unit of value: every dropped
+/// point lies within `tolerance_px` of the simplified line, so the drawing loses nothing a
+/// pixel can show. The first and last points are always kept.
+pub(crate) fn simplified(values: &[f32], scale: (f64, f64), tolerance_px: f64) -> Vec<usize> {
+    let n = values.len();
+    if n <= 2 {
+        return (0..n).collect();
+    }
+    let at = |k: usize| (k as f64 * scale.0, values[k] as f64 * scale.1);
+    let mut keep = vec![false; n];
+    keep[0] = true;
+    keep[n - 1] = true;
+    let mut spans = vec![(0, n - 1)];
+    while let Some((a, b)) = spans.pop() {
+        if b <= a + 1 {
+            continue;
+        }
+        let ((xa, ya), (xb, yb)) = (at(a), at(b));
+        let (dx, dy) = (xb - xa, yb - ya);
+        let len = dx.hypot(dy).max(1e-12);
+        let (mut worst, mut worst_d) = (a, -1.0);
+        for k in a + 1..b {
+            let (x, y) = at(k);
+            // Distance from the chord (a, b); NaN values are kept (they are where the line
+            // breaks).
+            let d = ((x - xa) * dy - (y - ya) * dx).abs() / len;
+            let d = if d.is_nan() { f64::INFINITY } else { d };
+            if d > worst_d {
+                (worst, worst_d) = (k, d);
+            }
+        }
+        if worst_d > tolerance_px {
+            keep[worst] = true;
+            spans.push((a, worst));
+            spans.push((worst, b));
+        }
+    }
+    (0..n).filter(|&k| keep[k]).collect()
 }
 
 /// sigma_i against the control step, one line per target.
@@ -76,11 +148,18 @@ pub fn uncertainty_png(path: &Path, title: &str, trace: &Trace) -> Result<()> {
             .label_style(("sans-serif", 14))
             .draw()
             .map_err(|e| plot_err(title, e))?;
+        // Pixels per step and per unit of sigma, to simplify each line to what the image can
+        // show: plotters joins a thick line's segments with miters, and the sawtooth of a
+        // vehicle dwelling at the sensing radius (sigma 0, 0.001, 0, ... a third of a pixel
+        // high) turns into spikes a tenth of the plot high that are not in the data.
+        let (w_px, h_px) = chart.plotting_area().dim_in_pixel();
+        let scale = (w_px as f64 / steps as f64, h_px as f64 / top as f64);
         for (i, s) in trace.sigma.iter().enumerate() {
             let colour = TARGET_COLOURS[i % TARGET_COLOURS.len()];
+            let kept = simplified(s, scale, 0.5);
             chart
                 .draw_series(LineSeries::new(
-                    s.iter().enumerate().map(|(k, v)| (k, *v)),
+                    kept.into_iter().map(|k| (k, s[k])),
                     colour.stroke_width(2),
                 ))
                 .map_err(|e| plot_err(title, e))?

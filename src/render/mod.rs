@@ -108,9 +108,9 @@ pub mod palette {
     pub const PURSUED_RGB: [f32; 3] = [1.0, 1.0, 1.0];
     pub const WATER_RGBA: [f32; 4] = [0.10, 0.40, 0.85, 0.35];
     pub const SENSE_RING_RGBA: [f32; 4] = [0.10, 0.90, 0.90, 0.85];
-    /// Background: sky in air, deep water below the surface.
+    /// Background above the water surface: the sky over the open tank, in either domain
+    /// (before, the water domain drew a dark blue there, an empty band above the far wall).
     pub const AIR_BACKGROUND_RGB: [f32; 3] = [0.82, 0.87, 0.93];
-    pub const WATER_BACKGROUND_RGB: [f32; 3] = [0.04, 0.14, 0.28];
     /// Seen from under the water surface, everything fades into this colour with distance,
     /// by `exp(-UNDERWATER_FOG_PER_M * d)`: half of it at 7 m (a clear tank's visibility).
     pub const UNDERWATER_FOG_RGB: [f32; 3] = [0.12, 0.36, 0.52];
@@ -149,10 +149,13 @@ pub mod palette {
         }
     }
 
-    pub fn background_rgb(domain: Domain) -> [f32; 3] {
-        match domain {
-            Domain::Air => AIR_BACKGROUND_RGB,
-            Domain::Water => WATER_BACKGROUND_RGB,
+    /// The background of a camera above the water surface (the sky) or below it (the water,
+    /// into which everything fades).
+    pub fn background_rgb(camera_under_water: bool) -> [f32; 3] {
+        if camera_under_water {
+            UNDERWATER_FOG_RGB
+        } else {
+            AIR_BACKGROUND_RGB
         }
     }
 }
@@ -298,7 +301,6 @@ pub struct Renderer {
     tank_half_m: [f32; 2],
     wall_top_m: f32,
     water_surface_z_m: Option<f32>,
-    background: wgpu::Color,
     opaque_pipeline: wgpu::RenderPipeline,
     translucent_pipeline: wgpu::RenderPipeline,
     globals: wgpu::Buffer,
@@ -603,7 +605,6 @@ impl Renderer {
             mapped_at_creation: false,
         });
 
-        let [r, g, b] = palette::background_rgb(domain).map(f64::from);
         Ok(Renderer {
             device,
             queue,
@@ -616,7 +617,6 @@ impl Renderer {
             tank_half_m: [scene.tank.half_x_m(), scene.tank.half_y_m()],
             wall_top_m: scene.tank.height_m,
             water_surface_z_m: scene.water_surface_m(domain),
-            background: wgpu::Color { r, g, b, a: 1.0 },
             opaque_pipeline,
             translucent_pipeline,
             globals,
@@ -772,12 +772,8 @@ impl Renderer {
                 [0.0; 4]
             },
         };
-        let clear = if under_water {
-            let [r, g, b] = palette::UNDERWATER_FOG_RGB.map(f64::from);
-            wgpu::Color { r, g, b, a: 1.0 }
-        } else {
-            self.background
-        };
+        let [r, g, b] = palette::background_rgb(under_water).map(f64::from);
+        let clear = wgpu::Color { r, g, b, a: 1.0 };
         self.queue
             .write_buffer(&self.globals, 0, bytemuck::bytes_of(&globals));
 
