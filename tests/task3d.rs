@@ -169,3 +169,36 @@ fn visits_are_in_3d_in_the_3d_task() {
     set.update_uncertainty(xy + Vec2::new(0.0, 0.0), None, 1.0, 0.0, &mut visits);
     assert!(visits.iter().any(|v| v.target == 0));
 }
+
+/// Bug2 and the oracle plan in the floor plane and dive or surface to their target's height
+/// on the way: from either start they visit all three targets, two under water and one in air,
+/// crossing the surface to do so, and do not collide.
+#[test]
+fn bug2_and_the_oracle_dive_and_surface_to_visit_targets_on_both_sides() {
+    let scene = crossing(true);
+    for policy in ["bug2", "oracle"] {
+        for domain in [Domain::Air, Domain::Water] {
+            let mut env = MonitoringEnv::new(scene.clone(), domain, VehicleParams::builtin());
+            let mut p = huauv::agents::policy_by_name(policy, &scene.task).unwrap();
+            p.reset(5);
+            let mut obs = env.reset(5);
+            let (mut crossings, mut medium) = (0, env.sensing_medium());
+            for _ in 0..3000 {
+                let a = p.act_privileged(&obs, &env);
+                let r = env.step(a).unwrap();
+                assert!(!r.terminated, "{policy} {domain}: {:?}", r.info);
+                obs = r.observation;
+                if env.sensing_medium() != medium {
+                    crossings += 1;
+                    medium = env.sensing_medium();
+                }
+            }
+            let visits = &env.stats().unwrap().visits;
+            assert!(
+                visits.iter().all(|&v| v > 0),
+                "{policy} {domain}: visits {visits:?}"
+            );
+            assert!(crossings >= 2, "{policy} {domain}: {crossings} crossings");
+        }
+    }
+}

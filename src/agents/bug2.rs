@@ -57,9 +57,9 @@ use crate::physics::vehicle::VehicleParams;
 use crate::scene::{Scene, TaskConfig};
 use crate::task::{Action, Observation};
 
-use super::Policy;
 use super::safety::{EscapeRule, SafetyLayer, Surroundings, View, wrap_angle_rad};
 pub use super::safety::{MotionLimits, SafetyConfig};
+use super::{Policy, VerticalPursuit};
 
 /// Which side of the vehicle the obstacle is kept on while following its boundary.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -113,6 +113,8 @@ pub struct Bug2Config {
     pub orbit_standoff_m: f32,
     /// Heading change per metre of orbit distance error (rad/m). Default 1.5 rad/m.
     pub orbit_gain_rad_per_m: f32,
+    /// In the 3-D task, diving and surfacing to the goal's height (none in the 2-D task).
+    pub vertical: VerticalPursuit,
 }
 
 impl Bug2Config {
@@ -130,6 +132,7 @@ impl Bug2Config {
             follow_side: FollowSide::Right,
             orbit_standoff_m: 0.8,
             orbit_gain_rad_per_m: 1.5,
+            vertical: VerticalPursuit::for_task(task),
         }
     }
 }
@@ -542,7 +545,7 @@ impl Policy for Bug2Policy {
         Action {
             v_m_s: v.clamp(0.0, cfg.safety.v_max_m_s),
             w_rad_s: w.clamp(-cfg.safety.w_max_rad_s, cfg.safety.w_max_rad_s),
-            climb_m_s: 0.0,
+            climb_m_s: cfg.vertical.climb_m_s(observation, view.goal_index),
         }
     }
 }

@@ -112,6 +112,48 @@ impl Policy for IdlePolicy {
     }
 }
 
+/// Per metre of height to go, the climb asked for (1/s): a proportional dive or climb that
+/// reaches the target's height in a few seconds without overshooting it.
+const CLIMB_GAIN_PER_S: f32 = 0.8;
+
+/// The 3-D task's dive-and-surface manoeuvre for the planar policies (Bug2, pursuit, the
+/// oracle): climb at the rate that takes the vehicle to the height of the target it goes for,
+/// read from the observation's relative heights, within the task's climb bound; nothing in
+/// the 2-D task. The policy plans in the floor plane as before and changes height on the way.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct VerticalPursuit {
+    common_max_range_m: f32,
+    /// 0 in the 2-D task.
+    climb_max_m_s: f32,
+}
+
+impl VerticalPursuit {
+    pub fn for_task(task: &TaskConfig) -> Self {
+        VerticalPursuit {
+            common_max_range_m: task.common_max_range_m,
+            climb_max_m_s: if task.vertical {
+                task.climb_max_m_s
+            } else {
+                0.0
+            },
+        }
+    }
+
+    /// The climb (m/s) towards target `target`'s height; 0 in the 2-D task, for an
+    /// observation with no vertical block, or for a target with no height.
+    pub fn climb_m_s(&self, observation: &Observation, target: usize) -> f32 {
+        let block = observation.vertical();
+        let Some(dz) = block.get(Observation::VERTICAL_VEHICLE_LEN + target) else {
+            return 0.0;
+        };
+        let dz_m = dz * self.common_max_range_m;
+        if !dz_m.is_finite() {
+            return 0.0;
+        }
+        (CLIMB_GAIN_PER_S * dz_m).clamp(-self.climb_max_m_s, self.climb_max_m_s)
+    }
+}
+
 /// Uniform random set-points within the action bounds, seeded per episode.
 #[derive(Clone, Debug)]
 pub struct RandomPolicy {

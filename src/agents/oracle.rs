@@ -43,8 +43,8 @@ use crate::scene::{Domain, Scene, TaskConfig};
 use crate::targets::TargetSet;
 use crate::task::{Action, MonitoringEnv, Observation};
 
-use super::Policy;
 use super::safety::wrap_angle_rad;
+use super::{Policy, VerticalPursuit};
 
 /// What the vehicle reaches in one domain, and how the oracle drives there.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -732,7 +732,7 @@ impl Policy for OraclePolicy {
         Action::IDLE
     }
 
-    fn act_privileged(&mut self, _observation: &Observation, env: &MonitoringEnv) -> Action {
+    fn act_privileged(&mut self, observation: &Observation, env: &MonitoringEnv) -> Action {
         let Some(world) = env.world() else {
             return Action::IDLE;
         };
@@ -839,10 +839,14 @@ impl Policy for OraclePolicy {
         if w != 0.0 {
             self.last_turn = w.signum();
         }
+        // In the 3-D task, dive or surface to the planned target's height on the way.
+        let climb_m_s = self.goal.map_or(0.0, |(i, _)| {
+            VerticalPursuit::for_task(&env.scene().task).climb_m_s(observation, i)
+        });
         Action {
             v_m_s: v.max(0.0),
             w_rad_s: w,
-            climb_m_s: 0.0,
+            climb_m_s,
         }
     }
 }

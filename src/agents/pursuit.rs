@@ -9,8 +9,8 @@
 use crate::scene::TaskConfig;
 use crate::task::{Action, Observation};
 
-use super::Policy;
 use super::safety::SafetyConfig;
+use super::{Policy, VerticalPursuit};
 
 /// See the module docs.
 #[derive(Clone, Debug)]
@@ -19,6 +19,8 @@ pub struct PursuitPolicy {
     w_max_rad_s: f32,
     /// Yaw-rate set-point per radian of bearing (1/s): Bug2's heading gain.
     heading_gain_per_s: f32,
+    /// Diving and surfacing to the pursued target's height in the 3-D task.
+    vertical: VerticalPursuit,
 }
 
 impl PursuitPolicy {
@@ -28,6 +30,7 @@ impl PursuitPolicy {
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
             heading_gain_per_s: SafetyConfig::for_task(task).heading_gain_per_s,
+            vertical: VerticalPursuit::for_task(task),
         }
     }
 }
@@ -39,17 +42,15 @@ impl Policy for PursuitPolicy {
 
     /// Holds still if no target is flagged (an observation without targets).
     fn act(&mut self, observation: &Observation) -> Action {
-        let Some(target) = (0..observation.n_targets())
-            .map(|i| observation.target(i))
-            .find(|t| t.pursued)
-        else {
+        let Some(i) = (0..observation.n_targets()).find(|&i| observation.target(i).pursued) else {
             return Action::IDLE;
         };
+        let target = observation.target(i);
         Action {
             v_m_s: self.v_max_m_s,
             w_rad_s: (self.heading_gain_per_s * target.bearing_rad)
                 .clamp(-self.w_max_rad_s, self.w_max_rad_s),
-            climb_m_s: 0.0,
+            climb_m_s: self.vertical.climb_m_s(observation, i),
         }
     }
 }

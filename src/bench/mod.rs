@@ -528,7 +528,8 @@ fn available_threads() -> usize {
 }
 
 /// One row of `huauv bench vector`: a [`VectorEnv`](crate::vector::VectorEnv) of `envs`
-/// envs stepped on `threads` threads, with pre-drawn uniform actions in [-1, 1]^2.
+/// envs stepped on `threads` threads, with pre-drawn uniform actions in [-1, 1] (2 values, 3
+/// in the 3-D task).
 #[derive(Clone, Debug)]
 pub struct VectorBenchRow {
     pub envs: usize,
@@ -566,7 +567,11 @@ pub fn bench_vector_env(
         venv.reset(&seeds, buffers.rows())?;
         let mut rng = crate::rng::stream(seed, "bench/vector");
         let batches: Vec<Vec<f32>> = (0..16)
-            .map(|_| (0..2 * n).map(|_| rng.random_range(-1.0..=1.0)).collect())
+            .map(|_| {
+                (0..venv.action_len() * n)
+                    .map(|_| rng.random_range(-1.0..=1.0))
+                    .collect()
+            })
             .collect();
         for b in batches.iter().cycle().take(3) {
             venv.step(b, buffers.rows())?;
