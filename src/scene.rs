@@ -410,15 +410,80 @@ pub struct Scene {
 }
 
 /// The paper's scenes, embedded so that the CLI works with no files around.
-pub const BUILTIN_SCENES: [(&str, &str); 3] = [
+pub const BUILTIN_SCENES: [(&str, &str); 4] = [
     ("env1", include_str!("../scenes/env1.toml")),
     ("env2", include_str!("../scenes/env2.toml")),
     ("crossing", include_str!("../scenes/crossing.toml")),
+    ("crossing3d", include_str!("../scenes/crossing3d.toml")),
 ];
+
+/// The scene text with its `extends` resolved: a scene may name an embedded scene it extends
+/// (`extends = "crossing"`), and then its own keys replace the base's, table by table, key by
+/// key (a variant states only what differs). Text without `extends` comes back as it is.
+fn resolve_extends<'a>(text: &'a str, origin: &str) -> Result<std::borrow::Cow<'a, str>> {
+    // Text that is not a table is left to the parser, whose error names the line.
+    let Ok(mut table) = toml::from_str::<toml::Table>(text) else {
+        return Ok(text.into());
+    };
+    let Some(base) = table.remove("extends") else {
+        return Ok(text.into());
+    };
+    let Some(base_name) = base.as_str() else {
+        return Err(Error::invalid(
+            origin,
+            "extends",
+            "must be the name of an embedded scene (a string)",
+        ));
+    };
+    let (_, base_text) = BUILTIN_SCENES
+        .iter()
+        .find(|(n, _)| n.eq_ignore_ascii_case(base_name))
+        .ok_or_else(|| {
+            let names: Vec<&str> = BUILTIN_SCENES.iter().map(|(n, _)| *n).collect();
+            Error::invalid(
+                origin,
+                "extends",
+                format!(
+                    "unknown embedded scene `{base_name}` (expected one of: {})",
+                    names.join(", ")
+                ),
+            )
+        })?;
+    let base_text = resolve_extends(base_text, &format!("<embedded {base_name}>"))?;
+    let mut merged: toml::Table = toml::from_str(&base_text).map_err(|e| Error::Parse {
+        origin: format!("<embedded {base_name}>"),
+        message: e.to_string(),
+    })?;
+    merge_tables(&mut merged, table);
+    let text = toml::to_string(&merged).map_err(|e| Error::Parse {
+        origin: origin.into(),
+        message: e.to_string(),
+    })?;
+    Ok(text.into())
+}
+
+/// `over`'s keys into `base`: tables merge key by key, anything else replaces.
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
+/// The embedded scenes' names, for error messages.
+fn builtin_names() -> String {
+    let names: Vec<&str> = BUILTIN_SCENES.iter().map(|(n, _)| *n).collect();
+    format!("{}, or a path to a .toml file", names.join(", "))
+}
 
 impl Scene {
     /// Parses and validates scene text; `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scene> {
+        let text = &*resolve_extends(text, origin)?;
         let mut scene: Scene = crate::config::parse_toml(
             text,
             origin,
@@ -460,7 +525,7 @@ impl Scene {
             .ok_or_else(|| Error::Unknown {
                 kind: "scene",
                 name: name.into(),
-                expected: "env1, env2, crossing, or a path to a .toml file".into(),
+                expected: builtin_names(),
             })?;
         Scene::from_toml_str(text, &format!("<embedded {name}>"))
     }

@@ -329,6 +329,10 @@ pub struct EpisodeStats {
     pub max_revisit_s: Vec<f64>,
     /// Time of each target's latest reset (s; 0 before the first).
     pub last_reset_s: Vec<f64>,
+    /// In a scene with a water level: the times the vehicle's centre passed through the
+    /// surface, and the time (s) its hull spent partly immersed (crossing); 0 otherwise.
+    pub crossings: u32,
+    pub crossing_time_s: f64,
 }
 
 impl EpisodeStats {
@@ -344,6 +348,8 @@ impl EpisodeStats {
             visits: vec![0; n],
             max_revisit_s: vec![0.0; n],
             last_reset_s: vec![0.0; n],
+            crossings: 0,
+            crossing_time_s: 0.0,
         }
     }
 
@@ -462,6 +468,9 @@ struct Episode {
     /// The height the controller holds (m): the domain's in the 2-D task; in the 3-D task the
     /// start's, then moved by each action's climb.
     hold_z_m: f32,
+    /// In a scene with a water level, whether the vehicle's centre was under the surface at the
+    /// last step (None before the first), for counting crossings.
+    under_water: Option<bool>,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -715,6 +724,7 @@ impl MonitoringEnv {
             potential: 0.0,
             last_seen_m: Vec::with_capacity(n),
             hold_z_m: start.z_m,
+            under_water: self.scene.tank.water_level_m.map(|level| start.z_m < level),
         };
         episode.potential = approach_potential(task, &episode);
         self.episode = Some(episode);
@@ -926,6 +936,18 @@ impl MonitoringEnv {
         }
 
         let stats = &mut episode.stats;
+        if let Some(level) = self.scene.tank.water_level_m {
+            let z = episode.world.body_state().position.z;
+            let under = z < level;
+            if episode.under_water.is_some_and(|was| was != under) {
+                stats.crossings += 1;
+            }
+            episode.under_water = Some(under);
+            // Partly immersed: the hull's box straddles the surface.
+            if (z - level).abs() < self.vehicle.body.half_extents_m[2] {
+                stats.crossing_time_s += dt as f64;
+            }
+        }
         stats.steps += 1;
         stats.time_s = stats.steps as f64 * dt as f64;
         stats.total_reward += reward as f64;

@@ -256,6 +256,7 @@ fn trials_and_summary_csv_keep_their_format() {
             mean_sigma: vec![0.1234567, 2.0],
             max_revisit_s: vec![20.0, 29.9996],
             visits: vec![3, 0],
+            crossings: None,
         },
         TrialRecord {
             policy: "dsac:runs/a".into(),
@@ -271,6 +272,7 @@ fn trials_and_summary_csv_keep_their_format() {
             mean_sigma: vec![1.5, 0.0000004],
             max_revisit_s: vec![4.0, 4.0006],
             visits: vec![0, 1],
+            crossings: None,
         },
     ];
     let text = trials_csv(&records).unwrap();
@@ -286,6 +288,37 @@ fn trials_and_summary_csv_keep_their_format() {
     assert_eq!(back[0].first_visit_s, vec![Some(3.25), None]);
     assert_eq!(back[1].visits, vec![0, 1]);
     assert!(back[1].collided && !back[0].collided);
+    assert_eq!(trials_csv(&back).unwrap(), text);
+
+    // With a crossing scene among the cells: two more columns after horizon_steps, empty for
+    // the one-medium cell's trials, and read back.
+    let mut mixed = records.clone();
+    mixed[1].scene = "crossing".into();
+    mixed[1].crossings = Some((4, 1.25));
+    let text = trials_csv(&mixed).unwrap();
+    let mut lines = text.lines();
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("policy,scene,domain,trial,seed,steps,collided,ending,horizon_steps,crossings,crossing_time_s,first_visit_1_s")
+    );
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("bug2,env1,air,0,12345678901234567890,300,0,horizon,300,,,3.250,")
+    );
+    assert!(
+        lines
+            .next()
+            .unwrap()
+            .starts_with("dsac:runs/a,crossing,water,1,7,40,1,collision,300,4,1.250,,0.100,")
+    );
+    let back = huauv::eval::report::parse_trials_csv(&text, "t.csv").unwrap();
+    assert_eq!(back[0].crossings, None);
+    assert_eq!(back[1].crossings, Some((4, 1.25)));
+    assert_eq!(back[1].visits, vec![0, 1]);
     assert_eq!(trials_csv(&back).unwrap(), text);
 
     let s = |mean: f64, std: f64, ci95: f64| Summary {

@@ -276,3 +276,42 @@ fn vehicle_file_ships_valid_and_bad_vehicles_are_refused() {
     let e = VehicleParams::from_file(std::path::Path::new("assets/missing.toml")).unwrap_err();
     assert!(e.to_string().contains("assets/missing.toml"));
 }
+
+/// A scene may extend an embedded one and state only what differs: `crossing3d` is the
+/// crossing scene with the 3-D task, its other tables and keys the base's.
+#[test]
+fn a_scene_extends_an_embedded_one_key_by_key() {
+    let base = Scene::builtin("crossing").unwrap();
+    let variant = Scene::builtin("crossing3d").unwrap();
+    assert!(variant.task.vertical && !base.task.vertical);
+    let mut expected = base.clone();
+    expected.name = "crossing3d".into();
+    expected.description = variant.description.clone();
+    expected.task.vertical = true;
+    assert_eq!(variant, expected);
+
+    // One key of one table: the rest of the table is the base's.
+    let s = Scene::from_toml_str(
+        "name = \"deeper\"\nextends = \"crossing\"\n[tank]\nwater_level_m = 2.0\n",
+        "deeper.toml",
+    )
+    .unwrap();
+    assert_eq!(s.tank.water_level_m, Some(2.0));
+    assert_eq!(s.water.surface_z_m, 2.0);
+    assert_eq!((s.tank.size_x_m, s.tank.height_m), (10.0, 3.5));
+    assert_eq!(s.obstacles, base.obstacles);
+
+    refused(
+        "name = \"x\"\nextends = \"env9\"\n",
+        &["env9", "env1, env2, crossing"],
+    );
+    refused(
+        "name = \"x\"\nextends = 3\n",
+        &["extends", "embedded scene"],
+    );
+    // The merged scene is validated as any other, naming the file.
+    refused(
+        "name = \"x\"\nextends = \"env2\"\n[tank]\nheight_m = -1.0\n",
+        &["tank.height_m"],
+    );
+}

@@ -193,7 +193,11 @@ fn bug2_and_the_oracle_dive_and_surface_to_visit_targets_on_both_sides() {
                     medium = env.sensing_medium();
                 }
             }
-            let visits = &env.stats().unwrap().visits;
+            let stats = env.stats().unwrap();
+            // The statistics count the same crossings (the centre through the surface).
+            assert_eq!(stats.crossings, crossings);
+            assert!(stats.crossing_time_s > 0.0);
+            let visits = &stats.visits;
             assert!(
                 visits.iter().all(|&v| v > 0),
                 "{policy} {domain}: visits {visits:?}"
@@ -201,4 +205,32 @@ fn bug2_and_the_oracle_dive_and_surface_to_visit_targets_on_both_sides() {
             assert!(crossings >= 2, "{policy} {domain}: {crossings} crossings");
         }
     }
+}
+
+/// `huauv eval --scenes crossing3d,env1`: the crossing cell's trials carry their surface
+/// crossings and the time spent crossing, the one-medium cell's are empty there.
+#[test]
+fn eval_of_the_crossing3d_cell_writes_its_crossings() {
+    let out = std::env::temp_dir().join(format!("huauv-task3d-eval-{}", std::process::id()));
+    let status = std::process::Command::new(env!("CARGO_BIN_EXE_huauv"))
+        .args(["eval", "--scenes", "crossing3d,env1", "--domains", "water"])
+        .args(["--policy", "bug2", "--trials", "2", "--horizon", "3000"])
+        .arg("--out")
+        .arg(&out)
+        .arg("--force")
+        .output()
+        .expect("huauv runs");
+    assert!(status.status.success(), "{status:?}");
+    let records = huauv::eval::report::read_trials_csv(&out.join("trials.csv")).unwrap();
+    assert_eq!(records.len(), 4);
+    for r in &records {
+        match r.scene.as_str() {
+            "crossing3d" => {
+                let (n, t) = r.crossings.expect("a crossing cell");
+                assert!(n >= 1 && t > 0.0, "{r:?}");
+            }
+            _ => assert_eq!(r.crossings, None),
+        }
+    }
+    std::fs::remove_dir_all(&out).ok();
 }

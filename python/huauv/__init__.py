@@ -29,8 +29,9 @@ SCENES: tuple[str, ...] = tuple(builtin_scenes())
 LEARNER_DEVICES: tuple[str, ...] = tuple(learner_devices())
 #: The media: air (LiDAR, wind) and water (sonar, current).
 DOMAINS: tuple[str, ...] = ("air", "water")
-#: The 3-D task in the crossing scene (``vertical=1``: the action adds a climb rate, the
-#: observation a vertical block; targets above and below the surface), starting in air.
+#: The 3-D task in the crossing scene (the embedded ``crossing3d``: the action adds a climb
+#: rate, the observation a vertical block; targets above and below the surface), starting in
+#: air; ``huauv/Crossing3d-Air-v0`` and ``-Water-v0`` are the same task from either start.
 CROSSING_3D_ID = "huauv/Crossing-v0"
 #: The registered Gymnasium ids: one per (scene, domain) cell of the paper's Table I, and the
 #: 3-D crossing task.
@@ -58,7 +59,7 @@ def _register() -> None:
             id=CROSSING_3D_ID,
             entry_point="huauv.env:MonitoringEnv",
             vector_entry_point="huauv.vector:VectorMonitoringEnv",
-            kwargs={"scene": "crossing", "domain": "air", "vertical": 1},
+            kwargs={"scene": "crossing3d", "domain": "air"},
         )
 
 

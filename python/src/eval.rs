@@ -188,6 +188,9 @@ fn record_dict<'py>(py: Python<'py>, r: &TrialRecord) -> PyResult<Bound<'py, PyD
     d.set_item("first_visit_s", r.first_visit_s.clone())?;
     d.set_item("max_revisit_s", r.max_revisit_s.clone())?;
     d.set_item("visits", r.visits.clone())?;
+    // A crossing scene's: surface crossings and the time spent crossing (s); None elsewhere.
+    d.set_item("crossings", r.crossings.map(|(n, _)| n))?;
+    d.set_item("crossing_time_s", r.crossings.map(|(_, t)| t))?;
     Ok(d)
 }
 

@@ -29,6 +29,8 @@ def test_the_four_cells_and_the_crossing_scene_are_registered():
         "huauv/Env2-Water-v0",
         "huauv/Crossing-Air-v0",
         "huauv/Crossing-Water-v0",
+        "huauv/Crossing3d-Air-v0",
+        "huauv/Crossing3d-Water-v0",
         "huauv/Crossing-v0",
     )
     env = gym.make("huauv/Env2-Water-v0")

@@ -90,7 +90,7 @@ def test_the_3d_crossing_task_in_the_vector_env_is_bit_identical_to_single_envs(
     actions = rng.uniform(-1.0, 1.0, (steps, n, 3)).astype(np.float32)
     actions[:, :, 2] = np.where(np.arange(steps)[:, None] < 60, -1.0, 1.0)
     first, expected = single_rollouts(
-        n, seed, actions, AutoresetMode.NEXT_STEP, horizon, scene="crossing", vertical=1
+        n, seed, actions, AutoresetMode.NEXT_STEP, horizon, scene="crossing3d"
     )
     envs = gym.make_vec("huauv/Crossing-v0", num_envs=n, horizon_steps=horizon)
     assert envs.single_action_space.shape == (3,)

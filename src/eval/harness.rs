@@ -55,6 +55,9 @@ pub struct TrialRecord {
     /// Longest time without a visit per target (s).
     pub max_revisit_s: Vec<f64>,
     pub visits: Vec<u32>,
+    /// In a scene with a water level: surface crossings and the time spent crossing (s)
+    /// ([`EpisodeSummary::crossings`]); None in a one-medium scene.
+    pub crossings: Option<(u32, f64)>,
 }
 
 impl TrialRecord {
@@ -86,6 +89,7 @@ impl TrialRecord {
             mean_sigma: s.mean_sigma,
             max_revisit_s: s.max_revisit_s,
             visits: s.visits,
+            crossings: s.crossings,
         }
     }
 }

@@ -89,6 +89,9 @@ pub struct EpisodeSummary {
     /// sigma rule); the steps it ran when a step limit cut it.
     pub horizon_steps: u32,
     pub ending: Ending,
+    /// In a scene with a water level: surface crossings of the vehicle's centre and the time
+    /// (s) its hull spent partly immersed; None in a one-medium scene.
+    pub crossings: Option<(u32, f64)>,
 }
 
 /// Runs one episode from `reset(seed)` until it ends or `max_steps` control steps have passed.
@@ -201,6 +204,11 @@ impl EpisodeSummary {
             max_revisit_s,
             horizon_steps,
             ending,
+            crossings: env
+                .scene()
+                .tank
+                .water_level_m
+                .map(|_| (stats.crossings, stats.crossing_time_s)),
         }
     }
 }

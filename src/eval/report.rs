@@ -135,6 +135,10 @@ struct TrialRowOut<'a> {
     collided: ZeroOne,
     ending: &'a str,
     horizon_steps: u32,
+    /// Only in an evaluation with a crossing scene: surface crossings and the time spent
+    /// crossing (s); empty for a one-medium cell's trials there.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    crossing_columns: Option<(Option<u32>, Option<Fixed<3>>)>,
     /// Empty for a target never visited.
     first_visit_s: Vec<Option<Fixed<3>>>,
     mean_sigma: Vec<Fixed<6>>,
@@ -142,9 +146,14 @@ struct TrialRowOut<'a> {
     visits: &'a [u32],
 }
 
-impl<'a> From<&'a TrialRecord> for TrialRowOut<'a> {
-    fn from(r: &'a TrialRecord) -> Self {
+impl<'a> TrialRowOut<'a> {
+    /// The row of `r`; with `crossing_columns`, the two crossing columns too.
+    fn of(r: &'a TrialRecord, crossing_columns: bool) -> Self {
         TrialRowOut {
+            crossing_columns: crossing_columns.then(|| match r.crossings {
+                Some((n, t)) => (Some(n), Some(Fixed(t))),
+                None => (None, None),
+            }),
             policy: &r.policy,
             scene: &r.scene,
             domain: Shortest(r.domain),
@@ -162,9 +171,15 @@ impl<'a> From<&'a TrialRecord> for TrialRowOut<'a> {
     }
 }
 
-/// The header of `trials.csv` for `n` targets.
-fn trials_header(n: usize) -> Vec<String> {
+/// The two columns an evaluation with a crossing scene adds after `horizon_steps`.
+const CROSSING_COLUMNS: [&str; 2] = ["crossings", "crossing_time_s"];
+
+/// The header of `trials.csv` for `n` targets, with or without the crossing columns.
+fn trials_header(n: usize, crossing_columns: bool) -> Vec<String> {
     let mut header: Vec<String> = FIXED_COLUMNS.iter().map(|c| c.to_string()).collect();
+    if crossing_columns {
+        header.extend(CROSSING_COLUMNS.iter().map(|c| c.to_string()));
+    }
     for (name, unit) in [
         ("first_visit", "_s"),
         ("mean_sigma", ""),
@@ -176,10 +191,16 @@ fn trials_header(n: usize) -> Vec<String> {
     header
 }
 
-/// `trials.csv`: one row per trial.
+/// `trials.csv`: one row per trial. An evaluation with a crossing scene (a water level) also
+/// has `crossings` and `crossing_time_s` after `horizon_steps`; one without has the columns
+/// it always had, so its files stay the same.
 pub fn trials_csv(records: &[TrialRecord]) -> Result<String> {
     let n = records.first().map_or(0, |r| r.mean_sigma.len());
-    csv_io::to_text(&trials_header(n), records.iter().map(TrialRowOut::from))
+    let crossing_columns = records.iter().any(|r| r.crossings.is_some());
+    csv_io::to_text(
+        &trials_header(n, crossing_columns),
+        records.iter().map(|r| TrialRowOut::of(r, crossing_columns)),
+    )
 }
 
 /// Reads a `trials.csv` written by [`trials_csv`]; errors name the file and line.
@@ -210,6 +231,16 @@ struct TrialRowIn {
     per_target: Vec<Option<f64>>,
 }
 
+/// A row of a `trials.csv` with the crossing columns.
+#[derive(Deserialize)]
+struct TrialRowCrossingIn {
+    start: TrialColumnsIn,
+    horizon_steps: u32,
+    crossings: Option<u32>,
+    crossing_time_s: Option<f64>,
+    per_target: Vec<Option<f64>>,
+}
+
 /// A row of a `trials.csv` from before the `horizon_steps` column.
 #[derive(Deserialize)]
 struct TrialRowBeforeHorizonIn {
@@ -230,7 +261,14 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
         return Err(table.header_error("not a huauv trials.csv header"));
     }
     let has_horizon = cols.get(8) == Some(FIXED_COLUMNS[8]);
-    let fixed = if has_horizon { 9 } else { 8 };
+    let has_crossings = has_horizon
+        && cols.get(9) == Some(CROSSING_COLUMNS[0])
+        && cols.get(10) == Some(CROSSING_COLUMNS[1]);
+    let fixed = match (has_horizon, has_crossings) {
+        (true, true) => 11,
+        (true, false) => 9,
+        _ => 8,
+    };
     let n = (cols.len() - fixed) / 4;
     if n == 0 || fixed + 4 * n != cols.len() {
         return Err(table.header_error("the per-target columns do not come in fours"));
@@ -244,12 +282,24 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
                 cols.len()
             )));
         }
-        let (start, horizon_steps, per_target) = if has_horizon {
+        let (start, horizon_steps, crossings, per_target) = if has_crossings {
+            let r: TrialRowCrossingIn = row.deserialize()?;
+            let crossings = match (r.crossings, r.crossing_time_s) {
+                (Some(n), Some(t)) => Some((n, t)),
+                (None, None) => None,
+                _ => {
+                    return Err(
+                        row.error("crossings and crossing_time_s are both given or both empty")
+                    );
+                }
+            };
+            (r.start, Some(r.horizon_steps), crossings, r.per_target)
+        } else if has_horizon {
             let r: TrialRowIn = row.deserialize()?;
-            (r.start, Some(r.horizon_steps), r.per_target)
+            (r.start, Some(r.horizon_steps), None, r.per_target)
         } else {
             let r: TrialRowBeforeHorizonIn = row.deserialize()?;
-            (r.start, None, r.per_target)
+            (r.start, None, None, r.per_target)
         };
         let domain: Domain = start.domain.parse().map_err(|e: Error| row.error(e))?;
         if start.collided > 1 {
@@ -285,6 +335,7 @@ pub fn parse_trials_csv(text: &str, origin: &str) -> Result<Vec<TrialRecord>> {
             mean_sigma: (0..n).map(|k| value(1, k)).collect::<Result<_>>()?,
             max_revisit_s: (0..n).map(|k| value(2, k)).collect::<Result<_>>()?,
             visits: (0..n).map(visits).collect::<Result<_>>()?,
+            crossings,
         });
     }
     if !has_horizon {
