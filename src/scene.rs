@@ -407,6 +407,29 @@ pub struct Scene {
     pub air: AirConfig,
     #[serde(default)]
     pub water: WaterConfig,
+    /// Domain randomisation of the vehicle (none by default).
+    #[serde(default, skip_serializing_if = "Randomisation::is_off")]
+    pub randomise: Randomisation,
+}
+
+/// Domain randomisation of the vehicle, per episode: each factor is drawn from
+/// `U[1 - fraction, 1 + fraction]` (from the episode's seed) and scales what the physics
+/// simulates (the mass; every drag coefficient of both media; the added mass and inertia),
+/// while the low-level controller keeps the nominal model (its feed-forward and gains), as a
+/// controller tuned on the nominal vehicle does on one that differs. All 0 (the default): the
+/// nominal vehicle, and no number is drawn.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Randomisation {
+    pub mass_fraction: f32,
+    pub drag_fraction: f32,
+    pub added_mass_fraction: f32,
+}
+
+impl Randomisation {
+    pub fn is_off(&self) -> bool {
+        self.mass_fraction == 0.0 && self.drag_fraction == 0.0 && self.added_mass_fraction == 0.0
+    }
 }
 
 /// The paper's scenes, embedded so that the CLI works with no files around.
@@ -793,6 +816,21 @@ impl Scene {
                     origin,
                     field,
                     format!("must be below the tank's walls ({} m)", self.tank.height_m),
+                ));
+            }
+        }
+
+        let r = &self.randomise;
+        for (field, f) in [
+            ("randomise.mass_fraction", r.mass_fraction),
+            ("randomise.drag_fraction", r.drag_fraction),
+            ("randomise.added_mass_fraction", r.added_mass_fraction),
+        ] {
+            if !(0.0..0.9).contains(&f) {
+                return Err(Error::invalid(
+                    origin,
+                    field,
+                    format!("must be in [0, 0.9) (got {f})"),
                 ));
             }
         }

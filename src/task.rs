@@ -471,6 +471,8 @@ struct Episode {
     /// In a scene with a water level, whether the vehicle's centre was under the surface at the
     /// last step (None before the first), for counting crossings.
     under_water: Option<bool>,
+    /// The vehicle the physics simulates this episode, where the scene randomises it.
+    simulated_vehicle: Option<VehicleParams>,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -558,8 +560,17 @@ impl MonitoringEnv {
     pub fn domain(&self) -> Domain {
         self.domain
     }
+    /// The nominal vehicle (the one the controller and the policies assume).
     pub fn vehicle(&self) -> &VehicleParams {
         &self.vehicle
+    }
+    /// The vehicle the physics simulates in the running episode: the nominal one, or its
+    /// randomised draw in a scene with `[randomise]`.
+    pub fn simulated_vehicle(&self) -> &VehicleParams {
+        self.episode
+            .as_ref()
+            .and_then(|e| e.simulated_vehicle.as_ref())
+            .unwrap_or(&self.vehicle)
     }
     pub fn ray_scene(&self) -> &RayScene {
         &self.ray_scene
@@ -691,11 +702,31 @@ impl MonitoringEnv {
         let start = self.sample_start(&mut rng::stream(seed, "start"));
         // The last episode's vehicle leaves a shared tank before the next one comes in.
         self.episode = None;
-        let world = match &self.tank {
+        let randomise = &self.scene.randomise;
+        let simulated = if randomise.is_off() {
+            None
+        } else {
+            let mut r = rng::stream(seed, "vehicle");
+            let mut factor = |fraction: f32| {
+                if fraction > 0.0 {
+                    r.random_range(1.0 - fraction..=1.0 + fraction)
+                } else {
+                    1.0
+                }
+            };
+            let (m, d, a) = (
+                factor(randomise.mass_fraction),
+                factor(randomise.drag_fraction),
+                factor(randomise.added_mass_fraction),
+            );
+            Some(self.vehicle.scaled(m, d, a))
+        };
+        let vehicle = simulated.as_ref().unwrap_or(&self.vehicle);
+        let mut world = match &self.tank {
             None => World::new(
                 &self.scene,
                 self.domain,
-                &self.vehicle,
+                vehicle,
                 start,
                 task.physics_dt_s(),
                 rng::stream(seed, "flow"),
@@ -704,11 +735,14 @@ impl MonitoringEnv {
                 tank,
                 &self.scene,
                 self.domain,
-                &self.vehicle,
+                vehicle,
                 start,
                 rng::stream(seed, "flow"),
             ),
         };
+        if simulated.is_some() {
+            world.control_as(&self.scene, self.domain, &self.vehicle);
+        }
         let n = targets.targets.len();
         let mut episode = Episode {
             world,
@@ -725,6 +759,7 @@ impl MonitoringEnv {
             last_seen_m: Vec::with_capacity(n),
             hold_z_m: start.z_m,
             under_water: self.scene.tank.water_level_m.map(|level| start.z_m < level),
+            simulated_vehicle: simulated,
         };
         episode.potential = approach_potential(task, &episode);
         self.episode = Some(episode);

@@ -315,3 +315,25 @@ fn a_scene_extends_an_embedded_one_key_by_key() {
         &["tank.height_m"],
     );
 }
+
+/// Every scene file shipped under `scenes/` (the embedded ones and the variants) parses and
+/// validates; the outdoor variant's breeze, current and randomisation are as documented.
+#[test]
+fn every_scene_file_shipped_parses() {
+    let mut seen = 0;
+    for dir in ["scenes", "scenes/variants"] {
+        for entry in std::fs::read_dir(dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                Scene::from_file(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+                seen += 1;
+            }
+        }
+    }
+    assert!(seen >= 5, "{seen} scene files");
+    let outdoor = Scene::load("scenes/variants/crossing_outdoor.toml").unwrap();
+    assert_eq!(outdoor.air.wind.mean_m_s, [2.5, 0.0]);
+    assert_eq!(outdoor.water.current.mean_m_s, [0.15, 0.0]);
+    assert_eq!(outdoor.randomise.drag_fraction, 0.2);
+    assert_eq!(outdoor.tank.water_level_m, Some(1.5));
+}

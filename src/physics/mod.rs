@@ -263,6 +263,19 @@ impl World {
         }
     }
 
+    /// Rebuilds the low-level controller for `nominal` (of `scene`, `domain`): the physics
+    /// keeps this world's vehicle, the controller believes the nominal one (its gains, mass and
+    /// hover feed-forward), as a controller tuned on the nominal model does on a vehicle that
+    /// differs (domain randomisation). Call before the first step.
+    pub fn control_as(&mut self, scene: &Scene, domain: Domain, nominal: &VehicleParams) {
+        // The flow process plays no part in the hover force: any stream does.
+        let fluid = fluid_model(domain, scene, nominal, crate::rng::stream(0, "nominal"));
+        self.v.controller = match fluid.crossing() {
+            Some(_) => LowLevelController::crossing(nominal, domain, fluid.hover_force_n()),
+            None => LowLevelController::new(nominal, domain, fluid.hover_force_n()),
+        };
+    }
+
     /// Whether this world's vehicle is in `tank`.
     pub fn is_in(&self, tank: &SharedTank) -> bool {
         matches!(&self.tank, TankRef::Shared(t) if Arc::ptr_eq(t, tank))

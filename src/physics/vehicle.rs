@@ -81,6 +81,28 @@ pub struct VehicleParams {
 }
 
 impl VehicleParams {
+    /// This vehicle with its mass and inertia scaled by `mass` (a payload of uniform density),
+    /// every drag coefficient of both media by `drag`, and the added mass and inertia by
+    /// `added_mass`: one draw of domain randomisation ([`crate::scene::Randomisation`]).
+    pub fn scaled(&self, mass: f32, drag: f32, added_mass: f32) -> VehicleParams {
+        let mut v = self.clone();
+        v.body.mass_kg *= mass;
+        v.body.inertia_kg_m2 = v.body.inertia_kg_m2.map(|i| i * mass);
+        for m in [&mut v.air, &mut v.water] {
+            for d in [
+                &mut m.linear_drag_n_s_m,
+                &mut m.quadratic_drag_n_s2_m2,
+                &mut m.angular_linear_drag_n_m_s,
+                &mut m.angular_quadratic_drag_n_m_s2,
+            ] {
+                *d = d.map(|c| c * drag);
+            }
+            m.added_mass_kg = m.added_mass_kg.map(|a| a * added_mass);
+            m.added_inertia_kg_m2 = m.added_inertia_kg_m2.map(|a| a * added_mass);
+        }
+        v
+    }
+
     /// The vehicle shipped in `assets/vehicle.toml`.
     pub fn builtin() -> VehicleParams {
         // The embedded file is validated by a test, so this cannot fail in a released build.
