@@ -89,7 +89,7 @@ enum Command {
 
 #[derive(clap::Args)]
 struct RunArgs {
-    /// A built-in scene (env1, env2) or a path to a scene .toml file.
+    /// A built-in scene (env1, env2, crossing, crossing3d) or a path to a scene .toml file.
     #[arg(long, default_value = "env2")]
     scene: String,
     /// air or water: sets the medium, its disturbance and its sensor.
@@ -356,7 +356,7 @@ fn distill(args: &DistillArgs) -> Result<()> {
 
 #[derive(clap::Args)]
 struct TrainArgs {
-    /// A built-in scene (env1, env2) or a path to a scene .toml file; a comma-separated list
+    /// A built-in scene (env1, env2, crossing, crossing3d) or a path to a scene .toml file; a comma-separated list
     /// trains in several at once (worker i in the (i mod n)-th).
     #[arg(help_heading = "Run", long, default_value = "env1")]
     scene: String,
@@ -615,7 +615,7 @@ impl TrainArgs {
 
 #[derive(clap::Args)]
 struct SenseArgs {
-    /// A built-in scene (env1, env2) or a path to a scene .toml file.
+    /// A built-in scene (env1, env2, crossing, crossing3d) or a path to a scene .toml file.
     #[arg(long, default_value = "env2")]
     scene: String,
     /// lidar or sonar.

@@ -90,7 +90,25 @@ fn record(
     options: TelemetryOptions,
     frame_every: Option<u32>,
 ) -> Recorded {
-    let scene = Scene::builtin("env2").unwrap();
+    record_in(
+        &Scene::builtin("env2").unwrap(),
+        domain,
+        steps,
+        sinks,
+        options,
+        frame_every,
+    )
+}
+
+fn record_in(
+    scene: &Scene,
+    domain: Domain,
+    steps: u32,
+    sinks: &[SinkSpec],
+    options: TelemetryOptions,
+    frame_every: Option<u32>,
+) -> Recorded {
+    let scene = scene.clone();
     let mut telemetry = Telemetry::open("test", sinks, options).unwrap();
     let mut frames = frame_every.and_then(|k| frames(&scene, domain, k));
     let have_frames = frames.is_some();
@@ -372,6 +390,43 @@ fn water_recording_passes_rerun_verify_with_the_documented_entities() {
         steps as u64,
         rec.frames,
     );
+}
+
+/// The 3-D crossing task's recording: the surface, the height and the medium every step, the
+/// climb command, a crossing as an event, and the trail in one strip per medium.
+#[test]
+fn crossing_recording_has_the_surface_the_medium_and_the_crossings() {
+    let Some(bin) = rerun_bin("crossing_recording") else {
+        return;
+    };
+    let dir = tmp_dir("crossing");
+    let rrd = dir.join("crossing.rrd");
+    let steps = 1500;
+    let rec = record_in(
+        &Scene::builtin("crossing3d").unwrap(),
+        Domain::Water,
+        steps,
+        &[SinkSpec::Save(rrd.clone())],
+        TelemetryOptions::default(),
+        None,
+    );
+    verify(&bin, &rrd);
+    let (crossings, _) = rec.summary.crossings.expect("a crossing scene");
+    assert!(
+        crossings >= 1,
+        "Bug2 crossed the surface: {:?}",
+        rec.summary
+    );
+    let rows = rows_per_entity(&bin, &rrd);
+    let get = |p: &str| rows.get(p).copied().unwrap_or(0);
+    assert_eq!(get("/world/water_surface"), 1);
+    for p in ["/metrics/height_m", "/metrics/medium"] {
+        assert_eq!(get(p), steps as u64 + 1, "{p}: {rows:?}");
+    }
+    assert_eq!(get("/metrics/action/climb_m_s"), steps as u64);
+    // Each visit and each crossing is an event.
+    let visits: u32 = rec.summary.visits.iter().sum();
+    assert!(get("/events") >= (visits + crossings) as u64, "{rows:?}");
 }
 
 #[test]

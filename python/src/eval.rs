@@ -53,8 +53,9 @@ impl Policy {
             let scene = Scene::load(scene)?;
             let vehicle = crate::env::load_vehicle(vehicle)?;
             let first = prepared_policy(name, &scene, &vehicle)?;
-            let observation_len =
-                Observation::len_for(scene.targets.count, scene.task.range_sectors);
+            let (n, task) = (scene.targets.count, &scene.task);
+            let observation_len = Observation::len_for(n, task.range_sectors)
+                + Observation::vertical_len(n, task.vertical);
             Ok(Policy {
                 name: name.to_string(),
                 n_targets: scene.targets.count,

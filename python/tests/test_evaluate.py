@@ -7,6 +7,7 @@ import os
 import signal
 from pathlib import Path
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -147,4 +148,19 @@ def test_a_policy_is_fitted_to_its_scene_as_the_runner_fits_it(tmp_path):
     assert steps == trial["steps"] == 600
     assert list(stats["visits"]) == list(trial["visits"]), (stats, trial)
     assert differ > 0, "a 10 m safety layer would act otherwise in this tank"
+    env.close()
+
+
+def test_a_named_policy_acts_in_the_3d_task_with_a_climb():
+    # The 3-D task's observation (58 values) in, three action values out: Bug2 climbs or dives
+    # towards the pursued target's height.
+    env = gym.make("huauv/Crossing-v0")
+    policy = huauv.Policy("bug2", scene="crossing3d")
+    obs, _ = env.reset(seed=2)
+    actions = policy.act(np.stack([obs, obs]).astype(np.float32))
+    assert actions.shape == (2, 3)
+    pursued = int(np.argmax([obs[6 + 7 * i + 4] for i in range(3)]))
+    dz = obs[-3 + pursued]
+    assert abs(dz) > 0.01
+    assert np.sign(actions[0, 2]) == np.sign(dz)
     env.close()

@@ -54,7 +54,11 @@ pub struct EpisodeLogger {
     sensor_half_fov_rad: f32,
     sensor_range_m: f32,
     sense_radius_m: f32,
-    trail: VecDeque<[f32; 3]>,
+    /// The trail's points, each with whether the vehicle was under the water surface there.
+    trail: VecDeque<([f32; 3], bool)>,
+    /// In a scene with a water level: the surface's height (m) and whether the vehicle was
+    /// under it at the last step logged.
+    surface: Option<(f32, bool)>,
     episode_return: f64,
     sonar: Option<SonarViews>,
     warned_overflow: bool,
@@ -73,6 +77,9 @@ struct Paths {
     episode_return: String,
     action_v: String,
     action_w: String,
+    action_climb: String,
+    height: String,
+    medium: String,
     events: String,
     sonar_image: String,
     sonar_fan: String,
@@ -103,6 +110,9 @@ impl EpisodeLogger {
             episode_return: join(&root, "metrics/return"),
             action_v: join(&root, "metrics/action/v_m_s"),
             action_w: join(&root, "metrics/action/w_rad_s"),
+            action_climb: join(&root, "metrics/action/climb_m_s"),
+            height: join(&root, "metrics/height_m"),
+            medium: join(&root, "metrics/medium"),
             events: join(&root, "events"),
             sonar_image: join(&root, "sonar/image"),
             sonar_fan: join(&root, "sonar/fan"),
@@ -125,6 +135,10 @@ impl EpisodeLogger {
             sensor_range_m,
             sense_radius_m: env.scene().task.sense_radius_m,
             trail: VecDeque::with_capacity(TRAIL_POINTS),
+            surface: env.scene().tank.water_level_m.map(|level| {
+                let z = env.world().map_or(level, |w| w.body_state().position.z);
+                (level, z < level)
+            }),
             episode_return: 0.0,
             sonar,
             warned_overflow: false,
@@ -156,7 +170,31 @@ impl EpisodeLogger {
         telemetry.scalar(&self.paths.episode_return, self.episode_return);
         telemetry.scalar(&self.paths.action_v, action.v_m_s as f64);
         telemetry.scalar(&self.paths.action_w, action.w_rad_s as f64);
+        if env.scene().task.vertical {
+            telemetry.scalar(&self.paths.action_climb, action.climb_m_s as f64);
+        }
         self.log_state(telemetry, env, step);
+        // A crossing of the surface is an event.
+        if let (Some((level, was_under)), Some(world)) = (self.surface, env.world()) {
+            let z = world.body_state().position.z;
+            let under = z < level;
+            if under != was_under {
+                telemetry.log(
+                    &self.paths.events,
+                    &rerun::TextLog::new(format!(
+                        "crossed the surface {} at {:.1} s",
+                        if under {
+                            "into the water"
+                        } else {
+                            "into the air"
+                        },
+                        result.info.time_s
+                    ))
+                    .with_level(rerun::TextLogLevel::INFO),
+                );
+            }
+            self.surface = Some((level, under));
+        }
         for v in &result.info.visits {
             telemetry.log(
                 &self.paths.events,
@@ -271,28 +309,53 @@ impl EpisodeLogger {
                 rerun::Quaternion::from_xyzw([q.x, q.y, q.z, q.w]),
             ),
         );
+        let under = self.surface.is_some_and(|(level, _)| p.z < level);
+        if let Some((level, _)) = self.surface {
+            telemetry.scalar(&self.paths.height, p.z as f64);
+            telemetry.scalar(&self.paths.medium, if p.z < level { 1.0 } else { 0.0 });
+        }
         if step.is_multiple_of(TRAIL_EVERY) {
             if self.trail.len() == TRAIL_POINTS {
                 self.trail.pop_front();
             }
-            self.trail.push_back([p.x, p.y, p.z]);
-            let strip: Vec<[f32; 3]> = self.trail.iter().copied().collect();
+            self.trail.push_back(([p.x, p.y, p.z], under));
+            // One strip per stretch in one medium, coloured by it (each strip starts where the
+            // last one ended, so the trail stays joined).
+            let mut strips: Vec<Vec<[f32; 3]>> = Vec::new();
+            let mut colors = Vec::new();
+            let mut last: Option<bool> = None;
+            for (point, wet) in &self.trail {
+                if last != Some(*wet) {
+                    let start = strips.last().and_then(|s| s.last().copied());
+                    strips.push(start.into_iter().collect());
+                    colors.push(trail_color(*wet));
+                    last = Some(*wet);
+                }
+                if let Some(strip) = strips.last_mut() {
+                    strip.push(*point);
+                }
+            }
             telemetry.log(
                 &self.paths.trail,
-                &rerun::LineStrips3D::new([strip])
-                    .with_colors([rerun::Color::from_rgb(140, 64, 230)])
+                &rerun::LineStrips3D::new(strips)
+                    .with_colors(colors)
                     .with_radii([0.015]),
             );
         }
 
-        let (wr, wg, wb, _) = rgba8(palette::wedge_rgba(self.domain));
+        let sensing = env.sensing_medium();
+        let (wr, wg, wb, _) = rgba8(palette::wedge_rgba(sensing));
+        let max_range_m = match sensing {
+            Domain::Air => LidarSpec::hokuyo_ust10lx().max_range_m,
+            Domain::Water => SonarSpec::paper().max_range_m,
+        };
         // Where the beams hit: ranges short of the maximum, in the sensor's (body) frame.
         let rot = Mat3::from_quat(q);
         let hits: Vec<[f32; 3]> = env
             .ranges_m()
             .iter()
             .zip(env.beam_angles_rad())
-            .filter(|(r, _)| **r < self.sensor_range_m * 0.999)
+            .filter(|(r, _)| **r < max_range_m * 0.999)
             .map(|(r, a)| {
                 let d = rot * Vec3::new(a.cos(), a.sin(), 0.0);
                 (p + d * *r).to_array()
@@ -558,5 +621,14 @@ impl SonarViews {
             })
             .collect();
         (self.fan_width, FAN_HEIGHT_PX, fan)
+    }
+}
+
+/// The trail's colour: purple in air (the vehicle's), blue under the water surface.
+fn trail_color(under_water: bool) -> rerun::Color {
+    if under_water {
+        rerun::Color::from_rgb(30, 120, 220)
+    } else {
+        rerun::Color::from_rgb(140, 64, 230)
     }
 }
