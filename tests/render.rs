@@ -202,13 +202,16 @@ fn vehicle_pixels_follow_the_vehicle() {
         "B empty in frame A"
     );
 
-    // Its pixels cover the box's top (0.5 m x 0.5 m) and their centroid moves with it.
+    // Its hull's pixels cover the hull's top (HULL_FRACTION of the 0.5 m x 0.5 m box across)
+    // and their centroid moves with it.
     let metres_per_px = {
         let p0 = r.project_to_pixel(&a, CameraView::Top, Vec3::ZERO).unwrap();
         let p1 = r.project_to_pixel(&a, CameraView::Top, Vec3::X).unwrap();
         1.0 / (p1[0] - p0[0])
     };
-    let expected_px = 4.0 * VEHICLE_HALF_M[0] * VEHICLE_HALF_M[1] / metres_per_px.powi(2);
+    let hull = render::HULL_FRACTION;
+    let expected_px =
+        4.0 * hull * hull * VEHICLE_HALF_M[0] * VEHICLE_HALF_M[1] / metres_per_px.powi(2);
     for (img, f, centre) in [(&img_a, &a, centre_a), (&img_b, &b, centre_b)] {
         let (c, n) = centroid_of(img, vehicle, COLOR_TOL);
         let want = r.project_to_pixel(f, CameraView::Top, centre).unwrap();

@@ -47,6 +47,13 @@ const PURSUED_RING_LIFT_M: f32 = 0.01;
 const RING_SEGMENTS: usize = 48;
 /// Half width of the sensing-radius ring (m).
 const SENSE_RING_HALF_WIDTH_M: f32 = 0.03;
+/// The multirotor's hull across, as a fraction of the collision box (the rest is arms and
+/// rotors).
+pub const HULL_FRACTION: f32 = 0.4;
+/// A rotor disc's radius as a fraction of the box's smaller half size.
+const ROTOR_FRACTION: f32 = 0.36;
+const ROTOR_SEGMENTS: usize = 20;
+const ARM_HALF_WIDTH_M: f32 = 0.012;
 /// Arc segments of the sensor's coverage wedge, whatever its field of view.
 const WEDGE_SEGMENTS: usize = 96;
 
@@ -136,6 +143,52 @@ impl Mesh {
                 let color = if i == 0 && sign > 0.0 { front } else { body };
                 self.flat_quad([c + u + v, c - u + v, c - u - v, c + u - v], n, color);
             }
+        }
+    }
+
+    /// A hybrid multirotor inside the collision box of half sizes `half` (body x forward):
+    /// a hull of [`HULL_FRACTION`] of the box across and its full height, its front face in
+    /// `front`, four arms on the diagonals, and four rotor discs whose tips reach the box's
+    /// sides (0.5 m tip to tip for the shipped vehicle), seen from above and from below.
+    pub fn multirotor(
+        &mut self,
+        center: Vec3,
+        rotation: Quat,
+        half: Vec3,
+        hull: Rgba,
+        front: Rgba,
+    ) {
+        let hull_half = Vec3::new(half.x * HULL_FRACTION, half.y * HULL_FRACTION, half.z);
+        self.cuboid(center, rotation, hull_half, hull, front);
+        let arm = rgba(palette::ARM_RGB, 1.0);
+        let rotor = rgba(palette::ROTOR_RGB, 1.0);
+        let rotor_radius = ROTOR_FRACTION * half.x.min(half.y);
+        let (u, v, up) = (rotation * Vec3::X, rotation * Vec3::Y, rotation * Vec3::Z);
+        for (sx, sy) in [(1.0f32, 1.0f32), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0)] {
+            let hub_body = Vec3::new(
+                sx * (half.x - rotor_radius),
+                sy * (half.y - rotor_radius),
+                0.5 * half.z,
+            );
+            let hub = center + rotation * hub_body;
+            let arm_len = Vec3::new(hub_body.x, hub_body.y, 0.0).length();
+            let arm_rotation = rotation * Quat::from_rotation_z(hub_body.y.atan2(hub_body.x));
+            self.cuboid(
+                center + rotation * Vec3::new(0.5 * hub_body.x, 0.5 * hub_body.y, 0.0),
+                arm_rotation,
+                Vec3::new(0.5 * arm_len, ARM_HALF_WIDTH_M, ARM_HALF_WIDTH_M),
+                arm,
+                arm,
+            );
+            self.annulus(hub, u, v, [0.0, rotor_radius], ROTOR_SEGMENTS, rotor);
+            self.annulus(
+                hub - up * 1e-3,
+                v,
+                u,
+                [0.0, rotor_radius],
+                ROTOR_SEGMENTS,
+                rotor,
+            );
         }
     }
 
@@ -410,7 +463,7 @@ pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh
     mesh.clear();
     let p = frame.vehicle_position;
     let rotation = frame.vehicle_rotation;
-    mesh.cuboid(
+    mesh.multirotor(
         p,
         rotation,
         Vec3::from(frame.vehicle_half_extents_m),

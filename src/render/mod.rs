@@ -55,6 +55,7 @@ use crate::sensors::gpu::{
 };
 use crate::sensors::{LidarSpec, SonarSpec};
 use crate::task::MonitoringEnv;
+pub use mesh::HULL_FRACTION;
 use mesh::{Mesh, Vertex};
 pub use sequence::{CapturedFrame, FrameSequence};
 
@@ -102,6 +103,9 @@ pub mod palette {
     pub const RIM_RGB: [f32; 3] = [0.30, 0.33, 0.38];
     pub const OBSTACLE_RGB: [f32; 3] = [0.80, 0.36, 0.18];
     pub const VEHICLE_RGB: [f32; 3] = [0.55, 0.25, 0.90];
+    /// The multirotor's arms and rotor discs.
+    pub const ARM_RGB: [f32; 3] = [0.33, 0.34, 0.38];
+    pub const ROTOR_RGB: [f32; 3] = [0.20, 0.21, 0.24];
     /// The vehicle's face towards its heading.
     pub const VEHICLE_FRONT_RGB: [f32; 3] = [1.00, 0.85, 0.20];
     /// The ring around the pursued target.
