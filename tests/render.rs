@@ -63,6 +63,8 @@ fn frame(x: f32, y: f32, yaw_rad: f32) -> FrameState {
         sensor_range_m: 10.0,
         sensor_scan: Vec::new(),
         sense_radius_m: 1.0,
+        trail_m: Vec::new(),
+        trail_under_water: Vec::new(),
     }
 }
 
@@ -594,4 +596,48 @@ fn above_the_surface_the_water_domain_shows_the_sky_over_the_walls() {
         "{top_row_sky} sky pixels"
     );
     assert!(!img.pixels().any(|p| close([p[0], p[1], p[2]], old_dark, 6)));
+}
+
+/// The trail is drawn as a ribbon in the colour of the medium along it: purple in air, blue
+/// where the vehicle was under the water surface.
+#[test]
+fn the_trail_is_drawn_in_the_colour_of_its_medium() {
+    let scene = env2();
+    let Some(mut r) = renderer("trail_by_medium", &scene, Domain::Air, 640, 480) else {
+        return;
+    };
+    let trail_m: Vec<[f32; 3]> = (0..31)
+        .map(|k| [-3.0 + 0.2 * k as f32, -3.0, VEHICLE_Z_M])
+        .collect();
+    let trail_under_water = (0..31).map(|k| k >= 15).collect();
+    let f = FrameState {
+        sensor_range_m: 0.0,
+        trail_m,
+        trail_under_water,
+        ..frame(0.0, 0.0, 0.0)
+    };
+    let img = r.render(&f, CameraView::Top).expect("frame renders");
+    let at = |x: f32| {
+        pixel_at(
+            &r,
+            &img,
+            &f,
+            CameraView::Top,
+            Vec3::new(x, -3.0, VEHICLE_Z_M),
+        )
+    };
+    assert_color(at(-2.0), up(palette::TRAIL_AIR_RGB), "trail in air");
+    assert_color(at(2.0), up(palette::TRAIL_WATER_RGB), "trail under water");
+    // Off the ribbon, the floor.
+    let off = pixel_at(&r, &img, &f, CameraView::Top, Vec3::new(-2.5, -3.4, 0.0));
+    assert_color(off, up(palette::FLOOR_RGB), "floor beside the trail");
+    // A trail and its media must have one length.
+    let bad = FrameState {
+        trail_under_water: vec![false],
+        ..f.clone()
+    };
+    assert!(matches!(
+        r.render(&bad, CameraView::Top),
+        Err(Error::State(_))
+    ));
 }

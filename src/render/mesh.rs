@@ -10,7 +10,7 @@ use std::f32::consts::TAU;
 use rapier3d::glamx::{Quat, Vec3};
 
 use super::palette;
-use super::{FrameState, MAX_TARGETS};
+use super::{FrameState, MAX_TARGETS, MAX_TRAIL_POINTS};
 use crate::scene::{Domain, Obstacle, Scene};
 
 /// Linear RGBA in [0, 1]; alpha < 1 only on translucent surfaces.
@@ -54,6 +54,7 @@ pub const HULL_FRACTION: f32 = 0.4;
 const ROTOR_FRACTION: f32 = 0.36;
 const ROTOR_SEGMENTS: usize = 20;
 const ARM_HALF_WIDTH_M: f32 = 0.012;
+const TRAIL_HALF_WIDTH_M: f32 = 0.02;
 /// Arc segments of the sensor's coverage wedge, whatever its field of view.
 const WEDGE_SEGMENTS: usize = 96;
 
@@ -519,6 +520,26 @@ pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh
                 rgba(palette::PURSUED_RGB, 1.0),
             );
         }
+    }
+    // The trail: a flat ribbon facing up, one segment per pair of points, in the colour of
+    // the medium at its start.
+    for (k, pair) in frame.trail_m.windows(2).enumerate().take(MAX_TRAIL_POINTS) {
+        let (a, b) = (Vec3::from(pair[0]), Vec3::from(pair[1]));
+        let along = Vec3::new(b.x - a.x, b.y - a.y, 0.0);
+        let Some(dir) = along.try_normalize() else {
+            continue;
+        };
+        let side = Vec3::new(-dir.y, dir.x, 0.0) * TRAIL_HALF_WIDTH_M;
+        let rgb = if frame.trail_under_water[k] {
+            palette::TRAIL_WATER_RGB
+        } else {
+            palette::TRAIL_AIR_RGB
+        };
+        mesh.flat_quad(
+            [a - side, b - side, b + side, a + side],
+            Vec3::Z,
+            rgba(rgb, 1.0),
+        );
     }
     let opaque = mesh.len();
 

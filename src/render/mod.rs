@@ -103,6 +103,9 @@ pub mod palette {
     pub const RIM_RGB: [f32; 3] = [0.30, 0.33, 0.38];
     pub const OBSTACLE_RGB: [f32; 3] = [0.80, 0.36, 0.18];
     pub const VEHICLE_RGB: [f32; 3] = [0.55, 0.25, 0.90];
+    /// The trail: in air, and under the water surface.
+    pub const TRAIL_AIR_RGB: [f32; 3] = [0.55, 0.25, 0.90];
+    pub const TRAIL_WATER_RGB: [f32; 3] = [0.12, 0.47, 0.86];
     /// The multirotor's arms and rotor discs.
     pub const ARM_RGB: [f32; 3] = [0.33, 0.34, 0.38];
     pub const ROTOR_RGB: [f32; 3] = [0.20, 0.21, 0.24];
@@ -208,7 +211,16 @@ pub struct FrameState {
     /// Sensing radius of the task (m): a target this close in the floor plane is visited; 0
     /// hides the ring.
     pub sense_radius_m: f32,
+    /// The vehicle's trail, oldest first (m, scene frame), drawn as a thin ribbon; empty draws
+    /// none. At most [`MAX_TRAIL_POINTS`].
+    pub trail_m: Vec<[f32; 3]>,
+    /// Per trail point, whether the vehicle was under the water surface there (the ribbon is
+    /// blue there, purple in air); as long as `trail_m`.
+    pub trail_under_water: Vec<bool>,
 }
+
+/// The longest trail a frame draws (the recordings' 600 points).
+pub const MAX_TRAIL_POINTS: usize = 600;
 
 /// The frame of `env`'s running episode, `None` before its first reset.
 ///
@@ -255,6 +267,8 @@ pub fn frame_from_env(env: &MonitoringEnv) -> Option<FrameState> {
         sensor_range_m: range_m,
         sensor_scan,
         sense_radius_m: env.scene().task.sense_radius_m,
+        trail_m: Vec::new(),
+        trail_under_water: Vec::new(),
     })
 }
 
@@ -368,6 +382,11 @@ fn largest_frame() -> FrameState {
         sensor_range_m: 1.0,
         sensor_scan: Vec::new(),
         sense_radius_m: 1.0,
+        // Distinct points: every segment of the longest trail is drawn.
+        trail_m: (0..MAX_TRAIL_POINTS)
+            .map(|k| [0.01 * k as f32, 0.0, 1.0])
+            .collect(),
+        trail_under_water: vec![false; MAX_TRAIL_POINTS],
     }
 }
 
@@ -378,6 +397,19 @@ fn check_frame(frame: &FrameState) -> Result<()> {
             "{} target positions but {} uncertainties",
             frame.targets_xy_m.len(),
             frame.target_sigma.len()
+        ));
+    }
+    if frame.trail_m.len() != frame.trail_under_water.len() {
+        return bad(format!(
+            "{} trail points but {} media",
+            frame.trail_m.len(),
+            frame.trail_under_water.len()
+        ));
+    }
+    if frame.trail_m.len() > MAX_TRAIL_POINTS {
+        return bad(format!(
+            "{} trail points, at most {MAX_TRAIL_POINTS} are drawn",
+            frame.trail_m.len()
         ));
     }
     if frame.targets_xy_m.len() > MAX_TARGETS {
@@ -392,6 +424,7 @@ fn check_frame(frame: &FrameState) -> Result<()> {
         && frame.vehicle_half_extents_m.iter().all(|h| h.is_finite())
         && frame.targets_xy_m.iter().flatten().all(|v| v.is_finite())
         && frame.targets_z_m.iter().all(|v| v.is_finite())
+        && frame.trail_m.iter().flatten().all(|v| v.is_finite())
         && frame.sensor_half_fov_rad.is_finite()
         && frame.sensor_range_m.is_finite()
         && frame.sense_radius_m.is_finite();

@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use super::{CameraView, Renderer, encode_png, frame_from_env};
+use super::{CameraView, MAX_TRAIL_POINTS, Renderer, encode_png, frame_from_env};
 use crate::error::{Error, Result};
 use crate::task::MonitoringEnv;
 
@@ -23,7 +23,13 @@ pub struct FrameSequence {
     /// Folder of the PNG files; `None` keeps frames in memory only (for Rerun).
     dir: Option<PathBuf>,
     written: usize,
+    /// The episode's trail so far (a point every [`TRAIL_EVERY_STEPS`] steps, the last
+    /// [`MAX_TRAIL_POINTS`]) and, per point, whether it was under the water surface.
+    trail: std::collections::VecDeque<([f32; 3], bool)>,
 }
+
+/// A trail point every this many control steps (as the recordings keep it).
+pub const TRAIL_EVERY_STEPS: u32 = 5;
 
 impl CameraView {
     /// The view's name in file names and entity paths.
@@ -77,6 +83,7 @@ impl FrameSequence {
             every,
             dir,
             written: 0,
+            trail: std::collections::VecDeque::with_capacity(MAX_TRAIL_POINTS),
         })
     }
 
@@ -94,12 +101,36 @@ impl FrameSequence {
         step.is_multiple_of(self.every) || last
     }
 
-    /// Renders `env` now with every camera, writes the PNGs (if there is a folder) and
-    /// returns the encoded frames.
+    /// Follows the episode for the trail: call at the reset (`step` 0, which clears it) and
+    /// after every step.
+    pub fn follow(&mut self, env: &MonitoringEnv, step: u32) {
+        if step == 0 {
+            self.trail.clear();
+        }
+        let Some(world) = env.world() else {
+            return;
+        };
+        if step.is_multiple_of(TRAIL_EVERY_STEPS) {
+            let p = world.body_state().position;
+            let under = env
+                .scene()
+                .water_surface_m(env.domain())
+                .is_some_and(|z| p.z < z);
+            if self.trail.len() == MAX_TRAIL_POINTS {
+                self.trail.pop_front();
+            }
+            self.trail.push_back((p.to_array(), under));
+        }
+    }
+
+    /// Renders `env` now with every camera (with the trail [`FrameSequence::follow`] kept),
+    /// writes the PNGs (if there is a folder) and returns the encoded frames.
     pub fn capture(&mut self, env: &MonitoringEnv, step: u32) -> Result<Vec<CapturedFrame>> {
-        let Some(frame) = frame_from_env(env) else {
+        let Some(mut frame) = frame_from_env(env) else {
             return Ok(Vec::new());
         };
+        frame.trail_m = self.trail.iter().map(|(p, _)| *p).collect();
+        frame.trail_under_water = self.trail.iter().map(|(_, u)| *u).collect();
         let mut out = Vec::with_capacity(self.views.len());
         for &view in &self.views {
             let image = self.renderer.render(&frame, view)?;

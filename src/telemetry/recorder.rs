@@ -67,6 +67,9 @@ impl EpisodeObserver for EpisodeRecorder<'_> {
         if let Some(t) = self.telemetry.as_deref_mut() {
             self.logger = Some(EpisodeLogger::begin(t, env, self.options.clone()));
         }
+        if let Some(frames) = self.frames.as_deref_mut() {
+            frames.follow(env, 0);
+        }
         self.capture(env, 0);
     }
 
@@ -75,6 +78,9 @@ impl EpisodeObserver for EpisodeRecorder<'_> {
         self.last_step = step;
         if let (Some(t), Some(logger)) = (self.telemetry.as_deref_mut(), self.logger.as_mut()) {
             logger.log_step(t, env, action, result);
+        }
+        if let Some(frames) = self.frames.as_deref_mut() {
+            frames.follow(env, step);
         }
         if self.frames.as_deref().is_some_and(|f| f.wants(step, false)) {
             self.capture(env, step);
