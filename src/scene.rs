@@ -318,6 +318,19 @@ impl TaskConfig {
     pub fn physics_dt_s(&self) -> f32 {
         self.control_dt_s() / self.physics_substeps as f32
     }
+    /// Values of an action: 2 (speed, yaw rate), 3 in the 3-D task (and climb).
+    pub fn action_len(&self) -> usize {
+        if self.vertical { 3 } else { 2 }
+    }
+    /// The bound on the climb set-point (m/s): `climb_max_m_s` in the 3-D task, 0 in the 2-D
+    /// task, which holds its domain's height.
+    pub fn climb_bound_m_s(&self) -> f32 {
+        if self.vertical {
+            self.climb_max_m_s
+        } else {
+            0.0
+        }
+    }
 }
 
 /// An Ornstein-Uhlenbeck velocity process (wind in air, current in water), per horizontal axis:
@@ -462,13 +475,12 @@ fn resolve_extends<'a>(text: &'a str, origin: &str) -> Result<std::borrow::Cow<'
         .iter()
         .find(|(n, _)| n.eq_ignore_ascii_case(base_name))
         .ok_or_else(|| {
-            let names: Vec<&str> = BUILTIN_SCENES.iter().map(|(n, _)| *n).collect();
             Error::invalid(
                 origin,
                 "extends",
                 format!(
                     "unknown embedded scene `{base_name}` (expected one of: {})",
-                    names.join(", ")
+                    builtin_name_list()
                 ),
             )
         })?;
@@ -497,10 +509,15 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
-/// The embedded scenes' names, for error messages.
-fn builtin_names() -> String {
+/// The embedded scenes' names, comma-separated, for error messages.
+fn builtin_name_list() -> String {
     let names: Vec<&str> = BUILTIN_SCENES.iter().map(|(n, _)| *n).collect();
-    format!("{}, or a path to a .toml file", names.join(", "))
+    names.join(", ")
+}
+
+/// What a scene argument may be, for error messages.
+fn builtin_names() -> String {
+    format!("{}, or a path to a .toml file", builtin_name_list())
 }
 
 impl Scene {
@@ -636,6 +653,16 @@ impl Scene {
             (Some(level), _) => Some(level),
             (None, Domain::Water) => Some(self.water.surface_z_m),
             (None, Domain::Air) => None,
+        }
+    }
+
+    /// The medium at height `z_m` (m above the floor) in an episode of `domain`: air at or above
+    /// the water level and water below it in a scene with one, the domain's otherwise.
+    pub fn medium_at(&self, domain: Domain, z_m: f32) -> Domain {
+        match self.tank.water_level_m {
+            Some(level) if z_m < level => Domain::Water,
+            Some(_) => Domain::Air,
+            None => domain,
         }
     }
 

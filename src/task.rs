@@ -105,7 +105,7 @@ impl Action {
     /// and in the 3-D task a third, climb = `a2 * climb_max`. A wrong length is an error
     /// naming both lengths.
     pub fn from_unit_for(a: &[f32], task: &crate::scene::TaskConfig) -> Result<Action> {
-        let want = if task.vertical { 3 } else { 2 };
+        let want = task.action_len();
         if a.len() != want {
             return Err(Error::Action(format!(
                 "an action of this task has {want} values ({}), got {}",
@@ -216,6 +216,12 @@ impl Observation {
     /// task's).
     pub fn len_for(n_targets: usize, n_sectors: usize) -> usize {
         Self::VEHICLE_LEN + Self::TARGET_LEN * n_targets + n_sectors
+    }
+
+    /// Length of the vector of `task` for `n_targets` targets: the 2-D layout, then the
+    /// vertical block in the 3-D task.
+    pub fn len_for_task(n_targets: usize, task: &crate::scene::TaskConfig) -> usize {
+        Self::len_for(n_targets, task.range_sectors) + Self::vertical_len(n_targets, task.vertical)
     }
 
     /// Length of the 3-D task's vertical block ([`Observation::VERTICAL_VEHICLE_LEN`] and one
@@ -410,8 +416,6 @@ impl MediumSensor {
 struct Sensors {
     /// Indexed by [`medium_index`]; None for a medium the scene does not have.
     by_medium: [Option<MediumSensor>; 2],
-    water_level_m: Option<f32>,
-    domain: Domain,
 }
 
 fn medium_index(medium: Domain) -> usize {
@@ -424,33 +428,19 @@ fn medium_index(medium: Domain) -> usize {
 impl Sensors {
     fn new(scene: &Scene, domain: Domain) -> Self {
         let n = scene.task.range_sectors;
-        let water_level_m = scene.tank.water_level_m;
         let mut by_medium = [None, None];
         for medium in [Domain::Air, Domain::Water] {
-            if medium == domain || water_level_m.is_some() {
+            if medium == domain || scene.tank.water_level_m.is_some() {
                 by_medium[medium_index(medium)] = Some(MediumSensor::new(medium, n));
             }
         }
-        Sensors {
-            by_medium,
-            water_level_m,
-            domain,
-        }
-    }
-
-    /// The medium a sensor at height `z_m` (m) is in: the domain's in a one-medium scene.
-    fn medium_at(&self, z_m: f32) -> Domain {
-        match self.water_level_m {
-            Some(level) if z_m < level => Domain::Water,
-            Some(_) => Domain::Air,
-            None => self.domain,
-        }
+        Sensors { by_medium }
     }
 
     fn get(&self, medium: Domain) -> &MediumSensor {
         self.by_medium[medium_index(medium)]
             .as_ref()
-            .expect("a medium's sensor exists wherever medium_at can name it")
+            .expect("a medium's sensor exists wherever Scene::medium_at can name it")
     }
 }
 
@@ -469,8 +459,8 @@ struct Episode {
     /// start's, then moved by each action's climb.
     hold_z_m: f32,
     /// In a scene with a water level, whether the vehicle's centre was under the surface at the
-    /// last step (None before the first), for counting crossings.
-    under_water: Option<bool>,
+    /// last step (or the start), for counting crossings.
+    under_water: bool,
     /// The vehicle the physics simulates this episode, where the scene randomises it.
     simulated_vehicle: Option<VehicleParams>,
 }
@@ -578,14 +568,12 @@ impl MonitoringEnv {
 
     /// Length of the observation vector.
     pub fn observation_len(&self) -> usize {
-        let n = self.scene.targets.count;
-        Observation::len_for(n, self.scene.task.range_sectors)
-            + Observation::vertical_len(n, self.scene.task.vertical)
+        Observation::len_for_task(self.scene.targets.count, &self.scene.task)
     }
 
     /// Length of the action: 2 (speed, yaw rate), 3 in the 3-D task (and climb).
     pub fn action_len(&self) -> usize {
-        if self.scene.task.vertical { 3 } else { 2 }
+        self.scene.task.action_len()
     }
 
     /// Finite bounds `(low, high)` that every observation of this env lies within, index by
@@ -669,8 +657,9 @@ impl MonitoringEnv {
     /// The medium the sensor is in now (the domain before the first reset): the one whose
     /// sensor the next ranges must come from ([`MonitoringEnv::set_ranges`]).
     pub fn medium_now(&self) -> Domain {
-        self.sensor_pose()
-            .map_or(self.domain, |p| self.sensors.medium_at(p.position.z))
+        self.sensor_pose().map_or(self.domain, |p| {
+            self.scene.medium_at(self.domain, p.position.z)
+        })
     }
 
     /// Points the range buffer at `medium`'s sensor.
@@ -758,7 +747,7 @@ impl MonitoringEnv {
             potential: 0.0,
             last_seen_m: Vec::with_capacity(n),
             hold_z_m: start.z_m,
-            under_water: self.scene.tank.water_level_m.map(|level| start.z_m < level),
+            under_water: self.scene.medium_at(self.domain, start.z_m) == Domain::Water,
             simulated_vehicle: simulated,
         };
         episode.potential = approach_potential(task, &episode);
@@ -862,12 +851,7 @@ impl MonitoringEnv {
         }
         let v = action.v_m_s.clamp(0.0, task.v_max_m_s);
         let w = action.w_rad_s.clamp(-task.w_max_rad_s, task.w_max_rad_s);
-        // The 2-D task holds its domain's height: its climb bound is 0.
-        let climb_max = if task.vertical {
-            task.climb_max_m_s
-        } else {
-            0.0
-        };
+        let climb_max = task.climb_bound_m_s();
         let climb = action.climb_m_s.clamp(-climb_max, climb_max);
         let action_clamped = v != action.v_m_s || w != action.w_rad_s || climb != action.climb_m_s;
         // The held height's rate as it moves (0 once it stops at a bound), fed forward to the
@@ -974,10 +958,10 @@ impl MonitoringEnv {
         if let Some(level) = self.scene.tank.water_level_m {
             let z = episode.world.body_state().position.z;
             let under = z < level;
-            if episode.under_water.is_some_and(|was| was != under) {
+            if under != episode.under_water {
                 stats.crossings += 1;
             }
-            episode.under_water = Some(under);
+            episode.under_water = under;
             // Partly immersed: the hull's box straddles the surface.
             if (z - level).abs() < self.vehicle.body.half_extents_m[2] {
                 stats.crossing_time_s += dt as f64;
@@ -1093,7 +1077,7 @@ impl MonitoringEnv {
     /// buffer.
     fn sense(&mut self) {
         if let Some(pose) = self.sensor_pose() {
-            self.sense_in(self.sensors.medium_at(pose.position.z));
+            self.sense_in(self.scene.medium_at(self.domain, pose.position.z));
             self.sensors
                 .get(self.sensing)
                 .sensor
@@ -1123,9 +1107,7 @@ fn build_observation(
     let task = &scene.task;
     let body = episode.world.body_state();
     let n = episode.targets.targets.len();
-    let mut values = Vec::with_capacity(
-        Observation::len_for(n, task.range_sectors) + Observation::vertical_len(n, task.vertical),
-    );
+    let mut values = Vec::with_capacity(Observation::len_for_task(n, task));
     let (yaw, _, _) = body.rotation.to_euler(EulerRot::ZYX);
     let (sin_yaw, cos_yaw) = yaw.sin_cos();
     let forward = body.linvel_m_s.x * cos_yaw + body.linvel_m_s.y * sin_yaw;
@@ -1318,20 +1300,28 @@ impl VecMonitoringEnv {
             .zip(actions)
             .map(|(e, a)| e.advance(*a))
             .collect();
-        // One sensor call per medium, for the envs whose sensor is in it (in a one-medium
-        // scene, every env's is in the domain's).
+        // Each sensing env's pose and the medium its sensor is in, once; then one sensor call
+        // per medium for the envs in it (in a one-medium scene, all of them in the domain's).
+        let mut to_sense = Vec::with_capacity(self.envs.len());
+        for (i, p) in pending.iter().enumerate() {
+            if let Ok(p) = p
+                && p.needs_observation()
+                && let Some(pose) = self.envs[i].sensor_pose()
+            {
+                let env = &self.envs[i];
+                to_sense.push((
+                    i,
+                    pose,
+                    env.scene().medium_at(env.domain(), pose.position.z),
+                ));
+            }
+        }
         for medium in [Domain::Air, Domain::Water] {
             self.poses.clear();
-            let mut sensed = Vec::with_capacity(self.envs.len());
-            for (i, p) in pending.iter().enumerate() {
-                if let Ok(p) = p
-                    && p.needs_observation()
-                    && self.envs[i].medium_now() == medium
-                    && let Some(pose) = self.envs[i].sensor_pose()
-                {
-                    self.poses.push(pose);
-                    sensed.push(i);
-                }
+            let mut sensed = Vec::with_capacity(to_sense.len());
+            for (i, pose, _) in to_sense.iter().filter(|(_, _, m)| *m == medium) {
+                self.poses.push(*pose);
+                sensed.push(*i);
             }
             if sensed.is_empty() {
                 continue;

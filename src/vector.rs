@@ -541,7 +541,8 @@ fn step_group(
     t: usize,
 ) -> Result<()> {
     let mut begun = Vec::with_capacity(slots.len());
-    let slots_len = slots.len().max(1);
+    // Values per env's action (2, or 3 in the 3-D task).
+    let a = actions_unit.len() / slots.len().max(1);
     for (i, slot) in slots.iter_mut().enumerate() {
         rows.episode_done[i] = false;
         if slot.needs_reset {
@@ -549,7 +550,6 @@ fn step_group(
             begun.push(None);
         } else {
             let task = &slot.env.env().scene().task;
-            let a = actions_unit.len() / slots_len;
             let action = Action::from_unit_for(&actions_unit[a * i..a * (i + 1)], task)?;
             begun.push(Some(slot.env.env.begin_advance(action)?));
         }

@@ -53,9 +53,7 @@ impl Policy {
             let scene = Scene::load(scene)?;
             let vehicle = crate::env::load_vehicle(vehicle)?;
             let first = prepared_policy(name, &scene, &vehicle)?;
-            let (n, task) = (scene.targets.count, &scene.task);
-            let observation_len = Observation::len_for(n, task.range_sectors)
-                + Observation::vertical_len(n, task.vertical);
+            let observation_len = Observation::len_for_task(scene.targets.count, &scene.task);
             Ok(Policy {
                 name: name.to_string(),
                 n_targets: scene.targets.count,
@@ -124,9 +122,8 @@ impl Policy {
                 Ok(out)
             })
         })?;
-        let action_len = if self.scene.task.vertical { 3 } else { 2 };
         PyArray1::from_vec(py, out)
-            .reshape([shape[0], action_len])
+            .reshape([shape[0], self.scene.task.action_len()])
             .map_err(|e| bad_argument(e.to_string()))
     }
 }

@@ -131,11 +131,7 @@ impl VerticalPursuit {
     pub fn for_task(task: &TaskConfig) -> Self {
         VerticalPursuit {
             common_max_range_m: task.common_max_range_m,
-            climb_max_m_s: if task.vertical {
-                task.climb_max_m_s
-            } else {
-                0.0
-            },
+            climb_max_m_s: task.climb_bound_m_s(),
         }
     }
 
@@ -169,11 +165,7 @@ impl RandomPolicy {
         RandomPolicy {
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
-            climb_max_m_s: if task.vertical {
-                task.climb_max_m_s
-            } else {
-                0.0
-            },
+            climb_max_m_s: task.climb_bound_m_s(),
             rng: rng::stream(0, "policy/random"),
         }
     }

@@ -5,6 +5,7 @@ use std::path::PathBuf;
 
 use super::{CameraView, MAX_TRAIL_POINTS, Renderer, encode_png, frame_from_env};
 use crate::error::{Error, Result};
+use crate::scene::Domain;
 use crate::task::MonitoringEnv;
 
 /// One rendered, encoded frame.
@@ -112,10 +113,7 @@ impl FrameSequence {
         };
         if step.is_multiple_of(TRAIL_EVERY_STEPS) {
             let p = world.body_state().position;
-            let under = env
-                .scene()
-                .water_surface_m(env.domain())
-                .is_some_and(|z| p.z < z);
+            let under = env.scene().medium_at(env.domain(), p.z) == Domain::Water;
             if self.trail.len() == MAX_TRAIL_POINTS {
                 self.trail.pop_front();
             }
