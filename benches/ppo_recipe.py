@@ -7,6 +7,12 @@ snapshots on test seeds no selection has seen.
         --out runs/ppo_recipe [--parallel 2]
     python benches/ppo_recipe.py --algo dsac --config dsac.toml --seeds 0 1 2 --parallel 3 \\
         --env-steps 4000000 --snapshot-every 61 --out runs/dsac_recipe
+    python benches/ppo_recipe.py --config recipe.toml --train-scenes crossing3d \\
+        --cells crossing3d:air crossing3d:water --out runs/ppo_crossing3d
+
+- **Other scenes**: `--train-scenes` (default `env1,env2`) and `--cells` (default the four
+  cells of Table I) train and score elsewhere, for example the 3-D crossing task; Bug2's
+  test trials are then run here rather than read from docs/data/results/bug2.
 
 - **Training**: `huauv train --algo ppo` (or `--algo dsac --envs 256`) in air, Env 1 and Env 2
   together (half the envs in each), `--snapshot-every` rollouts (PPO) or iterations of 16 vector
@@ -46,7 +52,9 @@ from ship_rule import paired_sigmas, trial_sigmas
 
 REPO = Path(__file__).resolve().parents[1]
 EXE = Path(os.environ.get("CARGO_TARGET_DIR", REPO / "target")) / "release" / "huauv"
-CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
+TABLE_CELLS = [("env1", "air"), ("env1", "water"), ("env2", "air"), ("env2", "water")]
+# The cells scored (set from --cells in main).
+CELLS = list(TABLE_CELLS)
 TEST_BUG2 = REPO / "docs" / "data" / "results" / "bug2"
 
 
@@ -74,8 +82,10 @@ def score(cell_ratios: list[float]) -> float:
 
 def evaluate(exe: Path, policy: str, trials: int, seed: int, out: Path) -> Path:
     if not (out / "trials.csv").exists():
+        scenes = ",".join(dict.fromkeys(s for s, _ in CELLS))
+        domains = ",".join(dict.fromkeys(d for _, d in CELLS))
         cmd = [str(exe), "eval", "--policy", policy, "--trials", str(trials), "--seed", str(seed),
-               "--out", str(out), "--force"]
+               "--scenes", scenes, "--domains", domains, "--out", str(out), "--force"]
         subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
     return out
 
@@ -95,14 +105,14 @@ def train_command(exe: Path, args, config: Path, seed: int, run: Path) -> list[s
         if run.exists():
             sys.exit(f"ppo_recipe: {run} holds an unfinished DSAC run, which cannot resume: remove it")
         threads = ["--vector-threads", "1"] if args.parallel > 1 else []
-        return [str(exe), "train", "--algo", "dsac", "--envs", str(args.envs), "--scene", "env1,env2",
+        return [str(exe), "train", "--algo", "dsac", "--envs", str(args.envs), "--scene", args.train_scenes,
                 "--domain", "air", "--config", str(config), "--seed", str(seed), "--env-steps",
                 str(args.env_steps), "--snapshot-every", str(args.snapshot_every), *threads, "--out", str(run)]
     if (run / "checkpoint").exists():
         # A run's snapshots are a setting of each invocation, not of the run: keep taking them.
         return [str(exe), "train", "--algo", "ppo", "--resume", str(run), "--env-steps", str(args.env_steps),
                 "--snapshot-every", str(args.snapshot_every)]
-    return [str(exe), "train", "--algo", "ppo", "--scene", "env1,env2", "--domain", "air",
+    return [str(exe), "train", "--algo", "ppo", "--scene", args.train_scenes, "--domain", "air",
             "--config", str(config), "--seed", str(seed), "--env-steps", str(args.env_steps),
             "--snapshot-every", str(args.snapshot_every), "--out", str(run)]
 
@@ -166,15 +176,23 @@ def main() -> None:
     p.add_argument("--test-trials", type=int, default=100)
     p.add_argument("--no-train", action="store_true",
                    help="score the snapshots already on disk (runs stopped early), training nothing")
+    p.add_argument("--train-scenes", default="env1,env2", help="the scenes trained in (comma-separated)")
+    p.add_argument("--cells", nargs="+", default=[f"{s}:{d}" for s, d in TABLE_CELLS],
+                   help="the cells scored, as SCENE:DOMAIN (default: Table I's four)")
     p.add_argument("--exe", type=Path, default=EXE)
     p.add_argument("--out", type=Path, required=True)
     args = p.parse_args()
+    CELLS[:] = [tuple(c.split(":", 1)) for c in args.cells]
+    if any(len(c) != 2 for c in CELLS):
+        sys.exit("ppo_recipe: --cells takes SCENE:DOMAIN pairs, for example env2:water")
     if not args.exe.exists():
         sys.exit(f"ppo_recipe: no binary at {args.exe} (build it, or give --exe)")
     config = recipe_config(args)
     wall = {} if args.no_train else train_all(args.exe, args, config)
 
     val_bug2 = evaluate(args.exe, "bug2", args.val_trials, args.val_seed, args.out / "val_bug2")
+    test_bug2 = (TEST_BUG2 if CELLS == TABLE_CELLS
+                 else evaluate(args.exe, "bug2", args.test_trials, 0, args.out / "test_bug2"))
     curves, selected = [], []
     for seed in args.seeds:
         run = args.out / f"seed_{seed}" / "run"
@@ -198,7 +216,7 @@ def main() -> None:
             sys.exit(f"ppo_recipe: {run} has no snapshots (train with --snapshot-every)")
         snap, row = best
         test = evaluate(args.exe, f"{args.algo}:{snap}", args.test_trials, 0, args.out / f"seed_{seed}" / "test")
-        r, hits = ratios(test, TEST_BUG2)
+        r, hits = ratios(test, test_bug2)
         selected.append({"seed": seed, "snapshot": str(snap.relative_to(args.out)), "env_steps": row["env_steps"],
                          "loop_minutes": row["loop_minutes"], "train_wall_minutes": round(wall.get(seed, float("nan")), 1),
                          "val_score": row["score"],

@@ -1025,6 +1025,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
         target_order: TargetOrder::PursuedFirst,
         sector_scale: SectorScale::Linear,
         target_velocity: true,
+        vertical: false,
     }
     .input(&observation);
     assert_eq!(input.len(), observation.values.len());
@@ -1036,6 +1037,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
         target_order: TargetOrder::PursuedFirst,
         sector_scale: SectorScale::Sqrt,
         target_velocity: true,
+        vertical: false,
     };
     let mapped = sqrt.input(&observation);
     let start = v + n * t;
@@ -1076,9 +1078,11 @@ fn without_target_velocity_the_input_is_the_positions_only_layout() {
                 target_order: order,
                 sector_scale,
                 target_velocity: true,
+                vertical: false,
             };
             let without = NetworkInput {
                 target_velocity: false,
+                vertical: false,
                 ..with
             };
             let full = with.input(&observation);

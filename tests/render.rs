@@ -641,3 +641,50 @@ fn the_trail_is_drawn_in_the_colour_of_its_medium() {
         Err(Error::State(_))
     ));
 }
+
+/// Each crossing of the water surface on the trail is marked by a ring, the latest one larger.
+#[test]
+fn crossings_of_the_surface_are_marked_on_the_trail() {
+    let scene = env2();
+    let Some(mut r) = renderer("trail_crossings", &scene, Domain::Air, 640, 480) else {
+        return;
+    };
+    let trail_m: Vec<[f32; 3]> = (0..61)
+        .map(|k| [-3.0 + 0.1 * k as f32, -3.0, VEHICLE_Z_M])
+        .collect();
+    // Under water from point 10 to point 49: crossings between 9 and 10, and 49 and 50.
+    let trail_under_water = (0..61).map(|k| (10..50).contains(&k)).collect();
+    let f = FrameState {
+        sensor_range_m: 0.0,
+        trail_m,
+        trail_under_water,
+        ..frame(0.0, 0.0, 0.0)
+    };
+    let img = r.render(&f, CameraView::Top).expect("frame renders");
+    let at = |x: f32, dy: f32| {
+        pixel_at(
+            &r,
+            &img,
+            &f,
+            CameraView::Top,
+            Vec3::new(x, -3.0 + dy, VEHICLE_Z_M),
+        )
+    };
+    let (old, recent) = (-3.0 + 0.95, -3.0 + 4.95);
+    assert_color(
+        at(old, 0.125),
+        up(palette::CROSSING_RGB),
+        "the older crossing's ring",
+    );
+    assert_color(
+        at(recent, 0.37),
+        up(palette::CROSSING_RGB),
+        "the latest crossing's ring",
+    );
+    assert!(
+        !close(at(old, 0.37), up(palette::CROSSING_RGB), 12),
+        "the older crossing's ring is the small one"
+    );
+    // Along the trail away from the crossings, no ring.
+    assert!(!close(at(-3.0 + 3.0, 0.125), up(palette::CROSSING_RGB), 12));
+}

@@ -18,7 +18,7 @@ class Policy:
     them as ``guarded:NAME`` (under the safety guard).
 
     ``policy(obs)`` maps observations ``(n, obs_len)`` (or one ``(obs_len,)``) to normalised
-    actions ``(n, 2)`` (or ``(2,)``) in [-1, 1], the Gymnasium env's action space; it keeps one
+    actions ``(n, 2)`` (or ``(2,)``; ``(n, 3)`` in the 3-D task) in [-1, 1], the Gymnasium env's action space; it keeps one
     controller per row, so call ``reset(seed)`` at the start of episodes. The ``oracle`` reads
     the simulator's ground truth and idles on observations alone: evaluate it with
     :func:`evaluate`.
@@ -69,7 +69,7 @@ def evaluate(
     ``trials.csv``, ``summary.csv``, ``table.md`` and plots into ``out``.
 
     ``policy`` is a :class:`Policy` (run in Rust, the same numbers as the CLI) or any callable
-    from an observation batch ``(n, obs_len)`` float32 to an action batch ``(n, 2)`` in [-1, 1]
+    from an observation batch ``(n, obs_len)`` float32 to an action batch ``(n, 2)`` (``(n, 3)`` in the 3-D task) in [-1, 1]
     (an SB3 model: ``lambda obs: model.predict(obs, deterministic=True)[0]``). All trials step
     together, so the callable is called once per step with the trials still running. ``name``
     names a callable in the results. Trial k of every cell has the same seed for every policy,

@@ -45,7 +45,7 @@ class HuauvVecEnv(VecEnv):
         return obs
 
     def step_async(self, actions: np.ndarray) -> None:
-        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, 2)
+        self._actions = np.asarray(actions, dtype=np.float32).reshape(self.num_envs, self.action_space.shape[0])
 
     def step_wait(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[dict[str, Any]]]:
         obs, rewards, terminated, truncated, info = self.venv.step(self._actions)

@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
 use huauv::physics::VehicleParams;
-use huauv::render::{CameraView, Renderer, frame_from_env};
+use huauv::render::{CameraView, Renderer, Trail, frame_from_env};
 use huauv::vector::SeededEnv;
 use huauv::{Domain, MonitoringEnv, Scene, StepResult};
 
@@ -43,6 +43,9 @@ pub fn parse_camera(camera: &str) -> PyResult<CameraView> {
 struct Inner {
     env: SeededEnv,
     renderer: Option<Renderer>,
+    /// The episode's trail and steps so far, for `render`'s frames.
+    trail: Trail,
+    steps: u32,
 }
 
 /// One environment of a scene in a domain.
@@ -127,6 +130,8 @@ impl Env {
                 inner: Mutex::new(Inner {
                     env: SeededEnv::new(env),
                     renderer: None,
+                    trail: Trail::default(),
+                    steps: 0,
                 }),
             })
         })
@@ -183,6 +188,9 @@ impl Env {
     ) -> PyResult<(Bound<'py, PyArray1<f32>>, Bound<'py, PyDict>)> {
         let mut inner = self.lock();
         let obs = guarded(|| inner.env.reset(seed))?;
+        let inner = &mut *inner;
+        inner.steps = 0;
+        inner.trail.follow(inner.env.env(), 0);
         let info = info_dict(py, inner.env.env(), inner.env.episode_seed(), None)?;
         Ok((PyArray1::from_vec(py, obs.values), info))
     }
@@ -204,6 +212,9 @@ impl Env {
     )> {
         let mut inner = self.lock();
         let result = guarded(|| inner.env.step_unit(&action))?;
+        let inner = &mut *inner;
+        inner.steps += 1;
+        inner.trail.follow(inner.env.env(), inner.steps);
         let info = info_dict(py, inner.env.env(), inner.env.episode_seed(), Some(&result))?;
         Ok((
             PyArray1::from_slice(py, &result.observation.values),
@@ -253,8 +264,9 @@ impl Env {
             let inner: &mut Inner = inner;
             guarded(|| {
                 let env = inner.env.env();
-                let frame = frame_from_env(env)
+                let mut frame = frame_from_env(env)
                     .ok_or_else(|| huauv::Error::State("render called before reset".into()))?;
+                inner.trail.draw_into(&mut frame);
                 if inner
                     .renderer
                     .as_ref()

@@ -129,7 +129,7 @@ impl Policy {
 }
 
 /// A Python callable from an observation batch `(n, obs_len)` float32 to an action batch
-/// `(n, 2)` in [-1, 1]. A Python exception inside it is kept and re-raised as it was.
+/// `(n, 2)` in [-1, 1] (`(n, 3)` in the 3-D task). A Python exception inside it is kept and re-raised as it was.
 struct CallablePolicy {
     callable: Py<PyAny>,
     name: String,
@@ -154,9 +154,11 @@ impl BatchPolicy for CallablePolicy {
             let np = py.import("numpy")?;
             let actions = np.call_method1("asarray", (returned, "float32"))?;
             let shape: Vec<usize> = actions.getattr("shape")?.extract()?;
-            if shape.iter().product::<usize>() != 2 * rows || (shape.len() == 2 && shape[1] != 2) {
+            // The task's action length: 2, or 3 in the 3-D task (its climb).
+            let a = actions_unit.len() / rows.max(1);
+            if shape.iter().product::<usize>() != a * rows || (shape.len() == 2 && shape[1] != a) {
                 return Err(bad_argument(format!(
-                    "the policy returned actions of shape {shape:?} for {rows} observations; expected ({rows}, 2)"
+                    "the policy returned actions of shape {shape:?} for {rows} observations; expected ({rows}, {a})"
                 )));
             }
             let flat: Vec<f32> = actions.call_method0("ravel")?.extract()?;

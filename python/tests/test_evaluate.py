@@ -164,3 +164,21 @@ def test_a_named_policy_acts_in_the_3d_task_with_a_climb():
     assert abs(dz) > 0.01
     assert np.sign(actions[0, 2]) == np.sign(dz)
     env.close()
+
+
+def test_a_callable_evaluated_in_the_3d_task_gives_three_values_a_row(tmp_path):
+    # The 3-D task's batch takes (n, 3): speed, yaw rate, climb. A climb towards the pursued
+    # target's height (the vertical block's last three values) crosses the surface.
+    def steer_and_climb(obs):
+        rows = np.arange(len(obs))
+        pursued = obs[:, 6 : 6 + 21].reshape(len(obs), 3, 7)[:, :, 4].argmax(axis=1)
+        climb = np.clip(10.0 * obs[rows, obs.shape[1] - 3 + pursued], -1, 1)
+        return np.concatenate([steer(obs), climb[:, None]], axis=1)
+
+    small = dict(scenes=["crossing3d"], domains=["air"], trials=2, horizon=300, seed=5, progress=False)
+    result = huauv.evaluate(steer_and_climb, out=tmp_path / "c", name="climb", **small)
+    assert len(result["trials"]) == 2
+    assert all(t["crossings"] is not None for t in result["trials"])
+    assert sum(t["crossings"] for t in result["trials"]) > 0, result["trials"]
+    with pytest.raises(ValueError, match="expected \\(2, 3\\)"):
+        huauv.evaluate(steer, out=tmp_path / "x", **small)

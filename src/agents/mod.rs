@@ -49,8 +49,8 @@ pub trait BatchPolicy: Send {
     /// Name, as the results record it.
     fn name(&self) -> &str;
     /// Actions for `observations` (`rows` rows of `obs_len` values each, row-major), written
-    /// into `actions_unit` (`rows` rows of 2), normalised to [-1, 1] as in
-    /// [`Action::from_unit`].
+    /// into `actions_unit` (`rows` rows of the task's action length: 2, or 3 in the 3-D task),
+    /// normalised to [-1, 1] as in [`Action::from_unit_for`].
     fn act_batch(
         &mut self,
         observations: &[f32],
@@ -63,8 +63,8 @@ pub trait BatchPolicy: Send {
 /// trial). A failure of the batch policy idles the vehicle and is kept in `error`.
 pub struct SingleRow<'a> {
     pub policy: &'a mut dyn BatchPolicy,
-    pub v_max_m_s: f32,
-    pub w_max_rad_s: f32,
+    /// The task acted in (its bounds and its action's length).
+    pub task: &'a crate::scene::TaskConfig,
     pub error: Option<Error>,
 }
 
@@ -73,16 +73,23 @@ impl Policy for SingleRow<'_> {
         self.policy.name()
     }
     fn act(&mut self, observation: &Observation) -> Action {
-        let mut a = [0.0f32; 2];
+        let mut a = [0.0f32; 3];
+        let a = &mut a[..self.task.action_len()];
         if self.error.is_some() {
             return Action::IDLE;
         }
         match self
             .policy
-            .act_batch(&observation.values, observation.values.len(), &mut a)
+            .act_batch(&observation.values, observation.values.len(), a)
         {
             Ok(()) if a.iter().all(|v| v.is_finite()) => {
-                Action::from_unit(a, self.v_max_m_s, self.w_max_rad_s)
+                match Action::from_unit_for(a, self.task) {
+                    Ok(action) => action,
+                    Err(e) => {
+                        self.error = Some(e);
+                        Action::IDLE
+                    }
+                }
             }
             Ok(()) => {
                 self.error = Some(Error::Action(format!(

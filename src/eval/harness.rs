@@ -275,6 +275,17 @@ pub fn run_trials_batched(
         }
     }
     let obs_len = live[0].observation.len();
+    let action_len = live[0].env.action_len();
+    if let Some(t) = live.iter().find(|t| t.env.action_len() != action_len) {
+        return Err(Error::State(format!(
+            "a batched policy needs one action size in every cell: {} {} takes {}, {} {} takes {action_len}",
+            t.env.scene().name,
+            t.domain,
+            t.env.action_len(),
+            live[0].env.scene().name,
+            live[0].domain
+        )));
+    }
     if let Some(t) = live.iter().find(|t| t.observation.len() != obs_len) {
         return Err(Error::State(format!(
             "a batched policy needs one observation size in every cell: {} {} has {}, {} {} has {obs_len}",
@@ -313,10 +324,10 @@ pub fn run_trials_batched(
             observations.extend_from_slice(&t.observation);
         }
         actions.clear();
-        actions.resize(2 * running.len(), 0.0f32);
+        actions.resize(action_len * running.len(), 0.0f32);
         policy.act_batch(&observations, obs_len, &mut actions)?;
         if let Some(k) = actions.iter().position(|a| !a.is_finite()) {
-            let t = &running[k / 2];
+            let t = &running[k / action_len];
             return Err(Error::Action(format!(
                 "policy {} returned a non-finite action ({}) for trial {} of {} {}",
                 policy.name(),
@@ -329,10 +340,8 @@ pub fn run_trials_batched(
         let mut running = running;
         let per_thread = running.len().div_ceil(threads.max(1)).max(8);
         let step_all = |chunk: &mut [&mut LiveTrial], actions: &[f32]| -> Result<()> {
-            for (t, a) in chunk.iter_mut().zip(actions.chunks(2)) {
-                let task = &t.env.scene().task;
-                let action =
-                    crate::task::Action::from_unit([a[0], a[1]], task.v_max_m_s, task.w_max_rad_s);
+            for (t, a) in chunk.iter_mut().zip(actions.chunks(action_len)) {
+                let action = crate::task::Action::from_unit_for(a, &t.env.scene().task)?;
                 let result = t.env.step(action)?;
                 t.ending = super::ending_of(&result);
                 t.observation = result.observation.values;
@@ -343,7 +352,7 @@ pub fn run_trials_batched(
             use rayon::prelude::*;
             running
                 .par_chunks_mut(per_thread)
-                .zip(actions.par_chunks(2 * per_thread))
+                .zip(actions.par_chunks(action_len * per_thread))
                 .map(|(chunk, a)| step_all(chunk, a))
                 .collect()
         });

@@ -305,8 +305,7 @@ pub fn evaluate_batched(
     write_results(spec, records, out_dir, &mut |scene, domain, seed| {
         let mut single = crate::agents::SingleRow {
             policy: &mut *policy,
-            v_max_m_s: scene.task.v_max_m_s,
-            w_max_rad_s: scene.task.w_max_rad_s,
+            task: &scene.task,
             error: None,
         };
         let traced = harness::trace_trial(scene, domain, vehicle, &mut single, seed)?;

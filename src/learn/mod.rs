@@ -28,3 +28,19 @@ pub const SNAPSHOTS_DIR: &str = "snapshots";
 pub fn snapshot_dir(run: &Path, env_steps: u64) -> PathBuf {
     run.join(SNAPSHOTS_DIR).join(format!("{env_steps:012}"))
 }
+
+/// Refuses the 3-D task (a climb in the action, the vertical block in the observation) for a
+/// learner that acts in the plane only (`who`), naming the learners that take it.
+pub(crate) fn refuse_3d_task(
+    scenes: &[crate::scene::Scene],
+    who: &str,
+) -> crate::error::Result<()> {
+    match scenes.iter().find(|s| s.task.vertical) {
+        Some(scene) => Err(crate::error::Error::State(format!(
+            "{who}: scene `{}` is the 3-D task (task.vertical), which this learner does not take; \
+             train on it with PPO (`--algo ppo`) or DSAC on the vector env (`--algo dsac --envs N`)",
+            scene.name
+        ))),
+        None => Ok(()),
+    }
+}

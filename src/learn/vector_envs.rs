@@ -32,6 +32,17 @@ pub(crate) struct EnvSettings {
     pub narrow_view_fraction: f32,
 }
 
+/// What a run's observations and actions look like, whatever env they come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct EnvShape {
+    pub observation_len: usize,
+    pub n_targets: usize,
+    /// Values per unit action (3 in the 3-D task).
+    pub action_len: usize,
+    /// The observations end with the 3-D task's vertical block.
+    pub vertical: bool,
+}
+
 pub(crate) struct Envs {
     /// One vector env per scene the envs fall in, in env order.
     blocks: Vec<(VectorEnv, StepBuffers)>,
@@ -43,6 +54,10 @@ pub(crate) struct Envs {
     narrowed: Vec<bool>,
     pub(crate) observation_len: usize,
     pub(crate) n_targets: usize,
+    /// Values per env's unit action: 2, or 3 in the 3-D task (its climb rate).
+    pub(crate) action_len: usize,
+    /// The observations end with the 3-D task's vertical block.
+    pub(crate) vertical: bool,
 }
 
 /// Envs per scene of `config.envs` split evenly over `scenes`, or why they do not split.
@@ -96,6 +111,7 @@ impl Envs {
         let mut blocks = Vec::with_capacity(scenes.len());
         let mut starts = Vec::with_capacity(scenes.len());
         let mut sonar_sectors = Vec::with_capacity(scenes.len());
+        let mut verticals = Vec::with_capacity(scenes.len());
         for (k, scene) in scenes.iter().enumerate() {
             let own = (k * per_scene).max(range.start)..((k + 1) * per_scene).min(range.end);
             if own.is_empty() {
@@ -120,6 +136,7 @@ impl Envs {
             // Potential-based for this learner's discount unless the run says otherwise.
             scene.task.approach_discount = config.approach_discount.unwrap_or(config.gamma);
             sonar_sectors.push(crate::task::sonar_sectors(&scene, vehicle));
+            verticals.push(scene.task.vertical);
             let env = VectorEnv::new(
                 &scene,
                 domain,
@@ -133,7 +150,16 @@ impl Envs {
             blocks.push((env, rows));
         }
         let (observation_len, n_targets) = (blocks[0].0.observation_len(), blocks[0].0.n_targets());
+        let action_len = blocks[0].0.action_len();
+        let vertical = verticals[0];
         for (k, (env, _)) in blocks.iter().enumerate() {
+            if verticals[k] != vertical {
+                return Err(Error::State(format!(
+                    "{learner}: scene {k} {} the 3-D task and scene 0 {}; one network cannot take both",
+                    if vertical { "is not" } else { "is" },
+                    if vertical { "is" } else { "is not" },
+                )));
+            }
             if (env.observation_len(), env.n_targets()) != (observation_len, n_targets) {
                 return Err(Error::State(format!(
                     "{learner}: scene {} gives {} observation values for {} targets, scene {} {} for {}; one network cannot take both",
@@ -162,18 +188,20 @@ impl Envs {
             narrowed,
             observation_len,
             n_targets,
+            action_len,
+            vertical,
         })
     }
 
-    /// The observation length and targets' count of the run's envs, from one env per scene
-    /// (a learner that steps no envs itself sizes its networks by it), or why the scenes do
-    /// not go together.
+    /// The observation length, targets' count, action length and layout of the run's envs,
+    /// from one env per scene (a learner that steps no envs itself sizes its networks by it),
+    /// or why the scenes do not go together.
     pub(crate) fn shape(
         scenes: &[Scene],
         domain: Domain,
         vehicle: &VehicleParams,
         config: &EnvSettings,
-    ) -> Result<(usize, usize)> {
+    ) -> Result<EnvShape> {
         let per_scene = per_scene(scenes, config)?;
         let one_each = EnvSettings {
             threads: 1,
@@ -183,19 +211,44 @@ impl Envs {
         for k in 0..scenes.len() {
             let first = k * per_scene;
             let envs = Envs::block(scenes, domain, vehicle, &one_each, first..first + 1)?;
-            let this = (envs.observation_len, envs.n_targets);
+            let this = envs.shape_of();
             match shape {
                 None => shape = Some(this),
                 Some(first) if first != this => {
                     return Err(Error::State(format!(
-                        "{}: scene {k} gives {} observation values for {} targets, scene 0 {} for {}; one network cannot take both",
-                        config.learner, this.0, this.1, first.0, first.1
+                        "{}: scene {k} gives {} observation values for {} targets and {} action values, scene 0 {} for {} and {}; one network cannot take both",
+                        config.learner,
+                        this.observation_len,
+                        this.n_targets,
+                        this.action_len,
+                        first.observation_len,
+                        first.n_targets,
+                        first.action_len
                     )));
                 }
                 Some(_) => {}
             }
         }
         shape.ok_or_else(|| Error::State(format!("{}: no scene to train in", config.learner)))
+    }
+
+    /// What these envs' observations and actions look like.
+    pub(crate) fn shape_of(&self) -> EnvShape {
+        EnvShape {
+            observation_len: self.observation_len,
+            n_targets: self.n_targets,
+            action_len: self.action_len,
+            vertical: self.vertical,
+        }
+    }
+
+    /// `input` for these envs' observations (their layout: with or without the vertical
+    /// block).
+    pub(crate) fn input_for(&self, input: NetworkInput) -> NetworkInput {
+        NetworkInput {
+            vertical: self.vertical,
+            ..input
+        }
     }
 
     /// The number of envs.
@@ -224,12 +277,13 @@ impl Envs {
         Ok(())
     }
 
-    /// Steps env `i` with `actions[2i..2i + 2]` (unit actions).
+    /// Steps env `i` with `actions[a i..a (i + 1)]` (unit actions, `a` = `action_len`).
     pub(crate) fn step(&mut self, actions: &[f32]) -> Result<()> {
+        let a = self.action_len;
         for k in 0..self.blocks.len() {
             let span = self.span(k);
             let (env, rows) = &mut self.blocks[k];
-            env.step(&actions[2 * span.start..2 * span.end], rows.rows())?;
+            env.step(&actions[a * span.start..a * span.end], rows.rows())?;
         }
         Ok(())
     }
@@ -247,8 +301,10 @@ impl Envs {
             return;
         }
         let seen = &self.sonar_sectors[self.locate(i).0];
-        let start = observation.len() - seen.len();
-        for (v, &seen) in observation[start..].iter_mut().zip(seen) {
+        let end = observation.len()
+            - crate::task::Observation::vertical_len(self.n_targets, self.vertical);
+        let start = end - seen.len();
+        for (v, &seen) in observation[start..end].iter_mut().zip(seen) {
             if !seen {
                 *v = 1.0;
             }
@@ -343,5 +399,33 @@ mod tests {
         )
         .unwrap();
         assert!(none.narrowed.iter().all(|n| !n));
+    }
+
+    /// In the 3-D task the narrowed view masks the sectors and leaves the vertical block after
+    /// them; the envs say their action has three values.
+    #[test]
+    fn the_narrowed_view_of_the_3d_task_leaves_its_vertical_block() {
+        let scenes = [Scene::builtin("crossing3d").unwrap()];
+        let vehicle = VehicleParams::builtin();
+        let config = PpoConfig {
+            envs: 2,
+            narrow_view_fraction: 0.5,
+            threads: 1,
+            ..PpoConfig::default()
+        };
+        let envs = Envs::new(&scenes, Domain::Air, &vehicle, &config.env_settings()).unwrap();
+        let shape = envs.shape_of();
+        assert_eq!((shape.action_len, shape.vertical), (3, true));
+        let n = envs.observation_len;
+        let tail = crate::task::Observation::vertical_len(envs.n_targets, true);
+        let seen = crate::task::sonar_sectors(&scenes[0], &vehicle);
+        let mut view = vec![0.25f32; n];
+        envs.view(1, &mut view);
+        assert!(envs.narrowed[1]);
+        assert!(view[n - tail..].iter().all(|&v| v == 0.25));
+        let sectors = &view[n - tail - seen.len()..n - tail];
+        for (&v, &s) in sectors.iter().zip(&seen) {
+            assert_eq!(v, if s { 0.25 } else { 1.0 });
+        }
     }
 }

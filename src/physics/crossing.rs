@@ -57,6 +57,37 @@ impl HullImmersion {
         trim_m: Vec3,
         level_m: f32,
     ) -> HullImmersion {
+        // Most substeps the whole box is on one side of the surface: its half height in the
+        // scene frame says so without the columns. Clear of it by the flat columns' wetting
+        // millimetre, the columns would give exactly 0, or 1 with each column's immersed
+        // centre at its middle, whose mean lever is the trim.
+        let [hx, hy, hz] = half_m;
+        let half_height_m = (rotation * Vec3::X).z.abs() * hx
+            + (rotation * Vec3::Y).z.abs() * hy
+            + (rotation * Vec3::Z).z.abs() * hz;
+        if position.z - half_height_m >= level_m + FLAT_M {
+            return HullImmersion {
+                fraction: 0.0,
+                weighted_lever_m: Vec3::ZERO,
+            };
+        }
+        if position.z + half_height_m <= level_m - FLAT_M {
+            return HullImmersion {
+                fraction: 1.0,
+                weighted_lever_m: rotation * trim_m,
+            };
+        }
+        Self::of_columns(position, rotation, half_m, trim_m, level_m)
+    }
+
+    /// [`HullImmersion::of`] summed over the columns, whatever the box's height.
+    fn of_columns(
+        position: Vec3,
+        rotation: Quat,
+        half_m: [f32; 3],
+        trim_m: Vec3,
+        level_m: f32,
+    ) -> HullImmersion {
         let [hx, hy, hz] = half_m;
         let axis = rotation * Vec3::new(0.0, 0.0, 2.0 * hz); // bottom to top, scene frame
         let trim = rotation * trim_m;
@@ -81,11 +112,13 @@ impl HullImmersion {
     }
 }
 
+/// A column lying flat (its axis within this of level, m) wets over this height.
+const FLAT_M: f32 = 1e-3;
+
 /// The wet share of a segment `z(t) = zb + t dz`, t in [0, 1], under a surface at `level`,
 /// and the parameter t of its wet part's centre. Continuous in `zb` for any `dz`; a segment
 /// lying flat (|dz| under a millimetre) wets over that millimetre instead of at once.
 fn wet_part(zb: f32, dz: f32, level: f32) -> (f32, f32) {
-    const FLAT_M: f32 = 1e-3;
     if dz.abs() < FLAT_M {
         let share = ((level - zb) / FLAT_M + 0.5).clamp(0.0, 1.0);
         return (share, 0.5);
@@ -227,9 +260,16 @@ impl CrossingModel {
         };
         let wind = self.wind.value().extend(0.0);
         let current = self.current.value().extend(0.0);
-        hydrostatic
-            + self.air_damping.wrench(body, wind) * (1.0 - wet.fraction)
-            + self.water_damping.wrench(body, current) * wet.fraction
+        // A medium the hull is wholly out of adds exactly nothing: skip its drag.
+        match wet.fraction {
+            0.0 => hydrostatic + self.air_damping.wrench(body, wind),
+            1.0 => hydrostatic + self.water_damping.wrench(body, current),
+            f => {
+                hydrostatic
+                    + self.air_damping.wrench(body, wind) * (1.0 - f)
+                    + self.water_damping.wrench(body, current) * f
+            }
+        }
     }
 }
 
@@ -262,5 +302,43 @@ impl CrossingModel {
             rotors_wet: rotor_immersion(body, &self.rotors, self.level_m),
         };
         (self.wrench_at(body, &immersion), share)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Clear of the surface the immersion is what the columns give (0, or 1 with the trim as
+    /// the lever) at any attitude; near it, the columns themselves.
+    #[test]
+    fn a_hull_clear_of_the_surface_is_what_its_columns_give() {
+        let half = [0.3, 0.3, 0.1];
+        let trim = Vec3::new(0.0, 0.0, 0.02);
+        let mut rng = crate::rng::stream(9, "test/immersion");
+        use rand::RngExt;
+        for _ in 0..2000 {
+            let rotation = Quat::from_euler(
+                crate::math::EulerRot::ZYX,
+                rng.random_range(-3.1..3.1),
+                rng.random_range(-1.5..1.5),
+                rng.random_range(-3.1..3.1),
+            );
+            let position = Vec3::new(0.0, 0.0, rng.random_range(0.5..2.5));
+            let fast = HullImmersion::of(position, rotation, half, trim, 1.5);
+            let columns = HullImmersion::of_columns(position, rotation, half, trim, 1.5);
+            assert!(
+                (fast.fraction - columns.fraction).abs() < 1e-6,
+                "{position} {rotation}: {} against {}",
+                fast.fraction,
+                columns.fraction
+            );
+            assert!(
+                (fast.weighted_lever_m - columns.weighted_lever_m).length() < 1e-6,
+                "{position} {rotation}: {} against {}",
+                fast.weighted_lever_m,
+                columns.weighted_lever_m
+            );
+        }
     }
 }

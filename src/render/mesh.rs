@@ -55,6 +55,12 @@ const ROTOR_FRACTION: f32 = 0.36;
 const ROTOR_SEGMENTS: usize = 20;
 const ARM_HALF_WIDTH_M: f32 = 0.012;
 const TRAIL_HALF_WIDTH_M: f32 = 0.02;
+/// Each crossing of the water surface on the trail is a ring on the surface of these radii
+/// (m), the latest one the larger; the latest [`MAX_CROSSING_RINGS`] are drawn.
+const CROSSING_RING_M: [f32; 2] = [0.10, 0.15];
+const LATEST_CROSSING_RING_M: [f32; 2] = [0.32, 0.42];
+const MAX_CROSSING_RINGS: usize = 32;
+const CROSSING_RING_LIFT_M: f32 = 0.01;
 /// Arc segments of the sensor's coverage wedge, whatever its field of view.
 const WEDGE_SEGMENTS: usize = 96;
 
@@ -460,7 +466,14 @@ pub(crate) fn static_scene(scene: &Scene, domain: Domain) -> (Mesh, Mesh) {
 /// The moving parts of one frame into `mesh` (cleared first): the opaque ones (vehicle,
 /// targets) first, then the translucent ones (coverage wedge, sensing ring). Returns the
 /// number of opaque vertices.
-pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh) -> usize {
+/// The frame's geometry; `surface_z_m` is the water surface's height, where the scene has one
+/// in view (the crossing rings lie on it).
+pub(crate) fn frame_geometry(
+    frame: &FrameState,
+    domain: Domain,
+    surface_z_m: Option<f32>,
+    mesh: &mut Mesh,
+) -> usize {
     mesh.clear();
     let p = frame.vehicle_position;
     let rotation = frame.vehicle_rotation;
@@ -539,6 +552,40 @@ pub(crate) fn frame_geometry(frame: &FrameState, domain: Domain, mesh: &mut Mesh
             [a - side, b - side, b + side, a + side],
             Vec3::Z,
             rgba(rgb, 1.0),
+        );
+    }
+    // Crossing events: where the trail changes medium it passed through the surface, at the
+    // point between the two where it meets the surface (halfway without one in view).
+    let points = frame.trail_m.len().min(MAX_TRAIL_POINTS);
+    let crossings: Vec<usize> = (1..points)
+        .filter(|&k| frame.trail_under_water[k] != frame.trail_under_water[k - 1])
+        .collect();
+    let latest = crossings.last().copied();
+    for &k in crossings.iter().rev().take(MAX_CROSSING_RINGS) {
+        let (a, b) = (
+            Vec3::from(frame.trail_m[k - 1]),
+            Vec3::from(frame.trail_m[k]),
+        );
+        let at = match surface_z_m {
+            Some(z) if (b.z - a.z).abs() > 1e-6 => {
+                let s = ((z - a.z) / (b.z - a.z)).clamp(0.0, 1.0);
+                let p = a + (b - a) * s;
+                Vec3::new(p.x, p.y, z + CROSSING_RING_LIFT_M)
+            }
+            _ => 0.5 * (a + b),
+        };
+        let radii = if Some(k) == latest {
+            LATEST_CROSSING_RING_M
+        } else {
+            CROSSING_RING_M
+        };
+        mesh.annulus(
+            at,
+            Vec3::X,
+            Vec3::Y,
+            radii,
+            RING_SEGMENTS,
+            rgba(palette::CROSSING_RGB, 1.0),
         );
     }
     let opaque = mesh.len();

@@ -57,7 +57,7 @@ use crate::sensors::{LidarSpec, SonarSpec};
 use crate::task::MonitoringEnv;
 pub use mesh::HULL_FRACTION;
 use mesh::{Mesh, Vertex};
-pub use sequence::{CapturedFrame, FrameSequence};
+pub use sequence::{CapturedFrame, FrameSequence, TRAIL_EVERY_STEPS, Trail};
 
 const RENDER_WGSL: &str = include_str!("../../shaders/render.wgsl");
 
@@ -106,6 +106,8 @@ pub mod palette {
     /// The trail: in air, and under the water surface.
     pub const TRAIL_AIR_RGB: [f32; 3] = [0.55, 0.25, 0.90];
     pub const TRAIL_WATER_RGB: [f32; 3] = [0.12, 0.47, 0.86];
+    /// The rings where the trail crossed the water surface (foam white).
+    pub const CROSSING_RGB: [f32; 3] = [0.96, 0.98, 1.00];
     /// The multirotor's arms and rotor discs.
     pub const ARM_RGB: [f32; 3] = [0.33, 0.34, 0.38];
     pub const ROTOR_RGB: [f32; 3] = [0.20, 0.21, 0.24];
@@ -386,7 +388,8 @@ fn largest_frame() -> FrameState {
         trail_m: (0..MAX_TRAIL_POINTS)
             .map(|k| [0.01 * k as f32, 0.0, 1.0])
             .collect(),
-        trail_under_water: vec![false; MAX_TRAIL_POINTS],
+        // A crossing at every point: the most crossing rings a frame draws.
+        trail_under_water: (0..MAX_TRAIL_POINTS).map(|k| k % 2 == 1).collect(),
     }
 }
 
@@ -633,7 +636,12 @@ impl Renderer {
         });
 
         let mut staging = Mesh::default();
-        mesh::frame_geometry(&largest_frame(), domain, &mut staging);
+        mesh::frame_geometry(
+            &largest_frame(),
+            domain,
+            scene.water_surface_m(domain),
+            &mut staging,
+        );
         let dynamic_capacity = staging.len();
         let dynamic_vertices = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("huauv renderer frame"),
@@ -816,7 +824,12 @@ impl Renderer {
 
         let mut frame = frame.clone();
         frame.vehicle_rotation = frame.vehicle_rotation.normalize();
-        let opaque = mesh::frame_geometry(&frame, self.domain, &mut self.staging);
+        let opaque = mesh::frame_geometry(
+            &frame,
+            self.domain,
+            self.water_surface_z_m,
+            &mut self.staging,
+        );
         let total = self.staging.len();
         if total > self.dynamic_capacity {
             // frame_geometry draws at most the largest frame's vertices; this is a bug guard.

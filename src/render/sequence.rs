@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use super::{CameraView, MAX_TRAIL_POINTS, Renderer, encode_png, frame_from_env};
+use super::{CameraView, FrameState, MAX_TRAIL_POINTS, Renderer, encode_png, frame_from_env};
 use crate::error::{Error, Result};
 use crate::scene::Domain;
 use crate::task::MonitoringEnv;
@@ -24,13 +24,45 @@ pub struct FrameSequence {
     /// Folder of the PNG files; `None` keeps frames in memory only (for Rerun).
     dir: Option<PathBuf>,
     written: usize,
-    /// The episode's trail so far (a point every [`TRAIL_EVERY_STEPS`] steps, the last
-    /// [`MAX_TRAIL_POINTS`]) and, per point, whether it was under the water surface.
-    trail: std::collections::VecDeque<([f32; 3], bool)>,
+    trail: Trail,
 }
 
 /// A trail point every this many control steps (as the recordings keep it).
 pub const TRAIL_EVERY_STEPS: u32 = 5;
+
+/// An episode's trail as frames draw it: a point every [`TRAIL_EVERY_STEPS`] steps, the last
+/// [`MAX_TRAIL_POINTS`], each with whether it was under the water surface.
+#[derive(Clone, Debug, Default)]
+pub struct Trail {
+    points: std::collections::VecDeque<([f32; 3], bool)>,
+}
+
+impl Trail {
+    /// Follows the episode: call at the reset (`step` 0, which clears it) and after every
+    /// step.
+    pub fn follow(&mut self, env: &MonitoringEnv, step: u32) {
+        if step == 0 {
+            self.points.clear();
+        }
+        let Some(world) = env.world() else {
+            return;
+        };
+        if step.is_multiple_of(TRAIL_EVERY_STEPS) {
+            let p = world.body_state().position;
+            let under = env.scene().medium_at(env.domain(), p.z) == Domain::Water;
+            if self.points.len() == MAX_TRAIL_POINTS {
+                self.points.pop_front();
+            }
+            self.points.push_back((p.to_array(), under));
+        }
+    }
+
+    /// Puts the trail into `frame`.
+    pub fn draw_into(&self, frame: &mut FrameState) {
+        frame.trail_m = self.points.iter().map(|(p, _)| *p).collect();
+        frame.trail_under_water = self.points.iter().map(|(_, u)| *u).collect();
+    }
+}
 
 impl CameraView {
     /// The view's name in file names and entity paths.
@@ -84,7 +116,7 @@ impl FrameSequence {
             every,
             dir,
             written: 0,
-            trail: std::collections::VecDeque::with_capacity(MAX_TRAIL_POINTS),
+            trail: Trail::default(),
         })
     }
 
@@ -105,20 +137,7 @@ impl FrameSequence {
     /// Follows the episode for the trail: call at the reset (`step` 0, which clears it) and
     /// after every step.
     pub fn follow(&mut self, env: &MonitoringEnv, step: u32) {
-        if step == 0 {
-            self.trail.clear();
-        }
-        let Some(world) = env.world() else {
-            return;
-        };
-        if step.is_multiple_of(TRAIL_EVERY_STEPS) {
-            let p = world.body_state().position;
-            let under = env.scene().medium_at(env.domain(), p.z) == Domain::Water;
-            if self.trail.len() == MAX_TRAIL_POINTS {
-                self.trail.pop_front();
-            }
-            self.trail.push_back((p.to_array(), under));
-        }
+        self.trail.follow(env, step);
     }
 
     /// Renders `env` now with every camera (with the trail [`FrameSequence::follow`] kept),
@@ -127,8 +146,7 @@ impl FrameSequence {
         let Some(mut frame) = frame_from_env(env) else {
             return Ok(Vec::new());
         };
-        frame.trail_m = self.trail.iter().map(|(p, _)| *p).collect();
-        frame.trail_under_water = self.trail.iter().map(|(_, u)| *u).collect();
+        self.trail.draw_into(&mut frame);
         let mut out = Vec::with_capacity(self.views.len());
         for &view in &self.views {
             let image = self.renderer.render(&frame, view)?;

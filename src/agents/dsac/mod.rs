@@ -129,6 +129,10 @@ pub struct NetworkInput {
     /// Keep each target's velocity (the last two values of its block); off, they are dropped
     /// and the networks see the paper's positions-only input.
     pub target_velocity: bool,
+    /// The observations end with the 3-D task's vertical block (a fact of the task, not a
+    /// setting: [`NetworkInput::for_task`] sets it). It passes through unchanged but for its
+    /// targets' heights, which follow their blocks' order.
+    pub vertical: bool,
 }
 
 impl Default for NetworkInput {
@@ -146,7 +150,21 @@ impl NetworkInput {
             target_order: config.target_order,
             sector_scale: config.sector_scale,
             target_velocity: config.target_velocity,
+            vertical: false,
         }
+    }
+
+    /// This mapping for the observations of `task` (with its vertical block in the 3-D task).
+    pub fn for_task(self, task: &crate::scene::TaskConfig) -> NetworkInput {
+        NetworkInput {
+            vertical: task.vertical,
+            ..self
+        }
+    }
+
+    /// Values at the end of the input that are not range sectors (the vertical block).
+    fn tail_len(self, n_targets: usize) -> usize {
+        Observation::vertical_len(n_targets, self.vertical)
     }
 
     /// The length of the networks' input for an observation of `observation_len` values and
@@ -206,7 +224,9 @@ impl NetworkInput {
                 values[t + 6] = -values[t + 6];
             }
         }
-        values[start + n_targets * block..].reverse();
+        let tail = self.tail_len(n_targets);
+        let end = values.len() - tail;
+        values[start + n_targets * block..end].reverse();
     }
 
     /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets (no
@@ -216,7 +236,8 @@ impl NetworkInput {
         if values.len() < start + n_targets * block {
             return; // not an observation of this layout; the policy's check refuses it
         }
-        self.target_order.apply(values, n_targets);
+        let heights = self.vertical.then(|| values.len() - n_targets);
+        self.target_order.reorder(values, n_targets, heights);
         let mut block_out = block;
         if !self.target_velocity {
             for i in 0..n_targets {
@@ -231,7 +252,8 @@ impl NetworkInput {
             block_out = TARGET_LEN_NO_VELOCITY;
         }
         if self.sector_scale == SectorScale::Sqrt {
-            for v in values.iter_mut().skip(start + n_targets * block_out) {
+            let end = values.len() - self.tail_len(n_targets);
+            for v in &mut values[start + n_targets * block_out..end] {
                 *v = v.max(0.0).sqrt();
             }
         }
@@ -266,15 +288,23 @@ impl TargetOrder {
     /// Reorders the targets' blocks of a flat observation of `n_targets` targets in place (the
     /// same length; only the blocks of [`Observation::TARGET_LEN`] values move).
     pub fn apply(self, values: &mut [f32], n_targets: usize) {
+        self.reorder(values, n_targets, None);
+    }
+
+    /// [`TargetOrder::apply`], moving each target's relative height at `heights_at + i` (the
+    /// 3-D task's vertical block) with its block.
+    fn reorder(self, values: &mut [f32], n_targets: usize, heights_at: Option<usize>) {
         if self == TargetOrder::Given || n_targets < 2 {
             return;
         }
         let (start, block) = (Observation::VEHICLE_LEN, Observation::TARGET_LEN);
         let end = start + n_targets * block;
-        if values.len() < end {
+        if values.len() < end || heights_at.is_some_and(|h| h < end || h + n_targets > values.len())
+        {
             return; // not an observation of this layout; the policy's check refuses it
         }
-        let targets = &mut values[start..end];
+        let (head, heights) = values.split_at_mut(heights_at.unwrap_or(end));
+        let targets = &mut head[start..end];
         // The pursued flag first, then sigma, both falling. An insertion sort on the blocks in
         // place: stable (ties keep index order) and free of allocation on the step path.
         let key = |t: &[f32], k: usize| (t[k * block + 4], t[k * block + 3]);
@@ -285,6 +315,9 @@ impl TargetOrder {
             while j > 0 && before(key(targets, j), key(targets, j - 1)) {
                 let (head, tail) = targets.split_at_mut(j * block);
                 head[(j - 1) * block..].swap_with_slice(&mut tail[..block]);
+                if heights_at.is_some() {
+                    heights.swap(j - 1, j);
+                }
                 j -= 1;
             }
         }
@@ -299,6 +332,8 @@ pub struct DsacPolicy {
     input: NetworkInput,
     v_max_m_s: f32,
     w_max_rad_s: f32,
+    /// The climb set-point's bound (m/s) in the 3-D task, for an actor with a third output.
+    climb_max_m_s: f32,
     name: String,
     /// Sampled actions `tanh(mu + sigma eps)` (the policy as trained) instead of the
     /// deterministic `tanh(mu)`; the noise stream is reseeded from every episode's seed.
@@ -321,13 +356,14 @@ impl DsacPolicy {
     ) -> Self {
         DsacPolicy {
             actor,
-            input,
+            input: input.for_task(task),
             sampled: None,
             trained_guarded: false,
             base: None,
             memory: None,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
+            climb_max_m_s: task.climb_bound_m_s(),
             name,
         }
     }
@@ -507,8 +543,28 @@ impl Policy for DsacPolicy {
         if let Some(memory) = self.memory.as_mut() {
             memory.fit(scene);
         }
+        let task = &scene.task;
+        if self.actor.action_dim != task.action_len() {
+            return Err(Error::State(format!(
+                "policy {}: its actor gives {} action values, scene `{}` takes {} (the {} task)",
+                self.name,
+                self.actor.action_dim,
+                scene.name,
+                task.action_len(),
+                if task.vertical { "3-D" } else { "2-D" }
+            )));
+        }
+        if task.vertical && (self.base.is_some() || self.memory.is_some()) {
+            return Err(Error::State(format!(
+                "policy {}: a residual actor or one with a range memory acts in the 2-D task                  only; scene `{}` is the 3-D task",
+                self.name, scene.name
+            )));
+        }
+        self.input = self.input.for_task(task);
+        self.climb_max_m_s = task.climb_bound_m_s();
+        (self.v_max_m_s, self.w_max_rad_s) = (task.v_max_m_s, task.w_max_rad_s);
         let n_targets = scene.targets.count;
-        let observation_len = Observation::len_for(n_targets, scene.task.range_sectors);
+        let observation_len = Observation::len_for_task(n_targets, task);
         let input_len = self.input.input_len(observation_len, n_targets);
         if input_len != self.actor.obs_dim() {
             return Err(Error::State(format!(
@@ -544,7 +600,11 @@ impl Policy for DsacPolicy {
         if let Some(base) = self.base.as_mut() {
             unit = ResidualBase::compose(base.base_unit(observation), unit);
         }
-        Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s)
+        let mut action = Action::from_unit(unit, self.v_max_m_s, self.w_max_rad_s);
+        if let Some(&climb) = a.get(2) {
+            action.climb_m_s = climb.clamp(-1.0, 1.0) * self.climb_max_m_s;
+        }
+        action
     }
 }
 
@@ -624,5 +684,67 @@ pub(crate) mod tests {
             obs = result.observation;
         }
         assert!(turned > 10, "pursuit turned on only {turned} steps");
+    }
+
+    /// In the 3-D task the vertical block passes through the mapping: the targets' relative
+    /// heights follow their blocks' order, and neither the square-root scale nor the mirror
+    /// image touches the block.
+    #[test]
+    fn the_vertical_block_follows_the_targets_and_is_left_out_of_the_sectors() {
+        let scene = Scene::builtin("crossing3d").unwrap();
+        let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, VehicleParams::builtin());
+        let n = scene.targets.count;
+        let mut obs = env.reset(4);
+        // Make target 2 the pursued one so the order moves it first.
+        for _ in 0..3 {
+            obs = env.step(Action::IDLE).unwrap().observation;
+        }
+        let mut values = obs.values.clone();
+        let (start, block) = (Observation::VEHICLE_LEN, Observation::TARGET_LEN);
+        for i in 0..n {
+            values[start + i * block + 4] = (i == 2) as u8 as f32; // pursued
+            values[start + i * block + 3] = 0.1 * i as f32; // sigma
+        }
+        let heights_at = values.len() - n;
+        for i in 0..n {
+            values[heights_at + i] = 0.5 + i as f32; // target i's height
+        }
+        let vertical_before = values[values.len() - Observation::vertical_len(n, true)..].to_vec();
+        let input = NetworkInput {
+            target_order: TargetOrder::PursuedFirst,
+            sector_scale: SectorScale::Sqrt,
+            target_velocity: true,
+            vertical: false,
+        }
+        .for_task(&scene.task);
+        assert!(input.vertical);
+        let mut mapped = values.clone();
+        input.apply(&mut mapped, n);
+        assert_eq!(mapped.len(), values.len());
+        // Pursued (2) first, then by falling sigma: 1, 0; the heights in the same order.
+        let order: Vec<usize> = (0..n)
+            .map(|k| (mapped[start + k * block + 3] / 0.1).round() as usize)
+            .collect();
+        assert_eq!(order, [2, 1, 0]);
+        let tail = &mapped[mapped.len() - Observation::vertical_len(n, true)..];
+        assert_eq!(
+            &tail[..Observation::VERTICAL_VEHICLE_LEN],
+            &vertical_before[..4]
+        );
+        assert_eq!(&tail[4..], &[2.5, 1.5, 0.5]);
+        // The sectors alone take the square root.
+        let sectors = start + n * block..mapped.len() - tail.len();
+        for k in sectors.clone() {
+            assert_eq!(mapped[k], values[k].max(0.0).sqrt(), "value {k}");
+        }
+        // The mirror image reverses the sectors and leaves the vertical block.
+        let mut mirrored = mapped.clone();
+        input.mirror(&mut mirrored, n);
+        let reversed: Vec<f32> = mapped[sectors.clone()].iter().rev().copied().collect();
+        assert_eq!(&mirrored[sectors], &reversed[..]);
+        assert_eq!(
+            &mirrored[mirrored.len() - tail.len()..],
+            &mapped[mapped.len() - tail.len()..]
+        );
     }
 }

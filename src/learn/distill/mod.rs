@@ -130,6 +130,7 @@ pub fn run(
     for scene in &mut scenes {
         scene.task.horizon_steps = cfg.episode_steps;
     }
+    crate::learn::refuse_3d_task(&scenes, "distill")?;
     let out = &options.out;
     if out.join("rounds.csv").exists() {
         return Err(Error::State(format!(

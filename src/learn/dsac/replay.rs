@@ -26,6 +26,8 @@ pub struct Transition {
 pub struct ReplayBuffer {
     capacity: usize,
     obs_dim: usize,
+    /// Values per action: 2, or 3 in the 3-D task.
+    action_dim: usize,
     obs: Vec<f32>,
     next_obs: Vec<f32>,
     action: Vec<f32>,
@@ -45,9 +47,15 @@ pub struct ReplayBuffer {
 impl ReplayBuffer {
     /// Memory grows as transitions arrive, up to `capacity` of them.
     pub fn new(capacity: usize, obs_dim: usize) -> Self {
+        ReplayBuffer::with_action_dim(capacity, obs_dim, 2)
+    }
+
+    /// [`ReplayBuffer::new`] for actions of `action_dim` values (3 in the 3-D task).
+    pub fn with_action_dim(capacity: usize, obs_dim: usize, action_dim: usize) -> Self {
         ReplayBuffer {
             capacity: capacity.max(1),
             obs_dim,
+            action_dim,
             obs: Vec::new(),
             next_obs: Vec::new(),
             action: Vec::new(),
@@ -77,7 +85,7 @@ impl ReplayBuffer {
     pub fn push(&mut self, t: &Transition) {
         self.push_row(
             &t.obs,
-            t.action,
+            &t.action,
             t.reward,
             &t.next_obs,
             t.done,
@@ -86,22 +94,23 @@ impl ReplayBuffer {
     }
 
     /// [`Self::push`] from borrowed parts (a vector env's rows, without a `Transition` per
-    /// step).
+    /// step); `action` holds the buffer's `action_dim` values.
     pub fn push_row(
         &mut self,
         obs: &[f32],
-        action: [f32; 2],
+        action: &[f32],
         reward: f32,
         next_obs: &[f32],
         done: bool,
         guard_command: Option<[f32; 2]>,
     ) {
         debug_assert_eq!(obs.len(), self.obs_dim);
-        let d = self.obs_dim;
+        debug_assert_eq!(action.len(), self.action_dim);
+        let (d, a) = (self.obs_dim, self.action_dim);
         if self.len < self.capacity {
             self.obs.extend_from_slice(obs);
             self.next_obs.extend_from_slice(next_obs);
-            self.action.extend_from_slice(&action);
+            self.action.extend_from_slice(action);
             self.reward.push(reward);
             self.done.push(done as u8 as f32);
             self.guard_acted.push(guard_command.is_some() as u8 as f32);
@@ -112,7 +121,7 @@ impl ReplayBuffer {
             let i = self.head;
             self.obs[i * d..(i + 1) * d].copy_from_slice(obs);
             self.next_obs[i * d..(i + 1) * d].copy_from_slice(next_obs);
-            self.action[i * 2..(i + 1) * 2].copy_from_slice(&action);
+            self.action[i * a..(i + 1) * a].copy_from_slice(action);
             self.reward[i] = reward;
             self.done[i] = done as u8 as f32;
             self.guard_acted[i] = guard_command.is_some() as u8 as f32;
@@ -125,10 +134,10 @@ impl ReplayBuffer {
 
     /// `size` transitions drawn uniformly with replacement.
     pub fn sample(&self, size: usize, rng: &mut SimRng) -> Batch {
-        let d = self.obs_dim;
+        let (d, a) = (self.obs_dim, self.action_dim);
         let mut b = Batch {
             obs: Vec::with_capacity(size * d),
-            action: Vec::with_capacity(size * 2),
+            action: Vec::with_capacity(size * a),
             reward: Vec::with_capacity(size),
             next_obs: Vec::with_capacity(size * d),
             done: Vec::with_capacity(size),
@@ -143,7 +152,7 @@ impl ReplayBuffer {
             b.obs.extend_from_slice(&self.obs[i * d..(i + 1) * d]);
             b.next_obs
                 .extend_from_slice(&self.next_obs[i * d..(i + 1) * d]);
-            b.action.extend_from_slice(&self.action[i * 2..(i + 1) * 2]);
+            b.action.extend_from_slice(&self.action[i * a..(i + 1) * a]);
             b.reward.push(self.reward[i]);
             b.done.push(self.done[i]);
             b.guard_acted.push(self.guard_acted[i]);
@@ -158,10 +167,12 @@ impl ReplayBuffer {
 const REPLAY_MAGIC: &[u8; 8] = b"HUAUVRB2";
 /// A buffer saved before the guard's commands were kept (read with none).
 const REPLAY_MAGIC_V1: &[u8; 8] = b"HUAUVRB1";
+/// A buffer of actions other than 2 values long: the header ends with `action_dim`.
+const REPLAY_MAGIC_V3: &[u8; 8] = b"HUAUVRB3";
 
 impl ReplayBuffer {
-    /// The buffer as bytes: a header (magic, capacity, obs_dim, len, head, pushed as u64 LE),
-    /// then the stored observations, next observations, actions, rewards, done flags, the
+    /// The buffer as bytes: a header (magic, capacity, obs_dim, len, head, pushed as u64 LE,
+    /// then action_dim where it is not 2, under its own magic), then the stored observations, next observations, actions, rewards, done flags, the
     /// guard's flags and its commands as f32 LE. A run resumed from it samples the same transitions it would
     /// have sampled.
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -170,8 +181,9 @@ impl ReplayBuffer {
             + self.action.len()
             + 3 * self.len
             + self.guard_command.len();
-        let mut out = Vec::with_capacity(8 + 5 * 8 + 4 * floats);
-        out.extend_from_slice(REPLAY_MAGIC);
+        let mut out = Vec::with_capacity(8 + 6 * 8 + 4 * floats);
+        let two = self.action_dim == 2;
+        out.extend_from_slice(if two { REPLAY_MAGIC } else { REPLAY_MAGIC_V3 });
         for v in [
             self.capacity as u64,
             self.obs_dim as u64,
@@ -180,6 +192,9 @@ impl ReplayBuffer {
             self.pushed,
         ] {
             out.extend_from_slice(&v.to_le_bytes());
+        }
+        if !two {
+            out.extend_from_slice(&(self.action_dim as u64).to_le_bytes());
         }
         for part in [
             &self.obs,
@@ -199,23 +214,32 @@ impl ReplayBuffer {
 
     /// Reads [`ReplayBuffer::to_bytes`]; the error says what does not fit.
     pub fn from_bytes(bytes: &[u8]) -> std::result::Result<ReplayBuffer, String> {
-        let header = 8 + 5 * 8;
-        if bytes.len() < header || (&bytes[..8] != REPLAY_MAGIC && &bytes[..8] != REPLAY_MAGIC_V1) {
+        let magic = bytes.get(..8).unwrap_or_default();
+        let v3 = magic == REPLAY_MAGIC_V3;
+        let header = 8 + if v3 { 6 } else { 5 } * 8;
+        if bytes.len() < header || (magic != REPLAY_MAGIC && magic != REPLAY_MAGIC_V1 && !v3) {
             return Err("not a replay buffer (bad magic or too short)".into());
         }
-        let with_guard = &bytes[..8] == REPLAY_MAGIC;
+        let with_guard = magic != REPLAY_MAGIC_V1;
         let word = |i: usize| {
             let at = 8 + 8 * i;
             u64::from_le_bytes(bytes[at..at + 8].try_into().expect("8 bytes"))
         };
         let (capacity, obs_dim, len, head, pushed) = (word(0), word(1), word(2), word(3), word(4));
-        if capacity == 0 || len > capacity || head >= capacity || pushed < len || obs_dim == 0 {
+        let action_dim = if v3 { word(5) } else { 2 };
+        if capacity == 0
+            || len > capacity
+            || head >= capacity
+            || pushed < len
+            || obs_dim == 0
+            || !(1..=8).contains(&action_dim)
+        {
             return Err(format!(
-                "inconsistent header: capacity {capacity}, obs_dim {obs_dim}, len {len}, head {head}, pushed {pushed}"
+                "inconsistent header: capacity {capacity}, obs_dim {obs_dim}, len {len}, head {head}, pushed {pushed}, action_dim {action_dim}"
             ));
         }
-        let (len_u, d) = (len as usize, obs_dim as usize);
-        let per_transition = 2 * d + 4 + if with_guard { 3 } else { 0 };
+        let (len_u, d, a) = (len as usize, obs_dim as usize, action_dim as usize);
+        let per_transition = 2 * d + a + 2 + if with_guard { 3 } else { 0 };
         let floats = len_u
             .checked_mul(per_transition)
             .ok_or("the header's sizes overflow")?;
@@ -238,9 +262,10 @@ impl ReplayBuffer {
         Ok(ReplayBuffer {
             capacity: capacity as usize,
             obs_dim: d,
+            action_dim: a,
             obs: read(len_u * d),
             next_obs: read(len_u * d),
-            action: read(len_u * 2),
+            action: read(len_u * a),
             reward: read(len_u),
             done: read(len_u),
             guard_acted: if with_guard {

@@ -265,11 +265,11 @@ pub fn train(
         },
     )?;
     let n = options.envs;
-    let input = NetworkInput::of(&cfg);
-    let (obs_len, targets) = (envs.observation_len, envs.n_targets);
+    let input = envs.input_for(NetworkInput::of(&cfg));
+    let (obs_len, targets, a) = (envs.observation_len, envs.n_targets, envs.action_len);
     let d = input.input_len(obs_len, targets);
-    let mut learner = Learner::new(cfg.clone(), d, 2);
-    let mut replay = ReplayBuffer::new(cfg.replay_capacity, d);
+    let mut learner = Learner::new(cfg.clone(), d, a);
+    let mut replay = ReplayBuffer::with_action_dim(cfg.replay_capacity, d, a);
     let seeds: Vec<Option<u64>> = (0..n)
         .map(|i| {
             Some(crate::rng::mix64(
@@ -310,7 +310,7 @@ pub fn train(
     envs.current_inputs(&input, &mut current);
     let mut next = Vec::with_capacity(n * d);
     let mut finals = Vec::with_capacity(d);
-    let mut actions = vec![0.0f32; 2 * n];
+    let mut actions = vec![0.0f32; a * n];
     let mut records = Vec::new();
     for iteration in 0..iterations {
         let mut record = IterationRecord {
@@ -330,7 +330,7 @@ pub fn train(
                 let obs = Tensor::<2>::from_data(TensorData::new(current.clone(), [n, d]), &plain);
                 let (mean, log_std) = actor.forward(obs);
                 let (mean, log_std) = (to_vec(mean)?, to_vec(log_std)?);
-                for k in 0..2 * n {
+                for k in 0..a * n {
                     let eps: f32 = noise.sample(StandardNormal);
                     actions[k] = (mean[k] + log_std[k].exp() * eps).tanh();
                 }
@@ -377,7 +377,7 @@ pub fn train(
                 }
                 replay.push_row(
                     &current[i * d..(i + 1) * d],
-                    [actions[2 * i], actions[2 * i + 1]],
+                    &actions[a * i..a * (i + 1)],
                     reward,
                     next_obs,
                     done,
@@ -400,8 +400,8 @@ pub fn train(
                 while progress.updates < due {
                     let mut rng = update_stream(cfg.seed, progress.updates);
                     let batch = replay.sample(cfg.batch_size, &mut rng);
-                    let eps_next = normals(&mut rng, cfg.batch_size * 2);
-                    let eps_pi = normals(&mut rng, cfg.batch_size * 2);
+                    let eps_next = normals(&mut rng, cfg.batch_size * a);
+                    let eps_pi = normals(&mut rng, cfg.batch_size * a);
                     last_stats = learner.update(&batch, &eps_next, &eps_pi);
                     progress.updates = learner.updates;
                     if !last_stats.critic_loss.is_finite() || !last_stats.actor_loss.is_finite() {

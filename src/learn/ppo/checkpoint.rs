@@ -104,7 +104,7 @@ pub(super) fn save(
             format_version: FORMAT_VERSION,
             config: policy_settings(&learner.config),
             obs_dim: learner.obs_dim,
-            action_dim: 2,
+            action_dim: learner.action_dim,
             files,
             notes: notes.to_string(),
             algo: ALGO.into(),
@@ -140,7 +140,13 @@ pub(super) fn load(dir: &Path) -> Result<(PpoLearner, PpoProgress, RewardScale, 
             ),
         ));
     }
-    let mut learner = PpoLearner::new(state.ppo.clone(), state.obs_dim);
+    if !(2..=3).contains(&state.action_dim) {
+        return Err(corrupt(
+            &origin,
+            format!("action_dim {} is not 2 or 3", state.action_dim),
+        ));
+    }
+    let mut learner = PpoLearner::new(state.ppo.clone(), state.obs_dim, state.action_dim);
     let bytes = take(&mut contents, "actor.bpk", dir)?;
     load_network(&mut learner.actor, bytes, &dir.join("actor.bpk"))?;
     let bytes = take(&mut contents, "critic.bpk", dir)?;

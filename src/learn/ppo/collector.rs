@@ -120,20 +120,24 @@ pub struct CollectedRollout {
 pub struct ActingWeights {
     pub iteration: u64,
     pub obs_dim: usize,
+    /// Values per action (3 in the 3-D task).
+    pub action_dim: usize,
     pub hidden: usize,
     /// Burn's records of the actor and the critic.
     pub actor: Vec<u8>,
     pub critic: Vec<u8>,
 }
 
-const WEIGHTS_MAGIC: &[u8; 8] = b"HUPPOW01";
-const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR01";
+// 02: with the action's length (the 3-D task's climb).
+const WEIGHTS_MAGIC: &[u8; 8] = b"HUPPOW02";
+const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR02";
 
 impl ActingWeights {
     pub(super) fn of(learner: &super::PpoLearner, iteration: u64) -> Result<ActingWeights> {
         Ok(ActingWeights {
             iteration,
             obs_dim: learner.obs_dim,
+            action_dim: learner.action_dim,
             hidden: learner.config.hidden,
             actor: network_bytes(&learner.actor, "the actor")?,
             critic: network_bytes(&learner.critic, "the critic")?,
@@ -147,6 +151,7 @@ impl ActingWeights {
         w.0.extend_from_slice(WEIGHTS_MAGIC);
         w.u64(self.iteration);
         w.u64(self.obs_dim as u64);
+        w.u64(self.action_dim as u64);
         w.u64(self.hidden as u64);
         w.blob(&self.actor);
         w.blob(&self.critic);
@@ -158,18 +163,22 @@ impl ActingWeights {
         let weights = ActingWeights {
             iteration: r.u64()?,
             obs_dim: r.u64()? as usize,
+            action_dim: r.u64()? as usize,
             hidden: r.u64()? as usize,
             actor: r.blob()?.to_vec(),
             critic: r.blob()?.to_vec(),
         };
         r.end()?;
+        if !(2..=3).contains(&weights.action_dim) {
+            return Err(r.bad("its action length is not 2 or 3"));
+        }
         Ok(weights)
     }
 
     /// The networks to act with, on the plain device.
     pub fn nets(&self) -> Result<ActerNets> {
         let device = Device::flex();
-        let mut actor = Actor::new(self.obs_dim, self.hidden, 2, &device);
+        let mut actor = Actor::new(self.obs_dim, self.hidden, self.action_dim, &device);
         let mut critic = ValueNet::new(self.obs_dim, self.hidden, &device);
         let at = std::path::Path::new("PPO weights");
         crate::agents::dsac::policy_file::load_network(
@@ -200,6 +209,8 @@ pub struct PpoCollector {
     rollout_steps: usize,
     input: NetworkInput,
     obs_dim: usize,
+    /// Values per action (3 in the 3-D task).
+    action_len: usize,
     noise: SimRng,
     current: Vec<f32>,
     actions: Vec<f32>,
@@ -216,8 +227,9 @@ impl PpoCollector {
             &cfg.env_settings(),
             spec.range(),
         )?;
-        let input = NetworkInput::of(&policy_settings(cfg));
+        let input = envs.input_for(NetworkInput::of(&policy_settings(cfg)));
         let obs_dim = input.input_len(envs.observation_len, envs.n_targets);
+        let action_len = envs.action_len;
         // Every env's first episode from the seed, its index in the run and the iteration
         // the run starts at: a resumed run is reproducible from its checkpoint.
         let key = stream_key(cfg.seed, spec.start_iteration);
@@ -235,9 +247,10 @@ impl PpoCollector {
             rollout_steps: cfg.rollout_steps,
             input,
             obs_dim,
+            action_len,
             noise: crate::rng::stream(key, "ppo/actions"),
             current,
-            actions: vec![0.0; 2 * spec.envs],
+            actions: vec![0.0; action_len * spec.envs],
         })
     }
 
@@ -250,8 +263,8 @@ impl PpoCollector {
     /// iteration `actor_iteration`.
     pub fn collect(&mut self, nets: &ActerNets, actor_iteration: u64) -> Result<CollectedRollout> {
         let n = self.envs.len();
-        let d = self.obs_dim;
-        let own = 2 * self.first_env..2 * (self.first_env + n);
+        let (d, a) = (self.obs_dim, self.action_len);
+        let own = a * self.first_env..a * (self.first_env + n);
         let mut out = CollectedRollout {
             first_env: self.first_env,
             actor_iteration,
@@ -259,7 +272,7 @@ impl PpoCollector {
         };
         let rollout = &mut out.rollout;
         rollout.clear(n);
-        let mut eps = vec![0.0f32; 2 * self.run_envs];
+        let mut eps = vec![0.0f32; a * self.run_envs];
         for step in 0..self.rollout_steps {
             let clock = Instant::now();
             let acted = nets.act(&self.current, n);
@@ -267,19 +280,17 @@ impl PpoCollector {
                 *e = self.noise.sample(StandardNormal);
             }
             let own_eps = &eps[own.clone()];
+            let mut pre = [0.0f32; 3];
             for i in 0..n {
-                let mut pre = [0.0f32; 2];
-                for k in 0..2 {
+                let row = i * a..(i + 1) * a;
+                for k in 0..a {
                     pre[k] =
-                        acted.mean[i * 2 + k] + acted.log_std[i * 2 + k].exp() * own_eps[i * 2 + k];
-                    self.actions[i * 2 + k] = pre[k].tanh();
+                        acted.mean[i * a + k] + acted.log_std[i * a + k].exp() * own_eps[i * a + k];
+                    self.actions[i * a + k] = pre[k].tanh();
                 }
-                let lp = log_prob_of(
-                    &acted.mean[i * 2..i * 2 + 2],
-                    &acted.log_std[i * 2..i * 2 + 2],
-                    &pre,
-                );
-                rollout.pre_tanh.extend_from_slice(&pre);
+                let pre = &pre[..a];
+                let lp = log_prob_of(&acted.mean[row.clone()], &acted.log_std[row], pre);
+                rollout.pre_tanh.extend_from_slice(pre);
                 rollout.log_probs.push(lp);
             }
             rollout.inputs.extend_from_slice(&self.current);
@@ -356,11 +367,13 @@ impl CollectedRollout {
         w.0.extend_from_slice(ROLLOUT_MAGIC);
         let steps = r.rewards.len() / r.envs.max(1);
         let d = r.inputs.len() / r.rewards.len().max(1);
+        let a = r.pre_tanh.len() / r.rewards.len().max(1);
         for v in [
             self.first_env as u64,
             r.envs as u64,
             steps as u64,
             d as u64,
+            a as u64,
             self.actor_iteration,
             self.episodes.len() as u64,
         ] {
@@ -396,6 +409,10 @@ impl CollectedRollout {
         let envs = r.u64()? as usize;
         let steps = r.u64()? as usize;
         let d = r.u64()? as usize;
+        let a = r.u64()? as usize;
+        if !(2..=3).contains(&a) {
+            return Err(r.bad("its action length is not 2 or 3"));
+        }
         let actor_iteration = r.u64()?;
         let episodes = r.u64()? as usize;
         let env_s = r.f64()?;
@@ -409,7 +426,7 @@ impl CollectedRollout {
         let mut rollout = Rollout {
             envs,
             inputs: r.f32s(kd)?,
-            pre_tanh: r.f32s(2 * k)?,
+            pre_tanh: r.f32s(a * k)?,
             log_probs: r.f32s(k)?,
             values: r.f32s(k)?,
             rewards: r.f32s(k)?,

@@ -193,10 +193,11 @@ impl Rollout {
             for p in parts {
                 let rows = t * p.envs..(t + 1) * p.envs;
                 let d = p.inputs.len() / p.len().max(1);
+                let a = p.pre_tanh.len() / p.len().max(1);
                 out.inputs
                     .extend_from_slice(&p.inputs[rows.start * d..rows.end * d]);
                 out.pre_tanh
-                    .extend_from_slice(&p.pre_tanh[2 * rows.start..2 * rows.end]);
+                    .extend_from_slice(&p.pre_tanh[a * rows.start..a * rows.end]);
                 out.log_probs.extend_from_slice(&p.log_probs[rows.clone()]);
                 out.values.extend_from_slice(&p.values[rows.clone()]);
                 out.rewards.extend_from_slice(&p.rewards[rows.clone()]);
@@ -237,6 +238,8 @@ pub struct CollisionCost<'a> {
 pub struct PpoLearner {
     pub config: PpoConfig,
     pub obs_dim: usize,
+    /// Values per action: 2, or 3 in the 3-D task (its climb).
+    pub action_dim: usize,
     device: Device,
     pub actor: Actor,
     pub critic: ValueNet,
@@ -268,11 +271,11 @@ fn to_vec(t: Tensor<2>) -> Vec<f32> {
 }
 
 impl PpoLearner {
-    /// Fresh networks from `config.seed`.
-    pub fn new(config: PpoConfig, obs_dim: usize) -> PpoLearner {
+    /// Fresh networks from `config.seed`, for actions of `action_dim` values.
+    pub fn new(config: PpoConfig, obs_dim: usize, action_dim: usize) -> PpoLearner {
         let device = Device::flex().autodiff();
         let actor = seeded_parameters(
-            Actor::new(obs_dim, config.hidden, 2, &device),
+            Actor::new(obs_dim, config.hidden, action_dim, &device),
             config.seed,
             "ppo/init actor",
         );
@@ -296,6 +299,7 @@ impl PpoLearner {
             cost_critic,
             config,
             obs_dim,
+            action_dim,
             device,
             actor,
             critic,
@@ -396,7 +400,7 @@ impl PpoLearner {
             .zip(&rollout.values)
             .map(|(a, v)| a + v)
             .collect();
-        let d = self.obs_dim;
+        let (d, ad) = (self.obs_dim, self.action_dim);
         let mut order: Vec<usize> = (0..n).collect();
         let size = n / cfg.minibatches;
         let mut sum = UpdateRecord::default();
@@ -406,12 +410,12 @@ impl PpoLearner {
             for mb in order.chunks_exact(size.max(1)).take(cfg.minibatches) {
                 let b = mb.len();
                 let mut obs = Vec::with_capacity(b * d);
-                let mut pre = Vec::with_capacity(b * 2);
+                let mut pre = Vec::with_capacity(b * ad);
                 let (mut old, mut a, mut ret) = (Vec::new(), Vec::new(), Vec::new());
                 let (mut a_cost, mut ret_cost) = (Vec::new(), Vec::new());
                 for &k in mb {
                     obs.extend_from_slice(&rollout.inputs[k * d..(k + 1) * d]);
-                    pre.extend_from_slice(&rollout.pre_tanh[k * 2..k * 2 + 2]);
+                    pre.extend_from_slice(&rollout.pre_tanh[k * ad..(k + 1) * ad]);
                     old.push(rollout.log_probs[k]);
                     a.push(adv[k]);
                     ret.push(returns[k]);
@@ -444,13 +448,13 @@ impl PpoLearner {
                 let obs = self.tensor(obs, b);
                 let (mean, log_std) = self.actor.forward(obs.clone());
                 let symmetry = mirrored.map(|m| {
-                    // The mirror image's action, mirrored back: the same forward speed, the
-                    // yaw rate's sign flipped; the same spread.
+                    // The mirror image's action, mirrored back: the same forward speed (and
+                    // climb), the yaw rate's sign flipped; the same spread.
                     let (m_mean, m_log_std) = self.actor.forward(m);
-                    let flip = Tensor::<2>::from_data(
-                        TensorData::new(vec![1.0f32, -1.0], [1, 2]),
-                        &self.device,
-                    );
+                    let mut signs = vec![1.0f32; ad];
+                    signs[1] = -1.0;
+                    let flip =
+                        Tensor::<2>::from_data(TensorData::new(signs, [1, ad]), &self.device);
                     (mean.clone() - m_mean * flip).square().mean()
                         + (log_std.clone() - m_log_std).square().mean()
                 });
@@ -482,7 +486,7 @@ impl PpoLearner {
                 let mut grads = terms.loss.backward();
                 let actor_grads = GradientsParams::from_module(&mut grads, &self.actor);
                 let critic_grads = GradientsParams::from_module(&mut grads, &self.critic);
-                let actor = std::mem::replace(&mut self.actor, Actor::new(1, 1, 2, &self.device));
+                let actor = std::mem::replace(&mut self.actor, Actor::new(1, 1, ad, &self.device));
                 self.actor = self.actor_optim.step(lr, actor, actor_grads);
                 let critic = std::mem::replace(&mut self.critic, ValueNet::new(1, 1, &self.device));
                 self.critic = self.critic_optim.step(lr, critic, critic_grads);
@@ -685,6 +689,7 @@ mod tests {
                 ..PpoConfig::default()
             },
             5,
+            2,
         );
         let inputs = [0.1f32, -0.2, 0.3, 0.5, 0.9, 1.0, 0.0, -1.0, 0.25, 0.75];
         let acted = learner.acting_nets().act(&inputs, 2);

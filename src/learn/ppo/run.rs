@@ -277,26 +277,30 @@ impl PpoRun {
             None => options.config.clone(),
         };
         cfg.validate("ppo")?;
-        let (obs_len, targets) = Envs::shape(
+        let shape = Envs::shape(
             &options.scenes,
             options.domain,
             &options.vehicle,
             &cfg.env_settings(),
         )?;
-        let input = NetworkInput::of(&policy_settings(&cfg));
-        let d = input.input_len(obs_len, targets);
+        let targets = shape.n_targets;
+        let input = NetworkInput {
+            vertical: shape.vertical,
+            ..NetworkInput::of(&policy_settings(&cfg))
+        };
+        let d = input.input_len(shape.observation_len, targets);
         let (learner, progress, scale, multiplier) = match resumed {
             Some((learner, progress, scale, multiplier)) => {
-                if learner.obs_dim != d {
+                if learner.obs_dim != d || learner.action_dim != shape.action_len {
                     return Err(Error::State(format!(
-                        "ppo: the checkpoint's networks take {} inputs, this scene's observation gives {d}",
-                        learner.obs_dim
+                        "ppo: the checkpoint's networks take {} inputs and give {} action values, this scene's task has {d} and {}",
+                        learner.obs_dim, learner.action_dim, shape.action_len
                     )));
                 }
                 (learner, progress, scale, multiplier)
             }
             None => (
-                PpoLearner::new(cfg.clone(), d),
+                PpoLearner::new(cfg.clone(), d, shape.action_len),
                 PpoProgress::default(),
                 RewardScale::new(cfg.envs, cfg.gamma),
                 cfg.lagrange_init,
@@ -477,13 +481,13 @@ impl PpoRun {
     fn check_part(&self, p: &CollectedRollout) -> Result<()> {
         let cfg = self.config();
         let r = &p.rollout;
-        let d = self.learner.obs_dim;
+        let (d, a) = (self.learner.obs_dim, self.learner.action_dim);
         let k = r.envs * cfg.rollout_steps;
         if r.envs == 0
             || p.first_env + r.envs > cfg.envs
             || r.rewards.len() != k
             || r.inputs.len() != k * d
-            || r.pre_tanh.len() != 2 * k
+            || r.pre_tanh.len() != a * k
             || [
                 r.log_probs.len(),
                 r.values.len(),

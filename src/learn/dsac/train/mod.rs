@@ -122,6 +122,7 @@ impl Trainer {
     /// Opens a run, new or resumed from its checkpoint ([`Trainer::worker_specs`] says how to
     /// start its workers).
     pub fn open(spec: &TrainSpec) -> Result<Trainer> {
+        crate::learn::refuse_3d_task(&spec.scenes, "train")?;
         let out = &spec.out;
         std::fs::create_dir_all(out).map_err(|source| Error::Io {
             path: out.clone(),
