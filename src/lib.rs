@@ -30,6 +30,7 @@ pub mod sensors;
 mod step_pool;
 pub mod targets;
 pub mod task;
+pub mod team;
 pub mod telemetry;
 pub mod vector;
 

@@ -280,7 +280,13 @@ pub struct TaskConfig {
     /// `[-climb_max, climb_max]` (m/s). 0.4 by default, about the water thrusters' terminal
     /// speed in heave (the crossing controller's fastest climb).
     pub climb_max_m_s: f32,
+    /// Vehicles in the tank, sharing the targets ([`crate::team::TeamEnv`]); 1 by default,
+    /// the paper's task. A single-vehicle env ([`crate::task::MonitoringEnv`]) runs one.
+    pub vehicles: u32,
 }
+
+/// The most vehicles a team may have.
+pub const MAX_VEHICLES: u32 = 16;
 
 impl Default for TaskConfig {
     fn default() -> Self {
@@ -305,6 +311,7 @@ impl Default for TaskConfig {
             start_clearance_m: 1.0,
             vertical: false,
             climb_max_m_s: crate::physics::MAX_CLIMB_M_S,
+            vehicles: 1,
         }
     }
 }
@@ -902,6 +909,13 @@ impl Scene {
         check.non_negative("task.target_position_noise_m", k.target_position_noise_m)?;
         check.non_negative("task.start_clearance_m", k.start_clearance_m)?;
         check.positive("task.climb_max_m_s", k.climb_max_m_s)?;
+        if !(1..=MAX_VEHICLES).contains(&k.vehicles) {
+            return Err(Error::invalid(
+                origin,
+                "task.vehicles",
+                format!("must be between 1 and {MAX_VEHICLES} (got {})", k.vehicles),
+            ));
+        }
         if k.start_clearance_m >= hx.min(hy) {
             return Err(Error::invalid(
                 origin,

@@ -57,7 +57,7 @@ use rand::RngExt;
 use rand_distr::{Distribution, Normal};
 
 use crate::error::{Error, Result};
-use crate::math::{EulerRot, Vec2};
+use crate::math::{EulerRot, Quat, Vec2, Vec3};
 use crate::physics::{SetPoint, SharedTank, StartPose, StepReport, VehicleParams, World};
 use crate::rng::{self, SimRng};
 use crate::scene::{Domain, Scene};
@@ -306,6 +306,10 @@ impl PendingStep {
     pub fn needs_observation(&self) -> bool {
         self.needs_observation
     }
+    /// Whether the step ends the episode (terminated or truncated).
+    pub fn is_done(&self) -> bool {
+        self.terminated || self.truncated
+    }
 }
 
 /// The Gymnasium-style return of [`MonitoringEnv::step`].
@@ -479,6 +483,9 @@ pub struct MonitoringEnv {
     episode: Option<Episode>,
     /// Where each episode's vehicle goes: a tank of its own (None), or this shared one.
     tank: Option<SharedTank>,
+    /// The team whose vehicles this one's touches in the shared tank (a [`crate::team`]
+    /// member); None: it touches no other vehicle.
+    team: Option<u8>,
 }
 
 impl MonitoringEnv {
@@ -496,6 +503,7 @@ impl MonitoringEnv {
             visits: Vec::new(),
             episode: None,
             tank: None,
+            team: None,
         }
     }
 
@@ -514,6 +522,7 @@ impl MonitoringEnv {
             visits: Vec::new(),
             episode: None,
             tank: None,
+            team: None,
         }
     }
 
@@ -522,6 +531,16 @@ impl MonitoringEnv {
     pub(crate) fn fresh_twin_in(&self, tank: SharedTank) -> MonitoringEnv {
         MonitoringEnv {
             tank: Some(tank),
+            ..self.fresh_twin()
+        }
+    }
+
+    /// A [`MonitoringEnv::fresh_twin`] whose vehicles live in `tank` as members of `team`:
+    /// they touch each other there (a [`crate::team::TeamEnv`]'s vehicles).
+    pub(crate) fn team_member_in(&self, tank: SharedTank, team: u8) -> MonitoringEnv {
+        MonitoringEnv {
+            tank: Some(tank),
+            team: Some(team),
             ..self.fresh_twin()
         }
     }
@@ -684,18 +703,35 @@ impl MonitoringEnv {
 
     /// Starts an episode: targets, start pose, wind or current, all drawn from `seed`.
     pub fn reset(&mut self, seed: u64) -> Observation {
+        self.reset_as(seed, 0, None)
+    }
+
+    /// [`MonitoringEnv::reset`] of vehicle `member` of a team, from `start` (None: drawn from
+    /// the seed). The targets and the flow are the seed's whatever the member, so a team's
+    /// members share them; member 0's other streams are [`MonitoringEnv::reset`]'s, the
+    /// others' their own (`observation/k`, `vehicle/k`).
+    pub(crate) fn reset_as(
+        &mut self,
+        seed: u64,
+        member: usize,
+        start: Option<StartPose>,
+    ) -> Observation {
+        let stream = |name: &str| match member {
+            0 => rng::stream(seed, name),
+            k => rng::stream(seed, &format!("{name}/{k}")),
+        };
         let task = &self.scene.task;
         let mut target_rng = rng::stream(seed, "targets");
         let targets =
             TargetSet::sample(&self.scene.targets, task.initial_sigma_max, &mut target_rng);
-        let start = self.sample_start(&mut rng::stream(seed, "start"));
+        let start = start.unwrap_or_else(|| self.sample_start(&mut rng::stream(seed, "start")));
         // The last episode's vehicle leaves a shared tank before the next one comes in.
         self.episode = None;
         let randomise = &self.scene.randomise;
         let simulated = if randomise.is_off() {
             None
         } else {
-            let mut r = rng::stream(seed, "vehicle");
+            let mut r = stream("vehicle");
             let mut factor = |fraction: f32| {
                 if fraction > 0.0 {
                     r.random_range(1.0 - fraction..=1.0 + fraction)
@@ -711,8 +747,8 @@ impl MonitoringEnv {
             Some(self.vehicle.scaled(m, d, a))
         };
         let vehicle = simulated.as_ref().unwrap_or(&self.vehicle);
-        let mut world = match &self.tank {
-            None => World::new(
+        let mut world = match (&self.tank, self.team) {
+            (None, _) => World::new(
                 &self.scene,
                 self.domain,
                 vehicle,
@@ -720,8 +756,17 @@ impl MonitoringEnv {
                 task.physics_dt_s(),
                 rng::stream(seed, "flow"),
             ),
-            Some(tank) => World::new_in(
+            (Some(tank), None) => World::new_in(
                 tank,
+                &self.scene,
+                self.domain,
+                vehicle,
+                start,
+                rng::stream(seed, "flow"),
+            ),
+            (Some(tank), Some(team)) => World::new_in_team(
+                tank,
+                team,
                 &self.scene,
                 self.domain,
                 vehicle,
@@ -736,7 +781,7 @@ impl MonitoringEnv {
         let mut episode = Episode {
             world,
             targets,
-            observation_rng: rng::stream(seed, "observation"),
+            observation_rng: stream("observation"),
             stats: EpisodeStats::new(n),
             done: false,
             last_observation: Observation {
@@ -765,6 +810,22 @@ impl MonitoringEnv {
 
     /// A level start at hold height with `start_clearance_m` from walls and obstacles.
     fn sample_start(&self, rng: &mut SimRng) -> StartPose {
+        self.sample_start_apart(rng, &[], 0.0)
+    }
+
+    /// [`MonitoringEnv::sample_start`] at least `apart_m` (m, in the floor plane) from each of
+    /// `others` (a team's earlier members' starts).
+    pub(crate) fn sample_start_apart(
+        &self,
+        rng: &mut SimRng,
+        others: &[[f32; 2]],
+        apart_m: f32,
+    ) -> StartPose {
+        let apart = |x: f32, y: f32| {
+            others
+                .iter()
+                .all(|o| (o[0] - x).hypot(o[1] - y) >= apart_m)
+        };
         let task = &self.scene.task;
         let margin = task.start_clearance_m + self.vehicle.footprint_radius_m();
         let (hx, hy) = (self.scene.tank.half_x_m(), self.scene.tank.half_y_m());
@@ -773,7 +834,7 @@ impl MonitoringEnv {
         for _ in 0..10_000 {
             let x = rng.random_range(-hx..hx);
             let y = rng.random_range(-hy..hy);
-            if self.scene.clearance_m([x, y]) >= margin {
+            if self.scene.clearance_m([x, y]) >= margin && apart(x, y) {
                 return StartPose {
                     x_m: x,
                     y_m: y,
@@ -788,7 +849,7 @@ impl MonitoringEnv {
             for j in 0..=40 {
                 let p = [hx * (i as f32 / 20.0 - 1.0), hy * (j as f32 / 20.0 - 1.0)];
                 let c = self.scene.clearance_m(p);
-                if c > best.1 {
+                if c > best.1 && apart(p[0], p[1]) {
                     best = (p, c);
                 }
             }
@@ -1073,9 +1134,20 @@ impl MonitoringEnv {
         }
     }
 
+    /// The running episode's targets, to share their uncertainty across a team.
+    pub(crate) fn targets_mut(&mut self) -> Option<&mut TargetSet> {
+        self.episode.as_mut().map(|e| &mut e.targets)
+    }
+
+    /// The other vehicles' hulls (centre, rotation, half sizes, m) this env's sensor sees from
+    /// now on (a team's).
+    pub(crate) fn set_other_hulls(&mut self, hulls: impl IntoIterator<Item = (Vec3, Quat, [f32; 3])>) {
+        self.ray_scene.set_movers(hulls);
+    }
+
     /// Runs the sensor of the medium the vehicle is in at the current pose into the range
     /// buffer.
-    fn sense(&mut self) {
+    pub(crate) fn sense(&mut self) {
         if let Some(pose) = self.sensor_pose() {
             self.sense_in(self.scene.medium_at(self.domain, pose.position.z));
             self.sensors

@@ -70,8 +70,8 @@ impl FromStr for AutoReset {
     }
 }
 
-/// The code of a contact in [`InfoRows::contact`]: -1 none, 0 the floor, 1-4 the walls x-, x+,
-/// y-, y+, and 5 + i `obstacles[i]`.
+/// The code of a contact in [`InfoRows::contact`]: -1 none, -2 another vehicle (of a team),
+/// 0 the floor, 1-4 the walls x-, x+, y-, y+, and 5 + i `obstacles[i]`.
 pub fn contact_code(contact: Option<Contact>) -> i32 {
     match contact {
         None => -1,
@@ -81,6 +81,7 @@ pub fn contact_code(contact: Option<Contact>) -> i32 {
         Some(Contact::WallYMinus) => 3,
         Some(Contact::WallYPlus) => 4,
         Some(Contact::Obstacle(i)) => 5 + i as i32,
+        Some(Contact::Vehicle) => -2,
     }
 }
 

@@ -60,6 +60,8 @@ pub enum Contact {
     WallYPlus,
     /// `obstacles[i]` of the scene.
     Obstacle(usize),
+    /// Another vehicle of the same team (both are in contact).
+    Vehicle,
 }
 
 impl std::fmt::Display for Contact {
@@ -71,6 +73,7 @@ impl std::fmt::Display for Contact {
             Contact::WallYMinus => write!(f, "wall y-"),
             Contact::WallYPlus => write!(f, "wall y+"),
             Contact::Obstacle(i) => write!(f, "obstacles[{i}]"),
+            Contact::Vehicle => write!(f, "another vehicle"),
         }
     }
 }
@@ -109,9 +112,23 @@ pub struct Tank {
 /// never contended: a vector env's group is one unit of work).
 pub type SharedTank = Arc<Mutex<Tank>>;
 
-/// Vehicles touch the tank's colliders and never each other.
+/// Vehicles touch the tank's colliders and never each other, unless of one team.
 const VEHICLE_GROUPS: InteractionGroups =
     InteractionGroups::new(Group::GROUP_1, Group::GROUP_2, InteractionTestMode::And);
+
+/// Teams a shared tank can hold, each touching only its own vehicles (a group bit each).
+pub const MAX_TEAMS_PER_TANK: u8 = 29;
+
+/// The groups of a vehicle of `team` (in `0..MAX_TEAMS_PER_TANK`): the tank's colliders as
+/// every vehicle, and the vehicles of its own team.
+fn team_groups(team: u8) -> InteractionGroups {
+    let own = Group::from_bits_truncate(1 << (3 + team.min(MAX_TEAMS_PER_TANK - 1)));
+    InteractionGroups::new(
+        Group::GROUP_1 | own,
+        Group::GROUP_2 | own,
+        InteractionTestMode::And,
+    )
+}
 const STATIC_GROUPS: InteractionGroups =
     InteractionGroups::new(Group::GROUP_2, Group::GROUP_1, InteractionTestMode::And);
 
@@ -186,7 +203,7 @@ impl World {
         flow_rng: SimRng,
     ) -> World {
         let mut tank = Box::new(Tank::new(scene, substep_dt_s));
-        let (rb, co) = build_vehicle(vehicle, start);
+        let (rb, co) = build_vehicle(vehicle, start, VEHICLE_GROUPS);
         let handles = tank.rapier.insert(rb, co);
         World::with_vehicle(
             TankRef::Own(tank),
@@ -222,7 +239,24 @@ impl World {
         // The vehicle enters the tank at its first step: a body that sat in the tank while the
         // others moved would not be the one a fresh world steps (rapier's steps leave their
         // mark on a body at rest, down to the last bit).
-        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start)));
+        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start, VEHICLE_GROUPS)));
+        world
+    }
+
+    /// [`World::new_in`] for a vehicle of `team` (below [`MAX_TEAMS_PER_TANK`]): it touches
+    /// the other vehicles of its team in the tank (a [`Contact::Vehicle`] for both) and no
+    /// other team's.
+    pub fn new_in_team(
+        tank: &SharedTank,
+        team: u8,
+        scene: &Scene,
+        domain: Domain,
+        vehicle: &VehicleParams,
+        start: StartPose,
+        flow_rng: SimRng,
+    ) -> World {
+        let mut world = World::new_in(tank, scene, domain, vehicle, start, flow_rng);
+        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start, team_groups(team))));
         world
     }
 
@@ -397,11 +431,17 @@ impl World {
                 break;
             }
             tank.rapier.step();
+            // Every vehicle's contacts are read before any leaves: two vehicles of a team that
+            // touch both see it.
+            let mut ended = Vec::new();
             for (k, (world, _)) in worlds.iter_mut().enumerate() {
                 if active[k] && !world.v.after_substep(tank, &mut reports[k]) {
                     active[k] = false;
-                    world.v.leave(tank, reports[k].contact);
+                    ended.push(k);
                 }
+            }
+            for k in ended {
+                worlds[k].0.v.leave(tank, reports[k].contact);
             }
         }
         Ok(reports)
@@ -538,10 +578,11 @@ impl Vehicle {
                 } else {
                     pair.collider1
                 };
+                // Whatever is not the tank's is another vehicle (of the same team).
                 tank.static_colliders
                     .iter()
                     .find(|(h, _)| *h == other)
-                    .map_or(Contact::Floor, |(_, c)| *c)
+                    .map_or(Contact::Vehicle, |(_, c)| *c)
             })
     }
 }
@@ -578,7 +619,11 @@ fn remove_vehicle(tank: &mut Tank, vehicle: RigidBodyHandle) {
 }
 
 /// The vehicle's rigid body and collider, level at `start`, at rest, not yet in a tank.
-fn build_vehicle(vehicle: &VehicleParams, start: StartPose) -> (RigidBody, Collider) {
+fn build_vehicle(
+    vehicle: &VehicleParams,
+    start: StartPose,
+    groups: InteractionGroups,
+) -> (RigidBody, Collider) {
     let body = &vehicle.body;
     let rb = RigidBodyBuilder::dynamic()
         .translation(Vec3::new(start.x_m, start.y_m, start.z_m))
@@ -593,7 +638,7 @@ fn build_vehicle(vehicle: &VehicleParams, start: StartPose) -> (RigidBody, Colli
     let [hx, hy, hz] = body.half_extents_m;
     let co = ColliderBuilder::cuboid(hx, hy, hz)
         .density(0.0)
-        .collision_groups(VEHICLE_GROUPS);
+        .collision_groups(groups);
     (rb.build(), co.build())
 }
 

@@ -17,7 +17,7 @@
 //! The per-primitive tests below are written once, as small branch-free functions, and used by
 //! both the scalar [`cast_ray`] and the chunked kernels the sensors use, so that both agree.
 
-use rapier3d::glamx::Vec3;
+use rapier3d::glamx::{Quat, Vec3};
 
 use crate::scene::{Domain, Obstacle, Scene};
 
@@ -46,6 +46,36 @@ pub struct RayScene {
     water_level_m: Option<f32>,
     cylinders: Cylinders,
     boxes: Boxes,
+    /// Other vehicles' hulls (a team's), which move: set before each scan
+    /// ([`RayScene::set_movers`]); none outside a team.
+    movers: Movers,
+}
+
+/// Oriented boxes that move (other vehicles' hulls), in the scene frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+struct Movers {
+    center_m: Vec<Vec3>,
+    /// Scene-to-box rotation.
+    inverse_rotation: Vec<Quat>,
+    half_m: Vec<Vec3>,
+    /// Radius of the sphere around each box, for early outs.
+    bound_radius_m: Vec<f32>,
+}
+
+/// Where a ray from `o` along `d` enters the box of half sizes `half` at `center` (rotated by
+/// the inverse of `inverse_rotation`), +inf if it misses or starts inside (slab test).
+#[inline(always)]
+fn oriented_box_hit(center: Vec3, inverse_rotation: Quat, half: Vec3, o: Vec3, d: Vec3) -> f32 {
+    let lo = inverse_rotation * (o - center);
+    let ld = inverse_rotation * d;
+    let (mut near, mut far) = (f32::NEG_INFINITY, INF);
+    for (p, v, h) in [(lo.x, ld.x, half.x), (lo.y, ld.y, half.y), (lo.z, ld.z, half.z)] {
+        let (a, b) = ((-h - p) / v, (h - p) / v);
+        // f32::min/max ignore a NaN (a ray along a face): that slab does not bound it.
+        near = near.max(a.min(b));
+        far = far.min(a.max(b));
+    }
+    if near > 0.0 && near <= far { near } else { INF }
 }
 
 /// Vertical cylinders standing on the floor.
@@ -146,6 +176,39 @@ impl RayScene {
             water_level_m: tank.water_level_m,
             cylinders,
             boxes,
+            movers: Movers::default(),
+        }
+    }
+
+    /// Sets the moving boxes the next casts meet (other vehicles' hulls: centre, rotation,
+    /// half sizes, m), replacing the last ones.
+    pub fn set_movers(&mut self, boxes: impl IntoIterator<Item = (Vec3, Quat, [f32; 3])>) {
+        let m = &mut self.movers;
+        m.center_m.clear();
+        m.inverse_rotation.clear();
+        m.half_m.clear();
+        m.bound_radius_m.clear();
+        for (center, rotation, half) in boxes {
+            let half = Vec3::from(half);
+            m.center_m.push(center);
+            m.inverse_rotation.push(rotation.inverse());
+            m.half_m.push(half);
+            m.bound_radius_m.push(half.length());
+        }
+    }
+
+    /// Lowers each lane's `t` to its hit on a moving box, where nearer.
+    fn hit_movers(&self, o: Vec3, dx: &Lanes, dy: &Lanes, dz: &Lanes, t: &mut Lanes) {
+        let m = &self.movers;
+        for k in 0..m.center_m.len() {
+            let (c, r) = (m.center_m[k], m.bound_radius_m[k]);
+            if (c - o).length() - r > chunk_max(t) {
+                continue;
+            }
+            for i in 0..LANES {
+                let d = Vec3::new(dx[i], dy[i], dz[i]);
+                t[i] = fmin(t[i], oriented_box_hit(c, m.inverse_rotation[k], m.half_m[k], o, d));
+            }
         }
     }
 
@@ -412,6 +475,9 @@ impl RayScene {
             }
             reach = chunk_max(t);
         }
+        if !self.movers.center_m.is_empty() {
+            self.hit_movers(o, dx, dy, &[0.0; LANES], t);
+        }
     }
 
     /// Casts one chunk of unit rays in any direction (all within `cone`) from `o`, which must
@@ -494,6 +560,9 @@ impl RayScene {
                 }
             }
             reach = chunk_max(t);
+        }
+        if !self.movers.center_m.is_empty() {
+            self.hit_movers(o, dx, dy, dz, t);
         }
 
         if let Some(level) = self.water_level_m {
@@ -720,7 +789,8 @@ fn box_cap(b: &BoxPrim, oz: f32, dx: f32, dy: f32, dz: f32) -> f32 {
 }
 
 /// Distance (m) along a ray to the first solid it meets: a wall's inner face (below the wall
-/// top) or top, the floor, or an obstacle's side or top cap.
+/// top) or top, the floor, an obstacle's side or top cap, or another vehicle's hull (a team's,
+/// [`RayScene::set_movers`]).
 ///
 /// * In a scene with a water level, a ray that reaches the water surface before any solid
 ///   reads `max_range_m` (no return; see the module docs).
@@ -777,6 +847,11 @@ pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32
         if o.z > bx.z_top {
             best = fmin(best, box_cap(&bx, o.z, d.x, d.y, d.z));
         }
+    }
+    let m = &scene.movers;
+    for k in 0..m.center_m.len() {
+        let hit = oriented_box_hit(m.center_m[k], m.inverse_rotation[k], m.half_m[k], o, d);
+        best = fmin(best, hit);
     }
     match scene.water_level_m {
         Some(level) => end_at_surface(best, surface_crossing(level, o.z, d.z), max_range_m),

@@ -1,0 +1,334 @@
+//! Several vehicles on one set of targets: `task.vehicles` vehicles in one tank, each with its
+//! own sensor, sharing the targets and their uncertainty.
+//!
+//! - **One tank.** The vehicles are one team in a shared rapier tank
+//!   ([`World::new_in_team`]): one rapier step per substep moves them all, and they touch each
+//!   other. A contact between two is a collision of both ([`Contact::Vehicle`]); a vehicle
+//!   that collides ends its own episode and leaves the tank, the others go on.
+//! - **Seen by each other.** Before each scan every vehicle's ray scene holds the other
+//!   running vehicles' hulls as oriented boxes ([`crate::sensors::RayScene::set_movers`]).
+//! - **Shared targets.** Every member draws the same targets from the seed. After each step's
+//!   physics the team's uncertainty of target i is the least of its members': each member's
+//!   grew by the same amount or was reset by its own visit, so that is "reset when any vehicle
+//!   visits it". Each member's observation and reward come from it; a member's reward counts
+//!   its own visits.
+//! - **Starts** are drawn in turn, each `2 footprint + start_clearance_m` from the earlier ones
+//!   in the floor plane. Member 0's episode is [`MonitoringEnv::reset`]'s, so one vehicle is
+//!   the single-vehicle env bit for bit; the others' streams are their own.
+//!
+//! The data flow is the single env's, per vehicle: scene -> world (all vehicles) -> sensors
+//! (each, seeing the others) -> observations -> actions -> world.
+
+use crate::error::{Error, Result};
+use crate::math::{EulerRot, Quat, Vec3};
+use crate::physics::{SharedTank, StartPose, Tank, VehicleParams, World};
+use crate::rng;
+use crate::scene::{Domain, Scene};
+use crate::task::{Action, MonitoringEnv, Observation, StepResult};
+
+/// A team of vehicles monitoring one set of targets in one tank.
+pub struct TeamEnv {
+    tank: SharedTank,
+    members: Vec<MonitoringEnv>,
+    /// Whether each member's episode runs (its vehicle in the tank).
+    running: Vec<bool>,
+    stats: Option<TeamStats>,
+}
+
+/// The team's statistics of an episode: its uncertainty (shared by every member) and the
+/// visits by any vehicle.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TeamStats {
+    pub steps: u32,
+    pub time_s: f64,
+    /// Per target, the team's sigma summed over the steps.
+    pub sigma_sum: Vec<f64>,
+    /// The largest sigma of any target at any step.
+    pub max_sigma: f32,
+    /// Per target, its visits by any vehicle.
+    pub visits: Vec<u32>,
+    /// Per vehicle, its visits.
+    pub visits_by_vehicle: Vec<u32>,
+    /// Per target, the longest time (s) between visits by any vehicle (the open stretch at
+    /// the episode's end and the one before its first visit included).
+    pub max_gap_s: Vec<f64>,
+    /// Per target, the time (s) of its latest visit (0 before the first).
+    pub last_visit_s: Vec<f64>,
+    /// Per vehicle, whether it collided (ending its episode).
+    pub collided: Vec<bool>,
+}
+
+impl TeamStats {
+    fn new(targets: usize, vehicles: usize) -> TeamStats {
+        TeamStats {
+            steps: 0,
+            time_s: 0.0,
+            sigma_sum: vec![0.0; targets],
+            max_sigma: 0.0,
+            visits: vec![0; targets],
+            visits_by_vehicle: vec![0; vehicles],
+            max_gap_s: vec![0.0; targets],
+            last_visit_s: vec![0.0; targets],
+            collided: vec![false; vehicles],
+        }
+    }
+
+    /// The mean over targets and steps of the team's sigma (0 before a step).
+    pub fn mean_sigma(&self) -> f64 {
+        let n = self.sigma_sum.len().max(1) as f64 * self.steps.max(1) as f64;
+        self.sigma_sum.iter().sum::<f64>() / n
+    }
+
+    /// The longest gap between visits to any target (s).
+    pub fn longest_gap_s(&self) -> f64 {
+        self.max_gap_s.iter().copied().fold(0.0, f64::max)
+    }
+}
+
+/// One step of a team: each member's result (None for a member whose episode had ended before
+/// it), and whether the team's episode is over (every member's is).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TeamStep {
+    pub results: Vec<Option<StepResult>>,
+    pub done: bool,
+}
+
+impl TeamEnv {
+    /// A team of `scene.task.vehicles` vehicles of `vehicle` in `scene`, starting in `domain`.
+    pub fn new(scene: Scene, domain: Domain, vehicle: VehicleParams) -> Result<TeamEnv> {
+        let n = scene.task.vehicles as usize;
+        if n == 0 || n > crate::scene::MAX_VEHICLES as usize {
+            return Err(Error::invalid(
+                &scene.name,
+                "task.vehicles",
+                format!(
+                    "must be between 1 and {} (got {n})",
+                    crate::scene::MAX_VEHICLES
+                ),
+            ));
+        }
+        let tank = Tank::shared(&scene, scene.task.physics_dt_s());
+        let first = MonitoringEnv::new(scene, domain, vehicle);
+        let members = (0..n)
+            .map(|_| first.team_member_in(tank.clone(), 0))
+            .collect();
+        Ok(TeamEnv {
+            tank,
+            members,
+            running: vec![false; n],
+            stats: None,
+        })
+    }
+
+    /// Vehicles in the team.
+    pub fn len(&self) -> usize {
+        self.members.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.members.is_empty()
+    }
+
+    /// Member `k`'s env (its world, targets, statistics and bounds).
+    pub fn member(&self, k: usize) -> Option<&MonitoringEnv> {
+        self.members.get(k)
+    }
+
+    pub fn scene(&self) -> &Scene {
+        self.members[0].scene()
+    }
+
+    /// Values of each member's observation and action.
+    pub fn observation_len(&self) -> usize {
+        self.members[0].observation_len()
+    }
+    pub fn action_len(&self) -> usize {
+        self.members[0].action_len()
+    }
+
+    /// Whether member `k`'s episode runs.
+    pub fn is_running(&self, k: usize) -> bool {
+        self.running.get(k).copied().unwrap_or(false)
+    }
+
+    /// The team's statistics of the running (or last) episode; None before the first reset.
+    pub fn stats(&self) -> Option<&TeamStats> {
+        self.stats.as_ref()
+    }
+
+    /// Starts an episode from `seed`: every member's observation.
+    pub fn reset(&mut self, seed: u64) -> Vec<Observation> {
+        let n = self.members.len();
+        let first = &self.members[0];
+        let apart_m = 2.0 * first.vehicle().footprint_radius_m() + first.scene().task.start_clearance_m;
+        let mut starts: Vec<StartPose> = Vec::with_capacity(n);
+        for k in 0..n {
+            let name = if k == 0 {
+                "start".to_string()
+            } else {
+                format!("start/{k}")
+            };
+            let taken: Vec<[f32; 2]> = starts.iter().map(|s| [s.x_m, s.y_m]).collect();
+            let start =
+                first.sample_start_apart(&mut rng::stream(seed, &name), &taken, apart_m);
+            starts.push(start);
+        }
+        let half = first.vehicle().body.half_extents_m;
+        let mut observations = Vec::with_capacity(n);
+        for k in 0..n {
+            if n > 1 {
+                // The others as they start: level, at their start heights.
+                let others = starts.iter().enumerate().filter(|(j, _)| *j != k).map(|(_, s)| {
+                    (
+                        Vec3::new(s.x_m, s.y_m, s.z_m),
+                        Quat::from_euler(EulerRot::ZYX, s.yaw_rad, 0.0, 0.0),
+                        half,
+                    )
+                });
+                self.members[k].set_other_hulls(others);
+            }
+            observations.push(self.members[k].reset_as(seed, k, Some(starts[k])));
+        }
+        self.running = vec![true; n];
+        let targets = self.members[0].scene().targets.count;
+        self.stats = Some(TeamStats::new(targets, n));
+        observations
+    }
+
+    /// Steps every running member with its action (`actions[k]` for member k; those of members
+    /// whose episode is over are ignored) in one physics step of the tank.
+    pub fn step(&mut self, actions: &[Action]) -> Result<TeamStep> {
+        let n = self.members.len();
+        if actions.len() != n {
+            return Err(Error::Action(format!(
+                "a team of {n} vehicles takes {n} actions, got {}",
+                actions.len()
+            )));
+        }
+        if self.stats.is_none() {
+            return Err(Error::State("step called before reset".into()));
+        }
+        if !self.running.iter().any(|r| *r) {
+            return Err(Error::State(
+                "the team's episode is over (every vehicle's ended); call reset".into(),
+            ));
+        }
+        // 1. Each running member's set-point (every action checked before any physics).
+        let mut set_points = Vec::with_capacity(n);
+        for k in 0..n {
+            set_points.push(if self.running[k] {
+                Some(self.members[k].begin_advance(actions[k])?)
+            } else {
+                None
+            });
+        }
+        // 2. One physics step of the tank for all of them.
+        let substeps = self.members[0].scene().task.physics_substeps;
+        let mut worlds: Vec<(&mut World, crate::physics::SetPoint)> = Vec::with_capacity(n);
+        for (member, set_point) in self.members.iter_mut().zip(&set_points) {
+            if let Some((sp, _)) = set_point {
+                let world = member
+                    .world_mut()
+                    .ok_or_else(|| Error::State("a running member has no episode".into()))?;
+                worlds.push((world, *sp));
+            }
+        }
+        let mut reports = World::step_together(&self.tank, &mut worlds, substeps)?.into_iter();
+        drop(worlds);
+        // 3. Targets, uncertainty, rewards, each member's own.
+        let mut pending = Vec::with_capacity(n);
+        for k in 0..n {
+            pending.push(match set_points[k] {
+                Some((_, clamped)) => {
+                    let report = reports.next().expect("one report per running member");
+                    Some(self.members[k].finish_advance(report, clamped))
+                }
+                None => None,
+            });
+        }
+        // 4. The team's uncertainty: the least of the members' (see the module docs).
+        let targets = self.members[0].scene().targets.count;
+        let mut sigma = vec![f32::INFINITY; targets];
+        for k in (0..n).filter(|&k| pending[k].is_some()) {
+            if let Some(t) = self.members[k].targets_mut() {
+                for (s, own) in sigma.iter_mut().zip(&t.sigma) {
+                    *s = s.min(*own);
+                }
+            }
+        }
+        for k in (0..n).filter(|&k| pending[k].is_some()) {
+            if let Some(t) = self.members[k].targets_mut() {
+                t.sigma.copy_from_slice(&sigma);
+            }
+        }
+        // 5. Each still-running member senses, seeing the others, and observes.
+        let still: Vec<bool> = pending
+            .iter()
+            .map(|p| p.as_ref().is_some_and(|p| !p.is_done()))
+            .collect();
+        let hulls: Vec<Option<(Vec3, Quat, [f32; 3])>> = (0..n)
+            .map(|k| {
+                let m = &self.members[k];
+                let body = m.world().filter(|_| still[k])?.body_state();
+                Some((body.position, body.rotation, m.vehicle().body.half_extents_m))
+            })
+            .collect();
+        let mut results = Vec::with_capacity(n);
+        for (k, p) in pending.into_iter().enumerate() {
+            let Some(p) = p else {
+                results.push(None);
+                continue;
+            };
+            if n > 1 {
+                let others = hulls
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != k)
+                    .filter_map(|(_, h)| *h);
+                self.members[k].set_other_hulls(others);
+            }
+            if p.needs_observation() {
+                self.members[k].sense();
+            }
+            results.push(Some(self.members[k].complete(p)));
+        }
+        // 6. The team's statistics.
+        let dt = self.members[0].scene().task.control_dt_s() as f64;
+        let stats = self.stats.as_mut().expect("checked above");
+        stats.steps += 1;
+        stats.time_s = stats.steps as f64 * dt;
+        for (i, s) in sigma.iter().enumerate() {
+            if s.is_finite() {
+                stats.sigma_sum[i] += *s as f64;
+                stats.max_sigma = stats.max_sigma.max(*s);
+            }
+        }
+        let mut visited = vec![false; targets];
+        for (k, r) in results.iter().enumerate() {
+            let Some(r) = r else { continue };
+            stats.visits_by_vehicle[k] += r.info.visits.len() as u32;
+            stats.collided[k] |= r.info.collided;
+            for v in &r.info.visits {
+                visited[v.target] = true;
+            }
+        }
+        for (i, &v) in visited.iter().enumerate() {
+            if v {
+                stats.visits[i] += 1;
+                stats.max_gap_s[i] = stats.max_gap_s[i].max(stats.time_s - stats.last_visit_s[i]);
+                stats.last_visit_s[i] = stats.time_s;
+            }
+        }
+        for (k, r) in results.iter().enumerate() {
+            if let Some(r) = r {
+                self.running[k] = !(r.terminated || r.truncated);
+            }
+        }
+        let done = !self.running.iter().any(|r| *r);
+        if done {
+            for i in 0..targets {
+                stats.max_gap_s[i] = stats.max_gap_s[i].max(stats.time_s - stats.last_visit_s[i]);
+            }
+        }
+        Ok(TeamStep { results, done })
+    }
+}
