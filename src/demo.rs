@@ -102,6 +102,9 @@ pub struct EvalOptions {
     pub sinks: Vec<String>,
     /// With `sinks`, in water: a sonar image every this many steps (0: none).
     pub rerun_image_every: u32,
+    /// Comma-separated team sizes (`1,2,3`): Table I per size with teams of the policy
+    /// ([`crate::eval::team`]) instead of the single vehicle's; empty: the single vehicle.
+    pub vehicles: String,
 }
 
 impl EvalOptions {
@@ -120,7 +123,26 @@ impl EvalOptions {
             rerun_trial: 0,
             sinks: Vec::new(),
             rerun_image_every: 10,
+            vehicles: String::new(),
         }
+    }
+
+    /// The team sizes of `--vehicles`, empty without it.
+    pub fn team_sizes(&self) -> Result<Vec<u32>> {
+        if self.vehicles.trim().is_empty() {
+            return Ok(Vec::new());
+        }
+        parse_list("vehicles", &self.vehicles, |n| {
+            n.parse::<u32>()
+                .ok()
+                .filter(|n| (1..=crate::scene::MAX_VEHICLES).contains(n))
+                .ok_or_else(|| {
+                    Error::State(format!(
+                        "--vehicles: `{n}` is not a team size from 1 to {}",
+                        crate::scene::MAX_VEHICLES
+                    ))
+                })
+        })
     }
 
     /// What to evaluate, checked before any work: the scenes and domains parse, there is a
@@ -131,7 +153,17 @@ impl EvalOptions {
         if self.trials == 0 {
             return Err(Error::State("--trials must be at least 1".into()));
         }
-        policy_by_name(&self.policy, &scenes[0].task)?;
+        if self.team_sizes()?.is_empty() {
+            policy_by_name(&self.policy, &scenes[0].task)?;
+        } else {
+            crate::agents::team::TeamPolicy::by_name(&self.policy, &scenes[0].task, 1)?;
+            if !self.sinks.is_empty() {
+                return Err(Error::State(
+                    "--vehicles: the teams' trials are not recorded yet; drop --save/--connect"
+                        .into(),
+                ));
+            }
+        }
         if !self.sink_specs()?.is_empty() && self.rerun_trial >= self.trials {
             return Err(Error::State(format!(
                 "--rerun-trial {} is not one of the {} trials (0 to {})",
@@ -184,6 +216,10 @@ pub struct EvalOutcome {
 /// the results are.
 pub fn run_eval(options: &EvalOptions, observer: &dyn JobObserver) -> Result<EvalOutcome> {
     let spec = options.spec()?;
+    let sizes = options.team_sizes()?;
+    if !sizes.is_empty() {
+        return run_team_eval(options, &spec, &sizes, observer);
+    }
     let total = (spec.scenes.len() * spec.domains.len()) as u64 * spec.trials as u64;
     observer.eval_started(&options.policy, total);
     let t0 = Instant::now();
@@ -226,6 +262,44 @@ pub fn run_eval(options: &EvalOptions, observer: &dyn JobObserver) -> Result<Eva
         png_files(&output).count()
     ));
     Ok(EvalOutcome { output, telemetry })
+}
+
+/// `huauv eval --vehicles N,...`: the team trials of every cell and size, their files, the
+/// table printed.
+fn run_team_eval(
+    options: &EvalOptions,
+    spec: &EvalSpec,
+    sizes: &[u32],
+    observer: &dyn JobObserver,
+) -> Result<EvalOutcome> {
+    let total = (spec.scenes.len() * spec.domains.len() * sizes.len()) as u64 * spec.trials as u64;
+    observer.eval_started(&options.policy, total);
+    let t0 = Instant::now();
+    let cancel = AtomicBool::new(false);
+    let outcome = crate::eval::team::evaluate_teams(
+        spec,
+        &VehicleParams::builtin(),
+        sizes,
+        &options.out,
+        options.force,
+        &|_| observer.eval_trial(),
+        &cancel,
+    );
+    observer.eval_finished();
+    let (table, files) = outcome?;
+    observer.print(&format!(
+        "{table}\n{total} team trials in {:.1} s; results in {}/ (team_trials.csv, team_summary.csv, team_table.md)\n",
+        t0.elapsed().as_secs_f64(),
+        options.out.display(),
+    ));
+    Ok(EvalOutcome {
+        output: EvalOutput {
+            table_md: table,
+            files,
+            ..Default::default()
+        },
+        telemetry: None,
+    })
 }
 
 fn png_files(output: &EvalOutput) -> impl Iterator<Item = &PathBuf> {

@@ -187,6 +187,11 @@ struct EvalArgs {
     /// bit) in every cell, under eval/<scene>/<domain>/.
     #[arg(long, default_value_t = 0)]
     rerun_trial: u32,
+    /// Comma-separated team sizes (1,2,3): Table I per size, with a team of the policy's
+    /// vehicles sharing the targets (`greedy:NAME`: with the greedy assignment of the targets);
+    /// writes team_trials.csv, team_summary.csv and team_table.md.
+    #[arg(long, default_value = "")]
+    vehicles: String,
     #[command(flatten)]
     rerun: RerunArgs,
 }
@@ -206,6 +211,7 @@ impl EvalArgs {
             rerun_trial: self.rerun_trial,
             sinks: self.rerun.sinks.clone(),
             rerun_image_every: self.rerun.rerun_image_every,
+            vehicles: self.vehicles.clone(),
         }
     }
 }

@@ -45,7 +45,7 @@
 //!   terminates;
 //! - shaping, off by default: `approach_reward_per_m` times the metres of progress towards the
 //!   pursued target this step, potential-based (`gamma Phi(s') - Phi(s)` with
-//!   `Phi = -approach_reward_per_m * distance to the pursued target`,
+//!   `Phi = -approach_reward_per_m * distance to the pursued target`, in 3-D in the 3-D task,
 //!   `gamma = task.approach_discount`, `Phi = 0` after a termination), and
 //!   `clearance_reward_per_m` times the metres by which the sensor's nearest reading is inside
 //!   `clearance_margin_m`.
@@ -821,11 +821,7 @@ impl MonitoringEnv {
         others: &[[f32; 2]],
         apart_m: f32,
     ) -> StartPose {
-        let apart = |x: f32, y: f32| {
-            others
-                .iter()
-                .all(|o| (o[0] - x).hypot(o[1] - y) >= apart_m)
-        };
+        let apart = |x: f32, y: f32| others.iter().all(|o| (o[0] - x).hypot(o[1] - y) >= apart_m);
         let task = &self.scene.task;
         let margin = task.start_clearance_m + self.vehicle.footprint_radius_m();
         let (hx, hy) = (self.scene.tank.half_x_m(), self.scene.tank.half_y_m());
@@ -1141,7 +1137,10 @@ impl MonitoringEnv {
 
     /// The other vehicles' hulls (centre, rotation, half sizes, m) this env's sensor sees from
     /// now on (a team's).
-    pub(crate) fn set_other_hulls(&mut self, hulls: impl IntoIterator<Item = (Vec3, Quat, [f32; 3])>) {
+    pub(crate) fn set_other_hulls(
+        &mut self,
+        hulls: impl IntoIterator<Item = (Vec3, Quat, [f32; 3])>,
+    ) {
         self.ray_scene.set_movers(hulls);
     }
 
@@ -1251,12 +1250,19 @@ fn build_observation(
     }
 }
 
-/// The approach shaping's potential: minus `approach_reward_per_m` times the planar distance
-/// (m) from the vehicle to the target pursued now.
+/// The approach shaping's potential: minus `approach_reward_per_m` times the distance (m) from
+/// the vehicle to the target pursued now: in the floor plane, and in 3-D in the 3-D task.
 fn approach_potential(task: &crate::scene::TaskConfig, episode: &Episode) -> f32 {
     let p = episode.world.body_state().position;
     let t = &episode.targets.targets[episode.targets.pursued()];
-    -task.approach_reward_per_m * t.position_m.distance(Vec2::new(p.x, p.y))
+    let planar_m = t.position_m.distance(Vec2::new(p.x, p.y));
+    // In the 3-D task a visit is within reach in 3-D, so the approach is measured so too
+    // (planar, it would reward arriving under or over a target as much as at it).
+    let distance_m = match (task.vertical, t.height_m) {
+        (true, Some(h)) => planar_m.hypot(h - p.z),
+        _ => planar_m,
+    };
+    -task.approach_reward_per_m * distance_m
 }
 
 /// The water domain's view of an observation taken in air: what a policy trained in air on

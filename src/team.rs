@@ -73,10 +73,12 @@ impl TeamStats {
         }
     }
 
-    /// The mean over targets and steps of the team's sigma (0 before a step).
+    /// The mean over targets and steps of the team's sigma (0 before a step): each target's
+    /// mean over the steps, then their mean, as the single vehicle's evaluation takes it.
     pub fn mean_sigma(&self) -> f64 {
-        let n = self.sigma_sum.len().max(1) as f64 * self.steps.max(1) as f64;
-        self.sigma_sum.iter().sum::<f64>() / n
+        let steps = self.steps.max(1) as f64;
+        let per_target = self.sigma_sum.iter().map(|s| s / steps).sum::<f64>();
+        per_target / self.sigma_sum.len().max(1) as f64
     }
 
     /// The longest gap between visits to any target (s).
@@ -159,7 +161,8 @@ impl TeamEnv {
     pub fn reset(&mut self, seed: u64) -> Vec<Observation> {
         let n = self.members.len();
         let first = &self.members[0];
-        let apart_m = 2.0 * first.vehicle().footprint_radius_m() + first.scene().task.start_clearance_m;
+        let apart_m =
+            2.0 * first.vehicle().footprint_radius_m() + first.scene().task.start_clearance_m;
         let mut starts: Vec<StartPose> = Vec::with_capacity(n);
         for k in 0..n {
             let name = if k == 0 {
@@ -168,8 +171,7 @@ impl TeamEnv {
                 format!("start/{k}")
             };
             let taken: Vec<[f32; 2]> = starts.iter().map(|s| [s.x_m, s.y_m]).collect();
-            let start =
-                first.sample_start_apart(&mut rng::stream(seed, &name), &taken, apart_m);
+            let start = first.sample_start_apart(&mut rng::stream(seed, &name), &taken, apart_m);
             starts.push(start);
         }
         let half = first.vehicle().body.half_extents_m;
@@ -177,13 +179,17 @@ impl TeamEnv {
         for k in 0..n {
             if n > 1 {
                 // The others as they start: level, at their start heights.
-                let others = starts.iter().enumerate().filter(|(j, _)| *j != k).map(|(_, s)| {
-                    (
-                        Vec3::new(s.x_m, s.y_m, s.z_m),
-                        Quat::from_euler(EulerRot::ZYX, s.yaw_rad, 0.0, 0.0),
-                        half,
-                    )
-                });
+                let others = starts
+                    .iter()
+                    .enumerate()
+                    .filter(|(j, _)| *j != k)
+                    .map(|(_, s)| {
+                        (
+                            Vec3::new(s.x_m, s.y_m, s.z_m),
+                            Quat::from_euler(EulerRot::ZYX, s.yaw_rad, 0.0, 0.0),
+                            half,
+                        )
+                    });
                 self.members[k].set_other_hulls(others);
             }
             observations.push(self.members[k].reset_as(seed, k, Some(starts[k])));
@@ -269,7 +275,11 @@ impl TeamEnv {
             .map(|k| {
                 let m = &self.members[k];
                 let body = m.world().filter(|_| still[k])?.body_state();
-                Some((body.position, body.rotation, m.vehicle().body.half_extents_m))
+                Some((
+                    body.position,
+                    body.rotation,
+                    m.vehicle().body.half_extents_m,
+                ))
             })
             .collect();
         let mut results = Vec::with_capacity(n);

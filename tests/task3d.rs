@@ -234,3 +234,28 @@ fn eval_of_the_crossing3d_cell_writes_its_crossings() {
     }
     std::fs::remove_dir_all(&out).ok();
 }
+
+/// In the 3-D task the approach shaping measures the distance in 3-D: climbing towards the
+/// pursued target's height earns more than climbing away from it, the plane's motion alike.
+#[test]
+fn the_3d_tasks_approach_shaping_counts_the_height() {
+    let mut scene = Scene::builtin("crossing3d").unwrap();
+    scene.task.approach_reward_per_m = 2.0;
+    scene.task.approach_discount = 1.0;
+    let run = |towards: bool| {
+        let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, VehicleParams::builtin());
+        let obs = env.reset(5);
+        let pursued = (0..3).find(|&i| obs.target(i).pursued).unwrap();
+        let dz = obs.vertical()[Observation::VERTICAL_VEHICLE_LEN + pursued];
+        let climb = if towards {
+            0.4 * dz.signum()
+        } else {
+            -0.4 * dz.signum()
+        };
+        (0..10)
+            .map(|_| env.step(act(0.0, 0.0, climb)).unwrap().reward)
+            .sum::<f32>()
+    };
+    let (towards, away) = (run(true), run(false));
+    assert!(towards > away + 0.5, "towards {towards}, away {away}");
+}

@@ -25,15 +25,20 @@ fn team(name: &str, vehicles: u32, domain: Domain) -> TeamEnv {
 fn bug2_run(mut team: TeamEnv, seed: u64) -> Vec<Vec<u32>> {
     let n = team.len();
     let scene = team.scene().clone();
-    let mut policies: Vec<Box<dyn Policy>> =
-        (0..n).map(|_| policy_by_name("bug2", &scene.task).unwrap()).collect();
+    let mut policies: Vec<Box<dyn Policy>> = (0..n)
+        .map(|_| policy_by_name("bug2", &scene.task).unwrap())
+        .collect();
     let mut obs = team.reset(seed);
     for p in &mut policies {
         p.reset(seed);
     }
     let mut trace = Vec::new();
     loop {
-        let actions: Vec<Action> = policies.iter_mut().zip(&obs).map(|(p, o)| p.act(o)).collect();
+        let actions: Vec<Action> = policies
+            .iter_mut()
+            .zip(&obs)
+            .map(|(p, o)| p.act(o))
+            .collect();
         let step = team.step(&actions).unwrap();
         let mut row = Vec::new();
         for (k, r) in step.results.iter().enumerate() {
@@ -100,12 +105,17 @@ fn the_members_share_the_targets_and_their_uncertainty() {
         }
     }
     let scene = t.scene().clone();
-    let mut policies: Vec<Box<dyn Policy>> =
-        (0..3).map(|_| policy_by_name("bug2", &scene.task).unwrap()).collect();
+    let mut policies: Vec<Box<dyn Policy>> = (0..3)
+        .map(|_| policy_by_name("bug2", &scene.task).unwrap())
+        .collect();
     let mut obs = t.reset(2);
     let mut seen_shared_reset = false;
     for _ in 0..400 {
-        let actions: Vec<Action> = policies.iter_mut().zip(&obs).map(|(p, o)| p.act(o)).collect();
+        let actions: Vec<Action> = policies
+            .iter_mut()
+            .zip(&obs)
+            .map(|(p, o)| p.act(o))
+            .collect();
         let step = t.step(&actions).unwrap();
         // The members stepped this step hold one uncertainty.
         let sigmas: Vec<Vec<f32>> = (0..3)
@@ -147,7 +157,8 @@ fn each_vehicle_sees_the_others() {
     for seed in 0..20 {
         let mut t = team("env1", 2, Domain::Air);
         t.reset(seed);
-        let mut alone = MonitoringEnv::new(scene_with("env1", 1), Domain::Air, VehicleParams::builtin());
+        let mut alone =
+            MonitoringEnv::new(scene_with("env1", 1), Domain::Air, VehicleParams::builtin());
         alone.reset(seed);
         let me = t.member(0).unwrap();
         let body = me.world().unwrap().body_state();
@@ -159,7 +170,9 @@ fn each_vehicle_sees_the_others() {
             - std::f32::consts::PI;
         let angles = me.beam_angles_rad();
         let Some(beam) = (0..angles.len()).min_by(|&a, &b| {
-            (angles[a] - bearing).abs().total_cmp(&(angles[b] - bearing).abs())
+            (angles[a] - bearing)
+                .abs()
+                .total_cmp(&(angles[b] - bearing).abs())
         }) else {
             continue;
         };
@@ -187,7 +200,13 @@ fn a_contact_between_two_vehicles_is_a_collision_of_both() {
         let actions: Vec<Action> = (0..2)
             .map(|k| {
                 let me = t.member(k).unwrap().world().unwrap().body_state();
-                let other = t.member(1 - k).unwrap().world().unwrap().body_state().position;
+                let other = t
+                    .member(1 - k)
+                    .unwrap()
+                    .world()
+                    .unwrap()
+                    .body_state()
+                    .position;
                 let to = (other - me.position).truncate();
                 let yaw = me.rotation.to_euler(huauv::math::EulerRot::ZYX).0;
                 let err = (to.y.atan2(to.x) - yaw + std::f32::consts::PI)
@@ -225,7 +244,10 @@ fn bad_team_settings_and_actions_are_refused_by_name() {
         .to_string();
     assert!(err.contains("task.vehicles"), "{err}");
     let mut t = team("env1", 2, Domain::Air);
-    assert!(t.step(&[Action::IDLE, Action::IDLE]).is_err(), "before reset");
+    assert!(
+        t.step(&[Action::IDLE, Action::IDLE]).is_err(),
+        "before reset"
+    );
     t.reset(0);
     let err = t.step(&[Action::IDLE]).unwrap_err().to_string();
     assert!(err.contains("2 actions"), "{err}");
@@ -234,4 +256,75 @@ fn bad_team_settings_and_actions_are_refused_by_name() {
         ..Action::IDLE
     };
     assert!(t.step(&[Action::IDLE, nan]).is_err());
+}
+
+/// `huauv eval --vehicles`: a team of one is the single vehicle's trial (the same mean sigma
+/// bit for bit), a larger team of greedy Bug2s lowers the uncertainty, and the files are written
+/// once (a second run needs --force).
+#[test]
+fn the_team_evaluation_writes_table_i_per_team_size() {
+    use huauv::eval::harness::{EvalSpec, trial_seed};
+    use std::sync::atomic::AtomicBool;
+    let out = std::env::temp_dir().join(format!("huauv-team-eval-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let spec = EvalSpec {
+        policy: "greedy:bug2".into(),
+        scenes: vec![Scene::builtin("env1").unwrap()],
+        domains: vec![Domain::Air],
+        trials: 3,
+        horizon_steps: 600,
+        seed: 7,
+        threads: 1,
+    };
+    let vehicle = VehicleParams::builtin();
+    let cancel = AtomicBool::new(false);
+    let (table, files) =
+        huauv::eval::team::evaluate_teams(&spec, &vehicle, &[1, 3], &out, false, &|_| {}, &cancel)
+            .unwrap();
+    assert_eq!(files.len(), 3);
+    assert!(table.contains("| env1 | air | 3 |"), "{table}");
+    let records =
+        huauv::eval::team::run_team_trials(&spec, &vehicle, &[1, 3], &|_| {}, &cancel).unwrap();
+    assert_eq!(records.len(), 6);
+    for r in records.iter().filter(|r| r.vehicles == 1) {
+        let mut scene = Scene::builtin("env1").unwrap();
+        scene.task.horizon_steps = 600;
+        let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, vehicle.clone());
+        let mut policy = policy_by_name("bug2", &scene.task).unwrap();
+        policy.prepare(&scene, &vehicle).unwrap();
+        let seed = trial_seed(7, r.trial);
+        assert_eq!(r.seed, seed);
+        policy.reset(seed);
+        let mut obs = env.reset(seed);
+        loop {
+            let s = env.step(policy.act(&obs)).unwrap();
+            obs = s.observation;
+            if s.terminated || s.truncated {
+                break;
+            }
+        }
+        let per_target = env.stats().unwrap().mean_sigma();
+        let single = per_target.iter().sum::<f64>() / per_target.len() as f64;
+        assert_eq!(r.mean_sigma.to_bits(), single.to_bits());
+    }
+    let mean = |n: u32| {
+        let rs: Vec<f64> = records
+            .iter()
+            .filter(|r| r.vehicles == n)
+            .map(|r| r.mean_sigma)
+            .collect();
+        rs.iter().sum::<f64>() / rs.len() as f64
+    };
+    assert!(
+        mean(3) < mean(1),
+        "three vehicles {} against one {}",
+        mean(3),
+        mean(1)
+    );
+    let err =
+        huauv::eval::team::evaluate_teams(&spec, &vehicle, &[1], &out, false, &|_| {}, &cancel)
+            .unwrap_err()
+            .to_string();
+    assert!(err.contains("--force"), "{err}");
+    let _ = std::fs::remove_dir_all(&out);
 }

@@ -13,7 +13,6 @@ use pyo3::types::{PyDict, PyList};
 use huauv::agents::{BatchPolicy, policy_by_name};
 use huauv::eval::harness::{EvalSpec, TrialRecord};
 use huauv::physics::VehicleParams;
-use huauv::scene::TaskConfig;
 use huauv::{Domain, Observation, Scene};
 
 use crate::errors::{bad_argument, guarded, guarded_py};

@@ -7,6 +7,7 @@ mod errors;
 mod eval;
 mod ppo;
 mod sense;
+mod team;
 mod train;
 mod vector;
 
@@ -143,6 +144,7 @@ fn _huauv(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     m.add_class::<env::Env>()?;
     m.add_class::<vector::VectorEnv>()?;
+    m.add_class::<team::TeamEnv>()?;
     m.add_class::<eval::Policy>()?;
     m.add_class::<train::Trainer>()?;
     m.add_class::<train::TrainWorker>()?;

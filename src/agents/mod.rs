@@ -8,6 +8,7 @@ pub mod oracle;
 pub mod pursuit;
 pub mod range_memory;
 pub mod safety;
+pub mod team;
 
 use rand::RngExt;
 

@@ -461,6 +461,9 @@ pub struct OraclePolicy {
     steps_since_plan: u32,
     /// Sign of the last non-zero yaw-rate command (0 before any).
     last_turn: f32,
+    /// The target the latest observation flags as pursued (the task's, or a team's
+    /// assignment: [`crate::agents::team`]), which `follow_pursued` goes for.
+    flagged: Option<usize>,
 }
 
 impl OraclePolicy {
@@ -477,6 +480,7 @@ impl OraclePolicy {
             route: Vec::new(),
             steps_since_plan: 0,
             last_turn: 0.0,
+            flagged: None,
         }
     }
 
@@ -581,7 +585,7 @@ impl OraclePolicy {
         }
         let tuning = self.config.tuning(env.domain());
         if self.config.follow_pursued {
-            let pursued = targets.pursued();
+            let pursued = self.flagged.unwrap_or_else(|| targets.pursued());
             let here = Leg {
                 at_s: 0.0,
                 target_m: p_m,
@@ -725,6 +729,7 @@ impl Policy for OraclePolicy {
         self.route.clear();
         self.steps_since_plan = 0;
         self.last_turn = 0.0;
+        self.flagged = None;
     }
 
     /// Without the simulator's ground truth there is nothing to plan with: holds still.
@@ -757,11 +762,12 @@ impl Policy for OraclePolicy {
             .zip(env.targets())
             .is_some_and(|((i, _), t)| t.sigma.get(i).is_some_and(|s| *s == 0.0));
         // Following the flag, replan at once when the flag moves to another target.
+        self.flagged = (0..observation.n_targets()).find(|&i| observation.target(i).pursued);
         let flag_moved = self.config.follow_pursued
             && self
                 .goal
                 .zip(env.targets())
-                .is_some_and(|((i, _), t)| t.pursued() != i);
+                .is_some_and(|((i, _), t)| self.flagged.unwrap_or_else(|| t.pursued()) != i);
         if self.goal.is_none()
             || visited
             || flag_moved

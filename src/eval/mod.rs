@@ -6,6 +6,7 @@ pub mod harness;
 pub mod plots;
 pub mod report;
 pub mod stats;
+pub mod team;
 
 use std::fmt;
 
@@ -254,7 +255,7 @@ impl fmt::Display for EpisodeSummary {
 }
 
 /// What [`evaluate`] produced.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Default)]
 pub struct EvalOutput {
     pub records: Vec<harness::TrialRecord>,
     pub cells: Vec<report::CellSummary>,

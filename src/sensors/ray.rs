@@ -69,7 +69,11 @@ fn oriented_box_hit(center: Vec3, inverse_rotation: Quat, half: Vec3, o: Vec3, d
     let lo = inverse_rotation * (o - center);
     let ld = inverse_rotation * d;
     let (mut near, mut far) = (f32::NEG_INFINITY, INF);
-    for (p, v, h) in [(lo.x, ld.x, half.x), (lo.y, ld.y, half.y), (lo.z, ld.z, half.z)] {
+    for (p, v, h) in [
+        (lo.x, ld.x, half.x),
+        (lo.y, ld.y, half.y),
+        (lo.z, ld.z, half.z),
+    ] {
         let (a, b) = ((-h - p) / v, (h - p) / v);
         // f32::min/max ignore a NaN (a ray along a face): that slab does not bound it.
         near = near.max(a.min(b));
@@ -207,7 +211,10 @@ impl RayScene {
             }
             for i in 0..LANES {
                 let d = Vec3::new(dx[i], dy[i], dz[i]);
-                t[i] = fmin(t[i], oriented_box_hit(c, m.inverse_rotation[k], m.half_m[k], o, d));
+                t[i] = fmin(
+                    t[i],
+                    oriented_box_hit(c, m.inverse_rotation[k], m.half_m[k], o, d),
+                );
             }
         }
     }
