@@ -811,6 +811,10 @@ enum BenchCommand {
         steps: u64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Also a team of this many vehicles (`task.vehicles`), beside the single vehicle:
+        /// vehicle-steps per second and their ratio to the single env's steps per second.
+        #[arg(long)]
+        vehicles: Option<u32>,
     },
 }
 
@@ -926,8 +930,9 @@ fn main() -> ExitCode {
                     policy,
                     steps,
                     seed,
+                    vehicles,
                 },
-        }) => bench(&scene, &domain, &policy, steps, seed),
+        }) => bench(&scene, &domain, &policy, steps, seed, vehicles),
         Some(Command::Bench {
             command:
                 BenchCommand::Vector {
@@ -1296,7 +1301,14 @@ fn scene_check(file: &str, json: bool) -> Result<()> {
     Ok(())
 }
 
-fn bench(scene: &str, domain: &str, policy: &str, steps: u64, seed: u64) -> Result<()> {
+fn bench(
+    scene: &str,
+    domain: &str,
+    policy: &str,
+    steps: u64,
+    seed: u64,
+    vehicles: Option<u32>,
+) -> Result<()> {
     let scene = Scene::load(scene)?;
     let domains: Vec<Domain> = if domain == "both" {
         Domain::ALL.to_vec()
@@ -1307,6 +1319,16 @@ fn bench(scene: &str, domain: &str, policy: &str, steps: u64, seed: u64) -> Resu
     for d in domains {
         let report = bench_env(&scene, d, &vehicle, policy, steps, seed)?;
         print!("{report}");
+        if let Some(n) = vehicles {
+            let team_steps = steps.div_ceil(n.max(1) as u64);
+            let per_vehicle =
+                huauv::bench::time_team_steps(&scene, d, &vehicle, n, policy, team_steps, seed)?;
+            println!(
+                "  team of {n}: {per_vehicle:.0} vehicle-steps/s ({:.0} % of the single env's {:.0} steps/s)",
+                100.0 * per_vehicle / report.env_steps_per_s,
+                report.env_steps_per_s
+            );
+        }
     }
     Ok(())
 }

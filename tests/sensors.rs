@@ -939,3 +939,29 @@ fn scan_timing() {
         black_box(&out);
     });
 }
+
+/// A team's other vehicles are oriented boxes in the ray scene: a ray meets the box's face as
+/// it is turned, passes beside and over it, and the boxes go when they are cleared.
+#[test]
+fn moving_boxes_are_met_as_they_are_turned() {
+    let scene = Scene::builtin("env1").unwrap();
+    let plain = huauv::sensors::RayScene::from_scene(&scene);
+    let mut rays = plain.clone();
+    let cast = |r: &huauv::sensors::RayScene, y: f32, z: f32| {
+        huauv::sensors::cast_ray(r, Vec3::new(0.0, y, z), Vec3::X, 20.0)
+    };
+    // Turned 90 deg about z, the box's 0.2 m half width faces the ray.
+    rays.set_movers([(
+        Vec3::new(3.0, 0.0, 1.0),
+        Quat::from_rotation_z(FRAC_PI_2),
+        [0.5, 0.2, 0.1],
+    )]);
+    assert!((cast(&rays, 0.0, 1.0) - 2.8).abs() < 1e-4);
+    // Across the ray it is 0.5 m wide: 0.4 m to the side the ray meets it, 0.6 m off it misses.
+    assert!((cast(&rays, 0.4, 1.0) - 2.8).abs() < 1e-4);
+    assert_eq!(cast(&rays, 0.6, 1.0), cast(&plain, 0.6, 1.0));
+    // Over it (0.1 m half height) the ray goes on to the wall.
+    assert_eq!(cast(&rays, 0.0, 1.2), cast(&plain, 0.0, 1.2));
+    rays.set_movers([]);
+    assert_eq!(cast(&rays, 0.0, 1.0), cast(&plain, 0.0, 1.0));
+}

@@ -179,6 +179,47 @@ pub fn time_env_steps(
     Ok((steps as f64 / t0.elapsed().as_secs_f64(), episodes))
 }
 
+/// Vehicle-steps per second of a team of `vehicles` ([`crate::team::TeamEnv`], one thread) for
+/// `steps` team steps of `policy_name` per vehicle (`greedy:NAME` too): a team of N costs about
+/// N single vehicles when this is about the single env's steps per second.
+pub fn time_team_steps(
+    scene: &Scene,
+    domain: Domain,
+    vehicle: &VehicleParams,
+    vehicles: u32,
+    policy_name: &str,
+    steps: u64,
+    seed: u64,
+) -> Result<f64> {
+    let mut scene = scene.clone();
+    scene.task.vehicles = vehicles;
+    let mut team = crate::team::TeamEnv::new(scene.clone(), domain, vehicle.clone())?;
+    let mut policy =
+        crate::agents::team::TeamPolicy::by_name(policy_name, &scene.task, vehicles as usize)?;
+    policy.prepare(&scene, vehicle)?;
+    let mut episode_seed = seed;
+    policy.reset(episode_seed);
+    let mut obs = team.reset(episode_seed);
+    let mut vehicle_steps = 0u64;
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        let actions = policy.act(&obs, &team);
+        let step = team.step(&actions)?;
+        for (k, r) in step.results.into_iter().enumerate() {
+            if let Some(r) = r {
+                vehicle_steps += 1;
+                obs[k] = r.observation;
+            }
+        }
+        if step.done {
+            episode_seed += 1;
+            policy.reset(episode_seed);
+            obs = team.reset(episode_seed);
+        }
+    }
+    Ok(vehicle_steps as f64 / t0.elapsed().as_secs_f64())
+}
+
 /// One row of `huauv bench sensors`.
 #[derive(Clone, Debug)]
 pub struct SensorBenchRow {

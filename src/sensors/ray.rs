@@ -17,7 +17,7 @@
 //! The per-primitive tests below are written once, as small branch-free functions, and used by
 //! both the scalar [`cast_ray`] and the chunked kernels the sensors use, so that both agree.
 
-use rapier3d::glamx::{Quat, Vec3};
+use rapier3d::glamx::{Mat3, Quat, Vec3};
 
 use crate::scene::{Domain, Obstacle, Scene};
 
@@ -66,8 +66,13 @@ struct Movers {
 /// the inverse of `inverse_rotation`), +inf if it misses or starts inside (slab test).
 #[inline(always)]
 fn oriented_box_hit(center: Vec3, inverse_rotation: Quat, half: Vec3, o: Vec3, d: Vec3) -> f32 {
-    let lo = inverse_rotation * (o - center);
-    let ld = inverse_rotation * d;
+    let to_box = Mat3::from_quat(inverse_rotation);
+    box_hit_local(to_box * (o - center), to_box * d, half)
+}
+
+/// [`oriented_box_hit`] in the box's frame: the origin `lo` and direction `ld` there.
+#[inline(always)]
+fn box_hit_local(lo: Vec3, ld: Vec3, half: Vec3) -> f32 {
     let (mut near, mut far) = (f32::NEG_INFINITY, INF);
     for (p, v, h) in [
         (lo.x, ld.x, half.x),
@@ -201,20 +206,21 @@ impl RayScene {
         }
     }
 
-    /// Lowers each lane's `t` to its hit on a moving box, where nearer.
-    fn hit_movers(&self, o: Vec3, dx: &Lanes, dy: &Lanes, dz: &Lanes, t: &mut Lanes) {
+    /// Lowers each lane's `t` to its hit on a moving box, where nearer; the chunk skips a box
+    /// none of its rays (within `cone`) can reach, as it does the obstacles.
+    fn hit_movers(&self, o: Vec3, cone: &Cone, dx: &Lanes, dy: &Lanes, dz: &Lanes, t: &mut Lanes) {
         let m = &self.movers;
         for k in 0..m.center_m.len() {
             let (c, r) = (m.center_m[k], m.bound_radius_m[k]);
-            if (c - o).length() - r > chunk_max(t) {
+            // The box lies within the vertical column of its bounding sphere's radius.
+            if !cone.may_hit_column(c.x - o.x, c.y - o.y, r, chunk_max(t)) {
                 continue;
             }
+            let to_box = Mat3::from_quat(m.inverse_rotation[k]);
+            let lo = to_box * (o - c);
             for i in 0..LANES {
-                let d = Vec3::new(dx[i], dy[i], dz[i]);
-                t[i] = fmin(
-                    t[i],
-                    oriented_box_hit(c, m.inverse_rotation[k], m.half_m[k], o, d),
-                );
+                let ld = to_box * Vec3::new(dx[i], dy[i], dz[i]);
+                t[i] = fmin(t[i], box_hit_local(lo, ld, m.half_m[k]));
             }
         }
     }
@@ -483,7 +489,7 @@ impl RayScene {
             reach = chunk_max(t);
         }
         if !self.movers.center_m.is_empty() {
-            self.hit_movers(o, dx, dy, &[0.0; LANES], t);
+            self.hit_movers(o, cone, dx, dy, &[0.0; LANES], t);
         }
     }
 
@@ -569,7 +575,7 @@ impl RayScene {
             reach = chunk_max(t);
         }
         if !self.movers.center_m.is_empty() {
-            self.hit_movers(o, dx, dy, dz, t);
+            self.hit_movers(o, cone, dx, dy, dz, t);
         }
 
         if let Some(level) = self.water_level_m {
