@@ -49,11 +49,13 @@ pub struct TeamStats {
     pub visits: Vec<u32>,
     /// Per vehicle, its visits.
     pub visits_by_vehicle: Vec<u32>,
-    /// Per target, the longest time (s) between visits by any vehicle (the open stretch at
-    /// the episode's end and the one before its first visit included).
+    /// Per target, the longest time (s) it went unwatched: from a step at which a vehicle had
+    /// it within reach to the next (the stretch before the first and the open one at the end
+    /// included). A vehicle that stays with a target keeps it watched, though it visits it only
+    /// once.
     pub max_gap_s: Vec<f64>,
-    /// Per target, the time (s) of its latest visit (0 before the first).
-    pub last_visit_s: Vec<f64>,
+    /// Per target, the latest time (s) a vehicle had it within reach (0 before).
+    pub last_watched_s: Vec<f64>,
     /// Per vehicle, whether it collided (ending its episode).
     pub collided: Vec<bool>,
 }
@@ -68,7 +70,7 @@ impl TeamStats {
             visits: vec![0; targets],
             visits_by_vehicle: vec![0; vehicles],
             max_gap_s: vec![0.0; targets],
-            last_visit_s: vec![0.0; targets],
+            last_watched_s: vec![0.0; targets],
             collided: vec![false; vehicles],
         }
     }
@@ -81,7 +83,7 @@ impl TeamStats {
         per_target / self.sigma_sum.len().max(1) as f64
     }
 
-    /// The longest gap between visits to any target (s).
+    /// The longest time any target went unwatched (s).
     pub fn longest_gap_s(&self) -> f64 {
         self.max_gap_s.iter().copied().fold(0.0, f64::max)
     }
@@ -310,6 +312,11 @@ impl TeamEnv {
             if s.is_finite() {
                 stats.sigma_sum[i] += *s as f64;
                 stats.max_sigma = stats.max_sigma.max(*s);
+                // Reset this step or held at 0: within a vehicle's reach.
+                if *s == 0.0 {
+                    stats.last_watched_s[i] = stats.time_s;
+                }
+                stats.max_gap_s[i] = stats.max_gap_s[i].max(stats.time_s - stats.last_watched_s[i]);
             }
         }
         let mut visited = vec![false; targets];
@@ -322,11 +329,7 @@ impl TeamEnv {
             }
         }
         for (i, &v) in visited.iter().enumerate() {
-            if v {
-                stats.visits[i] += 1;
-                stats.max_gap_s[i] = stats.max_gap_s[i].max(stats.time_s - stats.last_visit_s[i]);
-                stats.last_visit_s[i] = stats.time_s;
-            }
+            stats.visits[i] += v as u32;
         }
         for (k, r) in results.iter().enumerate() {
             if let Some(r) = r {
@@ -334,11 +337,6 @@ impl TeamEnv {
             }
         }
         let done = !self.running.iter().any(|r| *r);
-        if done {
-            for i in 0..targets {
-                stats.max_gap_s[i] = stats.max_gap_s[i].max(stats.time_s - stats.last_visit_s[i]);
-            }
-        }
         Ok(TeamStep { results, done })
     }
 }

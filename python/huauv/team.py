@@ -13,7 +13,8 @@ a target's uncertainty for all, each vehicle's sensor sees the others' hulls, an
 between two is a collision of both. Each agent's spaces are the single-vehicle env's
 (:class:`huauv.MonitoringEnv`); its reward counts its own visits. A vehicle that collides
 leaves ``agents``; the others go on to the horizon. ``team_stats()`` gives the team's mean and
-largest uncertainty and the longest gap between visits to each target.
+largest uncertainty and the longest time each target went unwatched (from a step a vehicle had
+it within reach to the next).
 """
 
 from __future__ import annotations

@@ -201,7 +201,7 @@ impl TeamEnv {
     }
 
     /// The team's episode so far: steps, mean and largest sigma, visits per target and per
-    /// vehicle, the longest gap between visits per target (s), collisions per vehicle.
+    /// vehicle, the longest time each target went unwatched (s), collisions per vehicle.
     fn team_stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let inner = self.lock();
         let d = PyDict::new(py);

@@ -1,8 +1,8 @@
 //! Table I per team size: `huauv eval --vehicles 1,2,3` runs the paired trials of every cell
 //! with teams of each size ([`crate::team::TeamEnv`], [`crate::agents::team::TeamPolicy`]) and
 //! writes `team_trials.csv` (one row per trial), `team_summary.csv` and `team_table.md` (one
-//! row per cell and size: the team's mean uncertainty, its largest, the longest gap between
-//! visits to a target, and the share of trials in which a vehicle collided). Trial k of every
+//! row per cell and size: the team's mean uncertainty, its largest, the longest time a target
+//! went unwatched, and the share of trials in which a vehicle collided). Trial k of every
 //! cell and size has the seed of trial k of `huauv eval`, so a team of one is the single
 //! vehicle's trial (the same mean sigma, bit for bit).
 
@@ -66,7 +66,7 @@ const TRIAL_HEADER: [&str; 12] = [
     "collisions",
     "mean_sigma",
     "max_sigma",
-    "longest_gap_s",
+    "longest_unwatched_s",
     "visits",
 ];
 
@@ -110,8 +110,8 @@ const SUMMARY_HEADER: [&str; 12] = [
     "mean_sigma_ci95",
     "max_sigma",
     "max_sigma_ci95",
-    "longest_gap_s",
-    "longest_gap_ci95_s",
+    "longest_unwatched_s",
+    "longest_unwatched_ci95_s",
     "trials_with_collision",
 ];
 
@@ -258,9 +258,9 @@ pub fn summarize(records: &[TeamTrialRecord]) -> Vec<TeamCellSummary> {
 pub fn table_md(policy: &str, summaries: &[TeamCellSummary]) -> String {
     let mut out = format!(
         "Teams of `{policy}`: the team's uncertainty (mean over targets and steps, and its \
-         largest), the longest gap between visits to a target, and the trials in which a \
+         largest), the longest time a target went unwatched, and the trials in which a \
          vehicle collided (mean [95 % CI half width] over the trials).\n\n\
-         | scene | domain | vehicles | mean sigma | max sigma | longest gap (s) | trials with a collision |\n\
+         | scene | domain | vehicles | mean sigma | max sigma | longest unwatched (s) | trials with a collision |\n\
          |---|---|---|---|---|---|---|\n"
     );
     for s in summaries {
