@@ -1441,16 +1441,17 @@ fn bench_vector(
         scene.name
     );
     println!(
-        "{:>6} {:>8} {:>14} {:>18}",
-        "envs", "threads", "env steps/s", "env steps/s/core"
+        "{:>6} {:>8} {:>14} {:>18} {:>18}",
+        "envs", "threads", "env steps/s", "env steps/s/core", "env steps/CPU-s"
     );
     for r in rows {
         println!(
-            "{:>6} {:>8} {:>14.0} {:>18.0}",
+            "{:>6} {:>8} {:>14.0} {:>18.0} {:>18.0}",
             r.envs,
             r.threads,
             r.env_steps_per_s,
-            r.env_steps_per_s_per_core()
+            r.env_steps_per_s_per_core(),
+            r.env_steps_per_cpu_s
         );
     }
     Ok(())

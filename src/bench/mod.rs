@@ -577,6 +577,23 @@ pub struct VectorBenchRow {
     /// The threads that stepped envs ([`VectorEnv::active_threads`](crate::vector::VectorEnv::active_threads)).
     pub threads: usize,
     pub env_steps_per_s: f64,
+    /// Env steps per second of the process's CPU time (user and system, all threads): on a
+    /// shared host the figure that time stolen by other tenants does not lower.
+    pub env_steps_per_cpu_s: f64,
+}
+
+/// The process's CPU time so far (s, user and system, all threads); NaN where unknown.
+fn process_cpu_s() -> f64 {
+    #[cfg(unix)]
+    {
+        // SAFETY: getrusage writes into the zeroed struct it is given.
+        let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+        if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+            let s = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+            return s(usage.ru_utime) + s(usage.ru_stime);
+        }
+    }
+    f64::NAN
 }
 
 impl VectorBenchRow {
@@ -617,7 +634,7 @@ pub fn bench_vector_env(
         for b in batches.iter().cycle().take(3) {
             venv.step(b, buffers.rows())?;
         }
-        let (mut steps, t0) = (0u64, Instant::now());
+        let (mut steps, t0, cpu0) = (0u64, Instant::now(), process_cpu_s());
         for b in batches.iter().cycle() {
             venv.step(b, buffers.rows())?;
             steps += n as u64;
@@ -625,10 +642,12 @@ pub fn bench_vector_env(
                 break;
             }
         }
+        let (wall_s, cpu_s) = (t0.elapsed().as_secs_f64(), process_cpu_s() - cpu0);
         rows.push(VectorBenchRow {
             envs: n,
             threads: venv.active_threads(),
-            env_steps_per_s: steps as f64 / t0.elapsed().as_secs_f64(),
+            env_steps_per_s: steps as f64 / wall_s,
+            env_steps_per_cpu_s: steps as f64 / cpu_s,
         });
     }
     Ok(rows)
