@@ -368,13 +368,15 @@ fn bench_vector_prints_a_row_per_size_and_refuses_a_bad_list() {
     let rows: Vec<Vec<&str>> = stdout
         .lines()
         .map(|l| l.split_whitespace().collect::<Vec<_>>())
-        .filter(|c| c.len() == 4 && c[0].parse::<usize>().is_ok())
+        .filter(|c| c.len() == 5 && c[0].parse::<usize>().is_ok())
         .collect();
     assert_eq!(rows.len(), 2, "{stdout}");
     // One env runs on one thread; five split over two.
     assert_eq!((rows[0][0], rows[0][1]), ("1", "1"));
     assert_eq!((rows[1][0], rows[1][1]), ("5", "2"));
+    // Per second of wall time, and per second of the process's CPU time.
     assert!(rows.iter().all(|r| r[2].parse::<f64>().unwrap() > 0.0));
+    assert!(rows.iter().all(|r| r[4].parse::<f64>().unwrap() > 0.0));
 
     let out = huauv(&["bench", "vector", "--envs", "4,0"]);
     let (_, stderr) = text(&out);
