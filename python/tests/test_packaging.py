@@ -37,6 +37,7 @@ FIRST_PARTY = {"huauv", "conftest"}
 EXTRA_OF_FILE = {
     "python/huauv/sb3.py": "sb3",
     "python/huauv/train.py": "ray",
+    "python/huauv/team.py": "pettingzoo",
     "examples/sb3_sac.py": "sb3",
     "examples/rllib_ppo.py": "rllib",
 }
