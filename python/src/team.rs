@@ -157,20 +157,16 @@ impl TeamEnv {
         let mut inner = self.lock();
         let inner = &mut *inner;
         let running: Vec<bool> = (0..n).map(|k| inner.team.is_running(k)).collect();
-        let task = inner.team.scene().task.clone();
-        let step = py.detach(|| {
-            guarded(|| {
-                let mut team_actions = Vec::with_capacity(n);
-                for k in 0..n {
-                    team_actions.push(if running[k] {
-                        Action::from_unit_for(&flat[k * a..(k + 1) * a], &task)?
-                    } else {
-                        Action::IDLE
-                    });
-                }
-                inner.team.step(&team_actions)
-            })
+        let task = &inner.team.scene().task;
+        let team_actions = guarded(|| {
+            (0..n)
+                .map(|k| match running[k] {
+                    true => Action::from_unit_for(&flat[k * a..(k + 1) * a], task),
+                    false => Ok(Action::IDLE),
+                })
+                .collect::<huauv::Result<Vec<Action>>>()
         })?;
+        let step = py.detach(|| guarded(|| inner.team.step(&team_actions)))?;
         let mut rewards = vec![0.0f32; n];
         let mut terminated = vec![false; n];
         let mut truncated = vec![false; n];

@@ -67,23 +67,18 @@ impl TeamPolicy {
     /// their vehicle's env.
     pub fn act(&mut self, observations: &[Observation], team: &TeamEnv) -> Vec<Action> {
         let running: Vec<bool> = (0..team.len()).map(|k| team.is_running(k)).collect();
-        let flagged: Vec<Observation> = if self.greedy {
-            let claims =
-                greedy_assignment(observations, &running, team.scene().task.common_max_range_m);
-            observations
-                .iter()
-                .zip(&claims)
-                .map(|(o, &target)| with_pursued(o, target))
-                .collect()
-        } else {
-            observations.to_vec()
-        };
+        let claims = self.greedy.then(|| {
+            greedy_assignment(observations, &running, team.scene().task.common_max_range_m)
+        });
         self.members
             .iter_mut()
-            .zip(&flagged)
+            .zip(observations)
             .enumerate()
             .map(|(k, (policy, obs))| match (running[k], team.member(k)) {
-                (true, Some(env)) => policy.act_privileged(obs, env),
+                (true, Some(env)) => match &claims {
+                    Some(claims) => policy.act_privileged(&with_pursued(obs, claims[k]), env),
+                    None => policy.act_privileged(obs, env),
+                },
                 _ => Action::IDLE,
             })
             .collect()

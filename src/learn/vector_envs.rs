@@ -43,6 +43,16 @@ pub(crate) struct EnvShape {
     pub vertical: bool,
 }
 
+impl EnvShape {
+    /// `input` for these observations (their layout: with or without the vertical block).
+    pub(crate) fn input_for(&self, input: NetworkInput) -> NetworkInput {
+        NetworkInput {
+            vertical: self.vertical,
+            ..input
+        }
+    }
+}
+
 pub(crate) struct Envs {
     /// One vector env per scene the envs fall in, in env order.
     blocks: Vec<(VectorEnv, StepBuffers)>,
@@ -239,15 +249,6 @@ impl Envs {
             n_targets: self.n_targets,
             action_len: self.action_len,
             vertical: self.vertical,
-        }
-    }
-
-    /// `input` for these envs' observations (their layout: with or without the vertical
-    /// block).
-    pub(crate) fn input_for(&self, input: NetworkInput) -> NetworkInput {
-        NetworkInput {
-            vertical: self.vertical,
-            ..input
         }
     }
 

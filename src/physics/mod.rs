@@ -226,21 +226,15 @@ impl World {
         start: StartPose,
         flow_rng: SimRng,
     ) -> World {
-        let substep_dt_s = lock(tank).rapier.integration_parameters.dt;
-        let mut world = World::with_vehicle(
-            TankRef::Shared(tank.clone()),
-            (RigidBodyHandle::invalid(), ColliderHandle::invalid()),
+        World::new_in_groups(
+            tank,
+            VEHICLE_GROUPS,
             scene,
             domain,
             vehicle,
-            substep_dt_s,
+            start,
             flow_rng,
-        );
-        // The vehicle enters the tank at its first step: a body that sat in the tank while the
-        // others moved would not be the one a fresh world steps (rapier's steps leave their
-        // mark on a body at rest, down to the last bit).
-        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start, VEHICLE_GROUPS)));
-        world
+        )
     }
 
     /// [`World::new_in`] for a vehicle of `team` (below [`MAX_TEAMS_PER_TANK`]): it touches
@@ -255,8 +249,41 @@ impl World {
         start: StartPose,
         flow_rng: SimRng,
     ) -> World {
-        let mut world = World::new_in(tank, scene, domain, vehicle, start, flow_rng);
-        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start, team_groups(team))));
+        World::new_in_groups(
+            tank,
+            team_groups(team),
+            scene,
+            domain,
+            vehicle,
+            start,
+            flow_rng,
+        )
+    }
+
+    /// A world in a shared tank whose vehicle's collider has `groups`.
+    fn new_in_groups(
+        tank: &SharedTank,
+        groups: InteractionGroups,
+        scene: &Scene,
+        domain: Domain,
+        vehicle: &VehicleParams,
+        start: StartPose,
+        flow_rng: SimRng,
+    ) -> World {
+        let substep_dt_s = lock(tank).rapier.integration_parameters.dt;
+        let mut world = World::with_vehicle(
+            TankRef::Shared(tank.clone()),
+            (RigidBodyHandle::invalid(), ColliderHandle::invalid()),
+            scene,
+            domain,
+            vehicle,
+            substep_dt_s,
+            flow_rng,
+        );
+        // The vehicle enters the tank at its first step: a body that sat in the tank while the
+        // others moved would not be the one a fresh world steps (rapier's steps leave their
+        // mark on a body at rest, down to the last bit).
+        world.v.waiting = Some(Box::new(build_vehicle(vehicle, start, groups)));
         world
     }
 

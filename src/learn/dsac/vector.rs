@@ -265,7 +265,7 @@ pub fn train(
         },
     )?;
     let n = options.envs;
-    let input = envs.input_for(NetworkInput::of(&cfg));
+    let input = envs.shape_of().input_for(NetworkInput::of(&cfg));
     let (obs_len, targets, a) = (envs.observation_len, envs.n_targets, envs.action_len);
     let d = input.input_len(obs_len, targets);
     let mut learner = Learner::new(cfg.clone(), d, a);

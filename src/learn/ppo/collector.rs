@@ -227,7 +227,9 @@ impl PpoCollector {
             &cfg.env_settings(),
             spec.range(),
         )?;
-        let input = envs.input_for(NetworkInput::of(&policy_settings(cfg)));
+        let input = envs
+            .shape_of()
+            .input_for(NetworkInput::of(&policy_settings(cfg)));
         let obs_dim = input.input_len(envs.observation_len, envs.n_targets);
         let action_len = envs.action_len;
         // Every env's first episode from the seed, its index in the run and the iteration

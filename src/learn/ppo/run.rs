@@ -284,10 +284,7 @@ impl PpoRun {
             &cfg.env_settings(),
         )?;
         let targets = shape.n_targets;
-        let input = NetworkInput {
-            vertical: shape.vertical,
-            ..NetworkInput::of(&policy_settings(&cfg))
-        };
+        let input = shape.input_for(NetworkInput::of(&policy_settings(&cfg)));
         let d = input.input_len(shape.observation_len, targets);
         let (learner, progress, scale, multiplier) = match resumed {
             Some((learner, progress, scale, multiplier)) => {
