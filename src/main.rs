@@ -760,6 +760,10 @@ enum BenchCommand {
         seconds: f64,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Vehicles per team (`task.vehicles`): each env count is then rows, teams of this
+        /// many vehicles (a multiple of it).
+        #[arg(long, default_value_t = 1)]
+        vehicles: u32,
     },
     /// Frames per second of the off-screen renderer (render and read back), per camera.
     Render {
@@ -942,8 +946,9 @@ fn main() -> ExitCode {
                     threads,
                     seconds,
                     seed,
+                    vehicles,
                 },
-        }) => bench_vector(&scene, &domain, &envs, threads, seconds, seed),
+        }) => bench_vector(&scene, &domain, &envs, threads, seconds, seed, vehicles),
         Some(Command::Bench {
             command:
                 BenchCommand::Telemetry {
@@ -1423,8 +1428,11 @@ fn bench_vector(
     threads: usize,
     seconds: f64,
     seed: u64,
+    vehicles: u32,
 ) -> Result<()> {
-    let scene = Scene::load(scene)?;
+    let mut scene = Scene::load(scene)?;
+    scene.task.vehicles = vehicles;
+    scene.validate("--vehicles")?;
     let domain: Domain = domain.parse()?;
     let envs = positive_list(envs, "--envs")?;
     let rows = huauv::bench::bench_vector_env(
@@ -1437,8 +1445,13 @@ fn bench_vector(
         seed,
     )?;
     println!(
-        "bench vector: scene {} | domain {domain} | uniform actions in [-1, 1]",
-        scene.name
+        "bench vector: scene {} | domain {domain} | {} | uniform actions in [-1, 1] | env steps are vehicle-steps simulated",
+        scene.name,
+        if vehicles == 1 {
+            "one vehicle per env".to_string()
+        } else {
+            format!("teams of {vehicles} vehicles")
+        }
     );
     println!(
         "{:>6} {:>8} {:>14} {:>18} {:>18}",

@@ -283,6 +283,10 @@ pub struct TaskConfig {
     /// Vehicles in the tank, sharing the targets ([`crate::team::TeamEnv`]); 1 by default,
     /// the paper's task. A single-vehicle env ([`crate::task::MonitoringEnv`]) runs one.
     pub vehicles: u32,
+    /// Each vehicle's observation ends with the other vehicles' relative positions (one block
+    /// of [`crate::task::Observation::TEAMMATE_LEN`] values per other vehicle of the team,
+    /// nearest first); off by default.
+    pub observe_teammates: bool,
 }
 
 /// The most vehicles a team may have.
@@ -312,11 +316,22 @@ impl Default for TaskConfig {
             vertical: false,
             climb_max_m_s: crate::physics::MAX_CLIMB_M_S,
             vehicles: 1,
+            observe_teammates: false,
         }
     }
 }
 
 impl TaskConfig {
+    /// The teammate blocks at the end of each observation: the other vehicles of the team
+    /// when `observe_teammates`, none otherwise.
+    pub fn teammate_slots(&self) -> usize {
+        if self.observe_teammates {
+            self.vehicles.saturating_sub(1) as usize
+        } else {
+            0
+        }
+    }
+
     /// Control period (s).
     pub fn control_dt_s(&self) -> f32 {
         1.0 / self.control_hz

@@ -148,8 +148,10 @@ impl Action {
 pub struct Observation {
     pub values: Vec<f32>,
     n_targets: usize,
-    /// Whether it ends with the 3-D task's vertical block.
+    /// Whether it ends with the 3-D task's vertical block (before the teammates' blocks).
     vertical: bool,
+    /// Teammate blocks at its end ([`crate::scene::TaskConfig::teammate_slots`]).
+    teammates: usize,
 }
 
 /// What one target looks like in the observation.
@@ -173,7 +175,13 @@ impl Observation {
     pub const VERTICAL_VEHICLE_LEN: usize = 4;
     pub const LAYOUT: &'static str = "x/hx, y/hy, cos(yaw), sin(yaw), u/v_max, r/w_max, \
         then per target [range/max, cos(bearing), sin(bearing), sigma, pursued, \
-        v_forward/v_max, v_left/v_max], then sectors";
+        v_forward/v_max, v_left/v_max], then sectors (then the 3-D task's vertical block, then \
+        per other vehicle [present, range/max, cos(bearing), sin(bearing)] when the task \
+        observes teammates)";
+    /// Values of each other vehicle's block: 1 while it runs (0: its episode ended, the rest
+    /// 0), its range / common maximum range, and the cosine and sine of its bearing from the
+    /// heading.
+    pub const TEAMMATE_LEN: usize = 4;
 
     /// An observation from its values (from another process or language), checked to hold
     /// at least the vehicle's and the targets' blocks.
@@ -189,6 +197,7 @@ impl Observation {
             values,
             n_targets,
             vertical: false,
+            teammates: 0,
         })
     }
 
@@ -197,18 +206,20 @@ impl Observation {
     pub fn from_values_of_task(
         values: Vec<f32>,
         n_targets: usize,
-        vertical: bool,
+        task: &crate::scene::TaskConfig,
     ) -> Result<Observation> {
         let mut observation = Self::from_values(values, n_targets)?;
-        let need = Self::len_for(n_targets, 0) + Self::vertical_len(n_targets, vertical);
+        let (vertical, teammates) = (task.vertical, task.teammate_slots());
+        let need = Self::len_for(n_targets, 0) + Self::tail_len(n_targets, vertical, teammates);
         if observation.values.len() < need {
             return Err(Error::State(format!(
-                "an observation of the 3-D task with {n_targets} targets holds at least {need} \
-                 values, got {}",
+                "an observation of this task with {n_targets} targets holds at least {need} \
+                 values (its vertical block and {teammates} teammates' blocks included), got {}",
                 observation.values.len()
             )));
         }
         observation.vertical = vertical;
+        observation.teammates = teammates;
         Ok(observation)
     }
 
@@ -221,7 +232,13 @@ impl Observation {
     /// Length of the vector of `task` for `n_targets` targets: the 2-D layout, then the
     /// vertical block in the 3-D task.
     pub fn len_for_task(n_targets: usize, task: &crate::scene::TaskConfig) -> usize {
-        Self::len_for(n_targets, task.range_sectors) + Self::vertical_len(n_targets, task.vertical)
+        Self::len_for(n_targets, task.range_sectors)
+            + Self::tail_len(n_targets, task.vertical, task.teammate_slots())
+    }
+
+    /// Values after the range sectors: the vertical block and `teammates` teammates' blocks.
+    pub fn tail_len(n_targets: usize, vertical: bool, teammates: usize) -> usize {
+        Self::vertical_len(n_targets, vertical) + Self::TEAMMATE_LEN * teammates
     }
 
     /// Length of the 3-D task's vertical block ([`Observation::VERTICAL_VEHICLE_LEN`] and one
@@ -240,7 +257,14 @@ impl Observation {
     /// no height).
     pub fn vertical(&self) -> &[f32] {
         let len = Self::vertical_len(self.n_targets, self.vertical);
-        &self.values[self.values.len() - len..]
+        let end = self.values.len() - Self::TEAMMATE_LEN * self.teammates;
+        &self.values[end - len..end]
+    }
+
+    /// The other vehicles' blocks ([`Observation::TEAMMATE_LEN`] values each, nearest
+    /// first; empty unless the task observes teammates).
+    pub fn teammates(&self) -> &[f32] {
+        &self.values[self.values.len() - Self::TEAMMATE_LEN * self.teammates..]
     }
 
     pub fn n_targets(&self) -> usize {
@@ -265,7 +289,7 @@ impl Observation {
 
     /// Normalised range sectors in [0, 1].
     pub fn sectors(&self) -> &[f32] {
-        let end = self.values.len() - Self::vertical_len(self.n_targets, self.vertical);
+        let end = self.values.len() - Self::tail_len(self.n_targets, self.vertical, self.teammates);
         &self.values[Self::VEHICLE_LEN + Self::TARGET_LEN * self.n_targets..end]
     }
 }
@@ -486,6 +510,9 @@ pub struct MonitoringEnv {
     /// The team whose vehicles this one's touches in the shared tank (a [`crate::team`]
     /// member); None: it touches no other vehicle.
     team: Option<u8>,
+    /// The other running vehicles' centres (m), as [`MonitoringEnv::set_other_hulls`] last
+    /// gave them (a team's; the observation's teammate blocks).
+    teammates_m: Vec<Vec3>,
 }
 
 impl MonitoringEnv {
@@ -504,6 +531,7 @@ impl MonitoringEnv {
             episode: None,
             tank: None,
             team: None,
+            teammates_m: Vec::new(),
         }
     }
 
@@ -523,6 +551,7 @@ impl MonitoringEnv {
             episode: None,
             tank: None,
             team: None,
+            teammates_m: Vec::new(),
         }
     }
 
@@ -629,9 +658,16 @@ impl MonitoringEnv {
             }
         }
         let vertical = Observation::vertical_len(n, task.vertical);
-        for k in Observation::len_for(n, 0)..len - vertical {
+        let teammates = Observation::TEAMMATE_LEN * task.teammate_slots();
+        for k in Observation::len_for(n, 0)..len - vertical - teammates {
             low[k] = 0.0;
         }
+        // Each teammate's block: present, range (within the tank's diagonal), cos, sin.
+        for k in (len - teammates..len).step_by(Observation::TEAMMATE_LEN) {
+            (low[k], high[k]) = (0.0, 1.0);
+            (low[k + 1], high[k + 1]) = (0.0, diagonal_m / task.common_max_range_m + 1e-3);
+        }
+        let len = len - teammates;
         if task.vertical {
             let v = len - vertical;
             let height_m = self.scene.tank.height_m;
@@ -788,6 +824,7 @@ impl MonitoringEnv {
                 values: Vec::new(),
                 n_targets: n,
                 vertical: task.vertical,
+                teammates: task.teammate_slots(),
             },
             potential: 0.0,
             last_seen_m: Vec::with_capacity(n),
@@ -1109,8 +1146,14 @@ impl MonitoringEnv {
                     episode.stats.total_reward += shaping as f64;
                 }
                 let sectors = &self.sensors.get(self.sensing).sectors;
-                let obs =
-                    build_observation(&self.scene, sectors, &self.ranges_m, self.sensing, episode);
+                let obs = build_observation(
+                    &self.scene,
+                    sectors,
+                    &self.ranges_m,
+                    self.sensing,
+                    episode,
+                    &self.teammates_m,
+                );
                 episode.last_observation = obs.clone();
                 obs
             }
@@ -1119,6 +1162,7 @@ impl MonitoringEnv {
                 values: Vec::new(),
                 n_targets: 0,
                 vertical: false,
+                teammates: 0,
             },
         };
         StepResult {
@@ -1128,6 +1172,18 @@ impl MonitoringEnv {
             truncated: pending.truncated,
             info: pending.info,
         }
+    }
+
+    /// The last observation of the running (or last) episode; an empty one before the first
+    /// reset.
+    pub fn last_observation(&self) -> &Observation {
+        static NONE: Observation = Observation {
+            values: Vec::new(),
+            n_targets: 0,
+            vertical: false,
+            teammates: 0,
+        };
+        self.episode.as_ref().map_or(&NONE, |e| &e.last_observation)
     }
 
     /// The running episode's targets, to share their uncertainty across a team.
@@ -1141,7 +1197,10 @@ impl MonitoringEnv {
         &mut self,
         hulls: impl IntoIterator<Item = (Vec3, Quat, [f32; 3])>,
     ) {
-        self.ray_scene.set_movers(hulls);
+        self.teammates_m.clear();
+        let teammates = &mut self.teammates_m;
+        self.ray_scene
+            .set_movers(hulls.into_iter().inspect(|(p, _, _)| teammates.push(*p)));
     }
 
     /// Runs the sensor of the medium the vehicle is in at the current pose into the range
@@ -1174,6 +1233,7 @@ fn build_observation(
     ranges_m: &[f32],
     sensing: Domain,
     episode: &mut Episode,
+    teammates_m: &[Vec3],
 ) -> Observation {
     let task = &scene.task;
     let body = episode.world.body_state();
@@ -1243,10 +1303,37 @@ fn build_observation(
             values.push(dz / task.common_max_range_m);
         }
     }
+    let slots = task.teammate_slots();
+    if slots > 0 {
+        // Nearest first; the slots of vehicles out of their episode read 0.
+        let mut others: Vec<(f32, f32)> = teammates_m
+            .iter()
+            .map(|p| {
+                let d = Vec2::new(p.x, p.y) - me;
+                (d.length(), d.y.atan2(d.x) - yaw)
+            })
+            .collect();
+        others.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for k in 0..slots {
+            match others.get(k) {
+                Some(&(range_m, bearing)) => {
+                    let (sin_b, cos_b) = bearing.sin_cos();
+                    values.extend_from_slice(&[
+                        1.0,
+                        range_m / task.common_max_range_m,
+                        cos_b,
+                        sin_b,
+                    ]);
+                }
+                None => values.extend_from_slice(&[0.0; Observation::TEAMMATE_LEN]),
+            }
+        }
+    }
     Observation {
         values,
         n_targets: n,
         vertical: task.vertical,
+        teammates: slots,
     }
 }
 

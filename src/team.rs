@@ -21,7 +21,7 @@
 
 use crate::error::{Error, Result};
 use crate::math::{EulerRot, Quat, Vec3};
-use crate::physics::{SharedTank, StartPose, Tank, VehicleParams, World};
+use crate::physics::{SetPoint, SharedTank, StartPose, StepReport, Tank, VehicleParams, World};
 use crate::rng;
 use crate::scene::{Domain, Scene};
 use crate::task::{Action, MonitoringEnv, Observation, StepResult};
@@ -33,6 +33,25 @@ pub struct TeamEnv {
     /// Whether each member's episode runs (its vehicle in the tank).
     running: Vec<bool>,
     stats: Option<TeamStats>,
+    /// Each member's set-point and whether its action was clamped, between
+    /// [`TeamEnv::begin_step`] and [`TeamEnv::finish_step`] (None: not stepped).
+    begun: Vec<Option<(SetPoint, bool)>>,
+}
+
+/// The vehicles of a team in `scene`, or why `task.vehicles` is out of range.
+fn team_size(scene: &Scene) -> Result<usize> {
+    let n = scene.task.vehicles as usize;
+    if n == 0 || n > crate::scene::MAX_VEHICLES as usize {
+        return Err(Error::invalid(
+            &scene.name,
+            "task.vehicles",
+            format!(
+                "must be between 1 and {} (got {n})",
+                crate::scene::MAX_VEHICLES
+            ),
+        ));
+    }
+    Ok(n)
 }
 
 /// The team's statistics of an episode: its uncertainty (shared by every member) and the
@@ -100,27 +119,71 @@ pub struct TeamStep {
 impl TeamEnv {
     /// A team of `scene.task.vehicles` vehicles of `vehicle` in `scene`, starting in `domain`.
     pub fn new(scene: Scene, domain: Domain, vehicle: VehicleParams) -> Result<TeamEnv> {
-        let n = scene.task.vehicles as usize;
-        if n == 0 || n > crate::scene::MAX_VEHICLES as usize {
+        let n = team_size(&scene)?;
+        TeamEnv::with_domains(scene, &vec![domain; n], vehicle)
+    }
+
+    /// A team whose vehicle k starts in `domains[k]` (one per vehicle of `scene.task.vehicles`):
+    /// in a scene with a water level some can start above the surface and some below it.
+    pub fn with_domains(
+        scene: Scene,
+        domains: &[Domain],
+        vehicle: VehicleParams,
+    ) -> Result<TeamEnv> {
+        let tank = Tank::shared(&scene, scene.task.physics_dt_s());
+        TeamEnv::in_tank(scene, domains, vehicle, tank, 0)
+    }
+
+    /// [`TeamEnv::with_domains`] as team `team` of a tank it shares with other teams (a vector
+    /// env's group): its vehicles touch each other and no other team's.
+    pub(crate) fn in_tank(
+        scene: Scene,
+        domains: &[Domain],
+        vehicle: VehicleParams,
+        tank: SharedTank,
+        team: u8,
+    ) -> Result<TeamEnv> {
+        let n = team_size(&scene)?;
+        if domains.len() != n {
             return Err(Error::invalid(
                 &scene.name,
                 "task.vehicles",
                 format!(
-                    "must be between 1 and {} (got {n})",
-                    crate::scene::MAX_VEHICLES
+                    "a team of {n} vehicles needs {n} start domains, got {}",
+                    domains.len()
                 ),
             ));
         }
-        let tank = Tank::shared(&scene, scene.task.physics_dt_s());
-        let first = MonitoringEnv::new(scene, domain, vehicle);
-        let members = (0..n)
-            .map(|_| first.team_member_in(tank.clone(), 0))
-            .collect();
+        if scene.tank.water_level_m.is_none() && domains.iter().any(|d| *d != domains[0]) {
+            return Err(Error::invalid(
+                &scene.name,
+                "tank.water_level_m",
+                "a team with vehicles in air and under water needs a scene with a water level \
+                 (one tank holds one medium otherwise)",
+            ));
+        }
+        // One env per start domain; the members are twins of it (sharing its sensor tables).
+        let mut firsts: Vec<(Domain, MonitoringEnv)> = Vec::new();
+        let mut members = Vec::with_capacity(n);
+        for &domain in domains {
+            if !firsts.iter().any(|(d, _)| *d == domain) {
+                firsts.push((
+                    domain,
+                    MonitoringEnv::new(scene.clone(), domain, vehicle.clone()),
+                ));
+            }
+            let (_, first) = firsts
+                .iter()
+                .find(|(d, _)| *d == domain)
+                .expect("just added");
+            members.push(first.team_member_in(tank.clone(), team));
+        }
         Ok(TeamEnv {
             tank,
             members,
             running: vec![false; n],
             stats: None,
+            begun: vec![None; n],
         })
     }
 
@@ -173,7 +236,8 @@ impl TeamEnv {
                 format!("start/{k}")
             };
             let taken: Vec<[f32; 2]> = starts.iter().map(|s| [s.x_m, s.y_m]).collect();
-            let start = first.sample_start_apart(&mut rng::stream(seed, &name), &taken, apart_m);
+            let start =
+                self.members[k].sample_start_apart(&mut rng::stream(seed, &name), &taken, apart_m);
             starts.push(start);
         }
         let half = first.vehicle().body.half_extents_m;
@@ -205,6 +269,18 @@ impl TeamEnv {
     /// Steps every running member with its action (`actions[k]` for member k; those of members
     /// whose episode is over are ignored) in one physics step of the tank.
     pub fn step(&mut self, actions: &[Action]) -> Result<TeamStep> {
+        self.begin_step(actions)?;
+        let substeps = self.members[0].scene().task.physics_substeps;
+        let tank = self.tank.clone();
+        let mut worlds: Vec<(&mut World, SetPoint)> = self.worlds_to_step().collect();
+        let reports = World::step_together(&tank, &mut worlds, substeps)?;
+        drop(worlds);
+        Ok(self.finish_step(&mut reports.into_iter()))
+    }
+
+    /// The first part of [`TeamEnv::step`]: every running member's set-point from its action
+    /// (every action checked before any member moves).
+    pub(crate) fn begin_step(&mut self, actions: &[Action]) -> Result<()> {
         let n = self.members.len();
         if actions.len() != n {
             return Err(Error::Action(format!(
@@ -220,28 +296,33 @@ impl TeamEnv {
                 "the team's episode is over (every vehicle's ended); call reset".into(),
             ));
         }
-        // 1. Each running member's set-point (every action checked before any physics).
-        let mut set_points = Vec::with_capacity(n);
         for k in 0..n {
-            set_points.push(if self.running[k] {
+            self.begun[k] = if self.running[k] {
                 Some(self.members[k].begin_advance(actions[k])?)
             } else {
                 None
-            });
+            };
         }
-        // 2. One physics step of the tank for all of them.
-        let substeps = self.members[0].scene().task.physics_substeps;
-        let mut worlds: Vec<(&mut World, crate::physics::SetPoint)> = Vec::with_capacity(n);
-        for (member, set_point) in self.members.iter_mut().zip(&set_points) {
-            if let Some((sp, _)) = set_point {
-                let world = member
-                    .world_mut()
-                    .ok_or_else(|| Error::State("a running member has no episode".into()))?;
-                worlds.push((world, *sp));
-            }
-        }
-        let mut reports = World::step_together(&self.tank, &mut worlds, substeps)?.into_iter();
-        drop(worlds);
+        Ok(())
+    }
+
+    /// The worlds [`TeamEnv::begin_step`] set going and their set-points, in member order: one
+    /// [`World::step_together`] of the tank moves them (with other teams' in a shared tank).
+    pub(crate) fn worlds_to_step(&mut self) -> impl Iterator<Item = (&mut World, SetPoint)> {
+        self.members
+            .iter_mut()
+            .zip(&self.begun)
+            .filter_map(|(member, begun)| Some((member.world_mut()?, begun.as_ref()?.0)))
+    }
+
+    /// The rest of [`TeamEnv::step`] after the physics, with the stepped worlds' reports in
+    /// the order of [`TeamEnv::worlds_to_step`].
+    pub(crate) fn finish_step(
+        &mut self,
+        reports: &mut impl Iterator<Item = StepReport>,
+    ) -> TeamStep {
+        let n = self.members.len();
+        let set_points = std::mem::replace(&mut self.begun, vec![None; n]);
         // 3. Targets, uncertainty, rewards, each member's own.
         let mut pending = Vec::with_capacity(n);
         for k in 0..n {
@@ -337,6 +418,6 @@ impl TeamEnv {
             }
         }
         let done = !self.running.iter().any(|r| *r);
-        Ok(TeamStep { results, done })
+        TeamStep { results, done }
     }
 }

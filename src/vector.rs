@@ -37,6 +37,7 @@ use crate::rng;
 use crate::scene::{Domain, Scene};
 use crate::step_pool::StepPool;
 use crate::task::{Action, MonitoringEnv, Observation, StepResult};
+use crate::team::{TeamEnv, TeamStep};
 
 /// When a vector env resets an env whose episode ended (Gymnasium's `AutoresetMode`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -85,41 +86,24 @@ pub fn contact_code(contact: Option<Contact>) -> i32 {
     }
 }
 
-/// An env that remembers its seed and episode count (see the module docs).
-pub struct SeededEnv {
-    env: MonitoringEnv,
-    seed_base: u64,
+/// The seeds of an env's episodes: the first of a seed's sequence, then the next ones
+/// ([`rng::episode_seed`]) on resets without a seed.
+#[derive(Clone, Copy, Debug, Default)]
+struct SeedSequence {
+    base: u64,
     /// Index of the current episode since the seed was last set; None before the first reset.
     episode: Option<u64>,
     /// The current episode's seed.
     seed: u64,
 }
 
-impl SeededEnv {
-    pub fn new(env: MonitoringEnv) -> SeededEnv {
-        SeededEnv {
-            env,
-            seed_base: 0,
-            episode: None,
-            seed: 0,
-        }
-    }
-
-    pub fn env(&self) -> &MonitoringEnv {
-        &self.env
-    }
-
-    /// The seed the current episode was reset with (None before the first reset).
-    pub fn episode_seed(&self) -> Option<u64> {
-        self.episode.map(|_| self.seed)
-    }
-
-    /// Starts an episode: with `Some(seed)` the first of that seed's sequence, with None the
-    /// next one of the current sequence (an error before any seed was given).
-    pub fn reset(&mut self, seed: Option<u64>) -> Result<Observation> {
+impl SeedSequence {
+    /// The seed of the next episode: with `Some(seed)` the first of that seed's sequence,
+    /// with None the next one of the current sequence (an error before any seed was given).
+    fn next(&mut self, seed: Option<u64>) -> Result<u64> {
         let episode = match (seed, self.episode) {
             (Some(s), _) => {
-                self.seed_base = s;
+                self.base = s;
                 0
             }
             (None, Some(e)) => e + 1,
@@ -130,8 +114,39 @@ impl SeededEnv {
             }
         };
         self.episode = Some(episode);
-        self.seed = rng::episode_seed(self.seed_base, episode);
-        Ok(self.env.reset(self.seed))
+        self.seed = rng::episode_seed(self.base, episode);
+        Ok(self.seed)
+    }
+}
+
+/// An env that remembers its seed and episode count (see the module docs).
+pub struct SeededEnv {
+    env: MonitoringEnv,
+    seeds: SeedSequence,
+}
+
+impl SeededEnv {
+    pub fn new(env: MonitoringEnv) -> SeededEnv {
+        SeededEnv {
+            env,
+            seeds: SeedSequence::default(),
+        }
+    }
+
+    pub fn env(&self) -> &MonitoringEnv {
+        &self.env
+    }
+
+    /// The seed the current episode was reset with (None before the first reset).
+    pub fn episode_seed(&self) -> Option<u64> {
+        self.seeds.episode.map(|_| self.seeds.seed)
+    }
+
+    /// Starts an episode: with `Some(seed)` the first of that seed's sequence, with None the
+    /// next one of the current sequence (an error before any seed was given).
+    pub fn reset(&mut self, seed: Option<u64>) -> Result<Observation> {
+        let seed = self.seeds.next(seed)?;
+        Ok(self.env.reset(seed))
     }
 
     /// One step with a normalised action in [-1, 1], 2 values or 3 in the 3-D task (see
@@ -160,6 +175,11 @@ pub struct InfoRows<'a> {
     pub action_clamped: &'a mut [bool],
     /// Control steps taken in the episode.
     pub step: &'a mut [u32],
+    /// The row's action moved a vehicle in this call: false in a reset's rows (and a
+    /// NEXT_STEP autoreset's), and in the rows of a team's vehicles whose episode ended while
+    /// the team's goes on (their rows hold their last observation, reward 0, until the team
+    /// resets). A learner leaves the inactive rows out.
+    pub active: &'a mut [bool],
 }
 
 /// What [`VectorEnv::step`] and [`VectorEnv::reset`] write, `n` rows (`n * obs_len` for
@@ -209,6 +229,7 @@ pub struct InfoBuffers {
     pub error: Vec<bool>,
     pub action_clamped: Vec<bool>,
     pub step: Vec<u32>,
+    pub active: Vec<bool>,
 }
 
 impl InfoBuffers {
@@ -223,6 +244,7 @@ impl InfoBuffers {
             error: vec![false; n],
             action_clamped: vec![false; n],
             step: vec![0; n],
+            active: vec![false; n],
         }
     }
     fn rows(&mut self) -> InfoRows<'_> {
@@ -236,6 +258,7 @@ impl InfoBuffers {
             error: &mut self.error,
             action_clamped: &mut self.action_clamped,
             step: &mut self.step,
+            active: &mut self.active,
         }
     }
 }
@@ -292,6 +315,7 @@ impl<'a> InfoRows<'a> {
         let (ea, eb) = split(self.error, mid, 1);
         let (aa, ab) = split(self.action_clamped, mid, 1);
         let (ta, tb) = split(self.step, mid, 1);
+        let (active_a, active_b) = split(self.active, mid, 1);
         (
             InfoRows {
                 sigma: sa,
@@ -303,6 +327,7 @@ impl<'a> InfoRows<'a> {
                 error: ea,
                 action_clamped: aa,
                 step: ta,
+                active: active_a,
             },
             InfoRows {
                 sigma: sb,
@@ -314,6 +339,7 @@ impl<'a> InfoRows<'a> {
                 error: eb,
                 action_clamped: ab,
                 step: tb,
+                active: active_b,
             },
         )
     }
@@ -336,6 +362,7 @@ impl<'a> InfoRows<'a> {
         self.error[i] = step.is_some_and(|s| s.info.error.is_some());
         self.action_clamped[i] = step.is_some_and(|s| s.info.action_clamped);
         self.step[i] = env.stats().map_or(0, |s| s.steps);
+        self.active[i] = step.is_some();
     }
 }
 
@@ -514,10 +541,11 @@ impl Slot {
                     let (terminated, truncated, reward) =
                         (rows.terminated[i], rows.truncated[i], rows.rewards[i]);
                     self.reset_into(None, i, rows, o, t)?;
-                    // The step's reward and flags stand; the observation and info are the
-                    // next episode's.
+                    // The step's reward and flags stand (and its action moved the vehicle);
+                    // the observation and info are the next episode's.
                     rows.terminated[i] = terminated;
                     rows.truncated[i] = truncated;
+                    rows.info.active[i] = true;
                     rows.rewards[i] = reward;
                 }
             }
@@ -583,10 +611,287 @@ fn step_group(
     Ok(())
 }
 
+/// A team of a vector env (`task.vehicles` > 1): its vehicles are consecutive rows, its
+/// episodes a [`TeamEnv`]'s, seeded as a [`SeededEnv`]'s are.
+struct TeamSlot {
+    team: TeamEnv,
+    seeds: SeedSequence,
+    needs_reset: bool,
+    /// Per member: its episode's return and length so far.
+    episode_return: Vec<f64>,
+    episode_length: Vec<u32>,
+    episode_start: Instant,
+}
+
+impl TeamSlot {
+    /// Resets the team and writes its rows `first..first + members` (each member's first
+    /// observation, zero reward and flags, the reset's info).
+    fn reset_into(
+        &mut self,
+        seed: Option<u64>,
+        first: usize,
+        rows: &mut StepRows<'_>,
+        o: usize,
+        t: usize,
+    ) -> Result<()> {
+        let seed = self.seeds.next(seed)?;
+        let observations = self.team.reset(seed);
+        for (k, obs) in observations.iter().enumerate() {
+            let i = first + k;
+            rows.observations[i * o..(i + 1) * o].copy_from_slice(&obs.values);
+            rows.rewards[i] = 0.0;
+            rows.terminated[i] = false;
+            rows.truncated[i] = false;
+            rows.info.write(i, t, self.member(k), None);
+        }
+        self.needs_reset = false;
+        self.episode_return.fill(0.0);
+        self.episode_length.fill(0);
+        self.episode_start = Instant::now();
+        Ok(())
+    }
+
+    fn member(&self, k: usize) -> &MonitoringEnv {
+        self.team.member(k).expect("a member of the team")
+    }
+
+    /// Writes a team step's rows `first..`: each stepped member's result (its episode's end
+    /// where it ended), the inactive members' last observation with reward 0; then, where the
+    /// whole team's episode ended, resets it under SAME_STEP.
+    fn record(
+        &mut self,
+        step: TeamStep,
+        mode: AutoReset,
+        first: usize,
+        rows: &mut StepRows<'_>,
+        o: usize,
+        t: usize,
+    ) -> Result<()> {
+        for (k, result) in step.results.iter().enumerate() {
+            let i = first + k;
+            let Some(result) = result else {
+                let last = self.member(k).last_observation();
+                rows.observations[i * o..(i + 1) * o].copy_from_slice(&last.values);
+                rows.rewards[i] = 0.0;
+                rows.terminated[i] = false;
+                rows.truncated[i] = false;
+                rows.info.write(i, t, self.member(k), None);
+                continue;
+            };
+            rows.observations[i * o..(i + 1) * o].copy_from_slice(&result.observation.values);
+            rows.rewards[i] = result.reward;
+            rows.terminated[i] = result.terminated;
+            rows.truncated[i] = result.truncated;
+            rows.info.write(i, t, self.member(k), Some(result));
+            self.episode_return[k] += result.reward as f64;
+            self.episode_length[k] += 1;
+            if result.terminated || result.truncated {
+                rows.episode_done[i] = true;
+                rows.episode_return[i] = self.episode_return[k];
+                rows.episode_length[i] = self.episode_length[k];
+                rows.episode_time_s[i] = self.episode_start.elapsed().as_secs_f64();
+                if mode == AutoReset::SameStep {
+                    rows.final_observations[i * o..(i + 1) * o]
+                        .copy_from_slice(&result.observation.values);
+                    rows.final_info.write(i, t, self.member(k), Some(result));
+                }
+            }
+        }
+        if step.done {
+            match mode {
+                AutoReset::NextStep => self.needs_reset = true,
+                AutoReset::SameStep => {
+                    let n = step.results.len();
+                    let kept: Vec<(bool, bool, f32, bool)> = (first..first + n)
+                        .map(|i| {
+                            (
+                                rows.terminated[i],
+                                rows.truncated[i],
+                                rows.rewards[i],
+                                rows.info.active[i],
+                            )
+                        })
+                        .collect();
+                    self.reset_into(None, first, rows, o, t)?;
+                    // The step's reward and flags stand; the observations and info are the
+                    // next episode's.
+                    for (i, (terminated, truncated, reward, active)) in (first..).zip(kept) {
+                        rows.terminated[i] = terminated;
+                        rows.truncated[i] = truncated;
+                        rows.rewards[i] = reward;
+                        rows.info.active[i] = active;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// [`step_group`] for a group of teams (rows `m k..m (k + 1)` are team k's `m` vehicles): each
+/// team's set-points, one [`World::step_together`] of every team's vehicles in the tank, then
+/// each team finishes its step ([`TeamEnv::step`]'s, bit for bit) and writes its rows.
+#[allow(clippy::too_many_arguments)]
+fn step_team_group(
+    teams: &mut [TeamSlot],
+    actions_unit: &[f32],
+    tank: &SharedTank,
+    mode: AutoReset,
+    rows: &mut StepRows<'_>,
+    o: usize,
+    t: usize,
+) -> Result<()> {
+    let Some(first) = teams.first() else {
+        return Ok(());
+    };
+    let m = first.team.len();
+    let task = first.team.scene().task.clone();
+    let a = task.action_len();
+    let mut stepped = Vec::with_capacity(teams.len());
+    for (u, slot) in teams.iter_mut().enumerate() {
+        for k in 0..m {
+            rows.episode_done[u * m + k] = false;
+        }
+        if slot.needs_reset {
+            slot.reset_into(None, u * m, rows, o, t)?;
+            stepped.push(false);
+            continue;
+        }
+        let actions = (0..m)
+            .map(|k| {
+                let i = u * m + k;
+                Action::from_unit_for(&actions_unit[a * i..a * (i + 1)], &task)
+            })
+            .collect::<Result<Vec<_>>>()?;
+        slot.team.begin_step(&actions)?;
+        stepped.push(true);
+    }
+    let mut worlds: Vec<_> = teams
+        .iter_mut()
+        .zip(&stepped)
+        .filter(|(_, s)| **s)
+        .flat_map(|(slot, _)| slot.team.worlds_to_step())
+        .collect();
+    let mut reports = World::step_together(tank, &mut worlds, task.physics_substeps)?.into_iter();
+    drop(worlds);
+    for (u, slot) in teams.iter_mut().enumerate() {
+        if stepped[u] {
+            let step = slot.team.finish_step(&mut reports);
+            slot.record(step, mode, u * m, rows, o, t)?;
+        }
+    }
+    Ok(())
+}
+
+/// A vector env's envs: one vehicle each, or teams of `task.vehicles` (see [`VectorEnv`]).
+enum Units {
+    Single(Vec<Slot>),
+    Teams(Vec<TeamSlot>),
+}
+
+/// Runs `f(units, rows_of_block, first_row, tank)` for every group of `units` (one block of
+/// work each, the units whose vehicles share `tank`; a unit is `rows_per_unit` rows). Each
+/// thread (the caller and the workers) owns a contiguous run of blocks and, when done with
+/// it, takes what is left of the others' from their back ends: a thread that wakes late or is
+/// descheduled for a while (a VM's vCPU often is) leaves its blocks to the others instead of
+/// holding up the whole call. Each unit writes only its own rows, so which thread steps it
+/// changes nothing in the results. The first error (by row) wins.
+#[allow(clippy::too_many_arguments)]
+fn parallel<T, F>(
+    pool: Option<&mut StepPool>,
+    threads: usize,
+    tanks: &[SharedTank],
+    units: &mut [T],
+    group: usize,
+    rows_per_unit: usize,
+    rows: StepRows<'_>,
+    (o, t): (usize, usize),
+    f: F,
+) -> Result<()>
+where
+    T: Send,
+    F: Fn(&mut [T], &mut StepRows<'_>, usize, &SharedTank) -> Result<()> + Sync,
+{
+    let mut blocks = Vec::with_capacity(tanks.len());
+    let mut rest_units: &mut [T] = units;
+    let mut rest_rows = rows;
+    let mut first = 0;
+    while !rest_units.is_empty() {
+        let take = group.min(rest_units.len());
+        let (u, u_rest) = rest_units.split_at_mut(take);
+        let (r, r_rest) = rest_rows.split_at(take * rows_per_unit, o, t);
+        // The block's work until a thread takes it, then its result.
+        blocks.push(Mutex::new((Some((u, r, first)), Ok(()))));
+        rest_units = u_rest;
+        rest_rows = r_rest;
+        first += take * rows_per_unit;
+    }
+    let run_block = |k: usize| {
+        let mut cell = blocks[k].lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((u, mut r, first)) = cell.0.take() {
+            cell.1 = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                f(u, &mut r, first, &tanks[k])
+            }))
+            .unwrap_or_else(|_| Err(Error::State("a vector env worker thread panicked".into())));
+        }
+    };
+    let Some(pool) = pool.filter(|_| threads > 1) else {
+        (0..blocks.len()).for_each(run_block);
+        return blocks
+            .into_iter()
+            .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
+            .collect();
+    };
+    // Each participant (the caller first) owns a contiguous run of blocks and takes them
+    // from its front; one whose run is done takes from the back of another's. So each
+    // thread writes its own stretch of the output rows (two threads writing rows side by
+    // side would fight over the cache lines that hold both), and where the runs meet, as
+    // a late or descheduled worker leaves its run to the others, the blocks are still
+    // small.
+    let participants = pool.participants();
+    let runs: Vec<BlockRun> = (0..participants)
+        .map(|p| {
+            BlockRun::new(
+                p * blocks.len() / participants,
+                (p + 1) * blocks.len() / participants,
+            )
+        })
+        .collect();
+    let take_blocks = |participant: usize| {
+        let own = &runs[participant % participants];
+        while let Some(k) = own.take_front() {
+            run_block(k);
+        }
+        for other in 1..participants {
+            let theirs = &runs[(participant + other) % participants];
+            while let Some(k) = theirs.take_back() {
+                run_block(k);
+            }
+        }
+    };
+    pool.run(&take_blocks);
+    blocks
+        .into_iter()
+        .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
+        .collect()
+}
+
 /// `n` envs of one scene and domain, stepped together (see the module docs).
+///
+/// With `task.vehicles = m > 1` the envs are teams ([`TeamEnv`]): `n` (a multiple of `m`)
+/// rows, rows `m k..m (k + 1)` the vehicles of team k, which share its targets and touch each
+/// other (and no other team's vehicles: the teams of a tank have their own collision groups).
+/// A team's episode is seeded by its first row's seed. A vehicle whose episode ends while its
+/// team's goes on (it collided) reports its end as a single env's row does; its row is then
+/// inactive (`info.active` false, its last observation, reward 0) until the team's episode
+/// ends and the team resets (all its rows at once, by the autoreset mode). Each team plays
+/// what a [`TeamEnv`] of its seed plays, bit for bit.
 pub struct VectorEnv {
-    slots: Vec<Slot>,
-    /// Envs `g * group_size ..` have their vehicles in `tanks[g]`; a group is one block of
+    units: Units,
+    /// Rows per unit: 1, or the team's vehicles.
+    rows_per_unit: usize,
+    rows: usize,
+    /// Units `g * group_size ..` have their vehicles in `tanks[g]`; a group is one block of
     /// work, stepped by one thread.
     tanks: Vec<SharedTank>,
     group_size: usize,
@@ -600,7 +905,8 @@ pub struct VectorEnv {
 }
 
 impl VectorEnv {
-    /// `threads` = 0: one per core.
+    /// `threads` = 0: one per core. `n_envs` counts rows (vehicles; a multiple of a team's
+    /// vehicles).
     pub fn new(
         scene: &Scene,
         domain: Domain,
@@ -619,21 +925,69 @@ impl VectorEnv {
         } else {
             threads
         };
-        let group_size = group_size(n_envs, active_threads(threads, n_envs));
-        let first = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+        let m = (scene.task.vehicles as usize).max(1);
+        if n_envs % m != 0 {
+            return Err(Error::invalid(
+                &scene.name,
+                "task.vehicles",
+                format!(
+                    "{n_envs} envs are not whole teams of {m} vehicles (num_envs must be a multiple of {m})"
+                ),
+            ));
+        }
+        let n_units = n_envs / m;
         let dt_s = scene.task.physics_dt_s();
-        let tanks: Vec<SharedTank> = (0..n_envs.div_ceil(group_size))
-            .map(|_| Tank::shared(scene, dt_s))
-            .collect();
-        let slots: Vec<Slot> = (0..n_envs)
-            .map(|i| Slot {
-                env: SeededEnv::new(first.fresh_twin_in(tanks[i / group_size].clone())),
-                needs_reset: false,
-                episode_return: 0.0,
-                episode_length: 0,
-                episode_start: Instant::now(),
-            })
-            .collect();
+        let (units, group_size, observation_len, action_len) = if m == 1 {
+            let group_size = group_size(n_envs, active_threads(threads, n_envs));
+            let first = MonitoringEnv::new(scene.clone(), domain, vehicle.clone());
+            let tanks: Vec<SharedTank> = (0..n_envs.div_ceil(group_size))
+                .map(|_| Tank::shared(scene, dt_s))
+                .collect();
+            let slots: Vec<Slot> = (0..n_envs)
+                .map(|i| Slot {
+                    env: SeededEnv::new(first.fresh_twin_in(tanks[i / group_size].clone())),
+                    needs_reset: false,
+                    episode_return: 0.0,
+                    episode_length: 0,
+                    episode_start: Instant::now(),
+                })
+                .collect();
+            let (o, a) = (first.observation_len(), first.action_len());
+            (Units::Single(slots), (group_size, tanks), o, a)
+        } else {
+            // Whole teams per group: a thread's share of the rows, up to MAX_GROUP rows and
+            // as many teams as a tank keeps apart.
+            let share = group_size(n_envs, active_threads(threads, n_envs));
+            let group = (share / m)
+                .clamp(1, (MAX_GROUP / m).max(1))
+                .min(crate::physics::MAX_TEAMS_PER_TANK as usize);
+            let tanks: Vec<SharedTank> = (0..n_units.div_ceil(group))
+                .map(|_| Tank::shared(scene, dt_s))
+                .collect();
+            let domains = vec![domain; m];
+            let teams = (0..n_units)
+                .map(|u| {
+                    let team = TeamEnv::in_tank(
+                        scene.clone(),
+                        &domains,
+                        vehicle.clone(),
+                        tanks[u / group].clone(),
+                        (u % group) as u8,
+                    )?;
+                    Ok(TeamSlot {
+                        team,
+                        seeds: SeedSequence::default(),
+                        needs_reset: false,
+                        episode_return: vec![0.0; m],
+                        episode_length: vec![0; m],
+                        episode_start: Instant::now(),
+                    })
+                })
+                .collect::<Result<Vec<_>>>()?;
+            let (o, a) = (teams[0].team.observation_len(), teams[0].team.action_len());
+            (Units::Teams(teams), (group, tanks), o, a)
+        };
+        let (group_size, tanks) = group_size;
         let pool = if threads > 1 {
             Some(
                 // The calling thread takes blocks too (see `parallel`).
@@ -645,10 +999,12 @@ impl VectorEnv {
             None
         };
         Ok(VectorEnv {
-            observation_len: slots[0].env.env().observation_len(),
-            action_len: slots[0].env.env().action_len(),
+            units,
+            rows_per_unit: m,
+            rows: n_envs,
+            observation_len,
+            action_len,
             n_targets: scene.targets.count,
-            slots,
             tanks,
             group_size,
             autoreset,
@@ -658,10 +1014,14 @@ impl VectorEnv {
     }
 
     pub fn len(&self) -> usize {
-        self.slots.len()
+        self.rows
     }
     pub fn is_empty(&self) -> bool {
-        self.slots.is_empty()
+        self.rows == 0
+    }
+    /// Vehicles per team (1: single-vehicle envs).
+    pub fn vehicles_per_team(&self) -> usize {
+        self.rows_per_unit
     }
     pub fn observation_len(&self) -> usize {
         self.observation_len
@@ -679,30 +1039,79 @@ impl VectorEnv {
     pub fn threads(&self) -> usize {
         self.threads
     }
-    /// Env `i` (for its scene, its bounds, its last episode's statistics).
+    /// Env `i` (for its scene, its bounds, its last episode's statistics): in a vector env of
+    /// teams, the vehicle of row `i`.
     pub fn env(&self, i: usize) -> Option<&MonitoringEnv> {
-        self.slots.get(i).map(|s| s.env.env())
+        match &self.units {
+            Units::Single(slots) => slots.get(i).map(|s| s.env.env()),
+            Units::Teams(teams) => teams
+                .get(i / self.rows_per_unit)?
+                .team
+                .member(i % self.rows_per_unit),
+        }
     }
 
-    /// Resets every env: env i with `seeds[i]`, or with None to its next episode. Writes the
-    /// observations and the resets' info; the other fields are zeroed.
+    /// Team `k` of a vector env of teams (None otherwise), for its statistics.
+    pub fn team(&self, k: usize) -> Option<&TeamEnv> {
+        match &self.units {
+            Units::Single(_) => None,
+            Units::Teams(teams) => teams.get(k).map(|t| &t.team),
+        }
+    }
+
+    /// Resets every env: env i with `seeds[i]`, or with None to its next episode (a team with
+    /// its first row's). Writes the observations and the resets' info; the other fields are
+    /// zeroed.
     pub fn reset(&mut self, seeds: &[Option<u64>], rows: StepRows<'_>) -> Result<()> {
         self.check_rows(&rows)?;
-        if seeds.len() != self.slots.len() {
+        if seeds.len() != self.rows {
             return Err(Error::State(format!(
                 "reset: {} seeds for {} envs",
                 seeds.len(),
-                self.slots.len()
+                self.rows
             )));
         }
         let (o, t) = (self.observation_len, self.n_targets);
-        self.parallel(rows, |slots, rows, first, _| {
-            for (i, slot) in slots.iter_mut().enumerate() {
-                rows.episode_done[i] = false;
-                slot.reset_into(seeds[first + i], i, rows, o, t)?;
-            }
-            Ok(())
-        })
+        let m = self.rows_per_unit;
+        let threads = self.active_threads();
+        match &mut self.units {
+            Units::Single(slots) => parallel(
+                self.pool.as_mut(),
+                threads,
+                &self.tanks,
+                slots,
+                self.group_size,
+                1,
+                rows,
+                (o, t),
+                |slots, rows, first, _| {
+                    for (i, slot) in slots.iter_mut().enumerate() {
+                        rows.episode_done[i] = false;
+                        slot.reset_into(seeds[first + i], i, rows, o, t)?;
+                    }
+                    Ok(())
+                },
+            ),
+            Units::Teams(teams) => parallel(
+                self.pool.as_mut(),
+                threads,
+                &self.tanks,
+                teams,
+                self.group_size,
+                m,
+                rows,
+                (o, t),
+                |teams, rows, first, _| {
+                    for (u, team) in teams.iter_mut().enumerate() {
+                        for k in 0..m {
+                            rows.episode_done[u * m + k] = false;
+                        }
+                        team.reset_into(seeds[first + u * m], u * m, rows, o, t)?;
+                    }
+                    Ok(())
+                },
+            ),
+        }
     }
 
     /// Steps every env with its row of `actions_unit` (`n * action_len` values in [-1, 1];
@@ -710,7 +1119,7 @@ impl VectorEnv {
     /// whole step before any env moves).
     pub fn step(&mut self, actions_unit: &[f32], rows: StepRows<'_>) -> Result<()> {
         self.check_rows(&rows)?;
-        let (n, a) = (self.slots.len(), self.action_len);
+        let (n, a) = (self.rows, self.action_len);
         if actions_unit.len() != a * n {
             return Err(Error::State(format!(
                 "step: {} action values for {n} envs (expected shape ({n}, {a}))",
@@ -725,20 +1134,55 @@ impl VectorEnv {
                 k % a
             )));
         }
-        if let Some(i) = self.slots.iter().position(|s| s.env.episode.is_none()) {
+        let never_reset = match &self.units {
+            Units::Single(slots) => slots.iter().position(|s| s.env.seeds.episode.is_none()),
+            Units::Teams(teams) => teams
+                .iter()
+                .position(|t| t.seeds.episode.is_none())
+                .map(|u| u * self.rows_per_unit),
+        };
+        if let Some(i) = never_reset {
             return Err(Error::State(format!(
                 "step called before reset (env {i} has never been reset)"
             )));
         }
         let (o, t, mode) = (self.observation_len, self.n_targets, self.autoreset);
-        self.parallel(rows, |slots, rows, first, tank| {
-            let actions = &actions_unit[a * first..a * (first + slots.len())];
-            step_group(slots, actions, tank, mode, rows, o, t)
-        })
+        let threads = self.active_threads();
+        let m = self.rows_per_unit;
+        match &mut self.units {
+            Units::Single(slots) => parallel(
+                self.pool.as_mut(),
+                threads,
+                &self.tanks,
+                slots,
+                self.group_size,
+                1,
+                rows,
+                (o, t),
+                |slots, rows, first, tank| {
+                    let actions = &actions_unit[a * first..a * (first + slots.len())];
+                    step_group(slots, actions, tank, mode, rows, o, t)
+                },
+            ),
+            Units::Teams(teams) => parallel(
+                self.pool.as_mut(),
+                threads,
+                &self.tanks,
+                teams,
+                self.group_size,
+                m,
+                rows,
+                (o, t),
+                |teams, rows, first, tank| {
+                    let actions = &actions_unit[a * first..a * (first + m * teams.len())];
+                    step_team_group(teams, actions, tank, mode, rows, o, t)
+                },
+            ),
+        }
     }
 
     fn check_rows(&self, rows: &StepRows<'_>) -> Result<()> {
-        let (n, o, t) = (self.slots.len(), self.observation_len, self.n_targets);
+        let (n, o, t) = (self.rows, self.observation_len, self.n_targets);
         let ok = rows.len() == n
             && rows.observations.len() == n * o
             && rows.final_observations.len() == n * o
@@ -767,6 +1211,7 @@ impl VectorEnv {
                     .iter()
                     .all(|l| *l == n)
                     && info.contact.len() == n
+                    && info.active.len() == n
             });
         if ok {
             Ok(())
@@ -777,91 +1222,10 @@ impl VectorEnv {
         }
     }
 
-    /// Runs `f(slots, rows_of_block, first_env_index, tank)` for every group of envs (one
-    /// block of work each, the envs whose vehicles share `tank`). Each thread (the caller and
-    /// the workers) owns a contiguous run of blocks and, when done with it, takes what is left
-    /// of the others' from their back ends: a thread that wakes late or is descheduled for a
-    /// while (a VM's vCPU often is) leaves its blocks to the others instead of holding up the
-    /// whole call. Each env writes only its own rows, so which thread steps it changes nothing
-    /// in the results. The first error (by env index) wins.
-    fn parallel<F>(&mut self, rows: StepRows<'_>, f: F) -> Result<()>
-    where
-        F: Fn(&mut [Slot], &mut StepRows<'_>, usize, &SharedTank) -> Result<()> + Sync,
-    {
-        let (o, t) = (self.observation_len, self.n_targets);
-        let threads = self.active_threads();
-        let group = self.group_size;
-        let mut blocks = Vec::with_capacity(self.tanks.len());
-        let mut rest_slots: &mut [Slot] = &mut self.slots;
-        let mut rest_rows = rows;
-        let mut first = 0;
-        while !rest_slots.is_empty() {
-            let take = group.min(rest_slots.len());
-            let (s, s_rest) = rest_slots.split_at_mut(take);
-            let (r, r_rest) = rest_rows.split_at(take, o, t);
-            // The block's work until a thread takes it, then its result.
-            blocks.push(Mutex::new((Some((s, r, first)), Ok(()))));
-            rest_slots = s_rest;
-            rest_rows = r_rest;
-            first += take;
-        }
-        let tanks = &self.tanks;
-        let run_block = |k: usize| {
-            let mut cell = blocks[k].lock().unwrap_or_else(|e| e.into_inner());
-            if let Some((s, mut r, first)) = cell.0.take() {
-                cell.1 = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    f(s, &mut r, first, &tanks[k])
-                }))
-                .unwrap_or_else(|_| {
-                    Err(Error::State("a vector env worker thread panicked".into()))
-                });
-            }
-        };
-        let Some(pool) = self.pool.as_mut().filter(|_| threads > 1) else {
-            (0..blocks.len()).for_each(run_block);
-            return blocks
-                .into_iter()
-                .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
-                .collect();
-        };
-        // Each participant (the caller first) owns a contiguous run of blocks and takes them
-        // from its front; one whose run is done takes from the back of another's. So each
-        // thread writes its own stretch of the output rows (two threads writing rows side by
-        // side would fight over the cache lines that hold both), and where the runs meet, as
-        // a late or descheduled worker leaves its run to the others, the blocks are still
-        // small.
-        let participants = pool.participants();
-        let runs: Vec<BlockRun> = (0..participants)
-            .map(|p| {
-                BlockRun::new(
-                    p * blocks.len() / participants,
-                    (p + 1) * blocks.len() / participants,
-                )
-            })
-            .collect();
-        let take_blocks = |participant: usize| {
-            let own = &runs[participant % participants];
-            while let Some(k) = own.take_front() {
-                run_block(k);
-            }
-            for other in 1..participants {
-                let theirs = &runs[(participant + other) % participants];
-                while let Some(k) = theirs.take_back() {
-                    run_block(k);
-                }
-            }
-        };
-        pool.run(&take_blocks);
-        blocks
-            .into_iter()
-            .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1)
-            .collect()
-    }
-
     /// The threads a step uses: `threads`, but a few envs per thread at least (below that a
     /// thread costs more than it saves).
     pub fn active_threads(&self) -> usize {
-        active_threads(self.threads, self.slots.len())
+        active_threads(self.threads, self.rows)
     }
 }
 

@@ -1026,6 +1026,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
         sector_scale: SectorScale::Linear,
         target_velocity: true,
         vertical: false,
+        teammates: 0,
     }
     .input(&observation);
     assert_eq!(input.len(), observation.values.len());
@@ -1038,6 +1039,7 @@ fn pursued_first_puts_the_pursued_target_first_and_the_rest_by_falling_sigma() {
         sector_scale: SectorScale::Sqrt,
         target_velocity: true,
         vertical: false,
+        teammates: 0,
     };
     let mapped = sqrt.input(&observation);
     let start = v + n * t;
@@ -1079,10 +1081,12 @@ fn without_target_velocity_the_input_is_the_positions_only_layout() {
                 sector_scale,
                 target_velocity: true,
                 vertical: false,
+                teammates: 0,
             };
             let without = NetworkInput {
                 target_velocity: false,
                 vertical: false,
+                teammates: 0,
                 ..with
             };
             let full = with.input(&observation);

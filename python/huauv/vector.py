@@ -27,6 +27,7 @@ INFO_KEYS = (
     "error",
     "action_clamped",
     "step",
+    "active",
 )
 
 

@@ -111,11 +111,7 @@ impl Policy {
                 let task = &self.scene.task;
                 let mut out = Vec::with_capacity(3 * shape[0]);
                 for (row, p) in values.chunks(self.observation_len).zip(rows.iter_mut()) {
-                    let obs = Observation::from_values_of_task(
-                        row.to_vec(),
-                        self.n_targets,
-                        task.vertical,
-                    )?;
+                    let obs = Observation::from_values_of_task(row.to_vec(), self.n_targets, task)?;
                     out.extend_from_slice(&p.act(&obs).to_unit_for(task));
                 }
                 Ok(out)

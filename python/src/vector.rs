@@ -29,6 +29,7 @@ struct InfoArrays {
     error: Py<PyArray1<bool>>,
     action_clamped: Py<PyArray1<bool>>,
     step: Py<PyArray1<u32>>,
+    active: Py<PyArray1<bool>>,
 }
 
 fn zeros1<T: Element>(py: Python<'_>, n: usize) -> Py<PyArray1<T>> {
@@ -50,6 +51,7 @@ impl InfoArrays {
             error: zeros1(py, n),
             action_clamped: zeros1(py, n),
             step: zeros1(py, n),
+            active: zeros1(py, n),
         }
     }
 
@@ -64,6 +66,7 @@ impl InfoArrays {
         d.set_item("error", self.error.bind(py))?;
         d.set_item("action_clamped", self.action_clamped.bind(py))?;
         d.set_item("step", self.step.bind(py))?;
+        d.set_item("active", self.active.bind(py))?;
         Ok(d)
     }
 }
@@ -94,6 +97,7 @@ struct InfoBorrow<'py> {
     error: Borrowed<'py, bool, numpy::Ix1>,
     action_clamped: Borrowed<'py, bool, numpy::Ix1>,
     step: Borrowed<'py, u32, numpy::Ix1>,
+    active: Borrowed<'py, bool, numpy::Ix1>,
 }
 
 impl<'py> InfoBorrow<'py> {
@@ -108,6 +112,7 @@ impl<'py> InfoBorrow<'py> {
             error: Borrowed::of(py, &a.error)?,
             action_clamped: Borrowed::of(py, &a.action_clamped)?,
             step: Borrowed::of(py, &a.step)?,
+            active: Borrowed::of(py, &a.active)?,
         })
     }
     fn rows(&mut self) -> PyResult<InfoRows<'_>> {
@@ -121,6 +126,7 @@ impl<'py> InfoBorrow<'py> {
             error: self.error.slice()?,
             action_clamped: self.action_clamped.slice()?,
             step: self.step.slice()?,
+            active: self.active.slice()?,
         })
     }
 }

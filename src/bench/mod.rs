@@ -637,7 +637,9 @@ pub fn bench_vector_env(
         let (mut steps, t0, cpu0) = (0u64, Instant::now(), process_cpu_s());
         for b in batches.iter().cycle() {
             venv.step(b, buffers.rows())?;
-            steps += n as u64;
+            // Vehicle-steps simulated: not the rows of resets or of a team's vehicles out of
+            // their episode.
+            steps += buffers.info.active.iter().filter(|a| **a).count() as u64;
             if t0.elapsed().as_secs_f64() >= seconds {
                 break;
             }

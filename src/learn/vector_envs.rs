@@ -30,6 +30,8 @@ pub(crate) struct EnvSettings {
     pub threads: usize,
     /// Share of each scene's envs that see only the sonar's sectors.
     pub narrow_view_fraction: f32,
+    /// Vehicles per team (`task.vehicles`; None: the scene's): `envs` then counts vehicles.
+    pub vehicles: Option<u32>,
 }
 
 /// What a run's observations and actions look like, whatever env they come from.
@@ -41,13 +43,17 @@ pub(crate) struct EnvShape {
     pub action_len: usize,
     /// The observations end with the 3-D task's vertical block.
     pub vertical: bool,
+    /// Teammate blocks at their end.
+    pub teammates: usize,
 }
 
 impl EnvShape {
-    /// `input` for these observations (their layout: with or without the vertical block).
+    /// `input` for these observations (their layout: with or without the vertical block and
+    /// the teammates' blocks).
     pub(crate) fn input_for(&self, input: NetworkInput) -> NetworkInput {
         NetworkInput {
             vertical: self.vertical,
+            teammates: self.teammates,
             ..input
         }
     }
@@ -68,6 +74,8 @@ pub(crate) struct Envs {
     pub(crate) action_len: usize,
     /// The observations end with the 3-D task's vertical block.
     pub(crate) vertical: bool,
+    /// Teammate blocks at their end.
+    pub(crate) teammates: usize,
 }
 
 /// Envs per scene of `config.envs` split evenly over `scenes`, or why they do not split.
@@ -122,6 +130,7 @@ impl Envs {
         let mut starts = Vec::with_capacity(scenes.len());
         let mut sonar_sectors = Vec::with_capacity(scenes.len());
         let mut verticals = Vec::with_capacity(scenes.len());
+        let mut teammates = Vec::with_capacity(scenes.len());
         for (k, scene) in scenes.iter().enumerate() {
             let own = (k * per_scene).max(range.start)..((k + 1) * per_scene).min(range.end);
             if own.is_empty() {
@@ -143,10 +152,14 @@ impl Envs {
             if let Some(margin) = config.clearance_margin_m {
                 scene.task.clearance_margin_m = margin;
             }
+            if let Some(vehicles) = config.vehicles {
+                scene.task.vehicles = vehicles;
+            }
             // Potential-based for this learner's discount unless the run says otherwise.
             scene.task.approach_discount = config.approach_discount.unwrap_or(config.gamma);
             sonar_sectors.push(crate::task::sonar_sectors(&scene, vehicle));
             verticals.push(scene.task.vertical);
+            teammates.push(scene.task.teammate_slots());
             let env = VectorEnv::new(
                 &scene,
                 domain,
@@ -162,6 +175,13 @@ impl Envs {
         let (observation_len, n_targets) = (blocks[0].0.observation_len(), blocks[0].0.n_targets());
         let action_len = blocks[0].0.action_len();
         let vertical = verticals[0];
+        if let Some(k) = teammates.iter().position(|t| *t != teammates[0]) {
+            return Err(Error::State(format!(
+                "{learner}: scene {k}'s observations hold {} teammates' blocks, scene 0's {}; one network cannot take both",
+                teammates[k], teammates[0]
+            )));
+        }
+        let teammates = teammates[0];
         for (k, (env, _)) in blocks.iter().enumerate() {
             if verticals[k] != vertical {
                 return Err(Error::State(format!(
@@ -200,6 +220,7 @@ impl Envs {
             n_targets,
             action_len,
             vertical,
+            teammates,
         })
     }
 
@@ -218,9 +239,11 @@ impl Envs {
             ..config.clone()
         };
         let mut shape = None;
-        for k in 0..scenes.len() {
+        for (k, scene) in scenes.iter().enumerate() {
+            // One team of the scene (one vehicle, or a whole team).
             let first = k * per_scene;
-            let envs = Envs::block(scenes, domain, vehicle, &one_each, first..first + 1)?;
+            let team = config.vehicles.unwrap_or(scene.task.vehicles).max(1) as usize;
+            let envs = Envs::block(scenes, domain, vehicle, &one_each, first..first + team)?;
             let this = envs.shape_of();
             match shape {
                 None => shape = Some(this),
@@ -249,6 +272,7 @@ impl Envs {
             n_targets: self.n_targets,
             action_len: self.action_len,
             vertical: self.vertical,
+            teammates: self.teammates,
         }
     }
 
@@ -303,7 +327,7 @@ impl Envs {
         }
         let seen = &self.sonar_sectors[self.locate(i).0];
         let end = observation.len()
-            - crate::task::Observation::vertical_len(self.n_targets, self.vertical);
+            - crate::task::Observation::tail_len(self.n_targets, self.vertical, self.teammates);
         let start = end - seen.len();
         for (v, &seen) in observation[start..end].iter_mut().zip(seen) {
             if !seen {

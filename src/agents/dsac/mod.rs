@@ -133,6 +133,9 @@ pub struct NetworkInput {
     /// setting: [`NetworkInput::for_task`] sets it). It passes through unchanged but for its
     /// targets' heights, which follow their blocks' order.
     pub vertical: bool,
+    /// Teammate blocks at the very end ([`crate::scene::TaskConfig::teammate_slots`], also a
+    /// fact of the task): they pass through unchanged but under the mirror.
+    pub teammates: usize,
 }
 
 impl Default for NetworkInput {
@@ -151,6 +154,7 @@ impl NetworkInput {
             sector_scale: config.sector_scale,
             target_velocity: config.target_velocity,
             vertical: false,
+            teammates: 0,
         }
     }
 
@@ -158,13 +162,15 @@ impl NetworkInput {
     pub fn for_task(self, task: &crate::scene::TaskConfig) -> NetworkInput {
         NetworkInput {
             vertical: task.vertical,
+            teammates: task.teammate_slots(),
             ..self
         }
     }
 
-    /// Values at the end of the input that are not range sectors (the vertical block).
+    /// Values at the end of the input that are not range sectors (the vertical block, the
+    /// teammates' blocks).
     fn tail_len(self, n_targets: usize) -> usize {
-        Observation::vertical_len(n_targets, self.vertical)
+        Observation::tail_len(n_targets, self.vertical, self.teammates)
     }
 
     /// The length of the networks' input for an observation of `observation_len` values and
@@ -227,6 +233,11 @@ impl NetworkInput {
         let tail = self.tail_len(n_targets);
         let end = values.len() - tail;
         values[start + n_targets * block..end].reverse();
+        // Each teammate's sin(bearing).
+        let teammates = values.len() - Observation::TEAMMATE_LEN * self.teammates;
+        for k in (teammates + 3..values.len()).step_by(Observation::TEAMMATE_LEN) {
+            values[k] = -values[k];
+        }
     }
 
     /// [`NetworkInput::input`] in place on a flat observation of `n_targets` targets (no
@@ -236,7 +247,9 @@ impl NetworkInput {
         if values.len() < start + n_targets * block {
             return; // not an observation of this layout; the policy's check refuses it
         }
-        let heights = self.vertical.then(|| values.len() - n_targets);
+        let heights = self
+            .vertical
+            .then(|| values.len() - Observation::TEAMMATE_LEN * self.teammates - n_targets);
         self.target_order.reorder(values, n_targets, heights);
         let mut block_out = block;
         if !self.target_velocity {
@@ -715,6 +728,7 @@ pub(crate) mod tests {
             sector_scale: SectorScale::Sqrt,
             target_velocity: true,
             vertical: false,
+            teammates: 0,
         }
         .for_task(&scene.task);
         assert!(input.vertical);

@@ -262,6 +262,7 @@ pub fn train(
             approach_discount: None,
             threads: options.threads,
             narrow_view_fraction: options.narrow_view_fraction,
+            vehicles: None,
         },
     )?;
     let n = options.envs;
@@ -350,6 +351,10 @@ pub fn train(
                     return Err(Error::State(format!(
                         "{ORIGIN}: env {i} gave a non-finite reward ({reward}) in iteration {iteration}"
                     )));
+                }
+                if !rows.info.active[j] {
+                    // A team's vehicle out of its episode while the team's goes on: no step.
+                    continue;
                 }
                 let ended = rows.episode_done[j];
                 // Where an episode ended, the row holds the next one's first observation; the

@@ -130,7 +130,7 @@ pub struct ActingWeights {
 
 // 02: with the action's length (the 3-D task's climb).
 const WEIGHTS_MAGIC: &[u8; 8] = b"HUPPOW02";
-const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR02";
+const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR03";
 
 impl ActingWeights {
     pub(super) fn of(learner: &super::PpoLearner, iteration: u64) -> Result<ActingWeights> {
@@ -317,6 +317,7 @@ impl PpoCollector {
                 }
                 rollout.rewards.push(reward);
                 rollout.ended.push(ended);
+                rollout.inactive.push(!rows.info.active[j]);
                 rollout.end_values.push(0.0);
                 if rows.truncated[j] && !rows.terminated[j] {
                     cut_off.push(i);
@@ -359,8 +360,8 @@ impl PpoCollector {
 }
 
 impl CollectedRollout {
-    /// Little-endian: a magic, the counts, then each array whole (f32s, ended as bytes, the
-    /// episodes as step, env, return, collided).
+    /// Little-endian: a magic, the counts, then each array whole (f32s; each step's flags as a
+    /// byte, bit 0 ended and bit 1 inactive; the episodes as step, env, return, collided).
     pub fn to_bytes(&self) -> Vec<u8> {
         let r = &self.rollout;
         let mut w = Writer(Vec::with_capacity(
@@ -394,7 +395,13 @@ impl CollectedRollout {
         ] {
             w.f32s(array);
         }
-        w.0.extend(r.ended.iter().map(|&e| e as u8));
+        // Bit 0: the episode ended; bit 1: the row was inactive.
+        w.0.extend(
+            r.ended
+                .iter()
+                .zip(&r.inactive)
+                .map(|(&e, &i)| e as u8 | (i as u8) << 1),
+        );
         for e in &self.episodes {
             w.0.extend_from_slice(&e.step.to_le_bytes());
             w.0.extend_from_slice(&e.env.to_le_bytes());
@@ -435,8 +442,14 @@ impl CollectedRollout {
             end_values: r.f32s(k)?,
             last_values: r.f32s(envs)?,
             ended: Vec::new(),
+            inactive: Vec::new(),
         };
-        rollout.ended = r.take(k)?.iter().map(|&b| b != 0).collect();
+        let flags = r.take(k)?;
+        if flags.iter().any(|&b| b > 3) {
+            return Err(r.bad("a step's flags are not 0 to 3"));
+        }
+        rollout.ended = flags.iter().map(|&b| b & 1 != 0).collect();
+        rollout.inactive = flags.iter().map(|&b| b & 2 != 0).collect();
         let mut ends = Vec::with_capacity(episodes.min(k));
         for _ in 0..episodes {
             let step = u32::from_le_bytes(r.array()?);

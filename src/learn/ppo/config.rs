@@ -101,6 +101,11 @@ pub struct PpoConfig {
     /// clipped ratio is taken against the weights that acted). Off, every rollout acts with
     /// the newest weights.
     pub overlap_update: bool,
+    /// Vehicles per team (the scenes' `task.vehicles`): the envs are then teams of this many
+    /// vehicles sharing their targets in one tank, and one actor and one critic act for every
+    /// vehicle, each on its own observation (shared parameters). `envs` counts vehicles, a
+    /// multiple of this in each scene.
+    pub vehicles: u32,
 }
 
 impl Default for PpoConfig {
@@ -128,6 +133,7 @@ impl Default for PpoConfig {
             seed: 0,
             approach_reward_per_m: 2.0,
             approach_discount: None,
+            vehicles: 1,
             collision_reward: None,
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
@@ -174,6 +180,7 @@ impl PpoConfig {
             approach_discount: self.approach_discount,
             threads: self.threads,
             narrow_view_fraction: self.narrow_view_fraction,
+            vehicles: Some(self.vehicles),
         }
     }
 
@@ -201,6 +208,25 @@ impl PpoConfig {
             if value == 0 {
                 return bad(field, "must be at least 1".into());
             }
+        }
+        if !(1..=crate::scene::MAX_VEHICLES).contains(&self.vehicles) {
+            return bad(
+                "vehicles",
+                format!(
+                    "must be between 1 and {} (got {})",
+                    crate::scene::MAX_VEHICLES,
+                    self.vehicles
+                ),
+            );
+        }
+        if self.envs % self.vehicles as usize != 0 {
+            return bad(
+                "envs",
+                format!(
+                    "{} envs are not whole teams of {} vehicles (a multiple of `vehicles`)",
+                    self.envs, self.vehicles
+                ),
+            );
         }
         if self.minibatches > self.batch_size() {
             return bad(

@@ -125,6 +125,9 @@ pub struct Rollout {
     pub values: Vec<f32>,
     pub rewards: Vec<f32>,
     pub ended: Vec<bool>,
+    /// The row's vehicle was not stepped (a team's vehicle whose episode ended while its
+    /// team's went on, [`crate::vector::VectorEnv`]): its sample is left out of the update.
+    pub inactive: Vec<bool>,
     pub end_values: Vec<f32>,
     pub last_values: Vec<f32>,
 }
@@ -144,6 +147,7 @@ impl Rollout {
             v.clear();
         }
         self.ended.clear();
+        self.inactive.clear();
     }
 
     pub fn len(&self) -> usize {
@@ -202,6 +206,7 @@ impl Rollout {
                 out.values.extend_from_slice(&p.values[rows.clone()]);
                 out.rewards.extend_from_slice(&p.rewards[rows.clone()]);
                 out.ended.extend_from_slice(&p.ended[rows.clone()]);
+                out.inactive.extend_from_slice(&p.inactive[rows.clone()]);
                 out.end_values.extend_from_slice(&p.end_values[rows]);
             }
         }
@@ -401,7 +406,10 @@ impl PpoLearner {
             .map(|(a, v)| a + v)
             .collect();
         let (d, ad) = (self.obs_dim, self.action_dim);
-        let mut order: Vec<usize> = (0..n).collect();
+        // The inactive rows' samples are no steps of a vehicle (their advantages are never
+        // read: an active sample's episode ended before them).
+        let mut order: Vec<usize> = (0..n).filter(|&k| !rollout.inactive[k]).collect();
+        let n = order.len();
         let size = n / cfg.minibatches;
         let mut sum = UpdateRecord::default();
         let mut count = 0.0f32;
@@ -594,17 +602,14 @@ impl RewardScale {
     }
 
     /// The rewards of a rollout of envs `first_env..` (time-major, `ended` beside them)
-    /// scaled in place, step by step, each step's envs in order.
-    fn scale_rewards(
-        &mut self,
-        rewards: &mut [f32],
-        ended: &[bool],
-        first_env: usize,
-        envs: usize,
-        clip: f32,
-    ) {
-        for (k, (reward, &ended)) in rewards.iter_mut().zip(ended).enumerate() {
-            *reward = self.scale(first_env + k % envs.max(1), *reward, ended, clip);
+    /// scaled in place, step by step, each step's envs in order; the inactive rows' (reward
+    /// 0) leave the running spread alone.
+    fn scale_rewards(&mut self, rollout: &mut Rollout, first_env: usize, clip: f32) {
+        let envs = rollout.envs.max(1);
+        for (k, (reward, &ended)) in rollout.rewards.iter_mut().zip(&rollout.ended).enumerate() {
+            if !rollout.inactive[k] {
+                *reward = self.scale(first_env + k % envs, *reward, ended, clip);
+            }
         }
     }
 
@@ -708,5 +713,72 @@ mod tests {
             );
             assert!((plain - lp[i]).abs() < 1e-4, "{plain} against {}", lp[i]);
         }
+    }
+
+    /// A team's vehicle out of its episode leaves inactive samples behind its episode's end:
+    /// whatever they hold, the update is the same; an active sample's reward changes it.
+    #[test]
+    fn the_update_leaves_inactive_samples_out() {
+        let config = PpoConfig {
+            hidden: 8,
+            envs: 2,
+            rollout_steps: 4,
+            minibatches: 2,
+            epochs: 2,
+            ..PpoConfig::default()
+        };
+        let (d, a) = (3, 2);
+        let mut rollout = Rollout::default();
+        rollout.clear(2);
+        for t in 0..4 {
+            for i in 0..2 {
+                let x = (t * 2 + i) as f32 / 8.0;
+                rollout.inputs.extend_from_slice(&[x, 1.0 - x, 0.5 * x]);
+                rollout.pre_tanh.extend_from_slice(&[0.3 - x, x]);
+                rollout.log_probs.push(-1.0 - x);
+                rollout.values.push(0.1 * x);
+                rollout.rewards.push(1.0 - 2.0 * x);
+                // Env 1 collides at step 1; its rows are inactive after.
+                rollout.ended.push(i == 1 && t == 1);
+                rollout.inactive.push(i == 1 && t >= 2);
+                rollout.end_values.push(0.0);
+            }
+        }
+        rollout.last_values = vec![0.2, 0.0];
+        let after = |rollout: &Rollout| {
+            let mut learner = PpoLearner::new(config.clone(), d, a);
+            let mut rng = crate::rng::stream(1, "test");
+            learner.update(rollout, 1e-2, &mut rng, None, None);
+            let probe = [0.2f32, -0.4, 0.9];
+            let acted = learner.acting_nets().act(&probe, 1);
+            (acted.mean, acted.log_std, acted.values)
+        };
+        let base = after(&rollout);
+        let mut garbage = Rollout {
+            envs: rollout.envs,
+            inputs: rollout.inputs.clone(),
+            pre_tanh: rollout.pre_tanh.clone(),
+            log_probs: rollout.log_probs.clone(),
+            values: rollout.values.clone(),
+            rewards: rollout.rewards.clone(),
+            ended: rollout.ended.clone(),
+            inactive: rollout.inactive.clone(),
+            end_values: rollout.end_values.clone(),
+            last_values: vec![0.2, 7.0],
+        };
+        for k in [5, 7] {
+            garbage.inputs[k * d..(k + 1) * d].fill(9.0);
+            garbage.pre_tanh[k * a..(k + 1) * a].fill(-3.0);
+            garbage.log_probs[k] = 4.0;
+            garbage.values[k] = -5.0;
+            garbage.rewards[k] = 100.0;
+        }
+        assert_eq!(after(&garbage), base);
+        garbage.rewards[2] += 1.0;
+        assert_ne!(
+            after(&garbage),
+            base,
+            "an active sample's reward moves the update"
+        );
     }
 }

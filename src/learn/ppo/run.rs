@@ -431,14 +431,8 @@ impl PpoRun {
         let mut batch = Batch::of(&parts)?;
         let cfg = self.learner.config.clone();
         if cfg.normalize_rewards {
-            let n = batch.rollout.envs;
-            self.scale.scale_rewards(
-                &mut batch.rollout.rewards,
-                &batch.rollout.ended,
-                0,
-                n,
-                cfg.reward_clip,
-            );
+            self.scale
+                .scale_rewards(&mut batch.rollout, 0, cfg.reward_clip);
         }
         self.learn(batch)
     }
@@ -455,14 +449,8 @@ impl PpoRun {
         self.check_part(&part)?;
         let cfg = &self.learner.config;
         if cfg.normalize_rewards {
-            let r = &mut part.rollout;
-            self.scale.scale_rewards(
-                &mut r.rewards,
-                &r.ended,
-                part.first_env,
-                r.envs,
-                cfg.reward_clip,
-            );
+            self.scale
+                .scale_rewards(&mut part.rollout, part.first_env, cfg.reward_clip);
         }
         self.pending.push(part);
         let waiting: usize = self.pending.iter().map(|p| p.rollout.envs).sum();
