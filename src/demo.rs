@@ -105,6 +105,9 @@ pub struct EvalOptions {
     /// Comma-separated team sizes (`1,2,3`): Table I per size with teams of the policy
     /// ([`crate::eval::team`]) instead of the single vehicle's; empty: the single vehicle.
     pub vehicles: String,
+    /// With `vehicles`: where the team's vehicles start, `same` (the cell's domain) or
+    /// `alternate` ([`crate::eval::team::TeamStarts`]).
+    pub team_starts: String,
 }
 
 impl EvalOptions {
@@ -124,6 +127,7 @@ impl EvalOptions {
             sinks: Vec::new(),
             rerun_image_every: 10,
             vehicles: String::new(),
+            team_starts: "same".into(),
         }
     }
 
@@ -280,6 +284,7 @@ fn run_team_eval(
         spec,
         &VehicleParams::builtin(),
         sizes,
+        options.team_starts.parse()?,
         &options.out,
         options.force,
         &|_| observer.eval_trial(),

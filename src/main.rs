@@ -192,6 +192,12 @@ struct EvalArgs {
     /// writes team_trials.csv, team_summary.csv and team_table.md.
     #[arg(long, default_value = "")]
     vehicles: String,
+    /// With --vehicles: where the team's vehicles start: same (all in the cell's domain) or
+    /// alternate (vehicle k in the cell's domain when k is even, in the other when odd: in a
+    /// scene with a water level, one above the surface and one below; the cell reads
+    /// air+water).
+    #[arg(long, default_value = "same")]
+    team_starts: String,
     #[command(flatten)]
     rerun: RerunArgs,
 }
@@ -212,6 +218,7 @@ impl EvalArgs {
             sinks: self.rerun.sinks.clone(),
             rerun_image_every: self.rerun.rerun_image_every,
             vehicles: self.vehicles.clone(),
+            team_starts: self.team_starts.clone(),
         }
     }
 }

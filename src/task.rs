@@ -1186,6 +1186,11 @@ impl MonitoringEnv {
         self.episode.as_ref().map_or(&NONE, |e| &e.last_observation)
     }
 
+    /// The other running vehicles' centres (m) a team last gave this env (empty alone).
+    pub fn teammates_m(&self) -> &[Vec3] {
+        &self.teammates_m
+    }
+
     /// The running episode's targets, to share their uncertainty across a team.
     pub(crate) fn targets_mut(&mut self) -> Option<&mut TargetSet> {
         self.episode.as_mut().map(|e| &mut e.targets)

@@ -4,6 +4,7 @@
 //! two is a collision of both.
 
 use huauv::agents::{Policy, policy_by_name};
+use huauv::eval::team::TeamStarts;
 use huauv::physics::{Contact, VehicleParams};
 use huauv::scene::{Domain, Scene};
 use huauv::task::{Action, MonitoringEnv};
@@ -278,13 +279,28 @@ fn the_team_evaluation_writes_table_i_per_team_size() {
     };
     let vehicle = VehicleParams::builtin();
     let cancel = AtomicBool::new(false);
-    let (table, files) =
-        huauv::eval::team::evaluate_teams(&spec, &vehicle, &[1, 3], &out, false, &|_| {}, &cancel)
-            .unwrap();
+    let (table, files) = huauv::eval::team::evaluate_teams(
+        &spec,
+        &vehicle,
+        &[1, 3],
+        TeamStarts::Same,
+        &out,
+        false,
+        &|_| {},
+        &cancel,
+    )
+    .unwrap();
     assert_eq!(files.len(), 3);
     assert!(table.contains("| env1 | air | 3 |"), "{table}");
-    let records =
-        huauv::eval::team::run_team_trials(&spec, &vehicle, &[1, 3], &|_| {}, &cancel).unwrap();
+    let records = huauv::eval::team::run_team_trials(
+        &spec,
+        &vehicle,
+        &[1, 3],
+        TeamStarts::Same,
+        &|_| {},
+        &cancel,
+    )
+    .unwrap();
     assert_eq!(records.len(), 6);
     for r in records.iter().filter(|r| r.vehicles == 1) {
         let mut scene = Scene::builtin("env1").unwrap();
@@ -321,10 +337,90 @@ fn the_team_evaluation_writes_table_i_per_team_size() {
         mean(3),
         mean(1)
     );
-    let err =
-        huauv::eval::team::evaluate_teams(&spec, &vehicle, &[1], &out, false, &|_| {}, &cancel)
-            .unwrap_err()
-            .to_string();
+    let err = huauv::eval::team::evaluate_teams(
+        &spec,
+        &vehicle,
+        &[1],
+        TeamStarts::Same,
+        &out,
+        false,
+        &|_| {},
+        &cancel,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(err.contains("--force"), "{err}");
     let _ = std::fs::remove_dir_all(&out);
+}
+
+/// In the crossing scenes a team can start on both sides of the surface: with alternating
+/// starts vehicle 0 starts in air and vehicle 1 under water, each sensing with its medium's
+/// sensor; the team's cell reads `air+water`. A scene with no water level refuses it.
+#[test]
+fn a_team_can_start_above_and_below_the_surface() {
+    use huauv::eval::harness::EvalSpec;
+    use std::sync::atomic::AtomicBool;
+    let starts = TeamStarts::Alternate;
+    assert_eq!(starts.label(Domain::Air), "air+water");
+    assert_eq!(
+        starts.domains(Domain::Water, 3),
+        [Domain::Water, Domain::Air, Domain::Water]
+    );
+    let scene = scene_with("crossing3d", 2);
+    let level = scene.tank.water_level_m.unwrap();
+    let mut team = TeamEnv::with_domains(
+        scene.clone(),
+        &starts.domains(Domain::Air, 2),
+        VehicleParams::builtin(),
+    )
+    .unwrap();
+    team.reset(4);
+    let z = |k: usize| {
+        team.member(k)
+            .unwrap()
+            .world()
+            .unwrap()
+            .body_state()
+            .position
+            .z
+    };
+    assert!(
+        z(0) > level && z(1) < level,
+        "{} and {} about {level}",
+        z(0),
+        z(1)
+    );
+    assert_eq!(team.member(0).unwrap().sensing_medium(), Domain::Air);
+    assert_eq!(team.member(1).unwrap().sensing_medium(), Domain::Water);
+    let err = TeamEnv::with_domains(
+        scene_with("env2", 2),
+        &starts.domains(Domain::Air, 2),
+        VehicleParams::builtin(),
+    )
+    .err()
+    .expect("one medium in env2");
+    assert!(err.to_string().contains("water_level_m"), "{err}");
+
+    let spec = EvalSpec {
+        policy: "greedy:bug2".into(),
+        scenes: vec![Scene::builtin("crossing3d").unwrap()],
+        domains: vec![Domain::Air],
+        trials: 2,
+        horizon_steps: 200,
+        seed: 3,
+        threads: 1,
+    };
+    let cancel = AtomicBool::new(false);
+    let records = huauv::eval::team::run_team_trials(
+        &spec,
+        &VehicleParams::builtin(),
+        &[2],
+        starts,
+        &|_| {},
+        &cancel,
+    )
+    .unwrap();
+    assert_eq!(records.len(), 2);
+    let table = huauv::eval::team::table_md("greedy:bug2", &huauv::eval::team::summarize(&records));
+    assert!(table.contains("| crossing3d | air+water | 2 |"), "{table}");
 }

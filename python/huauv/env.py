@@ -13,12 +13,13 @@ from .errors import ArgumentError
 
 
 def split_settings(settings: dict[str, Any]) -> list[tuple[str, float]]:
-    """Task settings by field name (``horizon_steps``, ``approach_reward_per_m``, ...), checked
-    to be numbers; the Rust side checks the names and ranges."""
+    """Task settings by field name (``horizon_steps``, ``approach_reward_per_m``,
+    ``observe_teammates=True``, ...), checked to be numbers or booleans (1 and 0); the Rust side
+    checks the names and ranges."""
     out = []
     for name, value in settings.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise ArgumentError(f"setting `{name}` = {value!r}: expected a number")
+        if not isinstance(value, (bool, np.bool_, int, float, np.integer, np.floating)):
+            raise ArgumentError(f"setting `{name}` = {value!r}: expected a number or a boolean")
         out.append((str(name), float(value)))
     return out
 

@@ -439,6 +439,10 @@ struct Leg {
     heading_rad: f32,
 }
 
+/// The most maps of a team's vehicles to the targets [`OraclePolicy::joint_assignment`] scores
+/// one by one (3 targets: teams of up to 6 vehicles).
+pub const JOINT_PLANS_MAX: u64 = 729;
+
 /// An order of visits being built: the targets so far, their visit times (s from now), the
 /// last leg, and the first leg's interception point.
 #[derive(Clone, Debug)]
@@ -568,6 +572,153 @@ impl OraclePolicy {
             vehicle_m,
             heading_rad,
         })
+    }
+
+    /// The oracle planning a team's interceptions jointly ([`crate::agents::team`]): each
+    /// running vehicle's target (`members[k]`, None for a vehicle out of its episode, whose
+    /// entry is 0, unused). Every map of the vehicles to the targets (each vehicle one target;
+    /// up to [`JOINT_PLANS_MAX`] maps, else each vehicle in turn takes the target whose
+    /// interception costs least given the others') is scored by the team's uncertainty
+    /// integrated until each target's visit, `sum_i (sigma_i T_i + g T_i^2 / 2)`: a target's
+    /// `T_i` is its earliest interception by a vehicle sent to it, and the targets no vehicle
+    /// is sent to are met on later legs, each in turn by the vehicle that can reach one soonest
+    /// after its last visit; a vehicle sent to a target within its reach now stays with it and
+    /// makes no later leg. The map of least cost wins (a change of plan must gain `switch_hysteresis`).
+    pub(crate) fn joint_assignment(
+        &self,
+        members: &[Option<&MonitoringEnv>],
+        current: Option<&[usize]>,
+    ) -> Vec<usize> {
+        let n_vehicles = members.len();
+        let Some(first) = members.iter().flatten().next() else {
+            return vec![0; n_vehicles];
+        };
+        let Some(targets) = first.targets() else {
+            return vec![0; n_vehicles];
+        };
+        let n = targets.targets.len();
+        if n == 0 {
+            return vec![0; n_vehicles];
+        }
+        let task = &first.scene().task;
+        let reach_m = (task.sense_radius_m - self.config.sense_margin_m).max(0.05);
+        let growth = task.sigma_growth_per_s;
+        // First legs (vehicle k to target i), and each vehicle's tuning for later legs.
+        let horizon_s = self.config.intercept_max_s;
+        let mut first_legs: Vec<Vec<Option<Leg>>> = vec![vec![None; n]; n_vehicles];
+        let mut tunings = vec![*self.config.tuning(Domain::Air); n_vehicles];
+        for (k, env) in members.iter().enumerate() {
+            let Some((env, world)) = env.and_then(|e| Some((e, e.world()?))) else {
+                continue;
+            };
+            let body = world.body_state();
+            let (yaw_rad, _, _) = body.rotation.to_euler(EulerRot::ZYX);
+            let p_m = Vec2::new(body.position.x, body.position.y);
+            let here = Leg {
+                at_s: 0.0,
+                target_m: p_m,
+                vehicle_m: p_m,
+                heading_rad: yaw_rad,
+            };
+            tunings[k] = *self.config.tuning(env.domain());
+            for i in 0..n {
+                first_legs[k][i] = self.intercept(targets, i, &here, reach_m, &tunings[k]);
+            }
+        }
+        let running: Vec<usize> = (0..n_vehicles).filter(|&k| members[k].is_some()).collect();
+        // A map's score: each target's visit time `T_i`, the targets no vehicle is sent to
+        // taken in turn by whichever vehicle reaches one soonest after its last visit.
+        let cost = |map: &[usize]| -> f32 {
+            let mut visit_s = vec![f32::INFINITY; n];
+            let mut ends: Vec<Option<Leg>> = Vec::with_capacity(map.len());
+            for (&k, &i) in running.iter().zip(map) {
+                let leg = first_legs[k][i];
+                if let Some(leg) = &leg {
+                    visit_s[i] = visit_s[i].min(leg.at_s);
+                }
+                // A vehicle sent to a target already within its reach stays with it (the
+                // pursued-following oracle holds on to its claim): it makes no later leg.
+                ends.push(leg.filter(|l| l.at_s > 0.0));
+            }
+            loop {
+                let mut next: Option<(usize, usize, Leg)> = None;
+                for (d, end) in ends.iter().enumerate() {
+                    let Some(end) = end else { continue };
+                    for j in (0..n).filter(|&j| !visit_s[j].is_finite()) {
+                        let tuning = &tunings[running[d]];
+                        if let Some(leg) = self.intercept(targets, j, end, reach_m, tuning)
+                            && next.as_ref().is_none_or(|(_, _, l)| leg.at_s < l.at_s)
+                        {
+                            next = Some((d, j, leg));
+                        }
+                    }
+                }
+                let Some((d, j, leg)) = next else { break };
+                visit_s[j] = leg.at_s;
+                ends[d] = Some(leg);
+            }
+            (0..n)
+                .map(|i| {
+                    let t_s = visit_s[i].min(horizon_s);
+                    targets.sigma[i] * t_s + 0.5 * growth * t_s * t_s
+                })
+                .sum()
+        };
+        let m = running.len();
+        let mut best: Option<(f32, Vec<usize>)> = None;
+        if (n as u64)
+            .checked_pow(m as u32)
+            .is_some_and(|c| c <= JOINT_PLANS_MAX)
+        {
+            let mut map = vec![0usize; m];
+            loop {
+                let c = cost(&map);
+                if best.as_ref().is_none_or(|(b, _)| c < *b) {
+                    best = Some((c, map.clone()));
+                }
+                // The next map, as an odometer in base n.
+                let mut d = 0;
+                while d < m {
+                    map[d] += 1;
+                    if map[d] < n {
+                        break;
+                    }
+                    map[d] = 0;
+                    d += 1;
+                }
+                if d == m {
+                    break;
+                }
+            }
+        } else {
+            let mut map = vec![0usize; m];
+            for d in 0..m {
+                map[d] = (0..n)
+                    .min_by(|&a, &b| {
+                        let mut with = |t: usize| {
+                            map[d] = t;
+                            cost(&map[..=d])
+                        };
+                        with(a).total_cmp(&with(b))
+                    })
+                    .unwrap_or(0);
+            }
+            best = Some((cost(&map), map));
+        }
+        let (mut best_cost, mut map) = best.unwrap_or((0.0, vec![0; m]));
+        if let Some(current) = current {
+            let kept: Vec<usize> = running.iter().map(|&k| current[k].min(n - 1)).collect();
+            let kept_cost = cost(&kept);
+            if kept_cost <= best_cost * (1.0 + self.config.switch_hysteresis) {
+                (best_cost, map) = (kept_cost, kept);
+            }
+        }
+        let _ = best_cost;
+        let mut out = vec![0usize; n_vehicles];
+        for (&k, &t) in running.iter().zip(&map) {
+            out[k] = t;
+        }
+        out
     }
 
     /// Chooses the next target and its interception point.
@@ -810,7 +961,16 @@ impl Policy for OraclePolicy {
         // vehicle is already closer and the arc takes it away.
         if let Some(grid) = &self.grid {
             let limit_m = footprint_m + self.config.guard_clearance_m;
-            let here_m = grid.clearance_at_m(p_m);
+            // A team's other vehicles are obstacles too (their footprints as discs); alone,
+            // the map's clearance.
+            let others = env.teammates_m();
+            let clearance_at_m = |q: Vec2| {
+                others
+                    .iter()
+                    .map(|o| (q - Vec2::new(o.x, o.y)).length() - footprint_m)
+                    .fold(grid.clearance_at_m(q), f32::min)
+            };
+            let here_m = clearance_at_m(p_m);
             let moving_m_s = speed_m_s.max(v).max(0.0);
             let horizon_s = moving_m_s / tuning.brake_decel_m_s2 + GUARD_MARGIN_S;
             let dt_s = horizon_s / GUARD_SAMPLES as f32;
@@ -819,7 +979,7 @@ impl Policy for OraclePolicy {
             for _ in 0..GUARD_SAMPLES {
                 heading += w * dt_s;
                 q += Vec2::new(heading.cos(), heading.sin()) * (moving_m_s * dt_s);
-                let c = grid.clearance_at_m(q);
+                let c = clearance_at_m(q);
                 if c < limit_m && c < here_m - 0.005 {
                     blocked = true;
                     break;
@@ -831,7 +991,7 @@ impl Policy for OraclePolicy {
                 // stopped vehicle on).
                 let side = |angle: f32| {
                     let d = Vec2::new((yaw_rad + angle).cos(), (yaw_rad + angle).sin());
-                    grid.clearance_at_m(p_m + d * 0.3)
+                    clearance_at_m(p_m + d * 0.3)
                 };
                 if w.abs() < 0.5 * w_max {
                     w = if side(0.8) >= side(-0.8) {

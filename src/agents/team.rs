@@ -9,7 +9,15 @@
 //! observation then flags its own target as the pursued one, which Bug2, pursuit and the
 //! pursued-following oracle (`oracle-pursued`) chase, so `greedy:bug2` is independent Bug2 per
 //! vehicle with each on the most uncertain target no nearer vehicle has claimed.
+//!
+//! `team-oracle` is the oracle planning the team's interceptions jointly
+//! ([`crate::agents::oracle::OraclePolicy::joint_assignment`], privileged: the targets' paths
+//! and every vehicle's state): each vehicle's target from the map of vehicles to targets that
+//! keeps the team's integrated uncertainty lowest, replanned on the oracle's clock and at once
+//! after a visit or when a vehicle leaves, each vehicle driven there by the pursued-following
+//! oracle.
 
+use super::oracle::OraclePolicy;
 use super::{Policy, policy_by_name};
 use crate::error::Result;
 use crate::physics::VehicleParams;
@@ -19,12 +27,23 @@ use crate::team::TeamEnv;
 
 /// The prefix of a team policy with the greedy assignment.
 pub const GREEDY_PREFIX: &str = "greedy:";
+/// The oracle planning the team's interceptions jointly.
+pub const TEAM_ORACLE: &str = "team-oracle";
 
-/// One policy per vehicle, with or without the greedy assignment.
+/// The joint planner of `team-oracle` and its current plan.
+struct JointPlan {
+    planner: OraclePolicy,
+    claims: Option<Vec<usize>>,
+    running: Vec<bool>,
+    steps_since_plan: u32,
+}
+
+/// One policy per vehicle, with or without the greedy assignment or the joint plan.
 pub struct TeamPolicy {
     name: String,
     members: Vec<Box<dyn Policy>>,
     greedy: bool,
+    joint: Option<JointPlan>,
 }
 
 impl TeamPolicy {
@@ -32,15 +51,23 @@ impl TeamPolicy {
     pub fn by_name(name: &str, task: &TaskConfig, vehicles: usize) -> Result<TeamPolicy> {
         let (greedy, inner) = match name.strip_prefix(GREEDY_PREFIX) {
             Some(inner) => (true, inner),
+            None if name == TEAM_ORACLE => (false, "oracle-pursued"),
             None => (false, name),
         };
         let members = (0..vehicles)
             .map(|_| policy_by_name(inner, task))
             .collect::<Result<Vec<_>>>()?;
+        let joint = (name == TEAM_ORACLE).then(|| JointPlan {
+            planner: OraclePolicy::for_task(task),
+            claims: None,
+            running: Vec::new(),
+            steps_since_plan: 0,
+        });
         Ok(TeamPolicy {
             name: name.to_string(),
             members,
             greedy,
+            joint,
         })
     }
 
@@ -60,6 +87,10 @@ impl TeamPolicy {
         for m in &mut self.members {
             m.reset(seed);
         }
+        if let Some(joint) = &mut self.joint {
+            joint.claims = None;
+            joint.running.clear();
+        }
     }
 
     /// Each running vehicle's action from its observation (`observations[k]`, the latest of
@@ -67,9 +98,12 @@ impl TeamPolicy {
     /// their vehicle's env.
     pub fn act(&mut self, observations: &[Observation], team: &TeamEnv) -> Vec<Action> {
         let running: Vec<bool> = (0..team.len()).map(|k| team.is_running(k)).collect();
-        let claims = self.greedy.then(|| {
-            greedy_assignment(observations, &running, team.scene().task.common_max_range_m)
-        });
+        let claims = match &mut self.joint {
+            Some(joint) => Some(joint.claims_for(team, &running)),
+            None => self.greedy.then(|| {
+                greedy_assignment(observations, &running, team.scene().task.common_max_range_m)
+            }),
+        };
         self.members
             .iter_mut()
             .zip(observations)
@@ -82,6 +116,33 @@ impl TeamPolicy {
                 _ => Action::IDLE,
             })
             .collect()
+    }
+}
+
+impl JointPlan {
+    /// The plan's claims, replanned on the oracle's clock, after a claimed target's visit and
+    /// when a vehicle has left.
+    fn claims_for(&mut self, team: &TeamEnv, running: &[bool]) -> Vec<usize> {
+        let visited = self.claims.as_ref().is_some_and(|claims| {
+            team.member(0).and_then(|m| m.targets()).is_some_and(|t| {
+                claims
+                    .iter()
+                    .zip(running)
+                    .any(|(&i, &r)| r && t.sigma.get(i).is_some_and(|s| *s == 0.0))
+            })
+        });
+        let due = self.steps_since_plan >= self.planner.config().replan_period_steps;
+        if self.claims.is_none() || visited || due || self.running != running {
+            let members: Vec<Option<&crate::task::MonitoringEnv>> = (0..team.len())
+                .map(|k| team.member(k).filter(|_| running[k]))
+                .collect();
+            let current = self.claims.take();
+            self.claims = Some(self.planner.joint_assignment(&members, current.as_deref()));
+            self.running = running.to_vec();
+            self.steps_since_plan = 0;
+        }
+        self.steps_since_plan += 1;
+        self.claims.clone().unwrap_or_default()
     }
 }
 
@@ -180,5 +241,64 @@ mod tests {
         // The flag follows the claim.
         let flagged = with_pursued(&o[0], 2);
         assert!((0..3).all(|i| flagged.target(i).pursued == (i == 2)));
+    }
+    /// The joint plan spreads three vehicles over the targets, and a lone vehicle within reach
+    /// of one target goes on to the others rather than stay; a team of the joint oracle plays
+    /// the same episode from a seed, its vehicles clear of each other.
+    #[test]
+    fn the_team_oracle_plans_jointly() {
+        use crate::physics::VehicleParams;
+        use crate::scene::Domain;
+        let mut scene = crate::scene::Scene::builtin("env1").unwrap();
+        scene.task.vehicles = 3;
+        scene.task.horizon_steps = 400;
+        let vehicle = VehicleParams::builtin();
+        let planner = OraclePolicy::for_task(&scene.task);
+        for seed in 0..5 {
+            let mut team = TeamEnv::new(scene.clone(), Domain::Air, vehicle.clone()).unwrap();
+            team.reset(seed);
+            let members: Vec<_> = (0..3).map(|k| team.member(k)).collect();
+            let mut claims = planner.joint_assignment(&members, None);
+            claims.sort();
+            claims.dedup();
+            assert!(claims.len() >= 2, "seed {seed}: {claims:?}");
+        }
+        let run = |seed: u64, vehicles: u32| {
+            let mut scene = scene.clone();
+            scene.task.vehicles = vehicles;
+            // Long enough for one vehicle to go round the three targets.
+            scene.task.horizon_steps = 1200 / vehicles;
+            let mut team = TeamEnv::new(scene.clone(), Domain::Air, vehicle.clone()).unwrap();
+            let mut policy =
+                TeamPolicy::by_name(TEAM_ORACLE, &scene.task, vehicles as usize).unwrap();
+            policy.prepare(&scene, &vehicle).unwrap();
+            policy.reset(seed);
+            let mut obs = team.reset(seed);
+            let mut bits = Vec::new();
+            loop {
+                let actions = policy.act(&obs, &team);
+                bits.extend(
+                    actions
+                        .iter()
+                        .map(|a| (a.v_m_s.to_bits(), a.w_rad_s.to_bits())),
+                );
+                let step = team.step(&actions).unwrap();
+                for (k, r) in step.results.into_iter().enumerate() {
+                    if let Some(r) = r {
+                        obs[k] = r.observation;
+                    }
+                }
+                if step.done {
+                    break;
+                }
+            }
+            (bits, team.stats().unwrap().clone())
+        };
+        let (a, stats) = run(9, 3);
+        assert_eq!(a, run(9, 3).0);
+        assert!(stats.collided.iter().all(|c| !c), "{:?}", stats.collided);
+        assert!(stats.visits.iter().all(|v| *v > 0), "{:?}", stats.visits);
+        let (_, alone) = run(9, 1);
+        assert!(alone.visits.iter().all(|v| *v > 0), "{:?}", alone.visits);
     }
 }

@@ -20,12 +20,68 @@ use crate::physics::VehicleParams;
 use crate::scene::Domain;
 use crate::team::TeamEnv;
 
+/// Where a team's vehicles start.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum TeamStarts {
+    /// All in the cell's domain.
+    #[default]
+    Same,
+    /// Vehicle k in the cell's domain when k is even, in the other when k is odd: in a scene
+    /// with a water level, one above the surface and one below. The cell reads `air+water`
+    /// (or `water+air`).
+    Alternate,
+}
+
+impl std::str::FromStr for TeamStarts {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s.trim() {
+            "same" => Ok(TeamStarts::Same),
+            "alternate" => Ok(TeamStarts::Alternate),
+            other => Err(Error::Unknown {
+                kind: "team starts",
+                name: other.into(),
+                expected: "same, alternate".into(),
+            }),
+        }
+    }
+}
+
+impl TeamStarts {
+    /// The start domain of each of `n` vehicles in a cell of `domain`.
+    pub fn domains(self, domain: Domain, n: usize) -> Vec<Domain> {
+        let other = match domain {
+            Domain::Air => Domain::Water,
+            Domain::Water => Domain::Air,
+        };
+        (0..n)
+            .map(|k| match self {
+                TeamStarts::Alternate if k % 2 == 1 => other,
+                _ => domain,
+            })
+            .collect()
+    }
+
+    /// The cell's name in the files: the domain, or both in the vehicles' order.
+    pub fn label(self, domain: Domain) -> String {
+        match self {
+            TeamStarts::Same => domain.as_str().to_string(),
+            TeamStarts::Alternate => {
+                let d = self.domains(domain, 2);
+                format!("{}+{}", d[0].as_str(), d[1].as_str())
+            }
+        }
+    }
+}
+
 /// One team trial's outcome (a row of `team_trials.csv`).
 #[derive(Clone, Debug, PartialEq)]
 pub struct TeamTrialRecord {
     pub policy: String,
     pub scene: String,
+    /// Vehicle 0's start domain (the others' follow `starts`).
     pub domain: Domain,
+    pub starts: TeamStarts,
     pub vehicles: u32,
     pub trial: u32,
     pub seed: u64,
@@ -43,7 +99,7 @@ pub struct TeamTrialRecord {
 struct TrialRow<'a> {
     policy: &'a str,
     scene: &'a str,
-    domain: &'a str,
+    domain: String,
     vehicles: u32,
     trial: u32,
     seed: u64,
@@ -75,6 +131,7 @@ const TRIAL_HEADER: [&str; 12] = [
 pub struct TeamCellSummary {
     pub scene: String,
     pub domain: Domain,
+    pub starts: TeamStarts,
     pub vehicles: u32,
     pub mean_sigma: Summary,
     pub max_sigma: Summary,
@@ -88,7 +145,7 @@ pub struct TeamCellSummary {
 struct SummaryRow<'a> {
     policy: &'a str,
     scene: &'a str,
-    domain: &'a str,
+    domain: String,
     vehicles: u32,
     trials: u32,
     mean_sigma: Fixed<4>,
@@ -122,12 +179,14 @@ pub fn run_team_trial(
     domain: Domain,
     vehicle: &VehicleParams,
     vehicles: u32,
+    starts: TeamStarts,
     trial: u32,
 ) -> Result<TeamTrialRecord> {
     let mut scene = with_horizon(scene, spec.horizon_steps);
     scene.task.vehicles = vehicles;
     let seed = trial_seed(spec.seed, trial);
-    let mut team = TeamEnv::new(scene.clone(), domain, vehicle.clone())?;
+    let domains = starts.domains(domain, vehicles as usize);
+    let mut team = TeamEnv::with_domains(scene.clone(), &domains, vehicle.clone())?;
     let mut policy = TeamPolicy::by_name(&spec.policy, &scene.task, vehicles as usize)?;
     policy.prepare(&scene, vehicle)?;
     policy.reset(seed);
@@ -164,6 +223,7 @@ pub fn run_team_trial(
         policy: spec.policy.clone(),
         scene: scene.name.clone(),
         domain,
+        starts,
         vehicles,
         trial,
         seed,
@@ -182,6 +242,7 @@ pub fn run_team_trials(
     spec: &EvalSpec,
     vehicle: &VehicleParams,
     team_sizes: &[u32],
+    starts: TeamStarts,
     on_trial: &(dyn Fn(&TeamTrialRecord) + Sync),
     cancel: &AtomicBool,
 ) -> Result<Vec<TeamTrialRecord>> {
@@ -213,7 +274,7 @@ pub fn run_team_trials(
                         "evaluation interrupted; nothing was written".into(),
                     ));
                 }
-                let record = run_team_trial(spec, scene, domain, vehicle, n, trial)?;
+                let record = run_team_trial(spec, scene, domain, vehicle, n, starts, trial)?;
                 on_trial(&record);
                 Ok(record)
             })
@@ -224,18 +285,23 @@ pub fn run_team_trials(
 
 /// The summaries of `records`, one per (scene, domain, size) in their order.
 pub fn summarize(records: &[TeamTrialRecord]) -> Vec<TeamCellSummary> {
-    let mut keys: Vec<(String, Domain, u32)> = Vec::new();
+    let mut keys: Vec<(String, Domain, TeamStarts, u32)> = Vec::new();
     for r in records {
-        let key = (r.scene.clone(), r.domain, r.vehicles);
+        let key = (r.scene.clone(), r.domain, r.starts, r.vehicles);
         if !keys.contains(&key) {
             keys.push(key);
         }
     }
     keys.into_iter()
-        .map(|(scene, domain, vehicles)| {
+        .map(|(scene, domain, starts, vehicles)| {
             let rs: Vec<&TeamTrialRecord> = records
                 .iter()
-                .filter(|r| r.scene == scene && r.domain == domain && r.vehicles == vehicles)
+                .filter(|r| {
+                    r.scene == scene
+                        && r.domain == domain
+                        && r.starts == starts
+                        && r.vehicles == vehicles
+                })
                 .collect();
             let of = |f: fn(&TeamTrialRecord) -> f64| {
                 Summary::of(&rs.iter().map(|r| f(r)).collect::<Vec<_>>())
@@ -248,6 +314,7 @@ pub fn summarize(records: &[TeamTrialRecord]) -> Vec<TeamCellSummary> {
                 trials: rs.len() as u32,
                 scene,
                 domain,
+                starts,
                 vehicles,
             }
         })
@@ -267,7 +334,7 @@ pub fn table_md(policy: &str, summaries: &[TeamCellSummary]) -> String {
         out.push_str(&format!(
             "| {} | {} | {} | {:.4} [{:.4}] | {:.3} [{:.3}] | {:.1} [{:.1}] | {} of {} |\n",
             s.scene,
-            s.domain,
+            s.starts.label(s.domain),
             s.vehicles,
             s.mean_sigma.mean,
             s.mean_sigma.ci95,
@@ -289,6 +356,7 @@ pub fn evaluate_teams(
     spec: &EvalSpec,
     vehicle: &VehicleParams,
     team_sizes: &[u32],
+    starts: TeamStarts,
     out_dir: &Path,
     force: bool,
     on_trial: &(dyn Fn(&TeamTrialRecord) + Sync),
@@ -309,7 +377,7 @@ pub fn evaluate_teams(
     for &n in team_sizes {
         TeamPolicy::by_name(&spec.policy, &spec.scenes[0].task, n as usize)?;
     }
-    let records = run_team_trials(spec, vehicle, team_sizes, on_trial, cancel)?;
+    let records = run_team_trials(spec, vehicle, team_sizes, starts, on_trial, cancel)?;
     std::fs::create_dir_all(out_dir).map_err(|source| Error::Io {
         path: out_dir.to_path_buf(),
         action: "create folder",
@@ -322,7 +390,7 @@ pub fn evaluate_teams(
         records.iter().map(|r| TrialRow {
             policy: &r.policy,
             scene: &r.scene,
-            domain: r.domain.as_str(),
+            domain: r.starts.label(r.domain),
             vehicles: r.vehicles,
             trial: r.trial,
             seed: r.seed,
@@ -342,7 +410,7 @@ pub fn evaluate_teams(
         summaries.iter().map(|s| SummaryRow {
             policy: &spec.policy,
             scene: &s.scene,
-            domain: s.domain.as_str(),
+            domain: s.starts.label(s.domain),
             vehicles: s.vehicles,
             trials: s.trials,
             mean_sigma: Fixed(s.mean_sigma.mean),
