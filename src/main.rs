@@ -121,6 +121,15 @@ struct RunArgs {
     /// With --png or --rerun: image size, WIDTHxHEIGHT in pixels.
     #[arg(long, default_value = "640x480")]
     size: String,
+    /// A team of this many vehicles on the targets (`task.vehicles`): the policy is then a
+    /// team policy (NAME per vehicle, greedy:NAME, team-oracle), and the frames and the
+    /// recording show every vehicle in its own colour with its trail and its claim.
+    #[arg(long, default_value_t = 1)]
+    vehicles: u32,
+    /// With --vehicles: where the vehicles start, same or alternate (one above the surface
+    /// and one below, in a scene with a water level).
+    #[arg(long, default_value = "same")]
+    team_starts: String,
     #[command(flatten)]
     rerun: RerunArgs,
     /// Watch the episode live in a desktop window (the renderer's chase camera; C switches
@@ -1167,9 +1176,14 @@ fn run(args: &RunArgs) -> Result<()> {
     use huauv::render::CameraView;
     use huauv::telemetry::{finish_telemetry, open_frames, open_telemetry, record_episode};
 
-    let scene = Scene::load(&args.scene)?;
+    let mut scene = Scene::load(&args.scene)?;
     let domain: Domain = args.domain.parse()?;
     let vehicle = load_vehicle(&args.vehicle)?;
+    if args.vehicles != 1 {
+        scene.task.vehicles = args.vehicles;
+        scene.validate("--vehicles")?;
+        return run_team(args, scene, domain, vehicle);
+    }
     let mut policy = policy_by_name(&args.policy, &scene.task)?;
     let views = match args.camera.as_str() {
         "none" => Vec::new(),
@@ -1235,6 +1249,93 @@ fn run(args: &RunArgs) -> Result<()> {
         "  wall time {:.3} s ({:.0} steps/s)",
         recorded.wall_s,
         summary.steps as f64 / recorded.wall_s.max(1e-9)
+    );
+    if let (Some(dir), Some(f)) = (&args.png, &frames) {
+        println!("  {} PNG frames in {}", f.written(), dir.display());
+    }
+    if let Some(report) = finish_telemetry(telemetry)? {
+        eprint!("{report}");
+    }
+    Ok(())
+}
+
+/// `huauv run --vehicles N`: one team episode, its frames and recording.
+fn run_team(args: &RunArgs, scene: Scene, domain: Domain, vehicle: VehicleParams) -> Result<()> {
+    use huauv::agents::team::TeamPolicy;
+    use huauv::eval::team::TeamStarts;
+    use huauv::render::CameraView;
+    use huauv::telemetry::{finish_telemetry, open_frames, open_telemetry, record_team_episode};
+    let n = scene.task.vehicles as usize;
+    let starts: TeamStarts = args.team_starts.parse()?;
+    let mut policy = TeamPolicy::by_name(&args.policy, &scene.task, n)?;
+    policy.prepare(&scene, &vehicle)?;
+    let mut team =
+        huauv::team::TeamEnv::with_domains(scene.clone(), &starts.domains(domain, n), vehicle)?;
+    let views = match args.camera.as_str() {
+        "none" => Vec::new(),
+        other => CameraView::parse_list(other)?,
+    };
+    let mut telemetry = open_telemetry(
+        &format!(
+            "run {} {} {} vehicles {} seed {}",
+            scene.name,
+            starts.label(domain),
+            n,
+            args.policy,
+            args.seed
+        ),
+        &args.rerun.sinks()?,
+    )?;
+    if let Some(t) = &telemetry {
+        eprint!("{}", t.opening_note());
+    }
+    let want_frames = args.png.is_some() || telemetry.is_some();
+    let mut frames = if want_frames {
+        let opened = open_frames(
+            &scene,
+            domain,
+            views,
+            parse_size(&args.size)?,
+            args.every,
+            args.png.clone(),
+        )?;
+        if let Some(note) = &opened.note {
+            eprint!("{note}");
+        }
+        opened.frames
+    } else {
+        None
+    };
+    let recorded = record_team_episode(
+        &mut team,
+        &mut policy,
+        args.seed,
+        args.steps,
+        telemetry.as_mut(),
+        frames.as_mut(),
+    )?;
+    if let Some(e) = &recorded.frame_error {
+        eprintln!("warning: frames stopped early: {e}");
+    }
+    let s = &recorded.stats;
+    println!(
+        "team of {n} ({}) in {} {}: {} steps ({:.1} s), mean sigma {:.4}, largest {:.3}, longest unwatched {:.1} s, visits {:?} (by vehicle {:?}), collided {:?}",
+        args.policy,
+        scene.name,
+        starts.label(domain),
+        s.steps,
+        s.time_s,
+        s.mean_sigma(),
+        s.max_sigma,
+        s.longest_gap_s(),
+        s.visits,
+        s.visits_by_vehicle,
+        s.collided
+    );
+    println!(
+        "  wall time {:.3} s ({:.0} team steps/s)",
+        recorded.wall_s,
+        s.steps as f64 / recorded.wall_s.max(1e-9)
     );
     if let (Some(dir), Some(f)) = (&args.png, &frames) {
         println!("  {} PNG frames in {}", f.written(), dir.display());

@@ -509,3 +509,80 @@ fn train_and_distill_help_is_grouped_by_concern() {
         }
     }
 }
+
+/// `huauv run --vehicles N`: a team episode from the command line, its summary, its frames
+/// and its recording; alternating starts need a scene with a water level.
+#[test]
+fn run_records_a_team_episode() {
+    let dir = std::env::temp_dir().join(format!("huauv-team-run-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let d = dir.to_str().unwrap();
+    let rrd = dir.join("team.rrd");
+    let sink = format!("save:{}", rrd.display());
+    let out = huauv(&[
+        "run",
+        "--scene",
+        "env1",
+        "--domain",
+        "air",
+        "--vehicles",
+        "2",
+        "--policy",
+        "greedy:bug2",
+        "--steps",
+        "30",
+        "--png",
+        d,
+        "--every",
+        "15",
+        "--camera",
+        "top",
+        "--size",
+        "160x120",
+        "--rerun",
+        &sink,
+    ]);
+    let (stdout, stderr) = text(&out);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("team of 2 (greedy:bug2) in env1 air: 30 steps"),
+        "{stdout}"
+    );
+    assert!(
+        std::fs::metadata(&rrd).is_ok_and(|m| m.len() > 1000),
+        "{stderr}"
+    );
+    if !stderr.contains("no frames will be rendered") {
+        assert!(dir.join("top_000030.png").exists(), "{stdout}");
+    }
+    let again = huauv(&[
+        "run",
+        "--scene",
+        "env1",
+        "--domain",
+        "air",
+        "--vehicles",
+        "2",
+        "--policy",
+        "greedy:bug2",
+        "--steps",
+        "30",
+    ]);
+    let line = |s: &str| s.lines().next().unwrap_or_default().to_string();
+    assert_eq!(
+        line(&text(&again).0),
+        line(&stdout),
+        "the same team episode from the seed"
+    );
+    let bad = huauv(&[
+        "run",
+        "--scene",
+        "env2",
+        "--vehicles",
+        "2",
+        "--team-starts",
+        "alternate",
+    ]);
+    assert!(!bad.status.success() && text(&bad).1.contains("water_level_m"));
+    std::fs::remove_dir_all(&dir).ok();
+}

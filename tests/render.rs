@@ -65,6 +65,7 @@ fn frame(x: f32, y: f32, yaw_rad: f32) -> FrameState {
         sense_radius_m: 1.0,
         trail_m: Vec::new(),
         trail_under_water: Vec::new(),
+        teammates: Vec::new(),
     }
 }
 
@@ -687,4 +688,79 @@ fn crossings_of_the_surface_are_marked_on_the_trail() {
     );
     // Along the trail away from the crossings, no ring.
     assert!(!close(at(-3.0 + 3.0, 0.125), up(palette::CROSSING_RGB), 12));
+}
+
+/// A team's frame: every other vehicle in its own colour (body and trail), and a ring in its
+/// colour around the target it has claimed, one ring further out than vehicle 0's (which is
+/// in vehicle 0's colour when there is a team).
+#[test]
+fn a_teams_frame_shows_each_vehicle_in_its_colour_with_its_claim() {
+    use huauv::render::TeammateFrame;
+    let scene = env2();
+    let Some(mut r) = renderer("team_frame", &scene, Domain::Air, 640, 480) else {
+        return;
+    };
+    let mate = |x: f32, y: f32, claimed: usize| TeammateFrame {
+        position: Vec3::new(x, y, VEHICLE_Z_M),
+        rotation: Quat::IDENTITY,
+        half_extents_m: VEHICLE_HALF_M,
+        sensor_half_fov_rad: 0.0,
+        sensor_range_m: 0.0,
+        sensor_scan: Vec::new(),
+        trail_m: (0..11)
+            .map(|k| [x - 2.0 + 0.1 * k as f32, y - 0.9, VEHICLE_Z_M])
+            .collect(),
+        claimed: Some(claimed),
+    };
+    let f = FrameState {
+        sensor_range_m: 0.0,
+        sense_radius_m: 0.0,
+        teammates: vec![mate(-2.5, 2.5, 0), mate(2.5, 1.5, 1)],
+        ..frame(0.0, 0.0, 0.0)
+    };
+    let img = r.render(&f, CameraView::Top).expect("frame renders");
+    for (k, t) in f.teammates.iter().enumerate() {
+        let rgb = palette::team_rgb(k + 1);
+        let trail = pixel_at(
+            &r,
+            &img,
+            &f,
+            CameraView::Top,
+            t.position + Vec3::new(-1.5, -0.9, 0.0),
+        );
+        assert_color(trail, up(rgb), &format!("teammate {k}'s trail"));
+        let target = f.targets_xy_m[t.claimed.unwrap()];
+        let ring_m = 0.34 + (k + 1) as f32 * 0.08;
+        let ring = pixel_at(
+            &r,
+            &img,
+            &f,
+            CameraView::Top,
+            Vec3::new(target[0] - ring_m, target[1], VEHICLE_Z_M),
+        );
+        assert_color(ring, up(rgb), &format!("teammate {k}'s claim"));
+        let (_, n) = centroid_of(&img, up(rgb), COLOR_TOL);
+        assert!(n > 20, "teammate {k}'s colour is drawn ({n} pixels)");
+    }
+    // Vehicle 0's claim (the pursued target 1) in its own colour.
+    let t1 = f.targets_xy_m[1];
+    let ring0 = pixel_at(
+        &r,
+        &img,
+        &f,
+        CameraView::Top,
+        Vec3::new(t1[0] + 0.34, t1[1], VEHICLE_Z_M),
+    );
+    assert_color(ring0, up(palette::team_rgb(0)), "vehicle 0's claim");
+    let bad = FrameState {
+        teammates: vec![TeammateFrame {
+            position: Vec3::new(f32::NAN, 0.0, 1.0),
+            ..f.teammates[0].clone()
+        }],
+        ..f.clone()
+    };
+    assert!(matches!(
+        r.render(&bad, CameraView::Top),
+        Err(Error::State(_))
+    ));
 }

@@ -44,6 +44,9 @@ pub struct TeamPolicy {
     members: Vec<Box<dyn Policy>>,
     greedy: bool,
     joint: Option<JointPlan>,
+    /// Each vehicle's target after the last `act`: its assignment, or the target its own
+    /// observation flags.
+    claims: Vec<usize>,
 }
 
 impl TeamPolicy {
@@ -68,11 +71,18 @@ impl TeamPolicy {
             members,
             greedy,
             joint,
+            claims: Vec::new(),
         })
     }
 
     pub fn name(&self) -> &str {
         &self.name
+    }
+
+    /// Each vehicle's target as the last [`TeamPolicy::act`] had it (its assignment under
+    /// `greedy:` and `team-oracle`, else the target its observation flags); empty before.
+    pub fn claims(&self) -> &[usize] {
+        &self.claims
     }
 
     /// Readies every member's policy for `scene` (see [`Policy::prepare`]).
@@ -103,6 +113,17 @@ impl TeamPolicy {
             None => self.greedy.then(|| {
                 greedy_assignment(observations, &running, team.scene().task.common_max_range_m)
             }),
+        };
+        self.claims = match &claims {
+            Some(c) => c.clone(),
+            None => observations
+                .iter()
+                .map(|o| {
+                    (0..o.n_targets())
+                        .find(|&i| o.target(i).pursued)
+                        .unwrap_or(0)
+                })
+                .collect(),
         };
         self.members
             .iter_mut()

@@ -523,14 +523,58 @@ pub(crate) fn frame_geometry(
         );
         if i == frame.pursued {
             // Just above the marker's equator, which is the wedge's plane: the opaque ring
-            // must win the depth test over the translucent wedge everywhere.
+            // must win the depth test over the translucent wedge everywhere. In a team's
+            // frame it is vehicle 0's claim, in its colour.
+            let ring = if frame.teammates.is_empty() {
+                palette::PURSUED_RGB
+            } else {
+                palette::team_rgb(0)
+            };
             mesh.annulus(
                 c + Vec3::Z * PURSUED_RING_LIFT_M,
                 Vec3::X,
                 Vec3::Y,
                 PURSUED_RING_M,
                 RING_SEGMENTS,
-                rgba(palette::PURSUED_RGB, 1.0),
+                rgba(ring, 1.0),
+            );
+        }
+        // Each teammate's claim: a ring in its colour, one ring width further out per
+        // vehicle, so that two claims on one target both show.
+        for (k, t) in frame.teammates.iter().enumerate() {
+            if t.claimed == Some(i) {
+                let out = (k + 1) as f32 * (PURSUED_RING_M[1] - PURSUED_RING_M[0]);
+                mesh.annulus(
+                    c + Vec3::Z * PURSUED_RING_LIFT_M,
+                    Vec3::X,
+                    Vec3::Y,
+                    [PURSUED_RING_M[0] + out, PURSUED_RING_M[1] + out],
+                    RING_SEGMENTS,
+                    rgba(palette::team_rgb(k + 1), 1.0),
+                );
+            }
+        }
+    }
+    // The other vehicles of a team, each in its colour with its trail.
+    for (k, t) in frame.teammates.iter().enumerate() {
+        let rgb = palette::team_rgb(k + 1);
+        mesh.multirotor(
+            t.position,
+            t.rotation,
+            Vec3::from(t.half_extents_m),
+            rgba(rgb, 1.0),
+            rgba(palette::VEHICLE_FRONT_RGB, 1.0),
+        );
+        for pair in t.trail_m.windows(2).take(MAX_TRAIL_POINTS) {
+            let (a, b) = (Vec3::from(pair[0]), Vec3::from(pair[1]));
+            let Some(dir) = Vec3::new(b.x - a.x, b.y - a.y, 0.0).try_normalize() else {
+                continue;
+            };
+            let side = Vec3::new(-dir.y, dir.x, 0.0) * TRAIL_HALF_WIDTH_M;
+            mesh.flat_quad(
+                [a - side, b - side, b + side, a + side],
+                Vec3::Z,
+                rgba(rgb, 1.0),
             );
         }
     }
@@ -602,20 +646,36 @@ pub(crate) fn frame_geometry(
             palette::wedge_rgba(domain),
         );
     }
+    for t in &frame.teammates {
+        if t.sensor_range_m > 0.0 && t.sensor_half_fov_rad > 0.0 {
+            mesh.sector(
+                t.position,
+                t.rotation * Vec3::X,
+                t.rotation * Vec3::Y,
+                t.sensor_half_fov_rad,
+                t.sensor_range_m,
+                &t.sensor_scan,
+                palette::wedge_rgba(domain),
+            );
+        }
+    }
     if frame.sense_radius_m > 0.0 {
         // The sensing radius is a distance in the floor plane, so its ring stays level.
         let r = frame.sense_radius_m;
-        mesh.annulus(
-            p,
-            Vec3::X,
-            Vec3::Y,
-            [
-                (r - SENSE_RING_HALF_WIDTH_M).max(0.0),
-                r + SENSE_RING_HALF_WIDTH_M,
-            ],
-            RING_SEGMENTS,
-            palette::SENSE_RING_RGBA,
-        );
+        let centres = std::iter::once(p).chain(frame.teammates.iter().map(|t| t.position));
+        for c in centres {
+            mesh.annulus(
+                c,
+                Vec3::X,
+                Vec3::Y,
+                [
+                    (r - SENSE_RING_HALF_WIDTH_M).max(0.0),
+                    r + SENSE_RING_HALF_WIDTH_M,
+                ],
+                RING_SEGMENTS,
+                palette::SENSE_RING_RGBA,
+            );
+        }
     }
     opaque
 }

@@ -115,6 +115,24 @@ pub mod palette {
     pub const VEHICLE_FRONT_RGB: [f32; 3] = [1.00, 0.85, 0.20];
     /// The ring around the pursued target.
     pub const PURSUED_RGB: [f32; 3] = [1.0, 1.0, 1.0];
+    /// The vehicles of a team after vehicle 0 (which keeps [`VEHICLE_RGB`]), in turn: teal,
+    /// magenta, brown, navy, olive, grey (none the targets' green, yellow or red).
+    pub const TEAM_RGB: [[f32; 3]; 6] = [
+        [0.00, 0.55, 0.55],
+        [0.85, 0.20, 0.60],
+        [0.55, 0.35, 0.15],
+        [0.15, 0.20, 0.55],
+        [0.45, 0.50, 0.10],
+        [0.45, 0.45, 0.45],
+    ];
+
+    /// Vehicle `k`'s colour in a team's frames.
+    pub fn team_rgb(k: usize) -> [f32; 3] {
+        match k {
+            0 => VEHICLE_RGB,
+            k => TEAM_RGB[(k - 1) % TEAM_RGB.len()],
+        }
+    }
     pub const WATER_RGBA: [f32; 4] = [0.10, 0.40, 0.85, 0.35];
     pub const SENSE_RING_RGBA: [f32; 4] = [0.10, 0.90, 0.90, 0.85];
     /// Background above the water surface: the sky over the open tank, in either domain
@@ -219,6 +237,27 @@ pub struct FrameState {
     /// Per trail point, whether the vehicle was under the water surface there (the ribbon is
     /// blue there, purple in air); as long as `trail_m`.
     pub trail_under_water: Vec<bool>,
+    /// The other vehicles of a team (empty alone), each drawn in its own colour
+    /// ([`palette::team_rgb`]) with its coverage wedge, sensing ring, trail and claim; the
+    /// frame's own vehicle is the team's vehicle 0.
+    pub teammates: Vec<TeammateFrame>,
+}
+
+/// Another vehicle of a team in a frame: vehicle `k` (from 1) of [`FrameState::teammates`]
+/// at index `k - 1`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TeammateFrame {
+    pub position: Vec3,
+    pub rotation: Quat,
+    pub half_extents_m: [f32; 3],
+    pub sensor_half_fov_rad: f32,
+    pub sensor_range_m: f32,
+    /// Its latest scan, as [`FrameState::sensor_scan`].
+    pub sensor_scan: Vec<[f32; 2]>,
+    /// Its trail (m), oldest first, at most [`MAX_TRAIL_POINTS`], in its colour.
+    pub trail_m: Vec<[f32; 3]>,
+    /// The target it has claimed: a ring in its colour around it (None: no ring).
+    pub claimed: Option<usize>,
 }
 
 /// The longest trail a frame draws (the recordings' 600 points).
@@ -271,7 +310,49 @@ pub fn frame_from_env(env: &MonitoringEnv) -> Option<FrameState> {
         sense_radius_m: env.scene().task.sense_radius_m,
         trail_m: Vec::new(),
         trail_under_water: Vec::new(),
+        teammates: Vec::new(),
     })
+}
+
+/// The frame of a team's running episode, `None` before its first reset: vehicle 0's frame
+/// (its camera), the others as [`TeammateFrame`]s, vehicle 0's highlight on `claims[0]` and
+/// each other's ring on its claim (`claims`: the team policy's, [`crate::agents::team::TeamPolicy::claims`];
+/// None: vehicle 0 highlights the team's most uncertain target, the others show none); each
+/// vehicle's trail from `trails[k]`. A vehicle whose episode ended is left out.
+pub fn frame_from_team(
+    team: &crate::team::TeamEnv,
+    claims: Option<&[usize]>,
+    trails: &[Trail],
+) -> Option<FrameState> {
+    let mut frame = frame_from_env(team.member(0)?)?;
+    if let Some(t) = trails.first() {
+        t.draw_into(&mut frame);
+    }
+    if let Some(&c) = claims.and_then(|c| c.first()) {
+        frame.pursued = c;
+    }
+    for k in 1..team.len() {
+        if !team.is_running(k) {
+            continue;
+        }
+        let Some(mut own) = team.member(k).and_then(frame_from_env) else {
+            continue;
+        };
+        if let Some(t) = trails.get(k) {
+            t.draw_into(&mut own);
+        }
+        frame.teammates.push(TeammateFrame {
+            position: own.vehicle_position,
+            rotation: own.vehicle_rotation,
+            half_extents_m: own.vehicle_half_extents_m,
+            sensor_half_fov_rad: own.sensor_half_fov_rad,
+            sensor_range_m: own.sensor_range_m,
+            sensor_scan: own.sensor_scan,
+            trail_m: own.trail_m,
+            claimed: claims.and_then(|c| c.get(k).copied()),
+        });
+    }
+    Some(frame)
 }
 
 /// Which camera renders a frame.
@@ -390,6 +471,21 @@ fn largest_frame() -> FrameState {
             .collect(),
         // A crossing at every point: the most crossing rings a frame draws.
         trail_under_water: (0..MAX_TRAIL_POINTS).map(|k| k % 2 == 1).collect(),
+        // The largest team, every teammate with the longest trail and a claim.
+        teammates: (1..crate::scene::MAX_VEHICLES as usize)
+            .map(|_| TeammateFrame {
+                position: Vec3::new(0.0, 0.0, 1.0),
+                rotation: Quat::IDENTITY,
+                half_extents_m: [0.25, 0.25, 0.1],
+                sensor_half_fov_rad: 1.0,
+                sensor_range_m: 1.0,
+                sensor_scan: Vec::new(),
+                trail_m: (0..MAX_TRAIL_POINTS)
+                    .map(|k| [0.01 * k as f32, 0.0, 1.0])
+                    .collect(),
+                claimed: Some(0),
+            })
+            .collect(),
     }
 }
 
@@ -415,6 +511,23 @@ fn check_frame(frame: &FrameState) -> Result<()> {
             frame.trail_m.len()
         ));
     }
+    if frame.teammates.len() >= crate::scene::MAX_VEHICLES as usize {
+        return bad(format!(
+            "{} teammates, a team has at most {} vehicles",
+            frame.teammates.len(),
+            crate::scene::MAX_VEHICLES
+        ));
+    }
+    if let Some(t) = frame
+        .teammates
+        .iter()
+        .find(|t| t.trail_m.len() > MAX_TRAIL_POINTS)
+    {
+        return bad(format!(
+            "a teammate's {} trail points, at most {MAX_TRAIL_POINTS} are drawn",
+            t.trail_m.len()
+        ));
+    }
     if frame.targets_xy_m.len() > MAX_TARGETS {
         return bad(format!(
             "{} targets, at most {MAX_TARGETS} are drawn",
@@ -430,7 +543,16 @@ fn check_frame(frame: &FrameState) -> Result<()> {
         && frame.trail_m.iter().flatten().all(|v| v.is_finite())
         && frame.sensor_half_fov_rad.is_finite()
         && frame.sensor_range_m.is_finite()
-        && frame.sense_radius_m.is_finite();
+        && frame.sense_radius_m.is_finite()
+        && frame.teammates.iter().all(|t| {
+            t.position.is_finite()
+                && t.rotation.is_finite()
+                && t.rotation.length_squared() > 0.0
+                && t.half_extents_m.iter().all(|h| h.is_finite())
+                && t.trail_m.iter().flatten().all(|v| v.is_finite())
+                && t.sensor_half_fov_rad.is_finite()
+                && t.sensor_range_m.is_finite()
+        });
     if !finite {
         return bad(format!(
             "the frame holds NaN or infinite values (or a zero rotation): {frame:?}"
@@ -824,6 +946,9 @@ impl Renderer {
 
         let mut frame = frame.clone();
         frame.vehicle_rotation = frame.vehicle_rotation.normalize();
+        for t in &mut frame.teammates {
+            t.rotation = t.rotation.normalize();
+        }
         let opaque = mesh::frame_geometry(
             &frame,
             self.domain,

@@ -7,6 +7,7 @@ use super::{CameraView, FrameState, MAX_TRAIL_POINTS, Renderer, encode_png, fram
 use crate::error::{Error, Result};
 use crate::scene::Domain;
 use crate::task::MonitoringEnv;
+use crate::team::TeamEnv;
 
 /// One rendered, encoded frame.
 #[derive(Clone, Debug)]
@@ -25,6 +26,8 @@ pub struct FrameSequence {
     dir: Option<PathBuf>,
     written: usize,
     trail: Trail,
+    /// A team's trails, one per vehicle ([`FrameSequence::follow_team`]).
+    team_trails: Vec<Trail>,
 }
 
 /// A trail point every this many control steps (as the recordings keep it).
@@ -117,6 +120,7 @@ impl FrameSequence {
             dir,
             written: 0,
             trail: Trail::default(),
+            team_trails: Vec::new(),
         })
     }
 
@@ -140,6 +144,17 @@ impl FrameSequence {
         self.trail.follow(env, step);
     }
 
+    /// [`FrameSequence::follow`] for every vehicle of a team (a vehicle out of its episode
+    /// keeps its trail until the team resets).
+    pub fn follow_team(&mut self, team: &TeamEnv, step: u32) {
+        self.team_trails.resize_with(team.len(), Trail::default);
+        for (k, trail) in self.team_trails.iter_mut().enumerate() {
+            if let Some(member) = team.member(k).filter(|_| step == 0 || team.is_running(k)) {
+                trail.follow(member, step);
+            }
+        }
+    }
+
     /// Renders `env` now with every camera (with the trail [`FrameSequence::follow`] kept),
     /// writes the PNGs (if there is a folder) and returns the encoded frames.
     pub fn capture(&mut self, env: &MonitoringEnv, step: u32) -> Result<Vec<CapturedFrame>> {
@@ -147,9 +162,29 @@ impl FrameSequence {
             return Ok(Vec::new());
         };
         self.trail.draw_into(&mut frame);
+        self.capture_frame(&frame, step)
+    }
+
+    /// [`FrameSequence::capture`] of a team ([`super::frame_from_team`]: every vehicle in its
+    /// colour with its trail, each ring on its claim in `claims`), seen from vehicle 0.
+    pub fn capture_team(
+        &mut self,
+        team: &TeamEnv,
+        claims: Option<&[usize]>,
+        step: u32,
+    ) -> Result<Vec<CapturedFrame>> {
+        match super::frame_from_team(team, claims, &self.team_trails) {
+            Some(frame) => self.capture_frame(&frame, step),
+            None => Ok(Vec::new()),
+        }
+    }
+
+    /// Renders `frame` with every camera, writes the PNGs (if there is a folder) and returns
+    /// the encoded frames.
+    fn capture_frame(&mut self, frame: &FrameState, step: u32) -> Result<Vec<CapturedFrame>> {
         let mut out = Vec::with_capacity(self.views.len());
         for &view in &self.views {
-            let image = self.renderer.render(&frame, view)?;
+            let image = self.renderer.render(frame, view)?;
             let png = encode_png(&image)?;
             if let Some(dir) = &self.dir {
                 let path = dir.join(format!("{}_{step:06}.png", view.name()));

@@ -117,16 +117,7 @@ impl EpisodeLogger {
             sonar_image: join(&root, "sonar/image"),
             sonar_fan: join(&root, "sonar/fan"),
         };
-        let (sensor_half_fov_rad, sensor_range_m) = match env.domain() {
-            Domain::Air => {
-                let s = LidarSpec::hokuyo_ust10lx();
-                (0.5 * s.fov_rad, s.max_range_m)
-            }
-            Domain::Water => {
-                let s = SonarSpec::paper();
-                (0.5 * s.h_fov_rad, s.max_range_m)
-            }
-        };
+        let (sensor_half_fov_rad, sensor_range_m) = sensor_wedge(env.domain());
         let sonar = (env.domain() == Domain::Water && options.image_every > 0)
             .then(|| SonarViews::new(SonarSpec::paper(), options.image_seed));
         let mut logger = EpisodeLogger {
@@ -422,8 +413,27 @@ impl EpisodeLogger {
     }
 }
 
+/// Half the horizontal field of view (rad) and the range (m) of `domain`'s sensor.
+pub(crate) fn sensor_wedge(domain: Domain) -> (f32, f32) {
+    match domain {
+        Domain::Air => {
+            let s = LidarSpec::hokuyo_ust10lx();
+            (0.5 * s.fov_rad, s.max_range_m)
+        }
+        Domain::Water => {
+            let s = SonarSpec::paper();
+            (0.5 * s.h_fov_rad, s.max_range_m)
+        }
+    }
+}
+
 /// The closed outline of the field of view: apex, arc out to `range_m`, apex.
-fn wedge_points(apex: Vec3, yaw_rad: f32, half_fov_rad: f32, range_m: f32) -> Vec<[f32; 3]> {
+pub(crate) fn wedge_points(
+    apex: Vec3,
+    yaw_rad: f32,
+    half_fov_rad: f32,
+    range_m: f32,
+) -> Vec<[f32; 3]> {
     let mut points = Vec::with_capacity(CIRCLE_POINTS + 3);
     points.push(apex.to_array());
     for k in 0..=CIRCLE_POINTS {

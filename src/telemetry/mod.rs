@@ -51,6 +51,7 @@ mod episode;
 mod record;
 mod recorder;
 pub mod sink;
+mod team;
 mod training;
 
 use std::path::{Path, PathBuf};
@@ -69,6 +70,7 @@ pub use record::{
 };
 pub use recorder::EpisodeRecorder;
 use sink::{NonBlockingSink, SinkCloser, SinkCounters};
+pub use team::{RecordedTeamEpisode, record_team_episode};
 pub use training::TrainingTelemetry;
 
 /// The application id recordings carry (the viewer groups recordings by it).
