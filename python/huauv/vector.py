@@ -15,7 +15,9 @@ from .env import split_settings
 from .errors import ArgumentError
 
 #: The info keys of a step, each an array over the sub-envs (``(num_envs, n_targets)`` for the
-#: per-target ones). ``collision`` names what was touched ("" for nothing).
+#: per-target ones). ``collision`` names what was touched ("" for nothing); ``active`` whether
+#: the row's action moved a vehicle (false in a reset's rows and in those of a team's vehicle
+#: out of its episode while its team's goes on, ``vehicles=N``).
 INFO_KEYS = (
     "sigma",
     "visit_count",
@@ -56,6 +58,12 @@ class VectorMonitoringEnv(VectorEnv):
     length and wall time of the episodes that ended, in ``RecordEpisodeStatistics``' shape.
     ``copy=False`` returns the internal arrays themselves (overwritten by the next call).
     ``threads=0`` uses every core.
+
+    Teams: with ``vehicles=N`` (a task setting), ``num_envs`` counts vehicles (a multiple of
+    N) and rows ``N k .. N (k + 1)`` are team k, sharing its targets in one tank; a team's
+    vehicle whose episode ended while the team's goes on has an inactive row
+    (``info["active"]`` false, reward 0) until the team resets. ``observe_teammates=True``
+    adds the other vehicles' relative positions to each observation (docs/team.md).
     """
 
     def __init__(
