@@ -65,7 +65,8 @@ struct Params {
     // The water surface's height (m), with FLAG_SURFACE.
     surface_z: f32,
     refl_surface: f32,
-    _pad2: u32,
+    // Moving boxes after the boxes, four vec4 each (gpu.rs `set_movers`).
+    n_mov: u32,
     _pad3: u32,
     _pad4: u32,
     _pad5: u32,
@@ -209,6 +210,34 @@ fn box_side(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) -
     return BIG;
 }
 
+// One slab of ray.rs `box_hit_local`: (min, max) of `(-h - p) / v` and `(h - p) / v`, with
+// the CPU's infinities and NaNs (a ray along a face) as `slab` has them.
+fn mover_slab(p: f32, v: f32, h: f32) -> vec2<f32> {
+    if (v == 0.0) {
+        if (abs(p) < h) {
+            return vec2<f32>(-BIG, BIG);
+        }
+        return vec2<f32>(BIG, -BIG);
+    }
+    let a = (-h - p) / v;
+    let b = (h - p) / v;
+    return vec2<f32>(min(a, b), max(a, b));
+}
+
+// ray.rs `box_hit_local`: where a ray from `lo` along `ld` (in the box frame) enters the box of
+// half sizes `half`, BIG if it misses or starts inside.
+fn box_hit_local(lo: vec3<f32>, ld: vec3<f32>, half: vec3<f32>) -> f32 {
+    let sx = mover_slab(lo.x, ld.x, half.x);
+    let sy = mover_slab(lo.y, ld.y, half.y);
+    let sz = mover_slab(lo.z, ld.z, half.z);
+    let near = max(max(sx.x, sy.x), sz.x);
+    let far = min(min(sx.y, sy.y), sz.y);
+    if (near > 0.0 && near <= far) {
+        return near;
+    }
+    return BIG;
+}
+
 // ray.rs `box_cap`, for an origin above the cap.
 fn box_cap(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) -> f32 {
     if (!(d.z < 0.0)) {
@@ -267,6 +296,27 @@ fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
         if (o.z > b1.z) {
             best = fmin(best, box_cap(b0, b1, l, o.z, d));
         }
+    }
+    // ray.rs `oriented_box_hit`: a team's other hulls.
+    let first_mover = P.n_cyl + 2u * P.n_box;
+    for (var k = 0u; k < P.n_mov; k++) {
+        let m0 = prims[first_mover + 4u * k];
+        let m1 = prims[first_mover + 4u * k + 1u];
+        let m2 = prims[first_mover + 4u * k + 2u];
+        let m3 = prims[first_mover + 4u * k + 3u];
+        let v = o - m0.xyz;
+        // glam's `Mat3 * Vec3`: the columns m1, m2, m3 in that order.
+        let lo = vec3<f32>(
+            m1.x * v.x + m2.x * v.y + m3.x * v.z,
+            m1.y * v.x + m2.y * v.y + m3.y * v.z,
+            m1.z * v.x + m2.z * v.y + m3.z * v.z,
+        );
+        let ld = vec3<f32>(
+            m1.x * d.x + m2.x * d.y + m3.x * d.z,
+            m1.y * d.x + m2.y * d.y + m3.y * d.z,
+            m1.z * d.x + m2.z * d.y + m3.z * d.z,
+        );
+        best = fmin(best, box_hit_local(lo, ld, vec3<f32>(m0.w, m1.w, m2.w)));
     }
     // ray.rs `end_at_surface`: a ray that meets the water surface first returns nothing.
     if (surface_crossing(o.z, d.z) < best) {

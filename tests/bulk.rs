@@ -286,3 +286,36 @@ fn sense_command_writes_scans_and_images() {
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("unknown sensor"));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Moving boxes given to the bulk sensors (`set_movers`, a team's other hulls at one instant)
+/// stop the CPU back end's beams as the reference casts with the same boxes do; too many are
+/// refused and none clears them.
+#[test]
+fn bulk_sensors_meet_moving_boxes() {
+    use rapier3d::glamx::{Quat, Vec3};
+    let scene = Scene::builtin("env1").unwrap();
+    let config = SensorConfig::paper(0);
+    let mut bulk = BulkSensors::new(&scene, BackendChoice::Cpu, config).unwrap();
+    let boxes = [(
+        Vec3::new(1.0, 0.0, 1.5),
+        Quat::from_rotation_z(0.3),
+        [0.25, 0.25, 0.1],
+    )];
+    let ps = [SensorPose::level(0.0, 0.0, 1.5, 0.0)];
+    let beams = config.lidar.beams;
+    let (mut before, mut with) = (vec![0.0; beams], vec![0.0; beams]);
+    bulk.lidar_scans(&ps, 0, &mut before).unwrap();
+    bulk.set_movers(&boxes).unwrap();
+    bulk.lidar_scans(&ps, 0, &mut with).unwrap();
+    let mut rs = RayScene::from_scene(&scene);
+    rs.set_movers(boxes);
+    let mut reference = vec![0.0; beams];
+    CpuLidar::new(config.lidar).scan(&rs, &ps[0], &mut reference);
+    assert_eq!(with, reference);
+    let ahead = with.iter().zip(&before).filter(|(w, b)| w < b).count();
+    assert!(ahead > 10, "the box ahead stops beams ({ahead})");
+    assert!(bulk.set_movers(&vec![boxes[0]; 17]).is_err());
+    bulk.set_movers(&[]).unwrap();
+    bulk.lidar_scans(&ps, 0, &mut with).unwrap();
+    assert_eq!(with, before);
+}

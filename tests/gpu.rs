@@ -954,3 +954,97 @@ fn gl_backend_matches_cpu_too() {
          worst relative {w3:e}"
     );
 }
+
+/// Moving boxes (a team's other hulls, `set_movers`) in the GPU's LiDAR scans and sonar first
+/// returns, as the CPU casts meet them; a pose inside a box (a vehicle's own hull) sees through
+/// it; clearing them gives the fixed scene's ranges again.
+#[test]
+fn moving_boxes_match_cpu() {
+    if !have_adapter("moving_boxes_match_cpu") {
+        return;
+    }
+    let lidar_spec = LidarSpec::hokuyo_ust10lx();
+    let sonar_spec = SonarSpec::paper();
+    let (lidar, sonar) = (CpuLidar::new(lidar_spec), CpuSonar::new(sonar_spec));
+    let mut rays = RayScene::from_scene(&Scene::builtin("env2").unwrap());
+    let movers: Vec<(Vec3, Quat, [f32; 3])> = vec![
+        (
+            Vec3::new(1.0, 0.5, 1.5),
+            Quat::from_rotation_z(0.4),
+            [0.25, 0.25, 0.1],
+        ),
+        (
+            Vec3::new(-1.5, -0.5, 1.4),
+            Quat::from_rotation_z(-1.1) * Quat::from_rotation_x(0.2),
+            [0.3, 0.25, 0.12],
+        ),
+        (
+            Vec3::new(0.2, -2.0, 1.6),
+            Quat::from_rotation_y(0.15),
+            [0.25, 0.25, 0.1],
+        ),
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(77);
+    let mut poses: Vec<SensorPose> = (0..40)
+        .map(|_| {
+            let (x, y) = (
+                rng.random_range(-2.5..2.5f32),
+                rng.random_range(-2.5..2.5f32),
+            );
+            let yaw = rng.random_range(-3.1..3.1f32);
+            SensorPose::level(x, y, rng.random_range(1.3..1.7f32), yaw)
+        })
+        .collect();
+    // One pose inside the first box: its own hull.
+    poses.push(SensorPose::level(1.0, 0.5, 1.5, 0.3));
+    let mut g = gpu_for(&rays, lidar_spec, sonar_spec, SonarImageModel::paper(1));
+    let fixed_lidar = cpu_lidar(&lidar, &rays, &poses);
+    rays.set_movers(movers.iter().copied());
+    g.set_movers(&movers).expect("movers set");
+    let cpu = cpu_lidar(&lidar, &rays, &poses);
+    let changed = cpu.iter().zip(&fixed_lidar).filter(|(a, b)| a != b).count();
+    assert!(changed > 200, "the boxes stop beams ({changed})");
+    let beams = lidar_spec.beams;
+    let own = poses.len() - 1;
+    let mut others = rays.clone();
+    others.set_movers(movers[1..].iter().copied());
+    let without_own = cpu_lidar(&lidar, &others, &poses[own..]);
+    assert!(
+        cpu[own * beams..] == without_own[..],
+        "a pose inside a box sees through it (and meets the others)"
+    );
+    let mut out = vec![f32::NAN; cpu.len()];
+    g.lidar_scans(&poses, None, 0, &mut out).expect("GPU LiDAR");
+    let worst = compare_ranges(
+        "LiDAR with movers",
+        &out,
+        &cpu,
+        beams,
+        lidar_spec.max_range_m,
+    );
+    let cpu_s = cpu_sonar(&sonar, &rays, &poses);
+    let mut out_s = vec![f32::NAN; cpu_s.len()];
+    g.sonar_first_returns(&poses, &mut out_s)
+        .expect("GPU sonar");
+    compare_ranges(
+        "sonar with movers",
+        &out_s,
+        &cpu_s,
+        sonar_spec.beams,
+        sonar_spec.max_range_m,
+    );
+    eprintln!("movers: {changed} LiDAR beams stopped by them, worst |GPU - CPU| = {worst:e} m");
+    g.set_movers(&[]).expect("cleared");
+    let mut again = vec![f32::NAN; cpu.len()];
+    g.lidar_scans(&poses, None, 0, &mut again)
+        .expect("GPU LiDAR");
+    compare_ranges(
+        "LiDAR movers cleared",
+        &again,
+        &fixed_lidar,
+        beams,
+        lidar_spec.max_range_m,
+    );
+    let too_many = vec![movers[0]; gpu::MAX_MOVERS + 1];
+    assert!(g.set_movers(&too_many).is_err());
+}

@@ -136,6 +136,30 @@ impl BulkSensors {
         &self.config
     }
 
+    /// Moving boxes (other vehicles' hulls: centre, rotation, half sizes, m) that the next
+    /// casts meet, on either back end alike ([`RayScene::set_movers`]); empty clears them. A
+    /// box around a pose's origin does not hide its rays (a vehicle's own hull). At most
+    /// [`super::gpu::MAX_MOVERS`].
+    pub fn set_movers(
+        &mut self,
+        boxes: &[(crate::math::Vec3, crate::math::Quat, [f32; 3])],
+    ) -> Result<()> {
+        if boxes.len() > super::gpu::MAX_MOVERS {
+            return Err(Error::State(format!(
+                "{} moving boxes, at most {} (a team's vehicles)",
+                boxes.len(),
+                super::gpu::MAX_MOVERS
+            )));
+        }
+        match &mut self.backend {
+            Backend::Gpu(gpu) => gpu.set_movers(boxes),
+            Backend::Cpu(cpu) => {
+                cpu.scene.set_movers(boxes.iter().copied());
+                Ok(())
+            }
+        }
+    }
+
     /// LiDAR scans of `poses`, pose-major (`poses.len() * beams` ranges, m). `first_pose_id`
     /// keys the noise of the first pose (the next ones count up).
     pub fn lidar_scans(

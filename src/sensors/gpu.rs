@@ -106,8 +106,13 @@ struct Params {
     first_return_base: u32,
     surface_z: f32,
     refl_surface: f32,
-    _pad: [u32; 4],
+    /// Moving boxes (a team's other hulls) after the boxes, four vec4 each.
+    n_mov: u32,
+    _pad: [u32; 3],
 }
+
+/// The most moving boxes a call sees (a team's other vehicles).
+pub const MAX_MOVERS: usize = crate::scene::MAX_VEHICLES as usize;
 
 const PARAMS_SIZE: u64 = std::mem::size_of::<Params>() as u64;
 /// One pose on the GPU: position and origin class, then the rotation's three columns (vec4
@@ -251,6 +256,8 @@ pub struct GpuSensors {
     image_model: SonarImageModel,
     /// The scene part of every chunk's parameters.
     base: Params,
+    /// Where the moving boxes start in `prims` (in vec4s).
+    first_mover: usize,
     lidar: Kernel,
     sonar_first: Kernel,
     sonar_image: Kernel,
@@ -439,13 +446,13 @@ impl GpuSensors {
             prims.push([cx, cy, hx, hy]);
             prims.push([c, s, top, hx.hypot(hy)]);
         }
-        if prims.is_empty() {
-            prims.push([0.0; 4]);
-        }
+        let first_mover = prims.len();
+        // Room for the moving boxes, written by `set_movers`.
+        prims.resize(first_mover + 4 * MAX_MOVERS, [0.0; 4]);
         let prims = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
             label: Some("huauv scene primitives"),
             contents: bytemuck::cast_slice(&prims),
-            usage: wgpu::BufferUsages::STORAGE,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
         });
 
         let max = sonar_spec.max_range_m;
@@ -628,12 +635,47 @@ impl GpuSensors {
             sonar_spec,
             image_model,
             base,
+            first_mover,
             lidar,
             sonar_first,
             sonar_image,
             staging: Vec::new(),
             map_state: Arc::new(AtomicU8::new(0)),
         })
+    }
+
+    /// The moving boxes the next casts meet (centre, rotation, half sizes, m), as
+    /// [`RayScene::set_movers`] has them on the CPU: each as its centre and half size x, then
+    /// the scene-to-box rotation's three columns (with the half sizes y and z), so that the
+    /// kernel's slab test is the CPU's, bit for bit. More than [`MAX_MOVERS`] is an error.
+    pub fn set_movers(
+        &mut self,
+        boxes: &[(crate::math::Vec3, crate::math::Quat, [f32; 3])],
+    ) -> Result<()> {
+        if boxes.len() > MAX_MOVERS {
+            return Err(Error::State(format!(
+                "{} moving boxes, the GPU kernels take at most {MAX_MOVERS}",
+                boxes.len()
+            )));
+        }
+        let mut words: Vec<[f32; 4]> = Vec::with_capacity(4 * boxes.len());
+        for (center, rotation, half) in boxes {
+            let m = Mat3::from_quat(rotation.inverse());
+            words.push([center.x, center.y, center.z, half[0]]);
+            words.push([m.x_axis.x, m.x_axis.y, m.x_axis.z, half[1]]);
+            words.push([m.y_axis.x, m.y_axis.y, m.y_axis.z, half[2]]);
+            words.push([m.z_axis.x, m.z_axis.y, m.z_axis.z, 0.0]);
+        }
+        if !words.is_empty() {
+            self.queue.write_buffer(
+                &self.prims,
+                (self.first_mover * 16) as u64,
+                bytemuck::cast_slice(&words),
+            );
+        }
+        self.base.n_mov = boxes.len() as u32;
+        self.scene.set_movers(boxes.iter().copied());
+        Ok(())
     }
 
     /// The adapter in use: name, back end, device type and driver.
