@@ -412,6 +412,31 @@ fn surface_at(p: vec3<f32>) -> Surface {
             }
         }
     }
+    // ray.rs `surface_at`: a team's other hulls, each face within its other two extents.
+    let first_mover = P.n_cyl + 2u * P.n_box;
+    for (var k = 0u; k < P.n_mov; k++) {
+        let m0 = prims[first_mover + 4u * k];
+        let m1 = prims[first_mover + 4u * k + 1u];
+        let m2 = prims[first_mover + 4u * k + 2u];
+        let m3 = prims[first_mover + 4u * k + 3u];
+        let v = p - m0.xyz;
+        let l = vec3<f32>(
+            m1.x * v.x + m2.x * v.y + m3.x * v.z,
+            m1.y * v.x + m2.y * v.y + m3.y * v.z,
+            m1.z * v.x + m2.z * v.y + m3.z * v.z,
+        );
+        let h = vec3<f32>(m0.w, m1.w, m2.w);
+        let a = abs(l);
+        if (a.y <= h.y && a.z <= h.z) {
+            consider(&best, abs(a.x - h.x), vec3<f32>(m1.x, m2.x, m3.x) * signum(l.x), KIND_OBSTACLE);
+        }
+        if (a.x <= h.x && a.z <= h.z) {
+            consider(&best, abs(a.y - h.y), vec3<f32>(m1.y, m2.y, m3.y) * signum(l.y), KIND_OBSTACLE);
+        }
+        if (a.x <= h.x && a.y <= h.y) {
+            consider(&best, abs(a.z - h.z), vec3<f32>(m1.z, m2.z, m3.z) * signum(l.z), KIND_OBSTACLE);
+        }
+    }
     return best;
 }
 

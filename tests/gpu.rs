@@ -1048,3 +1048,68 @@ fn moving_boxes_match_cpu() {
     let too_many = vec![movers[0]; gpu::MAX_MOVERS + 1];
     assert!(g.set_movers(&too_many).is_err());
 }
+
+/// The sonar image with moving boxes: their echoes come at their range with their own faces'
+/// normals (`RayScene::surface_at` and its WGSL twin), so the GPU's images match the CPU's as
+/// without them (per-beam totals within 1e-4 relative, first returns within one bin), and the
+/// boxes change the image.
+#[test]
+fn sonar_images_with_moving_boxes_match_cpu() {
+    if !have_adapter("sonar_images_with_moving_boxes_match_cpu") {
+        return;
+    }
+    let spec = SonarSpec::paper();
+    let model = SonarImageModel::paper(5).noiseless();
+    let imager = CpuSonarImager::new(spec, model);
+    let mut rays = RayScene::from_scene(&Scene::builtin("env2").unwrap());
+    let movers = [
+        (
+            Vec3::new(1.2, 0.0, 1.5),
+            Quat::from_rotation_z(0.5),
+            [0.25, 0.25, 0.1],
+        ),
+        (
+            Vec3::new(0.0, 1.3, 1.45),
+            Quat::from_rotation_z(-0.3) * Quat::from_rotation_y(0.2),
+            [0.3, 0.25, 0.12],
+        ),
+    ];
+    let poses: Vec<SensorPose> = (0..12)
+        .map(|k| {
+            let a = k as f32 * 0.5;
+            SensorPose::level(
+                -0.5 + 0.1 * a.cos(),
+                -0.4 + 0.1 * a.sin(),
+                1.5,
+                0.2 * k as f32 - 0.4,
+            )
+        })
+        .collect();
+    let (fixed, _) = cpu_images(&imager, &rays, &poses, 0);
+    let mut g = gpu_for(&rays, LidarSpec::hokuyo_ust10lx(), spec, model);
+    rays.set_movers(movers);
+    g.set_movers(&movers).expect("movers set");
+    let (ci, cf) = cpu_images(&imager, &rays, &poses, 0);
+    let (gi, gf) = gpu_images(&mut g, &poses, 0);
+    assert!(ci != fixed, "the boxes change the image");
+    let (beams, bins) = (spec.beams, spec.bins);
+    let bin_m = spec.max_range_m / bins as f32;
+    for row in 0..poses.len() * beams {
+        let (tc, tg) = (
+            ci[row * bins..(row + 1) * bins]
+                .iter()
+                .map(|&v| v as f64)
+                .sum::<f64>(),
+            gi[row * bins..(row + 1) * bins]
+                .iter()
+                .map(|&v| v as f64)
+                .sum::<f64>(),
+        );
+        let rel = (tg - tc).abs() / tc.abs().max(1e-3);
+        assert!(rel <= 1e-4, "row {row}: totals GPU {tg}, CPU {tc}");
+        assert!(
+            (gf[row] - cf[row]).abs() <= bin_m * 1.0001,
+            "row {row}: first returns"
+        );
+    }
+}

@@ -356,6 +356,29 @@ impl RayScene {
                 }
             }
         }
+        // A team's other hulls: each face, where the point lies within its other two extents;
+        // its outward normal is the box's axis in the scene frame (a row of the scene-to-box
+        // rotation).
+        let m = &self.movers;
+        for i in 0..m.center_m.len() {
+            let to_box = Mat3::from_quat(m.inverse_rotation[i]);
+            let l = to_box * (p - m.center_m[i]);
+            let h = m.half_m[i];
+            let (ax, ay, az) = (l.x.abs(), l.y.abs(), l.z.abs());
+            let row = |k: usize| Vec3::new(to_box.x_axis[k], to_box.y_axis[k], to_box.z_axis[k]);
+            if ay <= h.y && az <= h.z && (ax - h.x).abs() < best_d {
+                best_d = (ax - h.x).abs();
+                best = Winner::BoxSide(row(0) * l.x.signum());
+            }
+            if ax <= h.x && az <= h.z && (ay - h.y).abs() < best_d {
+                best_d = (ay - h.y).abs();
+                best = Winner::BoxSide(row(1) * l.y.signum());
+            }
+            if ax <= h.x && ay <= h.y && (az - h.z).abs() < best_d {
+                best_d = (az - h.z).abs();
+                best = Winner::BoxSide(row(2) * l.z.signum());
+            }
+        }
         match best {
             Winner::Tank(0) => (Vec3::Z, SurfaceKind::Floor),
             Winner::Tank(1) => (-Vec3::X, SurfaceKind::Wall),
@@ -869,5 +892,29 @@ pub fn cast_ray(scene: &RayScene, origin: Vec3, dir_unit: Vec3, max_range_m: f32
     match scene.water_level_m {
         Some(level) => end_at_surface(best, surface_crossing(level, o.z, d.z), max_range_m),
         None => best,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A point on a moving box's face (a team's other hull) gets that face's outward normal,
+    /// turned with the box, and the obstacles' kind.
+    #[test]
+    fn surface_at_knows_the_moving_boxes_faces() {
+        let mut scene = RayScene::from_scene(&Scene::builtin("env1").unwrap());
+        let rotation = Quat::from_rotation_z(0.7);
+        let center = Vec3::new(1.0, -0.5, 1.5);
+        scene.set_movers([(center, rotation, [0.3, 0.2, 0.1])]);
+        for (local, normal) in [
+            (Vec3::new(0.3, 0.05, 0.02), Vec3::X),
+            (Vec3::new(-0.1, -0.2, 0.0), -Vec3::Y),
+            (Vec3::new(0.1, 0.05, 0.1), Vec3::Z),
+        ] {
+            let (n, kind) = scene.surface_at(center + rotation * local);
+            assert_eq!(kind, SurfaceKind::Obstacle);
+            assert!((n - rotation * normal).length() < 1e-5, "{n} for {normal}");
+        }
     }
 }
