@@ -210,6 +210,35 @@ fn box_side(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) -
     return BIG;
 }
 
+// A moving box (gpu.rs `set_movers`): its centre and half sizes, and the scene-to-box
+// rotation's columns.
+struct Mover {
+    center: vec3<f32>,
+    half: vec3<f32>,
+    c0: vec3<f32>,
+    c1: vec3<f32>,
+    c2: vec3<f32>,
+}
+
+// Moving box `k`, after the cylinders and boxes in `prims`.
+fn mover(k: u32) -> Mover {
+    let at = P.n_cyl + 2u * P.n_box + 4u * k;
+    let m0 = prims[at];
+    let m1 = prims[at + 1u];
+    let m2 = prims[at + 2u];
+    let m3 = prims[at + 3u];
+    return Mover(m0.xyz, vec3<f32>(m0.w, m1.w, m2.w), m1.xyz, m2.xyz, m3.xyz);
+}
+
+// `v` in the box's frame: glam's `Mat3 * Vec3`, the columns in order.
+fn to_mover(m: Mover, v: vec3<f32>) -> vec3<f32> {
+    return vec3<f32>(
+        m.c0.x * v.x + m.c1.x * v.y + m.c2.x * v.z,
+        m.c0.y * v.x + m.c1.y * v.y + m.c2.y * v.z,
+        m.c0.z * v.x + m.c1.z * v.y + m.c2.z * v.z,
+    );
+}
+
 // One slab of ray.rs `box_hit_local`: (min, max) of `(-h - p) / v` and `(h - p) / v`, with
 // the CPU's infinities and NaNs (a ray along a face) as `slab` has them.
 fn mover_slab(p: f32, v: f32, h: f32) -> vec2<f32> {
@@ -298,25 +327,9 @@ fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
         }
     }
     // ray.rs `oriented_box_hit`: a team's other hulls.
-    let first_mover = P.n_cyl + 2u * P.n_box;
     for (var k = 0u; k < P.n_mov; k++) {
-        let m0 = prims[first_mover + 4u * k];
-        let m1 = prims[first_mover + 4u * k + 1u];
-        let m2 = prims[first_mover + 4u * k + 2u];
-        let m3 = prims[first_mover + 4u * k + 3u];
-        let v = o - m0.xyz;
-        // glam's `Mat3 * Vec3`: the columns m1, m2, m3 in that order.
-        let lo = vec3<f32>(
-            m1.x * v.x + m2.x * v.y + m3.x * v.z,
-            m1.y * v.x + m2.y * v.y + m3.y * v.z,
-            m1.z * v.x + m2.z * v.y + m3.z * v.z,
-        );
-        let ld = vec3<f32>(
-            m1.x * d.x + m2.x * d.y + m3.x * d.z,
-            m1.y * d.x + m2.y * d.y + m3.y * d.z,
-            m1.z * d.x + m2.z * d.y + m3.z * d.z,
-        );
-        best = fmin(best, box_hit_local(lo, ld, vec3<f32>(m0.w, m1.w, m2.w)));
+        let m = mover(k);
+        best = fmin(best, box_hit_local(to_mover(m, o - m.center), to_mover(m, d), m.half));
     }
     // ray.rs `end_at_surface`: a ray that meets the water surface first returns nothing.
     if (surface_crossing(o.z, d.z) < best) {
@@ -412,29 +425,21 @@ fn surface_at(p: vec3<f32>) -> Surface {
             }
         }
     }
-    // ray.rs `surface_at`: a team's other hulls, each face within its other two extents.
-    let first_mover = P.n_cyl + 2u * P.n_box;
+    // ray.rs `surface_at`: a team's other hulls, each face within its other two extents; its
+    // normal is a row of the scene-to-box rotation.
     for (var k = 0u; k < P.n_mov; k++) {
-        let m0 = prims[first_mover + 4u * k];
-        let m1 = prims[first_mover + 4u * k + 1u];
-        let m2 = prims[first_mover + 4u * k + 2u];
-        let m3 = prims[first_mover + 4u * k + 3u];
-        let v = p - m0.xyz;
-        let l = vec3<f32>(
-            m1.x * v.x + m2.x * v.y + m3.x * v.z,
-            m1.y * v.x + m2.y * v.y + m3.y * v.z,
-            m1.z * v.x + m2.z * v.y + m3.z * v.z,
-        );
-        let h = vec3<f32>(m0.w, m1.w, m2.w);
+        let m = mover(k);
+        let l = to_mover(m, p - m.center);
+        let h = m.half;
         let a = abs(l);
         if (a.y <= h.y && a.z <= h.z) {
-            consider(&best, abs(a.x - h.x), vec3<f32>(m1.x, m2.x, m3.x) * signum(l.x), KIND_OBSTACLE);
+            consider(&best, abs(a.x - h.x), vec3<f32>(m.c0.x, m.c1.x, m.c2.x) * signum(l.x), KIND_OBSTACLE);
         }
         if (a.x <= h.x && a.z <= h.z) {
-            consider(&best, abs(a.y - h.y), vec3<f32>(m1.y, m2.y, m3.y) * signum(l.y), KIND_OBSTACLE);
+            consider(&best, abs(a.y - h.y), vec3<f32>(m.c0.y, m.c1.y, m.c2.y) * signum(l.y), KIND_OBSTACLE);
         }
         if (a.x <= h.x && a.y <= h.y) {
-            consider(&best, abs(a.z - h.z), vec3<f32>(m1.z, m2.z, m3.z) * signum(l.z), KIND_OBSTACLE);
+            consider(&best, abs(a.z - h.z), vec3<f32>(m.c0.z, m.c1.z, m.c2.z) * signum(l.z), KIND_OBSTACLE);
         }
     }
     return best;

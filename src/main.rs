@@ -1172,9 +1172,62 @@ impl JobObserver for Terminal {
     }
 }
 
+/// The recording (with its opening note printed) and the frames (for PNG files, for Rerun, or
+/// both) that `huauv run` asked for, recording named `name`.
+fn open_run_outputs(
+    args: &RunArgs,
+    scene: &Scene,
+    domain: Domain,
+    views: Vec<huauv::render::CameraView>,
+    name: &str,
+) -> Result<(
+    Option<huauv::telemetry::Telemetry>,
+    Option<huauv::render::FrameSequence>,
+)> {
+    use huauv::telemetry::{open_frames, open_telemetry};
+    let telemetry = open_telemetry(name, &args.rerun.sinks()?)?;
+    if let Some(t) = &telemetry {
+        eprint!("{}", t.opening_note());
+    }
+    let want_frames = args.png.is_some() || telemetry.is_some();
+    let frames = if want_frames {
+        let size = parse_size(&args.size)?;
+        let opened = open_frames(scene, domain, views, size, args.every, args.png.clone())?;
+        if let Some(note) = &opened.note {
+            eprint!("{note}");
+        }
+        opened.frames
+    } else {
+        None
+    };
+    Ok((telemetry, frames))
+}
+
+/// The end of `huauv run`: the wall time, the PNG count and the recording's report.
+fn finish_run_outputs(
+    args: &RunArgs,
+    wall_s: f64,
+    steps: u32,
+    what: &str,
+    frames: Option<&huauv::render::FrameSequence>,
+    telemetry: Option<huauv::telemetry::Telemetry>,
+) -> Result<()> {
+    println!(
+        "  wall time {wall_s:.3} s ({:.0} {what}/s)",
+        steps as f64 / wall_s.max(1e-9)
+    );
+    if let (Some(dir), Some(f)) = (&args.png, frames) {
+        println!("  {} PNG frames in {}", f.written(), dir.display());
+    }
+    if let Some(report) = huauv::telemetry::finish_telemetry(telemetry)? {
+        eprint!("{report}");
+    }
+    Ok(())
+}
+
 fn run(args: &RunArgs) -> Result<()> {
     use huauv::render::CameraView;
-    use huauv::telemetry::{finish_telemetry, open_frames, open_telemetry, record_episode};
+    use huauv::telemetry::record_episode;
 
     let mut scene = Scene::load(&args.scene)?;
     let domain: Domain = args.domain.parse()?;
@@ -1189,7 +1242,6 @@ fn run(args: &RunArgs) -> Result<()> {
         "none" => Vec::new(),
         other => CameraView::parse_list(other)?,
     };
-    let size = parse_size(&args.size)?;
     #[cfg(feature = "window")]
     if args.window {
         use huauv::render::window::{LiveViewOptions, run_live_view};
@@ -1200,7 +1252,7 @@ fn run(args: &RunArgs) -> Result<()> {
             args.seed,
             LiveViewOptions {
                 view: views.first().copied().unwrap_or(CameraView::Chase),
-                size,
+                size: parse_size(&args.size)?,
                 speed: args.speed,
                 max_steps: args.steps,
             },
@@ -1208,27 +1260,11 @@ fn run(args: &RunArgs) -> Result<()> {
         println!("live view: {steps} steps");
         return Ok(());
     }
-    let mut telemetry = open_telemetry(
-        &format!(
-            "run {} {domain} {} seed {}",
-            scene.name, args.policy, args.seed
-        ),
-        &args.rerun.sinks()?,
-    )?;
-    if let Some(t) = &telemetry {
-        eprint!("{}", t.opening_note());
-    }
-    // Frames are rendered for PNG files, for Rerun, or both.
-    let want_frames = args.png.is_some() || telemetry.is_some();
-    let mut frames = if want_frames {
-        let opened = open_frames(&scene, domain, views, size, args.every, args.png.clone())?;
-        if let Some(note) = &opened.note {
-            eprint!("{note}");
-        }
-        opened.frames
-    } else {
-        None
-    };
+    let name = format!(
+        "run {} {domain} {} seed {}",
+        scene.name, args.policy, args.seed
+    );
+    let (mut telemetry, mut frames) = open_run_outputs(args, &scene, domain, views, &name)?;
     let mut env = MonitoringEnv::new(scene, domain, vehicle);
     let recorded = record_episode(
         &mut env,
@@ -1245,18 +1281,14 @@ fn run(args: &RunArgs) -> Result<()> {
     }
     let summary = &recorded.summary;
     print!("{summary}");
-    println!(
-        "  wall time {:.3} s ({:.0} steps/s)",
+    finish_run_outputs(
+        args,
         recorded.wall_s,
-        summary.steps as f64 / recorded.wall_s.max(1e-9)
-    );
-    if let (Some(dir), Some(f)) = (&args.png, &frames) {
-        println!("  {} PNG frames in {}", f.written(), dir.display());
-    }
-    if let Some(report) = finish_telemetry(telemetry)? {
-        eprint!("{report}");
-    }
-    Ok(())
+        summary.steps,
+        "steps",
+        frames.as_ref(),
+        telemetry,
+    )
 }
 
 /// `huauv run --vehicles N`: one team episode, its frames and recording.
@@ -1264,7 +1296,7 @@ fn run_team(args: &RunArgs, scene: Scene, domain: Domain, vehicle: VehicleParams
     use huauv::agents::team::TeamPolicy;
     use huauv::eval::team::TeamStarts;
     use huauv::render::CameraView;
-    use huauv::telemetry::{finish_telemetry, open_frames, open_telemetry, record_team_episode};
+    use huauv::telemetry::record_team_episode;
     let n = scene.task.vehicles as usize;
     let starts: TeamStarts = args.team_starts.parse()?;
     let mut policy = TeamPolicy::by_name(&args.policy, &scene.task, n)?;
@@ -1275,37 +1307,15 @@ fn run_team(args: &RunArgs, scene: Scene, domain: Domain, vehicle: VehicleParams
         "none" => Vec::new(),
         other => CameraView::parse_list(other)?,
     };
-    let mut telemetry = open_telemetry(
-        &format!(
-            "run {} {} {} vehicles {} seed {}",
-            scene.name,
-            starts.label(domain),
-            n,
-            args.policy,
-            args.seed
-        ),
-        &args.rerun.sinks()?,
-    )?;
-    if let Some(t) = &telemetry {
-        eprint!("{}", t.opening_note());
-    }
-    let want_frames = args.png.is_some() || telemetry.is_some();
-    let mut frames = if want_frames {
-        let opened = open_frames(
-            &scene,
-            domain,
-            views,
-            parse_size(&args.size)?,
-            args.every,
-            args.png.clone(),
-        )?;
-        if let Some(note) = &opened.note {
-            eprint!("{note}");
-        }
-        opened.frames
-    } else {
-        None
-    };
+    let name = format!(
+        "run {} {} {} vehicles {} seed {}",
+        scene.name,
+        starts.label(domain),
+        n,
+        args.policy,
+        args.seed
+    );
+    let (mut telemetry, mut frames) = open_run_outputs(args, &scene, domain, views, &name)?;
     let recorded = record_team_episode(
         &mut team,
         &mut policy,
@@ -1332,18 +1342,14 @@ fn run_team(args: &RunArgs, scene: Scene, domain: Domain, vehicle: VehicleParams
         s.visits_by_vehicle,
         s.collided
     );
-    println!(
-        "  wall time {:.3} s ({:.0} team steps/s)",
+    finish_run_outputs(
+        args,
         recorded.wall_s,
-        s.steps as f64 / recorded.wall_s.max(1e-9)
-    );
-    if let (Some(dir), Some(f)) = (&args.png, &frames) {
-        println!("  {} PNG frames in {}", f.written(), dir.display());
-    }
-    if let Some(report) = finish_telemetry(telemetry)? {
-        eprint!("{report}");
-    }
-    Ok(())
+        s.steps,
+        "team steps",
+        frames.as_ref(),
+        telemetry,
+    )
 }
 
 fn scene_check(file: &str, json: bool) -> Result<()> {
