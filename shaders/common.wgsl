@@ -65,15 +65,16 @@ struct Params {
     // The water surface's height (m), with FLAG_SURFACE.
     surface_z: f32,
     refl_surface: f32,
-    // Moving boxes after the boxes, four vec4 each (gpu.rs `set_movers`).
-    n_mov: u32,
+    _pad2: u32,
     _pad3: u32,
     _pad4: u32,
     _pad5: u32,
 }
 
 // A pose: the position (w: the origin's class, CLASS_*, from RayScene::classify on the host)
-// and the columns of the rotation matrix (sensor x, y, z axes in the scene frame; w unused).
+// and the columns of the rotation matrix (sensor x, y, z axes in the scene frame). x_axis.w and
+// y_axis.w: the first of the moving boxes this pose meets and how many (whole numbers, exact
+// in f32); z_axis.w unused.
 struct Pose {
     position: vec4<f32>,
     x_axis: vec4<f32>,
@@ -220,6 +221,11 @@ struct Mover {
     c2: vec3<f32>,
 }
 
+// The moving boxes pose `ps` meets: (first, count), in `mover`'s numbering.
+fn pose_movers(ps: Pose) -> vec2<u32> {
+    return vec2<u32>(u32(ps.x_axis.w), u32(ps.y_axis.w));
+}
+
 // Moving box `k`, after the cylinders and boxes in `prims`.
 fn mover(k: u32) -> Mover {
     let at = P.n_cyl + 2u * P.n_box + 4u * k;
@@ -282,10 +288,10 @@ fn box_cap(b0: vec4<f32>, b1: vec4<f32>, l: vec2<f32>, oz: f32, d: vec3<f32>) ->
 }
 
 // ray.rs `cast_ray` for an origin of class `cls` (RayScene::classify, computed on the host
-// once per pose and passed in Pose.position.w): the distance to the first solid, exactly
-// `max_range` when nothing is hit in range, 0 from inside a solid or when `max_range` is not
-// positive.
-fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
+// once per pose and passed in Pose.position.w), meeting the moving boxes `movers` (first,
+// count): the distance to the first solid, exactly `max_range` when nothing is hit in range, 0
+// from inside a solid or when `max_range` is not positive.
+fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32, movers: vec2<u32>) -> f32 {
     if (!(max_range > 0.0) || cls == CLASS_SOLID) {
         return 0.0;
     }
@@ -327,7 +333,7 @@ fn cast_ray_from(o: vec3<f32>, cls: u32, d: vec3<f32>, max_range: f32) -> f32 {
         }
     }
     // ray.rs `oriented_box_hit`: a team's other hulls.
-    for (var k = 0u; k < P.n_mov; k++) {
+    for (var k = movers.x; k < movers.x + movers.y; k++) {
         let m = mover(k);
         best = fmin(best, box_hit_local(to_mover(m, o - m.center), to_mover(m, d), m.half));
     }
@@ -384,7 +390,7 @@ fn signum(x: f32) -> f32 {
     return select(1.0, -1.0, (bitcast<u32>(x) & 0x80000000u) != 0u);
 }
 
-fn surface_at(p: vec3<f32>) -> Surface {
+fn surface_at(p: vec3<f32>, movers: vec2<u32>) -> Surface {
     var best = Surface(abs(p.z), vec3<f32>(0.0, 0.0, 1.0), KIND_FLOOR);
     consider(&best, abs(P.half_x - p.x), vec3<f32>(-1.0, 0.0, 0.0), KIND_WALL);
     consider(&best, abs(p.x + P.half_x), vec3<f32>(1.0, 0.0, 0.0), KIND_WALL);
@@ -427,7 +433,7 @@ fn surface_at(p: vec3<f32>) -> Surface {
     }
     // ray.rs `surface_at`: a team's other hulls, each face within its other two extents; its
     // normal is a row of the scene-to-box rotation.
-    for (var k = 0u; k < P.n_mov; k++) {
+    for (var k = movers.x; k < movers.x + movers.y; k++) {
         let m = mover(k);
         let l = to_mover(m, p - m.center);
         let h = m.half;

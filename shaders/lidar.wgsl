@@ -34,7 +34,7 @@ fn lidar_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let o = ps.position.xyz;
     let d = rotate(ps, dirs[beam].xyz);
     let cls = pose_class(ps);
-    var t = cast_ray_from(o, cls, d, P.max_range);
+    var t = cast_ray_from(o, cls, d, P.max_range, pose_movers(ps));
     if (cls != CLASS_SOLID && !sees_from(o.z, false)) {
         t = select(0.0, P.max_range, P.max_range > 0.0); // under water: no return
     }

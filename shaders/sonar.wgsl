@@ -17,6 +17,7 @@ fn sonar_first_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ps = poses[pose];
     let o = ps.position.xyz;
     let cls = pose_class(ps);
+    let movers = pose_movers(ps);
     let max_range = P.max_range;
     var best = select(0.0, max_range, max_range > 0.0);
     let base = beam * P.rays_per_beam;
@@ -24,7 +25,7 @@ fn sonar_first_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let blind = cls != CLASS_SOLID && !sees_from(o.z, true);
     for (var r = 0u; r < P.rays_per_beam && !blind; r++) {
         let d = rotate(ps, dirs[base + r].xyz);
-        best = min(best, cast_ray_from(o, cls, d, max_range));
+        best = min(best, cast_ray_from(o, cls, d, max_range, movers));
     }
     out[pose * P.n_beams + beam] = best;
 }
@@ -52,6 +53,7 @@ fn sonar_image_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let ps = poses[pose];
     let o = ps.position.xyz;
     let cls = pose_class(ps);
+    let movers = pose_movers(ps);
     let max_range = P.max_range;
     let bins = P.bins;
     let row = (pose * P.n_beams + beam) * bins;
@@ -67,7 +69,7 @@ fn sonar_image_main(@builtin(global_invocation_id) gid: vec3<u32>) {
     let surface_echoes = (P.flags & FLAG_SURFACE) != 0u && cls != CLASS_SOLID && !blind;
     for (var r = 0u; r < P.rays_per_beam && !blind; r++) {
         let d = rotate(ps, dirs[base + r].xyz);
-        var t = cast_ray_from(o, cls, d, max_range);
+        var t = cast_ray_from(o, cls, d, max_range, movers);
         var s: Surface;
         if (surface_echoes && t >= max_range) {
             t = surface_crossing(o.z, d.z);
@@ -79,7 +81,7 @@ fn sonar_image_main(@builtin(global_invocation_id) gid: vec3<u32>) {
             if (!(t < max_range) || t <= 0.0) {
                 continue;
             }
-            s = surface_at(o + t * d);
+            s = surface_at(o + t * d, movers);
         }
         let cos_inc = min(abs(s.normal.x * d.x + s.normal.y * d.y + s.normal.z * d.z), 1.0);
         let echo = ((reflectivity(s.kind) * cos_inc) * exp(P.absorption * t)) * P.weight;

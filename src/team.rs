@@ -24,7 +24,39 @@ use crate::math::{EulerRot, Quat, Vec3};
 use crate::physics::{SetPoint, SharedTank, StartPose, StepReport, Tank, VehicleParams, World};
 use crate::rng;
 use crate::scene::{Domain, Scene};
-use crate::task::{Action, MonitoringEnv, Observation, StepResult};
+use crate::sensors::bulk::{BackendChoice, BulkSensors, SensorConfig};
+use crate::sensors::{Hull, PoseMovers, SensorPose};
+use crate::task::{Action, MonitoringEnv, Observation, PendingStep, StepResult};
+
+/// A team's step between the physics and the sensing ([`TeamEnv::after_physics`]).
+pub(crate) struct TeamPending {
+    /// Each member's step (None: its episode had ended).
+    pending: Vec<Option<PendingStep>>,
+    /// The team's uncertainty after the step.
+    sigma: Vec<f32>,
+    /// Each still-running member's hull.
+    hulls: Vec<Option<Hull>>,
+}
+
+impl TeamPending {
+    /// The members that sense before observing.
+    pub(crate) fn to_sense(&self) -> impl Iterator<Item = usize> + '_ {
+        self.pending
+            .iter()
+            .enumerate()
+            .filter(|(_, p)| p.as_ref().is_some_and(|p| p.needs_observation()))
+            .map(|(k, _)| k)
+    }
+
+    /// The hulls member `k`'s sensor meets: the other still-running members'.
+    pub(crate) fn others_of(&self, k: usize) -> impl Iterator<Item = Hull> + '_ {
+        self.hulls
+            .iter()
+            .enumerate()
+            .filter(move |(j, _)| *j != k)
+            .filter_map(|(_, h)| *h)
+    }
+}
 
 /// A team of vehicles monitoring one set of targets in one tank.
 pub struct TeamEnv {
@@ -269,13 +301,23 @@ impl TeamEnv {
     /// Steps every running member with its action (`actions[k]` for member k; those of members
     /// whose episode is over are ignored) in one physics step of the tank.
     pub fn step(&mut self, actions: &[Action]) -> Result<TeamStep> {
+        let pending = self.step_to_sensing(actions)?;
+        for k in pending.to_sense() {
+            self.members[k].sense();
+        }
+        Ok(self.complete_step(pending))
+    }
+
+    /// A step up to the sensing, in the team's own tank: the actions, the physics and
+    /// [`TeamEnv::after_physics`].
+    pub(crate) fn step_to_sensing(&mut self, actions: &[Action]) -> Result<TeamPending> {
         self.begin_step(actions)?;
         let substeps = self.members[0].scene().task.physics_substeps;
         let tank = self.tank.clone();
         let mut worlds: Vec<(&mut World, SetPoint)> = self.worlds_to_step().collect();
         let reports = World::step_together(&tank, &mut worlds, substeps)?;
         drop(worlds);
-        Ok(self.finish_step(&mut reports.into_iter()))
+        Ok(self.after_physics(&mut reports.into_iter()))
     }
 
     /// The first part of [`TeamEnv::step`]: every running member's set-point from its action
@@ -321,6 +363,21 @@ impl TeamEnv {
         &mut self,
         reports: &mut impl Iterator<Item = StepReport>,
     ) -> TeamStep {
+        let pending = self.after_physics(reports);
+        for k in pending.to_sense() {
+            self.members[k].sense();
+        }
+        self.complete_step(pending)
+    }
+
+    /// Steps 3 and 4 of a step, after the physics: each member's targets, the team's
+    /// uncertainty, and the others' hulls in every still-running member's ray scene. The
+    /// members of [`TeamPending::to_sense`] then sense (here, or in a batch with
+    /// [`MonitoringEnv::set_ranges`]) before [`TeamEnv::complete_step`].
+    pub(crate) fn after_physics(
+        &mut self,
+        reports: &mut impl Iterator<Item = StepReport>,
+    ) -> TeamPending {
         let n = self.members.len();
         let set_points = std::mem::replace(&mut self.begun, vec![None; n]);
         // 3. Targets, uncertainty, rewards, each member's own.
@@ -349,12 +406,12 @@ impl TeamEnv {
                 t.sigma.copy_from_slice(&sigma);
             }
         }
-        // 5. Each still-running member senses, seeing the others, and observes.
+        // Each still-running member's scene holds the others' hulls for its scan.
         let still: Vec<bool> = pending
             .iter()
             .map(|p| p.as_ref().is_some_and(|p| !p.is_done()))
             .collect();
-        let hulls: Vec<Option<(Vec3, Quat, [f32; 3])>> = (0..n)
+        let hulls: Vec<Option<Hull>> = (0..n)
             .map(|k| {
                 let m = &self.members[k];
                 let body = m.world().filter(|_| still[k])?.body_state();
@@ -365,13 +422,8 @@ impl TeamEnv {
                 ))
             })
             .collect();
-        let mut results = Vec::with_capacity(n);
-        for (k, p) in pending.into_iter().enumerate() {
-            let Some(p) = p else {
-                results.push(None);
-                continue;
-            };
-            if n > 1 {
+        if n > 1 {
+            for k in (0..n).filter(|&k| pending[k].is_some()) {
                 let others = hulls
                     .iter()
                     .enumerate()
@@ -379,10 +431,24 @@ impl TeamEnv {
                     .filter_map(|(_, h)| *h);
                 self.members[k].set_other_hulls(others);
             }
-            if p.needs_observation() {
-                self.members[k].sense();
-            }
-            results.push(Some(self.members[k].complete(p)));
+        }
+        TeamPending {
+            pending,
+            sigma,
+            hulls,
+        }
+    }
+
+    /// Steps 5 and 6 of a step, once [`TeamPending::to_sense`]'s members have sensed: each
+    /// member's observation and the team's statistics.
+    pub(crate) fn complete_step(&mut self, pending: TeamPending) -> TeamStep {
+        let n = self.members.len();
+        let targets = self.members[0].scene().targets.count;
+        let TeamPending { pending, sigma, .. } = pending;
+        // 5. Each member observes.
+        let mut results = Vec::with_capacity(n);
+        for (k, p) in pending.into_iter().enumerate() {
+            results.push(p.map(|p| self.members[k].complete(p)));
         }
         // 6. The team's statistics.
         let dt = self.members[0].scene().task.control_dt_s() as f64;
@@ -419,5 +485,158 @@ impl TeamEnv {
         }
         let done = !self.running.iter().any(|r| *r);
         TeamStep { results, done }
+    }
+}
+
+/// Several teams of one scene stepped together, their sensing done in one batch through
+/// [`BulkSensors`] (on the CPU's cores or a GPU), each vehicle's sensor meeting its own
+/// teammates' hulls ([`PoseMovers`]): the team counterpart of
+/// [`crate::task::VecMonitoringEnv`]. Each team has its own tank; on the CPU back end every
+/// team plays what a stand-alone [`TeamEnv`] of its seed plays, bit for bit.
+pub struct VecTeamEnv {
+    teams: Vec<TeamEnv>,
+    sensors: BulkSensors,
+    poses: Vec<SensorPose>,
+    movers: PoseMovers,
+    ranges_m: Vec<f32>,
+}
+
+impl VecTeamEnv {
+    /// `n_teams` teams of `scene.task.vehicles` vehicles, every vehicle starting in `domain`.
+    pub fn new(
+        scene: Scene,
+        domain: Domain,
+        vehicle: VehicleParams,
+        n_teams: usize,
+        backend: BackendChoice,
+    ) -> Result<VecTeamEnv> {
+        if n_teams == 0 {
+            return Err(Error::State(
+                "a vector environment of teams needs at least one team".into(),
+            ));
+        }
+        let sensors = BulkSensors::new(&scene, backend, SensorConfig::paper(0))?;
+        let teams = (0..n_teams)
+            .map(|_| TeamEnv::new(scene.clone(), domain, vehicle.clone()))
+            .collect::<Result<Vec<_>>>()?;
+        Ok(VecTeamEnv {
+            teams,
+            sensors,
+            poses: Vec::new(),
+            movers: PoseMovers::new(),
+            ranges_m: Vec::new(),
+        })
+    }
+
+    /// How many teams.
+    pub fn len(&self) -> usize {
+        self.teams.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.teams.is_empty()
+    }
+
+    pub fn teams(&self) -> &[TeamEnv] {
+        &self.teams
+    }
+
+    /// The sensor back end, in words.
+    pub fn backend_description(&self) -> &str {
+        self.sensors.description()
+    }
+
+    /// Resets team t with `seeds[t]`: every team's members' observations.
+    pub fn reset(&mut self, seeds: &[u64]) -> Result<Vec<Vec<Observation>>> {
+        if seeds.len() != self.teams.len() {
+            return Err(Error::State(format!(
+                "reset: {} seeds for {} teams",
+                seeds.len(),
+                self.teams.len()
+            )));
+        }
+        Ok(self
+            .teams
+            .iter_mut()
+            .zip(seeds)
+            .map(|(t, s)| t.reset(*s))
+            .collect())
+    }
+
+    /// Steps team t with `actions[t]` (one per member); a team whose step is refused gets its
+    /// error in its slot and the others go on.
+    pub fn step(&mut self, actions: &[Vec<Action>]) -> Result<Vec<Result<TeamStep>>> {
+        if actions.len() != self.teams.len() {
+            return Err(Error::State(format!(
+                "step: actions for {} teams, there are {}",
+                actions.len(),
+                self.teams.len()
+            )));
+        }
+        let pending: Vec<Result<TeamPending>> = self
+            .teams
+            .iter_mut()
+            .zip(actions)
+            .map(|(t, a)| t.step_to_sensing(a))
+            .collect();
+        // Every vehicle that senses: its team, its index, its pose and its medium; then one
+        // sensor call per medium, each pose meeting its teammates' hulls.
+        let mut to_sense = Vec::new();
+        for (t, p) in pending.iter().enumerate() {
+            let Ok(p) = p else { continue };
+            for k in p.to_sense() {
+                let member = &self.teams[t].members[k];
+                if let Some(pose) = member.sensor_pose() {
+                    let medium = member.scene().medium_at(member.domain(), pose.position.z);
+                    to_sense.push((t, k, pose, medium));
+                }
+            }
+        }
+        for medium in [Domain::Air, Domain::Water] {
+            self.poses.clear();
+            self.movers.clear();
+            let mut sensed = Vec::with_capacity(to_sense.len());
+            for &(t, k, pose, _) in to_sense.iter().filter(|s| s.3 == medium) {
+                self.poses.push(pose);
+                let Ok(p) = &pending[t] else {
+                    unreachable!("only stepped teams sense")
+                };
+                self.movers.push_pose(p.others_of(k));
+                sensed.push((t, k));
+            }
+            if sensed.is_empty() {
+                continue;
+            }
+            let config = self.sensors.config();
+            let beams = match medium {
+                Domain::Air => config.lidar.beams,
+                Domain::Water => config.sonar.beams,
+            };
+            self.ranges_m.resize(self.poses.len() * beams, 0.0);
+            match medium {
+                // The environments' LiDAR is exact (no noise): the pose ids play no part.
+                Domain::Air => self.sensors.lidar_scans_with_movers(
+                    &self.poses,
+                    &self.movers,
+                    0,
+                    &mut self.ranges_m,
+                )?,
+                Domain::Water => self.sensors.sonar_first_returns_with_movers(
+                    &self.poses,
+                    &self.movers,
+                    &mut self.ranges_m,
+                )?,
+            }
+            for (i, (t, k)) in sensed.iter().enumerate() {
+                self.teams[*t].members[*k]
+                    .set_ranges(&self.ranges_m[i * beams..(i + 1) * beams])?;
+            }
+        }
+        Ok(self
+            .teams
+            .iter_mut()
+            .zip(pending)
+            .map(|(t, p)| p.map(|p| t.complete_step(p)))
+            .collect())
     }
 }

@@ -23,8 +23,8 @@
 use huauv::scene::Scene;
 use huauv::sensors::gpu::{self, GpuSensors};
 use huauv::sensors::{
-    CpuLidar, CpuSonar, CpuSonarImager, LidarNoise, LidarSpec, RayScene, SensorPose, SonarImage,
-    SonarImageModel, SonarSpec,
+    CpuLidar, CpuSonar, CpuSonarImager, Hull, LidarNoise, LidarSpec, PoseMovers, RayScene,
+    SensorPose, SonarImage, SonarImageModel, SonarSpec,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -1112,4 +1112,139 @@ fn sonar_images_with_moving_boxes_match_cpu() {
             "row {row}: first returns"
         );
     }
+}
+
+/// Each pose its own moving boxes (`*_with_movers`, a batch of teams: each vehicle meets its own
+/// teammates' hulls): the GPU's LiDAR scans, sonar first returns and sonar images match the
+/// CPU's casts in a scene holding just that pose's boxes, past the shared set's room (the
+/// scene buffer grows); a shared call after them meets the shared boxes again.
+#[test]
+fn per_pose_moving_boxes_match_cpu() {
+    if !have_adapter("per_pose_moving_boxes_match_cpu") {
+        return;
+    }
+    let lidar_spec = LidarSpec::hokuyo_ust10lx();
+    let sonar_spec = SonarSpec::paper();
+    let model = SonarImageModel::paper(3).noiseless();
+    let (lidar, sonar) = (CpuLidar::new(lidar_spec), CpuSonar::new(sonar_spec));
+    let imager = CpuSonarImager::new(sonar_spec, model);
+    let rays = RayScene::from_scene(&Scene::builtin("env2").unwrap());
+    let mut rng = ChaCha8Rng::seed_from_u64(91);
+    let mut movers = PoseMovers::new();
+    let mut poses = Vec::new();
+    for i in 0..48 {
+        let (x, y) = (
+            rng.random_range(-2.5..2.5f32),
+            rng.random_range(-2.5..2.5f32),
+        );
+        let yaw = rng.random_range(-3.1..3.1f32);
+        poses.push(SensorPose::level(x, y, 1.5, yaw));
+        // 0 to 4 boxes, most ahead of the pose within the sonar's range.
+        let boxes: Vec<Hull> = (0..i % 5)
+            .map(|_| {
+                let (r, a) = (
+                    rng.random_range(0.8..3.0f32),
+                    yaw + rng.random_range(-0.6..0.6f32),
+                );
+                (
+                    Vec3::new(x + r * a.cos(), y + r * a.sin(), rng.random_range(1.4..1.6)),
+                    Quat::from_rotation_z(rng.random_range(-3.0..3.0f32))
+                        * Quat::from_rotation_x(rng.random_range(-0.2..0.2f32)),
+                    [0.25, 0.25, 0.1],
+                )
+            })
+            .collect();
+        movers.push_pose(boxes);
+    }
+    assert!(movers.boxes().len() > 4 * gpu::MAX_MOVERS);
+    let per_pose = |i: usize| {
+        let mut own = rays.clone();
+        own.set_movers(movers.of_pose(i).iter().copied());
+        own
+    };
+    let (mut cpu_l, mut cpu_s, mut cpu_i, mut cpu_f) = (vec![], vec![], vec![], vec![]);
+    for (i, p) in poses.iter().enumerate() {
+        let own = per_pose(i);
+        cpu_l.extend(cpu_lidar(&lidar, &own, std::slice::from_ref(p)));
+        cpu_s.extend(cpu_sonar(&sonar, &own, std::slice::from_ref(p)));
+        let (im, first) = cpu_images(&imager, &own, std::slice::from_ref(p), i as u32);
+        cpu_i.extend(im);
+        cpu_f.extend(first);
+    }
+    let fixed = cpu_lidar(&lidar, &rays, &poses);
+    let changed = cpu_l.iter().zip(&fixed).filter(|(a, b)| a != b).count();
+    assert!(changed > 500, "the boxes stop beams ({changed})");
+
+    let mut g = gpu_for(&rays, lidar_spec, sonar_spec, model);
+    let shared = [(
+        Vec3::new(0.0, 0.0, 1.5),
+        Quat::from_rotation_z(0.3),
+        [0.3, 0.3, 0.2],
+    )];
+    g.set_movers(&shared).expect("shared movers");
+    let mut out = vec![f32::NAN; cpu_l.len()];
+    g.lidar_scans_with_movers(&poses, &movers, None, 0, &mut out)
+        .expect("GPU LiDAR");
+    let worst = compare_ranges(
+        "LiDAR, per-pose movers",
+        &out,
+        &cpu_l,
+        lidar_spec.beams,
+        lidar_spec.max_range_m,
+    );
+    let mut out_s = vec![f32::NAN; cpu_s.len()];
+    g.sonar_first_returns_with_movers(&poses, &movers, &mut out_s)
+        .expect("GPU sonar");
+    compare_ranges(
+        "sonar, per-pose movers",
+        &out_s,
+        &cpu_s,
+        sonar_spec.beams,
+        sonar_spec.max_range_m,
+    );
+    let (beams, bins) = (sonar_spec.beams, sonar_spec.bins);
+    let mut gi = vec![f32::NAN; poses.len() * beams * bins];
+    let mut gf = vec![f32::NAN; poses.len() * beams];
+    g.sonar_images_with_movers(&poses, &movers, 0, &mut gi, &mut gf)
+        .expect("GPU images");
+    let bin_m = sonar_spec.max_range_m / bins as f32;
+    for row in 0..poses.len() * beams {
+        let total = |v: &[f32]| {
+            v[row * bins..(row + 1) * bins]
+                .iter()
+                .map(|&x| x as f64)
+                .sum::<f64>()
+        };
+        let (tc, tg) = (total(&cpu_i), total(&gi));
+        let rel = (tg - tc).abs() / tc.abs().max(1e-3);
+        assert!(rel <= 1e-4, "row {row}: totals GPU {tg}, CPU {tc}");
+        assert!(
+            (gf[row] - cpu_f[row]).abs() <= bin_m * 1.0001,
+            "row {row}: first returns"
+        );
+    }
+    eprintln!(
+        "per-pose movers: {} boxes, {changed} LiDAR beams stopped, worst {worst:e} m",
+        movers.boxes().len()
+    );
+
+    // The shared box again, after the per-pose calls overwrote its place.
+    let mut with_shared = rays.clone();
+    with_shared.set_movers(shared);
+    let cpu_shared = cpu_lidar(&lidar, &with_shared, &poses);
+    g.lidar_scans(&poses, None, 0, &mut out).expect("GPU LiDAR");
+    compare_ranges(
+        "LiDAR, shared movers after per-pose ones",
+        &out,
+        &cpu_shared,
+        lidar_spec.beams,
+        lidar_spec.max_range_m,
+    );
+    let mut short = PoseMovers::new();
+    short.push_pose([]);
+    let e = g
+        .lidar_scans_with_movers(&poses, &short, None, 0, &mut out)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("1 poses") && e.contains("48"), "{e}");
 }

@@ -11,7 +11,7 @@ use super::cpu::{CpuLidar, CpuSonar};
 use super::gpu::GpuSensors;
 use super::noise::LidarNoise;
 use super::sonar_image::{CpuSonarImager, SonarImage, SonarImageModel};
-use super::{LidarSpec, RayScene, SensorPose, SonarSpec};
+use super::{LidarSpec, PoseMovers, RayScene, SensorPose, SonarSpec};
 use crate::error::{Error, Result};
 use crate::scene::Scene;
 
@@ -190,6 +190,67 @@ impl BulkSensors {
         }
     }
 
+    /// [`BulkSensors::lidar_scans`], pose i meeting the moving boxes `movers.of_pose(i)` and
+    /// no others (a batch of teams: each vehicle its teammates' hulls), on either back end
+    /// alike.
+    pub fn lidar_scans_with_movers(
+        &mut self,
+        poses: &[SensorPose],
+        movers: &PoseMovers,
+        first_pose_id: u32,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let beams = self.config.lidar.beams;
+        check_len("lidar_scans_with_movers", out.len(), poses.len() * beams)?;
+        movers.check_poses("lidar_scans_with_movers", poses.len())?;
+        let noise = self.config.lidar_noise;
+        match &mut self.backend {
+            Backend::Gpu(gpu) => {
+                gpu.lidar_scans_with_movers(poses, movers, noise.as_ref(), first_pose_id, out)
+            }
+            Backend::Cpu(cpu) => {
+                let cpu = &**cpu;
+                let max = cpu.lidar.spec().max_range_m;
+                par_chunks_among(cpu, movers, poses, out, beams, |scene, i, pose, scan| {
+                    cpu.lidar.scan(scene, pose, scan);
+                    if let Some(noise) = &noise {
+                        let id = first_pose_id.wrapping_add(i as u32);
+                        for (b, r) in scan.iter_mut().enumerate() {
+                            *r = noise.apply(*r, max, id, b as u32);
+                        }
+                    }
+                });
+                Ok(())
+            }
+        }
+    }
+
+    /// [`BulkSensors::sonar_first_returns`], pose i meeting `movers.of_pose(i)` and no others.
+    pub fn sonar_first_returns_with_movers(
+        &mut self,
+        poses: &[SensorPose],
+        movers: &PoseMovers,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let beams = self.config.sonar.beams;
+        check_len(
+            "sonar_first_returns_with_movers",
+            out.len(),
+            poses.len() * beams,
+        )?;
+        movers.check_poses("sonar_first_returns_with_movers", poses.len())?;
+        match &mut self.backend {
+            Backend::Gpu(gpu) => gpu.sonar_first_returns_with_movers(poses, movers, out),
+            Backend::Cpu(cpu) => {
+                let cpu = &**cpu;
+                par_chunks_among(cpu, movers, poses, out, beams, |scene, _, pose, scan| {
+                    cpu.sonar.first_returns(scene, pose, scan);
+                });
+                Ok(())
+            }
+        }
+    }
+
     /// Sonar first returns (the nearest hit of each beam's rays), pose-major.
     pub fn sonar_first_returns(&mut self, poses: &[SensorPose], out: &mut [f32]) -> Result<()> {
         let beams = self.config.sonar.beams;
@@ -325,6 +386,43 @@ fn par_chunks(
                     f(c * per_thread + i, pose, row);
                 }
             });
+        }
+    });
+}
+
+/// [`par_chunks`] with each pose's own moving boxes: every thread casts in its own copy of the
+/// scene (a few primitives), given pose i's boxes before `f(scene, i, pose, row)`.
+fn par_chunks_among(
+    cpu: &CpuBackend,
+    movers: &PoseMovers,
+    poses: &[SensorPose],
+    out: &mut [f32],
+    per_pose: usize,
+    f: impl Fn(&RayScene, usize, &SensorPose, &mut [f32]) + Sync,
+) {
+    let threads = cpu.threads.clamp(1, poses.len().div_ceil(16).max(1));
+    let per_thread = poses.len().div_ceil(threads).max(1);
+    let f = &f;
+    let run = move |first: usize, ps: &[SensorPose], rows: &mut [f32]| {
+        let mut scene = cpu.scene.clone();
+        for (j, (pose, row)) in ps.iter().zip(rows.chunks_mut(per_pose)).enumerate() {
+            let i = first + j;
+            scene.set_movers(movers.of_pose(i).iter().copied());
+            f(&scene, i, pose, row);
+        }
+    };
+    if threads == 1 {
+        run(0, poses, out);
+        return;
+    }
+    let run = &run;
+    std::thread::scope(|s| {
+        for (c, (ps, rows)) in poses
+            .chunks(per_thread)
+            .zip(out.chunks_mut(per_thread * per_pose))
+            .enumerate()
+        {
+            s.spawn(move || run(c * per_thread, ps, rows));
         }
     });
 }

@@ -50,7 +50,7 @@ use wgpu::util::DeviceExt;
 use super::noise::{LidarNoise, fold_seed};
 use super::ray::{OriginClass, RayScene};
 use super::sonar_image::{CpuSonarImager, SonarImageModel};
-use super::{LidarSpec, SensorPose, SonarSpec};
+use super::{Hull, LidarSpec, PoseMovers, SensorPose, SonarSpec};
 use crate::error::{Error, Result};
 
 /// The wgpu back-end set [`GpuSensors::new_with_backends`] takes.
@@ -106,13 +106,14 @@ struct Params {
     first_return_base: u32,
     surface_z: f32,
     refl_surface: f32,
-    /// Moving boxes (a team's other hulls) after the boxes, four vec4 each.
-    n_mov: u32,
-    _pad: [u32; 3],
+    _pad: [u32; 4],
 }
 
-/// The most moving boxes a call sees (a team's other vehicles).
+/// The most moving boxes [`GpuSensors::set_movers`] takes for every pose (a team's other
+/// vehicles); per-pose sets ([`PoseMovers`]) have no such bound.
 pub const MAX_MOVERS: usize = crate::scene::MAX_VEHICLES as usize;
+/// Moving boxes are numbered in f32 pose words, exact below 2^24.
+const MOVERS_LIMIT: usize = 1 << 24;
 
 const PARAMS_SIZE: u64 = std::mem::size_of::<Params>() as u64;
 /// One pose on the GPU: position and origin class, then the rotation's three columns (vec4
@@ -120,7 +121,8 @@ const PARAMS_SIZE: u64 = std::mem::size_of::<Params>() as u64;
 type PoseGpu = [f32; 16];
 const POSE_SIZE: u64 = std::mem::size_of::<PoseGpu>() as u64;
 
-fn pose_gpu(scene: &RayScene, p: &SensorPose) -> PoseGpu {
+/// Pose `p` on the GPU, meeting the moving boxes `movers` (first, count).
+fn pose_gpu(scene: &RayScene, p: &SensorPose, movers: (u32, u32)) -> PoseGpu {
     // CLASS_* in common.wgsl: the CPU's own classification, so both back ends agree on which
     // origins are inside a solid (and read 0) or above the wall top.
     let class = match scene.classify(p.position) {
@@ -130,9 +132,22 @@ fn pose_gpu(scene: &RayScene, p: &SensorPose) -> PoseGpu {
     };
     let m = Mat3::from_quat(p.rotation);
     let (o, x, y, z) = (p.position, m.x_axis, m.y_axis, m.z_axis);
+    let (first, count) = (movers.0 as f32, movers.1 as f32);
     [
-        o.x, o.y, o.z, class, x.x, x.y, x.z, 0.0, y.x, y.y, y.z, 0.0, z.x, z.y, z.z, 0.0,
+        o.x, o.y, o.z, class, x.x, x.y, x.z, first, y.x, y.y, y.z, count, z.x, z.y, z.z, 0.0,
     ]
+}
+
+/// The scene buffer: the fixed primitives, then room for `mover_room` moving boxes (four vec4
+/// each).
+fn prims_buffer(device: &wgpu::Device, fixed: &[[f32; 4]], mover_room: usize) -> wgpu::Buffer {
+    let mut words = fixed.to_vec();
+    words.resize(fixed.len() + 4 * mover_room, [0.0; 4]);
+    device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+        label: Some("huauv scene primitives"),
+        contents: bytemuck::cast_slice(&words),
+        usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
+    })
 }
 
 /// Which kernel.
@@ -256,8 +271,15 @@ pub struct GpuSensors {
     image_model: SonarImageModel,
     /// The scene part of every chunk's parameters.
     base: Params,
-    /// Where the moving boxes start in `prims` (in vec4s).
-    first_mover: usize,
+    /// The fixed primitives (cylinders, boxes), kept to rebuild `prims` when the moving
+    /// boxes' room grows.
+    fixed_prims: Vec<[f32; 4]>,
+    /// Room for moving boxes in `prims`, after the fixed primitives (in boxes).
+    mover_room: usize,
+    /// The moving boxes every pose meets ([`GpuSensors::set_movers`]).
+    shared_movers: Vec<Hull>,
+    /// Whether `prims` holds `shared_movers` now (a call with per-pose boxes overwrites them).
+    shared_uploaded: bool,
     lidar: Kernel,
     sonar_first: Kernel,
     sonar_image: Kernel,
@@ -446,14 +468,9 @@ impl GpuSensors {
             prims.push([cx, cy, hx, hy]);
             prims.push([c, s, top, hx.hypot(hy)]);
         }
-        let first_mover = prims.len();
-        // Room for the moving boxes, written by `set_movers`.
-        prims.resize(first_mover + 4 * MAX_MOVERS, [0.0; 4]);
-        let prims = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("huauv scene primitives"),
-            contents: bytemuck::cast_slice(&prims),
-            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST,
-        });
+        let fixed_prims = prims;
+        let mover_room = MAX_MOVERS;
+        let prims = prims_buffer(&device, &fixed_prims, mover_room);
 
         let max = sonar_spec.max_range_m;
         let surface_flag = if scene.water_level_m().is_some() {
@@ -635,7 +652,10 @@ impl GpuSensors {
             sonar_spec,
             image_model,
             base,
-            first_mover,
+            fixed_prims,
+            mover_room,
+            shared_movers: Vec::new(),
+            shared_uploaded: true,
             lidar,
             sonar_first,
             sonar_image,
@@ -644,19 +664,49 @@ impl GpuSensors {
         })
     }
 
-    /// The moving boxes the next casts meet (centre, rotation, half sizes, m), as
-    /// [`RayScene::set_movers`] has them on the CPU: each as its centre and half size x, then
-    /// the scene-to-box rotation's three columns (with the half sizes y and z), so that the
-    /// kernel's slab test is the CPU's, bit for bit. More than [`MAX_MOVERS`] is an error.
-    pub fn set_movers(
-        &mut self,
-        boxes: &[(crate::math::Vec3, crate::math::Quat, [f32; 3])],
-    ) -> Result<()> {
+    /// The moving boxes every pose of the next calls meets (centre, rotation, half sizes, m),
+    /// as [`RayScene::set_movers`] has them on the CPU; the `*_with_movers` calls give each
+    /// pose its own instead. More than [`MAX_MOVERS`] is an error.
+    pub fn set_movers(&mut self, boxes: &[Hull]) -> Result<()> {
         if boxes.len() > MAX_MOVERS {
             return Err(Error::State(format!(
                 "{} moving boxes, the GPU kernels take at most {MAX_MOVERS}",
                 boxes.len()
             )));
+        }
+        self.shared_movers.clear();
+        self.shared_movers.extend_from_slice(boxes);
+        self.shared_uploaded = false;
+        self.scene.set_movers(boxes.iter().copied());
+        Ok(())
+    }
+
+    /// Puts the moving boxes of the next call in `prims`: `per_pose`'s, or else the shared
+    /// ones (written again only after a per-pose call overwrote them).
+    fn load_movers(&mut self, per_pose: Option<&PoseMovers>) -> Result<()> {
+        match per_pose {
+            Some(m) => {
+                self.ensure_mover_room(m.boxes().len())?;
+                self.write_movers(m.boxes());
+                self.shared_uploaded = false;
+            }
+            None if !self.shared_uploaded => {
+                let shared = std::mem::take(&mut self.shared_movers);
+                self.write_movers(&shared);
+                self.shared_movers = shared;
+                self.shared_uploaded = true;
+            }
+            None => {}
+        }
+        Ok(())
+    }
+
+    /// Writes `boxes` after the fixed primitives: each as its centre and half size x, then the
+    /// scene-to-box rotation's three columns (with the half sizes y and z), so that the
+    /// kernel's slab test is the CPU's, bit for bit.
+    fn write_movers(&self, boxes: &[Hull]) {
+        if boxes.is_empty() {
+            return;
         }
         let mut words: Vec<[f32; 4]> = Vec::with_capacity(4 * boxes.len());
         for (center, rotation, half) in boxes {
@@ -666,15 +716,42 @@ impl GpuSensors {
             words.push([m.y_axis.x, m.y_axis.y, m.y_axis.z, half[2]]);
             words.push([m.z_axis.x, m.z_axis.y, m.z_axis.z, 0.0]);
         }
-        if !words.is_empty() {
-            self.queue.write_buffer(
-                &self.prims,
-                (self.first_mover * 16) as u64,
-                bytemuck::cast_slice(&words),
-            );
+        self.queue.write_buffer(
+            &self.prims,
+            (self.fixed_prims.len() * 16) as u64,
+            bytemuck::cast_slice(&words),
+        );
+    }
+
+    /// Makes `prims` hold at least `boxes` moving boxes (grow-only; every kernel's bind group
+    /// is then rebuilt on its next call).
+    fn ensure_mover_room(&mut self, boxes: usize) -> Result<()> {
+        if boxes <= self.mover_room {
+            return Ok(());
         }
-        self.base.n_mov = boxes.len() as u32;
-        self.scene.set_movers(boxes.iter().copied());
+        if boxes >= MOVERS_LIMIT {
+            return Err(Error::State(format!(
+                "{boxes} moving boxes in one call, the GPU kernels take fewer than {MOVERS_LIMIT}"
+            )));
+        }
+        let room = boxes.next_power_of_two();
+        let scope = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let prims = prims_buffer(&self.device, &self.fixed_prims, room);
+        if let Some(e) = pollster::block_on(scope.pop()) {
+            return Err(gpu_err(format!(
+                "allocating room for {room} moving boxes: {e}"
+            )));
+        }
+        self.prims = prims;
+        self.mover_room = room;
+        self.shared_uploaded = false;
+        for k in [
+            &mut self.lidar,
+            &mut self.sonar_first,
+            &mut self.sonar_image,
+        ] {
+            k.io = None;
+        }
         Ok(())
     }
 
@@ -710,6 +787,30 @@ impl GpuSensors {
         first_pose_id: u32,
         out: &mut [f32],
     ) -> Result<()> {
+        self.lidar_scans_among(poses, None, noise, first_pose_id, out)
+    }
+
+    /// [`GpuSensors::lidar_scans`], pose i meeting `movers.of_pose(i)` (and no shared box).
+    pub fn lidar_scans_with_movers(
+        &mut self,
+        poses: &[SensorPose],
+        movers: &PoseMovers,
+        noise: Option<&LidarNoise>,
+        first_pose_id: u32,
+        out: &mut [f32],
+    ) -> Result<()> {
+        movers.check_poses("lidar_scans_with_movers", poses.len())?;
+        self.lidar_scans_among(poses, Some(movers), noise, first_pose_id, out)
+    }
+
+    fn lidar_scans_among(
+        &mut self,
+        poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
+        noise: Option<&LidarNoise>,
+        first_pose_id: u32,
+        out: &mut [f32],
+    ) -> Result<()> {
         let beams = self.lidar_spec.beams;
         check_len("lidar_scans", "out", out.len(), poses.len() * beams)?;
         let mut params = self.base;
@@ -726,6 +827,7 @@ impl GpuSensors {
         self.run(
             Which::Lidar,
             poses,
+            movers,
             params,
             first_pose_id,
             |start, n, words| {
@@ -737,6 +839,26 @@ impl GpuSensors {
     /// Each beam's first return per pose into `out` (`poses.len() * beams`, pose-major), as
     /// [`super::CpuSonar::first_returns`] computes them.
     pub fn sonar_first_returns(&mut self, poses: &[SensorPose], out: &mut [f32]) -> Result<()> {
+        self.sonar_first_returns_among(poses, None, out)
+    }
+
+    /// [`GpuSensors::sonar_first_returns`], pose i meeting `movers.of_pose(i)`.
+    pub fn sonar_first_returns_with_movers(
+        &mut self,
+        poses: &[SensorPose],
+        movers: &PoseMovers,
+        out: &mut [f32],
+    ) -> Result<()> {
+        movers.check_poses("sonar_first_returns_with_movers", poses.len())?;
+        self.sonar_first_returns_among(poses, Some(movers), out)
+    }
+
+    fn sonar_first_returns_among(
+        &mut self,
+        poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
+        out: &mut [f32],
+    ) -> Result<()> {
         let beams = self.sonar_spec.beams;
         check_len("sonar_first_returns", "out", out.len(), poses.len() * beams)?;
         let mut params = self.base;
@@ -744,9 +866,16 @@ impl GpuSensors {
         params.n_beams = to_u32(beams, "sonar beams")?;
         params.rays_per_beam = to_u32(self.sonar_spec.rays_per_beam(), "rays per beam")?;
         params.flags &= FLAG_SURFACE;
-        self.run(Which::SonarFirst, poses, params, 0, |start, n, words| {
-            out[start * beams..(start + n) * beams].copy_from_slice(words);
-        })
+        self.run(
+            Which::SonarFirst,
+            poses,
+            movers,
+            params,
+            0,
+            |start, n, words| {
+                out[start * beams..(start + n) * beams].copy_from_slice(words);
+            },
+        )
     }
 
     /// One sonar image per pose, as [`CpuSonarImager::render`] renders it with pose id
@@ -755,6 +884,36 @@ impl GpuSensors {
     pub fn sonar_images(
         &mut self,
         poses: &[SensorPose],
+        first_pose_id: u32,
+        intensity: &mut [f32],
+        first_return_m: &mut [f32],
+    ) -> Result<()> {
+        self.sonar_images_among(poses, None, first_pose_id, intensity, first_return_m)
+    }
+
+    /// [`GpuSensors::sonar_images`], pose i meeting `movers.of_pose(i)`.
+    pub fn sonar_images_with_movers(
+        &mut self,
+        poses: &[SensorPose],
+        movers: &PoseMovers,
+        first_pose_id: u32,
+        intensity: &mut [f32],
+        first_return_m: &mut [f32],
+    ) -> Result<()> {
+        movers.check_poses("sonar_images_with_movers", poses.len())?;
+        self.sonar_images_among(
+            poses,
+            Some(movers),
+            first_pose_id,
+            intensity,
+            first_return_m,
+        )
+    }
+
+    fn sonar_images_among(
+        &mut self,
+        poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
         first_pose_id: u32,
         intensity: &mut [f32],
         first_return_m: &mut [f32],
@@ -785,6 +944,7 @@ impl GpuSensors {
         self.run(
             Which::SonarImage,
             poses,
+            movers,
             params,
             first_pose_id,
             |start, n, words| {
@@ -803,13 +963,16 @@ impl GpuSensors {
         }
     }
 
-    /// Runs `which` over `poses` chunk by chunk; `sink(first_pose, poses_in_chunk, words)`
+    /// Runs `which` over `poses` chunk by chunk, each pose meeting its own moving boxes
+    /// (`movers`) or the shared ones (None); `sink(first_pose, poses_in_chunk, words)`
     /// receives each chunk's output (`out_per_pose` words per pose; for images, the chunk's
     /// intensities then its first returns).
+    #[allow(clippy::too_many_arguments)]
     fn run(
         &mut self,
         which: Which,
         poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
         mut params: Params,
         first_pose_id: u32,
         mut sink: impl FnMut(usize, usize, &[f32]),
@@ -827,6 +990,7 @@ impl GpuSensors {
             let k = self.kernel(which);
             (k.max_chunk, k.out_per_pose, k.label)
         };
+        self.load_movers(movers)?;
         self.ensure_io(which, poses.len().min(max_chunk))?;
         let mut start = 0;
         while start < poses.len() {
@@ -839,7 +1003,8 @@ impl GpuSensors {
                 0
             };
             let words = n * out_per_pose;
-            if let Err(e) = self.run_chunk(which, &poses[start..start + n], &params, words, |w| {
+            let chunk = &poses[start..start + n];
+            if let Err(e) = self.run_chunk(which, chunk, movers, start, &params, words, |w| {
                 sink(start, n, w)
             }) {
                 let msg = format!("{label}: {e}");
@@ -923,19 +1088,26 @@ impl GpuSensors {
         Ok(())
     }
 
-    /// One chunk: upload, dispatch, copy back, wait, hand the mapped words to `consume`.
+    /// One chunk (the batch's poses from `start`): upload, dispatch, copy back, wait, hand the
+    /// mapped words to `consume`.
+    #[allow(clippy::too_many_arguments)]
     fn run_chunk(
         &mut self,
         which: Which,
         poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
+        start: usize,
         params: &Params,
         words: usize,
         consume: impl FnOnce(&[f32]),
     ) -> Result<()> {
         self.staging.clear();
         let scene = &self.scene;
-        self.staging
-            .extend(poses.iter().map(|p| pose_gpu(scene, p)));
+        let shared = (0, self.shared_movers.len() as u32);
+        self.staging.extend(poses.iter().enumerate().map(|(i, p)| {
+            let range = movers.map_or(shared, |m| m.range(start + i));
+            pose_gpu(scene, p, range)
+        }));
         let k = match which {
             Which::Lidar => &self.lidar,
             Which::SonarFirst => &self.sonar_first,

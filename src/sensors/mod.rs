@@ -24,6 +24,7 @@ pub mod bulk;
 pub mod cpu;
 pub mod gpu;
 pub mod io;
+pub mod movers;
 pub mod noise;
 mod ray;
 mod sectors;
@@ -31,6 +32,7 @@ pub mod sonar_image;
 
 pub use cpu::{CpuLidar, CpuSonar};
 pub use gpu::GpuSensors;
+pub use movers::{Hull, PoseMovers};
 pub use noise::LidarNoise;
 pub use ray::{RayScene, SurfaceKind, cast_ray};
 pub use sectors::SectorMap;
