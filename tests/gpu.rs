@@ -1248,3 +1248,77 @@ fn per_pose_moving_boxes_match_cpu() {
         .to_string();
     assert!(e.contains("1 poses") && e.contains("48"), "{e}");
 }
+
+/// A batch of teams sensed on the GPU (`VecTeamEnv`, each vehicle meeting its own teammates'
+/// hulls) plays what the CPU-sensed batch plays: the same physics, rewards and ends, and
+/// observations within the range tolerance (relative to the sensor's maximum range).
+#[test]
+fn batch_of_teams_sensed_on_the_gpu_matches_the_cpu() {
+    use huauv::physics::VehicleParams;
+    use huauv::scene::Domain;
+    use huauv::sensors::bulk::BackendChoice;
+    use huauv::task::Action;
+    use huauv::team::VecTeamEnv;
+    if !have_adapter("batch_of_teams_sensed_on_the_gpu_matches_the_cpu") {
+        return;
+    }
+    let mut scene = Scene::builtin("env2").unwrap();
+    scene.task.vehicles = 3;
+    scene.task.horizon_steps = 150;
+    for domain in [Domain::Air, Domain::Water] {
+        let make = |b| VecTeamEnv::new(scene.clone(), domain, VehicleParams::builtin(), 6, b);
+        let mut cpu = make(BackendChoice::Cpu).unwrap();
+        let mut gpu = make(BackendChoice::Gpu).unwrap();
+        assert!(gpu.backend_description().starts_with("gpu"));
+        let seeds: Vec<u64> = (0..6).map(|t| 500 + t).collect();
+        assert_eq!(cpu.reset(&seeds).unwrap(), gpu.reset(&seeds).unwrap());
+        let (mut compared, mut worst) = (0usize, 0.0f32);
+        for step in 0..120 {
+            let actions: Vec<Vec<Action>> = (0..6)
+                .map(|t| {
+                    (0..3)
+                        .map(|k| Action {
+                            v_m_s: 0.3,
+                            w_rad_s: 0.4 * ((step + 7 * t + 3 * k) as f32 * 0.07).sin(),
+                            climb_m_s: 0.0,
+                        })
+                        .collect()
+                })
+                .collect();
+            let (a, b) = (cpu.step(&actions).unwrap(), gpu.step(&actions).unwrap());
+            for (t, (a, b)) in a.iter().zip(&b).enumerate() {
+                let (Ok(a), Ok(b)) = (a, b) else {
+                    assert_eq!(a.is_ok(), b.is_ok(), "team {t} step {step}");
+                    continue;
+                };
+                assert_eq!(a.done, b.done);
+                for (ra, rb) in a.results.iter().zip(&b.results) {
+                    let (Some(ra), Some(rb)) = (ra, rb) else {
+                        assert_eq!(ra.is_some(), rb.is_some());
+                        continue;
+                    };
+                    assert_eq!(
+                        ra.reward.to_bits(),
+                        rb.reward.to_bits(),
+                        "{domain} step {step}"
+                    );
+                    assert_eq!((ra.terminated, ra.truncated), (rb.terminated, rb.truncated));
+                    for (x, y) in ra.observation.values.iter().zip(&rb.observation.values) {
+                        worst = worst.max((x - y).abs());
+                    }
+                    compared += 1;
+                }
+            }
+        }
+        assert!(
+            compared > 1000,
+            "{domain}: {compared} observations compared"
+        );
+        // Ranges agree within RANGE_TOL_M; observations scale them by 1 / max range (<= 1).
+        assert!(
+            worst <= RANGE_TOL_M,
+            "{domain}: worst observation difference {worst}"
+        );
+        eprintln!("{domain}: {compared} team observations, worst |GPU - CPU| = {worst:e}");
+    }
+}

@@ -335,3 +335,108 @@ fn ppo_trains_a_team_with_shared_parameters() {
         .expect("10 envs are not teams of 3");
     assert!(err.to_string().contains("vehicles"), "{err}");
 }
+
+/// A batch of teams sensed in one call (`VecTeamEnv`, the GPU-sensed batch env's team form),
+/// on the CPU back end: every team plays what a stand-alone `TeamEnv` of its seed plays, bit
+/// for bit, in both media, with collisions, ended vehicles and team resets; each vehicle meets
+/// its own teammates' hulls in the batch (with none, or another team's, the ranges differ and
+/// this fails: checked).
+#[test]
+fn a_batch_of_teams_sensed_in_one_call_plays_like_separate_teams() {
+    use huauv::sensors::bulk::BackendChoice;
+    use huauv::team::VecTeamEnv;
+    for (m, teams, domain) in [
+        (3, 4, Domain::Air),
+        (3, 4, Domain::Water),
+        (2, 5, Domain::Air),
+    ] {
+        let m_us = m as usize;
+        let scene = scene(m);
+        let vehicle = VehicleParams::builtin();
+        let mut batch = VecTeamEnv::new(
+            scene.clone(),
+            domain,
+            vehicle.clone(),
+            teams,
+            BackendChoice::Cpu,
+        )
+        .unwrap();
+        assert_eq!(batch.len(), teams);
+        let mut alone: Vec<TeamEnv> = (0..teams)
+            .map(|_| TeamEnv::new(scene.clone(), domain, vehicle.clone()).unwrap())
+            .collect();
+        let mut seeds: Vec<u64> = (0..teams as u64).map(|t| 40 + t).collect();
+        let obs = batch.reset(&seeds).unwrap();
+        for (t, team) in alone.iter_mut().enumerate() {
+            assert_eq!(team.reset(seeds[t]), obs[t]);
+        }
+        let (mut collisions, mut ended_vehicles, mut team_ends) = (0, 0, 0);
+        for step in 0..300 {
+            let actions: Vec<Vec<Action>> = (0..teams)
+                .map(|t| {
+                    let unit = unit_actions(step + t, m_us);
+                    (0..m_us)
+                        .map(|k| {
+                            Action::from_unit_for(&unit[2 * k..2 * k + 2], &scene.task).unwrap()
+                        })
+                        .collect()
+                })
+                .collect();
+            let batched = batch.step(&actions).unwrap();
+            let mut to_reset = Vec::new();
+            for (t, team) in alone.iter_mut().enumerate() {
+                let single = team.step(&actions[t]).unwrap();
+                let b = batched[t].as_ref().expect("a running team steps");
+                assert_eq!(single.done, b.done, "m {m} {domain} team {t} step {step}");
+                for (k, (a, b)) in single.results.iter().zip(&b.results).enumerate() {
+                    assert_eq!(a, b, "m {m} {domain} team {t} vehicle {k} step {step}");
+                    if let Some(r) = a {
+                        collisions += r.info.collided as usize;
+                        ended_vehicles += (r.terminated || r.truncated) as usize;
+                    }
+                }
+                if single.done {
+                    team_ends += 1;
+                    to_reset.push(t);
+                }
+            }
+            if !to_reset.is_empty() {
+                // A team whose episode is over refuses to step until it resets; reset them
+                // all (the others start again too, with seeds of their own).
+                let stale = batch.step(&actions).unwrap();
+                for &t in &to_reset {
+                    assert!(stale[t].is_err(), "an ended team's step is refused");
+                }
+                for (t, team) in alone.iter_mut().enumerate() {
+                    if !to_reset.contains(&t) {
+                        // Keep the stand-alone teams in step with the batch's extra step.
+                        team.step(&actions[t]).unwrap();
+                    }
+                }
+                seeds.iter_mut().for_each(|s| *s += 100);
+                let obs = batch.reset(&seeds).unwrap();
+                for (t, team) in alone.iter_mut().enumerate() {
+                    assert_eq!(team.reset(seeds[t]), obs[t], "reset after step {step}");
+                }
+            }
+        }
+        assert!(team_ends >= 2, "teams ended episodes ({team_ends})");
+        assert!(collisions >= 3, "vehicles collided ({collisions})");
+        assert!(
+            ended_vehicles > team_ends,
+            "vehicles ended before their teams"
+        );
+    }
+    let err = VecTeamEnv::new(
+        scene(2),
+        Domain::Air,
+        VehicleParams::builtin(),
+        2,
+        BackendChoice::Cpu,
+    )
+    .unwrap()
+    .step(&[vec![]])
+    .err()
+    .expect("actions for one team of two");
+    assert!(err.to_string().contains("1 teams"), "{err}");
+}
