@@ -262,6 +262,11 @@ pub struct TaskConfig {
     pub clearance_reward_per_m: f32,
     /// The clearance (m, from the sensor) inside which `clearance_reward_per_m` applies.
     pub clearance_margin_m: f32,
+    /// Training only, the 2-D task: a vehicle whose footprint circle comes within this many
+    /// metres of a wall or obstacle (the scene's geometry, [`Scene::clearance_m`]) ends its
+    /// episode as a collision does, with `collision_reward` (`info.near_miss`; not counted as
+    /// a collision): the collision margin inflated, so that a learner keeps one (0 = off).
+    pub near_miss_m: f32,
     /// Number of range sectors in the observation, spread evenly over 360 deg.
     pub range_sectors: usize,
     /// Common range (m) at which every sensor's readings are clipped and by which they are
@@ -309,6 +314,7 @@ impl Default for TaskConfig {
             approach_discount: 0.99,
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
+            near_miss_m: 0.0,
             range_sectors: 24,
             common_max_range_m: 10.0,
             target_position_noise_m: 0.0,
@@ -913,6 +919,14 @@ impl Scene {
         }
         check.finite("task.clearance_reward_per_m", k.clearance_reward_per_m)?;
         check.non_negative("task.clearance_margin_m", k.clearance_margin_m)?;
+        check.non_negative("task.near_miss_m", k.near_miss_m)?;
+        if k.near_miss_m > 0.0 && k.vertical {
+            return Err(Error::invalid(
+                origin,
+                "task.near_miss_m",
+                "applies to the 2-D task only (the 3-D task has task.vertical = true)",
+            ));
+        }
         if k.range_sectors == 0 || k.range_sectors > 360 {
             return Err(Error::invalid(
                 origin,

@@ -48,7 +48,10 @@
 //!   `Phi = -approach_reward_per_m * distance to the pursued target`, in 3-D in the 3-D task,
 //!   `gamma = task.approach_discount`, `Phi = 0` after a termination), and
 //!   `clearance_reward_per_m` times the metres by which the sensor's nearest reading is inside
-//!   `clearance_margin_m`.
+//!   `clearance_margin_m`;
+//! - training only, off by default: `near_miss_m` ends the episode with `collision_reward`
+//!   when the footprint circle comes within that many metres of a wall or obstacle
+//!   (`info.near_miss`).
 //!
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
 //! terminates it with the reason in `info.error`.
@@ -302,6 +305,9 @@ pub struct StepInfo {
     /// Simulated time (s).
     pub time_s: f64,
     pub collided: bool,
+    /// The episode ended on `task.near_miss_m` (training only): a collision's reward and end,
+    /// without the contact.
+    pub near_miss: bool,
     /// What the vehicle touched when it collided (a wall, the floor, `obstacles[i]`).
     pub contact: Option<crate::physics::Contact>,
     /// Why the episode ended abnormally (a physics blow-up), if it did.
@@ -1033,10 +1039,17 @@ impl MonitoringEnv {
                 reward += task.reward_per_sigma * visit.sigma_before;
             }
         }
-        if report.collided {
+        // Training only: the footprint within `near_miss_m` of the geometry ends it as a
+        // collision would (the margin inflated).
+        let near_miss = task.near_miss_m > 0.0 && !report.collided && !report.non_finite && {
+            let p = episode.world.body_state().position;
+            self.scene.clearance_m([p.x, p.y]) - self.vehicle.footprint_radius_m()
+                < task.near_miss_m
+        };
+        if report.collided || near_miss {
             reward += task.collision_reward;
         }
-        let terminated = report.collided || report.non_finite;
+        let terminated = report.collided || report.non_finite || near_miss;
         if task.approach_reward_per_m != 0.0 && !report.non_finite {
             // The terminal state's potential is 0: the learner does not bootstrap past it.
             let next = if terminated {
@@ -1094,6 +1107,7 @@ impl MonitoringEnv {
                 step,
                 time_s,
                 collided: report.collided,
+                near_miss,
                 contact: report.contact,
                 error,
                 visits: self.visits.clone(),

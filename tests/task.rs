@@ -554,3 +554,61 @@ fn clearance_shaping_charges_the_metres_inside_the_margin_on_the_new_scan() {
     bad.task.clearance_margin_m = -1.0;
     assert!(bad.validate("test").is_err());
 }
+
+/// `task.near_miss_m` (training only): the same straight run ends earlier, as a collision does
+/// (its reward, terminated) but without a contact, once the footprint is within the margin of
+/// the wall, and not before; off (0), the run is the one without it, bit for bit. Negative
+/// margins and the 3-D task are refused by name.
+#[test]
+fn a_near_miss_margin_ends_the_episode_before_the_contact() {
+    for domain in Domain::ALL {
+        let mut plain = env("env1", domain);
+        let hit = drive_straight(&mut plain, 3);
+        let steps_to_hit = hit.info.step;
+        let mut scene = Scene::builtin("env1").unwrap();
+        scene.task.near_miss_m = 0.3;
+        scene.validate("near-miss test").unwrap();
+        let mut e = MonitoringEnv::new(scene.clone(), domain, VehicleParams::builtin());
+        let r = drive_straight(&mut e, 3);
+        assert!(
+            r.terminated && r.info.near_miss && !r.info.collided,
+            "{domain}: {r:?}"
+        );
+        assert!(
+            r.info.step < steps_to_hit,
+            "{domain}: it ends before the contact"
+        );
+        assert!(r.reward <= scene.task.collision_reward + 1.0);
+        let footprint = e.vehicle().footprint_radius_m();
+        let p = e.world().unwrap().body_state().position;
+        let margin = e.scene().clearance_m([p.x, p.y]) - footprint;
+        assert!(margin < 0.3 && margin > 0.0, "{domain}: margin {margin} m");
+        assert_eq!(e.stats().unwrap().collisions, 0);
+        // One step earlier the footprint was still outside the margin: replay to there.
+        e.reset(3);
+        for _ in 1..r.info.step {
+            let s = e
+                .step(Action {
+                    v_m_s: 0.5,
+                    w_rad_s: 0.0,
+                    climb_m_s: 0.0,
+                })
+                .unwrap();
+            assert!(!s.terminated && !s.info.near_miss);
+        }
+        let p = e.world().unwrap().body_state().position;
+        assert!(e.scene().clearance_m([p.x, p.y]) - footprint >= 0.3);
+        // Off: the plain run, bit for bit.
+        scene.task.near_miss_m = 0.0;
+        let mut off = MonitoringEnv::new(scene.clone(), domain, VehicleParams::builtin());
+        assert_eq!(drive_straight(&mut off, 3), hit);
+    }
+    let mut bad = Scene::builtin("env1").unwrap();
+    bad.task.near_miss_m = -0.1;
+    let e = bad.validate("bad.toml").unwrap_err().to_string();
+    assert!(e.contains("task.near_miss_m"), "{e}");
+    let mut vertical = Scene::builtin("crossing3d").unwrap();
+    vertical.task.near_miss_m = 0.1;
+    let e = vertical.validate("c.toml").unwrap_err().to_string();
+    assert!(e.contains("task.near_miss_m") && e.contains("2-D"), "{e}");
+}

@@ -22,6 +22,8 @@ pub(crate) struct EnvSettings {
     pub collision_reward: Option<f32>,
     pub clearance_reward_per_m: Option<f32>,
     pub clearance_margin_m: Option<f32>,
+    /// `task.near_miss_m` (training only; None: the scene's).
+    pub near_miss_m: Option<f32>,
     /// The learner's discount, for which the approach shaping is potential-based.
     pub gamma: f32,
     /// The approach shaping's own discount (None: `gamma`).
@@ -151,6 +153,16 @@ impl Envs {
             }
             if let Some(margin) = config.clearance_margin_m {
                 scene.task.clearance_margin_m = margin;
+            }
+            if let Some(margin) = config.near_miss_m {
+                if margin > 0.0 && scene.task.vertical {
+                    return Err(Error::invalid(
+                        &scene.name,
+                        "near_miss_m",
+                        format!("{learner}: the near-miss margin applies to the 2-D task only"),
+                    ));
+                }
+                scene.task.near_miss_m = margin;
             }
             if let Some(vehicles) = config.vehicles {
                 scene.task.vehicles = vehicles;

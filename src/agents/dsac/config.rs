@@ -145,6 +145,11 @@ pub struct DsacConfig {
     /// runs that do not use them read as they did before the settings.)
     #[serde(skip_serializing_if = "Option::is_none")]
     pub collision_reward: Option<f32>,
+    /// Training only: `task.near_miss_m`, the collision margin inflated (m), in place of the
+    /// scene's (0, off; the scene's when absent, and not written then): an episode whose
+    /// footprint comes this close to a wall or obstacle ends as a collision does.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub near_miss_m: Option<f32>,
     /// The actor's risk measure: it maximises the CVaR at this level of each critic's return
     /// distribution, the mean of its lowest `risk_cvar` share of quantiles (DSAC's
     /// risk-sensitive form, Ma et al. 2020; Dabney et al. 2018), instead of the mean. 1, the
@@ -283,6 +288,7 @@ impl Default for DsacConfig {
             clearance_reward_per_m: None,
             clearance_margin_m: None,
             collision_reward: None,
+            near_miss_m: None,
             risk_cvar: 1.0,
             checkpoint_every: 5_000,
             seed: 0,
@@ -357,6 +363,9 @@ impl DsacConfig {
         }
         if let Some(m) = self.clearance_margin_m {
             unit("clearance_margin_m", m, 0.0, 1e3)?;
+        }
+        if let Some(m) = self.near_miss_m {
+            unit("near_miss_m", m, 0.0, 1e3)?;
         }
         if let Some(r) = self.collision_reward {
             unit("collision_reward", r, -1e6, 1e6)?;

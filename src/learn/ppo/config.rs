@@ -73,6 +73,9 @@ pub struct PpoConfig {
     pub clearance_reward_per_m: f32,
     /// The clearance (m, from the sensor) inside which `clearance_reward_per_m` applies.
     pub clearance_margin_m: f32,
+    /// Training-only: `task.near_miss_m`, the collision margin inflated (m; 0 = off): an
+    /// episode whose footprint comes this close to the geometry ends as a collision does.
+    pub near_miss_m: f32,
     /// Share of the envs (in each scene) whose observation shows only the range sectors the
     /// water domain's sonar fills, the rest reading 1.0 as under water: the sonar's narrower
     /// view seen in air, so a policy trained in air can run on sonar zero-shot.
@@ -137,6 +140,7 @@ impl Default for PpoConfig {
             collision_reward: None,
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
+            near_miss_m: 0.0,
             narrow_view_fraction: 0.5,
             target_velocity: false,
             sector_scale: crate::agents::dsac::SectorScale::Linear,
@@ -176,6 +180,7 @@ impl PpoConfig {
             collision_reward: self.collision_reward,
             clearance_reward_per_m: Some(self.clearance_reward_per_m),
             clearance_margin_m: Some(self.clearance_margin_m),
+            near_miss_m: Some(self.near_miss_m),
             gamma: self.gamma,
             approach_discount: self.approach_discount,
             threads: self.threads,
@@ -275,6 +280,12 @@ impl PpoConfig {
             return bad(
                 "clearance_margin_m",
                 format!("{} is not a finite number >= 0", self.clearance_margin_m),
+            );
+        }
+        if !(self.near_miss_m.is_finite() && self.near_miss_m >= 0.0) {
+            return bad(
+                "near_miss_m",
+                format!("{} is not a finite number >= 0", self.near_miss_m),
             );
         }
         if !(0.0..=1.0).contains(&self.narrow_view_fraction) {

@@ -213,6 +213,10 @@ impl Trainer {
             if let Some(reward) = config.collision_reward {
                 scene.task.collision_reward = reward;
             }
+            if let Some(margin) = config.near_miss_m {
+                scene.task.near_miss_m = margin;
+                scene.validate(&scene.name.clone())?;
+            }
             // The shaping is potential-based for this learner's discount only.
             scene.task.approach_discount = config.gamma;
         }
