@@ -114,7 +114,9 @@ pub struct Appender {
 }
 
 impl Appender {
-    /// Opens `path` to append to it, first writing `header` if the file is new or empty.
+    /// Opens `path` to append to it, first writing `header` if the file is new or empty; a file
+    /// whose header is another (a log of an older version's columns) is refused by name rather
+    /// than grown with rows of other widths.
     pub fn open(path: impl Into<PathBuf>, header: &[impl AsRef<str>]) -> Result<Appender> {
         let path = path.into();
         let io_err = |action, source| Error::Io {
@@ -132,6 +134,28 @@ impl Appender {
             .map_err(|e| io_err("open for appending", e))?
             .len()
             == 0;
+        if !empty {
+            let mut reader = csv::ReaderBuilder::new()
+                .has_headers(false)
+                .from_path(&path)
+                .map_err(|e| io_err("read file", std::io::Error::other(e)))?;
+            let first = reader
+                .records()
+                .next()
+                .transpose()
+                .map_err(|e| io_err("read file", std::io::Error::other(e)))?;
+            let found: Vec<String> = first.iter().flatten().map(str::to_string).collect();
+            let wanted: Vec<&str> = header.iter().map(AsRef::as_ref).collect();
+            if found != wanted {
+                return Err(Error::State(format!(
+                    "{}: its columns ({}) are not this version's ({}); continue the run with \
+                     the version that started it, or start a new folder",
+                    path.display(),
+                    found.join(","),
+                    wanted.join(",")
+                )));
+            }
+        }
         let mut writer = builder().from_writer(file);
         if empty {
             writer
@@ -488,6 +512,14 @@ mod tests {
         drop(a);
         let mut a = Appender::open(&log, &["n", "x"]).unwrap();
         a.append(&(1, Shortest(2f32))).unwrap();
+        assert_eq!(std::fs::read_to_string(&log).unwrap(), "n,x\n0,0.25\n1,2\n");
+        drop(a);
+        // Another version's columns: refused by name, the file left as it was.
+        let e = Appender::open(&log, &["n", "x", "y"])
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("log.csv") && e.contains("n,x,y"), "{e}");
         assert_eq!(std::fs::read_to_string(&log).unwrap(), "n,x\n0,0.25\n1,2\n");
         std::fs::remove_dir_all(&dir).unwrap();
     }

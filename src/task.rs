@@ -66,7 +66,7 @@ use crate::rng::{self, SimRng};
 use crate::scene::{Domain, Scene};
 use crate::sensors::bulk::{BackendChoice, BulkSensors, SensorConfig};
 use crate::sensors::cpu::{CpuLidar, CpuSonar};
-use crate::sensors::{LidarSpec, RayScene, SectorMap, SensorPose, SonarSpec};
+use crate::sensors::{LidarSpec, PoseMovers, RayScene, SectorMap, SensorPose, SonarSpec};
 use crate::targets::{TargetSet, Visit};
 
 /// In the 3-D task, the held height keeps the hull this far (m) from the floor and from the
@@ -1399,6 +1399,32 @@ pub fn sonar_sectors(scene: &Scene, vehicle: &VehicleParams) -> Vec<bool> {
     seen
 }
 
+/// The ranges of `poses` in `medium`, pose-major into `ranges_m` (resized): LiDAR scans in air,
+/// sonar first returns under water, each pose meeting its own moving boxes (`movers`) or the
+/// sensors' shared ones (None). Returns the beams per pose. The environments' LiDAR is exact
+/// (no noise), so the noise key's pose ids play no part.
+pub(crate) fn sense_batch(
+    sensors: &mut BulkSensors,
+    medium: Domain,
+    poses: &[SensorPose],
+    movers: Option<&PoseMovers>,
+    ranges_m: &mut Vec<f32>,
+) -> Result<usize> {
+    let config = sensors.config();
+    let beams = match medium {
+        Domain::Air => config.lidar.beams,
+        Domain::Water => config.sonar.beams,
+    };
+    ranges_m.resize(poses.len() * beams, 0.0);
+    match (medium, movers) {
+        (Domain::Air, None) => sensors.lidar_scans(poses, 0, ranges_m)?,
+        (Domain::Air, Some(m)) => sensors.lidar_scans_with_movers(poses, m, 0, ranges_m)?,
+        (Domain::Water, None) => sensors.sonar_first_returns(poses, ranges_m)?,
+        (Domain::Water, Some(m)) => sensors.sonar_first_returns_with_movers(poses, m, ranges_m)?,
+    }
+    Ok(beams)
+}
+
 /// Several environments of one scene and domain stepped together, their sensing done in one
 /// batch through [`BulkSensors`] (on the CPU's cores or a GPU): physics for every env, then one
 /// sensor call for all their poses, then every observation.
@@ -1510,23 +1536,13 @@ impl VecMonitoringEnv {
             if sensed.is_empty() {
                 continue;
             }
-            let config = self.sensors.config();
-            let beams = match medium {
-                Domain::Air => config.lidar.beams,
-                Domain::Water => config.sonar.beams,
-            };
-            self.ranges_m.resize(self.poses.len() * beams, 0.0);
-            match medium {
-                Domain::Air => {
-                    // The environments' LiDAR is exact (no noise), so the noise key's pose id
-                    // plays no part.
-                    self.sensors
-                        .lidar_scans(&self.poses, 0, &mut self.ranges_m)?
-                }
-                Domain::Water => self
-                    .sensors
-                    .sonar_first_returns(&self.poses, &mut self.ranges_m)?,
-            }
+            let beams = sense_batch(
+                &mut self.sensors,
+                medium,
+                &self.poses,
+                None,
+                &mut self.ranges_m,
+            )?;
             for (k, i) in sensed.iter().enumerate() {
                 self.envs[*i].set_ranges(&self.ranges_m[k * beams..(k + 1) * beams])?;
             }

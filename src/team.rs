@@ -607,26 +607,13 @@ impl VecTeamEnv {
             if sensed.is_empty() {
                 continue;
             }
-            let config = self.sensors.config();
-            let beams = match medium {
-                Domain::Air => config.lidar.beams,
-                Domain::Water => config.sonar.beams,
-            };
-            self.ranges_m.resize(self.poses.len() * beams, 0.0);
-            match medium {
-                // The environments' LiDAR is exact (no noise): the pose ids play no part.
-                Domain::Air => self.sensors.lidar_scans_with_movers(
-                    &self.poses,
-                    &self.movers,
-                    0,
-                    &mut self.ranges_m,
-                )?,
-                Domain::Water => self.sensors.sonar_first_returns_with_movers(
-                    &self.poses,
-                    &self.movers,
-                    &mut self.ranges_m,
-                )?,
-            }
+            let beams = crate::task::sense_batch(
+                &mut self.sensors,
+                medium,
+                &self.poses,
+                Some(&self.movers),
+                &mut self.ranges_m,
+            )?;
             for (i, (t, k)) in sensed.iter().enumerate() {
                 self.teams[*t].members[*k]
                     .set_ranges(&self.ranges_m[i * beams..(i + 1) * beams])?;

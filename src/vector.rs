@@ -168,6 +168,8 @@ pub struct InfoRows<'a> {
     /// The target with the highest sigma.
     pub pursued: &'a mut [u32],
     pub collided: &'a mut [bool],
+    /// The episode ended on the training-only near-miss margin (`task.near_miss_m`).
+    pub near_miss: &'a mut [bool],
     /// What was touched ([`contact_code`]).
     pub contact: &'a mut [i32],
     /// A physics blow-up ended the episode (the message is in the env's last step).
@@ -225,6 +227,7 @@ pub struct InfoBuffers {
     pub visited: Vec<bool>,
     pub pursued: Vec<u32>,
     pub collided: Vec<bool>,
+    pub near_miss: Vec<bool>,
     pub contact: Vec<i32>,
     pub error: Vec<bool>,
     pub action_clamped: Vec<bool>,
@@ -240,6 +243,7 @@ impl InfoBuffers {
             visited: vec![false; n * targets],
             pursued: vec![0; n],
             collided: vec![false; n],
+            near_miss: vec![false; n],
             contact: vec![-1; n],
             error: vec![false; n],
             action_clamped: vec![false; n],
@@ -254,6 +258,7 @@ impl InfoBuffers {
             visited: &mut self.visited,
             pursued: &mut self.pursued,
             collided: &mut self.collided,
+            near_miss: &mut self.near_miss,
             contact: &mut self.contact,
             error: &mut self.error,
             action_clamped: &mut self.action_clamped,
@@ -311,6 +316,7 @@ impl<'a> InfoRows<'a> {
         let (da, db) = split(self.visited, mid, t);
         let (pa, pb) = split(self.pursued, mid, 1);
         let (ca, cb) = split(self.collided, mid, 1);
+        let (na, nb) = split(self.near_miss, mid, 1);
         let (ka, kb) = split(self.contact, mid, 1);
         let (ea, eb) = split(self.error, mid, 1);
         let (aa, ab) = split(self.action_clamped, mid, 1);
@@ -323,6 +329,7 @@ impl<'a> InfoRows<'a> {
                 visited: da,
                 pursued: pa,
                 collided: ca,
+                near_miss: na,
                 contact: ka,
                 error: ea,
                 action_clamped: aa,
@@ -335,6 +342,7 @@ impl<'a> InfoRows<'a> {
                 visited: db,
                 pursued: pb,
                 collided: cb,
+                near_miss: nb,
                 contact: kb,
                 error: eb,
                 action_clamped: ab,
@@ -358,6 +366,7 @@ impl<'a> InfoRows<'a> {
         }
         self.pursued[i] = env.targets().map_or(0, |ts| ts.pursued() as u32);
         self.collided[i] = step.is_some_and(|s| s.info.collided);
+        self.near_miss[i] = step.is_some_and(|s| s.info.near_miss);
         self.contact[i] = contact_code(step.and_then(|s| s.info.contact));
         self.error[i] = step.is_some_and(|s| s.info.error.is_some());
         self.action_clamped[i] = step.is_some_and(|s| s.info.action_clamped);

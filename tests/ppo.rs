@@ -648,7 +648,7 @@ fn the_collision_limit_raises_its_multiplier_while_episodes_collide() {
         log.lines()
             .next()
             .unwrap()
-            .ends_with(",cost_value_loss,collision_multiplier")
+            .ends_with(",cost_value_loss,collision_multiplier,near_misses")
     );
     assert!(first.join("checkpoint/cost_critic.bpk").exists());
     // A run without the limit has no cost critic and a multiplier of 0.
@@ -668,4 +668,41 @@ fn the_collision_limit_raises_its_multiplier_while_episodes_collide() {
     assert_eq!(plain.iterations[0].collision_multiplier, 0.0);
     assert_eq!(plain.iterations[0].update.cost_value_loss, 0.0);
     let _ = std::fs::remove_dir_all(first);
+}
+
+/// `near_miss_m` in PPO's config reaches the envs: straight at the walls, the untrained policy's
+/// episodes end on the margin before any contact, counted as near misses (not collisions) in
+/// the records and in `iterations.csv`'s last column.
+#[test]
+fn near_misses_end_training_episodes_and_are_counted() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 64,
+        episode_steps: 200,
+        near_miss_m: 1.0,
+        ..small(15)
+    };
+    let dir = scratch("near_miss");
+    let run = train(
+        &options(config.clone(), 4 * 8 * 64, Some(dir.clone())),
+        &mut |_| {},
+    )
+    .unwrap();
+    let near: u64 = run.iterations.iter().map(|r| r.near_misses).sum();
+    let collisions: u64 = run.iterations.iter().map(|r| r.collisions).sum();
+    assert!(near > 0, "a 1 m margin ends episodes");
+    assert_eq!(collisions, 0, "each ends on the margin before it touches");
+    let log = std::fs::read_to_string(dir.join("iterations.csv")).unwrap();
+    let last: u64 = log
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse::<u64>().unwrap())
+        .sum();
+    assert_eq!(last, near);
+    let bad = PpoConfig {
+        near_miss_m: -1.0,
+        ..config
+    };
+    let e = bad.validate("p.toml").unwrap_err().to_string();
+    assert!(e.contains("near_miss_m"), "{e}");
 }

@@ -88,6 +88,7 @@ pub fn info_dict<'py>(
     d.set_item("step", env.stats().map_or(0, |s| s.steps))?;
     d.set_item("time_s", env.stats().map_or(0.0, |s| s.time_s))?;
     d.set_item("collided", step.is_some_and(|s| s.info.collided))?;
+    d.set_item("near_miss", step.is_some_and(|s| s.info.near_miss))?;
     d.set_item(
         "collision",
         step.and_then(|s| s.info.contact).map(|c| c.to_string()),

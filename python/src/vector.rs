@@ -25,6 +25,7 @@ struct InfoArrays {
     visited: Py<PyArray2<bool>>,
     pursued: Py<PyArray1<u32>>,
     collided: Py<PyArray1<bool>>,
+    near_miss: Py<PyArray1<bool>>,
     contact: Py<PyArray1<i32>>,
     error: Py<PyArray1<bool>>,
     action_clamped: Py<PyArray1<bool>>,
@@ -47,6 +48,7 @@ impl InfoArrays {
             visited: zeros2(py, n, t),
             pursued: zeros1(py, n),
             collided: zeros1(py, n),
+            near_miss: zeros1(py, n),
             contact: zeros1(py, n),
             error: zeros1(py, n),
             action_clamped: zeros1(py, n),
@@ -62,6 +64,7 @@ impl InfoArrays {
         d.set_item("visited", self.visited.bind(py))?;
         d.set_item("pursued", self.pursued.bind(py))?;
         d.set_item("collided", self.collided.bind(py))?;
+        d.set_item("near_miss", self.near_miss.bind(py))?;
         d.set_item("contact", self.contact.bind(py))?;
         d.set_item("error", self.error.bind(py))?;
         d.set_item("action_clamped", self.action_clamped.bind(py))?;
@@ -93,6 +96,7 @@ struct InfoBorrow<'py> {
     visited: Borrowed<'py, bool, numpy::Ix2>,
     pursued: Borrowed<'py, u32, numpy::Ix1>,
     collided: Borrowed<'py, bool, numpy::Ix1>,
+    near_miss: Borrowed<'py, bool, numpy::Ix1>,
     contact: Borrowed<'py, i32, numpy::Ix1>,
     error: Borrowed<'py, bool, numpy::Ix1>,
     action_clamped: Borrowed<'py, bool, numpy::Ix1>,
@@ -108,6 +112,7 @@ impl<'py> InfoBorrow<'py> {
             visited: Borrowed::of(py, &a.visited)?,
             pursued: Borrowed::of(py, &a.pursued)?,
             collided: Borrowed::of(py, &a.collided)?,
+            near_miss: Borrowed::of(py, &a.near_miss)?,
             contact: Borrowed::of(py, &a.contact)?,
             error: Borrowed::of(py, &a.error)?,
             action_clamped: Borrowed::of(py, &a.action_clamped)?,
@@ -122,6 +127,7 @@ impl<'py> InfoBorrow<'py> {
             visited: self.visited.slice()?,
             pursued: self.pursued.slice()?,
             collided: self.collided.slice()?,
+            near_miss: self.near_miss.slice()?,
             contact: self.contact.slice()?,
             error: self.error.slice()?,
             action_clamped: self.action_clamped.slice()?,

@@ -138,8 +138,28 @@ def test_info_carries_sigma_visits_collision_and_clamping():
         _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
         if terminated:
             break
-    assert terminated and info["collided"] is True
+    assert terminated and info["collided"] is True and info["near_miss"] is False
     assert info["collision"].startswith("wall") and reward < 0
+
+
+def test_a_near_miss_margin_ends_the_run_before_the_wall():
+    # Training only: within 0.3 m of the wall the episode ends as a collision does, sooner.
+    def run(**settings):
+        env = huauv.MonitoringEnv("env1", "air", **settings)
+        env.reset(seed=1)
+        for step in range(2000):
+            _, reward, terminated, _, info = env.step(np.array([1.0, 0.0], np.float32))
+            if terminated:
+                return step, reward, info
+        raise AssertionError("the run never ended")
+
+    hit_step, _, hit = run()
+    step, reward, info = run(near_miss_m=0.3)
+    assert step < hit_step and reward < -50
+    assert info["near_miss"] is True and info["collided"] is False and info["collision"] is None
+    assert not hit["near_miss"]
+    with pytest.raises(huauv.errors.InvalidError, match="near_miss_m"):
+        huauv.MonitoringEnv("env1", "air", near_miss_m=-1.0)
 
 
 def test_visits_are_reported_with_their_targets():

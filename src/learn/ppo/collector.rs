@@ -92,13 +92,15 @@ pub fn collector_envs(config: &PpoConfig, collectors: usize) -> Result<usize> {
 }
 
 /// An episode that ended in a rollout: the step it ended at, its env (the run's index), its
-/// (unscaled) return and whether it ended in a collision.
+/// (unscaled) return and whether it ended in a collision or on the training-only near-miss
+/// margin (`task.near_miss_m`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EpisodeEnd {
     pub step: u32,
     pub env: u32,
     pub episode_return: f64,
     pub collided: bool,
+    pub near_miss: bool,
 }
 
 /// One collector's rollout of its envs (rewards as the task gave them; the learner scales
@@ -328,6 +330,7 @@ impl PpoCollector {
                         env: (self.first_env + i) as u32,
                         episode_return: rows.episode_return[j],
                         collided: rows.final_info.collided[j],
+                        near_miss: rows.final_info.near_miss[j],
                     });
                 }
             }
@@ -361,7 +364,8 @@ impl PpoCollector {
 
 impl CollectedRollout {
     /// Little-endian: a magic, the counts, then each array whole (f32s; each step's flags as a
-    /// byte, bit 0 ended and bit 1 inactive; the episodes as step, env, return, collided).
+    /// byte, bit 0 ended and bit 1 inactive; the episodes as step, env, return, and a byte: bit 0
+    /// collided, bit 1 near miss).
     pub fn to_bytes(&self) -> Vec<u8> {
         let r = &self.rollout;
         let mut w = Writer(Vec::with_capacity(
@@ -406,7 +410,7 @@ impl CollectedRollout {
             w.0.extend_from_slice(&e.step.to_le_bytes());
             w.0.extend_from_slice(&e.env.to_le_bytes());
             w.f64(e.episode_return);
-            w.0.push(e.collided as u8);
+            w.0.push(e.collided as u8 | (e.near_miss as u8) << 1);
         }
         w.0
     }
@@ -455,12 +459,16 @@ impl CollectedRollout {
             let step = u32::from_le_bytes(r.array()?);
             let env = u32::from_le_bytes(r.array()?);
             let episode_return = r.f64()?;
-            let collided = r.take(1)?[0] != 0;
+            let end = r.take(1)?[0];
+            if end > 3 {
+                return Err(r.bad("an episode's end flags are not 0 to 3"));
+            }
             ends.push(EpisodeEnd {
                 step,
                 env,
                 episode_return,
-                collided,
+                collided: end & 1 != 0,
+                near_miss: end & 2 != 0,
             });
         }
         r.end()?;

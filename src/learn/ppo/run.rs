@@ -57,6 +57,8 @@ pub struct IterationRecord {
     pub episodes: u64,
     pub mean_return: f64,
     pub collisions: u64,
+    /// Of them, those that ended on the training-only near-miss margin (`near_miss_m`).
+    pub near_misses: u64,
     pub update: UpdateRecord,
     /// Wall time of the iteration's phases (s): stepping the envs, the network calls while
     /// acting, the update.
@@ -82,7 +84,7 @@ impl IterationRecord {
 /// The run's log, a row per rollout.
 pub const ITERATIONS_FILE: &str = "iterations.csv";
 
-const ITERATIONS_HEADER: [&str; 15] = [
+const ITERATIONS_HEADER: [&str; 16] = [
     "iteration",
     "env_steps",
     "episodes",
@@ -98,6 +100,7 @@ const ITERATIONS_HEADER: [&str; 15] = [
     "update_s",
     "cost_value_loss",
     "collision_multiplier",
+    "near_misses",
 ];
 
 #[derive(Serialize)]
@@ -117,6 +120,7 @@ struct IterationRow {
     update_s: Fixed<4>,
     cost_value_loss: Shortest<f32>,
     collision_multiplier: Shortest<f32>,
+    near_misses: u64,
 }
 
 /// What a run did.
@@ -526,6 +530,7 @@ impl PpoRun {
             record.episodes += 1;
             return_sum += e.episode_return;
             record.collisions += e.collided as u64;
+            record.near_misses += e.near_miss as u64;
         }
         batch.rollout.check_finite(iteration)?;
         if let Some(limit) = cfg.collision_limit {
@@ -582,6 +587,7 @@ impl PpoRun {
                 update_s: Fixed(record.update_s),
                 cost_value_loss: Shortest(u.cost_value_loss),
                 collision_multiplier: Shortest(record.collision_multiplier),
+                near_misses: record.near_misses,
             })?;
         }
         let every = |k: u64| k > 0 && self.progress.iterations % k == 0;
