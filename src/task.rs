@@ -1399,30 +1399,76 @@ pub fn sonar_sectors(scene: &Scene, vehicle: &VehicleParams) -> Vec<bool> {
     seen
 }
 
-/// The ranges of `poses` in `medium`, pose-major into `ranges_m` (resized): LiDAR scans in air,
-/// sonar first returns under water, each pose meeting its own moving boxes (`movers`) or the
-/// sensors' shared ones (None). Returns the beams per pose. The environments' LiDAR is exact
-/// (no noise), so the noise key's pose ids play no part.
-pub(crate) fn sense_batch(
-    sensors: &mut BulkSensors,
-    medium: Domain,
-    poses: &[SensorPose],
-    movers: Option<&PoseMovers>,
-    ranges_m: &mut Vec<f32>,
-) -> Result<usize> {
-    let config = sensors.config();
-    let beams = match medium {
-        Domain::Air => config.lidar.beams,
-        Domain::Water => config.sonar.beams,
-    };
-    ranges_m.resize(poses.len() * beams, 0.0);
-    match (medium, movers) {
-        (Domain::Air, None) => sensors.lidar_scans(poses, 0, ranges_m)?,
-        (Domain::Air, Some(m)) => sensors.lidar_scans_with_movers(poses, m, 0, ranges_m)?,
-        (Domain::Water, None) => sensors.sonar_first_returns(poses, ranges_m)?,
-        (Domain::Water, Some(m)) => sensors.sonar_first_returns_with_movers(poses, m, ranges_m)?,
+/// The sensors of a batch env and its reused buffers: every sensing pose of a step, in one
+/// sensor call per medium ([`BulkSensors`], on the CPU's cores or a GPU).
+pub(crate) struct BatchSensing {
+    sensors: BulkSensors,
+    poses: Vec<SensorPose>,
+    movers: PoseMovers,
+    ranges_m: Vec<f32>,
+}
+
+impl BatchSensing {
+    pub(crate) fn new(scene: &Scene, backend: BackendChoice) -> Result<BatchSensing> {
+        Ok(BatchSensing {
+            sensors: BulkSensors::new(scene, backend, SensorConfig::paper(0))?,
+            poses: Vec::new(),
+            movers: PoseMovers::new(),
+            ranges_m: Vec::new(),
+        })
     }
-    Ok(beams)
+
+    /// The sensor back end, in words.
+    pub(crate) fn description(&self) -> &str {
+        self.sensors.description()
+    }
+
+    /// Senses every `(key, pose, medium)` of `to_sense`, one call per medium (LiDAR scans in
+    /// air, sonar first returns under water), and hands each key its ranges (`deliver`). With
+    /// `movers_of`, pose `key` meets only the moving boxes `movers_of(key, ..)` pushes (one
+    /// [`PoseMovers::push_pose`]); without, the sensors' shared ones. The environments' LiDAR
+    /// is exact (no noise), so the noise key's pose ids play no part.
+    pub(crate) fn sense<K: Copy>(
+        &mut self,
+        to_sense: &[(K, SensorPose, Domain)],
+        movers_of: Option<&dyn Fn(K, &mut PoseMovers)>,
+        mut deliver: impl FnMut(K, &[f32]) -> Result<()>,
+    ) -> Result<()> {
+        for medium in [Domain::Air, Domain::Water] {
+            self.poses.clear();
+            self.movers.clear();
+            for &(key, pose, _) in to_sense.iter().filter(|s| s.2 == medium) {
+                self.poses.push(pose);
+                if let Some(f) = movers_of {
+                    f(key, &mut self.movers);
+                }
+            }
+            if self.poses.is_empty() {
+                continue;
+            }
+            let config = self.sensors.config();
+            let beams = match medium {
+                Domain::Air => config.lidar.beams,
+                Domain::Water => config.sonar.beams,
+            };
+            let (poses, out, sensors) = (&self.poses, &mut self.ranges_m, &mut self.sensors);
+            out.resize(poses.len() * beams, 0.0);
+            let movers = movers_of.map(|_| &self.movers);
+            match (medium, movers) {
+                (Domain::Air, None) => sensors.lidar_scans(poses, 0, out)?,
+                (Domain::Air, Some(m)) => sensors.lidar_scans_with_movers(poses, m, 0, out)?,
+                (Domain::Water, None) => sensors.sonar_first_returns(poses, out)?,
+                (Domain::Water, Some(m)) => {
+                    sensors.sonar_first_returns_with_movers(poses, m, out)?
+                }
+            }
+            let keys = to_sense.iter().filter(|s| s.2 == medium).map(|s| s.0);
+            for (k, key) in keys.enumerate() {
+                deliver(key, &self.ranges_m[k * beams..(k + 1) * beams])?;
+            }
+        }
+        Ok(())
+    }
 }
 
 /// Several environments of one scene and domain stepped together, their sensing done in one
@@ -1430,9 +1476,7 @@ pub(crate) fn sense_batch(
 /// sensor call for all their poses, then every observation.
 pub struct VecMonitoringEnv {
     envs: Vec<MonitoringEnv>,
-    sensors: BulkSensors,
-    poses: Vec<SensorPose>,
-    ranges_m: Vec<f32>,
+    sensing: BatchSensing,
 }
 
 impl VecMonitoringEnv {
@@ -1448,16 +1492,11 @@ impl VecMonitoringEnv {
                 "a vector environment needs at least one env".into(),
             ));
         }
-        let sensors = BulkSensors::new(&scene, backend, SensorConfig::paper(0))?;
+        let sensing = BatchSensing::new(&scene, backend)?;
         let envs = (0..n_envs)
             .map(|_| MonitoringEnv::new(scene.clone(), domain, vehicle.clone()))
             .collect();
-        Ok(VecMonitoringEnv {
-            envs,
-            sensors,
-            poses: Vec::with_capacity(n_envs),
-            ranges_m: Vec::new(),
-        })
+        Ok(VecMonitoringEnv { envs, sensing })
     }
 
     pub fn len(&self) -> usize {
@@ -1474,7 +1513,7 @@ impl VecMonitoringEnv {
 
     /// The sensor back end, in words.
     pub fn backend_description(&self) -> &str {
-        self.sensors.description()
+        self.sensing.description()
     }
 
     /// Resets env i with `seeds[i]`.
@@ -1526,27 +1565,9 @@ impl VecMonitoringEnv {
                 ));
             }
         }
-        for medium in [Domain::Air, Domain::Water] {
-            self.poses.clear();
-            let mut sensed = Vec::with_capacity(to_sense.len());
-            for (i, pose, _) in to_sense.iter().filter(|(_, _, m)| *m == medium) {
-                self.poses.push(*pose);
-                sensed.push(*i);
-            }
-            if sensed.is_empty() {
-                continue;
-            }
-            let beams = sense_batch(
-                &mut self.sensors,
-                medium,
-                &self.poses,
-                None,
-                &mut self.ranges_m,
-            )?;
-            for (k, i) in sensed.iter().enumerate() {
-                self.envs[*i].set_ranges(&self.ranges_m[k * beams..(k + 1) * beams])?;
-            }
-        }
+        let envs = &mut self.envs;
+        self.sensing
+            .sense(&to_sense, None, |i, ranges| envs[i].set_ranges(ranges))?;
         Ok(self
             .envs
             .iter_mut()

@@ -24,9 +24,9 @@ use crate::math::{EulerRot, Quat, Vec3};
 use crate::physics::{SetPoint, SharedTank, StartPose, StepReport, Tank, VehicleParams, World};
 use crate::rng;
 use crate::scene::{Domain, Scene};
-use crate::sensors::bulk::{BackendChoice, BulkSensors, SensorConfig};
-use crate::sensors::{Hull, PoseMovers, SensorPose};
-use crate::task::{Action, MonitoringEnv, Observation, PendingStep, StepResult};
+use crate::sensors::bulk::BackendChoice;
+use crate::sensors::{Hull, PoseMovers};
+use crate::task::{Action, BatchSensing, MonitoringEnv, Observation, PendingStep, StepResult};
 
 /// A team's step between the physics and the sensing ([`TeamEnv::after_physics`]).
 pub(crate) struct TeamPending {
@@ -495,10 +495,7 @@ impl TeamEnv {
 /// team plays what a stand-alone [`TeamEnv`] of its seed plays, bit for bit.
 pub struct VecTeamEnv {
     teams: Vec<TeamEnv>,
-    sensors: BulkSensors,
-    poses: Vec<SensorPose>,
-    movers: PoseMovers,
-    ranges_m: Vec<f32>,
+    sensing: BatchSensing,
 }
 
 impl VecTeamEnv {
@@ -515,17 +512,11 @@ impl VecTeamEnv {
                 "a vector environment of teams needs at least one team".into(),
             ));
         }
-        let sensors = BulkSensors::new(&scene, backend, SensorConfig::paper(0))?;
+        let sensing = BatchSensing::new(&scene, backend)?;
         let teams = (0..n_teams)
             .map(|_| TeamEnv::new(scene.clone(), domain, vehicle.clone()))
             .collect::<Result<Vec<_>>>()?;
-        Ok(VecTeamEnv {
-            teams,
-            sensors,
-            poses: Vec::new(),
-            movers: PoseMovers::new(),
-            ranges_m: Vec::new(),
-        })
+        Ok(VecTeamEnv { teams, sensing })
     }
 
     /// How many teams.
@@ -543,7 +534,7 @@ impl VecTeamEnv {
 
     /// The sensor back end, in words.
     pub fn backend_description(&self) -> &str {
-        self.sensors.description()
+        self.sensing.description()
     }
 
     /// Resets team t with `seeds[t]`: every team's members' observations.
@@ -588,37 +579,21 @@ impl VecTeamEnv {
                 let member = &self.teams[t].members[k];
                 if let Some(pose) = member.sensor_pose() {
                     let medium = member.scene().medium_at(member.domain(), pose.position.z);
-                    to_sense.push((t, k, pose, medium));
+                    to_sense.push(((t, k), pose, medium));
                 }
             }
         }
-        for medium in [Domain::Air, Domain::Water] {
-            self.poses.clear();
-            self.movers.clear();
-            let mut sensed = Vec::with_capacity(to_sense.len());
-            for &(t, k, pose, _) in to_sense.iter().filter(|s| s.3 == medium) {
-                self.poses.push(pose);
-                let Ok(p) = &pending[t] else {
-                    unreachable!("only stepped teams sense")
-                };
-                self.movers.push_pose(p.others_of(k));
-                sensed.push((t, k));
-            }
-            if sensed.is_empty() {
-                continue;
-            }
-            let beams = crate::task::sense_batch(
-                &mut self.sensors,
-                medium,
-                &self.poses,
-                Some(&self.movers),
-                &mut self.ranges_m,
-            )?;
-            for (i, (t, k)) in sensed.iter().enumerate() {
-                self.teams[*t].members[*k]
-                    .set_ranges(&self.ranges_m[i * beams..(i + 1) * beams])?;
-            }
-        }
+        let others = |(t, k): (usize, usize), movers: &mut PoseMovers| {
+            let Ok(p) = &pending[t] else {
+                unreachable!("only stepped teams sense")
+            };
+            movers.push_pose(p.others_of(k));
+        };
+        let teams = &mut self.teams;
+        self.sensing
+            .sense(&to_sense, Some(&others), |(t, k), ranges| {
+                teams[t].members[k].set_ranges(ranges)
+            })?;
         Ok(self
             .teams
             .iter_mut()

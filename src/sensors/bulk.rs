@@ -168,26 +168,7 @@ impl BulkSensors {
         first_pose_id: u32,
         out: &mut [f32],
     ) -> Result<()> {
-        let beams = self.config.lidar.beams;
-        check_len("lidar_scans", out.len(), poses.len() * beams)?;
-        let noise = self.config.lidar_noise;
-        match &mut self.backend {
-            Backend::Gpu(gpu) => gpu.lidar_scans(poses, noise.as_ref(), first_pose_id, out),
-            Backend::Cpu(cpu) => {
-                let cpu = &**cpu;
-                let max = cpu.lidar.spec().max_range_m;
-                par_chunks(cpu.threads, poses, out, beams, |i, pose, scan| {
-                    cpu.lidar.scan(&cpu.scene, pose, scan);
-                    if let Some(noise) = &noise {
-                        let id = first_pose_id.wrapping_add(i as u32);
-                        for (b, r) in scan.iter_mut().enumerate() {
-                            *r = noise.apply(*r, max, id, b as u32);
-                        }
-                    }
-                });
-                Ok(())
-            }
-        }
+        self.lidar_scans_among("lidar_scans", poses, None, first_pose_id, out)
     }
 
     /// [`BulkSensors::lidar_scans`], pose i meeting the moving boxes `movers.of_pose(i)` and
@@ -200,18 +181,33 @@ impl BulkSensors {
         first_pose_id: u32,
         out: &mut [f32],
     ) -> Result<()> {
+        let what = "lidar_scans_with_movers";
+        movers.check_poses(what, poses.len())?;
+        self.lidar_scans_among(what, poses, Some(movers), first_pose_id, out)
+    }
+
+    fn lidar_scans_among(
+        &mut self,
+        what: &str,
+        poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
+        first_pose_id: u32,
+        out: &mut [f32],
+    ) -> Result<()> {
         let beams = self.config.lidar.beams;
-        check_len("lidar_scans_with_movers", out.len(), poses.len() * beams)?;
-        movers.check_poses("lidar_scans_with_movers", poses.len())?;
+        check_len(what, out.len(), poses.len() * beams)?;
         let noise = self.config.lidar_noise;
         match &mut self.backend {
-            Backend::Gpu(gpu) => {
-                gpu.lidar_scans_with_movers(poses, movers, noise.as_ref(), first_pose_id, out)
-            }
+            Backend::Gpu(gpu) => match movers {
+                Some(m) => {
+                    gpu.lidar_scans_with_movers(poses, m, noise.as_ref(), first_pose_id, out)
+                }
+                None => gpu.lidar_scans(poses, noise.as_ref(), first_pose_id, out),
+            },
             Backend::Cpu(cpu) => {
                 let cpu = &**cpu;
                 let max = cpu.lidar.spec().max_range_m;
-                par_chunks_among(cpu, movers, poses, out, beams, |scene, i, pose, scan| {
+                par_chunks(cpu, movers, poses, out, beams, |scene, i, pose, scan| {
                     cpu.lidar.scan(scene, pose, scan);
                     if let Some(noise) = &noise {
                         let id = first_pose_id.wrapping_add(i as u32);
@@ -232,35 +228,34 @@ impl BulkSensors {
         movers: &PoseMovers,
         out: &mut [f32],
     ) -> Result<()> {
-        let beams = self.config.sonar.beams;
-        check_len(
-            "sonar_first_returns_with_movers",
-            out.len(),
-            poses.len() * beams,
-        )?;
-        movers.check_poses("sonar_first_returns_with_movers", poses.len())?;
-        match &mut self.backend {
-            Backend::Gpu(gpu) => gpu.sonar_first_returns_with_movers(poses, movers, out),
-            Backend::Cpu(cpu) => {
-                let cpu = &**cpu;
-                par_chunks_among(cpu, movers, poses, out, beams, |scene, _, pose, scan| {
-                    cpu.sonar.first_returns(scene, pose, scan);
-                });
-                Ok(())
-            }
-        }
+        let what = "sonar_first_returns_with_movers";
+        movers.check_poses(what, poses.len())?;
+        self.sonar_first_returns_among(what, poses, Some(movers), out)
     }
 
     /// Sonar first returns (the nearest hit of each beam's rays), pose-major.
     pub fn sonar_first_returns(&mut self, poses: &[SensorPose], out: &mut [f32]) -> Result<()> {
+        self.sonar_first_returns_among("sonar_first_returns", poses, None, out)
+    }
+
+    fn sonar_first_returns_among(
+        &mut self,
+        what: &str,
+        poses: &[SensorPose],
+        movers: Option<&PoseMovers>,
+        out: &mut [f32],
+    ) -> Result<()> {
         let beams = self.config.sonar.beams;
-        check_len("sonar_first_returns", out.len(), poses.len() * beams)?;
+        check_len(what, out.len(), poses.len() * beams)?;
         match &mut self.backend {
-            Backend::Gpu(gpu) => gpu.sonar_first_returns(poses, out),
+            Backend::Gpu(gpu) => match movers {
+                Some(m) => gpu.sonar_first_returns_with_movers(poses, m, out),
+                None => gpu.sonar_first_returns(poses, out),
+            },
             Backend::Cpu(cpu) => {
                 let cpu = &**cpu;
-                par_chunks(cpu.threads, poses, out, beams, |_, pose, scan| {
-                    cpu.sonar.first_returns(&cpu.scene, pose, scan);
+                par_chunks(cpu, movers, poses, out, beams, |scene, _, pose, scan| {
+                    cpu.sonar.first_returns(scene, pose, scan);
                 });
                 Ok(())
             }
@@ -357,58 +352,33 @@ fn check_len(what: &str, got: usize, want: usize) -> Result<()> {
     Ok(())
 }
 
-/// Runs `f(pose_index, pose, output_row)` over the poses on up to `threads` threads.
+/// Runs `f(scene, pose_index, pose, output_row)` over the poses on up to `cpu.threads`
+/// threads. With `movers`, each thread casts in its own copy of the scene (a few primitives),
+/// given pose i's moving boxes before pose i; without, every pose meets the scene as it is.
 fn par_chunks(
-    threads: usize,
-    poses: &[SensorPose],
-    out: &mut [f32],
-    per_pose: usize,
-    f: impl Fn(usize, &SensorPose, &mut [f32]) + Sync,
-) {
-    // Small batches are not worth a thread.
-    let threads = threads.clamp(1, poses.len().div_ceil(16).max(1));
-    let per_thread = poses.len().div_ceil(threads).max(1);
-    if threads == 1 {
-        for (i, (pose, row)) in poses.iter().zip(out.chunks_mut(per_pose)).enumerate() {
-            f(i, pose, row);
-        }
-        return;
-    }
-    let f = &f;
-    std::thread::scope(|s| {
-        for (c, (ps, rows)) in poses
-            .chunks(per_thread)
-            .zip(out.chunks_mut(per_thread * per_pose))
-            .enumerate()
-        {
-            s.spawn(move || {
-                for (i, (pose, row)) in ps.iter().zip(rows.chunks_mut(per_pose)).enumerate() {
-                    f(c * per_thread + i, pose, row);
-                }
-            });
-        }
-    });
-}
-
-/// [`par_chunks`] with each pose's own moving boxes: every thread casts in its own copy of the
-/// scene (a few primitives), given pose i's boxes before `f(scene, i, pose, row)`.
-fn par_chunks_among(
     cpu: &CpuBackend,
-    movers: &PoseMovers,
+    movers: Option<&PoseMovers>,
     poses: &[SensorPose],
     out: &mut [f32],
     per_pose: usize,
     f: impl Fn(&RayScene, usize, &SensorPose, &mut [f32]) + Sync,
 ) {
+    // Small batches are not worth a thread.
     let threads = cpu.threads.clamp(1, poses.len().div_ceil(16).max(1));
     let per_thread = poses.len().div_ceil(threads).max(1);
     let f = &f;
     let run = move |first: usize, ps: &[SensorPose], rows: &mut [f32]| {
-        let mut scene = cpu.scene.clone();
+        let mut own = movers.map(|_| cpu.scene.clone());
         for (j, (pose, row)) in ps.iter().zip(rows.chunks_mut(per_pose)).enumerate() {
             let i = first + j;
-            scene.set_movers(movers.of_pose(i).iter().copied());
-            f(&scene, i, pose, row);
+            let scene = match (&mut own, movers) {
+                (Some(scene), Some(m)) => {
+                    scene.set_movers(m.of_pose(i).iter().copied());
+                    &*scene
+                }
+                _ => &cpu.scene,
+            };
+            f(scene, i, pose, row);
         }
     };
     if threads == 1 {
