@@ -706,3 +706,202 @@ fn near_misses_end_training_episodes_and_are_counted() {
     let e = bad.validate("p.toml").unwrap_err().to_string();
     assert!(e.contains("near_miss_m"), "{e}");
 }
+
+/// The collision penalty's ramp (`collision_reward_final`): a ramp already over at the start
+/// trains as the final penalty set in the env does, bit for bit (the learner adds the
+/// difference on the very steps the env charged the collision); one still under way gives a
+/// run unlike either end's; the arithmetic along it is the straight line; bad ramps are
+/// refused by name.
+#[test]
+fn the_collision_penalty_ramps_from_mild_to_harsh() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 64,
+        episode_steps: 200,
+        // No shaping: the collision step's reward is the penalty alone, so adding the ramp's
+        // difference in the learner is exact.
+        approach_reward_per_m: 0.0,
+        collision_reward: Some(-300.0),
+        ..small(17)
+    };
+    let steps = 4 * 8 * 64;
+    let run = |config: PpoConfig| train(&options(config, steps, None), &mut |_| {}).unwrap();
+    let weights = |o: &huauv::learn::ppo::PpoOutcome| {
+        huauv::agents::dsac::nets::InferenceActor::from_actor(&o.learner.actor)
+    };
+    let updates = |o: &huauv::learn::ppo::PpoOutcome| {
+        o.iterations
+            .iter()
+            .map(|r| format!("{:?}", r.update))
+            .collect::<Vec<_>>()
+    };
+    let mild = run(config.clone());
+    let harsh = run(PpoConfig {
+        collision_reward: Some(-1000.0),
+        ..config.clone()
+    });
+    let ramped_at_once = run(PpoConfig {
+        collision_reward_final: Some(-1000.0),
+        collision_ramp_env_steps: [0, 0],
+        ..config.clone()
+    });
+    let collisions: u64 = mild.iterations.iter().map(|r| r.collisions).sum();
+    assert!(collisions > 0, "the untrained policy collides");
+    assert_eq!(updates(&ramped_at_once), updates(&harsh));
+    assert_eq!(weights(&ramped_at_once), weights(&harsh));
+    assert_ne!(weights(&mild), weights(&harsh));
+    let under_way = run(PpoConfig {
+        collision_reward_final: Some(-1000.0),
+        collision_ramp_env_steps: [0, 2 * steps],
+        ..config.clone()
+    });
+    assert_ne!(weights(&under_way), weights(&mild));
+    assert_ne!(weights(&under_way), weights(&harsh));
+
+    let ramp = PpoConfig {
+        collision_reward_final: Some(-1000.0),
+        collision_ramp_env_steps: [1000, 3000],
+        ..config.clone()
+    };
+    for (env_steps, extra) in [
+        (0, 0.0),
+        (1000, 0.0),
+        (1500, -175.0),
+        (2000, -350.0),
+        (3000, -700.0),
+        (9000, -700.0),
+    ] {
+        assert_eq!(
+            ramp.collision_ramp_extra(env_steps),
+            extra,
+            "at {env_steps} env steps"
+        );
+    }
+    assert_eq!(config.collision_ramp_extra(5000), 0.0, "no ramp, no extra");
+    for (bad, field) in [
+        (
+            PpoConfig {
+                collision_reward: None,
+                ..ramp.clone()
+            },
+            "collision_reward_final",
+        ),
+        (
+            PpoConfig {
+                collision_ramp_env_steps: [3000, 1000],
+                ..ramp.clone()
+            },
+            "collision_ramp_env_steps",
+        ),
+        (
+            PpoConfig {
+                collision_reward_final: Some(f32::NAN),
+                ..ramp.clone()
+            },
+            "collision_reward_final",
+        ),
+    ] {
+        let e = bad.validate("p.toml").unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}
+
+/// `observation_frames = 2`: each row of a rollout is the step's input over the same env's
+/// input of the step before (an episode's first step over itself); the actor takes twice
+/// the inputs, and the policy its run writes, loaded as `ppo:`, acts on the two steps too:
+/// the same observation after another one gives another action, and a new episode forgets
+/// the last. Bad counts are refused by name, and DSAC refuses stacked frames.
+#[test]
+fn stacked_frames_reach_the_networks_and_the_policy_acts_on_them() {
+    use huauv::learn::ppo::{PpoCollector, PpoRun};
+    let config = PpoConfig {
+        envs: 4,
+        rollout_steps: 48,
+        episode_steps: 20,
+        minibatches: 4,
+        epochs: 1,
+        observation_frames: 2,
+        ..small(21)
+    };
+    let single = PpoRun::open(&options(
+        PpoConfig {
+            observation_frames: 1,
+            ..config.clone()
+        },
+        4 * 48,
+        None,
+    ))
+    .unwrap();
+    let frame_len = PpoCollector::new(&single.collector_specs(1).unwrap()[0])
+        .unwrap()
+        .input_len();
+    let run = PpoRun::open(&options(config.clone(), 4 * 48, None)).unwrap();
+    let mut collector = PpoCollector::new(&run.collector_specs(1).unwrap()[0]).unwrap();
+    let d = collector.input_len();
+    assert_eq!(d, 2 * frame_len);
+    let nets = run.acting_weights().unwrap().nets().unwrap();
+    let rollout = collector.collect(&nets, 0).unwrap().rollout;
+    let (envs, half) = (4, frame_len);
+    let row = |t: usize, i: usize| &rollout.inputs[(t * envs + i) * d..(t * envs + i + 1) * d];
+    let (mut starts, mut moved) = (0, 0);
+    for t in 0..48 {
+        for i in 0..envs {
+            let now = row(t, i);
+            if t == 0 || rollout.ended[(t - 1) * envs + i] {
+                starts += 1;
+                assert_eq!(
+                    now[..half],
+                    now[half..],
+                    "step {t} env {i} starts an episode"
+                );
+            } else {
+                assert_eq!(now[half..], row(t - 1, i)[..half], "step {t} env {i}");
+                moved += (now[..half] != now[half..]) as usize;
+            }
+        }
+    }
+    assert!(starts > envs, "episodes of 20 steps end within 48");
+    assert!(moved > 0, "the two frames differ once the vehicle moves");
+
+    let dir = scratch("frames");
+    train(
+        &options(config.clone(), 2 * 4 * 48, Some(dir.clone())),
+        &mut |_| {},
+    )
+    .unwrap();
+    let scene = Scene::builtin("env1").unwrap();
+    let vehicle = VehicleParams::builtin();
+    let mut env = MonitoringEnv::new(scene.clone(), Domain::Air, vehicle.clone());
+    let first = env.reset(3);
+    let mut policy = policy_by_name(&format!("ppo:{}", dir.display()), &scene.task).unwrap();
+    policy.prepare(&scene, &vehicle).unwrap();
+    policy.reset(3);
+    let a = policy.act(&first);
+    let second = env.step(a).unwrap().observation;
+    let after_first = policy.act(&second);
+    policy.reset(3);
+    let alone = policy.act(&second);
+    assert_ne!(after_first, alone, "the step before is in the input");
+    policy.reset(3);
+    assert_eq!(policy.act(&second), alone, "a new episode forgets the last");
+    // The evaluation's runner drives it (prepare's input check counts both frames).
+    let summary = huauv::eval::run_episode(&mut env, policy.as_mut(), 4, Some(200)).unwrap();
+    assert!((1..=200).contains(&summary.steps), "{summary:?}");
+
+    for frames in [0, 9] {
+        let e = PpoConfig {
+            observation_frames: frames,
+            ..config.clone()
+        }
+        .validate("p.toml")
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("observation_frames"), "{e}");
+    }
+    let dsac = huauv::agents::dsac::DsacConfig {
+        observation_frames: 2,
+        ..Default::default()
+    };
+    let e = dsac.validate("d.toml").unwrap_err().to_string();
+    assert!(e.contains("observation_frames"), "{e}");
+}

@@ -3,6 +3,7 @@
 
 pub mod bug2;
 pub mod dsac;
+pub mod frame_stack;
 pub mod guard;
 pub mod oracle;
 pub mod pursuit;

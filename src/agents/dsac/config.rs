@@ -61,6 +61,11 @@ pub struct DsacConfig {
     /// With `range_memory_s`: returns nearer than this are remembered (m); 5 by default (a
     /// wall met at a slant is first seen at the sonar's edge, 3-5 m off).
     pub range_memory_reach_m: f32,
+    /// The networks' input of this many control steps side by side, newest first
+    /// ([`FrameStack`](crate::agents::frame_stack::FrameStack)); 1: the step's own. Saved with
+    /// the actor: a policy trained so acts so. PPO's (`PpoConfig::observation_frames`); DSAC's
+    /// and the students' networks see one step.
+    pub observation_frames: usize,
     /// Train through the safety guard (`agents::guard`, Bug2's safety layer): the workers'
     /// commands pass the guard before the environment, and the buffer holds the commands it
     /// let through. A policy trained so is meant to act as `guarded:dsac:PATH`. On by default
@@ -259,6 +264,7 @@ impl Default for DsacConfig {
             range_memory_s: 0.0,
             range_memory_reach_m: 5.0,
             range_memory_fill: RangeMemoryFill::Nearer,
+            observation_frames: 1,
             target_velocity: false,
             guarded: true,
             guard_action: GuardAction::Executed,
@@ -302,6 +308,14 @@ impl DsacConfig {
         (self.range_memory_s > 0.0).then(|| {
             RangeMemory::for_task(self.range_memory_s, self.range_memory_reach_m, task)
                 .filling(self.range_memory_fill)
+        })
+    }
+
+    /// The stack of the policy's last `observation_frames` inputs (one row), when it has
+    /// more than one.
+    pub fn frame_stack(&self, frame_len: usize) -> Option<crate::agents::frame_stack::FrameStack> {
+        (self.observation_frames > 1).then(|| {
+            crate::agents::frame_stack::FrameStack::new(self.observation_frames, frame_len, 1)
         })
     }
 
@@ -382,6 +396,16 @@ impl DsacConfig {
                 origin,
                 "risk_cvar",
                 "a CVaR below 1 is taken over fixed fractions (fractions = \"fixed\")",
+            ));
+        }
+        if self.observation_frames != 1 {
+            return Err(Error::invalid(
+                origin,
+                "observation_frames",
+                format!(
+                    "{}: DSAC's and the students' networks see one control step (stacked frames are PPO's, `PpoConfig::observation_frames`)",
+                    self.observation_frames
+                ),
             ));
         }
         unit("range_memory_s", self.range_memory_s, 0.0, 1e4)?;

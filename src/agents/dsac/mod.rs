@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use super::Policy;
+use super::frame_stack::FrameStack;
 use super::pursuit::PursuitPolicy;
 use super::range_memory::RangeMemory;
 use crate::error::{Error, Result};
@@ -358,6 +359,10 @@ pub struct DsacPolicy {
     base: Option<ResidualBase>,
     /// The returns the actor remembers, if it was trained with `range_memory_s`.
     memory: Option<RangeMemory>,
+    /// Its last inputs, if it was trained on several steps' (`observation_frames`).
+    frames: Option<FrameStack>,
+    /// The next `act` is an episode's first (the stack then starts full of it).
+    episode_start: bool,
 }
 
 impl DsacPolicy {
@@ -374,6 +379,8 @@ impl DsacPolicy {
             trained_guarded: false,
             base: None,
             memory: None,
+            frames: None,
+            episode_start: true,
             v_max_m_s: task.v_max_m_s,
             w_max_rad_s: task.w_max_rad_s,
             climb_max_m_s: task.climb_bound_m_s(),
@@ -453,6 +460,7 @@ impl DsacPolicy {
             trained_guarded: config.guarded,
             base: ResidualBase::new(config.residual, task),
             memory: config.range_memory(task),
+            frames: config.frame_stack(actor.obs_dim() / config.observation_frames.max(1)),
             ..DsacPolicy::new(actor, NetworkInput::of(config), task, name)
         }
     }
@@ -547,6 +555,7 @@ impl Policy for DsacPolicy {
         if let Some(memory) = self.memory.as_mut() {
             memory.reset();
         }
+        self.episode_start = true;
     }
     fn prepare(
         &mut self,
@@ -578,7 +587,8 @@ impl Policy for DsacPolicy {
         (self.v_max_m_s, self.w_max_rad_s) = (task.v_max_m_s, task.w_max_rad_s);
         let n_targets = scene.targets.count;
         let observation_len = Observation::len_for_task(n_targets, task);
-        let input_len = self.input.input_len(observation_len, n_targets);
+        let frames = self.frames.as_ref().map_or(1, FrameStack::frames);
+        let input_len = frames * self.input.input_len(observation_len, n_targets);
         if input_len != self.actor.obs_dim() {
             return Err(Error::State(format!(
                 "policy {}: its actor takes {} inputs, scene `{}` gives {input_len} (a different \
@@ -595,6 +605,17 @@ impl Policy for DsacPolicy {
         let mut input = observation.values.clone();
         self.input
             .apply_remembering(self.memory.as_mut(), &mut input, observation.n_targets());
+        if let Some(frames) = self.frames.as_mut() {
+            if frames.stacked_len() != self.actor.obs_dim()
+                || input.len() * frames.frames() != frames.stacked_len()
+            {
+                return Action::IDLE; // `prepare` refuses such a scene before any step
+            }
+            frames.push(0, &input, self.episode_start);
+            input.clear();
+            input.extend_from_slice(frames.row(0));
+        }
+        self.episode_start = false;
         if input.len() != self.actor.obs_dim() {
             // `prepare` refuses such a scene before any step; never index out of bounds.
             return Action::IDLE;

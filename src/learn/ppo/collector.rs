@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::{ActerNets, PpoConfig, Rollout, ValueNet, log_prob_of, policy_settings, stream_key};
 use crate::agents::dsac::NetworkInput;
 use crate::agents::dsac::nets::Actor;
+use crate::agents::frame_stack::FrameStack;
 use crate::error::{Error, Result};
 use crate::learn::dsac::checkpoint::network_bytes;
 use crate::learn::vector_envs::Envs;
@@ -214,7 +215,10 @@ pub struct PpoCollector {
     /// Values per action (3 in the 3-D task).
     action_len: usize,
     noise: SimRng,
+    /// The networks' current inputs, every env's (stacked, with `observation_frames`).
     current: Vec<f32>,
+    /// With `observation_frames` above 1: each env's last inputs, and one step's frames.
+    frames: Option<(FrameStack, Vec<f32>)>,
     actions: Vec<f32>,
 }
 
@@ -232,7 +236,8 @@ impl PpoCollector {
         let input = envs
             .shape_of()
             .input_for(NetworkInput::of(&policy_settings(cfg)));
-        let obs_dim = input.input_len(envs.observation_len, envs.n_targets);
+        let frame_len = input.input_len(envs.observation_len, envs.n_targets);
+        let obs_dim = cfg.observation_frames * frame_len;
         let action_len = envs.action_len;
         // Every env's first episode from the seed, its index in the run and the iteration
         // the run starts at: a resumed run is reproducible from its checkpoint.
@@ -242,8 +247,21 @@ impl PpoCollector {
             .map(|i| Some(crate::rng::mix64(key ^ crate::rng::mix64(i as u64 ^ 0x990))))
             .collect();
         envs.reset(&seeds)?;
+        let mut frames = (cfg.observation_frames > 1).then(|| {
+            (
+                FrameStack::new(cfg.observation_frames, frame_len, spec.envs),
+                Vec::with_capacity(spec.envs * frame_len),
+            )
+        });
         let mut current = Vec::with_capacity(spec.envs * obs_dim);
-        envs.current_inputs(&input, &mut current);
+        let every_env_fresh = vec![true; spec.envs];
+        current_inputs(
+            &envs,
+            &input,
+            frames.as_mut(),
+            &every_env_fresh,
+            &mut current,
+        );
         Ok(PpoCollector {
             envs,
             first_env: spec.first_env,
@@ -254,6 +272,7 @@ impl PpoCollector {
             action_len,
             noise: crate::rng::stream(key, "ppo/actions"),
             current,
+            frames,
             actions: vec![0.0; action_len * spec.envs],
         })
     }
@@ -307,6 +326,7 @@ impl PpoCollector {
 
             let clock = Instant::now();
             let mut cut_off = Vec::new();
+            let mut fresh = vec![false; n];
             for i in 0..n {
                 let (rows, j) = self.envs.row(i);
                 let ended = rows.terminated[j] || rows.truncated[j];
@@ -321,6 +341,8 @@ impl PpoCollector {
                 rollout.ended.push(ended);
                 rollout.inactive.push(!rows.info.active[j]);
                 rollout.end_values.push(0.0);
+                // The env was reset after this step: its next input starts a new episode.
+                fresh[i] = rows.episode_done[j];
                 if rows.truncated[j] && !rows.terminated[j] {
                     cut_off.push(i);
                 }
@@ -337,14 +359,22 @@ impl PpoCollector {
             if !cut_off.is_empty() {
                 let obs_len = self.envs.observation_len;
                 let mut finals = Vec::with_capacity(cut_off.len() * d);
+                let mut frame = Vec::new();
                 for &i in &cut_off {
                     let (rows, j) = self.envs.row(i);
+                    frame.clear();
                     self.envs.network_inputs(
                         i,
                         &rows.final_observations[j * obs_len..(j + 1) * obs_len],
                         &self.input,
-                        &mut finals,
+                        &mut frame,
                     );
+                    // The last observation over the episode's last inputs (the stack still
+                    // holds them: it takes the next episode's first input below).
+                    match &self.frames {
+                        Some((stack, _)) => stack.peek(i, &frame, &mut finals),
+                        None => finals.extend_from_slice(&frame),
+                    }
                 }
                 let values = nets.values(&finals, cut_off.len());
                 let base = rollout.end_values.len() - n;
@@ -352,7 +382,13 @@ impl PpoCollector {
                     rollout.end_values[base + i] = v;
                 }
             }
-            self.envs.current_inputs(&self.input, &mut self.current);
+            current_inputs(
+                &self.envs,
+                &self.input,
+                self.frames.as_mut(),
+                &fresh,
+                &mut self.current,
+            );
             out.inference_s += clock.elapsed().as_secs_f64();
         }
         let clock = Instant::now();
@@ -362,7 +398,42 @@ impl PpoCollector {
     }
 }
 
+/// Every env's network input into `out`: its own step's, or with `frames` its stack, the
+/// envs marked `fresh` (an episode's first step) starting theirs anew.
+fn current_inputs(
+    envs: &Envs,
+    input: &NetworkInput,
+    frames: Option<&mut (FrameStack, Vec<f32>)>,
+    fresh: &[bool],
+    out: &mut Vec<f32>,
+) {
+    let Some((stack, step)) = frames else {
+        envs.current_inputs(input, out);
+        return;
+    };
+    envs.current_inputs(input, step);
+    let frame_len = step.len() / fresh.len().max(1);
+    out.clear();
+    for (i, frame) in step.chunks_exact(frame_len).enumerate() {
+        stack.push(i, frame, fresh[i]);
+        out.extend_from_slice(stack.row(i));
+    }
+}
+
 impl CollectedRollout {
+    /// Adds `extra` to the reward of each step on which an episode ended in a collision or a
+    /// near miss (the collision penalty's ramp, `PpoConfig::collision_reward_final`).
+    pub fn add_to_collision_rewards(&mut self, extra: f32) {
+        if extra == 0.0 {
+            return;
+        }
+        let envs = self.rollout.envs;
+        for e in self.episodes.iter().filter(|e| e.collided || e.near_miss) {
+            let k = e.step as usize * envs + (e.env as usize - self.first_env);
+            self.rollout.rewards[k] += extra;
+        }
+    }
+
     /// Little-endian: a magic, the counts, then each array whole (f32s; each step's flags as a
     /// byte, bit 0 ended and bit 1 inactive; the episodes as step, env, return, and a byte: bit 0
     /// collided, bit 1 near miss).

@@ -9,6 +9,9 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+/// The most control steps a PPO network's input may stack (`observation_frames`).
+pub const MAX_OBSERVATION_FRAMES: usize = 8;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PpoConfig {
@@ -67,6 +70,15 @@ pub struct PpoConfig {
     /// Training-only: the reward on a collision in place of the scene's
     /// `task.collision_reward` (None: the scene's; the episode terminates either way).
     pub collision_reward: Option<f32>,
+    /// Training-only curriculum on the collision penalty: the reward on a collision (and on a
+    /// near miss) moves linearly from `collision_reward` to this over `collision_ramp_env_steps`
+    /// (None: held at `collision_reward` throughout). A mild penalty first lets the policy
+    /// learn to visit; the harsh one then prices the collisions it still makes (from the
+    /// start, a harsh penalty is learned as keeping still: recipes M3, N3 in docs/ppo.md).
+    pub collision_reward_final: Option<f32>,
+    /// The env steps `[start, end]` of the run over which the collision reward ramps (before
+    /// `start`: `collision_reward`; from `end`: `collision_reward_final`).
+    pub collision_ramp_env_steps: [u64; 2],
     /// Training-only shaping: reward per metre by which the sensor's nearest reading is inside
     /// `clearance_margin_m`, each step (negative to penalise closeness; 0 = off). The LiDAR's
     /// reading, in narrowed envs too: the task's own state, not what the policy sees.
@@ -80,6 +92,10 @@ pub struct PpoConfig {
     /// water domain's sonar fills, the rest reading 1.0 as under water: the sonar's narrower
     /// view seen in air, so a policy trained in air can run on sonar zero-shot.
     pub narrow_view_fraction: f32,
+    /// The networks see the inputs of this many control steps side by side, newest first
+    /// (observation stacking, [`crate::agents::frame_stack::FrameStack`]; 1: the step's own):
+    /// how a sector's reading changes from step to step places a riser within the sector.
+    pub observation_frames: usize,
     /// Keep the targets' observed velocities in the networks' input (DSAC's
     /// `target_velocity`); off, the networks see the paper's positions-only input.
     pub target_velocity: bool,
@@ -138,10 +154,13 @@ impl Default for PpoConfig {
             approach_discount: None,
             vehicles: 1,
             collision_reward: None,
+            collision_reward_final: None,
+            collision_ramp_env_steps: [0, 0],
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
             near_miss_m: 0.0,
             narrow_view_fraction: 0.5,
+            observation_frames: 1,
             target_velocity: false,
             sector_scale: crate::agents::dsac::SectorScale::Linear,
             collision_limit: None,
@@ -187,6 +206,23 @@ impl PpoConfig {
             narrow_view_fraction: self.narrow_view_fraction,
             vehicles: Some(self.vehicles),
         }
+    }
+
+    /// What the ramp adds to the env's collision reward once `env_steps` steps are done (0
+    /// without `collision_reward_final`).
+    pub fn collision_ramp_extra(&self, env_steps: u64) -> f32 {
+        let (Some(first), Some(last)) = (self.collision_reward, self.collision_reward_final) else {
+            return 0.0;
+        };
+        let [start, end] = self.collision_ramp_env_steps;
+        let along = if env_steps >= end {
+            1.0
+        } else if env_steps <= start {
+            0.0
+        } else {
+            (env_steps - start) as f64 / (end - start) as f64
+        };
+        (along * (last - first) as f64) as f32
     }
 
     /// Transitions in one rollout.
@@ -276,6 +312,27 @@ impl PpoConfig {
                 return bad(field, format!("{value} is not a finite number"));
             }
         }
+        if let Some(last) = self.collision_reward_final {
+            if !last.is_finite() {
+                return bad(
+                    "collision_reward_final",
+                    format!("{last} is not a finite number"),
+                );
+            }
+            if self.collision_reward.is_none() {
+                return bad(
+                    "collision_reward_final",
+                    "the ramp starts from `collision_reward`, which is not set".into(),
+                );
+            }
+            let [start, end] = self.collision_ramp_env_steps;
+            if start > end {
+                return bad(
+                    "collision_ramp_env_steps",
+                    format!("starts at {start} env steps, after its end at {end}"),
+                );
+            }
+        }
         if !(self.clearance_margin_m.is_finite() && self.clearance_margin_m >= 0.0) {
             return bad(
                 "clearance_margin_m",
@@ -286,6 +343,15 @@ impl PpoConfig {
             return bad(
                 "near_miss_m",
                 format!("{} is not a finite number >= 0", self.near_miss_m),
+            );
+        }
+        if !(1..=MAX_OBSERVATION_FRAMES).contains(&self.observation_frames) {
+            return bad(
+                "observation_frames",
+                format!(
+                    "{} is not between 1 and {MAX_OBSERVATION_FRAMES}",
+                    self.observation_frames
+                ),
             );
         }
         if !(0.0..=1.0).contains(&self.narrow_view_fraction) {

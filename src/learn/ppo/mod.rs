@@ -447,7 +447,11 @@ impl PpoLearner {
                     Some((input, targets)) if cfg.mirror_coef > 0.0 => {
                         let mut m = obs.clone();
                         for row in m.chunks_exact_mut(d) {
-                            input.mirror(row, targets);
+                            crate::agents::frame_stack::FrameStack::each_frame(
+                                row,
+                                cfg.observation_frames,
+                                |frame| input.mirror(frame, targets),
+                            );
                         }
                         Some(self.tensor(m, b))
                     }
@@ -642,6 +646,7 @@ fn policy_settings(config: &PpoConfig) -> DsacConfig {
         hidden: config.hidden,
         target_velocity: config.target_velocity,
         sector_scale: config.sector_scale,
+        observation_frames: config.observation_frames,
         approach_reward_per_m: Some(config.approach_reward_per_m),
         guarded: false,
         seed: config.seed,

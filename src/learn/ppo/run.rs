@@ -289,7 +289,7 @@ impl PpoRun {
         )?;
         let targets = shape.n_targets;
         let input = shape.input_for(NetworkInput::of(&policy_settings(&cfg)));
-        let d = input.input_len(shape.observation_len, targets);
+        let d = cfg.observation_frames * input.input_len(shape.observation_len, targets);
         let (learner, progress, scale, multiplier) = match resumed {
             Some((learner, progress, scale, multiplier)) => {
                 if learner.obs_dim != d || learner.action_dim != shape.action_len {
@@ -432,8 +432,12 @@ impl PpoRun {
                 self.config().envs
             )));
         }
-        let mut batch = Batch::of(&parts)?;
         let cfg = self.learner.config.clone();
+        let extra = cfg.collision_ramp_extra(self.progress.env_steps);
+        for p in parts.iter_mut() {
+            p.add_to_collision_rewards(extra);
+        }
+        let mut batch = Batch::of(&parts)?;
         if cfg.normalize_rewards {
             self.scale
                 .scale_rewards(&mut batch.rollout, 0, cfg.reward_clip);
@@ -452,6 +456,7 @@ impl PpoRun {
         }
         self.check_part(&part)?;
         let cfg = &self.learner.config;
+        part.add_to_collision_rewards(cfg.collision_ramp_extra(self.progress.env_steps));
         if cfg.normalize_rewards {
             self.scale
                 .scale_rewards(&mut part.rollout, part.first_env, cfg.reward_clip);
