@@ -9,6 +9,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 
+// The settings added after runs were recorded are written only when set, so that those
+// runs' files read and write as they did.
+fn is_no_ramp(steps: &[u64; 2]) -> bool {
+    *steps == [0, 0]
+}
+
+fn is_one_frame(frames: &usize) -> bool {
+    *frames == 1
+}
+
 /// The most control steps a PPO network's input may stack (`observation_frames`).
 pub const MAX_OBSERVATION_FRAMES: usize = 8;
 
@@ -75,9 +85,11 @@ pub struct PpoConfig {
     /// (None: held at `collision_reward` throughout). A mild penalty first lets the policy
     /// learn to visit; the harsh one then prices the collisions it still makes (from the
     /// start, a harsh penalty is learned as keeping still: recipes M3, N3 in docs/ppo.md).
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub collision_reward_final: Option<f32>,
     /// The env steps `[start, end]` of the run over which the collision reward ramps (before
     /// `start`: `collision_reward`; from `end`: `collision_reward_final`).
+    #[serde(skip_serializing_if = "is_no_ramp")]
     pub collision_ramp_env_steps: [u64; 2],
     /// Training-only shaping: reward per metre by which the sensor's nearest reading is inside
     /// `clearance_margin_m`, each step (negative to penalise closeness; 0 = off). The LiDAR's
@@ -95,6 +107,7 @@ pub struct PpoConfig {
     /// The networks see the inputs of this many control steps side by side, newest first
     /// (observation stacking, [`crate::agents::frame_stack::FrameStack`]; 1: the step's own):
     /// how a sector's reading changes from step to step places a riser within the sector.
+    #[serde(skip_serializing_if = "is_one_frame")]
     pub observation_frames: usize,
     /// Keep the targets' observed velocities in the networks' input (DSAC's
     /// `target_velocity`); off, the networks see the paper's positions-only input.
