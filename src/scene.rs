@@ -223,6 +223,10 @@ impl Default for TargetConfig {
     }
 }
 
+fn is_true(value: &bool) -> bool {
+    *value
+}
+
 /// The monitoring task's settings: timing, uncertainty, action bounds, reward, observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -267,6 +271,11 @@ pub struct TaskConfig {
     /// episode as a collision does, with `collision_reward` (`info.near_miss`; not counted as
     /// a collision): the collision margin inflated, so that a learner keeps one (0 = off).
     pub near_miss_m: f32,
+    /// With `near_miss_m`: whether a near miss ends the episode (true) or charges
+    /// `collision_reward` once, as the footprint enters the margin, and lets it go on (false),
+    /// so that the states inside the margin are trained on as well. Training only.
+    #[serde(skip_serializing_if = "is_true")]
+    pub near_miss_ends: bool,
     /// Number of range sectors in the observation, spread evenly over 360 deg.
     pub range_sectors: usize,
     /// Common range (m) at which every sensor's readings are clipped and by which they are
@@ -315,6 +324,7 @@ impl Default for TaskConfig {
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
             near_miss_m: 0.0,
+            near_miss_ends: true,
             range_sectors: 24,
             common_max_range_m: 10.0,
             target_position_noise_m: 0.0,

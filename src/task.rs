@@ -497,6 +497,9 @@ struct Episode {
     under_water: bool,
     /// The vehicle the physics simulates this episode, where the scene randomises it.
     simulated_vehicle: Option<VehicleParams>,
+    /// Whether the footprint was inside `task.near_miss_m` at the last step (a near miss that
+    /// does not end the episode is charged once, on entering).
+    inside_near_miss: bool,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -837,6 +840,7 @@ impl MonitoringEnv {
             hold_z_m: start.z_m,
             under_water: self.scene.medium_at(self.domain, start.z_m) == Domain::Water,
             simulated_vehicle: simulated,
+            inside_near_miss: false,
         };
         episode.potential = approach_potential(task, &episode);
         self.episode = Some(episode);
@@ -1041,15 +1045,19 @@ impl MonitoringEnv {
         }
         // Training only: the footprint within `near_miss_m` of the geometry ends it as a
         // collision would (the margin inflated).
-        let near_miss = task.near_miss_m > 0.0 && !report.collided && !report.non_finite && {
+        let inside = task.near_miss_m > 0.0 && !report.collided && !report.non_finite && {
             let p = episode.world.body_state().position;
             self.scene.clearance_m([p.x, p.y]) - self.vehicle.footprint_radius_m()
                 < task.near_miss_m
         };
+        // Charged on every step inside when it ends the episode (its one step), otherwise on
+        // entering only.
+        let near_miss = inside && (task.near_miss_ends || !episode.inside_near_miss);
+        episode.inside_near_miss = inside;
         if report.collided || near_miss {
             reward += task.collision_reward;
         }
-        let terminated = report.collided || report.non_finite || near_miss;
+        let terminated = report.collided || report.non_finite || (near_miss && task.near_miss_ends);
         if task.approach_reward_per_m != 0.0 && !report.non_finite {
             // The terminal state's potential is 0: the learner does not bootstrap past it.
             let next = if terminated {

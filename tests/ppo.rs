@@ -699,6 +699,26 @@ fn near_misses_end_training_episodes_and_are_counted() {
         .map(|l| l.rsplit(',').next().unwrap().parse::<u64>().unwrap())
         .sum();
     assert_eq!(last, near);
+    // A near miss that does not end the episode is charged on entering the margin and
+    // counted the same way, and the episodes then go on to the contact.
+    let going_on = train(
+        &options(
+            PpoConfig {
+                near_miss_ends: false,
+                ..config.clone()
+            },
+            4 * 8 * 64,
+            None,
+        ),
+        &mut |_| {},
+    )
+    .unwrap();
+    let near: u64 = going_on.iterations.iter().map(|r| r.near_misses).sum();
+    let collisions: u64 = going_on.iterations.iter().map(|r| r.collisions).sum();
+    assert!(
+        near > 0 && collisions > 0,
+        "{near} near misses, {collisions} collisions"
+    );
     let bad = PpoConfig {
         near_miss_m: -1.0,
         ..config

@@ -612,3 +612,54 @@ fn a_near_miss_margin_ends_the_episode_before_the_contact() {
     let e = vertical.validate("c.toml").unwrap_err().to_string();
     assert!(e.contains("task.near_miss_m") && e.contains("2-D"), "{e}");
 }
+
+/// `task.near_miss_ends = false`: the same straight run at the wall charges the collision's
+/// reward once, on the step the footprint enters the margin, and goes on (no further charge
+/// inside) to the contact, which comes on the plain run's step: the states inside the margin
+/// are lived through.
+#[test]
+fn a_near_miss_that_does_not_end_charges_once_and_goes_on() {
+    for domain in Domain::ALL {
+        let mut plain = env("env1", domain);
+        let hit = drive_straight(&mut plain, 3);
+        let mut scene = Scene::builtin("env1").unwrap();
+        scene.task.near_miss_m = 0.3;
+        scene.task.near_miss_ends = false;
+        scene.validate("near-miss test").unwrap();
+        let mut e = MonitoringEnv::new(scene.clone(), domain, VehicleParams::builtin());
+        let mut replay = env("env1", domain);
+        e.reset(3);
+        replay.reset(3);
+        let action = Action {
+            v_m_s: 0.5,
+            w_rad_s: 0.0,
+            climb_m_s: 0.0,
+        };
+        let mut charged = Vec::new();
+        loop {
+            let (r, p) = (e.step(action).unwrap(), replay.step(action).unwrap());
+            assert_eq!(r.observation, p.observation, "{domain}: the same run");
+            if r.info.near_miss {
+                charged.push(r.info.step);
+                assert!(!r.terminated, "{domain}: it goes on");
+                assert_eq!(r.reward, p.reward + scene.task.collision_reward);
+            } else {
+                assert_eq!(r.reward.to_bits(), p.reward.to_bits(), "{domain}");
+            }
+            if r.terminated || r.truncated {
+                assert!(r.info.collided, "{domain}: {r:?}");
+                assert_eq!(
+                    r.info.step, hit.info.step,
+                    "{domain}: the plain run's contact"
+                );
+                break;
+            }
+        }
+        assert_eq!(
+            charged.len(),
+            1,
+            "{domain}: once, on entering ({charged:?})"
+        );
+        assert!(charged[0] < hit.info.step);
+    }
+}

@@ -24,6 +24,8 @@ pub(crate) struct EnvSettings {
     pub clearance_margin_m: Option<f32>,
     /// `task.near_miss_m` (training only; None: the scene's).
     pub near_miss_m: Option<f32>,
+    /// `task.near_miss_ends` (None: the scene's).
+    pub near_miss_ends: Option<bool>,
     /// The learner's discount, for which the approach shaping is potential-based.
     pub gamma: f32,
     /// The approach shaping's own discount (None: `gamma`).
@@ -163,6 +165,9 @@ impl Envs {
                     ));
                 }
                 scene.task.near_miss_m = margin;
+            }
+            if let Some(ends) = config.near_miss_ends {
+                scene.task.near_miss_ends = ends;
             }
             if let Some(vehicles) = config.vehicles {
                 scene.task.vehicles = vehicles;

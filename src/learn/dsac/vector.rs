@@ -259,6 +259,7 @@ pub fn train(
             clearance_reward_per_m: cfg.clearance_reward_per_m,
             clearance_margin_m: cfg.clearance_margin_m,
             near_miss_m: cfg.near_miss_m,
+            near_miss_ends: None,
             gamma: cfg.gamma,
             approach_discount: None,
             threads: options.threads,

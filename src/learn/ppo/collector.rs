@@ -114,6 +114,9 @@ pub struct CollectedRollout {
     pub actor_iteration: u64,
     pub rollout: Rollout,
     pub episodes: Vec<EpisodeEnd>,
+    /// Steps charged a near miss (`task.near_miss_m`): the episodes that ended on the margin,
+    /// or with `near_miss_ends = false` each entry into it.
+    pub near_miss_charges: u64,
     /// Wall time (s) stepping the envs, and in network calls.
     pub env_s: f64,
     pub inference_s: f64,
@@ -133,7 +136,8 @@ pub struct ActingWeights {
 
 // 02: with the action's length (the 3-D task's climb).
 const WEIGHTS_MAGIC: &[u8; 8] = b"HUPPOW02";
-const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR03";
+// 04: with the steps charged a near miss.
+const ROLLOUT_MAGIC: &[u8; 8] = b"HUPPOR04";
 
 impl ActingWeights {
     pub(super) fn of(learner: &super::PpoLearner, iteration: u64) -> Result<ActingWeights> {
@@ -343,6 +347,12 @@ impl PpoCollector {
                 rollout.end_values.push(0.0);
                 // The env was reset after this step: its next input starts a new episode.
                 fresh[i] = rows.episode_done[j];
+                let info = if rows.episode_done[j] {
+                    &rows.final_info
+                } else {
+                    &rows.info
+                };
+                out.near_miss_charges += info.near_miss[j] as u64;
                 if rows.truncated[j] && !rows.terminated[j] {
                     cut_off.push(i);
                 }
@@ -459,6 +469,7 @@ impl CollectedRollout {
         }
         w.f64(self.env_s);
         w.f64(self.inference_s);
+        w.u64(self.near_miss_charges);
         for array in [
             &r.inputs,
             &r.pre_tanh,
@@ -501,6 +512,7 @@ impl CollectedRollout {
         let episodes = r.u64()? as usize;
         let env_s = r.f64()?;
         let inference_s = r.f64()?;
+        let near_miss_charges = r.u64()?;
         let (Some(k), Some(kd)) = (
             envs.checked_mul(steps),
             envs.checked_mul(steps).and_then(|k| k.checked_mul(d)),
@@ -548,6 +560,7 @@ impl CollectedRollout {
             actor_iteration,
             rollout,
             episodes: ends,
+            near_miss_charges,
             env_s,
             inference_s,
         })

@@ -15,6 +15,10 @@ fn is_no_ramp(steps: &[u64; 2]) -> bool {
     *steps == [0, 0]
 }
 
+fn is_true(value: &bool) -> bool {
+    *value
+}
+
 fn is_one_frame(frames: &usize) -> bool {
     *frames == 1
 }
@@ -100,6 +104,11 @@ pub struct PpoConfig {
     /// Training-only: `task.near_miss_m`, the collision margin inflated (m; 0 = off): an
     /// episode whose footprint comes this close to the geometry ends as a collision does.
     pub near_miss_m: f32,
+    /// Training-only: `task.near_miss_ends`. False: a near miss charges the collision's
+    /// penalty once, on entering the margin, and the episode goes on, so the policy also
+    /// learns to leave the margin (true: it ends there, and nothing is learned inside).
+    #[serde(skip_serializing_if = "is_true")]
+    pub near_miss_ends: bool,
     /// Share of the envs (in each scene) whose observation shows only the range sectors the
     /// water domain's sonar fills, the rest reading 1.0 as under water: the sonar's narrower
     /// view seen in air, so a policy trained in air can run on sonar zero-shot.
@@ -172,6 +181,7 @@ impl Default for PpoConfig {
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
             near_miss_m: 0.0,
+            near_miss_ends: true,
             narrow_view_fraction: 0.5,
             observation_frames: 1,
             target_velocity: false,
@@ -213,6 +223,7 @@ impl PpoConfig {
             clearance_reward_per_m: Some(self.clearance_reward_per_m),
             clearance_margin_m: Some(self.clearance_margin_m),
             near_miss_m: Some(self.near_miss_m),
+            near_miss_ends: Some(self.near_miss_ends),
             gamma: self.gamma,
             approach_discount: self.approach_discount,
             threads: self.threads,

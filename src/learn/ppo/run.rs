@@ -57,7 +57,8 @@ pub struct IterationRecord {
     pub episodes: u64,
     pub mean_return: f64,
     pub collisions: u64,
-    /// Of them, those that ended on the training-only near-miss margin (`near_miss_m`).
+    /// Steps charged a near miss (`near_miss_m`, training only): the episodes that ended on
+    /// the margin, or with `near_miss_ends = false` each entry into it.
     pub near_misses: u64,
     pub update: UpdateRecord,
     /// Wall time of the iteration's phases (s): stepping the envs, the network calls while
@@ -535,8 +536,8 @@ impl PpoRun {
             record.episodes += 1;
             return_sum += e.episode_return;
             record.collisions += e.collided as u64;
-            record.near_misses += e.near_miss as u64;
         }
+        record.near_misses = batch.near_miss_charges;
         batch.rollout.check_finite(iteration)?;
         if let Some(limit) = cfg.collision_limit {
             // Dual ascent on the constraint, from this rollout's ended episodes.
@@ -651,6 +652,7 @@ struct Batch {
     episodes: Vec<EpisodeEnd>,
     /// Where in the rollout (time-major) an episode ended in a collision.
     collided_at: Vec<usize>,
+    near_miss_charges: u64,
     env_s: f64,
     inference_s: f64,
     actor_iterations: Vec<u64>,
@@ -679,6 +681,7 @@ impl Batch {
             rollout,
             episodes: keyed.into_iter().map(|(_, e)| e).collect(),
             collided_at,
+            near_miss_charges: parts.iter().map(|p| p.near_miss_charges).sum(),
             env_s: slowest(|p| p.env_s),
             inference_s: slowest(|p| p.inference_s),
             actor_iterations: parts.iter().map(|p| p.actor_iteration).collect(),
