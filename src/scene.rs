@@ -223,10 +223,6 @@ impl Default for TargetConfig {
     }
 }
 
-fn is_true(value: &bool) -> bool {
-    *value
-}
-
 /// The monitoring task's settings: timing, uncertainty, action bounds, reward, observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -274,7 +270,6 @@ pub struct TaskConfig {
     /// With `near_miss_m`: whether a near miss ends the episode (true) or charges
     /// `collision_reward` once, as the footprint enters the margin, and lets it go on (false),
     /// so that the states inside the margin are trained on as well. Training only.
-    #[serde(skip_serializing_if = "is_true")]
     pub near_miss_ends: bool,
     /// Number of range sectors in the observation, spread evenly over 360 deg.
     pub range_sectors: usize,

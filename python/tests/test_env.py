@@ -160,6 +160,19 @@ def test_a_near_miss_margin_ends_the_run_before_the_wall():
     assert not hit["near_miss"]
     with pytest.raises(huauv.errors.InvalidError, match="near_miss_m"):
         huauv.MonitoringEnv("env1", "air", near_miss_m=-1.0)
+    # With near_miss_ends=False the margin is charged once, on entering, and the run goes on
+    # to the wall's contact on the plain run's step.
+    env = huauv.MonitoringEnv("env1", "air", near_miss_m=0.3, near_miss_ends=False)
+    env.reset(seed=1)
+    charged = []
+    for step in range(2000):
+        _, reward, terminated, _, info = env.step(np.array([1.0, 0.0], np.float32))
+        if info["near_miss"]:
+            charged.append(step)
+            assert not terminated and reward < -50
+        if terminated:
+            break
+    assert info["collided"] and step == hit_step and len(charged) == 1 and charged[0] < hit_step
 
 
 def test_visits_are_reported_with_their_targets():
