@@ -17,8 +17,9 @@ from .errors import ArgumentError
 #: The info keys of a step, each an array over the sub-envs (``(num_envs, n_targets)`` for the
 #: per-target ones). ``collision`` names what was touched ("" for nothing); ``active`` whether
 #: the row's action moved a vehicle (false in a reset's rows and in those of a team's vehicle
-#: out of its episode while its team's goes on, ``vehicles=N``); ``near_miss`` that the episode
-#: ended on the training-only margin ``near_miss_m``.
+#: out of its episode while its team's goes on, ``vehicles=N``); ``near_miss`` that the step was
+#: charged the training-only margin ``near_miss_m`` (the episode ended there, or with
+#: ``near_miss_ends=False`` the footprint entered it).
 INFO_KEYS = (
     "sigma",
     "visit_count",
