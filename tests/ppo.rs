@@ -815,6 +815,13 @@ fn the_collision_penalty_ramps_from_mild_to_harsh() {
         ),
         (
             PpoConfig {
+                near_miss_ends: false,
+                ..ramp.clone()
+            },
+            "collision_reward_final",
+        ),
+        (
+            PpoConfig {
                 collision_reward_final: Some(f32::NAN),
                 ..ramp.clone()
             },

@@ -9,6 +9,11 @@
 //! episode's first step fills every slot with its own frame, so a stacked network needs no
 //! history it cannot have. Only observations are read: nothing a real vehicle lacks.
 
+/// Whether a setting of `frames` stacks nothing (for configs that write it only when set).
+pub(crate) fn is_one_frame(frames: &usize) -> bool {
+    *frames == 1
+}
+
 /// The last `frames` frames of each of `rows` rows (envs, or one policy's episode).
 #[derive(Clone, Debug, PartialEq)]
 pub struct FrameStack {

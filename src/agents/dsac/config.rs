@@ -66,7 +66,7 @@ pub struct DsacConfig {
     /// the actor: a policy trained so acts so. PPO's (`PpoConfig::observation_frames`); DSAC's
     /// and the students' networks see one step. Written only when above 1, so the files of
     /// every earlier run read and write as they did.
-    #[serde(skip_serializing_if = "is_one_frame")]
+    #[serde(skip_serializing_if = "crate::agents::frame_stack::is_one_frame")]
     pub observation_frames: usize,
     /// Train through the safety guard (`agents::guard`, Bug2's safety layer): the workers'
     /// commands pass the guard before the environment, and the buffer holds the commands it
@@ -168,10 +168,6 @@ pub struct DsacConfig {
     /// A checkpoint every this many updates (and at the end).
     pub checkpoint_every: u64,
     pub seed: u64,
-}
-
-fn is_one_frame(frames: &usize) -> bool {
-    *frames == 1
 }
 
 fn is_risk_neutral(level: &f32) -> bool {

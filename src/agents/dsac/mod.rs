@@ -606,9 +606,7 @@ impl Policy for DsacPolicy {
         self.input
             .apply_remembering(self.memory.as_mut(), &mut input, observation.n_targets());
         if let Some(frames) = self.frames.as_mut() {
-            if frames.stacked_len() != self.actor.obs_dim()
-                || input.len() * frames.frames() != frames.stacked_len()
-            {
+            if input.len() * frames.frames() != frames.stacked_len() {
                 return Action::IDLE; // `prepare` refuses such a scene before any step
             }
             frames.push(0, &input, self.episode_start);

@@ -19,10 +19,6 @@ fn is_true(value: &bool) -> bool {
     *value
 }
 
-fn is_one_frame(frames: &usize) -> bool {
-    *frames == 1
-}
-
 /// The most control steps a PPO network's input may stack (`observation_frames`).
 pub const MAX_OBSERVATION_FRAMES: usize = 8;
 
@@ -116,7 +112,7 @@ pub struct PpoConfig {
     /// The networks see the inputs of this many control steps side by side, newest first
     /// (observation stacking, [`crate::agents::frame_stack::FrameStack`]; 1: the step's own):
     /// how a sector's reading changes from step to step places a riser within the sector.
-    #[serde(skip_serializing_if = "is_one_frame")]
+    #[serde(skip_serializing_if = "crate::agents::frame_stack::is_one_frame")]
     pub observation_frames: usize,
     /// Keep the targets' observed velocities in the networks' input (DSAC's
     /// `target_velocity`); off, the networks see the paper's positions-only input.
@@ -347,6 +343,14 @@ impl PpoConfig {
                 return bad(
                     "collision_reward_final",
                     "the ramp starts from `collision_reward`, which is not set".into(),
+                );
+            }
+            if !self.near_miss_ends {
+                // The ramp is added where episodes ended; a near miss that goes on would keep
+                // the first penalty while the collisions took the ramped one.
+                return bad(
+                    "collision_reward_final",
+                    "the ramp applies to near misses that end the episode; it cannot be combined with `near_miss_ends = false`".into(),
                 );
             }
             let [start, end] = self.collision_ramp_env_steps;
