@@ -21,6 +21,7 @@ pub mod demo;
 pub mod error;
 pub mod eval;
 pub mod learn;
+pub mod path_length;
 pub mod physics;
 mod prefetch;
 pub mod render;

@@ -256,6 +256,14 @@ pub struct TaskConfig {
     /// The discount gamma of the learner the approach shaping is for (`huauv train` sets its
     /// own); 0.99 by default, the discount of DSAC's defaults and of Stable-Baselines3's SAC.
     pub approach_discount: f32,
+    /// Training only: the approach shaping's distance measured along the shortest path that
+    /// keeps the footprint `approach_geodesic_clearance_m` clear of every obstacle
+    /// ([`crate::path_length`]), not in a straight line, so that the progress it pays for leads
+    /// round a riser rather than into it. Off by default (straight lines).
+    pub approach_geodesic: bool,
+    /// With `approach_geodesic`: the clearance (m) beyond the footprint's radius that the
+    /// measured paths keep from the obstacles.
+    pub approach_geodesic_clearance_m: f32,
     /// Optional shaping: reward per metre that the nearest range reading of the domain's
     /// sensor is inside `clearance_margin_m`, each step (negative to penalise closeness; 0 =
     /// off). A dense warning before the collision penalty, for training.
@@ -316,6 +324,8 @@ impl Default for TaskConfig {
             collision_reward: -100.0,
             approach_reward_per_m: 0.0,
             approach_discount: 0.99,
+            approach_geodesic: false,
+            approach_geodesic_clearance_m: crate::path_length::DEFAULT_CLEARANCE_M,
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
             near_miss_m: 0.0,
@@ -922,6 +932,10 @@ impl Scene {
                 format!("must be in [0, 1] (got {})", k.approach_discount),
             ));
         }
+        check.non_negative(
+            "task.approach_geodesic_clearance_m",
+            k.approach_geodesic_clearance_m,
+        )?;
         check.finite("task.clearance_reward_per_m", k.clearance_reward_per_m)?;
         check.non_negative("task.clearance_margin_m", k.clearance_margin_m)?;
         check.non_negative("task.near_miss_m", k.near_miss_m)?;

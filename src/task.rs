@@ -46,7 +46,9 @@
 //! - shaping, off by default: `approach_reward_per_m` times the metres of progress towards the
 //!   pursued target this step, potential-based (`gamma Phi(s') - Phi(s)` with
 //!   `Phi = -approach_reward_per_m * distance to the pursued target`, in 3-D in the 3-D task,
-//!   `gamma = task.approach_discount`, `Phi = 0` after a termination), and
+//!   `gamma = task.approach_discount`, `Phi = 0` after a termination; with
+//!   `approach_geodesic` the distance is the free path's, round the obstacles:
+//!   [`crate::path_length`]), and
 //!   `clearance_reward_per_m` times the metres by which the sensor's nearest reading is inside
 //!   `clearance_margin_m`;
 //! - training only, off by default: `near_miss_m` ends the episode with `collision_reward`
@@ -56,11 +58,14 @@
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
 //! terminates it with the reason in `info.error`.
 
+use std::sync::Arc;
+
 use rand::RngExt;
 use rand_distr::{Distribution, Normal};
 
 use crate::error::{Error, Result};
 use crate::math::{EulerRot, Quat, Vec2, Vec3};
+use crate::path_length::PathLengths;
 use crate::physics::{SetPoint, SharedTank, StartPose, StepReport, VehicleParams, World};
 use crate::rng::{self, SimRng};
 use crate::scene::{Domain, Scene};
@@ -522,13 +527,22 @@ pub struct MonitoringEnv {
     /// The other running vehicles' centres (m), as [`MonitoringEnv::set_other_hulls`] last
     /// gave them (a team's; the observation's teammate blocks).
     teammates_m: Vec<Vec3>,
+    /// The free paths the approach shaping measures along (`task.approach_geodesic`; shared
+    /// by every env of the geometry).
+    paths: Option<Arc<PathLengths>>,
 }
 
 impl MonitoringEnv {
     pub fn new(scene: Scene, domain: Domain, vehicle: VehicleParams) -> MonitoringEnv {
         let sensors = Sensors::new(&scene, domain);
         let ranges_m = vec![0.0; sensors.get(domain).sensor.beam_angles_rad().len()];
+        let paths = scene.task.approach_geodesic.then(|| {
+            let inflation_m =
+                vehicle.footprint_radius_m() + scene.task.approach_geodesic_clearance_m;
+            PathLengths::shared(&scene, inflation_m)
+        });
         MonitoringEnv {
+            paths,
             ray_scene: RayScene::from_scene(&scene),
             scene,
             domain,
@@ -556,6 +570,7 @@ impl MonitoringEnv {
             sensors: self.sensors.clone(),
             sensing: self.domain,
             ranges_m: vec![0.0; self.sensors.get(self.domain).sensor.beam_angles_rad().len()],
+            paths: self.paths.clone(),
             visits: Vec::new(),
             episode: None,
             tank: None,
@@ -842,7 +857,7 @@ impl MonitoringEnv {
             simulated_vehicle: simulated,
             inside_near_miss: false,
         };
-        episode.potential = approach_potential(task, &episode);
+        episode.potential = approach_potential(task, &episode, self.paths.as_deref());
         self.episode = Some(episode);
         self.sense();
         let pending = PendingStep {
@@ -1063,7 +1078,7 @@ impl MonitoringEnv {
             let next = if terminated {
                 0.0
             } else {
-                approach_potential(task, episode)
+                approach_potential(task, episode, self.paths.as_deref())
             };
             reward += task.approach_discount * next - episode.potential;
             episode.potential = next;
@@ -1365,11 +1380,20 @@ fn build_observation(
 }
 
 /// The approach shaping's potential: minus `approach_reward_per_m` times the distance (m) from
-/// the vehicle to the target pursued now: in the floor plane, and in 3-D in the 3-D task.
-fn approach_potential(task: &crate::scene::TaskConfig, episode: &Episode) -> f32 {
+/// the vehicle to the target pursued now: in the floor plane (along the free paths of `paths`
+/// where given, else straight), and in 3-D in the 3-D task.
+fn approach_potential(
+    task: &crate::scene::TaskConfig,
+    episode: &Episode,
+    paths: Option<&PathLengths>,
+) -> f32 {
     let p = episode.world.body_state().position;
     let t = &episode.targets.targets[episode.targets.pursued()];
-    let planar_m = t.position_m.distance(Vec2::new(p.x, p.y));
+    let at = Vec2::new(p.x, p.y);
+    let planar_m = match paths {
+        Some(paths) => paths.length_m(at, t.position_m),
+        None => t.position_m.distance(at),
+    };
     // In the 3-D task a visit is within reach in 3-D, so the approach is measured so too
     // (planar, it would reward arriving under or over a target as much as at it).
     let distance_m = match (task.vertical, t.height_m) {

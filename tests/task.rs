@@ -443,6 +443,70 @@ fn approach_shaping_is_potential_based_with_the_learners_discount() {
     check_shaping_telescopes(7, 400, 1.0, &mut random);
 }
 
+/// With `approach_geodesic` the shaping pays progress along the free path round the risers
+/// ([`huauv::path_length`]): each step's reward is `Phi(s') - Phi(s)` with Phi minus twice
+/// that path's length, which is longer than the straight line whenever a riser stands between.
+#[test]
+fn geodesic_approach_shaping_measures_the_way_round_the_risers() {
+    use huauv::math::Vec2;
+    use huauv::path_length::PathLengths;
+    let mut scene = Scene::builtin("env2").unwrap();
+    scene.task.reward_per_sigma = 0.0;
+    scene.task.collision_reward = 0.0;
+    scene.task.approach_reward_per_m = 2.0;
+    scene.task.approach_discount = 1.0;
+    scene.task.approach_geodesic = true;
+    let vehicle = VehicleParams::builtin();
+    let inflation_m = vehicle.footprint_radius_m() + scene.task.approach_geodesic_clearance_m;
+    let paths = PathLengths::shared(&scene, inflation_m);
+    let task = scene.task.clone();
+    let mut e = MonitoringEnv::new(scene, Domain::Air, vehicle);
+    let phi = |e: &MonitoringEnv, obs: &Observation| {
+        let t = e.targets().unwrap();
+        let at = Vec2::new(obs.values[0] * 5.0, obs.values[1] * 5.0);
+        let target = t.targets[t.pursued()].position_m;
+        let geodesic = paths.length_m(at, target);
+        (
+            -2.0 * geodesic as f64,
+            (geodesic - at.distance(target)) as f64,
+        )
+    };
+    let (mut steps, mut detours) = (0, 0);
+    for seed in 0..4 {
+        // Pursuit drives straight at the pursued target, so risers stand in its way.
+        let mut pursuit = huauv::agents::pursuit::PursuitPolicy::for_task(&task);
+        pursuit.reset(seed);
+        let mut obs = e.reset(seed);
+        let (mut before, _) = phi(&e, &obs);
+        for _ in 0..1500 {
+            let r = e.step(pursuit.act(&obs)).unwrap();
+            obs = r.observation;
+            if r.terminated || r.truncated {
+                break;
+            }
+            let (after, detour_m) = phi(&e, &obs);
+            assert!(
+                (r.reward as f64 - (after - before)).abs() < 1e-3,
+                "seed {seed}: reward {} against {}",
+                r.reward,
+                after - before
+            );
+            steps += 1;
+            detours += (detour_m > 0.05) as usize;
+            before = after;
+        }
+    }
+    assert!(
+        steps > 1000 && detours > 20,
+        "{steps} steps, {detours} round a riser"
+    );
+    // Bad clearances are refused by name.
+    let mut bad = Scene::builtin("env2").unwrap();
+    bad.task.approach_geodesic_clearance_m = f32::NAN;
+    let err = bad.validate("bad.toml").unwrap_err().to_string();
+    assert!(err.contains("approach_geodesic_clearance_m"), "{err}");
+}
+
 #[test]
 fn visits_reward_the_uncertainty_they_remove() {
     // Hover (idle) until a target passes within the sensing radius.

@@ -175,6 +175,32 @@ def test_a_near_miss_margin_ends_the_run_before_the_wall():
     assert info["collided"] and step == hit_step and len(charged) == 1 and charged[0] < hit_step
 
 
+def test_the_approach_shaping_can_measure_the_way_round_the_risers():
+    # Training only: approach_geodesic measures the progress along the free path round the
+    # risers; in the empty tank that is the straight line, bit for bit.
+    def rewards(scene, **settings):
+        env = huauv.MonitoringEnv(
+            scene, "air", approach_reward_per_m=2.0, approach_discount=1.0,
+            reward_per_sigma=0.0, **settings,
+        )
+        policy = huauv.policy("pursuit")
+        obs, _ = env.reset(seed=3)
+        out = []
+        for _ in range(1500):
+            obs, reward, terminated, truncated, _ = env.step(policy(obs))
+            out.append(reward)
+            if terminated or truncated:
+                break
+        return np.array(out)
+
+    assert np.array_equal(rewards("env1"), rewards("env1", approach_geodesic=True))
+    straight, round_risers = rewards("env2"), rewards("env2", approach_geodesic=True)
+    assert straight.shape == round_risers.shape
+    assert np.abs(straight - round_risers).max() > 0.01
+    with pytest.raises(huauv.errors.InvalidError, match="approach_geodesic_clearance_m"):
+        huauv.MonitoringEnv("env2", "air", approach_geodesic=True, approach_geodesic_clearance_m=-1.0)
+
+
 def test_visits_are_reported_with_their_targets():
     env = huauv.MonitoringEnv("env1", "air", horizon_steps=3000)
     policy = huauv.policy("pursuit")

@@ -26,6 +26,8 @@ pub(crate) struct EnvSettings {
     pub near_miss_m: Option<f32>,
     /// `task.near_miss_ends` (None: the scene's).
     pub near_miss_ends: Option<bool>,
+    /// `task.approach_geodesic` and its clearance (m) (None: the scene's).
+    pub approach_geodesic: Option<(bool, f32)>,
     /// The learner's discount, for which the approach shaping is potential-based.
     pub gamma: f32,
     /// The approach shaping's own discount (None: `gamma`).
@@ -168,6 +170,10 @@ impl Envs {
             }
             if let Some(ends) = config.near_miss_ends {
                 scene.task.near_miss_ends = ends;
+            }
+            if let Some((on, clearance_m)) = config.approach_geodesic {
+                scene.task.approach_geodesic = on;
+                scene.task.approach_geodesic_clearance_m = clearance_m;
             }
             if let Some(vehicles) = config.vehicles {
                 scene.task.vehicles = vehicles;

@@ -260,6 +260,7 @@ pub fn train(
             clearance_margin_m: cfg.clearance_margin_m,
             near_miss_m: cfg.near_miss_m,
             near_miss_ends: None,
+            approach_geodesic: None,
             gamma: cfg.gamma,
             approach_discount: None,
             threads: options.threads,

@@ -19,6 +19,13 @@ fn is_true(value: &bool) -> bool {
     *value
 }
 
+/// `approach_geodesic_clearance_m` unless set: the task's default.
+const DEFAULT_GEODESIC_CLEARANCE_M: f32 = crate::path_length::DEFAULT_CLEARANCE_M;
+
+fn is_default_geodesic_clearance(value: &f32) -> bool {
+    *value == DEFAULT_GEODESIC_CLEARANCE_M
+}
+
 /// The most control steps a PPO network's input may stack (`observation_frames`).
 pub const MAX_OBSERVATION_FRAMES: usize = 8;
 
@@ -105,6 +112,15 @@ pub struct PpoConfig {
     /// learns to leave the margin (true: it ends there, and nothing is learned inside).
     #[serde(skip_serializing_if = "is_true")]
     pub near_miss_ends: bool,
+    /// Training-only: `task.approach_geodesic`. The approach shaping's progress is measured
+    /// along the shortest path that keeps the footprint `approach_geodesic_clearance_m` clear
+    /// of the obstacles ([`crate::path_length`]), so it pays for going round a riser, not for
+    /// driving into it.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub approach_geodesic: bool,
+    /// With `approach_geodesic`: the clearance (m) beyond the footprint the paths keep.
+    #[serde(skip_serializing_if = "is_default_geodesic_clearance")]
+    pub approach_geodesic_clearance_m: f32,
     /// Share of the envs (in each scene) whose observation shows only the range sectors the
     /// water domain's sonar fills, the rest reading 1.0 as under water: the sonar's narrower
     /// view seen in air, so a policy trained in air can run on sonar zero-shot.
@@ -178,6 +194,8 @@ impl Default for PpoConfig {
             clearance_margin_m: 1.0,
             near_miss_m: 0.0,
             near_miss_ends: true,
+            approach_geodesic: false,
+            approach_geodesic_clearance_m: DEFAULT_GEODESIC_CLEARANCE_M,
             narrow_view_fraction: 0.5,
             observation_frames: 1,
             target_velocity: false,
@@ -220,6 +238,7 @@ impl PpoConfig {
             clearance_margin_m: Some(self.clearance_margin_m),
             near_miss_m: Some(self.near_miss_m),
             near_miss_ends: Some(self.near_miss_ends),
+            approach_geodesic: Some((self.approach_geodesic, self.approach_geodesic_clearance_m)),
             gamma: self.gamma,
             approach_discount: self.approach_discount,
             threads: self.threads,
@@ -371,6 +390,17 @@ impl PpoConfig {
             return bad(
                 "near_miss_m",
                 format!("{} is not a finite number >= 0", self.near_miss_m),
+            );
+        }
+        if !(self.approach_geodesic_clearance_m.is_finite()
+            && self.approach_geodesic_clearance_m >= 0.0)
+        {
+            return bad(
+                "approach_geodesic_clearance_m",
+                format!(
+                    "{} is not a finite number >= 0",
+                    self.approach_geodesic_clearance_m
+                ),
             );
         }
         if !(1..=MAX_OBSERVATION_FRAMES).contains(&self.observation_frames) {
