@@ -31,8 +31,8 @@ pub const DEFAULT_CLEARANCE_M: f32 = 0.15;
 const CELL_M: f32 = 0.25;
 /// At most this many grid nodes (the table holds their square: 4,096 nodes are 64 MiB).
 const MAX_NODES: usize = 4096;
-/// The 16 grid moves: the 8 neighbours and the 8 knight's moves.
-const MOVES: [(i32, i32); 16] = [
+/// The 16 grid moves: the 8 neighbours (the oracle's A* takes these) and the 8 knight's moves.
+pub(crate) const GRID_MOVES: [(isize, isize); 16] = [
     (1, 0),
     (-1, 0),
     (0, 1),
@@ -220,12 +220,12 @@ impl PathLengths {
                 if !free[k] {
                     return Vec::new();
                 }
-                let (x, y) = ((k % self.nx) as i32, (k / self.nx) as i32);
-                MOVES
+                let (x, y) = ((k % self.nx) as isize, (k / self.nx) as isize);
+                GRID_MOVES
                     .iter()
                     .filter_map(|&(dx, dy)| {
                         let (u, v) = (x + dx, y + dy);
-                        if u < 0 || v < 0 || u >= self.nx as i32 || v >= self.ny as i32 {
+                        if u < 0 || v < 0 || u >= self.nx as isize || v >= self.ny as isize {
                             return None;
                         }
                         let j = v as usize * self.nx + u as usize;

@@ -932,3 +932,110 @@ fn stacked_frames_reach_the_networks_and_the_policy_acts_on_them() {
     let e = dsac.validate("d.toml").unwrap_err().to_string();
     assert!(e.contains("observation_frames"), "{e}");
 }
+
+/// `range_memory_s`: in envs shown only the sonar's sectors, the sectors it leaves empty are
+/// filled from the returns the episode saw before (and only those: an episode's first input has
+/// them empty); the policy file keeps the memory, so the loaded policy acts on what it saw.
+#[test]
+fn a_range_memory_fills_what_the_sonar_leaves_and_the_policy_keeps_it() {
+    use huauv::learn::ppo::{PpoCollector, PpoRun};
+    let config = PpoConfig {
+        envs: 4,
+        rollout_steps: 60,
+        episode_steps: 40,
+        minibatches: 4,
+        epochs: 1,
+        narrow_view_fraction: 1.0,
+        range_memory_s: 20.0,
+        ..small(23)
+    };
+    let rollout_of = |config: PpoConfig| {
+        let run = PpoRun::open(&options(config, 4 * 60, None)).unwrap();
+        let mut collector = PpoCollector::new(&run.collector_specs(1).unwrap()[0]).unwrap();
+        let nets = run.acting_weights().unwrap().nets().unwrap();
+        (
+            collector.input_len(),
+            collector.collect(&nets, 0).unwrap().rollout,
+        )
+    };
+    let (d, plain) = rollout_of(PpoConfig {
+        range_memory_s: 0.0,
+        ..config.clone()
+    });
+    let (d_memory, remembered) = rollout_of(config.clone());
+    assert_eq!(d, d_memory, "the memory fills sectors, it adds no input");
+    let sectors = d - 24..d;
+    let rows = |r: &huauv::learn::ppo::Rollout| {
+        r.inputs
+            .chunks_exact(d)
+            .map(|row| row.to_vec())
+            .collect::<Vec<_>>()
+    };
+    let (plain_rows, memory_rows) = (rows(&plain), rows(&remembered));
+    // The sectors the sonar never fills read 1.0 in every row without the memory.
+    let unseen: Vec<usize> = sectors
+        .clone()
+        .filter(|&k| plain_rows.iter().all(|row| row[k] == 1.0))
+        .collect();
+    assert!(
+        unseen.len() >= 12,
+        "the sonar fills at most half the sectors: {unseen:?}"
+    );
+    let (mut filled, mut starts) = (0, 0);
+    for (t, row) in memory_rows.iter().enumerate() {
+        let (step, env) = (t / 4, t % 4);
+        let fresh = step == 0 || remembered.ended[(step - 1) * 4 + env];
+        let from_memory = unseen.iter().filter(|&&k| row[k] < 1.0).count();
+        if fresh {
+            starts += 1;
+            assert_eq!(from_memory, 0, "step {step} env {env} starts an episode");
+        }
+        filled += (from_memory > 0) as usize;
+    }
+    // The untrained policy turns little, so few returns fall beside it; without the memory none
+    // would (the sectors in `unseen` read 1.0 in every row).
+    assert!(
+        starts > 4 && filled > 0,
+        "{starts} starts, {filled} rows filled from memory"
+    );
+
+    let dir = scratch("memory");
+    train(
+        &options(config.clone(), 2 * 4 * 60, Some(dir.clone())),
+        &mut |_| {},
+    )
+    .unwrap();
+    // Under water, on the sonar: turn on the spot, showing the policy each view, then ask it
+    // to act on the last view with its memory and, after a reset, without.
+    let scene = Scene::builtin("env1").unwrap();
+    let vehicle = VehicleParams::builtin();
+    let mut env = MonitoringEnv::new(scene.clone(), Domain::Water, vehicle.clone());
+    let mut policy = policy_by_name(&format!("ppo:{}", dir.display()), &scene.task).unwrap();
+    policy.prepare(&scene, &vehicle).unwrap();
+    policy.reset(5);
+    let mut observation = env.reset(5);
+    let turn = huauv::task::Action {
+        v_m_s: 0.0,
+        w_rad_s: scene.task.w_max_rad_s,
+        climb_m_s: 0.0,
+    };
+    for _ in 0..40 {
+        policy.act(&observation);
+        observation = env.step(turn).unwrap().observation;
+    }
+    let remembering = policy.act(&observation);
+    policy.reset(5);
+    let forgetting = policy.act(&observation);
+    assert_ne!(
+        remembering, forgetting,
+        "the returns seen before the turn are in the input"
+    );
+    let e = PpoConfig {
+        range_memory_s: -1.0,
+        ..config
+    }
+    .validate("p.toml")
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("range_memory_s"), "{e}");
+}

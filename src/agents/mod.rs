@@ -217,6 +217,7 @@ pub const POLICY_NAMES: &[&str] = &[
     "distilled-sampled",
     "dsac-sampled:PATH",
     "ppo:PATH",
+    "ppo-sampled:PATH",
     "guarded:NAME",
 ];
 
@@ -319,7 +320,8 @@ fn note_unguarded(name: &str) {
 /// names that still work; `rl`: the shipped reward-only policy (embedded; bare); `dsac:PATH`: a trained actor, from a run folder (its
 /// latest checkpoint) or a policy folder; `distilled-sampled`, `dsac-sampled:PATH`: the same actors acting as
 /// trained, with sampled actions (seeded per episode); `ppo:PATH`: an actor trained by PPO
-/// (`huauv train --algo ppo`, the same network).
+/// (`huauv train --algo ppo`, the same network), `ppo-sampled:PATH` the same with sampled
+/// actions, as PPO acts while it trains.
 fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy>> {
     use std::path::Path;
     Ok(Some(match current_policy_name(name) {
@@ -332,6 +334,10 @@ fn dsac_by_name(name: &str, task: &TaskConfig) -> Result<Option<dsac::DsacPolicy
         }
         _ if name.starts_with("ppo:") => {
             dsac::DsacPolicy::load_as(Path::new(&name["ppo:".len()..]), task, "ppo")?
+        }
+        _ if name.starts_with("ppo-sampled:") => {
+            let path = Path::new(&name["ppo-sampled:".len()..]);
+            dsac::DsacPolicy::load_as(path, task, "ppo")?.into_sampled()
         }
         _ if name.starts_with("dsac-sampled:") => {
             dsac::DsacPolicy::load(Path::new(&name["dsac-sampled:".len()..]), task)?.into_sampled()

@@ -311,7 +311,7 @@ impl ClearanceGrid {
                 break;
             }
             let (i, j) = ((cell % self.nx) as isize, (cell / self.nx) as isize);
-            for (di, dj) in NEIGHBOURS {
+            for &(di, dj) in &crate::path_length::GRID_MOVES[..8] {
                 let (ni, nj) = (i + di, j + dj);
                 if ni < 0 || nj < 0 || ni >= self.nx as isize || nj >= self.ny as isize {
                     continue;
@@ -390,17 +390,6 @@ const GUARD_SAMPLES: usize = 8;
 
 /// Cost factor of a step into a cell inside the inflation (see `ClearanceGrid::step_factor`).
 const ESCAPE_COST: f32 = 10.0;
-
-const NEIGHBOURS: [(isize, isize); 8] = [
-    (1, 0),
-    (-1, 0),
-    (0, 1),
-    (0, -1),
-    (1, 1),
-    (1, -1),
-    (-1, 1),
-    (-1, -1),
-];
 
 /// A* open-list entry, ordered so that the max-heap pops the lowest `f`.
 #[derive(Clone, Copy, Debug)]

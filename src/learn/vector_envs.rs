@@ -5,6 +5,7 @@
 //! LiDAR does.
 
 use crate::agents::dsac::NetworkInput;
+use crate::agents::range_memory::RangeMemory;
 use crate::error::{Error, Result};
 use crate::physics::VehicleParams;
 use crate::scene::{Domain, Scene};
@@ -72,6 +73,8 @@ pub(crate) struct Envs {
     starts: Vec<usize>,
     /// Per block, the range sectors the water domain's sonar fills.
     sonar_sectors: Vec<Vec<bool>>,
+    /// Per block, its scene (as the envs were made: a range memory fits its tank).
+    scenes: Vec<Scene>,
     /// Per env, whether its observation is narrowed to the sonar's sectors.
     narrowed: Vec<bool>,
     pub(crate) observation_len: usize,
@@ -135,6 +138,7 @@ impl Envs {
         let mut blocks = Vec::with_capacity(scenes.len());
         let mut starts = Vec::with_capacity(scenes.len());
         let mut sonar_sectors = Vec::with_capacity(scenes.len());
+        let mut block_scenes = Vec::with_capacity(scenes.len());
         let mut verticals = Vec::with_capacity(scenes.len());
         let mut teammates = Vec::with_capacity(scenes.len());
         for (k, scene) in scenes.iter().enumerate() {
@@ -181,6 +185,7 @@ impl Envs {
             // Potential-based for this learner's discount unless the run says otherwise.
             scene.task.approach_discount = config.approach_discount.unwrap_or(config.gamma);
             sonar_sectors.push(crate::task::sonar_sectors(&scene, vehicle));
+            block_scenes.push(scene.clone());
             verticals.push(scene.task.vertical);
             teammates.push(scene.task.teammate_slots());
             let env = VectorEnv::new(
@@ -238,6 +243,7 @@ impl Envs {
             blocks,
             starts,
             sonar_sectors,
+            scenes: block_scenes,
             narrowed,
             observation_len,
             n_targets,
@@ -361,11 +367,15 @@ impl Envs {
 
     /// The networks' inputs (`input`'s mapping of each env's view) of the raw observations
     /// `raw` of envs `first..`, in order, appended to `out`.
+    /// With `memories` (one per row of `raw`), each row's sectors are filled from its env's
+    /// range memory after the view and before `input`'s mapping, as a policy acting with one
+    /// does ([`NetworkInput::apply_remembering`]).
     pub(crate) fn network_inputs(
         &self,
         first: usize,
         raw: &[f32],
         input: &NetworkInput,
+        mut memories: Option<&mut [RangeMemory]>,
         out: &mut Vec<f32>,
     ) {
         let mut row = Vec::with_capacity(self.observation_len);
@@ -373,19 +383,36 @@ impl Envs {
             row.clear();
             row.extend_from_slice(chunk);
             self.view(first + k, &mut row);
-            input.apply(&mut row, self.n_targets);
+            let memory = memories.as_deref_mut().map(|m| &mut m[k]);
+            input.apply_remembering(memory, &mut row, self.n_targets);
             out.extend_from_slice(&row);
         }
     }
 
-    /// Every env's network input after the last reset or step, in env order, into `out`.
-    pub(crate) fn current_inputs(&self, input: &NetworkInput, out: &mut Vec<f32>) {
+    /// Every env's network input after the last reset or step, in env order, into `out`
+    /// (with `memories`, one per env, filled from and into them).
+    pub(crate) fn current_inputs(
+        &self,
+        input: &NetworkInput,
+        mut memories: Option<&mut [RangeMemory]>,
+        out: &mut Vec<f32>,
+    ) {
         out.clear();
         let mut first = 0;
         for block in self.observations() {
-            self.network_inputs(first, block, input, out);
-            first += block.len() / self.observation_len;
+            let rows = block.len() / self.observation_len;
+            let own = memories.as_deref_mut().map(|m| &mut m[first..first + rows]);
+            self.network_inputs(first, block, input, own, out);
+            first += rows;
         }
+    }
+
+    /// An empty range memory for each env, fitted to its scene's tank: returns nearer than
+    /// `reach_m` kept for `lifetime_s`.
+    pub(crate) fn range_memories(&self, lifetime_s: f32, reach_m: f32) -> Vec<RangeMemory> {
+        (0..self.len())
+            .map(|i| RangeMemory::new(lifetime_s, reach_m, &self.scenes[self.locate(i).0]))
+            .collect()
     }
 
     /// Every env's observation, in env order, one block's slice at a time.

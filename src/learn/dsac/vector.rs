@@ -311,7 +311,7 @@ pub fn train(
     let plain = learner.device.clone().without_autodiff();
 
     let mut current = Vec::with_capacity(n * d);
-    envs.current_inputs(&input, &mut current);
+    envs.current_inputs(&input, None, &mut current);
     let mut next = Vec::with_capacity(n * d);
     let mut finals = Vec::with_capacity(d);
     let mut actions = vec![0.0f32; a * n];
@@ -346,7 +346,7 @@ pub fn train(
             record.env_s += clock.elapsed().as_secs_f64();
 
             let clock = Instant::now();
-            envs.current_inputs(&input, &mut next);
+            envs.current_inputs(&input, None, &mut next);
             for i in 0..n {
                 let (rows, j) = envs.row(i);
                 let reward = rows.rewards[j];
@@ -368,6 +368,7 @@ pub fn train(
                         i,
                         &rows.final_observations[j * obs_len..(j + 1) * obs_len],
                         &input,
+                        None,
                         &mut finals,
                     );
                     &finals[..]

@@ -25,6 +25,7 @@ use super::{ActerNets, PpoConfig, Rollout, ValueNet, log_prob_of, policy_setting
 use crate::agents::dsac::NetworkInput;
 use crate::agents::dsac::nets::Actor;
 use crate::agents::frame_stack::FrameStack;
+use crate::agents::range_memory::RangeMemory;
 use crate::error::{Error, Result};
 use crate::learn::dsac::checkpoint::network_bytes;
 use crate::learn::vector_envs::Envs;
@@ -223,6 +224,8 @@ pub struct PpoCollector {
     current: Vec<f32>,
     /// With `observation_frames` above 1: each env's last inputs, and one step's frames.
     frames: Option<(FrameStack, Vec<f32>)>,
+    /// With `range_memory_s`: each env's memory of its episode's range returns.
+    memories: Option<Vec<RangeMemory>>,
     actions: Vec<f32>,
 }
 
@@ -257,12 +260,22 @@ impl PpoCollector {
                 Vec::with_capacity(spec.envs * frame_len),
             )
         });
+        let settings = policy_settings(cfg);
+        if settings.range_memory_s > 0.0 && envs.vertical {
+            return Err(Error::invalid(
+                "ppo",
+                "range_memory_s",
+                "a range memory acts in the 2-D task only (the policy would refuse the 3-D task)",
+            ));
+        }
+        let mut memories = (settings.range_memory_s > 0.0)
+            .then(|| envs.range_memories(settings.range_memory_s, settings.range_memory_reach_m));
         let mut current = Vec::with_capacity(spec.envs * obs_dim);
         let every_env_fresh = vec![true; spec.envs];
         current_inputs(
             &envs,
             &input,
-            frames.as_mut(),
+            (frames.as_mut(), memories.as_deref_mut()),
             &every_env_fresh,
             &mut current,
         );
@@ -277,6 +290,7 @@ impl PpoCollector {
             noise: crate::rng::stream(key, "ppo/actions"),
             current,
             frames,
+            memories,
             actions: vec![0.0; action_len * spec.envs],
         })
     }
@@ -373,10 +387,13 @@ impl PpoCollector {
                 for &i in &cut_off {
                     let (rows, j) = self.envs.row(i);
                     frame.clear();
+                    // The episode's own memory, left as it is for the reset below to forget.
+                    let mut memory = self.memories.as_ref().map(|m| m[i].clone());
                     self.envs.network_inputs(
                         i,
                         &rows.final_observations[j * obs_len..(j + 1) * obs_len],
                         &self.input,
+                        memory.as_mut().map(std::slice::from_mut),
                         &mut frame,
                     );
                     // The last observation over the episode's last inputs (the stack still
@@ -395,7 +412,7 @@ impl PpoCollector {
             current_inputs(
                 &self.envs,
                 &self.input,
-                self.frames.as_mut(),
+                (self.frames.as_mut(), self.memories.as_deref_mut()),
                 &fresh,
                 &mut self.current,
             );
@@ -408,20 +425,29 @@ impl PpoCollector {
     }
 }
 
-/// Every env's network input into `out`: its own step's, or with `frames` its stack, the
-/// envs marked `fresh` (an episode's first step) starting theirs anew.
+/// Every env's network input into `out`: its own step's, or with `frames` its stack, and
+/// with `memories` its sectors filled from its memory; the envs marked `fresh` (an
+/// episode's first step) start their stack and memory anew.
 fn current_inputs(
     envs: &Envs,
     input: &NetworkInput,
-    frames: Option<&mut (FrameStack, Vec<f32>)>,
+    (frames, mut memories): (
+        Option<&mut (FrameStack, Vec<f32>)>,
+        Option<&mut [RangeMemory]>,
+    ),
     fresh: &[bool],
     out: &mut Vec<f32>,
 ) {
+    if let Some(memories) = memories.as_deref_mut() {
+        for (memory, _) in memories.iter_mut().zip(fresh).filter(|(_, f)| **f) {
+            memory.reset();
+        }
+    }
     let Some((stack, step)) = frames else {
-        envs.current_inputs(input, out);
+        envs.current_inputs(input, memories, out);
         return;
     };
-    envs.current_inputs(input, step);
+    envs.current_inputs(input, memories, step);
     let frame_len = step.len() / fresh.len().max(1);
     out.clear();
     for (i, frame) in step.chunks_exact(frame_len).enumerate() {

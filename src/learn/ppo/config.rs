@@ -19,6 +19,10 @@ fn is_true(value: &bool) -> bool {
     *value
 }
 
+fn is_zero(value: &f32) -> bool {
+    *value == 0.0
+}
+
 /// `approach_geodesic_clearance_m` unless set: the task's default.
 const DEFAULT_GEODESIC_CLEARANCE_M: f32 = crate::path_length::DEFAULT_CLEARANCE_M;
 
@@ -121,6 +125,14 @@ pub struct PpoConfig {
     /// With `approach_geodesic`: the clearance (m) beyond the footprint the paths keep.
     #[serde(skip_serializing_if = "is_default_geodesic_clearance")]
     pub approach_geodesic_clearance_m: f32,
+    /// Training and acting: each env's range sectors are filled from a memory of the returns
+    /// of the last this many seconds (0: none), placed in the world frame by the
+    /// observation's own pose ([`crate::agents::range_memory`], 5 m reach, the nearer of what
+    /// is seen and remembered): under water the sonar shows only what is ahead, and a riser
+    /// beside the vehicle would read "nothing there". The policy file records it, so the
+    /// policy acts with the same memory wherever it is loaded.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub range_memory_s: f32,
     /// Share of the envs (in each scene) whose observation shows only the range sectors the
     /// water domain's sonar fills, the rest reading 1.0 as under water: the sonar's narrower
     /// view seen in air, so a policy trained in air can run on sonar zero-shot.
@@ -195,6 +207,7 @@ impl Default for PpoConfig {
             near_miss_m: 0.0,
             near_miss_ends: true,
             approach_geodesic: false,
+            range_memory_s: 0.0,
             approach_geodesic_clearance_m: DEFAULT_GEODESIC_CLEARANCE_M,
             narrow_view_fraction: 0.5,
             observation_frames: 1,
@@ -400,6 +413,15 @@ impl PpoConfig {
                 format!(
                     "{} is not a finite number >= 0",
                     self.approach_geodesic_clearance_m
+                ),
+            );
+        }
+        if !(self.range_memory_s.is_finite() && (0.0..=1e4).contains(&self.range_memory_s)) {
+            return bad(
+                "range_memory_s",
+                format!(
+                    "{} is not a number of seconds in [0, 10000]",
+                    self.range_memory_s
                 ),
             );
         }

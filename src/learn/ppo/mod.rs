@@ -647,6 +647,7 @@ fn policy_settings(config: &PpoConfig) -> DsacConfig {
         target_velocity: config.target_velocity,
         sector_scale: config.sector_scale,
         observation_frames: config.observation_frames,
+        range_memory_s: config.range_memory_s,
         approach_reward_per_m: Some(config.approach_reward_per_m),
         guarded: false,
         seed: config.seed,
