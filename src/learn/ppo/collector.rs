@@ -240,9 +240,8 @@ impl PpoCollector {
             &cfg.env_settings(),
             spec.range(),
         )?;
-        let input = envs
-            .shape_of()
-            .input_for(NetworkInput::of(&policy_settings(cfg)));
+        let settings = policy_settings(cfg);
+        let input = envs.shape_of().input_for(NetworkInput::of(&settings));
         let frame_len = input.input_len(envs.observation_len, envs.n_targets);
         let obs_dim = cfg.observation_frames * frame_len;
         let action_len = envs.action_len;
@@ -260,7 +259,6 @@ impl PpoCollector {
                 Vec::with_capacity(spec.envs * frame_len),
             )
         });
-        let settings = policy_settings(cfg);
         if settings.range_memory_s > 0.0 && envs.vertical {
             return Err(Error::invalid(
                 "ppo",

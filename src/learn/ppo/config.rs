@@ -24,10 +24,8 @@ fn is_zero(value: &f32) -> bool {
 }
 
 /// `approach_geodesic_clearance_m` unless set: the task's default.
-const DEFAULT_GEODESIC_CLEARANCE_M: f32 = crate::path_length::DEFAULT_CLEARANCE_M;
-
 fn is_default_geodesic_clearance(value: &f32) -> bool {
-    *value == DEFAULT_GEODESIC_CLEARANCE_M
+    *value == crate::path_length::DEFAULT_CLEARANCE_M
 }
 
 /// The most control steps a PPO network's input may stack (`observation_frames`).
@@ -208,7 +206,7 @@ impl Default for PpoConfig {
             near_miss_ends: true,
             approach_geodesic: false,
             range_memory_s: 0.0,
-            approach_geodesic_clearance_m: DEFAULT_GEODESIC_CLEARANCE_M,
+            approach_geodesic_clearance_m: crate::path_length::DEFAULT_CLEARANCE_M,
             narrow_view_fraction: 0.5,
             observation_frames: 1,
             target_velocity: false,
