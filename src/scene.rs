@@ -223,6 +223,9 @@ impl Default for TargetConfig {
     }
 }
 
+/// `task.clearance_potential_margin_m`'s default (m).
+pub const DEFAULT_POTENTIAL_MARGIN_M: f32 = 0.5;
+
 /// The monitoring task's settings: timing, uncertainty, action bounds, reward, observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -279,6 +282,17 @@ pub struct TaskConfig {
     /// `collision_reward` once, as the footprint enters the margin, and lets it go on (false),
     /// so that the states inside the margin are trained on as well. Training only.
     pub near_miss_ends: bool,
+    /// Training only, the 2-D task: a repulsive potential-based shaping round the geometry.
+    /// Each step pays `Psi(s') - Psi(s)` with `Psi(s) = -clearance_potential_per_m *
+    /// max(0, clearance_potential_margin_m - c)`, `c` the footprint circle's clearance (m) from
+    /// the scene's walls and obstacles (as `near_miss_m` measures it). Moving closer costs at
+    /// once and moving away pays it back, so passing a riser costs nothing overall and only
+    /// the episode's last state counts; a collision or near miss keeps the potential it ended
+    /// at, so it adds about `-clearance_potential_per_m * (margin - near_miss_m)` to the
+    /// penalty. 0 = off.
+    pub clearance_potential_per_m: f32,
+    /// With `clearance_potential_per_m`: the footprint clearance (m) inside which it acts.
+    pub clearance_potential_margin_m: f32,
     /// Number of range sectors in the observation, spread evenly over 360 deg.
     pub range_sectors: usize,
     /// Common range (m) at which every sensor's readings are clipped and by which they are
@@ -330,6 +344,8 @@ impl Default for TaskConfig {
             clearance_margin_m: 1.0,
             near_miss_m: 0.0,
             near_miss_ends: true,
+            clearance_potential_per_m: 0.0,
+            clearance_potential_margin_m: DEFAULT_POTENTIAL_MARGIN_M,
             range_sectors: 24,
             common_max_range_m: 10.0,
             target_position_noise_m: 0.0,
@@ -943,6 +959,21 @@ impl Scene {
             return Err(Error::invalid(
                 origin,
                 "task.near_miss_m",
+                "applies to the 2-D task only (the 3-D task has task.vertical = true)",
+            ));
+        }
+        check.finite(
+            "task.clearance_potential_per_m",
+            k.clearance_potential_per_m,
+        )?;
+        check.non_negative(
+            "task.clearance_potential_margin_m",
+            k.clearance_potential_margin_m,
+        )?;
+        if k.clearance_potential_per_m != 0.0 && k.vertical {
+            return Err(Error::invalid(
+                origin,
+                "task.clearance_potential_per_m",
                 "applies to the 2-D task only (the 3-D task has task.vertical = true)",
             ));
         }

@@ -53,7 +53,9 @@
 //!   `clearance_margin_m`;
 //! - training only, off by default: `near_miss_m` ends the episode with `collision_reward`
 //!   when the footprint circle comes within that many metres of a wall or obstacle
-//!   (`info.near_miss`).
+//!   (`info.near_miss`); `clearance_potential_per_m` pays the change of a repulsive
+//!   potential, `-rate * max(0, clearance_potential_margin_m - footprint clearance)`, each step
+//!   (kept, not paid back, at a termination).
 //!
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
 //! terminates it with the reason in `info.error`.
@@ -505,6 +507,8 @@ struct Episode {
     /// Whether the footprint was inside `task.near_miss_m` at the last step (a near miss that
     /// does not end the episode is charged once, on entering).
     inside_near_miss: bool,
+    /// The repulsive shaping's potential at the last step (`task.clearance_potential_per_m`).
+    clearance_potential: f32,
 }
 
 /// The monitoring environment for one scene in one domain.
@@ -856,8 +860,10 @@ impl MonitoringEnv {
             under_water: self.scene.medium_at(self.domain, start.z_m) == Domain::Water,
             simulated_vehicle: simulated,
             inside_near_miss: false,
+            clearance_potential: 0.0,
         };
         episode.potential = approach_potential(task, &episode, self.paths.as_deref());
+        episode.clearance_potential = clearance_potential(&self.scene, &self.vehicle, &episode);
         self.episode = Some(episode);
         self.sense();
         let pending = PendingStep {
@@ -1073,6 +1079,13 @@ impl MonitoringEnv {
             reward += task.collision_reward;
         }
         let terminated = report.collided || report.non_finite || (near_miss && task.near_miss_ends);
+        if task.clearance_potential_per_m != 0.0 && !report.non_finite {
+            // Kept at a termination too: a collision's state is charged its nearness, not paid
+            // back.
+            let next = clearance_potential(&self.scene, &self.vehicle, episode);
+            reward += next - episode.clearance_potential;
+            episode.clearance_potential = next;
+        }
         if task.approach_reward_per_m != 0.0 && !report.non_finite {
             // The terminal state's potential is 0: the learner does not bootstrap past it.
             let next = if terminated {
@@ -1382,6 +1395,18 @@ fn build_observation(
 /// The approach shaping's potential: minus `approach_reward_per_m` times the distance (m) from
 /// the vehicle to the target pursued now: in the floor plane (along the free paths of `paths`
 /// where given, else straight), and in 3-D in the 3-D task.
+/// `task.clearance_potential_per_m`'s potential at the episode's position: minus the rate
+/// times the metres by which the footprint circle is inside the margin (0 when off).
+fn clearance_potential(scene: &Scene, vehicle: &VehicleParams, episode: &Episode) -> f32 {
+    let task = &scene.task;
+    if task.clearance_potential_per_m == 0.0 {
+        return 0.0;
+    }
+    let p = episode.world.body_state().position;
+    let clearance_m = scene.clearance_m([p.x, p.y]) - vehicle.footprint_radius_m();
+    -task.clearance_potential_per_m * (task.clearance_potential_margin_m - clearance_m).max(0.0)
+}
+
 fn approach_potential(
     task: &crate::scene::TaskConfig,
     episode: &Episode,

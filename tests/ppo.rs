@@ -727,6 +727,68 @@ fn near_misses_end_training_episodes_and_are_counted() {
     assert!(e.contains("near_miss_m"), "{e}");
 }
 
+/// `clearance_potential_per_m` in PPO's config reaches the envs as the scene's task field
+/// does: the same run bit for bit either way, unlike the run without it; 0 keeps the scene's;
+/// bad values are refused by name.
+#[test]
+fn the_clearance_potential_reaches_the_envs_from_the_config_or_the_scene() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 64,
+        episode_steps: 200,
+        ..small(16)
+    };
+    let steps = 2 * 8 * 64;
+    let returns = |options: &PpoOptions| -> Vec<u64> {
+        let run = train(options, &mut |_| {}).unwrap();
+        run.iterations
+            .iter()
+            .map(|r| r.mean_return.to_bits())
+            .collect()
+    };
+    let plain = returns(&options(config.clone(), steps, None));
+    let by_config = returns(&options(
+        PpoConfig {
+            clearance_potential_per_m: 20.0,
+            clearance_potential_margin_m: 1.5,
+            ..config.clone()
+        },
+        steps,
+        None,
+    ));
+    let mut scene = Scene::builtin("env1").unwrap();
+    scene.task.clearance_potential_per_m = 20.0;
+    scene.task.clearance_potential_margin_m = 1.5;
+    let by_scene = returns(&PpoOptions {
+        scenes: vec![scene],
+        ..options(config.clone(), steps, None)
+    });
+    assert_eq!(by_config, by_scene);
+    assert_ne!(
+        by_config, plain,
+        "the untrained policy meets the walls' margin"
+    );
+    for (field, bad) in [
+        (
+            "clearance_potential_per_m",
+            PpoConfig {
+                clearance_potential_per_m: f32::INFINITY,
+                ..config.clone()
+            },
+        ),
+        (
+            "clearance_potential_margin_m",
+            PpoConfig {
+                clearance_potential_margin_m: -0.5,
+                ..config.clone()
+            },
+        ),
+    ] {
+        let e = bad.validate("p.toml").unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}
+
 /// The collision penalty's ramp (`collision_reward_final`): a ramp already over at the start
 /// trains as the final penalty set in the env does, bit for bit (the learner adds the
 /// difference on the very steps the env charged the collision); one still under way gives a

@@ -727,3 +727,121 @@ fn a_near_miss_that_does_not_end_charges_once_and_goes_on() {
         assert!(charged[0] < hit.info.step);
     }
 }
+
+/// `task.clearance_potential_per_m` (training only): each step pays the change of
+/// `-k max(0, margin - footprint clearance)`, so a straight run into a wall is charged the
+/// metres it came inside the margin, step by step, and the collision keeps the potential it
+/// ended at; off, the run is the one without it, bit for bit; bad settings and the 3-D task
+/// are refused by name.
+#[test]
+fn the_clearance_potential_charges_coming_close_and_pays_back_leaving() {
+    let (k, margin) = (40.0f32, 0.8f32);
+    let potential = |e: &MonitoringEnv| {
+        let p = e.world().unwrap().body_state().position;
+        let c = e.scene().clearance_m([p.x, p.y]) - e.vehicle().footprint_radius_m();
+        -k * (margin - c).max(0.0)
+    };
+    let plain = Scene::builtin("env1").unwrap();
+    let mut shaped = plain.clone();
+    shaped.task.clearance_potential_per_m = k;
+    shaped.task.clearance_potential_margin_m = margin;
+    shaped.validate("clearance potential test").unwrap();
+    let mut a = MonitoringEnv::new(plain, Domain::Air, VehicleParams::builtin());
+    let mut b = MonitoringEnv::new(shaped.clone(), Domain::Air, VehicleParams::builtin());
+    a.reset(3);
+    b.reset(3);
+    let ahead = Action {
+        v_m_s: 0.5,
+        w_rad_s: 0.0,
+        climb_m_s: 0.0,
+    };
+    let (mut before, mut charged, mut shaped_steps) = (potential(&b), 0.0f32, 0);
+    let start = before;
+    let last = loop {
+        let (ra, rb) = (a.step(ahead).unwrap(), b.step(ahead).unwrap());
+        assert_eq!(bits(&ra.observation.values), bits(&rb.observation.values));
+        let now = potential(&b);
+        let paid = rb.reward - ra.reward;
+        assert!(
+            (paid - (now - before)).abs() < 1e-3,
+            "step {}: paid {paid}, the potential moved {}",
+            rb.info.step,
+            now - before
+        );
+        shaped_steps += (paid < -1e-4) as usize;
+        assert!(paid <= 1e-4, "driving at the wall is never paid");
+        charged += paid;
+        before = now;
+        if ra.terminated || ra.truncated {
+            assert_eq!(ra.terminated, rb.terminated);
+            break rb;
+        }
+    };
+    assert!(last.info.collided, "the straight run ends on the wall");
+    assert!(shaped_steps >= 5, "charged over {shaped_steps} steps");
+    // The sum telescopes, the collision keeping its potential: about -k (margin - 0).
+    assert!((charged - (before - start)).abs() < 1e-2);
+    assert!(before < -k * (margin - 0.05), "ended at {before}");
+    // Turned round and driven away from that wall, it is paid back.
+    let mut c = MonitoringEnv::new(shaped.clone(), Domain::Air, VehicleParams::builtin());
+    let mut plain_c = MonitoringEnv::new(
+        Scene::builtin("env1").unwrap(),
+        Domain::Air,
+        VehicleParams::builtin(),
+    );
+    c.reset(3);
+    plain_c.reset(3);
+    // Forwards until a third of the way into the margin, then turned round and out of it.
+    let (mut reversing, mut paid_back, mut at_switch) = (false, 0.0f32, 0.0f32);
+    let mut turn_steps = 0;
+    for _ in 0..2000 {
+        if !reversing && potential(&c) < -k * margin / 3.0 {
+            (reversing, at_switch) = (true, potential(&c));
+        }
+        // A half turn on the spot at the yaw-rate bound (0.5 rad/s, 0.1 s steps), then ahead.
+        let turning = reversing && turn_steps < 63;
+        turn_steps += turning as usize;
+        let act = Action {
+            v_m_s: if turning { 0.0 } else { 0.5 },
+            w_rad_s: if turning { 0.5 } else { 0.0 },
+            climb_m_s: 0.0,
+        };
+        let (rp, rc) = (plain_c.step(act).unwrap(), c.step(act).unwrap());
+        assert!(!rc.terminated, "it backs out before touching");
+        if reversing {
+            // Its momentum carries it closer for a few steps first: charged, then paid back.
+            paid_back += rc.reward - rp.reward;
+        }
+        if potential(&c) == 0.0 && reversing {
+            break;
+        }
+    }
+    assert!(reversing && potential(&c) == 0.0, "it left the margin");
+    assert!(
+        (paid_back + at_switch).abs() < 1e-2 && paid_back > k * margin / 3.0,
+        "paid back {paid_back} of {at_switch}"
+    );
+    // Off, nothing changes.
+    let mut off = shaped.clone();
+    off.task.clearance_potential_per_m = 0.0;
+    let mut d = MonitoringEnv::new(off, Domain::Air, VehicleParams::builtin());
+    a.reset(3);
+    d.reset(3);
+    for _ in 0..20 {
+        let (ra, rd) = (a.step(ahead).unwrap(), d.step(ahead).unwrap());
+        assert_eq!(ra.reward.to_bits(), rd.reward.to_bits());
+    }
+    // Refused by name: a negative margin, a non-finite rate, the 3-D task.
+    let mut bad = shaped.clone();
+    bad.task.clearance_potential_margin_m = -0.1;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("clearance_potential_margin_m"), "{err}");
+    let mut bad = shaped.clone();
+    bad.task.clearance_potential_per_m = f32::NAN;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("clearance_potential_per_m"), "{err}");
+    let mut bad = shaped;
+    bad.task.vertical = true;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("clearance_potential_per_m"), "{err}");
+}

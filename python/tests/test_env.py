@@ -201,6 +201,32 @@ def test_the_approach_shaping_can_measure_the_way_round_the_risers():
         huauv.MonitoringEnv("env2", "air", approach_geodesic=True, approach_geodesic_clearance_m=-1.0)
 
 
+def test_the_clearance_potential_charges_coming_close_and_pays_back_leaving():
+    # Training only: a repulsive potential round the geometry. Straight at a wall, each step
+    # near it is charged, the collision keeps what it ended at; the per-step difference from
+    # the plain run is the change of -rate * max(0, margin - footprint clearance).
+    def run(**settings):
+        env = huauv.MonitoringEnv("env1", "air", **settings)
+        env.reset(seed=3)
+        out = []
+        while True:
+            _, reward, terminated, truncated, info = env.step(np.array([1.0, 0.0], np.float32))
+            out.append(reward)
+            if terminated or truncated:
+                return np.array(out), info
+
+    plain, _ = run()
+    shaped, info = run(clearance_potential_per_m=20.0, clearance_potential_margin_m=1.0)
+    assert info["collided"] and plain.shape == shaped.shape
+    paid = shaped - plain
+    assert (paid <= 1e-4).all() and (paid < -1e-4).sum() >= 5
+    # Telescoped: the hull ends on the wall, its footprint circle past it (its clearance below
+    # 0), so a little over 20 * 1.0 is charged in all.
+    assert 20.0 < -paid.sum() < 23.0
+    with pytest.raises(huauv.errors.InvalidError, match="clearance_potential_margin_m"):
+        huauv.MonitoringEnv("env1", "air", clearance_potential_per_m=1.0, clearance_potential_margin_m=-1.0)
+
+
 def test_visits_are_reported_with_their_targets():
     env = huauv.MonitoringEnv("env1", "air", horizon_steps=3000)
     policy = huauv.policy("pursuit")

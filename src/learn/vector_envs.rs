@@ -23,6 +23,8 @@ pub(crate) struct EnvSettings {
     pub collision_reward: Option<f32>,
     pub clearance_reward_per_m: Option<f32>,
     pub clearance_margin_m: Option<f32>,
+    /// `task.clearance_potential_per_m` and its margin (m) (training only; None: the scene's).
+    pub clearance_potential: Option<(f32, f32)>,
     /// `task.near_miss_m` (training only; None: the scene's).
     pub near_miss_m: Option<f32>,
     /// `task.near_miss_ends` (None: the scene's).
@@ -161,6 +163,17 @@ impl Envs {
             }
             if let Some(margin) = config.clearance_margin_m {
                 scene.task.clearance_margin_m = margin;
+            }
+            if let Some((rate, margin_m)) = config.clearance_potential {
+                if scene.task.vertical {
+                    return Err(Error::invalid(
+                        &scene.name,
+                        "clearance_potential_per_m",
+                        format!("{learner}: the clearance potential applies to the 2-D task only"),
+                    ));
+                }
+                scene.task.clearance_potential_per_m = rate;
+                scene.task.clearance_potential_margin_m = margin_m;
             }
             if let Some(margin) = config.near_miss_m {
                 if margin > 0.0 && scene.task.vertical {

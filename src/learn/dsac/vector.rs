@@ -258,6 +258,7 @@ pub fn train(
             collision_reward: cfg.collision_reward,
             clearance_reward_per_m: cfg.clearance_reward_per_m,
             clearance_margin_m: cfg.clearance_margin_m,
+            clearance_potential: None,
             near_miss_m: cfg.near_miss_m,
             near_miss_ends: None,
             approach_geodesic: None,

@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::scene::DEFAULT_POTENTIAL_MARGIN_M;
 
 // The settings added after runs were recorded are written only when set, so that those
 // runs' files read and write as they did.
@@ -24,6 +25,10 @@ fn is_zero(value: &f32) -> bool {
 }
 
 /// `approach_geodesic_clearance_m` unless set: the task's default.
+fn is_default_potential_margin(value: &f32) -> bool {
+    *value == DEFAULT_POTENTIAL_MARGIN_M
+}
+
 fn is_default_geodesic_clearance(value: &f32) -> bool {
     *value == crate::path_length::DEFAULT_CLEARANCE_M
 }
@@ -106,6 +111,15 @@ pub struct PpoConfig {
     pub clearance_reward_per_m: f32,
     /// The clearance (m, from the sensor) inside which `clearance_reward_per_m` applies.
     pub clearance_margin_m: f32,
+    /// Training-only: `task.clearance_potential_per_m`, a repulsive potential-based shaping:
+    /// each step pays the change of `-rate * max(0, margin - footprint clearance)` (the
+    /// scene's geometry), so coming close costs at once and leaving pays it back. 0 keeps the
+    /// scene's (off in the built-in scenes).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub clearance_potential_per_m: f32,
+    /// With `clearance_potential_per_m`: the footprint clearance (m) inside which it acts.
+    #[serde(skip_serializing_if = "is_default_potential_margin")]
+    pub clearance_potential_margin_m: f32,
     /// Training-only: `task.near_miss_m`, the collision margin inflated (m; 0 = off): an
     /// episode whose footprint comes this close to the geometry ends as a collision does.
     pub near_miss_m: f32,
@@ -202,6 +216,8 @@ impl Default for PpoConfig {
             collision_ramp_env_steps: [0, 0],
             clearance_reward_per_m: 0.0,
             clearance_margin_m: 1.0,
+            clearance_potential_per_m: 0.0,
+            clearance_potential_margin_m: DEFAULT_POTENTIAL_MARGIN_M,
             near_miss_m: 0.0,
             near_miss_ends: true,
             approach_geodesic: false,
@@ -247,6 +263,10 @@ impl PpoConfig {
             collision_reward: self.collision_reward,
             clearance_reward_per_m: Some(self.clearance_reward_per_m),
             clearance_margin_m: Some(self.clearance_margin_m),
+            clearance_potential: (self.clearance_potential_per_m != 0.0).then_some((
+                self.clearance_potential_per_m,
+                self.clearance_potential_margin_m,
+            )),
             near_miss_m: Some(self.near_miss_m),
             near_miss_ends: Some(self.near_miss_ends),
             approach_geodesic: Some((self.approach_geodesic, self.approach_geodesic_clearance_m)),
@@ -357,6 +377,7 @@ impl PpoConfig {
             ("approach_reward_per_m", self.approach_reward_per_m),
             ("collision_reward", self.collision_reward.unwrap_or(0.0)),
             ("clearance_reward_per_m", self.clearance_reward_per_m),
+            ("clearance_potential_per_m", self.clearance_potential_per_m),
         ] {
             if !value.is_finite() {
                 return bad(field, format!("{value} is not a finite number"));
@@ -395,6 +416,17 @@ impl PpoConfig {
             return bad(
                 "clearance_margin_m",
                 format!("{} is not a finite number >= 0", self.clearance_margin_m),
+            );
+        }
+        if !(self.clearance_potential_margin_m.is_finite()
+            && self.clearance_potential_margin_m >= 0.0)
+        {
+            return bad(
+                "clearance_potential_margin_m",
+                format!(
+                    "{} is not a finite number >= 0",
+                    self.clearance_potential_margin_m
+                ),
             );
         }
         if !(self.near_miss_m.is_finite() && self.near_miss_m >= 0.0) {
