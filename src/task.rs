@@ -863,7 +863,10 @@ impl MonitoringEnv {
             clearance_potential: 0.0,
         };
         episode.potential = approach_potential(task, &episode, self.paths.as_deref());
-        episode.clearance_potential = clearance_potential(&self.scene, &self.vehicle, &episode);
+        if task.clearance_potential_per_m != 0.0 {
+            let c = footprint_clearance_m(&self.scene, &self.vehicle, &episode);
+            episode.clearance_potential = clearance_potential(task, c);
+        }
         self.episode = Some(episode);
         self.sense();
         let pending = PendingStep {
@@ -1064,13 +1067,15 @@ impl MonitoringEnv {
                 reward += task.reward_per_sigma * visit.sigma_before;
             }
         }
+        // The footprint's clearance, measured once for the training-only terms that use it.
+        let clearance_m = (!report.non_finite
+            && (task.near_miss_m > 0.0 || task.clearance_potential_per_m != 0.0))
+            .then(|| footprint_clearance_m(&self.scene, &self.vehicle, episode));
         // Training only: the footprint within `near_miss_m` of the geometry ends it as a
         // collision would (the margin inflated).
-        let inside = task.near_miss_m > 0.0 && !report.collided && !report.non_finite && {
-            let p = episode.world.body_state().position;
-            self.scene.clearance_m([p.x, p.y]) - self.vehicle.footprint_radius_m()
-                < task.near_miss_m
-        };
+        let inside = task.near_miss_m > 0.0
+            && !report.collided
+            && clearance_m.is_some_and(|c| c < task.near_miss_m);
         // Charged on every step inside when it ends the episode (its one step), otherwise on
         // entering only.
         let near_miss = inside && (task.near_miss_ends || !episode.inside_near_miss);
@@ -1079,10 +1084,10 @@ impl MonitoringEnv {
             reward += task.collision_reward;
         }
         let terminated = report.collided || report.non_finite || (near_miss && task.near_miss_ends);
-        if task.clearance_potential_per_m != 0.0 && !report.non_finite {
+        if let (true, Some(c)) = (task.clearance_potential_per_m != 0.0, clearance_m) {
             // Kept at a termination too: a collision's state is charged its nearness, not paid
             // back.
-            let next = clearance_potential(&self.scene, &self.vehicle, episode);
+            let next = clearance_potential(task, c);
             reward += next - episode.clearance_potential;
             episode.clearance_potential = next;
         }
@@ -1392,21 +1397,22 @@ fn build_observation(
     }
 }
 
-/// The approach shaping's potential: minus `approach_reward_per_m` times the distance (m) from
-/// the vehicle to the target pursued now: in the floor plane (along the free paths of `paths`
-/// where given, else straight), and in 3-D in the 3-D task.
-/// `task.clearance_potential_per_m`'s potential at the episode's position: minus the rate
-/// times the metres by which the footprint circle is inside the margin (0 when off).
-fn clearance_potential(scene: &Scene, vehicle: &VehicleParams, episode: &Episode) -> f32 {
-    let task = &scene.task;
-    if task.clearance_potential_per_m == 0.0 {
-        return 0.0;
-    }
+/// The clearance (m) of the vehicle's footprint circle from the scene's walls and obstacles
+/// (negative once it overlaps them).
+fn footprint_clearance_m(scene: &Scene, vehicle: &VehicleParams, episode: &Episode) -> f32 {
     let p = episode.world.body_state().position;
-    let clearance_m = scene.clearance_m([p.x, p.y]) - vehicle.footprint_radius_m();
+    scene.clearance_m([p.x, p.y]) - vehicle.footprint_radius_m()
+}
+
+/// `task.clearance_potential_per_m`'s potential at a footprint clearance of `clearance_m`:
+/// minus the rate times the metres by which it is inside the margin.
+fn clearance_potential(task: &crate::scene::TaskConfig, clearance_m: f32) -> f32 {
     -task.clearance_potential_per_m * (task.clearance_potential_margin_m - clearance_m).max(0.0)
 }
 
+/// The approach shaping's potential: minus `approach_reward_per_m` times the distance (m) from
+/// the vehicle to the target pursued now: in the floor plane (along the free paths of `paths`
+/// where given, else straight), and in 3-D in the 3-D task.
 fn approach_potential(
     task: &crate::scene::TaskConfig,
     episode: &Episode,

@@ -368,6 +368,10 @@ impl PpoConfig {
             ("collision_limit", self.collision_limit.unwrap_or(0.0)),
             ("lagrange_lr", self.lagrange_lr),
             ("lagrange_init", self.lagrange_init),
+            (
+                "clearance_potential_margin_m",
+                self.clearance_potential_margin_m,
+            ),
         ] {
             if !(value.is_finite() && value >= 0.0) {
                 return bad(field, format!("{value} is not a finite number >= 0"));
@@ -416,17 +420,6 @@ impl PpoConfig {
             return bad(
                 "clearance_margin_m",
                 format!("{} is not a finite number >= 0", self.clearance_margin_m),
-            );
-        }
-        if !(self.clearance_potential_margin_m.is_finite()
-            && self.clearance_potential_margin_m >= 0.0)
-        {
-            return bad(
-                "clearance_potential_margin_m",
-                format!(
-                    "{} is not a finite number >= 0",
-                    self.clearance_potential_margin_m
-                ),
             );
         }
         if !(self.near_miss_m.is_finite() && self.near_miss_m >= 0.0) {
