@@ -226,6 +226,11 @@ impl Default for TargetConfig {
 /// `task.clearance_potential_margin_m`'s default (m).
 pub const DEFAULT_POTENTIAL_MARGIN_M: f32 = 0.5;
 
+/// `task.start_near_obstacles_min_m` and `_max_m`'s defaults (m of footprint clearance):
+/// outside a 0.15 m near-miss margin, inside the distance a turn at full speed sweeps (1 m
+/// radius).
+pub const DEFAULT_START_NEAR_OBSTACLES_M: [f32; 2] = [0.2, 1.0];
+
 /// The monitoring task's settings: timing, uncertainty, action bounds, reward, observation.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -302,6 +307,18 @@ pub struct TaskConfig {
     pub target_position_noise_m: f32,
     /// Minimum distance (m) from the vehicle's random start to walls and obstacles.
     pub start_clearance_m: f32,
+    /// Training only, the 2-D task: the share of episodes (0 to 1) that start near the
+    /// geometry instead: at rest with a random heading, at a point drawn uniformly from where
+    /// the footprint circle's clearance from the nearest obstacle (from the walls in a scene
+    /// without obstacles) is between `start_near_obstacles_min_m` and `_max_m` and its
+    /// clearance from everything else at least the first: the states
+    /// round a riser, which a policy otherwise meets only by its own driving, made common in
+    /// training. 0 = off.
+    pub start_near_obstacles_fraction: f32,
+    /// With `start_near_obstacles_fraction`: the footprint clearance band's low end (m).
+    pub start_near_obstacles_min_m: f32,
+    /// With `start_near_obstacles_fraction`: the footprint clearance band's high end (m).
+    pub start_near_obstacles_max_m: f32,
     /// The 3-D task (off by default: the paper's 2-D task). On, the action adds a vertical
     /// speed set-point for the held height, the observation adds a block on the vertical
     /// motion (see [`crate::task`]), and a visit needs the vehicle within `sense_radius_m` of
@@ -350,6 +367,9 @@ impl Default for TaskConfig {
             common_max_range_m: 10.0,
             target_position_noise_m: 0.0,
             start_clearance_m: 1.0,
+            start_near_obstacles_fraction: 0.0,
+            start_near_obstacles_min_m: DEFAULT_START_NEAR_OBSTACLES_M[0],
+            start_near_obstacles_max_m: DEFAULT_START_NEAR_OBSTACLES_M[1],
             vertical: false,
             climb_max_m_s: crate::physics::MAX_CLIMB_M_S,
             vehicles: 1,
@@ -987,6 +1007,39 @@ impl Scene {
         check.positive("task.common_max_range_m", k.common_max_range_m)?;
         check.non_negative("task.target_position_noise_m", k.target_position_noise_m)?;
         check.non_negative("task.start_clearance_m", k.start_clearance_m)?;
+        let fraction = k.start_near_obstacles_fraction;
+        if !(0.0..=1.0).contains(&fraction) {
+            return Err(Error::invalid(
+                origin,
+                "task.start_near_obstacles_fraction",
+                format!("must be between 0 and 1 (got {fraction})"),
+            ));
+        }
+        check.non_negative(
+            "task.start_near_obstacles_min_m",
+            k.start_near_obstacles_min_m,
+        )?;
+        check.finite(
+            "task.start_near_obstacles_max_m",
+            k.start_near_obstacles_max_m,
+        )?;
+        if k.start_near_obstacles_max_m <= k.start_near_obstacles_min_m {
+            return Err(Error::invalid(
+                origin,
+                "task.start_near_obstacles_max_m",
+                format!(
+                    "must be above start_near_obstacles_min_m ({} m; got {} m)",
+                    k.start_near_obstacles_min_m, k.start_near_obstacles_max_m
+                ),
+            ));
+        }
+        if fraction > 0.0 && k.vertical {
+            return Err(Error::invalid(
+                origin,
+                "task.start_near_obstacles_fraction",
+                "applies to the 2-D task only (the 3-D task has task.vertical = true)",
+            ));
+        }
         check.positive("task.climb_max_m_s", k.climb_max_m_s)?;
         if !(1..=MAX_VEHICLES).contains(&k.vehicles) {
             return Err(Error::invalid(

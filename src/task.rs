@@ -55,7 +55,8 @@
 //!   when the footprint circle comes within that many metres of a wall or obstacle
 //!   (`info.near_miss`); `clearance_potential_per_m` pays the change of a repulsive
 //!   potential, `-rate * max(0, clearance_potential_margin_m - footprint clearance)`, each step
-//!   (kept, not paid back, at a termination).
+//!   (kept, not paid back, at a termination); `start_near_obstacles_fraction` starts that share of
+//!   the episodes near the obstacles, at rest.
 //!
 //! The horizon `horizon_steps` truncates the episode. A physics blow-up (non-finite state)
 //! terminates it with the reason in `info.error`.
@@ -879,7 +880,9 @@ impl MonitoringEnv {
         self.complete(pending).observation
     }
 
-    /// A level start at hold height with `start_clearance_m` from walls and obstacles.
+    /// A level start at hold height with `start_clearance_m` from walls and obstacles (or,
+    /// in `start_near_obstacles_fraction` of episodes, within `start_near_obstacles_min_m` to
+    /// `_max_m` of them).
     fn sample_start(&self, rng: &mut SimRng) -> StartPose {
         self.sample_start_apart(rng, &[], 0.0)
     }
@@ -898,6 +901,38 @@ impl MonitoringEnv {
         let (hx, hy) = (self.scene.tank.half_x_m(), self.scene.tank.half_y_m());
         let z_m = self.scene.hold_z_m(self.domain);
         let yaw_rad = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
+        // Drawn only when on, so that a scene without it starts as before, bit for bit.
+        let near_share = task.start_near_obstacles_fraction;
+        if near_share > 0.0 && rng.random::<f32>() < near_share {
+            let (low_m, high_m) = (
+                task.start_near_obstacles_min_m,
+                task.start_near_obstacles_max_m,
+            );
+            let footprint_m = self.vehicle.footprint_radius_m();
+            let obstacles = &self.scene.obstacles;
+            for _ in 0..10_000 {
+                let x = rng.random_range(-hx..hx);
+                let y = rng.random_range(-hy..hy);
+                let nearest_m = if obstacles.is_empty() {
+                    (hx - x.abs()).min(hy - y.abs())
+                } else {
+                    obstacles
+                        .iter()
+                        .map(|o| o.signed_distance_m([x, y]))
+                        .fold(f32::INFINITY, f32::min)
+                } - footprint_m;
+                let everything_m = self.scene.clearance_m([x, y]) - footprint_m;
+                if (low_m..=high_m).contains(&nearest_m) && everything_m >= low_m && apart(x, y) {
+                    return StartPose {
+                        x_m: x,
+                        y_m: y,
+                        z_m,
+                        yaw_rad,
+                    };
+                }
+            }
+            // No room in the band: an ordinary start.
+        }
         for _ in 0..10_000 {
             let x = rng.random_range(-hx..hx);
             let y = rng.random_range(-hy..hy);

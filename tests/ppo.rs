@@ -789,6 +789,67 @@ fn the_clearance_potential_reaches_the_envs_from_the_config_or_the_scene() {
     }
 }
 
+/// `start_near_obstacles_fraction` in PPO's config reaches the envs as the scene's task field
+/// does: the same run bit for bit either way, unlike the run without it; bad values are refused
+/// by name.
+#[test]
+fn starts_near_the_obstacles_reach_the_envs_from_the_config_or_the_scene() {
+    let config = PpoConfig {
+        envs: 8,
+        rollout_steps: 64,
+        episode_steps: 200,
+        ..small(16)
+    };
+    let steps = 2 * 8 * 64;
+    let returns = |options: &PpoOptions| -> Vec<u64> {
+        let run = train(options, &mut |_| {}).unwrap();
+        run.iterations
+            .iter()
+            .map(|r| r.mean_return.to_bits())
+            .collect()
+    };
+    let plain = returns(&options(config.clone(), steps, None));
+    let by_config = returns(&options(
+        PpoConfig {
+            start_near_obstacles_fraction: 1.0,
+            start_near_obstacles_min_m: 0.05,
+            start_near_obstacles_max_m: 0.3,
+            ..config.clone()
+        },
+        steps,
+        None,
+    ));
+    let mut scene = Scene::builtin("env1").unwrap();
+    scene.task.start_near_obstacles_fraction = 1.0;
+    scene.task.start_near_obstacles_min_m = 0.05;
+    scene.task.start_near_obstacles_max_m = 0.3;
+    let by_scene = returns(&PpoOptions {
+        scenes: vec![scene],
+        ..options(config.clone(), steps, None)
+    });
+    assert_eq!(by_config, by_scene);
+    assert_ne!(by_config, plain, "every episode starts by a wall");
+    for (field, bad) in [
+        (
+            "start_near_obstacles_fraction",
+            PpoConfig {
+                start_near_obstacles_fraction: -0.1,
+                ..config.clone()
+            },
+        ),
+        (
+            "start_near_obstacles_max_m",
+            PpoConfig {
+                start_near_obstacles_max_m: f32::NAN,
+                ..config.clone()
+            },
+        ),
+    ] {
+        let e = bad.validate("p.toml").unwrap_err().to_string();
+        assert!(e.contains(field), "{e}");
+    }
+}
+
 /// The collision penalty's ramp (`collision_reward_final`): a ramp already over at the start
 /// trains as the final penalty set in the env does, bit for bit (the learner adds the
 /// difference on the very steps the env charged the collision); one still under way gives a

@@ -845,3 +845,103 @@ fn the_clearance_potential_charges_coming_close_and_pays_back_leaving() {
     let err = bad.validate("t").unwrap_err().to_string();
     assert!(err.contains("clearance_potential_per_m"), "{err}");
 }
+
+/// `task.start_near_obstacles_fraction`: about that share of the episodes start at rest within
+/// the band of an obstacle's surface (of the walls in Env 1), clear of everything else by the
+/// band's low end, and the rest as before; the same seed gives the same start; off, every
+/// start is the plain one, bit for bit; bad settings and the 3-D task are refused by name.
+#[test]
+fn starts_near_the_obstacles_come_in_their_share_and_band() {
+    let band_m = [0.25f32, 0.6];
+    let footprint_m = VehicleParams::builtin().footprint_radius_m();
+    let plain = Scene::builtin("env2").unwrap();
+    let mut near = plain.clone();
+    near.task.start_near_obstacles_fraction = 0.5;
+    [
+        near.task.start_near_obstacles_min_m,
+        near.task.start_near_obstacles_max_m,
+    ] = band_m;
+    near.validate("start near obstacles test").unwrap();
+    let start_of = |e: &MonitoringEnv| {
+        let p = e.world().unwrap().body_state().position;
+        [p.x, p.y]
+    };
+    let mut a = MonitoringEnv::new(plain.clone(), Domain::Air, VehicleParams::builtin());
+    let mut b = MonitoringEnv::new(near.clone(), Domain::Air, VehicleParams::builtin());
+    let (trials, mut close) = (400u64, 0);
+    for seed in 0..trials {
+        let ob = b.reset(seed);
+        let p = start_of(&b);
+        let speed = ob.values[4];
+        assert_eq!(speed, 0.0, "seed {seed}: starts at rest");
+        let riser_m = near
+            .obstacles
+            .iter()
+            .map(|o| o.signed_distance_m(p))
+            .fold(f32::INFINITY, f32::min)
+            - footprint_m;
+        let everything_m = near.clearance_m(p) - footprint_m;
+        if everything_m >= near.task.start_clearance_m - 1e-6 {
+            // An ordinary start, where the coin said so.
+            continue;
+        }
+        close += 1;
+        assert!(
+            (band_m[0]..=band_m[1]).contains(&riser_m) && everything_m >= band_m[0],
+            "seed {seed}: {riser_m} m from a riser, {everything_m} m from everything"
+        );
+    }
+    let share = close as f64 / trials as f64;
+    assert!(
+        (0.4..=0.6).contains(&share),
+        "{close} of {trials} started close"
+    );
+    // The same seed, the same start.
+    b.reset(17);
+    let first = start_of(&b);
+    b.reset(17);
+    assert_eq!(bits(&first), bits(&start_of(&b)));
+    // In a scene without obstacles the band is measured from the walls.
+    let mut empty = Scene::builtin("env1").unwrap();
+    empty.task.start_near_obstacles_fraction = 1.0;
+    [
+        empty.task.start_near_obstacles_min_m,
+        empty.task.start_near_obstacles_max_m,
+    ] = band_m;
+    let mut e = MonitoringEnv::new(empty.clone(), Domain::Air, VehicleParams::builtin());
+    for seed in 0..50 {
+        e.reset(seed);
+        let c = empty.clearance_m(start_of(&e)) - footprint_m;
+        assert!(
+            (band_m[0]..=band_m[1]).contains(&c),
+            "seed {seed}: {c} m from a wall"
+        );
+    }
+    // Off, every start is the plain one, bit for bit.
+    let mut off = near.clone();
+    off.task.start_near_obstacles_fraction = 0.0;
+    let mut d = MonitoringEnv::new(off, Domain::Air, VehicleParams::builtin());
+    for seed in 0..20 {
+        a.reset(seed);
+        d.reset(seed);
+        assert_eq!(bits(&start_of(&a)), bits(&start_of(&d)), "seed {seed}");
+    }
+    // Refused by name: a share above 1, a band upside down, the 3-D task.
+    let mut bad = near.clone();
+    bad.task.start_near_obstacles_fraction = 1.5;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("start_near_obstacles_fraction"), "{err}");
+    let mut bad = near.clone();
+    bad.task.start_near_obstacles_max_m = 0.2;
+    bad.task.start_near_obstacles_min_m = 0.6;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("start_near_obstacles_max_m"), "{err}");
+    let mut bad = near.clone();
+    bad.task.start_near_obstacles_min_m = -0.1;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("start_near_obstacles_min_m"), "{err}");
+    let mut bad = near;
+    bad.task.vertical = true;
+    let err = bad.validate("t").unwrap_err().to_string();
+    assert!(err.contains("start_near_obstacles_fraction"), "{err}");
+}

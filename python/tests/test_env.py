@@ -227,6 +227,31 @@ def test_the_clearance_potential_charges_coming_close_and_pays_back_leaving():
         huauv.MonitoringEnv("env1", "air", clearance_potential_per_m=1.0, clearance_potential_margin_m=-1.0)
 
 
+def test_starts_near_the_obstacles_put_a_riser_within_the_band():
+    # Training only: every episode starts at rest with the footprint circle (0.354 m) 0.2-0.5 m
+    # clear of one of Env 2's risers (0.3 m round, at x, y = +-2.5 m); an ordinary start keeps
+    # it 1 m clear of everything.
+    risers = np.array([[2.5, 2.5], [-2.5, 2.5], [-2.5, -2.5], [2.5, -2.5]])
+
+    def riser_clearance_m(**settings):
+        env = huauv.MonitoringEnv("env2", "air", **settings)
+        out = []
+        for seed in range(20):
+            obs, _ = env.reset(seed=seed)
+            assert obs[4] == 0.0  # at rest
+            position_m = obs[:2].astype(np.float64) * 5.0
+            out.append(np.linalg.norm(risers - position_m, axis=1).min() - 0.3 - 0.354)
+        return np.array(out)
+
+    near = riser_clearance_m(
+        start_near_obstacles_fraction=1.0, start_near_obstacles_min_m=0.2, start_near_obstacles_max_m=0.5
+    )
+    assert ((near > 0.2 - 1e-3) & (near < 0.5 + 1e-3)).all(), near
+    assert (riser_clearance_m() > 1.0 - 1e-3).all()
+    with pytest.raises(huauv.errors.InvalidError, match="start_near_obstacles_max_m"):
+        huauv.MonitoringEnv("env2", "air", start_near_obstacles_min_m=0.5, start_near_obstacles_max_m=0.2)
+
+
 def test_visits_are_reported_with_their_targets():
     env = huauv.MonitoringEnv("env1", "air", horizon_steps=3000)
     policy = huauv.policy("pursuit")

@@ -25,6 +25,8 @@ pub(crate) struct EnvSettings {
     pub clearance_margin_m: Option<f32>,
     /// `task.clearance_potential_per_m` and its margin (m) (training only; None: the scene's).
     pub clearance_potential: Option<(f32, f32)>,
+    /// `task.start_near_obstacles_fraction` and its band (m) (training only; None: the scene's).
+    pub start_near_obstacles: Option<(f32, [f32; 2])>,
     /// `task.near_miss_m` (training only; None: the scene's).
     pub near_miss_m: Option<f32>,
     /// `task.near_miss_ends` (None: the scene's).
@@ -174,6 +176,20 @@ impl Envs {
                 }
                 scene.task.clearance_potential_per_m = rate;
                 scene.task.clearance_potential_margin_m = margin_m;
+            }
+            if let Some((fraction, band_m)) = config.start_near_obstacles {
+                if scene.task.vertical {
+                    return Err(Error::invalid(
+                        &scene.name,
+                        "start_near_obstacles_fraction",
+                        format!("{learner}: starts near the obstacles apply to the 2-D task only"),
+                    ));
+                }
+                scene.task.start_near_obstacles_fraction = fraction;
+                [
+                    scene.task.start_near_obstacles_min_m,
+                    scene.task.start_near_obstacles_max_m,
+                ] = band_m;
             }
             if let Some(margin) = config.near_miss_m {
                 if margin > 0.0 && scene.task.vertical {

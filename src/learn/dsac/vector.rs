@@ -259,6 +259,7 @@ pub fn train(
             clearance_reward_per_m: cfg.clearance_reward_per_m,
             clearance_margin_m: cfg.clearance_margin_m,
             clearance_potential: None,
+            start_near_obstacles: None,
             near_miss_m: cfg.near_miss_m,
             near_miss_ends: None,
             approach_geodesic: None,

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::scene::DEFAULT_POTENTIAL_MARGIN_M;
+use crate::scene::{DEFAULT_POTENTIAL_MARGIN_M, DEFAULT_START_NEAR_OBSTACLES_M};
 
 // The settings added after runs were recorded are written only when set, so that those
 // runs' files read and write as they did.
@@ -27,6 +27,14 @@ fn is_zero(value: &f32) -> bool {
 /// `approach_geodesic_clearance_m` unless set: the task's default.
 fn is_default_potential_margin(value: &f32) -> bool {
     *value == DEFAULT_POTENTIAL_MARGIN_M
+}
+
+fn is_default_start_min(value: &f32) -> bool {
+    *value == DEFAULT_START_NEAR_OBSTACLES_M[0]
+}
+
+fn is_default_start_max(value: &f32) -> bool {
+    *value == DEFAULT_START_NEAR_OBSTACLES_M[1]
 }
 
 fn is_default_geodesic_clearance(value: &f32) -> bool {
@@ -120,6 +128,18 @@ pub struct PpoConfig {
     /// With `clearance_potential_per_m`: the footprint clearance (m) inside which it acts.
     #[serde(skip_serializing_if = "is_default_potential_margin")]
     pub clearance_potential_margin_m: f32,
+    /// Training-only: `task.start_near_obstacles_fraction`, the share of training episodes
+    /// that start at rest near an obstacle (its footprint clearance within
+    /// `start_near_obstacles_min_m` to `_max_m`), so that the states round a riser are met often. 0 keeps the
+    /// scene's (off in the built-in scenes).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub start_near_obstacles_fraction: f32,
+    /// With `start_near_obstacles_fraction`: the footprint clearance band's low end (m).
+    #[serde(skip_serializing_if = "is_default_start_min")]
+    pub start_near_obstacles_min_m: f32,
+    /// With `start_near_obstacles_fraction`: the footprint clearance band's high end (m).
+    #[serde(skip_serializing_if = "is_default_start_max")]
+    pub start_near_obstacles_max_m: f32,
     /// Training-only: `task.near_miss_m`, the collision margin inflated (m; 0 = off): an
     /// episode whose footprint comes this close to the geometry ends as a collision does.
     pub near_miss_m: f32,
@@ -218,6 +238,9 @@ impl Default for PpoConfig {
             clearance_margin_m: 1.0,
             clearance_potential_per_m: 0.0,
             clearance_potential_margin_m: DEFAULT_POTENTIAL_MARGIN_M,
+            start_near_obstacles_fraction: 0.0,
+            start_near_obstacles_min_m: DEFAULT_START_NEAR_OBSTACLES_M[0],
+            start_near_obstacles_max_m: DEFAULT_START_NEAR_OBSTACLES_M[1],
             near_miss_m: 0.0,
             near_miss_ends: true,
             approach_geodesic: false,
@@ -266,6 +289,13 @@ impl PpoConfig {
             clearance_potential: (self.clearance_potential_per_m != 0.0).then_some((
                 self.clearance_potential_per_m,
                 self.clearance_potential_margin_m,
+            )),
+            start_near_obstacles: (self.start_near_obstacles_fraction != 0.0).then_some((
+                self.start_near_obstacles_fraction,
+                [
+                    self.start_near_obstacles_min_m,
+                    self.start_near_obstacles_max_m,
+                ],
             )),
             near_miss_m: Some(self.near_miss_m),
             near_miss_ends: Some(self.near_miss_ends),
@@ -420,6 +450,33 @@ impl PpoConfig {
             return bad(
                 "clearance_margin_m",
                 format!("{} is not a finite number >= 0", self.clearance_margin_m),
+            );
+        }
+        if !(0.0..=1.0).contains(&self.start_near_obstacles_fraction) {
+            return bad(
+                "start_near_obstacles_fraction",
+                format!(
+                    "{} is not between 0 and 1",
+                    self.start_near_obstacles_fraction
+                ),
+            );
+        }
+        let (low_m, high_m) = (
+            self.start_near_obstacles_min_m,
+            self.start_near_obstacles_max_m,
+        );
+        if !(low_m.is_finite() && low_m >= 0.0) {
+            return bad(
+                "start_near_obstacles_min_m",
+                format!("{low_m} is not a finite number >= 0"),
+            );
+        }
+        if !(high_m.is_finite() && high_m > low_m) {
+            return bad(
+                "start_near_obstacles_max_m",
+                format!(
+                    "{high_m} is not a finite number above start_near_obstacles_min_m ({low_m})"
+                ),
             );
         }
         if !(self.near_miss_m.is_finite() && self.near_miss_m >= 0.0) {
