@@ -727,11 +727,13 @@ fn near_misses_end_training_episodes_and_are_counted() {
     assert!(e.contains("near_miss_m"), "{e}");
 }
 
-/// `clearance_potential_per_m` in PPO's config reaches the envs as the scene's task field
-/// does: the same run bit for bit either way, unlike the run without it; 0 keeps the scene's;
-/// bad values are refused by name.
-#[test]
-fn the_clearance_potential_reaches_the_envs_from_the_config_or_the_scene() {
+/// A short run's mean returns, bit for bit, with a training-only setting given in PPO's
+/// config (`with_config`) and the same given in Env 1's task table (`with_scene`), and without
+/// it: `(plain, by_config, by_scene)`. Also the small config the bad values are tried on.
+fn runs_by_config_and_by_scene(
+    with_config: impl Fn(&mut PpoConfig),
+    with_scene: impl Fn(&mut Scene),
+) -> (Vec<u64>, Vec<u64>, Vec<u64>, PpoConfig) {
     let config = PpoConfig {
         envs: 8,
         rollout_steps: 64,
@@ -747,22 +749,33 @@ fn the_clearance_potential_reaches_the_envs_from_the_config_or_the_scene() {
             .collect()
     };
     let plain = returns(&options(config.clone(), steps, None));
-    let by_config = returns(&options(
-        PpoConfig {
-            clearance_potential_per_m: 20.0,
-            clearance_potential_margin_m: 1.5,
-            ..config.clone()
-        },
-        steps,
-        None,
-    ));
+    let mut set = config.clone();
+    with_config(&mut set);
+    let by_config = returns(&options(set, steps, None));
     let mut scene = Scene::builtin("env1").unwrap();
-    scene.task.clearance_potential_per_m = 20.0;
-    scene.task.clearance_potential_margin_m = 1.5;
+    with_scene(&mut scene);
     let by_scene = returns(&PpoOptions {
         scenes: vec![scene],
         ..options(config.clone(), steps, None)
     });
+    (plain, by_config, by_scene, config)
+}
+
+/// `clearance_potential_per_m` in PPO's config reaches the envs as the scene's task field
+/// does: the same run bit for bit either way, unlike the run without it; 0 keeps the scene's;
+/// bad values are refused by name.
+#[test]
+fn the_clearance_potential_reaches_the_envs_from_the_config_or_the_scene() {
+    let (plain, by_config, by_scene, config) = runs_by_config_and_by_scene(
+        |c| {
+            c.clearance_potential_per_m = 20.0;
+            c.clearance_potential_margin_m = 1.5;
+        },
+        |s| {
+            s.task.clearance_potential_per_m = 20.0;
+            s.task.clearance_potential_margin_m = 1.5;
+        },
+    );
     assert_eq!(by_config, by_scene);
     assert_ne!(
         by_config, plain,
@@ -794,39 +807,18 @@ fn the_clearance_potential_reaches_the_envs_from_the_config_or_the_scene() {
 /// by name.
 #[test]
 fn starts_near_the_obstacles_reach_the_envs_from_the_config_or_the_scene() {
-    let config = PpoConfig {
-        envs: 8,
-        rollout_steps: 64,
-        episode_steps: 200,
-        ..small(16)
-    };
-    let steps = 2 * 8 * 64;
-    let returns = |options: &PpoOptions| -> Vec<u64> {
-        let run = train(options, &mut |_| {}).unwrap();
-        run.iterations
-            .iter()
-            .map(|r| r.mean_return.to_bits())
-            .collect()
-    };
-    let plain = returns(&options(config.clone(), steps, None));
-    let by_config = returns(&options(
-        PpoConfig {
-            start_near_obstacles_fraction: 1.0,
-            start_near_obstacles_min_m: 0.05,
-            start_near_obstacles_max_m: 0.3,
-            ..config.clone()
+    let (plain, by_config, by_scene, config) = runs_by_config_and_by_scene(
+        |c| {
+            c.start_near_obstacles_fraction = 1.0;
+            c.start_near_obstacles_min_m = 0.05;
+            c.start_near_obstacles_max_m = 0.3;
         },
-        steps,
-        None,
-    ));
-    let mut scene = Scene::builtin("env1").unwrap();
-    scene.task.start_near_obstacles_fraction = 1.0;
-    scene.task.start_near_obstacles_min_m = 0.05;
-    scene.task.start_near_obstacles_max_m = 0.3;
-    let by_scene = returns(&PpoOptions {
-        scenes: vec![scene],
-        ..options(config.clone(), steps, None)
-    });
+        |s| {
+            s.task.start_near_obstacles_fraction = 1.0;
+            s.task.start_near_obstacles_min_m = 0.05;
+            s.task.start_near_obstacles_max_m = 0.3;
+        },
+    );
     assert_eq!(by_config, by_scene);
     assert_ne!(by_config, plain, "every episode starts by a wall");
     for (field, bad) in [
