@@ -198,6 +198,14 @@ fn bad_settings_are_refused_by_name() {
         (
             {
                 let mut o = base();
+                o.config.start_near_obstacles_fraction = Some(1.5);
+                o
+            },
+            "start_near_obstacles_fraction",
+        ),
+        (
+            {
+                let mut o = base();
                 o.config.guard_imitation = 0.5;
                 o
             },
@@ -354,4 +362,34 @@ fn the_collision_reward_is_the_runs_and_snapshots_are_taken_on_schedule() {
     for dir in [base_dir, harsh_dir] {
         let _ = std::fs::remove_dir_all(dir);
     }
+}
+
+/// `start_near_obstacles_fraction` reaches the envs: driving at random (the warm-up) from starts
+/// beside Env 2's risers collides more often than from the ordinary starts, 1 m clear.
+#[test]
+fn starts_near_the_obstacles_reach_dsacs_envs() {
+    let collisions = |fraction: Option<f32>| -> u64 {
+        let mut options = small(
+            DsacConfig {
+                hidden: 8,
+                quantiles: 4,
+                batch_size: 16,
+                warmup_steps: 1_000_000,
+                episode_steps: Some(200),
+                start_near_obstacles_fraction: fraction,
+                seed: 4,
+                ..DsacConfig::default()
+            },
+            32,
+            32 * 16 * 20,
+        );
+        options.scenes = vec![Scene::builtin("env2").unwrap()];
+        let run = train(&options, &mut |_| {}).unwrap();
+        run.iterations.iter().map(|r| r.collisions).sum()
+    };
+    let (ordinary, near) = (collisions(None), collisions(Some(1.0)));
+    assert!(
+        near > ordinary,
+        "{near} collisions from beside the risers, {ordinary} from 1 m clear"
+    );
 }

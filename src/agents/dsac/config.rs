@@ -157,6 +157,11 @@ pub struct DsacConfig {
     /// footprint comes this close to a wall or obstacle ends as a collision does.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub near_miss_m: Option<f32>,
+    /// Training only: `task.start_near_obstacles_fraction`,
+    /// the share of training episodes that start at rest near an obstacle (the footprint
+    /// 0.2-1.0 m clear of it), in place of the scene's (absent: the scene's, and not written).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start_near_obstacles_fraction: Option<f32>,
     /// The actor's risk measure: it maximises the CVaR at this level of each critic's return
     /// distribution, the mean of its lowest `risk_cvar` share of quantiles (DSAC's
     /// risk-sensitive form, Ma et al. 2020; Dabney et al. 2018), instead of the mean. 1, the
@@ -297,6 +302,7 @@ impl Default for DsacConfig {
             clearance_margin_m: None,
             collision_reward: None,
             near_miss_m: None,
+            start_near_obstacles_fraction: None,
             risk_cvar: 1.0,
             checkpoint_every: 5_000,
             seed: 0,
@@ -382,6 +388,9 @@ impl DsacConfig {
         }
         if let Some(m) = self.near_miss_m {
             unit("near_miss_m", m, 0.0, 1e3)?;
+        }
+        if let Some(f) = self.start_near_obstacles_fraction {
+            unit("start_near_obstacles_fraction", f, 0.0, 1.0)?;
         }
         if let Some(r) = self.collision_reward {
             unit("collision_reward", r, -1e6, 1e6)?;

@@ -259,7 +259,9 @@ pub fn train(
             clearance_reward_per_m: cfg.clearance_reward_per_m,
             clearance_margin_m: cfg.clearance_margin_m,
             clearance_potential: None,
-            start_near_obstacles: None,
+            start_near_obstacles: cfg
+                .start_near_obstacles_fraction
+                .map(|f| (f, crate::scene::DEFAULT_START_NEAR_OBSTACLES_M)),
             near_miss_m: cfg.near_miss_m,
             near_miss_ends: None,
             approach_geodesic: None,

@@ -217,6 +217,10 @@ impl Trainer {
                 scene.task.near_miss_m = margin;
                 scene.validate(&scene.name.clone())?;
             }
+            if let Some(fraction) = config.start_near_obstacles_fraction {
+                scene.task.start_near_obstacles_fraction = fraction;
+                scene.validate(&scene.name.clone())?;
+            }
             // The shaping is potential-based for this learner's discount only.
             scene.task.approach_discount = config.gamma;
         }
