@@ -183,6 +183,7 @@ fn bad_settings_are_refused_by_name() {
             {
                 let mut o = base();
                 o.config.range_memory_s = 3.0;
+                o.scenes = vec![Scene::builtin("crossing3d").unwrap()];
                 o
             },
             "range_memory_s",
@@ -392,4 +393,56 @@ fn starts_near_the_obstacles_reach_dsacs_envs() {
         near > ordinary,
         "{near} collisions from beside the risers, {ordinary} from 1 m clear"
     );
+}
+
+/// `range_memory_s` on the vector path: each env keeps its episode's memory, so a run with it
+/// differs from one without, gives the same run bit for bit from the same seed, and its
+/// snapshots carry the memory into the policy that evaluation loads.
+#[test]
+fn the_range_memory_is_kept_per_env_and_reaches_the_snapshots() {
+    let run = |range_memory_s: f32, name: &str| {
+        let out = scratch(name);
+        let mut options = small(
+            DsacConfig {
+                hidden: 8,
+                quantiles: 4,
+                batch_size: 16,
+                warmup_steps: 256,
+                episode_steps: Some(100),
+                range_memory_s,
+                seed: 5,
+                ..DsacConfig::default()
+            },
+            16,
+            16 * 16 * 6,
+        );
+        options.scenes = vec![Scene::builtin("env2").unwrap()];
+        options.narrow_view_fraction = 1.0;
+        options.snapshot_every = 3;
+        options.out = Some(out.clone());
+        train(&options, &mut |_| {}).unwrap();
+        (untimed_log(&out), out)
+    };
+    let (plain, plain_dir) = run(0.0, "memory-off");
+    let (first, first_dir) = run(20.0, "memory-a");
+    let (again, again_dir) = run(20.0, "memory-b");
+    assert_eq!(first, again, "the same seed, the same run");
+    assert_ne!(
+        first, plain,
+        "the sonar's view with a memory is another input"
+    );
+    let snapshot = first_dir.join("snapshots").join("000000000768");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(snapshot.join("state.json")).unwrap())
+            .unwrap();
+    assert_eq!(
+        state["config"]["range_memory_s"].as_f64(),
+        Some(20.0),
+        "the snapshot's settings keep the memory"
+    );
+    let scene = Scene::builtin("env2").unwrap();
+    policy_by_name(&format!("dsac:{}", snapshot.display()), &scene.task).unwrap();
+    for dir in [plain_dir, first_dir, again_dir] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
 }

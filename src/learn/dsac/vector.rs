@@ -130,12 +130,6 @@ impl VectorOptions {
                 "is for a run started from a taught actor, which this path does not take",
             );
         }
-        if c.range_memory_s != 0.0 {
-            return refuse(
-                "range_memory_s",
-                "a memory of range returns is not kept per env here (0 only)",
-            );
-        }
         if c.residual != Residual::None {
             return refuse(
                 "residual",
@@ -276,6 +270,17 @@ pub fn train(
     let input = envs.shape_of().input_for(NetworkInput::of(&cfg));
     let (obs_len, targets, a) = (envs.observation_len, envs.n_targets, envs.action_len);
     let d = input.input_len(obs_len, targets);
+    if cfg.range_memory_s > 0.0 && envs.vertical {
+        return Err(Error::invalid(
+            ORIGIN,
+            "range_memory_s",
+            "a range memory acts in the 2-D task only (the policy would refuse the 3-D task)",
+        ));
+    }
+    // With `range_memory_s`, each env's memory of its episode's range returns, as the policy
+    // keeps one wherever it acts.
+    let mut memories = (cfg.range_memory_s > 0.0)
+        .then(|| envs.range_memories(cfg.range_memory_s, cfg.range_memory_reach_m));
     let mut learner = Learner::new(cfg.clone(), d, a);
     let mut replay = ReplayBuffer::with_action_dim(cfg.replay_capacity, d, a);
     let seeds: Vec<Option<u64>> = (0..n)
@@ -315,9 +320,11 @@ pub fn train(
     let plain = learner.device.clone().without_autodiff();
 
     let mut current = Vec::with_capacity(n * d);
-    envs.current_inputs(&input, None, &mut current);
+    envs.current_inputs(&input, memories.as_deref_mut(), &mut current);
     let mut next = Vec::with_capacity(n * d);
-    let mut finals = Vec::with_capacity(d);
+    // The last inputs of the episodes that ended this step, one row per env (read where ended).
+    let mut finals = vec![0.0f32; n * d];
+    let mut row = Vec::with_capacity(d);
     let mut actions = vec![0.0f32; a * n];
     let mut records = Vec::new();
     for iteration in 0..iterations {
@@ -350,7 +357,27 @@ pub fn train(
             record.env_s += clock.elapsed().as_secs_f64();
 
             let clock = Instant::now();
-            envs.current_inputs(&input, None, &mut next);
+            // An ended episode's last input, from its own memory before the reset forgets it;
+            // then every env's next input, a fresh memory where an episode begins.
+            for i in 0..n {
+                let (rows, j) = envs.row(i);
+                if !rows.episode_done[j] {
+                    continue;
+                }
+                row.clear();
+                envs.network_inputs(
+                    i,
+                    &rows.final_observations[j * obs_len..(j + 1) * obs_len],
+                    &input,
+                    memories.as_mut().map(|m| std::slice::from_mut(&mut m[i])),
+                    &mut row,
+                );
+                finals[i * d..(i + 1) * d].copy_from_slice(&row);
+                if let Some(m) = memories.as_mut() {
+                    m[i].reset();
+                }
+            }
+            envs.current_inputs(&input, memories.as_deref_mut(), &mut next);
             for i in 0..n {
                 let (rows, j) = envs.row(i);
                 let reward = rows.rewards[j];
@@ -367,15 +394,7 @@ pub fn train(
                 // Where an episode ended, the row holds the next one's first observation; the
                 // transition's is the last one, before the reset.
                 let next_obs = if ended {
-                    finals.clear();
-                    envs.network_inputs(
-                        i,
-                        &rows.final_observations[j * obs_len..(j + 1) * obs_len],
-                        &input,
-                        None,
-                        &mut finals,
-                    );
-                    &finals[..]
+                    &finals[i * d..(i + 1) * d]
                 } else {
                     &next[i * d..(i + 1) * d]
                 };
