@@ -755,11 +755,21 @@ impl Scene {
 
     /// Signed clearance (m) from a floor-plane point to the nearest wall or obstacle.
     pub fn clearance_m(&self, p: [f32; 2]) -> f32 {
-        let walls = (self.tank.half_x_m() - p[0].abs()).min(self.tank.half_y_m() - p[1].abs());
+        self.walls_clearance_m(p).min(self.obstacles_clearance_m(p))
+    }
+
+    /// The distance (m) from `p` in the floor plane to the nearest tank wall.
+    pub fn walls_clearance_m(&self, p: [f32; 2]) -> f32 {
+        (self.tank.half_x_m() - p[0].abs()).min(self.tank.half_y_m() - p[1].abs())
+    }
+
+    /// The signed distance (m) from `p` in the floor plane to the nearest obstacle (infinite in
+    /// a scene without obstacles).
+    pub fn obstacles_clearance_m(&self, p: [f32; 2]) -> f32 {
         self.obstacles
             .iter()
             .map(|o| o.signed_distance_m(p))
-            .fold(walls, f32::min)
+            .fold(f32::INFINITY, f32::min)
     }
 
     /// The geometry as plain numbers, for `huauv scene check --json` and other tools.

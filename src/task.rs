@@ -887,6 +887,39 @@ impl MonitoringEnv {
         self.sample_start_apart(rng, &[], 0.0)
     }
 
+    /// A point (m, floor plane) where the footprint's clearance from the nearest obstacle (from
+    /// the walls in a scene without obstacles) is within `task.start_near_obstacles_min_m` to
+    /// `_max_m` and from everything else at least the first, and `apart`; None where 10,000
+    /// draws find no room in the band (the start is then an ordinary one).
+    fn sample_near_obstacles(
+        &self,
+        rng: &mut SimRng,
+        apart: &dyn Fn(f32, f32) -> bool,
+    ) -> Option<[f32; 2]> {
+        let scene = &self.scene;
+        let (low_m, high_m) = (
+            scene.task.start_near_obstacles_min_m,
+            scene.task.start_near_obstacles_max_m,
+        );
+        let footprint_m = self.vehicle.footprint_radius_m();
+        let (hx, hy) = (scene.tank.half_x_m(), scene.tank.half_y_m());
+        for _ in 0..10_000 {
+            let p = [rng.random_range(-hx..hx), rng.random_range(-hy..hy)];
+            let walls_m = scene.walls_clearance_m(p) - footprint_m;
+            let obstacles_m = scene.obstacles_clearance_m(p) - footprint_m;
+            let everything_m = walls_m.min(obstacles_m);
+            let nearest_m = if scene.obstacles.is_empty() {
+                walls_m
+            } else {
+                obstacles_m
+            };
+            if (low_m..=high_m).contains(&nearest_m) && everything_m >= low_m && apart(p[0], p[1]) {
+                return Some(p);
+            }
+        }
+        None
+    }
+
     /// [`MonitoringEnv::sample_start`] at least `apart_m` (m, in the floor plane) from each of
     /// `others` (a team's earlier members' starts).
     pub(crate) fn sample_start_apart(
@@ -903,35 +936,16 @@ impl MonitoringEnv {
         let yaw_rad = rng.random_range(-std::f32::consts::PI..std::f32::consts::PI);
         // Drawn only when on, so that a scene without it starts as before, bit for bit.
         let near_share = task.start_near_obstacles_fraction;
-        if near_share > 0.0 && rng.random::<f32>() < near_share {
-            let (low_m, high_m) = (
-                task.start_near_obstacles_min_m,
-                task.start_near_obstacles_max_m,
-            );
-            let footprint_m = self.vehicle.footprint_radius_m();
-            let obstacles = &self.scene.obstacles;
-            for _ in 0..10_000 {
-                let x = rng.random_range(-hx..hx);
-                let y = rng.random_range(-hy..hy);
-                let nearest_m = if obstacles.is_empty() {
-                    (hx - x.abs()).min(hy - y.abs())
-                } else {
-                    obstacles
-                        .iter()
-                        .map(|o| o.signed_distance_m([x, y]))
-                        .fold(f32::INFINITY, f32::min)
-                } - footprint_m;
-                let everything_m = self.scene.clearance_m([x, y]) - footprint_m;
-                if (low_m..=high_m).contains(&nearest_m) && everything_m >= low_m && apart(x, y) {
-                    return StartPose {
-                        x_m: x,
-                        y_m: y,
-                        z_m,
-                        yaw_rad,
-                    };
-                }
-            }
-            // No room in the band: an ordinary start.
+        if near_share > 0.0
+            && rng.random::<f32>() < near_share
+            && let Some([x_m, y_m]) = self.sample_near_obstacles(rng, &apart)
+        {
+            return StartPose {
+                x_m,
+                y_m,
+                z_m,
+                yaw_rad,
+            };
         }
         for _ in 0..10_000 {
             let x = rng.random_range(-hx..hx);
